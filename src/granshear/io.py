@@ -1,0 +1,145 @@
+"""Safe output: atomic writes, no silent overwrite, JSON sidecars.
+
+Every file granshear writes goes through :func:`atomic_output`: the content is
+written to a temporary file in the destination folder and renamed into place
+only when complete, so nothing half-written is ever left behind.  An existing
+destination is refused unless ``force=True``.  :func:`write_sidecar` records the
+parameters, library versions and diagnostics of a result beside it, as
+``<output>.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+from collections.abc import Iterator, Mapping
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InvalidParameterError, OutputExistsError
+
+__all__ = [
+    "atomic_output", "check_output", "sidecar_path", "to_jsonable", "versions", "write_json",
+    "write_sidecar",
+]
+
+
+def check_output(path: str | os.PathLike, *, force: bool = False, name: str = "output") -> Path:
+    """Return ``path`` as a Path after checking it may be written.
+
+    Raises
+    ------
+    OutputExistsError
+        If the file exists and ``force`` is false.
+    InvalidParameterError
+        If its folder does not exist.
+    """
+    p = Path(path)
+    if p.exists() and not force:
+        msg = f"{name} {str(p)!r} already exists; choose another name or pass --force (force=True) to overwrite"
+        raise OutputExistsError(msg)
+    if not p.parent.exists():
+        msg = f"{name} {str(p)!r}: folder {str(p.parent)!r} does not exist; create it first"
+        raise InvalidParameterError(msg)
+    return p
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike, *, force: bool = False, mode: str = "w",
+                  name: str = "output") -> Iterator[Any]:
+    """Open a temporary file that replaces ``path`` only if the block succeeds.
+
+    Yields an open file object (``mode`` ``"w"`` or ``"wb"``), or, with
+    ``mode=None``, the temporary path itself for writers that want a filename.
+    """
+    p = check_output(path, force=force, name=name)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        if mode is None:
+            yield tmp_path
+        else:
+            with open(tmp_path, mode) as fh:
+                yield fh
+        if p.exists() and not force:  # appeared meanwhile
+            msg = f"{name} {str(p)!r} appeared while writing; not overwritten (use --force)"
+            raise OutputExistsError(msg)
+        os.replace(tmp_path, p)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """The JSON sidecar of an output file: ``<path>.json`` (``<stem>.meta.json`` for .json)."""
+    p = Path(path)
+    if p.suffix == ".json":
+        return p.with_name(p.stem + ".meta.json")
+    return p.with_name(p.name + ".json")
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python, granshear and the numerical libraries in use."""
+    out = {"python": platform.python_version(), "platform": sys.platform}
+    for pkg in ("granshear", "numpy", "scipy", "pandas", "matplotlib", "trackpy", "pims",
+                "tifffile", "dask"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert numpy scalars/arrays, Paths and non-finite floats into JSON values."""
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path: str | os.PathLike, data: Mapping[str, Any], *, force: bool = False,
+               name: str = "output") -> Path:
+    """Write ``data`` as indented JSON, atomically."""
+    with atomic_output(path, force=force, name=name) as fh:
+        json.dump(to_jsonable(data), fh, indent=2, sort_keys=False)
+        fh.write("\n")
+    return Path(path)
+
+
+def write_sidecar(output: str | os.PathLike, *, command: str, parameters: Mapping[str, Any],
+                  diagnostics: Mapping[str, Any] | None = None,
+                  warnings: list[str] | None = None, force: bool = False) -> Path:
+    """Write the JSON sidecar of ``output`` with parameters, versions and diagnostics."""
+    data = {
+        "output": str(output),
+        "command": command,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "parameters": dict(parameters),
+        "diagnostics": dict(diagnostics or {}),
+        "warnings": list(warnings or []),
+        "versions": versions(),
+    }
+    return write_json(sidecar_path(output), data, force=force, name="sidecar")

@@ -1,0 +1,117 @@
+"""The one place where laboratory units become grain units.
+
+The model works in grain units: lengths in grain diameters ``d``, masses in
+grain masses ``m``, stresses in units of the pressure ``P`` and speeds in units
+of ``(P / (m rho0))**0.5``.  The measurement works in grain diameters and
+frames (or seconds).  Everything that arrives in mm, px, Hz or fps is converted
+here, once, at the entry point.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .errors import InvalidParameterError
+
+__all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive"]
+
+
+def require_positive(value: float, name: str, hint: str = "") -> float:
+    """Return ``float(value)`` or raise naming ``name`` if it is not finite and > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        msg = f"{name} must be a number, got {value!r}"
+        raise InvalidParameterError(msg) from None
+    if not math.isfinite(v) or v <= 0:
+        msg = f"{name} must be finite and > 0, got {value!r}{'; ' + hint if hint else ''}"
+        raise InvalidParameterError(msg)
+    return v
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Camera calibration: pixels per grain diameter and frames per second.
+
+    Parameters
+    ----------
+    grain_diameter_px : float
+        Mean grain diameter in pixels (``d`` in px).
+    fps : float or None
+        Frame rate; ``None`` keeps time in frames.
+    """
+
+    grain_diameter_px: float
+    fps: float | None = None
+
+    def __post_init__(self):
+        require_positive(self.grain_diameter_px, "grain_diameter_px",
+                         "give the grain diameter in pixels (--grain-diameter)")
+        if self.fps is not None:
+            require_positive(self.fps, "fps", "give the frame rate in frames per second (--fps)")
+
+    def px_to_d(self, length_px):
+        """Convert a length (or array) from pixels to grain diameters."""
+        return length_px / self.grain_diameter_px
+
+    def per_frame_to_output(self, speed_d_per_frame):
+        """Speeds in d/frame -> d/s when ``fps`` is set, else unchanged."""
+        return speed_d_per_frame if self.fps is None else speed_d_per_frame * self.fps
+
+    @property
+    def time_unit(self) -> str:
+        return "frame" if self.fps is None else "s"
+
+
+@dataclass(frozen=True)
+class Apparatus:
+    """The Couette cell of Bocquet et al. (2001), in SI units.
+
+    Defaults are the paper's: inner radius 51 mm, gap 12 mm, glass beads of
+    0.75 mm mean diameter and density 2.55 g/cm^3, spring constant 220 N/m
+    read by a sensor 4.2 mm from the shaft, motor 0.001-1 Hz.
+    """
+
+    inner_radius_m: float = 51e-3
+    gap_m: float = 12e-3
+    grain_diameter_m: float = 0.75e-3
+    grain_density_kg_m3: float = 2550.0
+    spring_constant_N_m: float = 220.0
+    sensor_radius_m: float = 4.2e-3
+    filled_height_m: float = 30e-3
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self):
+        for name in ("inner_radius_m", "gap_m", "grain_diameter_m", "grain_density_kg_m3",
+                     "spring_constant_N_m", "sensor_radius_m", "filled_height_m",
+                     "gravity_m_s2"):
+            require_positive(getattr(self, name), name)
+
+    @property
+    def grain_mass_kg(self) -> float:
+        return self.grain_density_kg_m3 * math.pi / 6 * self.grain_diameter_m**3
+
+    @property
+    def inner_radius_d(self) -> float:
+        return self.inner_radius_m / self.grain_diameter_m
+
+    @property
+    def gap_d(self) -> float:
+        return self.gap_m / self.grain_diameter_m
+
+    def hydrostatic_pressure_Pa(self, depth_m: float, packing_fraction: float = 0.6) -> float:
+        """Lithostatic pressure ``phi rho_grain g z`` at depth ``depth_m``."""
+        return packing_fraction * self.grain_density_kg_m3 * self.gravity_m_s2 * depth_m
+
+    def speed_unit_m_s(self, pressure_Pa: float, rho0d3: float) -> float:
+        """The model's speed unit ``(P / (m rho0))**0.5`` in m/s."""
+        rho0 = rho0d3 / self.grain_diameter_m**3
+        return math.sqrt(pressure_Pa / (self.grain_mass_kg * rho0))
+
+    def wall_speed_m_s(self, rotation_hz: float) -> float:
+        """Surface speed of the inner cylinder rotating at ``rotation_hz``."""
+        return 2 * math.pi * self.inner_radius_m * rotation_hz
+
+
+GLASS_BEADS = Apparatus()
