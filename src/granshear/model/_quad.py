@@ -1,0 +1,70 @@
+"""Fixed-node quadrature rules and Chebyshev tools used by the exact solvers (private)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["gauss_legendre", "tanh_sinh", "cheb", "clenshaw_curtis"]
+
+
+@lru_cache(maxsize=32)
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+@lru_cache(maxsize=32)
+def tanh_sinh(level: int = 6, h0: float = 1.0, tmax: float = 3.2) -> tuple[np.ndarray, np.ndarray]:
+    """Double-exponential (tanh-sinh) nodes and weights on [0, 1].
+
+    Integrable algebraic endpoint singularities such as ``t**(2 beta - 2)`` are
+    integrated to near machine precision; the step is ``h0 / 2**(level-1)``.
+    Nodes that round to the endpoints are dropped.
+    """
+    h = h0 / 2 ** (level - 1)
+    k = np.arange(-int(tmax / h), int(tmax / h) + 1)
+    t = k * h
+    u = 0.5 * np.pi * np.sinh(t)
+    # x = (1 + tanh u)/2 computed without cancellation near both ends
+    x = 1.0 / (1.0 + np.exp(-2.0 * u))
+    w = 0.5 * h * 0.5 * np.pi * np.cosh(t) / np.cosh(u) ** 2
+    keep = (x > 0.0) & (x < 1.0) & (w > 0.0)
+    return x[keep], w[keep]
+
+
+@lru_cache(maxsize=16)
+def cheb(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev-Gauss-Lobatto points on [-1, 1] (descending) and differentiation matrix."""
+    if n == 0:
+        return np.array([1.0]), np.zeros((1, 1))
+    x = np.cos(np.pi * np.arange(n + 1) / n)
+    c = np.ones(n + 1)
+    c[0] = c[-1] = 2.0
+    c *= (-1.0) ** np.arange(n + 1)
+    X = np.tile(x, (n + 1, 1)).T
+    dX = X - X.T
+    D = np.outer(c, 1.0 / c) / (dX + np.eye(n + 1))
+    D -= np.diag(D.sum(axis=1))
+    return x, D
+
+
+@lru_cache(maxsize=16)
+def clenshaw_curtis(n: int) -> np.ndarray:
+    """Clenshaw-Curtis weights on [-1, 1] for the points of :func:`cheb`."""
+    theta = np.pi * np.arange(n + 1) / n
+    w = np.zeros(n + 1)
+    v = np.ones(n - 1)
+    if n % 2 == 0:
+        w[0] = w[n] = 1.0 / (n**2 - 1)
+        for k in range(1, n // 2):
+            v -= 2.0 * np.cos(2 * k * theta[1:-1]) / (4 * k**2 - 1)
+        v -= np.cos(n * theta[1:-1]) / (n**2 - 1)
+    else:
+        w[0] = w[n] = 1.0 / n**2
+        for k in range(1, (n - 1) // 2 + 1):
+            v -= 2.0 * np.cos(2 * k * theta[1:-1]) / (4 * k**2 - 1)
+    w[1:-1] = 2.0 * v / n
+    return w

@@ -1,0 +1,264 @@
+r"""The constitutive model of Bocquet et al. (2001), Sec. V.B, in grain units.
+
+Grain units: ``d = m = 1``; stresses in units of the pressure ``P``;
+temperatures in units of ``P / rho0``; speeds in units of
+``c = (P / (m rho0))**0.5``.  The dimensionless temperature
+
+.. math:: x = \rho_0 T / P = 1 - \rho/\rho_c
+
+(equation of state, Eq. rhoT) is the single field of the model; ``s = x**0.5``
+is the dimensionless RMS velocity fluctuation.  With it the transport
+coefficients of Eqs. (transport) read
+
+.. math::
+
+    \eta = \bar\eta(x)\,\frac{m^{1/2}T^{1/2}}{d^2},\qquad
+    \lambda = \frac{\lambda_0}{m^{1/2}d^2}\frac{P}{\rho_0 T^{1/2}},\qquad
+    \epsilon T = \frac{\epsilon_0}{m^{1/2}d} P\,T^{1/2},
+
+where ``eps0`` is the paper's rescaled loss coefficient (the constant
+``rho_c / rho0`` it drops in Eq. (transport) is absorbed into it, as the paper
+says).  Everything downstream needs the viscosity only through
+
+.. math:: \psi(x) = \frac{1}{x\,\bar\eta(x)},\qquad \Psi(X) = \int_0^X \psi(x)\,dx,
+
+which for the default crossover ``eta_bar = eta0/x + eta1/x**beta`` is
+``psi = x**(beta-1) / (eta1 + eta0 x**(beta-1))`` (bounded by ``1/eta0``) and
+``Psi`` has a closed form in the Gauss hypergeometric function.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+from scipy import special
+
+from ..errors import InvalidParameterError, NoFlowError
+from ._quad import gauss_legendre
+
+__all__ = ["Closure"]
+
+PHI_MAX = 0.74048  # close packing of equal spheres, pi / (3 sqrt 2)
+
+
+def _positive(name: str, value: float) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v <= 0:
+        msg = f"{name} must be finite and > 0, got {value!r}"
+        raise InvalidParameterError(msg)
+    return v
+
+
+@dataclass(frozen=True)
+class Closure:
+    r"""Dimensionless coefficients of the locally Newtonian model.
+
+    Parameters
+    ----------
+    eta0 : float
+        Enskog viscosity coefficient: ``eta_bar -> eta0 / x`` at intermediate
+        density (large ``x``).
+    eta1 : float
+        Prefactor of the anomalous divergence ``eta_bar -> eta1 / x**beta``
+        near random close packing (``x -> 0``).
+    beta : float
+        Exponent of that divergence; must exceed 1 (Enskog is 1; the paper's
+        glass beads give 1.75; mode coupling 2.58).
+    lambda0 : float
+        Enskog conductivity coefficient.
+    eps0 : float
+        Loss coefficient (paper's Eq. transport, rescaled), proportional to
+        ``1 - e**2``.
+    restitution : float
+        Coefficient of restitution ``e`` in (0, 1]; enters ``rho0``.
+    phi_c : float
+        Random close packing fraction, in (0, 0.74].
+    ell : float
+        Kapitza length ``ell = 2 ell_K`` of the moving wall, in grain diameters.
+        Must exceed ``delta``: otherwise no heat enters and nothing flows (the
+        paper's energy-balance condition).
+    viscosity : callable, optional
+        A user crossover ``eta_bar(x)`` (vectorised over arrays of ``x > 0``)
+        with the two limits of Eq. (eta): ``x**beta eta_bar -> eta1`` as
+        ``x -> 0`` and ``x eta_bar -> eta0`` as ``x -> inf``; checked to 1e-3.
+
+    Notes
+    -----
+    ``delta = (2 lambda0 / (eps0 rho0 d^3))**0.5`` is the decay length of the
+    temperature (Eq. delta); ``rho0 d^3 = (1+e)(pi/3)(rho_c d^3)**2`` with
+    ``rho_c d^3 = 6 phi_c / pi``.
+    """
+
+    eta0: float = 1.0
+    eta1: float = 1.0
+    beta: float = 1.75
+    lambda0: float = 1.0
+    eps0: float = 0.03
+    restitution: float = 0.9
+    phi_c: float = 0.637
+    ell: float = 6.0
+    viscosity: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
+
+    def __post_init__(self):
+        for name in ("eta0", "eta1", "lambda0", "eps0", "ell"):
+            _positive(name, getattr(self, name))
+        beta = float(self.beta)
+        if not math.isfinite(beta) or beta <= 1.0:
+            msg = (f"beta must be > 1 (the viscosity must diverge faster than Enskog's "
+                   f"1/(1 - rho/rho_c)), got {self.beta!r}")
+            raise InvalidParameterError(msg)
+        e = float(self.restitution)
+        if not (0.0 < e <= 1.0):
+            msg = f"restitution must be in (0, 1], got {self.restitution!r}"
+            raise InvalidParameterError(msg)
+        phi = float(self.phi_c)
+        if not (0.0 < phi <= 0.74):
+            msg = f"phi_c must be in (0, 0.74] (random close packing is 0.637), got {self.phi_c!r}"
+            raise InvalidParameterError(msg)
+        if self.ell <= self.delta:
+            msg = (f"ell = {self.ell:g} d <= delta = {self.delta:.6g} d: the Kapitza condition "
+                   "then admits only T0 = 0, i.e. not enough energy enters at the wall to "
+                   "balance dissipation and nothing flows (paper Sec. V.D.3); "
+                   "increase ell or lambda0/eps0 so that ell > delta")
+            raise NoFlowError(msg)
+        if self.viscosity is not None:
+            self._check_crossover()
+
+    # ---------------------------------------------------------------- derived
+    @property
+    def rho_c_d3(self) -> float:
+        """Random-close-packing number density ``rho_c d^3 = 6 phi_c / pi``."""
+        return 6.0 * self.phi_c / math.pi
+
+    @property
+    def rho0d3(self) -> float:
+        """``rho0 d^3 = (1+e)(pi/3)(rho_c d^3)^2`` of the equation of state (EOS2)."""
+        return (1.0 + self.restitution) * math.pi / 3.0 * self.rho_c_d3**2
+
+    @property
+    def delta(self) -> float:
+        """Temperature decay length ``(2 lambda0/(eps0 rho0 d^3))**0.5`` in d (Eq. delta)."""
+        return math.sqrt(2.0 * self.lambda0 / (self.eps0 * self.rho0d3))
+
+    @property
+    def kappa(self) -> float:
+        """``1 - delta**2/ell**2``, the fraction of the wall heat that is not lost (in (0,1))."""
+        return 1.0 - (self.delta / self.ell) ** 2
+
+    @property
+    def mu_d(self) -> float:
+        """Exact large-U friction ``sigma/P = (eta0 eps0 kappa / rho0 d^3)**0.5`` (Eq. solid_friction)."""
+        return math.sqrt(self.eta0 * self.eps0 * self.kappa / self.rho0d3)
+
+    @property
+    def alpha(self) -> float:
+        """Fluctuation-shear-rate exponent ``1/(2 beta - 1)`` (Eq. scaling_theo)."""
+        return 1.0 / (2.0 * self.beta - 1.0)
+
+    @property
+    def U_c(self) -> float:
+        """Crossover wall speed, where the two exact asymptotes of the flow curve cross.
+
+        In units of ``(P/(m rho0))**0.5``; see :mod:`granshear.model.asymptotics`.
+        """
+        from .asymptotics import exact_limits
+
+        return exact_limits(self).U_c
+
+    def with_(self, **changes) -> "Closure":
+        """A copy with some coefficients changed (validated again)."""
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict:
+        """The coefficients as a plain dict (the crossover as its name)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "viscosity"}
+        out["viscosity"] = "default" if self.viscosity is None else getattr(
+            self.viscosity, "__name__", "user")
+        return out
+
+    # -------------------------------------------------------------- viscosity
+    def eta_bar(self, x):
+        """Reduced viscosity ``eta_bar(x)``, ``x = 1 - rho/rho_c > 0`` (Eq. visc_0)."""
+        x = np.asarray(x, dtype=float)
+        if self.viscosity is not None:
+            return np.asarray(self.viscosity(x), dtype=float)
+        return self.eta0 / x + self.eta1 / x**self.beta
+
+    def psi(self, x):
+        """``psi(x) = 1/(x eta_bar(x))``: reduced fluidity, bounded by ``1/eta0``."""
+        x = np.asarray(x, dtype=float)
+        if self.viscosity is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out = 1.0 / (x * self.eta_bar(np.where(x > 0, x, 1.0)))
+            return np.where(x > 0, out, 0.0)
+        b = self.beta - 1.0
+        xb = x**b
+        return xb / (self.eta1 + self.eta0 * xb)
+
+    def dpsi(self, x):
+        """Derivative ``psi'(x)`` (analytic for the default crossover)."""
+        x = np.asarray(x, dtype=float)
+        if self.viscosity is not None:
+            h = 1e-6 * np.maximum(x, 1e-300)
+            return (self.psi(x + h) - self.psi(np.maximum(x - h, 0.0))) / (x + h - np.maximum(x - h, 0.0))
+        b = self.beta - 1.0
+        xb = x**b
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = self.eta1 * b * xb / (x * (self.eta1 + self.eta0 * xb) ** 2)
+        return np.where(x > 0, out, 0.0 if b < 1 else (np.inf if b < 1 else 0.0))
+
+    def Psi(self, X):
+        """``Psi(X) = int_0^X psi(x) dx`` (exact; hypergeometric closed form by default)."""
+        X = np.asarray(X, dtype=float)
+        if self.viscosity is not None:
+            return self._Psi_quadrature(X)
+        beta, b = self.beta, self.beta - 1.0
+        A = beta / b
+        Xb = X**b
+        denom = self.eta1 + self.eta0 * Xb
+        w = self.eta0 * Xb / denom
+        return X**beta / (beta * denom) * special.hyp2f1(1.0, 1.0, A + 1.0, w)
+
+    def _Psi_quadrature(self, X, n: int = 160):
+        """``Psi`` by Gauss-Legendre in ``ln x`` plus the analytic ``x**(beta-1)/eta1`` tail."""
+        X = np.atleast_1d(np.asarray(X, dtype=float))
+        out = np.zeros_like(X)
+        pos = X > 0
+        if not pos.any():
+            return out.reshape(np.shape(X))
+        Xp = X[pos]
+        xc = (self.eta1 / self.eta0) ** (1.0 / (self.beta - 1.0))
+        xmin = 1e-9 * np.minimum(Xp, xc)
+        tail = xmin**self.beta / (self.beta * self.eta1)
+        z0, z1 = np.log(xmin), np.log(Xp)
+        t, w = gauss_legendre(n)
+        z = z0[:, None] + (z1 - z0)[:, None] * t[None, :]
+        xs = np.exp(z)
+        out[pos] = tail + ((self.psi(xs) * xs) * w[None, :]).sum(axis=1) * (z1 - z0)
+        return out
+
+    def _check_crossover(self, tol: float = 1e-3):
+        lo = np.array([1e-10, 1e-12])
+        hi = np.array([1e10, 1e12])
+        try:
+            small = lo**self.beta * self.eta_bar(lo) / self.eta1
+            large = hi * self.eta_bar(hi) / self.eta0
+        except Exception as exc:  # noqa: BLE001 - user code
+            msg = f"viscosity: the crossover function failed on an array of x: {exc}"
+            raise InvalidParameterError(msg) from exc
+        if not (np.all(np.isfinite(small)) and np.all(np.abs(small - 1) < tol)):
+            msg = (f"viscosity: x**beta * eta_bar(x) must tend to eta1 = {self.eta1:g} as x -> 0 "
+                   f"(Eq. eta, beta = {self.beta:g}); got {small * self.eta1} at x = {lo}")
+            raise InvalidParameterError(msg)
+        if not (np.all(np.isfinite(large)) and np.all(np.abs(large - 1) < tol)):
+            msg = (f"viscosity: x * eta_bar(x) must tend to eta0 = {self.eta0:g} as x -> inf "
+                   f"(Enskog limit, Eq. eta); got {large * self.eta0} at x = {hi}")
+            raise InvalidParameterError(msg)
+        xs = np.logspace(-8, 8, 161)
+        eb = self.eta_bar(xs)
+        if np.any(~np.isfinite(eb)) or np.any(eb <= 0):
+            msg = "viscosity: eta_bar(x) must be finite and > 0 for all x > 0"
+            raise InvalidParameterError(msg)
