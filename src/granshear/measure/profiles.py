@@ -1,0 +1,773 @@
+r"""Velocity and fluctuation profiles from particle tracks.
+
+:func:`compute_profiles` turns a trackpy-schema track table (``frame``,
+``particle``, ``x``, ``y`` in px, optionally ``ep``) into the mean azimuthal
+velocity :math:`V(y)` and the RMS velocity fluctuations parallel and
+perpendicular to the flow, as functions of the distance :math:`y` from the
+inner cylinder in grain diameters (Bocquet et al. 2001, Secs. III-IV).
+
+Method
+------
+*Steps.*  A step joins two consecutive frames of the same particle; steps
+across a gap in the frame numbers are dropped (and counted), so every step is
+a displacement over exactly one frame.  The step's chord ``d = p1 - p0`` is
+projected on the polar unit vectors at its midpoint ``m = (p0 + p1)/2``
+(about the cell centre): ``v_par = d . e_theta`` along the flow and
+``v_perp = d . e_r`` across it; ``y = (|m| - R)/D``.  For a grain moving on a
+circle the chord is exactly perpendicular to ``e_r(m)`` and its length
+underestimates the arc by :math:`\Delta\phi^2/24` (< 1e-5 in the experiment).
+Using the midpoint also makes the noise of ``y`` uncorrelated with that of
+``v_perp``.
+
+*Shear broadening.*  The mean velocity varies across a bin, so the raw
+variance of ``v_par`` in a bin contains :math:`V'(y)^2 \operatorname{var}(y)`.
+We subtract the local mean profile evaluated at each step's own ``y``: in
+each bin the local profile is the least-squares line
+:math:`V(y) \approx \bar v + b (y - \bar y)`, and the variance about it is
+
+.. math:: s_\parallel^2 = \frac{n}{n-2}\left[\operatorname{var}(v) -
+          \frac{\operatorname{cov}(v, y)^2}{\operatorname{var}(y)}\right],
+
+computed from per-bin sums (so it is exact for a linear profile and leaves
+:math:`V''^2 w^4/720` for a curved one, ~1e-4 V^2 for w = 1 d, delta = 2 d).
+
+*Localization noise.*  A position measured with static error
+:math:`\sigma` per coordinate adds :math:`2\sigma^2` to the variance of each
+displacement component.  :math:`\sigma` comes from trackpy's ``ep`` column
+(per step: ``ep0**2 + ep1**2``) or, without it, from the growth of the
+radial displacement variance with the lag ``k``:
+:math:`v_k \equiv \operatorname{var}(\Delta_k r) = 2\sigma^2 + k C_0 +
+2\sum_{j<k}(k-j) C_j` with :math:`C_j` the step autocovariance.  The
+quadratic extrapolation of :math:`v_1, v_2, v_3` to ``k = 0``,
+:math:`3v_1 - 3v_2 + v_3 = 2\sigma^2 + 2(C_2 - C_1)`, is exact both for
+uncorrelated steps (:math:`C_{j\ge1} = 0`) and for ballistic short-time motion
+(:math:`C_1 = C_2`); caged motion with strongly anti-correlated steps biases it
+(prefer ``ep`` then).  The noise is subtracted from both components.
+
+*Uncertainties.*  Successive frames are correlated, so errors come from a
+block bootstrap over frames.  The block length is chosen from the
+autocorrelation of the per-frame bin means of ``v_par`` and ``v_perp**2``:
+with ``m`` the number of leading lags where it exceeds ``3/sqrt(n_frames)``,
+blocks are ``2 m + 1`` frames.  Every estimator is a function of per-block,
+per-bin sums, so the bootstrap resamples those (a matrix product), never the
+raw steps.  A fluctuation is reported (not NaN) only when its corrected
+variance exceeds twice its bootstrap standard error; unresolved bins are
+listed in the metadata.
+
+Public API
+----------
+compute_profiles(tracks, *, center, inner_radius, grain_diameter, ...) -> ProfilesResult
+ProfilesResult
+synthetic_tracks(...) -> (tracks, truth)    numpy track tables with known profiles
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputDataError, InvalidParameterError
+from ..units import Calibration, require_positive
+from .geometry import estimate_center, estimate_inner_radius
+
+__all__ = ["ProfilesResult", "compute_profiles", "synthetic_tracks", "TABLE_COLUMNS"]
+
+log = logging.getLogger(__name__)
+
+TABLE_COLUMNS = ("y", "y_mean", "v", "dv_par", "dv_perp", "n", "v_err", "dv_par_err",
+                 "dv_perp_err", "shear_rate", "shear_rate_err", "density", "dv_par_raw",
+                 "dv_perp_raw")
+
+#: hexagonal close packing of discs, grains per d^2: the density normalisation
+_HEX_DENSITY = 2.0 / math.sqrt(3.0)
+#: a corrected variance must exceed this many bootstrap standard errors
+_RESOLVE_Z = 2.0
+# per-step sums accumulated per (frame, bin)
+_STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
+
+
+@dataclass
+class ProfilesResult:
+    """Profiles of one track table.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per radial bin; columns ``y`` (bin centre, d), ``y_mean``
+        (centroid of the steps, d), ``v`` (mean velocity along the flow,
+        positive in the inner wall's sense, d/frame or d/s), ``dv_par``,
+        ``dv_perp`` (RMS fluctuations, corrected for noise and shear
+        broadening; NaN when unresolved), ``n`` (steps), ``v_err``,
+        ``dv_par_err``, ``dv_perp_err`` (block-bootstrap standard errors),
+        ``shear_rate`` (dV/dy by centred differences, 1/frame or 1/s) and its
+        error, ``density`` (grain centres per unit area of the bin within the
+        field of view, over the hexagonal close-packing value 2/sqrt(3) per
+        d^2) and ``dv_par_raw``, ``dv_perp_raw`` (uncorrected RMS, for
+        diagnosis).
+    metadata : dict
+        Geometry (given and estimated), units, rotation sense, step counts,
+        noise estimate, block length, unresolved bins and ``warnings``.
+    """
+
+    table: pd.DataFrame
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def warnings(self) -> list[str]:
+        return self.metadata.get("warnings", [])
+
+
+# --------------------------------------------------------------------------- input
+
+def _column(tracks: pd.DataFrame, name: str) -> np.ndarray:
+    return tracks[name].to_numpy()
+
+
+def _validate_tracks(tracks) -> dict[str, np.ndarray]:
+    """Check the track table once; return its columns as numpy arrays."""
+    if not isinstance(tracks, pd.DataFrame):
+        msg = f"tracks must be a pandas DataFrame (trackpy schema), got {type(tracks).__name__}"
+        raise InputDataError(msg)
+    required = ("frame", "particle", "x", "y")
+    missing = [c for c in required if c not in tracks.columns]
+    if missing:
+        msg = (f"tracks lack column(s) {missing}; found {list(tracks.columns)}. The track table "
+               "must use trackpy's schema (frame, particle, x, y in px); rename the columns")
+        raise InputDataError(msg)
+    if len(tracks) < 2:
+        msg = f"tracks have {len(tracks)} row(s); at least two frames of one particle are needed"
+        raise InputDataError(msg)
+    out = {}
+    for name in required:
+        col = _column(tracks, name)
+        try:
+            col = np.asarray(col, dtype=float) if name in ("x", "y") else col
+        except (TypeError, ValueError):
+            msg = f"tracks column {name!r} is not numeric"
+            raise InputDataError(msg) from None
+        if not np.issubdtype(col.dtype, np.number):
+            msg = f"tracks column {name!r} is not numeric (dtype {col.dtype})"
+            raise InputDataError(msg)
+        bad = ~np.isfinite(col) if np.issubdtype(col.dtype, np.floating) else None
+        if bad is not None and bad.any():
+            msg = (f"tracks column {name!r} has {int(bad.sum())} NaN/inf value(s) (first at row "
+                   f"{int(np.flatnonzero(bad)[0])}); drop those rows (tracks.dropna()) first")
+            raise InputDataError(msg)
+        out[name] = col
+    for name in ("frame", "particle"):
+        col = out[name]
+        if np.issubdtype(col.dtype, np.floating):
+            if np.any(col != np.round(col)):
+                msg = f"tracks column {name!r} must hold integers; found non-integer values"
+                raise InputDataError(msg)
+        out[name] = col.astype(np.int64)
+    if "ep" in tracks.columns:
+        ep = np.asarray(_column(tracks, "ep"), dtype=float)
+        out["ep"] = ep
+    return out
+
+
+def _stable_argsort_int(a: np.ndarray) -> np.ndarray:
+    """Stable argsort of non-negative integers by LSD radix passes on 16-bit digits."""
+    amax = int(a.max()) if a.size else 0
+    if a.min() < 0 or amax >= 2**48:
+        return np.argsort(a, kind="stable")
+    order = None
+    shift = 0
+    while True:
+        digit = ((a if order is None else a[order]) >> shift) & 0xFFFF
+        o = np.argsort(digit.astype(np.uint16), kind="stable")
+        order = o if order is None else order[o]
+        shift += 16
+        if (amax >> shift) == 0:
+            return order
+
+
+def _order_rows(frame: np.ndarray, particle: np.ndarray):
+    """Permutation to (particle, frame) order, or None if already ordered."""
+    dp = np.diff(particle)
+    df = np.diff(frame)
+    if np.all((dp > 0) | ((dp == 0) & (df > 0))):
+        return None
+    if np.all(df >= 0):  # frame-sorted (trackpy's natural order): one stable pass
+        return _stable_argsort_int(particle - particle.min())
+    return np.lexsort((frame, particle))
+
+
+def _check_duplicates(frame, particle):
+    dup = (np.diff(particle) == 0) & (np.diff(frame) == 0)
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        msg = (f"tracks have {int(dup.sum())} duplicate (frame, particle) row(s), e.g. particle "
+               f"{int(particle[i])} in frame {int(frame[i])}; each particle may appear once per "
+               "frame: remove duplicates (tracks.drop_duplicates(['frame', 'particle'])) or "
+               "re-link the tracks")
+        raise InputDataError(msg)
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _azimuthal_check(mx, my, dx, dy, *, n_grid: int = 8, max_steps: int = 1_000_000):
+    """Fraction of the coarse-grained mean motion that is radial (0 = azimuthal)."""
+    stride = max(1, mx.size // max_steps)
+    mx, my, dx, dy = mx[::stride], my[::stride], dx[::stride], dy[::stride]
+    gx = np.clip(((mx - mx.min()) / (np.ptp(mx) + 1e-12) * n_grid).astype(np.int64), 0,
+                 n_grid - 1)
+    gy = np.clip(((my - my.min()) / (np.ptp(my) + 1e-12) * n_grid).astype(np.int64), 0,
+                 n_grid - 1)
+    cell = gx * n_grid + gy
+    m = n_grid * n_grid
+    cnt = np.bincount(cell, minlength=m)
+    sx, sy = np.bincount(cell, mx, m), np.bincount(cell, my, m)
+    ddx, ddy = np.bincount(cell, dx, m), np.bincount(cell, dy, m)
+    ok = cnt > 0
+    cx, cy = sx[ok] / cnt[ok], sy[ok] / cnt[ok]
+    ex, ey = ddx[ok] / cnt[ok], ddy[ok] / cnt[ok]
+    rr = np.hypot(cx, cy)
+    speed = np.hypot(ex, ey)
+    radial = np.abs(ex * cx + ey * cy) / np.where(rr > 0, rr, 1.0)
+    w = speed * cnt[ok]
+    if w.sum() == 0:
+        return 0.0
+    return float(np.sum(radial / np.where(speed > 0, speed, 1.0) * w) / w.sum())
+
+
+def _first_correlated_lags(series_sum, series_n, thr, max_lag):
+    """Number of leading lags whose count-weighted bin-averaged autocorrelation exceeds thr."""
+    n_frames, _ = series_n.shape
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_t = np.where(series_n > 0, series_sum / np.maximum(series_n, 1), 0.0)
+    ok = series_n > 0
+    cnt = ok.sum(axis=0)
+    mu = np.where(cnt > 0, (mean_t * ok).sum(axis=0) / np.maximum(cnt, 1), 0.0)
+    a = np.where(ok, mean_t - mu, 0.0)
+    var = (a * a).sum(axis=0) / np.maximum(cnt, 1)
+    weight = np.where(var > 0, cnt, 0).astype(float)
+    rho = []
+    m = 0
+    counting = True
+    for k in range(1, max_lag + 1):
+        pairs = (ok[k:] & ok[:-k]).sum(axis=0)
+        c = (a[k:] * a[:-k]).sum(axis=0) / np.maximum(pairs, 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = np.where(var > 0, c / var, 0.0)
+        rk = float((r * weight).sum() / weight.sum()) if weight.sum() > 0 else 0.0
+        rho.append(rk)
+        if counting and abs(rk) >= thr:
+            m = k
+        else:
+            counting = False
+            if k >= 3 * max(m, 1):
+                break
+    return m, rho
+
+
+def _estimates(S, noise_from_ep, noise2_lag, shear_correction, noise_correction):
+    """Per-bin estimators from sums ``S[..., bin, stat]`` (any leading shape)."""
+    n = S[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ym = S[..., 1] / n
+        vyy = S[..., 2] / n - ym**2
+        V = S[..., 3] / n
+        vvv = S[..., 4] / n - V**2
+        cvy = S[..., 5] / n - V * ym
+        U = S[..., 6] / n
+        vuu = S[..., 7] / n - U**2
+        var_par_raw = vvv * n / (n - 1)
+        var_perp_raw = vuu * n / (n - 1)
+        if shear_correction:
+            lin = np.where(vyy > 0, vvv - cvy**2 / vyy, vvv)
+            var_par = lin * n / (n - 2)
+        else:
+            var_par = var_par_raw
+        var_perp = var_perp_raw
+        if noise_correction:
+            noise2 = S[..., 8] / n if noise_from_ep else noise2_lag
+            var_par = var_par - noise2
+            var_perp = var_perp - noise2
+        small = n < 3
+    for arr in (var_par, var_perp, var_par_raw, var_perp_raw):
+        arr[small] = np.nan
+    return {"n": n, "ym": ym, "v": V, "var_par": var_par, "var_perp": var_perp,
+            "var_par_raw": var_par_raw, "var_perp_raw": var_perp_raw}
+
+
+def _gradient(v, y):
+    """dV/dy by centred differences over the bins where v is finite (last axis)."""
+    out = np.full(v.shape, np.nan)
+    ok = np.isfinite(y) & np.all(np.isfinite(v.reshape(-1, v.shape[-1])), axis=0)
+    if ok.sum() >= 2:
+        out[..., ok] = np.gradient(v[..., ok], y[ok], axis=-1)
+    return out
+
+
+def _lag_sums(x, y, particle, frame, cx, cy, fidx, n_frames_c, coarse, max_steps=4_000_000):
+    """Per-(coarse) frame sums of radial lag-k displacements, k = 1, 2, 3 (px)."""
+    ok = (particle[3:] == particle[:-3]) & (frame[3:] - frame[:-3] == 3)
+    i0 = np.flatnonzero(ok)
+    stride = max(1, i0.size // max_steps)
+    i0 = i0[::stride]
+    out = np.zeros((n_frames_c, 7))
+    if i0.size < 10:
+        return out, int(i0.size)
+    key = fidx[i0] // coarse
+    out[:, 0] = np.bincount(key, minlength=n_frames_c)
+    x0, y0 = x[i0] - cx, y[i0] - cy
+    for k in (1, 2, 3):
+        xk, yk = x[i0 + k] - cx, y[i0 + k] - cy
+        mx, my = 0.5 * (x0 + xk), 0.5 * (y0 + yk)
+        dr = ((xk - x0) * mx + (yk - y0) * my) / np.hypot(mx, my)
+        out[:, 2 * k - 1] = np.bincount(key, dr, n_frames_c)
+        out[:, 2 * k] = np.bincount(key, dr * dr, n_frames_c)
+    return out, int(i0.size)
+
+
+def _noise2_from_lags(L):
+    """2 sigma^2 (px^2) from lag sums ``L[..., 7]``: quadratic extrapolation to lag 0."""
+    n = L[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = [L[..., 2 * k] / n - (L[..., 2 * k - 1] / n) ** 2 for k in (1, 2, 3)]
+    return 3 * v[0] - 3 * v[1] + v[2], v
+
+
+# --------------------------------------------------------------------------- main
+
+def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
+                     static_error=None, n_boot=200, rng=None, y_max=None,
+                     noise_correction=True, shear_correction=True) -> ProfilesResult:
+    """Mean velocity and RMS fluctuation profiles from a track table.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        trackpy schema: ``frame`` (int), ``particle`` (int), ``x``, ``y``
+        (px), optionally ``ep`` (static error per coordinate, px).  Not
+        modified.
+    center : (float, float) or None
+        Cell centre in px; ``None`` estimates it from the velocity field.
+    inner_radius : float or None
+        Inner-cylinder radius in px; ``None`` estimates it from the innermost
+        tracked grains (assumed touching the wall).
+    grain_diameter : float
+        Grain diameter ``D`` in px: the length unit of the output.
+    bin_width : float
+        Radial bin width in grain diameters; bins start at the inner wall.
+    fps : float or None
+        Frame rate; velocities in d/s when given, else d/frame.
+    static_error : float or None
+        Localization error per coordinate in px; overrides ``ep`` and the
+        lag extrapolation.  ``0`` disables the noise correction.
+    n_boot : int
+        Bootstrap replicates (>= 20).
+    rng : numpy.random.Generator, int or None
+        Random source of the bootstrap.
+    y_max : float or None
+        Outer edge of the last bin (d); default: the farthest step.
+    noise_correction, shear_correction : bool
+        Switch the two variance corrections (for diagnosis; keep both on).
+
+    Returns
+    -------
+    ProfilesResult
+
+    Raises
+    ------
+    InputDataError
+        Malformed tracks (missing columns, NaN, duplicates) or a geometry
+        that does not contain them.
+    InvalidParameterError
+        Non-positive grain diameter, bin width, fps or ``n_boot < 20``.
+    """
+    warnings: list[str] = []
+    cal = Calibration(grain_diameter_px=grain_diameter, fps=fps)
+    D = cal.grain_diameter_px
+    w = require_positive(bin_width, "bin_width", "give the radial bin width in grain diameters")
+    if int(n_boot) < 20:
+        msg = f"n_boot must be >= 20 for a usable bootstrap error, got {n_boot!r}"
+        raise InvalidParameterError(msg)
+    n_boot = int(n_boot)
+    rng = np.random.default_rng(rng)
+    cols = _validate_tracks(tracks)
+    frame, particle, x, y = cols["frame"], cols["particle"], cols["x"], cols["y"]
+    n_rows = frame.size
+    order = _order_rows(frame, particle)
+    if order is not None:
+        frame, particle, x, y = frame[order], particle[order], x[order], y[order]
+        if "ep" in cols:
+            cols["ep"] = cols["ep"][order]
+    _check_duplicates(frame, particle)
+
+    same = particle[1:] == particle[:-1]
+    dfr = frame[1:] - frame[:-1]
+    step_ok = same & (dfr == 1)
+    n_gap = int((same & (dfr > 1)).sum())
+    i0 = np.flatnonzero(step_ok)
+    if i0.size == 0:
+        msg = ("tracks contain no step between consecutive frames of the same particle; "
+               "check that 'particle' links grains across frames (run the linker)")
+        raise InputDataError(msg)
+    if n_gap:
+        warnings.append(f"{n_gap} step(s) across gaps in the frame numbers were dropped")
+    x0, y0, x1, y1 = x[i0], y[i0], x[i0 + 1], y[i0 + 1]
+
+    geometry: dict[str, Any] = {"grain_diameter_px": D}
+    if center is None:
+        (cx, cy), cdiag = estimate_center(x0, y0, x1, y1)
+        geometry["center_source"] = "estimated from the velocity field (chords perpendicular " \
+                                    "to radii)"
+        geometry["center_estimate"] = cdiag
+    else:
+        try:
+            cx, cy = (float(c) for c in center)
+        except (TypeError, ValueError):
+            msg = f"center must be two numbers (cx, cy) in px, got {center!r}"
+            raise InvalidParameterError(msg) from None
+        if not (math.isfinite(cx) and math.isfinite(cy)):
+            msg = f"center must be finite, got {center!r}"
+            raise InvalidParameterError(msg)
+        geometry["center_source"] = "given"
+    geometry["center_px"] = [cx, cy]
+
+    mx = 0.5 * (x0 + x1) - cx
+    my = 0.5 * (y0 + y1) - cy
+    dx = x1 - x0
+    dy = y1 - y0
+    r = np.hypot(mx, my)
+    if np.any(r == 0):
+        msg = "a step midpoint coincides with the cell centre; the centre is wrong"
+        raise InputDataError(msg)
+    if inner_radius is None:
+        R, rdiag = estimate_inner_radius(r, D)
+        geometry["inner_radius_source"] = "estimated: innermost tracked grains touch the wall"
+        geometry["inner_radius_estimate"] = rdiag
+        if R <= 0:
+            msg = (f"estimated inner radius {R:.3g} px is not positive; the centre "
+                   f"({cx:.1f}, {cy:.1f}) px lies inside the tracked region. Give --inner-radius")
+            raise InputDataError(msg)
+    else:
+        R = require_positive(inner_radius, "inner_radius", "give it in px (--inner-radius)")
+        geometry["inner_radius_source"] = "given"
+    geometry["inner_radius_px"] = R
+
+    radial_fraction = _azimuthal_check(mx, my, dx, dy)
+    geometry["radial_fraction_of_mean_motion"] = radial_fraction
+    if radial_fraction > 0.5:
+        msg = (f"the mean motion is not azimuthal about the centre ({cx:.1f}, {cy:.1f}) px: "
+               f"{radial_fraction:.0%} of it is radial. The centre is wrong (far from the cell "
+               "axis); give the correct --center or omit it to estimate it from the tracks")
+        raise InputDataError(msg)
+    if radial_fraction > 0.2:
+        warnings.append(f"{radial_fraction:.0%} of the coarse-grained mean motion is radial "
+                        "about the given centre; check the centre")
+
+    inv = 1.0 / (r * D)
+    v_par = (mx * dy - my * dx) * inv
+    v_perp = (mx * dx + my * dy) * inv
+    ys = (r - R) / D
+    total = float(v_par.sum())
+    sense = 1.0 if total >= 0 else -1.0
+    if sense < 0:
+        v_par = -v_par
+    inside = ys < 0
+    n_inside = int(inside.sum())
+    if n_inside > 0.5 * ys.size:
+        msg = (f"{n_inside} of {ys.size} steps ({n_inside / ys.size:.0%}) lie inside the inner "
+               f"radius {R:.1f} px about the centre ({cx:.1f}, {cy:.1f}) px: the geometry does "
+               "not contain the tracks. Check --center / --inner-radius (px) or omit them to "
+               "estimate them")
+        raise InputDataError(msg)
+    if n_inside:
+        warnings.append(f"{n_inside} step(s) ({n_inside / ys.size:.2%}) inside the inner radius "
+                        "were dropped")
+    if y_max is None:
+        n_bins = max(1, int(np.ceil(ys.max() / w)))
+    else:
+        n_bins = max(1, int(np.ceil(require_positive(y_max, "y_max") / w)))
+    b = np.floor(ys / w).astype(np.int64)
+    keep = (b >= 0) & (b < n_bins)
+    n_beyond = int((b >= n_bins).sum())
+    all_kept = bool(keep.all())
+
+    def sel(a):
+        return a if all_kept else a[keep]
+
+    b, v_par, v_perp, ys = sel(b), sel(v_par), sel(v_perp), sel(ys)
+    fstep = sel(frame[i0])
+    if b.size == 0:
+        msg = "no step falls in the radial bins; check the geometry and y_max"
+        raise InputDataError(msg)
+    yoff = ys - (b + 0.5) * w  # offsets from the bin centre: avoids cancellation
+
+    # ---- localization noise
+    noise_info: dict[str, Any] = {}
+    noise_from_ep = False
+    f_min = int(frame.min())
+    n_frames = int(frame.max()) - f_min + 1
+    # coarsen frames so that the (frame, bin) arrays stay small
+    coarse = max(1, int(np.ceil(n_frames * n_bins / 4e6)))
+    n_fc = (n_frames + coarse - 1) // coarse
+    fidx_rows = frame - f_min
+    fkey = (fstep - f_min) // coarse
+    lag_frames = None
+    noise2_lag = 0.0
+    if static_error is not None:
+        s = float(static_error)
+        if not math.isfinite(s) or s < 0:
+            msg = f"static_error must be finite and >= 0 (px), got {static_error!r}"
+            raise InvalidParameterError(msg)
+        noise2_lag = 2 * (s / D) ** 2
+        noise_info.update(method="given", sigma_px=s)
+    elif "ep" in cols and np.all(np.isfinite(cols["ep"])):
+        ep = cols["ep"]
+        e = sel((ep[i0] ** 2 + ep[i0 + 1] ** 2) / D**2)
+        noise_from_ep = True
+        noise_info.update(method="trackpy ep column", sigma_px=float(np.sqrt(np.mean(e) / 2) * D))
+    else:
+        if "ep" in cols:
+            warnings.append("the ep column has NaN values; localization noise estimated from "
+                            "the lag dependence of the displacement variance instead")
+        lag_frames, n_lag = _lag_sums(x, y, particle, frame, cx, cy, fidx_rows, n_fc, coarse)
+        if n_lag < 10:
+            warnings.append("too few 4-frame track segments to estimate the localization noise; "
+                            "no noise correction applied (give --static-error)")
+            noise_info.update(method="none (too few segments)", sigma_px=0.0)
+            lag_frames = None
+        else:
+            tot = lag_frames.sum(axis=0)
+            c0, vk = _noise2_from_lags(tot)
+            noise_info.update(method="lag extrapolation (3 v1 - 3 v2 + v3 = 2 sigma^2)",
+                              lag_variances_px2=[float(v) for v in vk], n_segments=n_lag)
+            if not c0 > 0:
+                warnings.append(f"lag-extrapolated noise variance {c0:.3g} px^2 is not positive;"
+                                " assuming negligible localization noise")
+                c0 = 0.0
+                lag_frames = None
+            noise2_lag = c0 / D**2
+            noise_info["sigma_px"] = float(np.sqrt(c0 / 2))
+    if not noise_from_ep:
+        e = None
+    noise_info["sigma_d"] = noise_info.get("sigma_px", 0.0) / D
+    noise_info["corrected"] = bool(noise_correction)
+
+    # ---- per-(frame, bin) sums
+    key = fkey * n_bins + b
+    m = n_fc * n_bins
+    weights = (None, yoff, yoff * yoff, v_par, v_par * v_par, v_par * yoff, v_perp,
+               v_perp * v_perp, e)
+    F = np.zeros((n_fc, n_bins, len(_STATS)))
+    for j, wt in enumerate(weights):
+        if j == 8 and wt is None:
+            continue
+        F[:, :, j] = np.bincount(key, wt, minlength=m).reshape(n_fc, n_bins)
+
+    # ---- block length from the autocorrelation of per-frame bin means
+    thr = 3.0 / math.sqrt(max(n_fc, 1))
+    max_lag = max(1, min(200, n_fc // 10))
+    m1, rho_v = _first_correlated_lags(F[:, :, 3], F[:, :, 0], thr, max_lag)
+    m2, rho_u = _first_correlated_lags(F[:, :, 7], F[:, :, 0], thr, max_lag)
+    mlag = max(m1, m2)
+    L = 2 * mlag + 1
+    if n_fc // L < 10:
+        warnings.append(f"only {n_fc // L} bootstrap block(s) of {L * coarse} frames: the errors "
+                        "are unreliable; record more frames")
+        L = max(1, n_fc // 10)
+    starts = np.arange(0, n_fc, L)
+    Sb = np.add.reduceat(F, starts, axis=0)
+    n_blocks = Sb.shape[0]
+    Stot = Sb.sum(axis=0)
+    W = rng.multinomial(n_blocks, np.full(n_blocks, 1.0 / n_blocks), size=n_boot).astype(float)
+    Sboot = (W @ Sb.reshape(n_blocks, -1)).reshape(n_boot, n_bins, len(_STATS))
+    if lag_frames is not None and noise_correction:
+        Lb = np.add.reduceat(lag_frames, starts, axis=0)
+        noise2_boot = (_noise2_from_lags(W @ Lb)[0] / D**2)[:, None]
+        noise_info["sigma_px_err"] = float(np.std(np.sqrt(np.maximum(noise2_boot, 0) / 2), ddof=1)
+                                           * D)
+    else:
+        noise2_boot = noise2_lag
+
+    est = _estimates(Stot[None], noise_from_ep, noise2_lag, shear_correction,
+                     noise_correction)
+    est = {k: v[0] for k, v in est.items()}
+    boot = _estimates(Sboot, noise_from_ep, noise2_boot, shear_correction, noise_correction)
+
+    n = est["n"]
+    centres = (np.arange(n_bins) + 0.5) * w
+    y_mean = centres + est["ym"]
+    boot_ym = np.where(np.isfinite(y_mean), y_mean, centres)
+    with np.errstate(invalid="ignore"):
+        v_err = np.nanstd(boot["v"], axis=0, ddof=1) if n_boot > 1 else np.full(n_bins, np.nan)
+    good = n >= 3
+    shear = _gradient(np.where(good, est["v"], np.nan)[None], boot_ym)[0]
+    shear_b = _gradient(np.where(good[None], boot["v"], np.nan), boot_ym)
+    shear_err = np.nanstd(shear_b, axis=0, ddof=1)
+
+    fluct = {}
+    unresolved = {}
+    for comp in ("par", "perp"):
+        var = est[f"var_{comp}"]
+        with np.errstate(invalid="ignore"):
+            var_err = np.nanstd(boot[f"var_{comp}"], axis=0, ddof=1)
+            resolved = good & (var > _RESOLVE_Z * var_err)
+            dv = np.where(resolved, np.sqrt(np.where(resolved, var, 1.0)), np.nan)
+            dv_err = np.where(resolved, var_err / (2 * np.where(resolved, dv, 1.0)), np.nan)
+            raw = np.sqrt(est[f"var_{comp}_raw"])
+        fluct[comp] = (dv, dv_err, raw)
+        unresolved[comp] = [float(c) for c in centres[good & ~resolved]]
+        if unresolved[comp]:
+            warnings.append(f"dv_{comp} unresolved (corrected variance not > {_RESOLVE_Z:g} "
+                            f"standard errors above 0) at y = {unresolved[comp]}; reported NaN")
+
+    empty = n == 0
+    if empty.any():
+        warnings.append(f"{int(empty.sum())} empty bin(s) at y = "
+                        f"{[float(c) for c in centres[empty]]}; their rows are NaN")
+
+    # ---- density: steps per frame per unit bin area inside the field of view
+    density = _density(mx, my, r, R, D, w, n_bins, keep, all_kept, n, n_frames)
+
+    conv = cal.per_frame_to_output
+    table = pd.DataFrame({
+        "y": centres,
+        "y_mean": y_mean,
+        "v": conv(est["v"]),
+        "dv_par": conv(fluct["par"][0]),
+        "dv_perp": conv(fluct["perp"][0]),
+        "n": n.astype(np.int64),
+        "v_err": conv(v_err),
+        "dv_par_err": conv(fluct["par"][1]),
+        "dv_perp_err": conv(fluct["perp"][1]),
+        "shear_rate": conv(shear),
+        "shear_rate_err": conv(shear_err),
+        "density": density,
+        "dv_par_raw": conv(fluct["par"][2]),
+        "dv_perp_raw": conv(fluct["perp"][2]),
+    })
+    for c in table.columns:
+        if c not in ("y", "n", "density"):
+            table.loc[empty, c] = np.nan
+    tu = cal.time_unit
+    metadata = {
+        "geometry": geometry,
+        "units": {"y": "d", "v": f"d/{tu}", "dv": f"d/{tu}", "shear_rate": f"1/{tu}",
+                  "density": "grain centres per d^2 / (2/sqrt(3))"},
+        "rotation_sense": ("+theta (from +x towards +y in the image coordinates)" if sense > 0
+                           else "-theta (from +x towards -y in the image coordinates)"),
+        "rotation_sign": sense,
+        "bin_width_d": w,
+        "counts": {"rows": n_rows, "steps": int(i0.size), "steps_binned": int(b.size),
+                   "steps_dropped_gap": n_gap, "steps_inside_inner_radius": n_inside,
+                   "steps_beyond_last_bin": n_beyond, "frames": n_frames},
+        "noise": noise_info,
+        "bootstrap": {"n_boot": n_boot, "block_length_frames": int(L * coarse),
+                      "n_blocks": int(n_blocks), "correlated_lags": int(mlag),
+                      "autocorr_threshold": thr, "autocorr_v_par": rho_v[:20],
+                      "autocorr_v_perp2": rho_u[:20], "frame_coarsening": coarse},
+        "corrections": {"noise": bool(noise_correction), "shear_broadening": bool(
+            shear_correction), "resolve_threshold_stderr": _RESOLVE_Z},
+        "unresolved_y": unresolved,
+        "warnings": warnings,
+    }
+    for wmsg in warnings:
+        log.warning(wmsg)
+    return ProfilesResult(table=table, metadata=metadata)
+
+
+def _density(mx, my, r, R, D, w, n_bins, keep, all_kept, n, n_frames, max_steps=1_000_000):
+    """Grain centres per d^2 per frame in each bin, over the angular field of view."""
+    stride = max(1, mx.size // max_steps)
+    sub = slice(None, None, stride)
+    kx, ky, kr = mx[sub], my[sub], r[sub]
+    kb = np.floor((kr - R) / (D * w)).astype(np.int64)
+    ok = (kb >= 0) & (kb < n_bins)
+    if not ok.any():
+        return np.full(n_bins, np.nan)
+    kx, ky, kb = kx[ok], ky[ok], kb[ok]
+    # angles relative to the mean direction, so the field of view does not straddle +-pi
+    phi0 = math.atan2(ky.mean(), kx.mean())
+    phi = np.angle((kx + 1j * ky) * np.exp(-1j * phi0))
+    lo = np.full(n_bins, np.inf)
+    hi = np.full(n_bins, -np.inf)
+    np.minimum.at(lo, kb, phi)
+    np.maximum.at(hi, kb, phi)
+    span = np.where(hi > lo, hi - lo, np.nan)
+    Rd = R / D
+    r_in = Rd + np.arange(n_bins) * w
+    area = 0.5 * span * ((r_in + w) ** 2 - r_in**2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return n / n_frames / area / _HEX_DENSITY
+
+
+# --------------------------------------------------------------------------- synthetic
+
+def synthetic_tracks(*, n_frames=500, rows=None, grains_per_row=40, V=None, dv_par=None,
+                     dv_perp=None, sigma=0.0, center=(-4000.0, 300.0), inner_radius=3400.0,
+                     grain_diameter=50.0, arc=0.25, with_ep=False, rng=None):
+    """Track table of grains circling the cell with known mean and fluctuating velocity.
+
+    Each grain sits on a row at distance ``y`` (d) from the inner wall and, per
+    frame, moves by ``V(y_mid) e_theta + dv_par(y) xi1 e_theta + dv_perp(y) xi2
+    e_r`` (``xi`` standard normal, ``y_mid`` the step midpoint) with radial
+    motion tied to its row by a weak restoring pull; the measured positions
+    carry Gaussian noise ``sigma`` (px) per coordinate.
+
+    Parameters
+    ----------
+    rows : array_like of float
+        Row distances from the wall (d); default ``0.5, 1.5, ... 9.5``.
+    V, dv_par, dv_perp : callable y -> d/frame
+        Mean speed (positive = counterclockwise in x, y) and RMS fluctuations.
+    arc : float
+        Angular width of the field of view (rad) over which grains start.
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        frame, particle, x, y (px) [, ep].
+    truth : dict
+        ``var_perp_step`` (exact per-step perpendicular variance per row,
+        d^2/frame^2, from the restoring pull), plus the inputs.
+    """
+    rng = np.random.default_rng(rng)
+    rows = np.arange(0.5, 10, 1.0) if rows is None else np.asarray(rows, dtype=float)
+    V = V or (lambda y: 0.5 * np.exp(-y / 3.0))
+    dv_par = dv_par or (lambda y: 0.05 + 0.0 * y)
+    dv_perp = dv_perp or (lambda y: 0.04 + 0.0 * y)
+    D = float(grain_diameter)
+    row = np.repeat(rows, grains_per_row)
+    npart = row.size
+    yrow = row.copy()
+    phi = rng.uniform(-arc / 2, arc / 2, npart)
+    ycur = yrow + 0.0
+    a = 0.98  # radial restoring pull: y <- yrow + a (y - yrow) + noise
+    X = np.empty((n_frames, npart))
+    Y = np.empty((n_frames, npart))
+    cx, cy = center
+    for t in range(n_frames):
+        rad = inner_radius + ycur * D
+        X[t] = cx + rad * np.cos(phi)
+        Y[t] = cy + rad * np.sin(phi)
+        ynew = yrow + a * (ycur - yrow) + dv_perp(yrow) * rng.standard_normal(npart)
+        ymid = 0.5 * (ycur + ynew)
+        vpar = V(ymid) + dv_par(yrow) * rng.standard_normal(npart)
+        radm = inner_radius + ymid * D
+        phi = phi + vpar * D / radm
+        ycur = ynew
+    if sigma > 0:
+        X = X + sigma * rng.standard_normal(X.shape)
+        Y = Y + sigma * rng.standard_normal(Y.shape)
+    frames = np.repeat(np.arange(n_frames), npart)
+    data = {"frame": frames, "particle": np.tile(np.arange(npart), n_frames),
+            "x": X.ravel(), "y": Y.ravel()}
+    if with_ep:
+        data["ep"] = np.full(frames.size, float(sigma))
+    tracks = pd.DataFrame(data)
+    s2 = dv_perp(rows) ** 2
+    truth = {"rows": rows, "V": V, "dv_par": dv_par, "dv_perp": dv_perp,
+             "var_perp_step": 2 * s2 / (1 + a), "sigma": sigma, "center": center,
+             "inner_radius": inner_radius, "grain_diameter": D}
+    return tracks, truth
