@@ -1,0 +1,179 @@
+"""Open a movie as a lazy sequence of 2-D grayscale frames.
+
+Accepted inputs: a multi-page TIFF (read page by page with tifffile), a folder
+of images (``.tif``/``.tiff``/``.png``/``.jpg``/``.bmp``, sorted by name), and
+anything pims opens (e.g. Phantom ``.cine``).  Frames are read on demand, so a
+movie larger than memory can be processed frame by frame; colour frames are
+averaged over their channels.
+
+Public API
+----------
+Movie
+    The lazy frame sequence (``len``, indexing, iteration, context manager).
+open_movie
+    Open a path; unreadable or missing inputs raise :class:`InputDataError`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputDataError
+
+__all__ = ["Movie", "open_movie", "ACCEPTED"]
+
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp")
+ACCEPTED = ("a multi-page TIFF (.tif/.tiff), a folder of images "
+            f"({'/'.join(IMAGE_SUFFIXES)}), or a movie pims can open (e.g. Phantom .cine)")
+
+
+def _gray(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    if a.ndim == 3 and a.shape[-1] in (3, 4):  # colour: average RGB, drop alpha
+        a = a[..., :3].mean(axis=-1)
+    if a.ndim != 2:
+        msg = f"frames must be 2-D grayscale or RGB images, got shape {a.shape}"
+        raise InputDataError(msg)
+    return a
+
+
+class Movie:
+    """A lazy, indexable sequence of frames.
+
+    Do not build one directly; use :func:`open_movie`.  ``movie[i]`` reads
+    frame ``i`` from disk; ``len(movie)`` is the number of frames; iterating
+    streams the frames.  Attributes: ``path``, ``kind`` (``"tiff"``,
+    ``"folder"``, ``"pims"`` or ``"array"``), ``frame_shape``, ``dtype``.
+    """
+
+    def __init__(self, path, kind, n_frames, reader, closer=None):
+        self.path = None if path is None else Path(path)
+        self.kind = kind
+        self._n = int(n_frames)
+        self._reader = reader
+        self._closer = closer
+        if self._n < 1:
+            msg = f"movie {str(path)!r} holds no frames; expected {ACCEPTED}"
+            raise InputDataError(msg)
+        first = self[0]
+        self.frame_shape = first.shape
+        self.dtype = first.dtype
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        i = int(i)
+        if i < 0:
+            i += self._n
+        if not 0 <= i < self._n:
+            msg = f"frame index {i} out of range for a movie of {self._n} frames"
+            raise IndexError(msg)
+        try:
+            return _gray(self._reader(i))
+        except InputDataError:
+            raise
+        except Exception as exc:  # a corrupt page, a truncated file ...
+            msg = f"cannot read frame {i} of {str(self.path)!r}: {exc}"
+            raise InputDataError(msg) from exc
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for i in range(self._n):
+            yield self[i]
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the whole movie in memory, were it loaded (it never is)."""
+        return self._n * int(np.prod(self.frame_shape)) * np.dtype(self.dtype).itemsize
+
+    def close(self) -> None:
+        if self._closer is not None:
+            self._closer()
+            self._closer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __repr__(self):
+        return (f"Movie({str(self.path)!r}, kind={self.kind!r}, n_frames={self._n}, "
+                f"frame_shape={self.frame_shape}, dtype={self.dtype})")
+
+
+def _open_tiff(p: Path) -> Movie:
+    import tifffile
+
+    tf = tifffile.TiffFile(p)
+    pages = tf.pages
+    return Movie(p, "tiff", len(pages), lambda i: pages[i].asarray(), tf.close)
+
+
+def _read_image(f: Path) -> np.ndarray:
+    if f.suffix.lower() in (".tif", ".tiff"):
+        import tifffile
+
+        return tifffile.imread(f)
+    from PIL import Image
+
+    with Image.open(f) as im:
+        return np.asarray(im)
+
+
+def _open_folder(p: Path) -> Movie:
+    files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES
+                   and not f.name.startswith("."))
+    if not files:
+        msg = f"folder {str(p)!r} holds no images; expected {ACCEPTED}"
+        raise InputDataError(msg)
+    return Movie(p, "folder", len(files), lambda i: _read_image(files[i]))
+
+
+def _open_pims(p: Path) -> Movie:
+    import pims
+
+    seq = pims.open(str(p))
+    return Movie(p, "pims", len(seq), lambda i: np.asarray(seq[i]),
+                 getattr(seq, "close", None))
+
+
+def open_movie(source: str | os.PathLike | np.ndarray | Movie) -> Movie:
+    """Open ``source`` as a lazy :class:`Movie`.
+
+    ``source`` is a path (multi-page TIFF, folder of images, or any format
+    pims opens), an in-memory array of shape ``(n_frames, ny, nx)``, or an
+    already open :class:`Movie` (returned unchanged).
+
+    Raises
+    ------
+    InputDataError
+        If the path does not exist or cannot be read as a movie; the message
+        names the path and the accepted formats.
+    """
+    if isinstance(source, Movie):
+        return source
+    if isinstance(source, np.ndarray):
+        if source.ndim != 3:
+            msg = f"an in-memory movie must have shape (n_frames, ny, nx), got {source.shape}"
+            raise InputDataError(msg)
+        return Movie(None, "array", source.shape[0], lambda i: source[i])
+    p = Path(source)
+    if not p.exists():
+        msg = f"movie {str(p)!r} does not exist; expected {ACCEPTED}"
+        raise InputDataError(msg)
+    try:
+        if p.is_dir():
+            return _open_folder(p)
+        if p.suffix.lower() in (".tif", ".tiff"):
+            return _open_tiff(p)
+        return _open_pims(p)
+    except InputDataError:
+        raise
+    except Exception as exc:
+        msg = f"cannot read movie {str(p)!r} ({type(exc).__name__}: {exc}); expected {ACCEPTED}"
+        raise InputDataError(msg) from exc

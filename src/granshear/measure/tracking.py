@@ -1,0 +1,854 @@
+"""Grains -> tracks: locate (bandpass + centroid) and flow-predicted linking.
+
+Locating follows the paper (Sec. III): a bandpass filter removes pixel noise
+and uneven illumination, and the centroid of each bright region gives its
+position to a fraction of a pixel.  trackpy does both (:func:`trackpy.locate`);
+this module only chooses its parameters from the one that matters, the grain
+``diameter`` in px, and from the images themselves.
+
+Linking is the hard part.  Next to the inner cylinder grains move almost a
+grain spacing per frame, so the nearest feature in the next frame is often
+the grain *behind*, and plain nearest-neighbour linking (trackpy's
+Crocker-Grier minimisation of the total squared displacement) mislinks and
+biases the mean velocity low.  We therefore
+
+1. estimate the mean azimuthal flow before linking, from the histogram of all
+   feature-pair displacements between successive frames in thin strips
+   parallel to the wall: a grain's own displacement gives a sharp peak, pairs
+   with its neighbours give broad ones because the packing is disordered
+   (``_pair_profile``);
+2. predict every grain's displacement from that flow (a rotation about the
+   cell centre by ``V(r) / r``, or a translation for a linear cell) and link
+   in the co-moving frame with a search radius of half a grain spacing
+   (trackpy's ``predictor`` hook);
+3. re-estimate the flow profile (and, if they were not given, the centre and
+   inner radius) from the linked steps, and re-link, until the prediction
+   changes by less than ``tol`` grain spacings (at most ``iterations`` links).
+
+No parameter needs tuning; the geometry is optional and estimated from the
+flow field when missing (centre: least squares of the perpendiculars to the
+local flow direction; inner radius: innermost grains touch the wall).
+
+Public API
+----------
+LocateParameters, default_locate_parameters, locate_frames
+FlowGeometry, FlowProfile, estimate_geometry
+link_flow, link_plain, LinkResult
+track_movie, TrackResult
+link_diagnostics
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+import math
+import sys
+import warnings
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.ndimage import gaussian_filter, gaussian_filter1d
+from scipy.spatial import cKDTree
+
+from ..errors import InputDataError, InvalidParameterError
+from ..units import require_positive
+from .reading import Movie, open_movie
+
+__all__ = [
+    "LocateParameters", "default_locate_parameters", "locate_frames",
+    "FlowGeometry", "FlowProfile", "estimate_geometry",
+    "LinkResult", "link_flow", "link_plain", "link_diagnostics",
+    "TrackResult", "track_movie",
+]
+
+log = logging.getLogger(__name__)
+
+FEATURE_COLUMNS = ["frame", "particle", "x", "y", "mass", "size", "ecc", "signal",
+                   "raw_mass", "ep"]
+
+
+# ----------------------------------------------------------------------------- locate
+@dataclass(frozen=True)
+class LocateParameters:
+    """Parameters handed to :func:`trackpy.locate` (lengths in px).
+
+    ``diameter`` is trackpy's odd integer feature size, derived from the grain
+    image diameter given by the user (``grain_image_diameter``).
+    """
+
+    grain_image_diameter: float
+    diameter: int
+    separation: float
+    minmass: float
+    noise_size: float
+    smoothing_size: int
+    percentile: float = 64.0
+    minmass_method: str = ""
+
+    def trackpy_kwargs(self) -> dict:
+        return {"diameter": self.diameter, "separation": self.separation,
+                "minmass": self.minmass, "noise_size": self.noise_size,
+                "smoothing_size": self.smoothing_size, "percentile": self.percentile}
+
+
+def _odd(n: float, *, floor: bool = True) -> int:
+    k = int(math.floor(n)) if floor else int(round(n))
+    if k % 2 == 0:
+        k -= 1
+    return max(k, 3)
+
+
+def _otsu(values: np.ndarray, nbins: int = 128) -> float:
+    hist, edges = np.histogram(values, bins=nbins)
+    mids = 0.5 * (edges[1:] + edges[:-1])
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * mids)
+    mu0 = m0 / np.maximum(w0, 1)
+    mu1 = (m0[-1] - m0) / np.maximum(w1, 1)
+    between = w0 * w1 * (mu0 - mu1) ** 2
+    return float(edges[int(np.argmax(between[:-1])) + 1])
+
+
+def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
+                              minmass=None, noise_size=None, smoothing_size=None,
+                              percentile: float = 64.0) -> LocateParameters:
+    """Derive trackpy's locate parameters from the grain diameter and a few frames.
+
+    Parameters
+    ----------
+    sample_frames : sequence of 2-D arrays
+        A few frames of the movie (3-5 suffice).
+    diameter : float
+        Diameter of a grain's image, px.
+    separation, minmass, noise_size, smoothing_size : optional
+        Override the derived value.  Defaults: trackpy diameter = the largest
+        odd integer <= 0.8 ``diameter`` (dense grains touch; a mask as wide as
+        a grain would take in its neighbours' light); ``separation`` = 0.6
+        ``diameter`` (neighbours are one diameter apart, so trackpy's default
+        ``diameter + 1`` would drop grains); ``noise_size`` = 1 px;
+        ``smoothing_size`` (the bandpass long-wavelength cutoff, "roughly one
+        particle diameter" in the paper) = odd ``diameter``; ``minmass`` from
+        the mass distribution of the candidate features (below).
+
+    Notes
+    -----
+    ``minmass``: all candidate maxima are located with ``minmass=0``.  If
+    their log-mass distribution is bimodal (Otsu split with class medians a
+    factor > 3 apart) the split is the threshold, else ``0.2 * median``
+    (true grains have a unimodal mass distribution; noise maxima are faint).
+    """
+    import trackpy
+
+    D = require_positive(diameter, "diameter", "give the grain image diameter in px")
+    if D < 4:
+        msg = f"diameter must be >= 4 px for sub-pixel centroids, got {diameter!r}"
+        raise InvalidParameterError(msg)
+    tp_d = _odd(0.8 * D)
+    sep = 0.6 * D if separation is None else require_positive(separation, "separation")
+    ns = 1.0 if noise_size is None else require_positive(noise_size, "noise_size")
+    ss = _odd(D, floor=False) if smoothing_size is None else int(smoothing_size)
+    method = "given"
+    if minmass is None:
+        masses = []
+        for f in sample_frames:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                c = trackpy.locate(np.asarray(f), tp_d, minmass=0, separation=sep,
+                                   noise_size=ns, smoothing_size=ss, percentile=percentile,
+                                   characterize=False)
+            masses.append(c["mass"].to_numpy())
+        m = np.concatenate(masses) if masses else np.array([])
+        m = m[m > 0]
+        if m.size < 10:
+            msg = ("found fewer than 10 bright features in the sample frames; check "
+                   f"--diameter ({D:g} px) or that grains are bright on a dark background")
+            raise InputDataError(msg)
+        lm = np.log(m)
+        cut = _otsu(lm)
+        lo, hi = np.median(lm[lm < cut]), np.median(lm[lm >= cut])
+        if hi - lo > math.log(3.0) and (lm >= cut).mean() > 0.2:
+            minmass, method = float(math.exp(cut)), "otsu split of log mass"
+        else:
+            minmass, method = float(0.2 * np.median(m)), "0.2 x median mass"
+    else:
+        minmass = float(minmass)
+    return LocateParameters(grain_image_diameter=D, diameter=tp_d, separation=float(sep),
+                            minmass=float(minmass), noise_size=float(ns),
+                            smoothing_size=int(ss), percentile=float(percentile),
+                            minmass_method=method)
+
+
+_WORKER_MOVIE: Movie | None = None
+
+
+def _init_worker(source):
+    global _WORKER_MOVIE
+    _WORKER_MOVIE = open_movie(source)
+
+
+def _locate_one(frame, t, kw):
+    import trackpy
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        f = trackpy.locate(np.asarray(frame), **kw)
+    f["frame"] = t
+    return f
+
+
+def _locate_chunk(indices, kw, frames=None):
+    out = []
+    for k, t in enumerate(indices):
+        frame = frames[k] if frames is not None else _WORKER_MOVIE[t]
+        out.append(_locate_one(frame, t, kw))
+    return out
+
+
+def locate_frames(movie, params: LocateParameters, *, frames=None, processes: int = 1,
+                  chunk: int = 16, progress: bool = True) -> pd.DataFrame:
+    """Locate grains in every frame, streaming (one frame in memory per worker).
+
+    Parameters
+    ----------
+    movie : Movie, path or array
+    params : LocateParameters
+    frames : sequence of int, optional
+        Frame indices (default all).
+    processes : int
+        Worker processes (each opens the movie itself, so frames are never
+        pickled when the movie is a file).
+    chunk : int
+        Frames per task.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+
+    Returns
+    -------
+    DataFrame with trackpy's feature columns (``x``, ``y``, ``mass``, ``size``,
+    ``ecc``, ``signal``, ``raw_mass``, ``ep``, ``frame``), in px.
+    """
+    from tqdm.auto import tqdm
+
+    movie = open_movie(movie)
+    idx = list(range(len(movie))) if frames is None else [int(t) for t in frames]
+    kw = params.trackpy_kwargs()
+    parts: list[pd.DataFrame] = []
+    bar = tqdm(total=len(idx), desc="locate", unit="frame", disable=not progress,
+               file=sys.stderr)
+    processes = max(1, int(processes))
+    chunks = [idx[i:i + chunk] for i in range(0, len(idx), chunk)]
+    if processes == 1 or len(chunks) == 1:
+        for t in idx:
+            parts.append(_locate_one(movie[t], t, kw))
+            bar.update(1)
+    else:
+        in_memory = movie.path is None
+        init_args = () if in_memory else (movie.path,)
+        with cf.ProcessPoolExecutor(max_workers=processes,
+                                    initializer=None if in_memory else _init_worker,
+                                    initargs=init_args) as pool:
+            futs = {}
+            for c in chunks:
+                fr = [movie[t] for t in c] if in_memory else None
+                futs[pool.submit(_locate_chunk, c, kw, fr)] = len(c)
+            for fut in cf.as_completed(futs):
+                parts.extend(fut.result())
+                bar.update(futs[fut])
+    bar.close()
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        msg = ("no grains located in any frame; check --diameter "
+               f"({params.grain_image_diameter:g} px) and --minmass ({params.minmass:g})")
+        raise InputDataError(msg)
+    f = pd.concat(parts, ignore_index=True).sort_values(["frame", "y", "x"],
+                                                        ignore_index=True)
+    f["frame"] = f["frame"].astype(np.int64)
+    return f
+
+
+# ----------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class FlowGeometry:
+    """Where the wall is and which way the flow goes (px).
+
+    ``kind="circular"``: flow is a rotation about ``center``; the distance
+    from the wall is ``n = |p - center| - inner_radius``.  ``kind="linear"``
+    (no curvature detectable): flow along the unit vector ``direction``; the
+    distance from the wall is ``n = p . normal - inner_radius`` with ``normal``
+    pointing away from the fast side.  ``source`` says, per quantity, whether
+    it was given or estimated.
+    """
+
+    kind: str
+    center: tuple[float, float] | None = None
+    inner_radius: float = 0.0
+    direction: tuple[float, float] | None = None
+    source: dict = field(default_factory=dict)
+
+    @property
+    def normal(self):
+        ex, ey = self.direction
+        return (-ey, ex)
+
+    def wall_distance(self, x, y):
+        """Distance from the wall, px (array like ``x``)."""
+        if self.kind == "circular":
+            return np.hypot(x - self.center[0], y - self.center[1]) - self.inner_radius
+        nx_, ny_ = self.normal
+        return x * nx_ + y * ny_ - self.inner_radius
+
+    def decompose(self, x0, y0, x1, y1):
+        """Steps split into ``(along, across)`` the flow, px.
+
+        Circular: arc length ``r0 * dtheta`` (positive counter-clockwise in
+        image coordinates) and radial step.
+        """
+        if self.kind == "circular":
+            cx, cy = self.center
+            z0 = (x0 - cx) + 1j * (y0 - cy)
+            z1 = (x1 - cx) + 1j * (y1 - cy)
+            r0 = np.abs(z0)
+            return r0 * np.angle(z1 / z0), np.abs(z1) - r0
+        ex, ey = self.direction
+        dx, dy = x1 - x0, y1 - y0
+        return dx * ex + dy * ey, dx * -ey + dy * ex
+
+    def displace(self, x, y, v):
+        """Positions after moving ``v`` px along the flow."""
+        if self.kind == "circular":
+            cx, cy = self.center
+            z = (x - cx) + 1j * (y - cy)
+            z = z * np.exp(1j * v / np.maximum(np.abs(z), 1e-9))
+            return z.real + cx, z.imag + cy
+        ex, ey = self.direction
+        return x + v * ex, y + v * ey
+
+    def as_dict(self):
+        return asdict(self)
+
+
+@dataclass
+class FlowProfile:
+    """Mean flow along the wall in strips of wall distance (px, px/frame).
+
+    ``n`` strip centres, ``v`` speed along the flow, ``count`` samples per
+    strip, ``valid`` strips with enough samples; :meth:`__call__` interpolates
+    between valid strips and holds the end values beyond them.
+    """
+
+    n: np.ndarray
+    v: np.ndarray
+    count: np.ndarray
+    valid: np.ndarray
+    method: str = ""
+
+    def __call__(self, n):
+        ok = self.valid
+        if not ok.any():
+            return np.zeros_like(np.asarray(n, dtype=float))
+        return np.interp(n, self.n[ok], self.v[ok])
+
+    def summary(self, grain_diameter: float) -> dict:
+        ok = self.valid
+        return {"method": self.method,
+                "y_d": (self.n[ok] / grain_diameter).round(3).tolist(),
+                "v_d_per_frame": (self.v[ok] / grain_diameter).round(4).tolist(),
+                "count": self.count[ok].astype(int).tolist()}
+
+
+def _frame_groups(features):
+    pos = features[["x", "y"]].to_numpy(dtype=float)
+    fr = features["frame"].to_numpy()
+    order = np.argsort(fr, kind="stable")
+    fr_sorted = fr[order]
+    frames, starts = np.unique(fr_sorted, return_index=True)
+    ends = np.append(starts[1:], len(fr_sorted))
+    return {int(t): pos[order[s:e]] for t, s, e in zip(frames, starts, ends)}
+
+
+def _pairs(features, rmax, max_pairs_frames=40):
+    """All (start, end) feature pairs closer than ``rmax`` in successive frames."""
+    g = _frame_groups(features)
+    ts = [t for t in sorted(g) if t + 1 in g]
+    if len(ts) > max_pairs_frames:
+        ts = [ts[i] for i in np.linspace(0, len(ts) - 1, max_pairs_frames).astype(int)]
+    p0, p1 = [], []
+    for t in ts:
+        a, b = g[t], g[t + 1]
+        sdm = cKDTree(a).sparse_distance_matrix(cKDTree(b), rmax, output_type="ndarray")
+        p0.append(a[sdm["i"]])
+        p1.append(b[sdm["j"]])
+    if not p0:
+        msg = "need at least two successive frames with grains to estimate the flow"
+        raise InputDataError(msg)
+    return np.concatenate(p0), np.concatenate(p1)
+
+
+def _peak(values, lo, hi, binw, smooth):
+    """Location of the sharpest-highest peak of a 1-D sample (refined by a local mean)."""
+    nb = max(int(round((hi - lo) / binw)) // 2 * 2 + 1, 3)
+    h, e = np.histogram(values, bins=nb, range=(lo, hi))
+    hs = gaussian_filter1d(h.astype(float), smooth / binw, mode="constant")
+    k = int(np.argmax(hs))
+    c = 0.5 * (e[k] + e[k + 1])
+    win = values[np.abs(values - c) < 2.5 * smooth]
+    return (float(win.mean()) if win.size else c), int(win.size)
+
+
+def _pair_profile(features, geometry: FlowGeometry, spacing: float, *, strip: float,
+                  min_count: int = 20) -> FlowProfile:
+    rmax = 1.6 * spacing
+    p0, p1 = _pairs(features, rmax)
+    along, across = geometry.decompose(p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1])
+    n0 = geometry.wall_distance(p0[:, 0], p0[:, 1])
+    keep = np.abs(across) < 0.4 * spacing
+    along, n0 = along[keep], n0[keep]
+    edges = np.arange(math.floor(n0.min() / strip) * strip, n0.max() + strip, strip)
+    k = np.digitize(n0, edges) - 1
+    nc = 0.5 * (edges[1:] + edges[:-1])
+    v = np.zeros(nc.size)
+    cnt = np.zeros(nc.size)
+    for i in range(nc.size):
+        vals = along[k == i]
+        if vals.size >= min_count:
+            v[i], cnt[i] = _peak(vals, -rmax, rmax, 0.01 * spacing, 0.03 * spacing)
+    return FlowProfile(n=nc, v=v, count=cnt, valid=cnt >= min_count // 2,
+                       method="pair-displacement histogram")
+
+
+def _steps(tracks):
+    t = tracks.sort_values(["particle", "frame"])
+    nxt = t.groupby("particle")[["frame", "x", "y"]].shift(-1)
+    ok = (nxt["frame"] == t["frame"] + 1).to_numpy()
+    return (t["x"].to_numpy()[ok], t["y"].to_numpy()[ok], nxt["x"].to_numpy()[ok],
+            nxt["y"].to_numpy()[ok])
+
+
+def _track_profile(steps, geometry: FlowGeometry, spacing: float, *, strip: float,
+                   min_count: int = 10) -> FlowProfile:
+    x0, y0, x1, y1 = steps
+    along, _ = geometry.decompose(x0, y0, x1, y1)
+    n0 = geometry.wall_distance(x0, y0)
+    if along.size == 0:
+        return FlowProfile(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1, bool), "tracks")
+    edges = np.arange(math.floor(n0.min() / strip) * strip, n0.max() + strip, strip)
+    k = np.digitize(n0, edges) - 1
+    nc = 0.5 * (edges[1:] + edges[:-1])
+    v = np.zeros(nc.size)
+    cnt = np.zeros(nc.size)
+    for i in range(nc.size):
+        vals = along[k == i]
+        if vals.size >= min_count:
+            med = np.median(vals)
+            vals = vals[np.abs(vals - med) < 0.4 * spacing]  # drop mislinks
+            v[i], cnt[i] = vals.mean(), vals.size
+    return FlowProfile(n=nc, v=v, count=cnt, valid=cnt >= min_count,
+                       method="linked steps (trimmed mean)")
+
+
+def _pair_field(features, spacing, cell):
+    """Coarse 2-D displacement field: per cell, the peak of the pair histogram."""
+    rmax = 1.6 * spacing
+    p0, p1 = _pairs(features, rmax)
+    d = p1 - p0
+    ij = np.floor((p0 - p0.min(axis=0)) / cell).astype(int)
+    keys = ij[:, 0] * 100000 + ij[:, 1]
+    pos, vec, w = [], [], []
+    binw = 0.02 * spacing
+    nb = int(round(2 * rmax / binw)) // 2 * 2 + 1
+    for key in np.unique(keys):
+        sel = keys == key
+        if sel.sum() < 30:
+            continue
+        h, ex, ey = np.histogram2d(d[sel, 0], d[sel, 1], bins=nb,
+                                   range=[[-rmax, rmax], [-rmax, rmax]])
+        hs = gaussian_filter(h, 0.04 * spacing / binw, mode="constant")
+        a, b = np.unravel_index(int(np.argmax(hs)), hs.shape)
+        u = np.array([0.5 * (ex[a] + ex[a + 1]), 0.5 * (ey[b] + ey[b + 1])])
+        pos.append(p0[sel].mean(axis=0))
+        vec.append(u)
+        w.append(sel.sum())
+    return np.array(pos), np.array(vec), np.array(w, dtype=float)
+
+
+def _step_field(steps, cell):
+    x0, y0, x1, y1 = steps
+    p = np.stack([x0, y0], axis=1)
+    ij = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+    key = ij[:, 0] * 1_000_003 + ij[:, 1]
+    uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    def mean(a):
+        return np.bincount(inv, weights=a, minlength=uk.size) / cnt
+    pts = np.stack([mean(0.5 * (x0 + x1)), mean(0.5 * (y0 + y1))], axis=1)
+    u = np.stack([mean(x1 - x0), mean(y1 - y0)], axis=1)
+    ok = cnt >= 10
+    return pts[ok], u[ok], (cnt * np.hypot(u[:, 0], u[:, 1]) ** 2)[ok]
+
+
+def _extent(x, y):
+    return float(max(np.ptp(x), np.ptp(y), 1.0))
+
+
+def _fit_center(pts, u, w, *, extent):
+    """Weighted least-squares point where all perpendiculars to the flow meet.
+
+    Minimises ``sum w (e . (p - c))**2`` with ``e`` the unit flow direction at
+    ``p``.  Returns ``(None, diag)`` if the centre is ill-determined (farther
+    than 100 image sizes, i.e. no measurable curvature).
+    """
+    e = u / np.hypot(u[:, 0], u[:, 1])[:, None]
+    a = (w[:, None, None] * e[:, :, None] * e[:, None, :]).sum(axis=0)
+    b = (w[:, None] * e * np.sum(e * pts, axis=1)[:, None]).sum(axis=0)
+    cond = float(np.linalg.cond(a))
+    diag = {"n": int(len(u)), "condition": cond}
+    if not np.isfinite(cond) or cond > 1e8:
+        return None, diag | {"reason": "flow directions all parallel"}
+    c = np.linalg.solve(a, b)
+    res = np.sum(e * (pts - c), axis=1)
+    diag["rms_residual_px"] = float(np.sqrt(np.average(res**2, weights=w)))
+    dist = float(np.hypot(*(c - pts.mean(axis=0))))
+    if dist > 100 * extent:
+        return None, diag | {"reason": f"centre {dist:.0f} px away: no curvature"}
+    return (float(c[0]), float(c[1])), diag
+
+
+def estimate_geometry(features, *, grain_diameter: float, spacing: float | None = None,
+                      center=None, inner_radius=None, steps=None):
+    """Estimate the flow geometry from located features (px).
+
+    Given values are kept.  A missing centre comes from the flow field: from
+    the linked ``steps`` when given (chords perpendicular to the radius,
+    :func:`granshear.measure.geometry.estimate_center`), else from the
+    coarse pair-displacement field.  If the flow directions span less than
+    3 degrees no curvature is detectable and a linear geometry is returned.
+    A missing inner radius: the innermost grains touch the wall.
+
+    Returns
+    -------
+    geometry : FlowGeometry
+    diagnostics : dict
+    """
+    D = require_positive(grain_diameter, "grain_diameter")
+    spacing = spacing or D
+    diag: dict = {}
+    source = {"center": "given" if center is not None else "estimated",
+              "inner_radius": "given" if inner_radius is not None else "estimated"}
+    x = features["x"].to_numpy(dtype=float)
+    y = features["y"].to_numpy(dtype=float)
+    if center is None:
+        if steps is not None:
+            # average the steps in small cells first: a noisy chord direction
+            # would bias a per-step fit (errors in variables)
+            pts, u, wts = _step_field(steps, 2 * spacing)
+            diag["center_method"] = "linked steps averaged in 2-spacing cells"
+        else:
+            pts, u, cnt = _pair_field(features, spacing, 4 * spacing)
+            wts = cnt * np.hypot(u[:, 0], u[:, 1]) ** 2 if len(u) else cnt
+            diag["center_method"] = "pair-displacement field"
+        speed = np.hypot(u[:, 0], u[:, 1]) if len(u) else np.array([])
+        moving = speed > 0.05 * spacing
+        if moving.sum() < 3:
+            msg = ("cannot estimate the flow geometry: no detectable flow in the movie; "
+                   "pass --center CX CY --inner-radius R")
+            raise InputDataError(msg)
+        ang = np.arctan2(u[moving, 1], u[moving, 0])
+        # direction spread, with the sign of each vector aligned to the mean
+        ref = np.angle(np.sum(wts[moving] * np.exp(2j * ang))) / 2
+        dang = np.angle(np.exp(1j * (ang - ref)))
+        dang = np.where(dang > np.pi / 2, dang - np.pi, np.where(dang < -np.pi / 2,
+                                                                  dang + np.pi, dang))
+        spread = float(np.degrees(np.sqrt(np.average(dang**2, weights=wts[moving]))))
+        diag["direction_spread_deg"] = spread
+        cen = None
+        if spread >= 3.0:
+            cen, cdiag = _fit_center(pts[moving], u[moving], wts[moving], extent=_extent(x, y))
+            diag["center_fit"] = cdiag
+        if cen is None:
+            e = np.array([math.cos(ref), math.sin(ref)])
+            nrm = np.array([-e[1], e[0]])
+            proj = pts[moving] @ nrm
+            # normal must point away from the fast side
+            if np.corrcoef(proj, speed[moving])[0, 1] > 0 if moving.sum() > 2 else False:
+                e = -e
+                nrm = -nrm
+            R = (float(np.quantile(x * nrm[0] + y * nrm[1], 0.001)) - 0.5 * D
+                 if inner_radius is None else float(inner_radius))
+            diag["kind"] = "linear (no curvature detected)"
+            return FlowGeometry("linear", None, R, (float(e[0]), float(e[1])),
+                                source | {"direction": "estimated"}), diag
+        center = cen
+    cx, cy = map(float, center)
+    if inner_radius is None:
+        r = np.hypot(x - cx, y - cy)
+        R = float(np.quantile(r, 0.001)) - 0.5 * D  # innermost grains touch the wall
+        diag["inner_radius_fit"] = {"method": "0.1% quantile of grain radii - d/2",
+                                    "r_min": float(r.min())}
+    else:
+        R = float(inner_radius)
+    diag["kind"] = "circular"
+    return FlowGeometry("circular", (cx, cy), float(R), None, source), diag
+
+
+# ----------------------------------------------------------------------------- link
+def _predictor(geometry: FlowGeometry, profile: FlowProfile):
+    def predict(t, points):
+        pos = np.array([p.pos for p in points], dtype=float).reshape(-1, 2)
+        if pos.size == 0:
+            return pos
+        v = profile(geometry.wall_distance(pos[:, 0], pos[:, 1]))
+        x, y = geometry.displace(pos[:, 0], pos[:, 1], v)
+        return np.stack([x, y], axis=1)
+
+    return predict
+
+
+def _trackpy_link(features, search_range, predictor=None, memory=0):
+    import trackpy
+
+    f = features.drop(columns=["particle"], errors="ignore")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return trackpy.link(f, search_range, pos_columns=["x", "y"], memory=memory,
+                            predictor=predictor, adaptive_stop=0.2 * search_range,
+                            adaptive_step=0.9)
+
+
+def link_plain(features: pd.DataFrame, search_range: float, *, memory: int = 0) -> pd.DataFrame:
+    """Plain trackpy linking (no prediction), for comparison."""
+    require_positive(search_range, "search_range")
+    return _trackpy_link(features, search_range, None, memory)
+
+
+def link_diagnostics(tracks, geometry: FlowGeometry | None, profile: FlowProfile | None,
+                     spacing: float) -> dict:
+    """Link quality: fraction linked, long steps, residual after the prediction.
+
+    ``fraction_linked``: features in all but the last frame whose particle is
+    found in the next frame.  ``fraction_steps_over_half_spacing``: raw steps
+    longer than half a grain spacing (a link a nearest-neighbour tracker would
+    be unsure of).  ``residual_rms_px`` / ``residual_rms_spacing``: RMS of the
+    step minus the predicted displacement (2-D).
+    """
+    x0, y0, x1, y1 = _steps(tracks)
+    last = tracks["frame"].max()
+    n_cand = int((tracks["frame"] < last).sum())
+    step = np.hypot(x1 - x0, y1 - y0)
+    out = {"n_features": int(len(tracks)), "n_steps": int(step.size),
+           "n_tracks": int(tracks["particle"].nunique()),
+           "fraction_linked": float(step.size / n_cand) if n_cand else 0.0,
+           "fraction_steps_over_half_spacing": float((step > 0.5 * spacing).mean())
+           if step.size else 0.0}
+    if geometry is not None and profile is not None and step.size:
+        v = profile(geometry.wall_distance(x0, y0))
+        px, py = geometry.displace(x0, y0, v)
+        res = np.hypot(x1 - px, y1 - py)
+        out["residual_rms_px"] = float(np.sqrt(np.mean(res**2)))
+        out["residual_rms_spacing"] = out["residual_rms_px"] / spacing
+    return out
+
+
+@dataclass
+class LinkResult:
+    """Outcome of :func:`link_flow`.
+
+    Attributes
+    ----------
+    tracks : DataFrame
+        Features with a ``particle`` column (trackpy schema), px.
+    geometry : FlowGeometry
+    profile : FlowProfile
+        Final flow estimate (from the linked steps).
+    history : list of dict
+        Per iteration: the flow estimate used for the prediction, the change
+        of the prediction it led to, and the link diagnostics.
+    diagnostics : dict
+        Link quality of the final tracks (see :func:`link_diagnostics`) and
+        geometry estimation details.
+    success : bool
+        True if the prediction converged (changed by < ``tol`` spacings).
+    message : str
+    """
+
+    tracks: pd.DataFrame
+    geometry: FlowGeometry
+    profile: FlowProfile
+    history: list
+    diagnostics: dict
+    success: bool
+    message: str
+
+
+def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float | None = None,
+              center=None, inner_radius=None, search_range: float | None = None,
+              iterations: int = 3, tol: float = 0.02, strip: float = 0.25) -> LinkResult:
+    """Link features into tracks with a flow-predicted, iterated linker.
+
+    Parameters
+    ----------
+    features : DataFrame
+        ``frame``, ``x``, ``y`` (px), e.g. from :func:`locate_frames`.
+    grain_diameter : float
+        Grain diameter, px.
+    spacing : float, optional
+        Typical distance between neighbouring grains, px; default the median
+        nearest-neighbour distance of the features.
+    center, inner_radius : optional
+        Cell geometry in px; estimated when missing (see :func:`estimate_geometry`).
+    search_range : float, optional
+        Search radius in the co-moving frame, px (default half a spacing).
+    iterations : int
+        Maximum number of trackpy links (>= 1).
+    tol : float
+        Stop when the predicted displacement changes by less than ``tol``
+        spacings (RMS over the features).
+    strip : float
+        Width of the wall-parallel strips of the flow profile, grain diameters.
+
+    Returns
+    -------
+    LinkResult
+    """
+    D = require_positive(grain_diameter, "grain_diameter", "give it in px (--grain-diameter)")
+    for c in ("frame", "x", "y"):
+        if c not in features.columns:
+            msg = f"features lack column {c!r}; expected trackpy's schema (frame, x, y)"
+            raise InputDataError(msg)
+    iterations = int(iterations)
+    if iterations < 1:
+        msg = f"iterations must be >= 1, got {iterations}"
+        raise InvalidParameterError(msg)
+    if spacing is None:
+        g = _frame_groups(features)
+        ds = []
+        for t in list(g)[:: max(1, len(g) // 5)][:5]:
+            if len(g[t]) > 1:
+                dd, _ = cKDTree(g[t]).query(g[t], k=2)
+                ds.append(dd[:, 1])
+        spacing = float(np.median(np.concatenate(ds))) if ds else D
+    spacing = require_positive(spacing, "spacing")
+    sr = 0.5 * spacing if search_range is None else require_positive(search_range,
+                                                                      "search_range")
+    geometry, gdiag = estimate_geometry(features, grain_diameter=D, spacing=spacing,
+                                        center=center, inner_radius=inner_radius)
+    profile = _pair_profile(features, geometry, spacing, strip=2 * strip * D)
+    fx = features["x"].to_numpy(dtype=float)
+    fy = features["y"].to_numpy(dtype=float)
+    history = []
+    success = False
+    tracks = None
+    for it in range(iterations):
+        tracks = _trackpy_link(features, sr, _predictor(geometry, profile))
+        steps = _steps(tracks)
+        entry = {"iteration": it + 1, "geometry": geometry.as_dict(),
+                 "flow_used": profile.summary(D),
+                 "link": link_diagnostics(tracks, geometry, profile, spacing)}
+        new_geom = geometry
+        if center is None or inner_radius is None:
+            new_geom, gd = estimate_geometry(
+                features, grain_diameter=D, spacing=spacing, steps=steps, center=center,
+                inner_radius=inner_radius)
+            if new_geom.kind != geometry.kind:  # keep the first decision
+                new_geom = geometry
+            else:
+                gdiag = gdiag | {"refined_from_tracks": gd}
+        new_profile = _track_profile(steps, new_geom, spacing, strip=strip * D)
+        old = np.stack(geometry.displace(fx, fy, profile(geometry.wall_distance(fx, fy))))
+        new = np.stack(new_geom.displace(fx, fy, new_profile(new_geom.wall_distance(fx, fy))))
+        change = float(np.sqrt(np.mean(np.sum((new - old) ** 2, axis=0)))) / spacing
+        entry["prediction_change_spacing"] = change
+        history.append(entry)
+        geometry, profile = new_geom, new_profile
+        if change < tol:
+            success = True
+            break
+    msg = (f"prediction converged after {len(history)} link(s)" if success else
+           f"prediction still changed by {history[-1]['prediction_change_spacing']:.3f} "
+           f"spacings after {iterations} links (tol {tol})")
+    diag = link_diagnostics(tracks, geometry, profile, spacing)
+    diag.update({"spacing_px": spacing, "search_range_px": sr, "n_links": len(history),
+                 "geometry": geometry.as_dict(), "geometry_estimation": gdiag,
+                 "flow": profile.summary(D)})
+    return LinkResult(tracks=tracks, geometry=geometry, profile=profile, history=history,
+                      diagnostics=diag, success=success, message=msg)
+
+
+# ----------------------------------------------------------------------------- wrapper
+@dataclass
+class TrackResult:
+    """Outcome of :func:`track_movie`: tracks (trackpy schema, px) and how they were made."""
+
+    tracks: pd.DataFrame
+    locate: LocateParameters
+    link: LinkResult | None
+    parameters: dict
+    diagnostics: dict
+
+
+def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
+                center=None, inner_radius=None, minmass=None, separation=None,
+                noise_size=None, smoothing_size=None, search_range=None,
+                iterations: int = 3, link: str = "flow", processes: int = 1,
+                progress: bool = True) -> TrackResult:
+    """Locate and link the grains of a movie (the convenience wrapper).
+
+    Parameters
+    ----------
+    source : path, Movie or array
+        The movie (see :func:`granshear.measure.reading.open_movie`).
+    diameter : float
+        Grain image diameter, px (the only required parameter).
+    grain_diameter : float, optional
+        Grain diameter for the geometry, px (default ``diameter``).
+    center, inner_radius : optional
+        Cell geometry, px; estimated from the flow when missing.
+    minmass, separation, noise_size, smoothing_size : optional
+        Override the derived locate parameters.
+    search_range : float, optional
+        ``link="flow"``: search radius in the co-moving frame (default half a
+        spacing); ``link="plain"``: trackpy's search range (default 0.8 d).
+    iterations : int
+        Maximum number of link passes for ``link="flow"``.
+    link : {"flow", "plain"}
+    processes : int
+        Worker processes for locating.
+    progress : bool
+        Progress bar on stderr.
+    """
+    if link not in ("flow", "plain"):
+        msg = f"link must be 'flow' or 'plain', got {link!r}"
+        raise InvalidParameterError(msg)
+    owned = not isinstance(source, Movie)
+    movie = open_movie(source)
+    n = len(movie)
+    sample = [movie[i] for i in sorted({0, n // 2, n - 1})]
+    lp = default_locate_parameters(sample, diameter, separation=separation, minmass=minmass,
+                                   noise_size=noise_size, smoothing_size=smoothing_size)
+    del sample
+    features = locate_frames(movie, lp, processes=processes, progress=progress)
+    D = float(grain_diameter) if grain_diameter is not None else lp.grain_image_diameter
+    params = {"movie": str(movie.path) if movie.path else "<array>", "n_frames": n,
+              "frame_shape": list(movie.frame_shape), "diameter": float(diameter),
+              "grain_diameter": D, "locate": asdict(lp), "link": link,
+              "center": None if center is None else [float(c) for c in center],
+              "inner_radius": inner_radius, "search_range": search_range,
+              "iterations": iterations, "processes": processes}
+    if link == "plain":
+        sr = 0.8 * D if search_range is None else search_range
+        tracks = link_plain(features, sr)
+        diag = link_diagnostics(tracks, None, None, D) | {"search_range_px": sr}
+        lr = None
+    else:
+        lr = link_flow(features, grain_diameter=D, center=center, inner_radius=inner_radius,
+                       search_range=search_range, iterations=iterations)
+        tracks, diag = lr.tracks, lr.diagnostics | {"history": lr.history,
+                                                     "success": lr.success,
+                                                     "message": lr.message}
+    cols = [c for c in FEATURE_COLUMNS if c in tracks.columns]
+    tracks = tracks[cols + [c for c in tracks.columns if c not in cols]]
+    tracks = tracks.sort_values(["frame", "particle"], ignore_index=True)
+    if owned:
+        movie.close()
+    return TrackResult(tracks=tracks, locate=lp, link=lr, parameters=params, diagnostics=diag)
