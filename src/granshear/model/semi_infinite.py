@@ -1,0 +1,381 @@
+r"""Exact solution of the semi-infinite cell at constant pressure (Sec. V.D.3).
+
+With ``s = (rho0 T/P)**0.5`` and lengths in grain diameters the steady heat
+equation (T_equ_full1) is
+
+.. math:: s'' = \frac{1}{\delta^2}\left[s - \tau\,s\,\psi(s^2)\right],
+          \qquad \tau = \frac{\rho_0 d^3}{\epsilon_0}\left(\frac{\sigma}{P}\right)^2 ,
+
+and the shear rate is ``dV/dy = -(sigma/P) rho0 d^3 s psi(s^2)`` (speeds in
+``(P/(m rho0))**0.5``).  Its first integral with ``E = 0`` (``s, s' -> 0`` far
+from the wall) is ``delta^2 s'^2 = s^2 - tau Psi(s^2)``; the Kapitza condition
+``s'(0) = -s_0/ell`` then fixes the friction explicitly in terms of the wall
+temperature ``x_0 = s_0^2``:
+
+.. math:: \left(\frac{\sigma}{P}\right)^2 = \frac{\epsilon_0\,\kappa\,x_0}{\rho_0 d^3\,\Psi(x_0)},
+          \qquad \kappa = 1 - \delta^2/\ell^2 ,
+
+and no slip (Eq. SIG_BC_final) gives the wall speed as one regular integral,
+
+.. math:: U = \frac{\sigma}{P}\rho_0 d^3\,\delta\,s_0\int_0^1
+          \frac{\psi(x_0 t^2)\,dt}{\sqrt{1-\kappa\,g(t)}},\qquad
+          g(t) = \frac{\Psi(x_0 t^2)}{t^2\,\Psi(x_0)} .
+
+The flow curve is therefore parametrised exactly by ``x_0``; :func:`flow_curve`
+inverts ``U(x_0)`` for an array of wall speeds at once (vectorised tanh-sinh
+quadrature plus safeguarded Newton steps), and :func:`profile` inverts
+``y(s) = delta int_s^{s_0} dq / (q sqrt(1 - kappa g))`` for the profiles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from ..errors import ConvergenceError, InvalidParameterError
+from ._quad import gauss_legendre, tanh_sinh
+from .closure import Closure
+
+__all__ = ["FlowCurve", "SemiInfiniteProfile", "flow_curve", "profile", "wall_state",
+           "speed_from_wall_temperature"]
+
+_TS_LEVEL = 5  # tanh-sinh level: 102 nodes, relative error < 1e-12 (tests/model)
+
+
+def _kernel_ratio(closure: Closure, X, t, PsiX):
+    """``kappa * Psi(X t^2) / (t^2 Psi(X))`` on an (n, m) grid of X and nodes t."""
+    Xt = X[:, None] * t[None, :] ** 2
+    return closure.kappa * closure.Psi(Xt) / (t[None, :] ** 2 * PsiX[:, None])
+
+
+def friction_from_wall_temperature(closure: Closure, x0):
+    """Exact ``sigma/P`` as a function of the wall temperature ``x0 = rho0 T0/P``."""
+    x0 = np.asarray(x0, dtype=float)
+    return np.sqrt(closure.eps0 * closure.kappa * x0 / (closure.rho0d3 * closure.Psi(x0)))
+
+
+def speed_from_wall_temperature(closure: Closure, x0):
+    """Exact wall speed ``U`` (units ``(P/(m rho0))**0.5``) for wall temperatures ``x0``."""
+    x0 = np.atleast_1d(np.asarray(x0, dtype=float))
+    mu = friction_from_wall_temperature(closure, x0)
+    t, w = tanh_sinh(_TS_LEVEL)
+    Psi0 = closure.Psi(x0)
+    k = _kernel_ratio(closure, x0, t, Psi0)
+    integrand = closure.psi(x0[:, None] * t[None, :] ** 2) / np.sqrt(1.0 - k)
+    I = closure.delta * np.sqrt(x0) * (integrand * w).sum(axis=1)
+    return mu * closure.rho0d3 * I
+
+
+def _newton_inversion(closure: Closure, lnU, z, zlo, zhi, rtol, maxiter):
+    """Safeguarded Newton on ``ln U(ln x0) = ln U`` with exact evaluations."""
+    h = 1e-6
+    for it in range(1, maxiter + 1):
+        f = np.log(speed_from_wall_temperature(closure, np.exp(z))) - lnU
+        fp = (np.log(speed_from_wall_temperature(closure, np.exp(z + h))) - lnU - f) / h
+        step = f / fp
+        z = np.clip(z - step, zlo, zhi)
+        if np.all(np.abs(step) < rtol):
+            return z, it
+    msg = f"flow-curve inversion did not converge in {maxiter} Newton steps"
+    raise ConvergenceError(msg)
+
+
+def _bracket(closure: Closure, Umin, Umax):
+    lo, hi = -4.0, 4.0
+    for _ in range(60):
+        grid = np.linspace(lo, hi, int(8 * (hi - lo)) + 1)
+        Ug = speed_from_wall_temperature(closure, np.exp(grid))
+        if Ug[0] <= Umin and Ug[-1] >= Umax:
+            break
+        if Ug[0] > Umin:
+            lo -= 4.0
+        if Ug[-1] < Umax:
+            hi += 4.0
+    else:  # pragma: no cover - only for absurd speeds
+        msg = "U outside the range the exact flow curve can bracket (ln x0 in [-240, 240])"
+        raise ConvergenceError(msg)
+    lnUg = np.log(Ug)
+    if np.any(np.diff(lnUg) <= 0):
+        msg = ("the exact U(T0) of this closure is not monotone: a wall speed has several "
+               "steady states; use granshear.model.speed_from_wall_temperature to map them")
+        raise ConvergenceError(msg)
+    return grid, lnUg
+
+
+_SEG_WIDTH = 1.0   # segment width in ln x0 of the Chebyshev table
+_SEG_DEGREE = 16   # polynomial degree per segment (tail coefficients < 1e-13, tests/model)
+
+
+def _chebyshev_table(closure: Closure, zlo, zhi):
+    """Piecewise Chebyshev interpolant of ``ln U`` against ``ln x0`` (exact nodes)."""
+    edges = np.arange(np.floor(zlo), np.ceil(zhi) + _SEG_WIDTH, _SEG_WIDTH)
+    k = np.arange(_SEG_DEGREE + 1)
+    cnodes = np.cos(np.pi * (k + 0.5) / (_SEG_DEGREE + 1))  # first-kind points
+    a, b = edges[:-1, None], edges[1:, None]
+    z = 0.5 * (a + b) + 0.5 * (b - a) * cnodes[None, :]
+    lnU = np.log(speed_from_wall_temperature(closure, np.exp(z.ravel()))).reshape(z.shape)
+    # discrete Chebyshev transform at first-kind points
+    T = np.cos(np.outer(k, np.arccos(cnodes)))  # T_j(c_i), shape (deg+1, deg+1)
+    coef = lnU @ T.T * (2.0 / (_SEG_DEGREE + 1))
+    coef[:, 0] *= 0.5
+    tail = float(np.abs(coef[:, -2:]).max())
+    return edges, coef, tail
+
+
+def _cheb_eval(coef, u):
+    """Clenshaw on per-point coefficient rows ``coef`` (n, deg+1) at ``u`` (n,)."""
+    b1 = np.zeros_like(u)
+    b2 = np.zeros_like(u)
+    for j in range(coef.shape[1] - 1, 0, -1):
+        b1, b2 = 2 * u * b1 - b2 + coef[:, j], b1
+    val = u * b1 - b2 + coef[:, 0]
+    # derivative via the derivative series
+    n = coef.shape[1]
+    dcoef = np.zeros_like(coef)
+    for j in range(n - 2, -1, -1):
+        dcoef[:, j] = (dcoef[:, j + 2] if j + 2 < n else 0.0) + 2 * (j + 1) * coef[:, j + 1]
+    dcoef[:, 0] *= 0.5
+    c1 = np.zeros_like(u)
+    c2 = np.zeros_like(u)
+    for j in range(n - 1, 0, -1):
+        c1, c2 = 2 * u * c1 - c2 + dcoef[:, j], c1
+    dval = u * c1 - c2 + dcoef[:, 0]
+    return val, dval
+
+
+def wall_state(closure: Closure, U, *, rtol: float = 1e-12, maxiter: int = 30,
+               method: str = "auto"):
+    """Wall temperature ``x0`` and friction for wall speeds ``U`` (exact inversion).
+
+    ``method="newton"`` inverts every speed with exact quadratures;
+    ``"table"`` inverts a piecewise Chebyshev interpolant of the exact
+    ``ln U(ln x0)`` built on exact nodes (degree 16 per unit of ``ln x0``);
+    ``"auto"`` uses the table above 64 speeds.  Returns
+    ``(x0, friction, info)`` with ``info`` holding the method, Newton steps and,
+    for the table, the largest tail coefficient (an interpolation-error bound).
+    """
+    U = np.asarray(U, dtype=float)
+    flat = U.ravel()
+    lnU = np.log(flat)
+    grid, lnUg = _bracket(closure, flat.min(), flat.max())
+    if method == "auto":
+        method = "table" if flat.size > 64 else "newton"
+    zlo = np.interp(lnU, lnUg, grid, left=grid[0]) - 0.5
+    zhi = np.interp(lnU, lnUg, grid, right=grid[-1]) + 0.5
+    z = PchipInterpolator(lnUg, grid)(lnU)
+    info = {"method": method}
+    if method == "newton":
+        z, it = _newton_inversion(closure, lnU, z, zlo, zhi, rtol, maxiter)
+        info["iterations"] = it
+    elif method == "table":
+        edges, coef, tail = _chebyshev_table(closure, zlo.min(), zhi.max())
+        info["tail"] = tail
+        for it in range(1, maxiter + 1):
+            seg = np.clip(np.searchsorted(edges, z) - 1, 0, len(edges) - 2)
+            a, b = edges[seg], edges[seg + 1]
+            u = (2 * z - a - b) / (b - a)
+            val, dval = _cheb_eval(coef[seg], u)
+            step = (val - lnU) / (dval * 2 / (b - a))
+            z = np.clip(z - step, zlo, zhi)
+            if np.all(np.abs(step) < rtol):
+                break
+        else:
+            raise ConvergenceError("flow-curve table inversion did not converge")
+        info["iterations"] = it
+    else:
+        raise InvalidParameterError(f"method must be 'auto', 'newton' or 'table', got {method!r}")
+    x0 = np.exp(z).reshape(U.shape)
+    return x0, friction_from_wall_temperature(closure, x0), info
+
+
+def _check_speeds(U):
+    U = np.asarray(U, dtype=float)
+    if U.size == 0:
+        raise InvalidParameterError("U must hold at least one wall speed")
+    if np.any(~np.isfinite(U)) or np.any(U <= 0):
+        raise InvalidParameterError(
+            "U must be finite and > 0 (wall speeds in units of (P/(m rho0))**0.5)")
+    return U
+
+
+@dataclass(frozen=True)
+class FlowCurve:
+    """Exact semi-infinite flow curve at constant pressure.
+
+    Attributes
+    ----------
+    U : ndarray
+        Wall speeds, units ``(P/(m rho0))**0.5``.
+    friction : ndarray
+        ``sigma/P`` at each speed.
+    wall_temperature : ndarray
+        ``rho0 T0 / P`` at the moving wall.
+    unphysical : ndarray of bool
+        Where ``rho0 T0/P >= 1``: the asymptotic equation of state then gives
+        ``rho <= 0`` at the wall.  Values are kept, only marked.
+    closure : Closure
+    info : dict
+        Inversion method, Newton steps, interpolation-error bound.
+    """
+
+    U: np.ndarray
+    friction: np.ndarray
+    wall_temperature: np.ndarray
+    unphysical: np.ndarray
+    closure: Closure
+    info: dict = field(default_factory=dict)
+
+    @property
+    def stress(self):
+        """Alias of :attr:`friction` (stress in units of P)."""
+        return self.friction
+
+    def as_dict(self):
+        return {"U": self.U, "friction": self.friction,
+                "wall_temperature": self.wall_temperature, "unphysical": self.unphysical}
+
+
+def flow_curve(closure: Closure, U, *, method: str = "auto") -> FlowCurve:
+    """Exact friction ``sigma/P`` and wall temperature against wall speed ``U``.
+
+    Parameters
+    ----------
+    closure : Closure
+    U : array_like
+        Wall speeds (> 0) in units of ``(P/(m rho0))**0.5``; any shape.
+    method : {"auto", "newton", "table"}
+        Inversion of the exact ``U(x0)``; see :func:`wall_state`.
+
+    Returns
+    -------
+    FlowCurve
+    """
+    U = _check_speeds(U)
+    x0, mu, info = wall_state(closure, U, method=method)
+    return FlowCurve(U=U, friction=mu, wall_temperature=x0, unphysical=x0 >= 1.0,
+                     closure=closure, info=info)
+
+
+@dataclass(frozen=True)
+class SemiInfiniteProfile:
+    """Profiles across the semi-infinite cell (grain units).
+
+    Attributes
+    ----------
+    y : ndarray
+        Distance from the moving wall, in d.
+    temperature : ndarray
+        ``rho0 T/P = 1 - rho/rho_c``.
+    fluctuation : ndarray
+        ``(rho0 T/P)**0.5 = deltaV / (P/(m rho0))**0.5``.
+    velocity : ndarray
+        ``V`` in units of ``(P/(m rho0))**0.5``; ``V(0) = U``, ``V -> 0``.
+    density : ndarray
+        ``rho d^3``.
+    packing_fraction : ndarray
+        ``phi_c (1 - x)``.
+    shear_rate : ndarray
+        ``dV/dy`` (negative: V decreases away from the wall), units speed/d.
+    friction, wall_temperature, U : float
+    heat_flux_in : float
+        Heat flux entering at the moving wall, units ``P (P/(m rho0))**0.5``.
+    dissipation : float
+        Total loss ``int eps T dy`` over the half-space, same units.
+    work : float
+        ``sigma U``, the power the wall does, same units.
+    """
+
+    y: np.ndarray
+    temperature: np.ndarray
+    fluctuation: np.ndarray
+    velocity: np.ndarray
+    density: np.ndarray
+    packing_fraction: np.ndarray
+    shear_rate: np.ndarray
+    U: float
+    friction: float
+    wall_temperature: float
+    heat_flux_in: float
+    dissipation: float
+    work: float
+    closure: Closure = field(repr=False)
+
+    @property
+    def energy_residual(self) -> float:
+        """``(work + heat_flux_in - dissipation) / dissipation``: zero in the exact solution."""
+        return (self.work + self.heat_flux_in - self.dissipation) / self.dissipation
+
+
+def _depth_of(closure: Closure, lns, s0, Psi0, n=64):
+    """Distance ``y(s)`` from the wall for ``ln s`` (array), and ``dy/d ln s``."""
+    t, w = gauss_legendre(n)
+    z0 = np.log(s0)
+    z = lns[:, None] + (z0 - lns)[:, None] * t[None, :]
+    X = np.exp(2 * z)
+    g = closure.kappa * closure.Psi(X) * s0**2 / (X * Psi0)
+    y = closure.delta * (z0 - lns) * (w / np.sqrt(1.0 - g)).sum(axis=1)
+    Xs = np.exp(2 * lns)
+    gs = closure.kappa * closure.Psi(Xs) * s0**2 / (Xs * Psi0)
+    return y, -closure.delta / np.sqrt(1.0 - gs)
+
+
+def profile(closure: Closure, U: float, y=None, *, n: int = 201, depth: float | None = None
+            ) -> SemiInfiniteProfile:
+    """Exact temperature, velocity and density profiles of the semi-infinite cell.
+
+    Parameters
+    ----------
+    closure : Closure
+    U : float
+        Wall speed, units ``(P/(m rho0))**0.5``.
+    y : array_like, optional
+        Distances from the wall (d, >= 0).  Default ``n`` points on ``[0, depth]``
+        with ``depth = 8 delta``.
+    """
+    U = float(_check_speeds(np.array([U]))[0])
+    if y is None:
+        depth = 8.0 * closure.delta if depth is None else float(depth)
+        y = np.linspace(0.0, depth, n)
+    y = np.asarray(y, dtype=float)
+    if np.any(~np.isfinite(y)) or np.any(y < 0):
+        raise InvalidParameterError("y must be finite and >= 0 (distance from the moving wall, d)")
+    x0, mu, _ = wall_state(closure, np.array([U]), method="newton")
+    x0, mu = float(x0[0]), float(mu[0])
+    s0 = np.sqrt(x0)
+    Psi0 = float(closure.Psi(x0))
+    d, ell = closure.delta, closure.ell
+    yf = y.ravel()
+    # y(ln s) is decreasing with slope in [-ell, -delta]: bracket, then Newton
+    zhi = np.log(s0) - yf / ell
+    zlo = np.log(s0) - yf / d
+    z = 0.5 * (zlo + zhi)
+    for _ in range(60):
+        yy, dy = _depth_of(closure, z, s0, Psi0)
+        step = (yy - yf) / dy
+        z = np.clip(z - step, zlo, zhi)
+        if np.all(np.abs(step) < 1e-13 * np.maximum(1.0, np.abs(z))):
+            break
+    else:  # pragma: no cover
+        raise ConvergenceError("profile inversion y(s) did not converge")
+    s = np.exp(z)
+    X = s**2
+    # velocity: V(s) = mu rho0d3 delta s int_0^1 psi(s^2 t^2)/sqrt(1 - kappa g) dt
+    t, w = tanh_sinh(_TS_LEVEL)
+    Xt = X[:, None] * t[None, :] ** 2
+    g = closure.kappa * closure.Psi(Xt) * x0 / (Xt * Psi0)
+    V = mu * closure.rho0d3 * d * s * ((closure.psi(Xt) / np.sqrt(1.0 - g)) * w).sum(axis=1)
+    V[yf == 0] = U
+    gamma = -mu * closure.rho0d3 * s * closure.psi(X)
+    # energy budget (units P c): int_0^inf s dy = delta s0 int_0^1 dt / sqrt(1 - kappa g)
+    g0 = _kernel_ratio(closure, np.array([x0]), t, np.array([Psi0]))[0]
+    int_s = d * s0 * (w / np.sqrt(1.0 - g0)).sum()
+    shape = y.shape
+    return SemiInfiniteProfile(
+        y=y, temperature=X.reshape(shape), fluctuation=s.reshape(shape),
+        velocity=V.reshape(shape), density=(closure.rho_c_d3 * (1 - X)).reshape(shape),
+        packing_fraction=(closure.phi_c * (1 - X)).reshape(shape),
+        shear_rate=gamma.reshape(shape), U=U, friction=mu, wall_temperature=x0,
+        heat_flux_in=2 * closure.lambda0 / closure.rho0d3 * s0 / ell,
+        dissipation=closure.eps0 * int_s, work=mu * U, closure=closure)
