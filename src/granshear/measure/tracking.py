@@ -41,6 +41,7 @@ link_diagnostics
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import logging
 import math
 import sys
@@ -60,7 +61,7 @@ __all__ = [
     "LocateParameters", "default_locate_parameters", "locate_frames",
     "FlowGeometry", "FlowProfile", "estimate_geometry",
     "LinkResult", "link_flow", "link_plain", "link_diagnostics",
-    "TrackResult", "track_movie",
+    "TrackResult", "track_movie", "table_format", "write_tracks", "read_tracks",
 ]
 
 log = logging.getLogger(__name__)
@@ -605,11 +606,24 @@ def _predictor(geometry: FlowGeometry, profile: FlowProfile):
     return predict
 
 
+@contextlib.contextmanager
+def _quiet_trackpy():
+    """trackpy installs its own INFO handler at import and logs every frame;
+    silence it for the duration of one call and restore its level after."""
+    lg = logging.getLogger("trackpy")
+    old = lg.level
+    lg.setLevel(max(old, logging.WARNING))
+    try:
+        yield
+    finally:
+        lg.setLevel(old)
+
+
 def _trackpy_link(features, search_range, predictor=None, memory=0):
     import trackpy
 
     f = features.drop(columns=["particle"], errors="ignore")
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _quiet_trackpy():
         warnings.simplefilter("ignore")
         return trackpy.link(f, search_range, pos_columns=["x", "y"], memory=memory,
                             predictor=predictor, adaptive_stop=0.2 * search_range,
@@ -852,3 +866,42 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     if owned:
         movie.close()
     return TrackResult(tracks=tracks, locate=lp, link=lr, parameters=params, diagnostics=diag)
+
+
+TABLE_SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
+
+
+def table_format(path) -> str:
+    """``"csv"`` or ``"parquet"`` from the file extension of ``path``."""
+    from pathlib import Path
+
+    suffix = Path(path).suffix.lower()
+    if suffix not in TABLE_SUFFIXES:
+        msg = (f"output {str(path)!r}: unknown table format {suffix!r}; use one of "
+               f"{', '.join(TABLE_SUFFIXES)}")
+        raise InvalidParameterError(msg)
+    return TABLE_SUFFIXES[suffix]
+
+
+def write_tracks(tracks: pd.DataFrame, path, *, force: bool = False):
+    """Write a track table atomically as CSV or Parquet (chosen by extension)."""
+    from ..io import atomic_output
+
+    fmt = table_format(path)
+    if fmt == "csv":
+        with atomic_output(path, force=force, mode="w", name="tracks") as fh:
+            tracks.to_csv(fh, index=False)
+    else:
+        with atomic_output(path, force=force, mode=None, name="tracks") as tmp:
+            tracks.to_parquet(tmp, index=False)
+    return path
+
+
+def read_tracks(path) -> pd.DataFrame:
+    """Read a track table written by :func:`write_tracks`."""
+    fmt = table_format(path)
+    try:
+        return pd.read_csv(path) if fmt == "csv" else pd.read_parquet(path)
+    except (OSError, ValueError) as exc:
+        msg = f"cannot read track table {str(path)!r}: {exc}"
+        raise InputDataError(msg) from exc

@@ -1,0 +1,132 @@
+"""Track one movie to a file, or many movies at once through dask.
+
+Every movie is read frame by frame (:mod:`granshear.measure.reading`), so a
+task holds one frame per locating process plus the growing feature table,
+never the whole movie: movies larger than memory are fine.  Many movies are
+spread over a dask scheduler: the local multiprocessing scheduler by default,
+or a ``dask.distributed`` cluster given by its address.
+
+Public API
+----------
+track_to_file
+    Track one movie and write its table and JSON sidecar (what
+    ``granshear track`` does).
+outputs_for
+    Output paths ``<out_dir>/<stem>.tracks.<fmt>`` for a list of movies.
+track_many
+    Track many movies in parallel; returns one summary dict per movie.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ..errors import GranshearError, InvalidParameterError
+from ..io import check_output, sidecar_path, write_sidecar
+
+__all__ = ["track_to_file", "outputs_for", "track_many"]
+
+
+def track_to_file(movie, output, *, diameter: float, force: bool = False,
+                  **track_options) -> dict:
+    """Track ``movie`` and write ``output`` (CSV/Parquet) and ``output.json``.
+
+    ``track_options`` go to :func:`granshear.measure.tracking.track_movie`.
+    The movie is never modified.  Returns a small summary (paths, rows,
+    link diagnostics).
+    """
+    from .tracking import table_format, track_movie, write_tracks
+
+    table_format(output)
+    check_output(output, force=force, name="tracks")
+    check_output(sidecar_path(output), force=force, name="sidecar")
+    res = track_movie(movie, diameter, **track_options)
+    write_tracks(res.tracks, output, force=force)
+    diag = {k: v for k, v in res.diagnostics.items() if k != "history"}
+    diag["history"] = res.diagnostics.get("history", [])
+    warnings = []
+    if res.link is not None and not res.link.success:
+        warnings.append(res.link.message)
+    if res.diagnostics.get("fraction_linked", 1.0) < 0.8:
+        warnings.append(f"only {res.diagnostics['fraction_linked']:.0%} of the grains were "
+                        "linked to the next frame")
+    params = dict(res.parameters)
+    params["output_format"] = table_format(output)
+    write_sidecar(output, command="track", parameters=params, diagnostics=diag,
+                  warnings=warnings, force=force)
+    return {"movie": str(movie), "output": str(output), "ok": True,
+            "n_rows": int(len(res.tracks)),
+            "fraction_linked": res.diagnostics.get("fraction_linked"),
+            "warnings": warnings}
+
+
+def outputs_for(movies, out_dir, *, suffix: str = "parquet") -> list[Path]:
+    """``<out_dir>/<movie stem>.tracks.<suffix>`` per movie; refuses duplicate stems."""
+    out_dir = Path(out_dir)
+    outs = [out_dir / f"{Path(m).stem}.tracks.{suffix}" for m in movies]
+    if len(set(outs)) != len(outs):
+        msg = "two movies share a file stem, so their outputs would collide; rename one"
+        raise InvalidParameterError(msg)
+    return outs
+
+
+def _task(movie, output, diameter, force, options):
+    try:
+        return track_to_file(movie, output, diameter=diameter, force=force, **options)
+    except GranshearError as exc:  # report, keep the other movies going
+        return {"movie": str(movie), "output": str(output), "ok": False,
+                "error": f"{type(exc).__name__}: {exc}"}
+
+
+def track_many(movies, outputs, *, diameter: float, force: bool = False,
+               scheduler: str | None = None, workers: int | None = None,
+               progress: bool = True, **track_options) -> list[dict]:
+    """Track many movies through dask, one task per movie.
+
+    Parameters
+    ----------
+    movies, outputs : sequences of paths, same length
+    diameter : float
+        Grain image diameter, px.
+    scheduler : str, optional
+        Address of a ``dask.distributed`` scheduler (``"tcp://host:8786"``);
+        ``None`` uses dask's local process pool, ``"synchronous"`` or
+        ``"threads"`` a local scheduler of that name.
+    workers : int, optional
+        Local worker count (default: CPUs).
+    progress : bool
+        dask progress bar on stderr (local schedulers).
+
+    Returns
+    -------
+    list of dict
+        One summary per movie (``ok`` false with ``error`` when it failed).
+    """
+    import dask
+
+    movies = [os.fspath(m) for m in movies]
+    outputs = [os.fspath(o) for o in outputs]
+    if len(movies) != len(outputs):
+        msg = f"got {len(movies)} movies but {len(outputs)} outputs"
+        raise InvalidParameterError(msg)
+    for o in outputs:  # refuse before spending any time
+        check_output(o, force=force, name="tracks")
+    tasks = [dask.delayed(_task, pure=False)(m, o, diameter, force, track_options)
+             for m, o in zip(movies, outputs)]
+    if scheduler in (None, "processes", "threads", "synchronous"):
+        kw = {"scheduler": scheduler or "processes"}
+        if workers:
+            kw["num_workers"] = int(workers)
+        if progress:
+            import sys
+
+            from dask.diagnostics import ProgressBar
+
+            with ProgressBar(out=sys.stderr):
+                return list(dask.compute(*tasks, **kw))
+        return list(dask.compute(*tasks, **kw))
+    from dask.distributed import Client
+
+    with Client(scheduler) as client:
+        return list(client.compute(tasks, sync=True))

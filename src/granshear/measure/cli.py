@@ -1,0 +1,145 @@
+"""``granshear track`` and ``granshear track-batch`` (plus ``profiles``/``force`` if built).
+
+A thin layer: parse, call :mod:`granshear.measure.tracking` or
+:mod:`granshear.measure.batch`, write the tracks and their JSON sidecar.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+
+__all__ = ["register", "add_geometry_arguments"]
+
+log = logging.getLogger(__name__)
+
+# other stages of the measurement, registered when their module exists
+_OPTIONAL = (("granshear.measure.profiles", "register_profiles"),
+             ("granshear.measure.force", "register_force"))
+
+
+def add_geometry_arguments(p: argparse.ArgumentParser) -> None:
+    """The optional cell geometry flags shared with ``granshear profiles``."""
+    g = p.add_argument_group("cell geometry (px; estimated from the flow when omitted)")
+    g.add_argument("--center", nargs=2, type=float, metavar=("CX", "CY"),
+                   help="centre of the cylinders in image coordinates")
+    g.add_argument("--inner-radius", type=float, metavar="R",
+                   help="radius of the inner (rotating) cylinder")
+    g.add_argument("--grain-diameter", type=float, metavar="D",
+                   help="grain diameter (default: --diameter)")
+
+
+def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--diameter", type=float, required=True, metavar="PX",
+                   help="diameter of a grain's image in px (the paper has ~20); every other "
+                        "locate parameter is derived from it and from the images")
+    g = p.add_argument_group("locate overrides (defaults derived from --diameter)")
+    g.add_argument("--minmass", type=float, help="minimum integrated brightness of a grain")
+    g.add_argument("--separation", type=float, help="minimum distance between grains, px")
+    g.add_argument("--noise-size", type=float, help="bandpass short cutoff, px")
+    g.add_argument("--smoothing-size", type=int, help="bandpass long cutoff, px (odd)")
+    k = p.add_argument_group("linking")
+    k.add_argument("--link", choices=("flow", "plain"), default="flow",
+                   help="flow: predict each grain's step from the estimated mean flow and "
+                        "link in the co-moving frame (default); plain: trackpy alone")
+    k.add_argument("--search-range", type=float, metavar="PX",
+                   help="flow: radius in the co-moving frame (default half a spacing); "
+                        "plain: trackpy search range (default 0.8 grain diameters)")
+    k.add_argument("--iterations", type=int, default=3,
+                   help="maximum link passes of the flow linker (default 3)")
+    p.add_argument("--processes", type=int, default=1,
+                   help="worker processes for locating (default 1)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def _track_kwargs(args) -> dict:
+    return {"grain_diameter": args.grain_diameter, "center": args.center,
+            "inner_radius": args.inner_radius, "minmass": args.minmass,
+            "separation": args.separation, "noise_size": args.noise_size,
+            "smoothing_size": args.smoothing_size, "search_range": args.search_range,
+            "iterations": args.iterations, "link": args.link,
+            "processes": args.processes, "progress": not args.no_progress}
+
+
+def _cmd_track(args) -> int:
+    from ..io import check_output, sidecar_path
+    from .batch import track_to_file
+    from .tracking import table_format
+
+    table_format(args.output)  # fail on a bad extension before any work
+    check_output(args.output, force=args.force, name="tracks")
+    check_output(sidecar_path(args.output), force=args.force, name="sidecar")
+    summary = track_to_file(args.movie, args.output, diameter=args.diameter,
+                            force=args.force, **_track_kwargs(args))
+    log.info("wrote %s (%d rows)", args.output, summary["n_rows"])
+    return 0
+
+
+def _cmd_track_batch(args) -> int:
+    from pathlib import Path
+
+    from ..errors import InvalidParameterError
+    from .batch import outputs_for, track_many
+
+    out_dir = Path(args.out_dir)
+    if not out_dir.is_dir():
+        msg = f"--out-dir {str(out_dir)!r} is not an existing folder; create it first"
+        raise InvalidParameterError(msg)
+    outputs = outputs_for(args.movies, out_dir, suffix=args.format)
+    kw = _track_kwargs(args)
+    kw["progress"] = False  # one bar per task would interleave
+    results = track_many(args.movies, outputs, diameter=args.diameter, force=args.force,
+                         scheduler=args.scheduler, workers=args.workers,
+                         progress=not args.no_progress, **kw)
+    failed = [r for r in results if not r.get("ok")]
+    for r in failed:
+        log.error("%s: %s", r["movie"], r["error"])
+    return 1 if failed else 0
+
+
+def register(sub) -> None:
+    """Add the measurement subcommands to the ``granshear`` parser."""
+    p = sub.add_parser(
+        "track", help="locate and link the grains of a movie -> track table",
+        description="Locate grains (bandpass + centroid, trackpy) and link them into tracks "
+                    "with a flow-predicted linker that copes with steps of almost a grain "
+                    "spacing per frame.  Output: CSV or Parquet (by extension) in trackpy's "
+                    "schema (frame, particle, x, y, mass, size, ecc, signal, raw_mass, ep; "
+                    "px) and a JSON sidecar <output>.json with parameters, versions and "
+                    "link diagnostics.",
+        epilog="example: granshear track movie.tif -o tracks.csv --diameter 20")
+    p.add_argument("movie", help="multi-page TIFF, folder of images, or a pims format (.cine)")
+    p.add_argument("-o", "--output", required=True, help="track table (.csv or .parquet)")
+    _add_locate_arguments(p)
+    add_geometry_arguments(p)
+    p.set_defaults(func=_cmd_track)
+
+    b = sub.add_parser(
+        "track-batch", help="track many movies at once (dask)",
+        description="Track several movies in parallel through dask: a local scheduler by "
+                    "default, a dask.distributed cluster with --scheduler ADDRESS.  Each "
+                    "movie streams frame by frame, so memory stays bounded.  Writes "
+                    "<out-dir>/<movie-stem>.tracks.<format> and its sidecar per movie.")
+    b.add_argument("movies", nargs="+", help="movies (TIFF, image folders, pims formats)")
+    b.add_argument("--out-dir", required=True, help="existing folder for the track tables")
+    b.add_argument("--format", choices=("csv", "parquet"), default="parquet")
+    b.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask.distributed scheduler address (default: local processes)")
+    b.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: number of CPUs)")
+    _add_locate_arguments(b)
+    add_geometry_arguments(b)
+    b.set_defaults(func=_cmd_track_batch)
+
+    for modname, fname in _OPTIONAL:
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as exc:
+            if exc.name == modname:  # stage not built yet
+                continue
+            raise
+        fn = getattr(mod, fname, None)
+        if fn is not None:
+            fn(sub)
