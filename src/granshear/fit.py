@@ -1,0 +1,571 @@
+r"""Fits of the two-region model to measured profiles, with honest uncertainties.
+
+Two fits, after Bocquet et al. (2001), Sec. V.C:
+
+:func:`fit_two_region`
+    Weighted least squares of the closed forms (Eqs. RMS_profile, V_profile,
+    phi) jointly to the mean velocity ``v(y)`` and the RMS fluctuation
+    ``dv(y)`` (perpendicular by default),
+
+    .. math::
+
+        V(y) = U\,\frac{V}{U}(y;\delta, y_w, \beta), \qquad
+        \delta V(y) = A\,\frac{\delta V}{\delta V_0}(y; \delta, y_w),
+
+    with parameters ``delta``, ``y_w``, ``beta`` and the nuisance parameters
+    ``U`` (wall speed) and ``A`` (fluctuation amplitude ``deltaV0``).
+:func:`fit_scaling`
+    The log-log fit of ``deltaV`` against ``|dV/dy|`` (Fig. 9, Eq. scaling_theo),
+    :math:`\delta V \propto |\dot\gamma|^\alpha`, giving
+    ``alpha`` and ``beta = (1/alpha + 1)/2``.
+
+Profiles tables (as written by ``granshear.measure``) have the columns ``y``
+(bin centre, distance from the moving inner wall, grain diameters), ``v``,
+``dv_perp``, ``dv_par`` and the standard errors ``v_err``, ``dv_perp_err``,
+``dv_par_err``; other columns are ignored.
+
+Fitting method
+--------------
+``y_w`` enters non-smoothly: the residual of the bin at ``y_i`` has a kink
+where ``y_w`` crosses ``y_i``.  The fit therefore profiles ``y_w``: for each
+``y_w`` on a grid (the bin centres, the midpoints between them and 0) the
+smooth problem in ``(delta, beta)`` is solved with ``U`` and ``A`` eliminated
+linearly (variable projection); the best grid points then seed a bounded fit in
+``(delta, y_w, beta)``.  The covariance comes from the Jacobian of the
+standardized residuals in all five parameters at the optimum,
+``C = (J^T J)^{-1}`` (times ``chi2/dof`` when the noise level was estimated),
+and ``alpha``'s error from ``beta``'s by propagation,
+``s_alpha = 2 s_beta / (2 beta - 1)^2``.
+
+Noise model
+-----------
+Where the table gives standard errors they are the weights and the covariance
+is not rescaled, so ``chi2/dof`` is a goodness-of-fit check.  Where a quantity
+has no error column (or the column is empty), that quantity's noise is taken
+as *constant in y* (one absolute sigma per quantity) and estimated from the
+residual scatter of the fit, iterated to self-consistency; the reported
+covariance then includes the ``chi2/dof`` scale and a warning says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import optimize
+
+from .errors import InputDataError, InvalidParameterError
+from .model.two_region import TwoRegion
+
+__all__ = [
+    "FLUCTUATIONS", "Profiles", "TwoRegionFit", "ScalingFit", "load_profiles",
+    "prepare_profiles", "fit_two_region", "fit_scaling", "synthetic_profiles",
+    "shear_rate",
+]
+
+logger = logging.getLogger(__name__)
+
+FLUCTUATIONS = {"perp": "dv_perp", "par": "dv_par"}
+"""``--fluctuation`` choice -> column of the profiles table."""
+
+PARAMS = ("delta", "y_w", "beta", "U", "A")
+MIN_BINS = 6
+_BETA_MIN, _BETA_MAX = 0.5 + 1e-3, 25.0
+
+
+# ----------------------------------------------------------------- input data
+@dataclass
+class Profiles:
+    """The finite bins of one profile, ready for fitting.
+
+    Attributes
+    ----------
+    y, v, dv : ndarray, shape (n,)
+        Bin centres (grain diameters from the moving wall), mean velocity and
+        RMS fluctuation (any common speed unit).
+    v_err, dv_err : ndarray or None, shape (n,)
+        Standard errors, or ``None`` where the table has none.
+    fluctuation : str
+        ``"perp"`` or ``"par"``.
+    warnings : list of str
+        What was dropped or missing.
+    """
+
+    y: np.ndarray
+    v: np.ndarray
+    dv: np.ndarray
+    v_err: np.ndarray | None
+    dv_err: np.ndarray | None
+    fluctuation: str
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return int(self.y.size)
+
+
+def load_profiles(path: str | os.PathLike) -> pd.DataFrame:
+    """Read a profiles CSV; raise :class:`InputDataError` if it is unreadable."""
+    try:
+        df = pd.read_csv(path)
+    except FileNotFoundError:
+        msg = f"profiles file {str(path)!r} does not exist"
+        raise InputDataError(msg) from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        msg = f"profiles file {str(path)!r} is not a readable CSV table: {exc}"
+        raise InputDataError(msg) from None
+    return df
+
+
+def _column(df: pd.DataFrame, name: str) -> np.ndarray:
+    try:
+        return pd.to_numeric(df[name], errors="raise").to_numpy(dtype=float)
+    except (ValueError, TypeError):
+        msg = f"profiles column {name!r} must be numeric"
+        raise InputDataError(msg) from None
+
+
+def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "perp",
+                     min_bins: int = MIN_BINS) -> Profiles:
+    """Validate a profiles table and keep its finite bins.
+
+    Bins with NaN in ``v`` or the chosen fluctuation (or in a present error
+    column) are dropped with a recorded warning; missing error columns are
+    recorded too.  Raises :class:`InputDataError` naming the problem for
+    missing columns, ``y`` outside ``[0, height]``, duplicate ``y``,
+    infinite values, non-positive errors or fewer than ``min_bins`` usable bins.
+    """
+    if fluctuation not in FLUCTUATIONS:
+        msg = f"fluctuation must be one of {sorted(FLUCTUATIONS)}, got {fluctuation!r}"
+        raise InvalidParameterError(msg)
+    height = float(height)
+    if not math.isfinite(height) or height <= 0:
+        msg = f"height must be finite and > 0 (the gap in grain diameters), got {height!r}"
+        raise InvalidParameterError(msg)
+    if not isinstance(table, pd.DataFrame):
+        msg = f"profiles must be a pandas DataFrame, got {type(table).__name__}"
+        raise InputDataError(msg)
+    dcol = FLUCTUATIONS[fluctuation]
+    missing = [c for c in ("y", "v", dcol) if c not in table.columns]
+    if missing:
+        msg = (f"profiles table lacks column(s) {missing}; it has {list(table.columns)} "
+               f"(need y, v and {dcol} for --fluctuation {fluctuation})")
+        raise InputDataError(msg)
+    warnings: list[str] = []
+    y, v, dv = (_column(table, c) for c in ("y", "v", dcol))
+    errs = {}
+    for base in ("v", dcol):
+        name = f"{base}_err"
+        if name in table.columns and np.isfinite(_column(table, name)).any():
+            errs[base] = _column(table, name)
+        else:
+            errs[base] = None
+            warnings.append(
+                f"no standard errors for {base!r} (column {name!r} "
+                f"{'empty' if name in table.columns else 'missing'}): noise of {base!r} "
+                "taken as constant in y and estimated from the residual scatter "
+                "(covariance scaled by chi2/dof)")
+    if np.isnan(y).any():
+        msg = f"profiles column 'y' has NaN at rows {np.flatnonzero(np.isnan(y)).tolist()}"
+        raise InputDataError(msg)
+    arrays = {"y": y, "v": v, dcol: dv}
+    arrays.update({f"{k}_err": e for k, e in errs.items() if e is not None})
+    for name, a in arrays.items():
+        if np.isinf(a).any():
+            msg = f"profiles column {name!r} has infinite values at rows {np.flatnonzero(np.isinf(a)).tolist()}"
+            raise InputDataError(msg)
+    if y.size != np.unique(y).size:
+        msg = "profiles column 'y' has duplicate bin centres; one row per bin is expected"
+        raise InputDataError(msg)
+    if (y < 0).any() or (y > height).any():
+        bad = y[(y < 0) | (y > height)]
+        msg = (f"profiles column 'y' has bins outside [0, height] = [0, {height:g}] d: "
+               f"{bad[:5].tolist()}; check --height (the gap in grain diameters) and that y is "
+               "measured from the moving wall")
+        raise InputDataError(msg)
+    keep = np.ones(y.size, bool)
+    for name, a in arrays.items():
+        keep &= ~np.isnan(a)
+    if (~keep).any():
+        warnings.append(f"dropped {int((~keep).sum())} bin(s) with NaN (unresolved) at "
+                        f"y = {np.round(y[~keep], 3).tolist()}")
+    order = np.argsort(y[keep])
+    y, v, dv = y[keep][order], v[keep][order], dv[keep][order]
+    v_err = None if errs["v"] is None else errs["v"][keep][order]
+    dv_err = None if errs[dcol] is None else errs[dcol][keep][order]
+    for name, e in (("v_err", v_err), (f"{dcol}_err", dv_err)):
+        if e is not None and (e <= 0).any():
+            msg = (f"profiles column {name!r} has non-positive standard errors at "
+                   f"y = {y[e <= 0][:5].tolist()}; errors must be > 0")
+            raise InputDataError(msg)
+    if y.size < min_bins:
+        msg = (f"too few usable bins: {y.size} with finite y, v and {dcol} "
+               f"(need at least {min_bins} to fit delta, y_w, beta, U and A)")
+        raise InputDataError(msg)
+    if (dv < 0).any():  # kept: they are noise around a small value, not a bad table
+        warnings.append(f"{dcol!r} is negative (noise-dominated) at "
+                        f"y = {np.round(y[dv < 0], 3).tolist()}")
+    _check_decay(y, v, dv, dcol)
+    return Profiles(y, v, dv, v_err, dv_err, fluctuation, warnings)
+
+
+def _check_decay(y, v, dv, dcol):
+    """Refuse profiles that do not decay away from the moving wall."""
+    q = max(2, y.size // 4)
+    if not np.mean(v[-q:]) < np.mean(v[:q]):
+        msg = ("profiles column 'v' does not decrease away from the moving wall (mean of the "
+               f"first {q} bins {np.mean(v[:q]):.4g}, of the last {q} {np.mean(v[-q:]):.4g}); "
+               "is y measured from the moving wall?")
+        raise InputDataError(msg)
+    if not np.mean(dv[-q:]) < 0.9 * np.mean(dv[:q]):
+        msg = (f"profiles column {dcol!r} shows no decay away from the moving wall (mean of "
+               f"the first {q} bins {np.mean(dv[:q]):.4g}, of the last {q} "
+               f"{np.mean(dv[-q:]):.4g}): delta and y_w are not determined (a narrow gap "
+               "has a uniform temperature; see the paper's Fig. 7)")
+        raise InputDataError(msg)
+
+
+# ----------------------------------------------------------------- synthetic
+def synthetic_profiles(*, delta: float, y_w: float, beta: float, height: float,
+                       U: float = 1.0, A: float = 0.1, y=None, sigma_v=0.01,
+                       sigma_dv=0.003, rng: np.random.Generator, fluctuation: str = "perp",
+                       errors: bool = True) -> pd.DataFrame:
+    """Two-region profiles plus Gaussian noise of known sigma (ground truth for tests).
+
+    Parameters
+    ----------
+    delta, y_w, beta, height : float
+        Model parameters (grain diameters; see :class:`~granshear.model.TwoRegion`).
+    U, A : float
+        Wall speed and fluctuation amplitude ``deltaV0``.
+    y : array_like, optional
+        Bin centres; default ``0.25, 0.75, ..., < height``.
+    sigma_v, sigma_dv : float or array_like
+        Noise standard deviations (absolute; arrays of the shape of ``y``).
+    rng : numpy.random.Generator
+        Source of the noise.
+    errors : bool
+        Write the ``*_err`` columns (the true sigmas); ``False`` omits them.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``y``, ``v``, ``dv_perp`` or ``dv_par``, and their ``*_err``.
+    """
+    m = TwoRegion(delta, y_w, height, beta)
+    y = np.arange(0.25, height, 0.5) if y is None else np.asarray(y, dtype=float)
+    sv = np.broadcast_to(np.asarray(sigma_v, dtype=float), y.shape)
+    sd = np.broadcast_to(np.asarray(sigma_dv, dtype=float), y.shape)
+    col = FLUCTUATIONS[fluctuation]
+    out = {"y": y, "v": U * m.velocity(y) + sv * rng.standard_normal(y.size),
+           col: A * m.fluctuation(y) + sd * rng.standard_normal(y.size)}
+    if errors:
+        out["v_err"] = np.array(sv)
+        out[f"{col}_err"] = np.array(sd)
+    return pd.DataFrame(out)
+
+
+# ----------------------------------------------------------------- two-region fit
+@dataclass
+class TwoRegionFit:
+    """Result of :func:`fit_two_region`.
+
+    Attributes
+    ----------
+    delta, y_w, beta, alpha : float
+        Decay length and boundary-layer width (grain diameters), viscosity
+        exponent and ``alpha = 1/(2 beta - 1)``.
+    U, A : float
+        Nuisance parameters: wall speed and fluctuation amplitude (data units).
+    stderr : dict
+        One-sigma errors of ``delta, y_w, beta, alpha, U, A``.
+    covariance : ndarray, shape (5, 5)
+        Covariance of :attr:`names` = ``(delta, y_w, beta, U, A)``.
+    chi2, dof, chi2_dof : float, int, float
+        Weighted sum of squared residuals, degrees of freedom, their ratio.
+    residuals : dict
+        ``y``, standardized residuals ``v`` and ``dv`` (data minus model over
+        sigma), and the sigmas used.
+    success, status, message
+        ``status`` 0: converged inside the bounds; 1: a parameter sits on a bound
+        (its error is then not meaningful); 2: the optimizer failed.
+    """
+
+    delta: float
+    y_w: float
+    beta: float
+    alpha: float
+    U: float
+    A: float
+    height: float
+    stderr: dict[str, float]
+    covariance: np.ndarray
+    chi2: float
+    dof: int
+    chi2_dof: float
+    residuals: dict[str, np.ndarray]
+    success: bool
+    status: int
+    message: str
+    fluctuation: str
+    noise_model: dict[str, str]
+    warnings: list[str]
+    profile_y_w: dict[str, np.ndarray]
+    nfev: int
+    names: tuple[str, ...] = PARAMS
+
+    def model(self) -> TwoRegion:
+        """The fitted :class:`~granshear.model.TwoRegion` (normalized profiles)."""
+        return TwoRegion(self.delta, self.y_w, self.height, self.beta)
+
+    def velocity(self, y):
+        """Fitted ``V(y) = U * V/U``."""
+        return self.U * self.model().velocity(y)
+
+    def fluctuation_profile(self, y):
+        """Fitted ``deltaV(y) = A * deltaV/deltaV0``."""
+        return self.A * self.model().fluctuation(y)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (the layout of ``fit.json``)."""
+        return {
+            "model": "two_region",
+            "height": self.height,
+            "fluctuation": self.fluctuation,
+            "delta": self.delta, "y_w": self.y_w, "beta": self.beta, "alpha": self.alpha,
+            "U": self.U, "A": self.A,
+            "stderr": dict(self.stderr),
+            "covariance": {"names": list(self.names), "matrix": self.covariance},
+            "chi2": self.chi2, "dof": self.dof, "chi2_dof": self.chi2_dof,
+            "residuals": {k: np.asarray(v) for k, v in self.residuals.items()},
+            "success": self.success, "status": self.status, "message": self.message,
+            "noise_model": dict(self.noise_model),
+            "profile_y_w": {k: np.asarray(v) for k, v in self.profile_y_w.items()},
+            "nfev": self.nfev,
+        }
+
+
+class _Problem:
+    """Standardized residuals of the joint fit, with U and A projected out."""
+
+    def __init__(self, p: Profiles, height: float, sv: np.ndarray, sd: np.ndarray):
+        self.p, self.height = p, height
+        self.wv, self.wd = 1.0 / sv, 1.0 / sd
+        self.nfev = 0
+
+    def shapes(self, delta, y_w, beta):
+        self.nfev += 1
+        m = TwoRegion(delta, y_w, self.height, beta)
+        return m.velocity(self.p.y), m.fluctuation(self.p.y)
+
+    def linear(self, f, g):
+        """Weighted least-squares U and A for given shapes."""
+        fw, gw = f * self.wv, g * self.wd
+        U = np.dot(fw, self.p.v * self.wv) / np.dot(fw, fw)
+        A = np.dot(gw, self.p.dv * self.wd) / np.dot(gw, gw)
+        return U, A
+
+    def full(self, theta):
+        delta, y_w, beta, U, A = theta
+        f, g = self.shapes(delta, y_w, beta)
+        return np.concatenate([(self.p.v - U * f) * self.wv, (self.p.dv - A * g) * self.wd])
+
+    def projected(self, delta, y_w, beta):
+        f, g = self.shapes(delta, y_w, beta)
+        U, A = self.linear(f, g)
+        return np.concatenate([(self.p.v - U * f) * self.wv, (self.p.dv - A * g) * self.wd])
+
+
+def _delta_guess(p: Profiles, height: float) -> float:
+    """Decay length from the log-slope of the fluctuation over the outer half."""
+    sel = (p.y >= np.median(p.y)) & (p.dv > 0)
+    if sel.sum() >= 3:
+        slope = np.polyfit(p.y[sel], np.log(p.dv[sel]), 1)[0]
+        if slope < 0:
+            return float(np.clip(-1.0 / slope, 0.5, 2.0 * height))
+    return height / 4.0
+
+
+def _y_w_grid(y: np.ndarray, y_w_max: float, n_max: int = 16) -> np.ndarray:
+    mids = 0.5 * (y[1:] + y[:-1])
+    grid = np.unique(np.concatenate([[0.0], y, mids]))
+    grid = grid[grid <= y_w_max]
+    if grid.size > n_max:  # keep the ends, thin the middle
+        idx = np.unique(np.round(np.linspace(0, grid.size - 1, n_max)).astype(int))
+        grid = grid[idx]
+    return grid
+
+
+def _fit_once(prob: _Problem, p: Profiles, height: float, y_w_max: float, bounds):
+    """Profile y_w on a grid, then refine (delta, y_w, beta); returns (x3, cost, profile)."""
+    (dlo, blo), (dhi, bhi) = bounds
+    grid = _y_w_grid(p.y, y_w_max)
+    x0 = np.array([_delta_guess(p, height), 1.75])
+    costs, xs = [], []
+    for yw in grid:
+        res = optimize.least_squares(lambda x, yw=yw: prob.projected(x[0], yw, x[1]), x0,
+                                     bounds=([dlo, blo], [dhi, bhi]), x_scale="jac",
+                                     method="trf")
+        costs.append(2 * res.cost)
+        xs.append(res.x)
+    costs = np.array(costs)
+    best = None
+    # refine from the two best grid points (the chi2 in y_w is piecewise smooth)
+    for i in np.argsort(costs)[:2]:
+        start = np.array([xs[i][0], grid[i], xs[i][1]])
+        start[1] = min(max(start[1], 0.0), y_w_max)
+        res = optimize.least_squares(lambda x: prob.projected(*x), start,
+                                     bounds=([dlo, 0.0, blo], [dhi, y_w_max, bhi]),
+                                     x_scale="jac", method="trf")
+        if best is None or res.cost < best.cost:
+            best = res
+    if 2 * best.cost > costs.min():  # refinement got stuck at a kink: keep the grid point
+        i = int(np.argmin(costs))
+        x = np.array([xs[i][0], grid[i], xs[i][1]])
+        return x, float(costs.min()), {"y_w": grid, "chi2": costs}, best
+    return best.x, 2 * float(best.cost), {"y_w": grid, "chi2": costs}, best
+
+
+def _jacobian(fun, x, lo, hi, rel=1e-6):
+    """Central-difference Jacobian, one-sided at bounds."""
+    f0 = fun(x)
+    J = np.empty((f0.size, x.size))
+    for k in range(x.size):
+        h = rel * max(abs(x[k]), 1e-2)
+        xp, xm = x.copy(), x.copy()
+        xp[k] = min(x[k] + h, hi[k])
+        xm[k] = max(x[k] - h, lo[k])
+        J[:, k] = (fun(xp) - fun(xm)) / (xp[k] - xm[k])
+    return J
+
+
+def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
+                   fluctuation: str = "perp", y_w_max: float | None = None,
+                   max_iter: int = 4) -> TwoRegionFit:
+    """Fit the two-region model jointly to ``v(y)`` and the RMS fluctuation ``dv(y)``.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame or Profiles
+        Profiles table (see the module docstring) or its prepared bins.
+    height : float
+        Gap ``H`` between the moving and the resting wall, grain diameters.
+    fluctuation : {"perp", "par"}
+        Which RMS fluctuation to fit (the paper uses the perpendicular one).
+    y_w_max : float, optional
+        Upper bound of ``y_w``; default the third-to-last bin centre, so that at
+        least three bins lie beyond ``y_w`` and fix ``delta``.
+    max_iter : int
+        Iterations of the noise estimate when error columns are missing.
+
+    Returns
+    -------
+    TwoRegionFit
+
+    Raises
+    ------
+    InputDataError
+        Malformed table, too few bins, profiles that do not decay.
+    InvalidParameterError
+        Bad ``height`` or ``fluctuation``.
+    """
+    p = profiles if isinstance(profiles, Profiles) else prepare_profiles(
+        profiles, height=height, fluctuation=fluctuation)
+    height = float(height)
+    warnings = list(p.warnings)
+    if y_w_max is None:
+        y_w_max = float(p.y[-3])
+    y_w_max = min(float(y_w_max), height * (1 - 1e-9))
+    if y_w_max < 0:
+        msg = f"y_w_max must be >= 0, got {y_w_max!r}"
+        raise InvalidParameterError(msg)
+    dlo = max(0.05, height / 600.0)  # keeps cosh((H - y)/delta) finite
+    dhi = 50.0 * height
+    bounds = ((dlo, _BETA_MIN), (dhi, _BETA_MAX))
+    est_v, est_d = p.v_err is None, p.dv_err is None
+    # starting noise levels for estimated blocks: 2% of the range
+    sv = p.v_err if not est_v else np.full(p.n, 0.02 * np.ptp(p.v) + 1e-300)
+    sd = p.dv_err if not est_d else np.full(p.n, 0.02 * np.ptp(p.dv) + 1e-300)
+    n_iter = max_iter if (est_v or est_d) else 1
+    nfev = 0
+    for it in range(n_iter):
+        prob = _Problem(p, height, sv, sd)
+        if it == 0:
+            x3, chi2, prof, res = _fit_once(prob, p, height, y_w_max, bounds)
+        else:  # only the block weights changed: refine locally
+            res = optimize.least_squares(lambda x: prob.projected(*x), x3,
+                                         bounds=([dlo, 0.0, _BETA_MIN], [dhi, y_w_max, _BETA_MAX]),
+                                         x_scale="jac", method="trf")
+            x3 = res.x
+        nfev += prob.nfev
+        if not (est_v or est_d):
+            break
+        r = prob.projected(*x3)
+        rv, rd = r[: p.n] / prob.wv, r[p.n:] / prob.wd
+        # each block carries about half of the five parameters
+        if est_v:
+            sv = np.full(p.n, max(math.sqrt(np.sum(rv**2) / max(p.n - 2.5, 1)), 1e-300))
+        if est_d:
+            sd = np.full(p.n, max(math.sqrt(np.sum(rd**2) / max(p.n - 2.5, 1)), 1e-300))
+    prob = _Problem(p, height, sv, sd)
+    f, g = prob.shapes(*x3)
+    U, A = prob.linear(f, g)
+    theta = np.array([x3[0], x3[1], x3[2], U, A])
+    lo = np.array([dlo, 0.0, _BETA_MIN, -np.inf, -np.inf])
+    hi = np.array([dhi, y_w_max, _BETA_MAX, np.inf, np.inf])
+    r = prob.full(theta)
+    chi2 = float(r @ r)
+    dof = 2 * p.n - 5
+    J = _jacobian(prob.full, theta, lo, hi)
+    nfev += prob.nfev
+    status, message = 0, "converged"
+    if not res.success:
+        status, message = 2, f"optimizer: {res.message}"
+    at_bound = [n for n, t, a, b in zip(PARAMS, theta, lo, hi)
+                if np.isfinite(a) and (math.isclose(t, a, rel_tol=1e-6, abs_tol=1e-9)
+                                       or math.isclose(t, b, rel_tol=1e-6, abs_tol=1e-9))]
+    if at_bound and status == 0:
+        status = 1
+        message = (f"parameter(s) {at_bound} at a bound of the fit "
+                   f"(delta in [{dlo:g}, {dhi:g}], y_w in [0, {y_w_max:g}], beta in "
+                   f"[{_BETA_MIN:g}, {_BETA_MAX:g}]); their errors are not meaningful")
+        warnings.append(message)
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((5, 5), np.nan)
+        warnings.append("singular Jacobian: parameters not all determined; covariance is NaN")
+        status = max(status, 1)
+    scaled = est_v or est_d
+    if scaled and dof > 0:
+        cov = cov * chi2 / dof  # noise level was estimated from these residuals
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    beta = float(theta[2])
+    alpha = 1.0 / (2 * beta - 1)
+    stderr = {n: float(s) for n, s in zip(PARAMS, se)}
+    stderr["alpha"] = float(2 * se[2] / (2 * beta - 1) ** 2)
+    stderr = {k: stderr[k] for k in ("delta", "y_w", "beta", "alpha", "U", "A")}
+    noise = {
+        "v": "standard errors from column 'v_err'" if not est_v else
+             f"estimated: constant sigma_v = {sv[0]:.4g} from the residual scatter",
+        "dv": f"standard errors from column '{FLUCTUATIONS[p.fluctuation]}_err'" if not est_d
+              else f"estimated: constant sigma_dv = {sd[0]:.4g} from the residual scatter",
+        "covariance": "inv(J^T J) * chi2/dof" if scaled else "inv(J^T J) (not rescaled)",
+    }
+    resid = {"y": p.y, "v": r[: p.n], "dv": r[p.n:], "sigma_v": sv, "sigma_dv": sd}
+    if not scaled and dof > 0 and chi2 / dof > 2.0:
+        warnings.append(f"chi2/dof = {chi2 / dof:.3g} > 2: the model does not describe the "
+                        "profiles within their standard errors; the errors are then too small")
+    logger.info("two-region fit: delta=%.4g y_w=%.4g beta=%.4g chi2/dof=%.3g", *theta[:3],
+                chi2 / max(dof, 1))
+    return TwoRegionFit(
+        delta=float(theta[0]), y_w=float(theta[1]), beta=beta, alpha=alpha,
+        U=float(U), A=float(A), height=height, stderr=stderr, covariance=cov, chi2=chi2,
+        dof=dof, chi2_dof=chi2 / dof if dof > 0 else float("nan"), residuals=resid,
+        success=status == 0, status=status, message=message, fluctuation=p.fluctuation,
+        noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev)
