@@ -1,0 +1,194 @@
+"""Locating and linking against the exact ground truth of synthetic movies.
+
+Default synthetic cell: 256 x 256 px, 12 px grains, inner radius 80 px, 40
+frames; the wall row (glued to the inner cylinder) moves ``v_wall`` grain
+diameters per frame and the flow decays over 2 d.
+"""
+
+import numpy as np
+import pandas as pd
+import pytest
+from track_helpers import link_scores, match_truth, row_speed
+
+from granshear.errors import InputDataError, InvalidParameterError
+from granshear.measure.reading import open_movie
+from granshear.measure.synthetic import CouetteCell, make_movie, write_tiff
+from granshear.measure.tracking import (
+    default_locate_parameters, estimate_geometry, link_diagnostics, link_flow, link_plain,
+    locate_frames, track_movie,
+)
+
+D = 12.0
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20011307)
+
+
+@pytest.fixture(autouse=True)
+def _strict_floats():
+    old = np.seterr(all="raise", under="ignore")
+    yield
+    np.seterr(**old)
+
+
+_CACHE = {}
+
+
+def located(v_wall):
+    """Synthetic movie at wall-row speed ``v_wall`` (d/frame) and its located features."""
+    if v_wall not in _CACHE:
+        m = make_movie(n_frames=40, v_wall=v_wall, rng=np.random.default_rng(20011307))
+        lp = default_locate_parameters(m.frames[:3], D)
+        _CACHE[v_wall] = (m, lp, locate_frames(m.frames, lp, progress=False))
+    return _CACHE[v_wall]
+
+
+def test_default_locate_parameters():
+    m, lp, _ = located(0.3)
+    assert lp.diameter % 2 == 1 and lp.diameter == 9  # largest odd <= 0.8 * 12
+    assert lp.separation == pytest.approx(0.6 * D)
+    assert lp.smoothing_size % 2 == 1
+    assert lp.minmass > 0
+    with pytest.raises(InvalidParameterError, match="diameter"):
+        default_locate_parameters(m.frames[:1], -3)
+
+
+def test_locate_subpixel_accuracy():
+    m, _, f = located(0.3)
+    mt = match_truth(f, m.truth, 0.3 * D)
+    inside = (mt["x"].between(D, 255 - D)) & (mt["y"].between(D, 255 - D))
+    mt = mt[inside]
+    assert (mt["tid"] >= 0).all()  # no spurious features away from the edges
+    truth_in = m.truth[m.truth["x"].between(D, 255 - D) & m.truth["y"].between(D, 255 - D)]
+    assert mt["tid"].ge(0).sum() / len(truth_in) > 0.98  # grains found
+    # measured: bias ~0.01 px, RMS 0.10-0.14 px per coordinate (noise 2 %, 12 px grains)
+    for e in ("ex", "ey"):
+        assert abs(mt[e].mean()) < 0.05
+        assert np.sqrt((mt[e] ** 2).mean()) < 0.25
+
+
+@pytest.mark.parametrize("v_wall", [0.3, 0.7])
+def test_flow_linking_recovers_truth(v_wall):
+    m, _, f = located(v_wall)
+    res = link_flow(f, grain_diameter=D)
+    assert res.success, res.message
+    s = link_scores(res.tracks, m.truth, D)
+    assert s["fraction_correct"] > 0.995
+    for k, y in enumerate((0.5, 1.5, 2.5)):
+        v, n = row_speed(s, m.cell, y)
+        assert n > 300
+        assert v == pytest.approx(m.profiles.loc[k, "v"], rel=0.02)
+    d = res.diagnostics
+    assert d["fraction_linked"] > 0.97
+    assert d["residual_rms_spacing"] < 0.1
+    assert len(res.history) <= 3 and "flow_used" in res.history[0]
+
+
+def test_plain_linking_biased_low_beyond_half_spacing():
+    """At 0.7 d/frame trackpy's minimal-displacement links pick the grain behind."""
+    m, _, f = located(0.7)
+    plain = link_scores(link_plain(f, 0.8 * D), m.truth, D)
+    ours = link_scores(link_flow(f, grain_diameter=D).tracks, m.truth, D)
+    v_plain, _ = row_speed(plain, m.cell, 0.5)
+    v_ours, _ = row_speed(ours, m.cell, 0.5)
+    assert v_plain < 0.5 * 0.7  # measured: -0.30 d/frame, i.e. 0.7 - 1 spacing
+    assert v_ours == pytest.approx(0.7, rel=0.01)
+    assert plain["fraction_correct"] < ours["fraction_correct"] - 0.03
+
+
+def test_plain_linking_fine_when_slow():
+    m, _, f = located(0.3)
+    plain = link_scores(link_plain(f, 0.8 * D), m.truth, D)
+    assert plain["fraction_correct"] > 0.995
+    assert row_speed(plain, m.cell, 0.5)[0] == pytest.approx(0.3, rel=0.02)
+
+
+@pytest.mark.parametrize("v_wall", [0.3, 0.7])
+def test_geometry_estimated_from_flow(v_wall):
+    m, _, f = located(v_wall)
+    res = link_flow(f, grain_diameter=D)
+    g = res.geometry
+    assert g.kind == "circular" and g.source["center"] == "estimated"
+    # measured: within 0.5 px of (128, -24) and 1 px of R = 80
+    assert np.hypot(g.center[0] - 128, g.center[1] + 24) < 2.0
+    assert g.inner_radius == pytest.approx(80, abs=2.0)
+
+
+def test_given_geometry_is_kept():
+    m, _, f = located(0.7)
+    res = link_flow(f, grain_diameter=D, center=m.cell.center, inner_radius=80.0)
+    assert res.geometry.center == m.cell.center and res.geometry.inner_radius == 80.0
+    assert res.geometry.source == {"center": "given", "inner_radius": "given"}
+    assert link_scores(res.tracks, m.truth, D)["fraction_correct"] > 0.995
+
+
+def test_linear_fallback_without_curvature():
+    """A huge inner radius: the rows are straight in the field of view."""
+    cell = CouetteCell(shape=(128, 192), center=(96.0, -1e5), inner_radius=1e5 - 10)
+    m = make_movie(cell, n_frames=25, v_wall=0.7, rng=np.random.default_rng(5))
+    f = locate_frames(m.frames, default_locate_parameters(m.frames[:2], D), progress=False)
+    geom, diag = estimate_geometry(f, grain_diameter=D)
+    assert geom.kind == "linear", diag
+    res = link_flow(f, grain_diameter=D)
+    assert res.geometry.kind == "linear"
+    assert link_scores(res.tracks, m.truth, D)["fraction_correct"] > 0.99
+
+
+def test_link_diagnostics_of_plain_links():
+    m, _, f = located(0.7)
+    d = link_diagnostics(link_plain(f, 0.8 * D), None, None, D)
+    assert 0 < d["fraction_linked"] <= 1 and "residual_rms_px" not in d
+
+
+def test_no_flow_raises_with_hint():
+    cell = CouetteCell(shape=(96, 96), center=(48.0, -60.0), inner_radius=60.0)
+    m = make_movie(cell, n_frames=6, v_wall=0.0, fluct=0.0, rng=np.random.default_rng(2))
+    f = locate_frames(m.frames, default_locate_parameters(m.frames[:2], D), progress=False)
+    with pytest.raises(InputDataError, match="--center"):
+        link_flow(f, grain_diameter=D)
+
+
+def test_features_need_trackpy_columns():
+    with pytest.raises(InputDataError, match="'frame'"):
+        link_flow(pd.DataFrame({"x": [1.0], "y": [2.0]}), grain_diameter=D)
+
+
+def test_parallel_locate_matches_serial(tmp_path):
+    m, lp, f = located(0.3)
+    path = write_tiff(tmp_path / "m.tif", m.frames[:8])
+    f2 = locate_frames(path, lp, processes=2, chunk=3, progress=False)
+    f1 = f[f["frame"] < 8].reset_index(drop=True)
+    pd.testing.assert_frame_equal(f1[["frame", "x", "y", "mass"]],
+                                  f2[["frame", "x", "y", "mass"]])
+
+
+def test_track_movie_wrapper(tmp_path):
+    m, _, _ = located(0.7)
+    path = write_tiff(tmp_path / "m.tif", m.frames[:12])
+    res = track_movie(path, D, progress=False)
+    assert list(res.tracks.columns[:4]) == ["frame", "particle", "x", "y"]
+    assert {"mass", "size", "ecc", "signal", "raw_mass", "ep"} <= set(res.tracks.columns)
+    assert res.parameters["locate"]["diameter"] == 9
+    assert res.diagnostics["fraction_linked"] > 0.95
+    plain = track_movie(path, D, link="plain", progress=False)
+    assert plain.link is None and len(plain.tracks) == len(res.tracks)
+    with pytest.raises(InvalidParameterError, match="link"):
+        track_movie(path, D, link="magic")
+
+
+def test_unreadable_movie(tmp_path):
+    bad = tmp_path / "junk.tif"
+    bad.write_bytes(b"this is not a tiff")
+    with pytest.raises(InputDataError, match="junk.tif.*multi-page TIFF"):
+        open_movie(bad)
+    with pytest.raises(InputDataError, match="does not exist"):
+        open_movie(tmp_path / "missing.cine")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputDataError, match="no images"):
+        open_movie(tmp_path / "empty")
+    odd = tmp_path / "movie.xyz"
+    odd.write_bytes(b"\0" * 100)
+    with pytest.raises(InputDataError, match="movie.xyz"):
+        open_movie(odd)
