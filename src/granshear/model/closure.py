@@ -321,12 +321,13 @@ def _psi_integral_default(c: Closure, X):
         z = lnX[mid]
         seg = np.clip(np.searchsorted(edges, z) - 1, 0, len(edges) - 2)
         u = (2 * z - edges[seg] - edges[seg + 1]) / (edges[seg + 1] - edges[seg])
-        cf = coef[seg]
+        cf = coef.T[:, seg]  # (degree+1, n), rows contiguous for the recurrence
         b1 = np.zeros_like(u)
         b2 = np.zeros_like(u)
-        for j in range(cf.shape[1] - 1, 0, -1):
-            b1, b2 = 2 * u * b1 - b2 + cf[:, j], b1
-        out[mid] = (u * b1 - b2 + cf[:, 0]) * X[mid] / c.eta0
+        u2 = 2 * u
+        for j in range(cf.shape[0] - 1, 0, -1):
+            b1, b2 = u2 * b1 - b2 + cf[j], b1
+        out[mid] = (u * b1 - b2 + cf[0]) * X[mid] / c.eta0
     high = ~low & ~mid
     if high.any():
         # Psi = (X - K(X))/eta0, K(X) = int_0^X dx/(1 + r x^b)
