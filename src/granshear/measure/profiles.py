@@ -89,6 +89,9 @@ _HEX_DENSITY = 2.0 / math.sqrt(3.0)
 _RESOLVE_Z = 2.0
 # per-step sums accumulated per (frame, bin)
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
+_CHUNK = 1 << 19          # steps per chunk of the main pass: temporaries stay in cache
+_SUBSAMPLE = 2_000_000    # steps used for the geometry, bin range and density
+_LAG_MAX = 2_000_000      # about this many rows feed the lag-based noise estimate
 
 
 @dataclass
@@ -189,14 +192,15 @@ def _stable_argsort_int(a: np.ndarray) -> np.ndarray:
 
 
 def _order_rows(frame: np.ndarray, particle: np.ndarray):
-    """Permutation to (particle, frame) order, or None if already ordered."""
+    """Permutation to (particle, frame) order (None if ordered) and whether no frame gaps."""
     dp = np.diff(particle)
     df = np.diff(frame)
-    if np.all((dp > 0) | ((dp == 0) & (df > 0))):
-        return None
+    same = dp == 0
+    if np.all((dp > 0) | (same & (df > 0))):
+        return None, bool(np.all(df[same] == 1))
     if np.all(df >= 0):  # frame-sorted (trackpy's natural order): one stable pass
-        return _stable_argsort_int(particle - particle.min())
-    return np.lexsort((frame, particle))
+        return _stable_argsort_int(particle - particle.min()), False
+    return np.lexsort((frame, particle)), False
 
 
 def _check_duplicates(frame, particle):
@@ -306,25 +310,26 @@ def _gradient(v, y):
     return out
 
 
-def _lag_sums(x, y, particle, frame, cx, cy, fidx, n_frames_c, coarse, max_steps=4_000_000):
-    """Per-(coarse) frame sums of radial lag-k displacements, k = 1, 2, 3 (px)."""
-    ok = (particle[3:] == particle[:-3]) & (frame[3:] - frame[:-3] == 3)
-    i0 = np.flatnonzero(ok)
-    stride = max(1, i0.size // max_steps)
-    i0 = i0[::stride]
-    out = np.zeros((n_frames_c, 7))
-    if i0.size < 10:
-        return out, int(i0.size)
-    key = fidx[i0] // coarse
-    out[:, 0] = np.bincount(key, minlength=n_frames_c)
+def _lag_chunk(x, y, particle, frame, s, e, cx, cy, fkey_of, out):
+    """Add radial lag-k (k = 1, 2, 3) displacement sums of segments starting at rows s..e-1."""
+    e = min(e, particle.size - 3)
+    if e <= s:
+        return 0
+    ok = (particle[s + 3:e + 3] == particle[s:e]) & (frame[s + 3:e + 3] - frame[s:e] == 3)
+    if not ok.any():
+        return 0
+    i0 = np.flatnonzero(ok) + s
+    key = fkey_of(frame[i0])
+    m = out.shape[0]
+    out[:, 0] += np.bincount(key, minlength=m)
     x0, y0 = x[i0] - cx, y[i0] - cy
     for k in (1, 2, 3):
         xk, yk = x[i0 + k] - cx, y[i0 + k] - cy
         mx, my = 0.5 * (x0 + xk), 0.5 * (y0 + yk)
         dr = ((xk - x0) * mx + (yk - y0) * my) / np.hypot(mx, my)
-        out[:, 2 * k - 1] = np.bincount(key, dr, n_frames_c)
-        out[:, 2 * k] = np.bincount(key, dr * dr, n_frames_c)
-    return out, int(i0.size)
+        out[:, 2 * k - 1] += np.bincount(key, dr, m)
+        out[:, 2 * k] += np.bincount(key, dr * dr, m)
+    return int(i0.size)
 
 
 def _noise2_from_lags(L):
@@ -394,32 +399,32 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     rng = np.random.default_rng(rng)
     cols = _validate_tracks(tracks)
     frame, particle, x, y = cols["frame"], cols["particle"], cols["x"], cols["y"]
+    ep = cols.get("ep")
     n_rows = frame.size
-    order = _order_rows(frame, particle)
+    order, is_sorted_strict_unit = _order_rows(frame, particle)
     if order is not None:
         frame, particle, x, y = frame[order], particle[order], x[order], y[order]
-        if "ep" in cols:
-            cols["ep"] = cols["ep"][order]
-    _check_duplicates(frame, particle)
+        ep = None if ep is None else ep[order]
+        _check_duplicates(frame, particle)  # (already excluded for ordered input)
 
-    same = particle[1:] == particle[:-1]
-    dfr = frame[1:] - frame[:-1]
-    step_ok = same & (dfr == 1)
-    n_gap = int((same & (dfr > 1)).sum())
-    i0 = np.flatnonzero(step_ok)
-    if i0.size == 0:
-        msg = ("tracks contain no step between consecutive frames of the same particle; "
-               "check that 'particle' links grains across frames (run the linker)")
-        raise InputDataError(msg)
-    if n_gap:
-        warnings.append(f"{n_gap} step(s) across gaps in the frame numbers were dropped")
-    x0, y0, x1, y1 = x[i0], y[i0], x[i0 + 1], y[i0 + 1]
+    # ---- a strided subsample of the steps fixes the geometry and the bin range cheaply
+    n_cand = n_rows - 1
+    stride = max(1, n_cand // _SUBSAMPLE)
+    sub = slice(0, n_cand, stride)
+    ok_s = (particle[1:][sub] == particle[:-1][sub]) & ((frame[1:] - frame[:-1])[sub] == 1)
+    if not ok_s.any():
+        if stride == 1 or not ((particle[1:] == particle[:-1]) & (np.diff(frame) == 1)).any():
+            msg = ("tracks contain no step between consecutive frames of the same particle; "
+                   "check that 'particle' links grains across frames (run the linker)")
+            raise InputDataError(msg)
+    xs0, ys0 = x[:-1][sub][ok_s], y[:-1][sub][ok_s]
+    xs1, ys1 = x[1:][sub][ok_s], y[1:][sub][ok_s]
 
     geometry: dict[str, Any] = {"grain_diameter_px": D}
     if center is None:
-        (cx, cy), cdiag = estimate_center(x0, y0, x1, y1)
-        geometry["center_source"] = "estimated from the velocity field (chords perpendicular " \
-                                    "to radii)"
+        (cx, cy), cdiag = estimate_center(xs0, ys0, xs1, ys1)
+        geometry["center_source"] = ("estimated from the velocity field (chords perpendicular "
+                                     "to radii)")
         geometry["center_estimate"] = cdiag
     else:
         try:
@@ -432,17 +437,10 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
             raise InvalidParameterError(msg)
         geometry["center_source"] = "given"
     geometry["center_px"] = [cx, cy]
-
-    mx = 0.5 * (x0 + x1) - cx
-    my = 0.5 * (y0 + y1) - cy
-    dx = x1 - x0
-    dy = y1 - y0
-    r = np.hypot(mx, my)
-    if np.any(r == 0):
-        msg = "a step midpoint coincides with the cell centre; the centre is wrong"
-        raise InputDataError(msg)
+    smx, smy = 0.5 * (xs0 + xs1) - cx, 0.5 * (ys0 + ys1) - cy
+    sr = np.hypot(smx, smy)
     if inner_radius is None:
-        R, rdiag = estimate_inner_radius(r, D)
+        R, rdiag = estimate_inner_radius(sr, D)
         geometry["inner_radius_source"] = "estimated: innermost tracked grains touch the wall"
         geometry["inner_radius_estimate"] = rdiag
         if R <= 0:
@@ -454,7 +452,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         geometry["inner_radius_source"] = "given"
     geometry["inner_radius_px"] = R
 
-    radial_fraction = _azimuthal_check(mx, my, dx, dy)
+    radial_fraction = _azimuthal_check(smx, smy, xs1 - xs0, ys1 - ys0)
     geometry["radial_fraction_of_mean_motion"] = radial_fraction
     if radial_fraction > 0.5:
         msg = (f"the mean motion is not azimuthal about the centre ({cx:.1f}, {cy:.1f}) px: "
@@ -464,106 +462,154 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     if radial_fraction > 0.2:
         warnings.append(f"{radial_fraction:.0%} of the coarse-grained mean motion is radial "
                         "about the given centre; check the centre")
+    sy = (sr - R) / D
 
-    inv = 1.0 / (r * D)
-    v_par = (mx * dy - my * dx) * inv
-    v_perp = (mx * dx + my * dy) * inv
-    ys = (r - R) / D
-    total = float(v_par.sum())
-    sense = 1.0 if total >= 0 else -1.0
-    if sense < 0:
-        v_par = -v_par
-    inside = ys < 0
-    n_inside = int(inside.sum())
-    if n_inside > 0.5 * ys.size:
-        msg = (f"{n_inside} of {ys.size} steps ({n_inside / ys.size:.0%}) lie inside the inner "
-               f"radius {R:.1f} px about the centre ({cx:.1f}, {cy:.1f}) px: the geometry does "
-               "not contain the tracks. Check --center / --inner-radius (px) or omit them to "
+    def inside_error(n_in, n_all):
+        msg = (f"{n_in} of {n_all} steps ({n_in / n_all:.0%}) lie inside the inner radius "
+               f"{R:.1f} px about the centre ({cx:.1f}, {cy:.1f}) px: the geometry does not "
+               "contain the tracks. Check --center / --inner-radius (px) or omit them to "
                "estimate them")
-        raise InputDataError(msg)
-    if n_inside:
-        warnings.append(f"{n_inside} step(s) ({n_inside / ys.size:.2%}) inside the inner radius "
-                        "were dropped")
+        return InputDataError(msg)
+
+    if (sy < 0).mean() > 0.5:
+        raise inside_error(int((sy < 0).sum()), sy.size)
     if y_max is None:
-        n_bins = max(1, int(np.ceil(ys.max() / w)))
+        n_bins = max(1, int(np.ceil(sy.max() / w)))
     else:
         n_bins = max(1, int(np.ceil(require_positive(y_max, "y_max") / w)))
-    b = np.floor(ys / w).astype(np.int64)
-    keep = (b >= 0) & (b < n_bins)
-    n_beyond = int((b >= n_bins).sum())
-    all_kept = bool(keep.all())
+    nb1 = n_bins + 3  # plus columns for steps inside the wall, beyond y_max and non-steps
 
-    def sel(a):
-        return a if all_kept else a[keep]
-
-    b, v_par, v_perp, ys = sel(b), sel(v_par), sel(v_perp), sel(ys)
-    fstep = sel(frame[i0])
-    if b.size == 0:
-        msg = "no step falls in the radial bins; check the geometry and y_max"
-        raise InputDataError(msg)
-    yoff = ys - (b + 0.5) * w  # offsets from the bin centre: avoids cancellation
-
-    # ---- localization noise
+    # ---- noise source
     noise_info: dict[str, Any] = {}
     noise_from_ep = False
+    use_lags = False
+    noise2_lag = 0.0
+    if static_error is not None:
+        s_err = float(static_error)
+        if not math.isfinite(s_err) or s_err < 0:
+            msg = f"static_error must be finite and >= 0 (px), got {static_error!r}"
+            raise InvalidParameterError(msg)
+        noise2_lag = 2 * (s_err / D) ** 2
+        noise_info.update(method="given", sigma_px=s_err)
+    elif ep is not None and np.all(np.isfinite(ep)):
+        noise_from_ep = True
+        noise_info["method"] = "trackpy ep column"
+    else:
+        if ep is not None:
+            warnings.append("the ep column has NaN values; localization noise estimated from "
+                            "the lag dependence of the displacement variance instead")
+        use_lags = True
+
     f_min = int(frame.min())
     n_frames = int(frame.max()) - f_min + 1
     # coarsen frames so that the (frame, bin) arrays stay small
-    coarse = max(1, int(np.ceil(n_frames * n_bins / 4e6)))
+    coarse = max(1, int(np.ceil(n_frames * nb1 / 4e6)))
     n_fc = (n_frames + coarse - 1) // coarse
-    fidx_rows = frame - f_min
-    fkey = (fstep - f_min) // coarse
-    lag_frames = None
-    noise2_lag = 0.0
-    if static_error is not None:
-        s = float(static_error)
-        if not math.isfinite(s) or s < 0:
-            msg = f"static_error must be finite and >= 0 (px), got {static_error!r}"
-            raise InvalidParameterError(msg)
-        noise2_lag = 2 * (s / D) ** 2
-        noise_info.update(method="given", sigma_px=s)
-    elif "ep" in cols and np.all(np.isfinite(cols["ep"])):
-        ep = cols["ep"]
-        e = sel((ep[i0] ** 2 + ep[i0 + 1] ** 2) / D**2)
-        noise_from_ep = True
-        noise_info.update(method="trackpy ep column", sigma_px=float(np.sqrt(np.mean(e) / 2) * D))
-    else:
-        if "ep" in cols:
-            warnings.append("the ep column has NaN values; localization noise estimated from "
-                            "the lag dependence of the displacement variance instead")
-        lag_frames, n_lag = _lag_sums(x, y, particle, frame, cx, cy, fidx_rows, n_fc, coarse)
+
+    def fkey_of(f):
+        return f - f_min if coarse == 1 else (f - f_min) // coarse
+
+    # ---- the full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments
+    F = np.zeros((n_fc * nb1, len(_STATS)))
+    lag = np.zeros((n_fc, 7)) if use_lags else None
+    n_lag = 0
+    n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
+    lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
+    n_gap_possible = not is_sorted_strict_unit
+    n_gap = 0
+    m = n_fc * nb1
+    inv_d, inv_w = 1.0 / D, 1.0 / w
+    for c in range(n_chunks):
+        s0, e0 = c * _CHUNK, min(n_cand, (c + 1) * _CHUNK)
+        same = particle[s0 + 1:e0 + 1] == particle[s0:e0]
+        f0 = frame[s0:e0]
+        dfr = frame[s0 + 1:e0 + 1] - f0
+        valid = same & (dfr == 1)
+        if n_gap_possible:
+            n_gap += int(np.count_nonzero(same & (dfr > 1)))
+        xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
+        dx, dy = xb - xa, yb - ya
+        mx = 0.5 * (xa + xb) - cx
+        my = 0.5 * (ya + yb) - cy
+        r = np.hypot(mx, my)
+        if not r.all() and np.any((r == 0) & valid):
+            msg = "a step midpoint coincides with the cell centre; the centre is wrong"
+            raise InputDataError(msg)
+        vp = (mx * dy - my * dx) / r  # px/frame; scaled to d/frame in the sums
+        vr = (mx * dx + my * dy) / r
+        t = (r - R) * inv_d
+        # columns: 0 inside the wall, 1..n_bins the bins, n_bins+1 beyond, n_bins+2 no step
+        b = np.clip(np.floor(t * inv_w), -1, n_bins) + 1
+        b[~valid] = n_bins + 2
+        yoff = t - (b - 0.5) * w  # offset from the bin centre: avoids cancellation
+        key = fkey_of(f0) * nb1 + b.astype(np.int64)
+        F[:, 0] += np.bincount(key, minlength=m)
+        F[:, 1] += np.bincount(key, yoff, m)
+        F[:, 2] += np.bincount(key, yoff * yoff, m)
+        F[:, 3] += np.bincount(key, vp, m)
+        F[:, 4] += np.bincount(key, vp * vp, m)
+        F[:, 5] += np.bincount(key, vp * yoff, m)
+        F[:, 6] += np.bincount(key, vr, m)
+        F[:, 7] += np.bincount(key, vr * vr, m)
+        if noise_from_ep:
+            F[:, 8] += np.bincount(key, ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2, m)
+        if use_lags and c % lag_every == 0:
+            n_lag += _lag_chunk(x, y, particle, frame, s0, e0, cx, cy, fkey_of, lag)
+
+    F = F.reshape(n_fc, nb1, len(_STATS))
+    col_n = F[:, :, 0].sum(axis=0)
+    n_inside, n_beyond = int(col_n[0]), int(col_n[n_bins + 1])
+    n_valid = int(col_n[:n_bins + 2].sum())
+    F = F[:, 1:n_bins + 1]
+    # px -> d in the velocity moments (and the ep noise)
+    for j, p_ in ((3, 1), (4, 2), (5, 1), (6, 1), (7, 2), (8, 2)):
+        F[:, :, j] *= inv_d**p_
+    if n_valid == 0:
+        msg = ("tracks contain no step between consecutive frames of the same particle; "
+               "check that 'particle' links grains across frames (run the linker)")
+        raise InputDataError(msg)
+    if n_inside > 0.5 * n_valid:
+        raise inside_error(n_inside, n_valid)
+    if n_gap:
+        warnings.append(f"{n_gap} step(s) across gaps in the frame numbers were dropped")
+    if n_inside:
+        warnings.append(f"{n_inside} step(s) ({n_inside / n_valid:.2%}) inside the inner radius "
+                        "were dropped")
+    if n_beyond:
+        warnings.append(f"{n_beyond} step(s) beyond the last bin (y > {n_bins * w:g} d) were "
+                        "left out")
+    # the flow sense: the inner wall drags everything one way
+    sense = 1.0 if F[:, :, 3].sum() >= 0 else -1.0
+    if sense < 0:
+        F[:, :, 3] *= -1
+        F[:, :, 5] *= -1
+    n_binned = int(F[:, :, 0].sum())
+    if n_binned == 0:
+        msg = "no step falls in the radial bins; check the geometry and y_max"
+        raise InputDataError(msg)
+
+    if use_lags:
         if n_lag < 10:
             warnings.append("too few 4-frame track segments to estimate the localization noise; "
                             "no noise correction applied (give --static-error)")
             noise_info.update(method="none (too few segments)", sigma_px=0.0)
-            lag_frames = None
+            lag = None
         else:
-            tot = lag_frames.sum(axis=0)
-            c0, vk = _noise2_from_lags(tot)
+            c0, vk = _noise2_from_lags(lag.sum(axis=0))
             noise_info.update(method="lag extrapolation (3 v1 - 3 v2 + v3 = 2 sigma^2)",
                               lag_variances_px2=[float(v) for v in vk], n_segments=n_lag)
             if not c0 > 0:
                 warnings.append(f"lag-extrapolated noise variance {c0:.3g} px^2 is not positive;"
                                 " assuming negligible localization noise")
                 c0 = 0.0
-                lag_frames = None
+                lag = None
             noise2_lag = c0 / D**2
             noise_info["sigma_px"] = float(np.sqrt(c0 / 2))
-    if not noise_from_ep:
-        e = None
+    if noise_from_ep:
+        tot = F[:, :, 8].sum() / n_binned
+        noise_info["sigma_px"] = float(np.sqrt(tot / 2) * D)
     noise_info["sigma_d"] = noise_info.get("sigma_px", 0.0) / D
     noise_info["corrected"] = bool(noise_correction)
-
-    # ---- per-(frame, bin) sums
-    key = fkey * n_bins + b
-    m = n_fc * n_bins
-    weights = (None, yoff, yoff * yoff, v_par, v_par * v_par, v_par * yoff, v_perp,
-               v_perp * v_perp, e)
-    F = np.zeros((n_fc, n_bins, len(_STATS)))
-    for j, wt in enumerate(weights):
-        if j == 8 and wt is None:
-            continue
-        F[:, :, j] = np.bincount(key, wt, minlength=m).reshape(n_fc, n_bins)
 
     # ---- block length from the autocorrelation of per-frame bin means
     thr = 3.0 / math.sqrt(max(n_fc, 1))
@@ -582,11 +628,11 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     Stot = Sb.sum(axis=0)
     W = rng.multinomial(n_blocks, np.full(n_blocks, 1.0 / n_blocks), size=n_boot).astype(float)
     Sboot = (W @ Sb.reshape(n_blocks, -1)).reshape(n_boot, n_bins, len(_STATS))
-    if lag_frames is not None and noise_correction:
-        Lb = np.add.reduceat(lag_frames, starts, axis=0)
+    if lag is not None and noise_correction:
+        Lb = np.add.reduceat(lag, starts, axis=0)
         noise2_boot = (_noise2_from_lags(W @ Lb)[0] / D**2)[:, None]
-        noise_info["sigma_px_err"] = float(np.std(np.sqrt(np.maximum(noise2_boot, 0) / 2), ddof=1)
-                                           * D)
+        noise_info["sigma_px_err"] = float(
+            np.std(np.sqrt(np.maximum(noise2_boot, 0) / 2), ddof=1) * D)
     else:
         noise2_boot = noise2_lag
 
@@ -598,13 +644,14 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     n = est["n"]
     centres = (np.arange(n_bins) + 0.5) * w
     y_mean = centres + est["ym"]
-    boot_ym = np.where(np.isfinite(y_mean), y_mean, centres)
-    with np.errstate(invalid="ignore"):
-        v_err = np.nanstd(boot["v"], axis=0, ddof=1) if n_boot > 1 else np.full(n_bins, np.nan)
     good = n >= 3
-    shear = _gradient(np.where(good, est["v"], np.nan)[None], boot_ym)[0]
-    shear_b = _gradient(np.where(good[None], boot["v"], np.nan), boot_ym)
-    shear_err = np.nanstd(shear_b, axis=0, ddof=1)
+    grid_y = np.where(good, y_mean, centres)
+    with np.errstate(invalid="ignore"):
+        v_err = np.nanstd(boot["v"], axis=0, ddof=1)
+    shear = _gradient(np.where(good, est["v"], np.nan)[None], grid_y)[0]
+    shear_b = _gradient(np.where(good[None], boot["v"], np.nan), grid_y)
+    with np.errstate(invalid="ignore"):
+        shear_err = np.nanstd(shear_b, axis=0, ddof=1)
 
     fluct = {}
     unresolved = {}
@@ -627,8 +674,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         warnings.append(f"{int(empty.sum())} empty bin(s) at y = "
                         f"{[float(c) for c in centres[empty]]}; their rows are NaN")
 
-    # ---- density: steps per frame per unit bin area inside the field of view
-    density = _density(mx, my, r, R, D, w, n_bins, keep, all_kept, n, n_frames)
+    density = _density(smx, smy, sr, R, D, w, n_bins, n, n_frames)
 
     conv = cal.per_frame_to_output
     table = pd.DataFrame({
@@ -647,9 +693,9 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         "dv_par_raw": conv(fluct["par"][2]),
         "dv_perp_raw": conv(fluct["perp"][2]),
     })
-    for c in table.columns:
-        if c not in ("y", "n", "density"):
-            table.loc[empty, c] = np.nan
+    for col in table.columns:
+        if col not in ("y", "n"):
+            table.loc[empty, col] = np.nan
     tu = cal.time_unit
     metadata = {
         "geometry": geometry,
@@ -659,7 +705,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                            else "-theta (from +x towards -y in the image coordinates)"),
         "rotation_sign": sense,
         "bin_width_d": w,
-        "counts": {"rows": n_rows, "steps": int(i0.size), "steps_binned": int(b.size),
+        "counts": {"rows": n_rows, "steps": n_valid, "steps_binned": n_binned,
                    "steps_dropped_gap": n_gap, "steps_inside_inner_radius": n_inside,
                    "steps_beyond_last_bin": n_beyond, "frames": n_frames},
         "noise": noise_info,
@@ -667,8 +713,9 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                       "n_blocks": int(n_blocks), "correlated_lags": int(mlag),
                       "autocorr_threshold": thr, "autocorr_v_par": rho_v[:20],
                       "autocorr_v_perp2": rho_u[:20], "frame_coarsening": coarse},
-        "corrections": {"noise": bool(noise_correction), "shear_broadening": bool(
-            shear_correction), "resolve_threshold_stderr": _RESOLVE_Z},
+        "corrections": {"noise": bool(noise_correction),
+                        "shear_broadening": bool(shear_correction),
+                        "resolve_threshold_stderr": _RESOLVE_Z},
         "unresolved_y": unresolved,
         "warnings": warnings,
     }
@@ -677,11 +724,9 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     return ProfilesResult(table=table, metadata=metadata)
 
 
-def _density(mx, my, r, R, D, w, n_bins, keep, all_kept, n, n_frames, max_steps=1_000_000):
+def _density(mx, my, r, R, D, w, n_bins, n, n_frames):
     """Grain centres per d^2 per frame in each bin, over the angular field of view."""
-    stride = max(1, mx.size // max_steps)
-    sub = slice(None, None, stride)
-    kx, ky, kr = mx[sub], my[sub], r[sub]
+    kx, ky, kr = mx, my, r
     kb = np.floor((kr - R) / (D * w)).astype(np.int64)
     ok = (kb >= 0) & (kb < n_bins)
     if not ok.any():
