@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import optimize
+from scipy import optimize, stats
 
 from .errors import InputDataError, InvalidParameterError
 from .model.two_region import TwoRegion
@@ -569,3 +569,223 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         dof=dof, chi2_dof=chi2 / dof if dof > 0 else float("nan"), residuals=resid,
         success=status == 0, status=status, message=message, fluctuation=p.fluctuation,
         noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev)
+
+
+# ----------------------------------------------------------------- scaling fit
+def shear_rate(y, v, v_err=None):
+    """Central-difference ``dV/dy`` at the interior bins, with its covariance.
+
+    Parameters
+    ----------
+    y, v : array_like, shape (n,)
+        Bin centres (increasing) and mean velocity.
+    v_err : array_like, shape (n,), optional
+        Standard errors of ``v``.
+
+    Returns
+    -------
+    y_mid, rate : ndarray, shape (n - 2,)
+        Interior bin centres and ``(v[i+1] - v[i-1]) / (y[i+1] - y[i-1])``.
+    cov : ndarray, shape (n - 2, n - 2) or None
+        Covariance of ``rate`` from independent ``v`` errors; neighbours two bins
+        apart share a velocity and are correlated.
+    """
+    y, v = np.asarray(y, dtype=float), np.asarray(v, dtype=float)
+    n = y.size
+    D = np.zeros((n - 2, n))
+    i = np.arange(n - 2)
+    h = y[2:] - y[:-2]
+    D[i, i] = -1.0 / h
+    D[i, i + 2] = 1.0 / h
+    cov = None
+    if v_err is not None:
+        cov = (D * np.asarray(v_err, dtype=float) ** 2) @ D.T
+    return y[1:-1], D @ v, cov
+
+
+@dataclass
+class ScalingFit:
+    r"""Result of :func:`fit_scaling`: :math:`\delta V = c\,|dV/dy|^\alpha`.
+
+    Attributes
+    ----------
+    alpha, beta : float
+        Exponent and ``beta = (1/alpha + 1)/2`` (Eq. scaling_theo).
+    log_prefactor : float
+        ``ln c``.
+    stderr : dict
+        One-sigma errors of ``alpha``, ``beta``, ``log_prefactor``.
+    fit_range : tuple of float
+        ``(y_min, y_max)`` actually used (centres of the first and last point).
+    y, rate, dv, used : ndarray
+        All interior bins, their ``|dV/dy|`` and ``dv``, and the mask of the fitted ones.
+    chi2_dof, p_value : float
+        Of the effective-variance residuals; errors are scaled by
+        ``sqrt(chi2/dof)`` when ``p_value < 0.05`` (``scaled``).
+    """
+
+    alpha: float
+    beta: float
+    log_prefactor: float
+    stderr: dict[str, float]
+    fit_range: tuple[float, float]
+    n_points: int
+    chi2: float
+    dof: int
+    chi2_dof: float
+    p_value: float
+    scaled: bool
+    y: np.ndarray
+    rate: np.ndarray
+    rate_err: np.ndarray
+    dv: np.ndarray
+    dv_err: np.ndarray
+    used: np.ndarray
+    success: bool
+    message: str
+    method: str
+    warnings: list[str]
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (the ``scaling`` object of ``fit.json``)."""
+        return {
+            "alpha": self.alpha, "beta": self.beta, "log_prefactor": self.log_prefactor,
+            "stderr": dict(self.stderr),
+            "fit_range": {"y_min": self.fit_range[0], "y_max": self.fit_range[1],
+                          "n_points": self.n_points},
+            "chi2": self.chi2, "dof": self.dof, "chi2_dof": self.chi2_dof,
+            "p_value": self.p_value, "errors_scaled_by_chi2": self.scaled,
+            "success": self.success, "message": self.message, "method": self.method,
+            "points": {"y": self.y, "shear_rate": self.rate, "shear_rate_err": self.rate_err,
+                       "dv": self.dv, "dv_err": self.dv_err, "used": self.used},
+        }
+
+
+def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation: str = "perp",
+                two_region: TwoRegionFit | None = None, y_min: float | None = None,
+                y_max: float | None = None, min_snr: float = 3.0) -> ScalingFit:
+    r"""Log-log fit of the fluctuation against the local shear rate (the paper's Fig. 9).
+
+    Fits :math:`\ln\delta V = \ln c + \alpha \ln|dV/dy|` by weighted least
+    squares with errors in both variables (effective variance): the residual
+    covariance is :math:`C = C_y + \alpha^2 C_x`, where :math:`C_x` is the full
+    covariance of ``ln|dV/dy|`` (central differences of neighbouring bins are
+    correlated) and :math:`C_y` the diagonal one of ``ln dv``; the residuals are
+    whitened by the Cholesky factor of ``C(alpha)``.  Errors from the Jacobian,
+    scaled by ``sqrt(chi2/dof)`` when that exceeds 1.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame or Profiles
+    height : float
+        Gap in grain diameters (validates ``y``).
+    fluctuation : {"perp", "par"}
+    two_region : TwoRegionFit, optional
+        Supplies the default ``y_min = y_w`` and, where the table lacks error
+        columns, the noise levels it estimated.
+    y_min, y_max : float, optional
+        Fit range in ``y``.  Default: every interior bin whose central-difference
+        stencil lies beyond ``y_w`` (``y[i-1] >= y_w``) and where both
+        ``|dV/dy|`` and ``dv`` are resolved.
+    min_snr : float
+        "Resolved" means value / standard error >= ``min_snr`` (at lower
+        signal-to-noise the logarithm is biased).
+
+    Returns
+    -------
+    ScalingFit
+    """
+    p = profiles if isinstance(profiles, Profiles) else prepare_profiles(
+        profiles, height=height, fluctuation=fluctuation)
+    min_snr = float(min_snr)
+    if not min_snr > 0:
+        msg = f"min_snr must be > 0, got {min_snr!r}"
+        raise InvalidParameterError(msg)
+    warnings: list[str] = []
+    v_err, dv_err = p.v_err, p.dv_err
+    if v_err is None or dv_err is None:
+        if two_region is None:
+            msg = ("the profiles have no standard errors for "
+                   f"{'v' if v_err is None else FLUCTUATIONS[p.fluctuation]}; pass the "
+                   "two-region fit (two_region=...) whose estimated noise levels are then used")
+            raise InputDataError(msg)
+        if v_err is None:
+            v_err = np.full(p.n, two_region.residuals["sigma_v"][0])
+        if dv_err is None:
+            dv_err = np.full(p.n, two_region.residuals["sigma_dv"][0])
+        warnings.append("standard errors missing from the table: using the noise levels "
+                        "estimated by the two-region fit")
+    if y_min is None:
+        if two_region is None:
+            y_min = 0.0
+            warnings.append("no y_w given (two_region or y_min): fit range starts at the wall")
+        else:
+            y_min = two_region.y_w
+    y_max = np.inf if y_max is None else float(y_max)
+    ym, rate, cov_g = shear_rate(p.y, p.v, v_err)
+    dv, sd = p.dv[1:-1], dv_err[1:-1]
+    sg = np.sqrt(np.diag(cov_g))
+    arate = np.abs(rate)
+    if two_region is not None:
+        # select on the fitted (noise-free) values: selecting on the observed ones keeps
+        # the bins whose noise happened to be upward and biases alpha
+        sel_rate = np.abs(two_region.U * two_region.model().shear_rate(ym))
+        sel_dv = two_region.fluctuation_profile(ym)
+        basis = "fitted two-region values"
+    else:
+        sel_rate, sel_dv = arate, dv
+        basis = "observed values (no two-region fit given; biased toward upward noise)"
+    with np.errstate(divide="ignore", invalid="ignore"):
+        resolved = ((sel_rate >= min_snr * sg) & (sel_dv >= min_snr * sd) & (rate < 0)
+                    & (dv > 0))
+    in_range = (p.y[:-2] >= y_min) & (ym <= y_max)
+    used = resolved & in_range
+    n_used = int(used.sum())
+    if n_used < 3:
+        msg = (f"scaling fit: only {n_used} bin(s) in y in [{y_min:g}, {y_max:g}] with both "
+               f"|dV/dy| and {FLUCTUATIONS[p.fluctuation]} resolved (value >= {min_snr:g} "
+               "standard errors, dV/dy < 0); need at least 3")
+        raise InputDataError(msg)
+    x = np.log(arate[used])
+    yv = np.log(dv[used])
+    Cx = cov_g[np.ix_(used, used)] / np.outer(arate[used], arate[used])
+    Cy = np.diag((sd[used] / dv[used]) ** 2)
+
+    def whitened(theta):
+        c, a = theta
+        L = np.linalg.cholesky(Cy + a * a * Cx)
+        return np.linalg.solve(L, yv - c - a * x)
+
+    a0, c0 = np.polyfit(x, yv, 1)
+    res = optimize.least_squares(whitened, [c0, a0], method="lm")
+    r = whitened(res.x)
+    chi2 = float(r @ r)
+    dof = n_used - 2
+    J = _jacobian(whitened, res.x, np.full(2, -np.inf), np.full(2, np.inf))
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((2, 2), np.nan)
+    # Birge scaling only when the scatter is significantly larger than the errors: with
+    # a handful of points chi2/dof > 1 by chance alone would inflate the errors
+    p_value = float(stats.chi2.sf(chi2, dof)) if dof > 0 else float("nan")
+    scaled = dof > 0 and p_value < 0.05
+    if scaled:
+        cov = cov * chi2 / dof
+    c, alpha = (float(t) for t in res.x)
+    s_c, s_a = (float(s) for s in np.sqrt(np.clip(np.diag(cov), 0, None)))
+    success = bool(res.success) and alpha > 0
+    message = "converged" if success else (
+        f"alpha = {alpha:.4g} <= 0: no power law" if res.success else f"optimizer: {res.message}")
+    beta = 0.5 * (1.0 / alpha + 1.0) if alpha != 0 else float("nan")
+    stderr = {"alpha": s_a, "beta": s_a / (2 * alpha * alpha) if alpha != 0 else float("nan"),
+              "log_prefactor": s_c}
+    yu = ym[used]
+    return ScalingFit(
+        alpha=alpha, beta=beta, log_prefactor=c, stderr=stderr,
+        fit_range=(float(yu.min()), float(yu.max())), n_points=n_used, chi2=chi2, dof=dof,
+        chi2_dof=chi2 / dof if dof > 0 else float("nan"), p_value=p_value, scaled=scaled,
+        y=ym, rate=arate, rate_err=sg, dv=dv, dv_err=sd, used=used, success=success, message=message,
+        method="effective-variance weighted least squares in log-log, full covariance of "
+               f"the central-difference shear rates; resolved bins chosen on {basis}",
+        warnings=warnings)
