@@ -1,0 +1,266 @@
+"""``granshear model flow-curve | profile | cell``: the continuum model from the shell.
+
+Closure coefficients come from flags or a TOML file (``--closure FILE``, keys
+at top level or under ``[closure]``); flags override the file.  Output is CSV
+(with a JSON sidecar) or JSON, chosen by the extension of ``-o``; without
+``-o`` a CSV table goes to standard output.  ``--plot FILE.png`` draws the
+result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io as _io
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InvalidParameterError
+from ..io import atomic_output, check_output, to_jsonable, write_json, write_sidecar
+from .asymptotics import exact_limits, paper_limits
+from .cell import Wall, solve_cell
+from .closure import Closure
+from .semi_infinite import flow_curve, profile
+
+__all__ = ["register", "closure_from_args"]
+
+_CLOSURE_KEYS = ("eta0", "eta1", "beta", "lambda0", "eps0", "restitution", "phi_c", "ell")
+
+
+def _add_closure_flags(p: argparse.ArgumentParser):
+    g = p.add_argument_group("closure (grain units; defaults from granshear.model.Closure)")
+    g.add_argument("--closure", metavar="FILE.toml", help="TOML file with closure coefficients")
+    for key in _CLOSURE_KEYS:
+        g.add_argument(f"--{key.replace('_', '-')}", dest=key, type=float, default=None)
+
+
+def closure_from_args(args) -> Closure:
+    """Build a :class:`Closure` from a TOML file and/or flags (flags win)."""
+    params: dict = {}
+    if getattr(args, "closure", None):
+        path = Path(args.closure)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise InvalidParameterError(f"--closure: file {str(path)!r} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise InvalidParameterError(f"--closure: {str(path)!r} is not valid TOML: {exc}") from None
+        data = data.get("closure", data)
+        unknown = set(data) - set(_CLOSURE_KEYS)
+        if unknown:
+            raise InvalidParameterError(
+                f"--closure: unknown keys {sorted(unknown)} in {str(path)!r}; allowed: "
+                f"{list(_CLOSURE_KEYS)}")
+        params.update(data)
+    for key in _CLOSURE_KEYS:
+        v = getattr(args, key, None)
+        if v is not None:
+            params[key] = v
+    return Closure(**params)
+
+
+def _common_output(p):
+    p.add_argument("-o", "--output", metavar="FILE", help="output .csv or .json (default: CSV to stdout)")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the result into a PNG")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+
+def register(sub):
+    model = sub.add_parser("model", help="the continuum model: flow curve, profiles, finite cell",
+                           description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    msub = model.add_subparsers(dest="model_command", metavar="MODEL_COMMAND")
+
+    fc = msub.add_parser("flow-curve", help="exact friction sigma/P and wall temperature vs U")
+    _add_closure_flags(fc)
+    fc.add_argument("--U", type=float, nargs="+", help="wall speeds (units (P/(m rho0))^0.5)")
+    fc.add_argument("--U-min", type=float, default=1e-3)
+    fc.add_argument("--U-max", type=float, default=1e2)
+    fc.add_argument("--n", type=int, default=200, help="log-spaced speeds between --U-min and --U-max")
+    _common_output(fc)
+    fc.set_defaults(func=_run_flow_curve)
+
+    pr = msub.add_parser("profile", help="exact profiles across the semi-infinite cell")
+    _add_closure_flags(pr)
+    pr.add_argument("--U", type=float, required=True, help="wall speed")
+    pr.add_argument("--depth", type=float, default=None, help="profile depth in d (default 8 delta)")
+    pr.add_argument("--n", type=int, default=201)
+    _common_output(pr)
+    pr.set_defaults(func=_run_profile)
+
+    ce = msub.add_parser("cell", help="finite gap: planar or annular, constant P or volume")
+    _add_closure_flags(ce)
+    ce.add_argument("--U", type=float, required=True, help="moving-wall speed")
+    ce.add_argument("--height", type=float, required=True, help="gap in grain diameters")
+    ce.add_argument("--inner-radius", type=float, default=None, help="annular cell: inner radius (d)")
+    ce.add_argument("--moving-wall", default="kapitza", help="kapitza[:ELL] | adiabatic | temperature:X")
+    ce.add_argument("--rest-wall", default="adiabatic", help="kapitza[:ELL] | adiabatic | temperature:X")
+    ce.add_argument("--grains-per-area", type=float, default=None,
+                    help="constant volume: grains per d^2 of wall (finds the pressure)")
+    ce.add_argument("--state", type=int, default=0, help="which state when several exist")
+    ce.add_argument("--n", type=int, default=201, help="points of the sampled profile")
+    _common_output(ce)
+    ce.set_defaults(func=_run_cell)
+    model.set_defaults(func=lambda args: (model.print_help(), 2)[1])
+
+
+# ------------------------------------------------------------------ writing
+def _write_table(args, columns: dict, meta: dict, command: str):
+    names = list(columns)
+    rows = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
+    out = args.output
+    if args.plot:
+        check_output(args.plot, force=args.force, name="--plot")
+    if out and str(out).endswith(".json"):
+        write_json(out, {"command": command, **meta, "table": {k: columns[k] for k in names}},
+                   force=args.force, name="--output")
+    elif out:
+        if not str(out).endswith(".csv"):
+            raise InvalidParameterError(f"--output must end in .csv or .json, got {out!r}")
+        check_output(out, force=args.force, name="--output")
+        from ..io import sidecar_path
+        check_output(sidecar_path(out), force=args.force, name="sidecar")
+        with atomic_output(out, force=args.force, name="--output") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            w.writerows(rows.tolist())
+        write_sidecar(out, command=command, parameters=meta.get("parameters", {}),
+                      diagnostics={k: v for k, v in meta.items() if k != "parameters"},
+                      force=args.force)
+    else:
+        buf = _io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(names)
+        w.writerows(rows.tolist())
+        sys.stdout.write(buf.getvalue())
+    if out:
+        print(f"wrote {out}", file=sys.stderr)
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path, force):
+    with atomic_output(path, force=force, mode="wb", name="--plot") as fh:
+        fig.savefig(fh, format="png", dpi=120, bbox_inches="tight")
+    print(f"wrote {path}", file=sys.stderr)
+
+
+# ------------------------------------------------------------------ commands
+def _run_flow_curve(args):
+    closure = closure_from_args(args)
+    if args.U:
+        U = np.asarray(args.U, dtype=float)
+    else:
+        if not (0 < args.U_min < args.U_max):
+            raise InvalidParameterError("--U-min and --U-max must satisfy 0 < U-min < U-max")
+        if args.n < 2:
+            raise InvalidParameterError("--n must be >= 2")
+        U = np.logspace(np.log10(args.U_min), np.log10(args.U_max), args.n)
+    fc = flow_curve(closure, U)
+    lim = exact_limits(closure)
+    meta = {"parameters": closure.as_dict(), "exact_limits": lim.as_dict(),
+            "paper_limits": paper_limits(closure).as_dict(), "info": fc.info,
+            "units": {"U": "(P/(m rho0))^0.5", "friction": "sigma/P",
+                      "wall_temperature": "rho0 T0/P"}}
+    _write_table(args, {"U": fc.U, "friction": fc.friction,
+                        "wall_temperature": fc.wall_temperature,
+                        "unphysical": fc.unphysical.astype(float)}, meta, "model flow-curve")
+    if args.plot:
+        plt = _figure()
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
+        x = fc.U / lim.U_c
+        a1.loglog(x, fc.friction, "k-", label="exact")
+        a1.axhline(lim.mu_d, ls="--", c="C0", label=r"$\mu_d$ (large U)")
+        a1.loglog(x, lim.mu_W * fc.U**lim.exponent, ":", c="C1", label=r"$\mu_W U^{(1-\beta)/\beta}$")
+        bad = fc.unphysical
+        if bad.any():
+            a1.loglog(x[bad], fc.friction[bad], "r.", ms=3, label=r"$\rho_0T_0/P\geq1$")
+        a1.set_ylim(fc.friction.min() / 1.5, fc.friction.max() * 1.5)
+        a1.set_xlabel(r"$U/U_c$")
+        a1.set_ylabel(r"$\sigma/P$")
+        a1.legend(fontsize=8)
+        a2.loglog(x, fc.wall_temperature, "k-")
+        a2.loglog(x, lim.zeta_d * fc.U**2, "--", c="C0", label=r"$\zeta_d U^2$")
+        a2.loglog(x, lim.zeta_W * fc.U**lim.T_exponent, ":", c="C1", label=r"$\zeta_W U^{2/\beta}$")
+        a2.set_ylim(fc.wall_temperature.min() / 2, fc.wall_temperature.max() * 2)
+        a2.set_xlabel(r"$U/U_c$")
+        a2.set_ylabel(r"$\rho_0 T_0/P$")
+        a2.legend(fontsize=8)
+        fig.suptitle("constant-pressure flow curve (semi-infinite cell)")
+        _save(fig, args.plot, args.force)
+        plt.close(fig)
+    return 0
+
+
+def _profile_plot(args, y, cols, title):
+    plt = _figure()
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
+    axes[0].plot(y, cols["velocity"] / cols["velocity"][0], "k-")
+    axes[0].set_ylabel("V/U")
+    axes[1].semilogy(y, cols["fluctuation"], "k-")
+    axes[1].set_ylabel(r"$\delta V/(P/m\rho_0)^{1/2}$")
+    axes[2].plot(y, cols["packing_fraction"], "k-")
+    axes[2].set_ylabel("packing fraction")
+    for a in axes:
+        a.set_xlabel("y / d")
+    fig.suptitle(title)
+    _save(fig, args.plot, args.force)
+    plt.close(fig)
+
+
+def _run_profile(args):
+    closure = closure_from_args(args)
+    if args.n < 2:
+        raise InvalidParameterError("--n must be >= 2")
+    p = profile(closure, args.U, n=args.n, depth=args.depth)
+    cols = {"y": p.y, "temperature": p.temperature, "fluctuation": p.fluctuation,
+            "velocity": p.velocity, "density": p.density,
+            "packing_fraction": p.packing_fraction, "shear_rate": p.shear_rate}
+    meta = {"parameters": {**closure.as_dict(), "U": args.U},
+            "friction": p.friction, "wall_temperature": p.wall_temperature,
+            "energy": {"work": p.work, "heat_flux_in": p.heat_flux_in,
+                       "dissipation": p.dissipation, "residual": p.energy_residual}}
+    _write_table(args, cols, meta, "model profile")
+    if args.plot:
+        _profile_plot(args, p.y, cols, f"semi-infinite cell, U = {args.U:g}")
+    return 0
+
+
+def _run_cell(args):
+    closure = closure_from_args(args)
+    walls = (Wall.parse(args.moving_wall), Wall.parse(args.rest_wall))
+    r = solve_cell(closure, args.U, args.height, walls=walls, inner_radius=args.inner_radius,
+                   grains_per_area=args.grains_per_area, state=args.state)
+    meta = {"parameters": {**closure.as_dict(), "U": args.U, "height": args.height,
+                           "inner_radius": args.inner_radius,
+                           "walls": [str(w) for w in walls],
+                           "grains_per_area": args.grains_per_area},
+            **to_jsonable(r.summary())}
+    if not r.success:
+        print(f"granshear model cell: {r.message}", file=sys.stderr)
+        if args.output and str(args.output).endswith(".json"):
+            write_json(args.output, {"command": "model cell", **meta}, force=args.force,
+                       name="--output")
+        return 1
+    if args.n < 2:
+        raise InvalidParameterError("--n must be >= 2")
+    y = np.linspace(0.0, args.height, args.n)
+    cols = {"y": y}
+    for q in ("temperature", "fluctuation", "velocity", "density", "packing_fraction",
+              "shear_rate"):
+        cols[q] = r.sample(y, q)
+    _write_table(args, cols, meta, "model cell")
+    if args.plot:
+        geo = "planar" if args.inner_radius is None else f"annular R = {args.inner_radius:g} d"
+        _profile_plot(args, y, cols, f"{geo}, H = {args.height:g} d, U = {args.U:g}, walls "
+                      f"{walls[0]} / {walls[1]}")
+    return 0
