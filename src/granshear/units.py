@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 from .errors import InvalidParameterError
 
-__all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive"]
+__all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive", "length_to_m",
+           "LENGTH_UNITS_M"]
 
 
 def require_positive(value: float, name: str, hint: str = "") -> float:
@@ -30,6 +31,20 @@ def require_positive(value: float, name: str, hint: str = "") -> float:
     return v
 
 
+#: metres per unit of the length units accepted from laboratory files
+LENGTH_UNITS_M = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6}
+
+
+def length_to_m(value, unit: str):
+    """Convert a length (or array) given in ``unit`` (m, mm, um) to metres."""
+    try:
+        factor = LENGTH_UNITS_M[unit]
+    except KeyError:
+        msg = f"length unit must be one of {sorted(LENGTH_UNITS_M)}, got {unit!r}"
+        raise InvalidParameterError(msg) from None
+    return value * factor
+
+
 @dataclass(frozen=True)
 class Calibration:
     """Camera calibration: pixels per grain diameter and frames per second.
@@ -40,16 +55,36 @@ class Calibration:
         Mean grain diameter in pixels (``d`` in px).
     fps : float or None
         Frame rate; ``None`` keeps time in frames.
+    px_per_mm : float or None
+        Image scale, needed only to convert lengths given in mm (:meth:`mm_to_px`).
     """
 
     grain_diameter_px: float
     fps: float | None = None
+    px_per_mm: float | None = None
 
     def __post_init__(self):
         require_positive(self.grain_diameter_px, "grain_diameter_px",
                          "give the grain diameter in pixels (--grain-diameter)")
         if self.fps is not None:
             require_positive(self.fps, "fps", "give the frame rate in frames per second (--fps)")
+        if self.px_per_mm is not None:
+            require_positive(self.px_per_mm, "px_per_mm", "give the image scale in px per mm")
+
+    @classmethod
+    def from_mm(cls, grain_diameter_mm: float, px_per_mm: float,
+                fps: float | None = None) -> Calibration:
+        """Calibration from the grain diameter in mm and the image scale in px/mm."""
+        d = require_positive(grain_diameter_mm, "grain_diameter_mm")
+        s = require_positive(px_per_mm, "px_per_mm")
+        return cls(grain_diameter_px=d * s, fps=fps, px_per_mm=s)
+
+    def mm_to_px(self, length_mm):
+        """Convert a length (or array) from mm to pixels (needs ``px_per_mm``)."""
+        if self.px_per_mm is None:
+            msg = "px_per_mm is needed to convert mm to px; give the camera scale"
+            raise InvalidParameterError(msg)
+        return length_mm * self.px_per_mm
 
     def px_to_d(self, length_px):
         """Convert a length (or array) from pixels to grain diameters."""

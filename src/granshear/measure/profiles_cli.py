@@ -1,0 +1,129 @@
+"""``granshear profiles``: velocity and fluctuation profiles from a track file.
+
+A thin layer over :func:`granshear.measure.profiles.compute_profiles`: read
+the tracks (CSV or Parquet), take the geometry from the flags and/or an
+experiment TOML file (flags win), write the table (CSV or Parquet, by the
+output's extension) atomically plus its JSON sidecar.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+from ..errors import InputDataError, InvalidParameterError
+from ..io import atomic_output, check_output, sidecar_path, write_sidecar
+from .experiment import load_experiment
+from .profiles import compute_profiles
+
+__all__ = ["register_profiles", "register", "read_table", "write_table"]
+
+_READERS = {".csv": pd.read_csv, ".parquet": pd.read_parquet, ".pq": pd.read_parquet}
+
+
+def read_table(path, *, name: str = "input") -> pd.DataFrame:
+    """Read a CSV or Parquet table (by extension); never modifies the file."""
+    p = Path(path)
+    reader = _READERS.get(p.suffix.lower())
+    if reader is None:
+        msg = f"{name} {str(p)!r}: unknown format {p.suffix!r}; use .csv or .parquet"
+        raise InputDataError(msg)
+    if not p.is_file():
+        msg = f"{name} {str(p)!r} does not exist"
+        raise InputDataError(msg)
+    try:
+        return reader(p)
+    except (ValueError, OSError, pd.errors.ParserError) as exc:
+        msg = f"{name} {str(p)!r} could not be read: {exc}"
+        raise InputDataError(msg) from None
+
+
+def write_table(df: pd.DataFrame, path, *, force: bool = False) -> Path:
+    """Write ``df`` as CSV or Parquet (by extension) atomically."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in _READERS:
+        msg = f"output {str(p)!r}: unknown format {p.suffix!r}; use .csv or .parquet"
+        raise InvalidParameterError(msg)
+    with atomic_output(p, force=force, mode=None) as tmp:
+        if suffix == ".csv":
+            df.to_csv(tmp, index=False)
+        else:
+            df.to_parquet(tmp, index=False)
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    out = Path(args.output)
+    check_output(out, force=args.force)
+    check_output(sidecar_path(out), force=args.force, name="sidecar")
+    if out.suffix.lower() not in _READERS:
+        msg = f"output {str(out)!r}: unknown format {out.suffix!r}; use .csv or .parquet"
+        raise InvalidParameterError(msg)
+    exp = load_experiment(args.experiment) if args.experiment else None
+    center = tuple(args.center) if args.center else (exp.center_px if exp else None)
+    inner = args.inner_radius if args.inner_radius is not None else (
+        exp.inner_radius_px if exp else None)
+    diameter = args.grain_diameter if args.grain_diameter is not None else (
+        exp.grain_diameter_px if exp else None)
+    fps = args.fps if args.fps is not None else (exp.fps if exp else None)
+    if diameter is None:
+        msg = ("the grain diameter in px is needed: pass --grain-diameter D or give "
+               "[camera] grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
+        raise InvalidParameterError(msg)
+    tracks = read_table(args.tracks, name="tracks")
+    y_max = args.y_max
+    if y_max is None and exp is not None and exp.gap_px is not None:
+        y_max = exp.gap_px / diameter
+    res = compute_profiles(tracks, center=center, inner_radius=inner, grain_diameter=diameter,
+                           bin_width=args.bin_width, fps=fps, static_error=args.static_error,
+                           n_boot=args.n_boot, rng=args.seed, y_max=y_max)
+    write_table(res.table, out, force=args.force)
+    params = {"tracks": str(args.tracks), "experiment": args.experiment,
+              "center_px": list(center) if center is not None else None,
+              "inner_radius_px": inner, "grain_diameter_px": diameter,
+              "bin_width_d": args.bin_width, "fps": fps, "static_error_px": args.static_error,
+              "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max}
+    meta = dict(res.metadata)
+    warnings = meta.pop("warnings", [])
+    write_sidecar(out, command="profiles", parameters=params, diagnostics=meta,
+                  warnings=warnings, force=args.force)
+    return 0
+
+
+def register_profiles(subparsers) -> argparse.ArgumentParser:
+    """Add the ``profiles`` subcommand to an argparse ``subparsers`` object."""
+    p = subparsers.add_parser(
+        "profiles", help="velocity and fluctuation profiles from tracks",
+        description="Mean azimuthal velocity V(y) and RMS fluctuations parallel and "
+        "perpendicular to the flow vs distance y from the inner cylinder (grain diameters), "
+        "corrected for localization noise and shear broadening, with block-bootstrap errors. "
+        "Geometry from the flags or --experiment (flags win); centre and inner radius are "
+        "estimated from the tracks when not given.")
+    p.add_argument("tracks", help="track table, .csv or .parquet (frame, particle, x, y [, ep])")
+    p.add_argument("-o", "--output", required=True, help="profiles table, .csv or .parquet "
+                   "(a JSON sidecar <output>.json is written beside it)")
+    p.add_argument("--center", nargs=2, type=float, metavar=("CX", "CY"),
+                   help="cell centre in px (default: from the experiment file, else estimated)")
+    p.add_argument("--inner-radius", type=float, metavar="R",
+                   help="inner-cylinder radius in px (default: experiment file, else estimated)")
+    p.add_argument("--grain-diameter", type=float, metavar="D", help="grain diameter in px")
+    p.add_argument("--bin-width", type=float, default=1.0, metavar="W",
+                   help="radial bin width in grain diameters (default 1)")
+    p.add_argument("--fps", type=float, help="frame rate; velocities in d/s instead of d/frame")
+    p.add_argument("--experiment", metavar="EXP.toml", help="experiment file ([camera], [cell], "
+                   "[grains])")
+    p.add_argument("--static-error", type=float, metavar="SIGMA",
+                   help="localization error per coordinate in px (default: ep column, else "
+                   "estimated from the lag dependence of the displacement variance)")
+    p.add_argument("--y-max", type=float, metavar="Y", help="outer edge of the last bin (d)")
+    p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.set_defaults(func=_run)
+    return p
+
+
+register = register_profiles
