@@ -86,12 +86,15 @@ class LocateParameters:
     noise_size: float
     smoothing_size: int
     percentile: float = 64.0
+    threshold: float | None = None
     minmass_method: str = ""
+    noise_sigma: float | None = None
 
     def trackpy_kwargs(self) -> dict:
         return {"diameter": self.diameter, "separation": self.separation,
                 "minmass": self.minmass, "noise_size": self.noise_size,
-                "smoothing_size": self.smoothing_size, "percentile": self.percentile}
+                "smoothing_size": self.smoothing_size, "percentile": self.percentile,
+                "threshold": self.threshold}
 
 
 def _odd(n: float, *, floor: bool = True) -> int:
@@ -113,9 +116,15 @@ def _otsu(values: np.ndarray, nbins: int = 128) -> float:
     return float(edges[int(np.argmax(between[:-1])) + 1])
 
 
+def _noise_sigma(frame) -> float:
+    """Pixel noise RMS from the median absolute difference of horizontal neighbours."""
+    a = np.asarray(frame, dtype=float)
+    return float(1.4826 * np.median(np.abs(np.diff(a, axis=1))) / math.sqrt(2))
+
+
 def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
                               minmass=None, noise_size=None, smoothing_size=None,
-                              percentile: float = 64.0) -> LocateParameters:
+                              threshold=None, percentile: float = 64.0) -> LocateParameters:
     """Derive trackpy's locate parameters from the grain diameter and a few frames.
 
     Parameters
@@ -131,8 +140,12 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         ``diameter`` (neighbours are one diameter apart, so trackpy's default
         ``diameter + 1`` would drop grains); ``noise_size`` = 1 px;
         ``smoothing_size`` (the bandpass long-wavelength cutoff, "roughly one
-        particle diameter" in the paper) = odd ``diameter``; ``minmass`` from
-        the mass distribution of the candidate features (below).
+        particle diameter" in the paper) = odd ``diameter``; ``threshold``
+        (bandpassed values below it are zeroed, which keeps pixel-noise maxima
+        in dark regions from becoming candidates) = half the pixel-noise RMS
+        estimated from the frames (an overestimate where grains are dense, so
+        about 4 RMS of the smoothed noise); ``minmass`` from the mass
+        distribution of the candidate features (below).
 
     Notes
     -----
@@ -151,15 +164,20 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     sep = 0.6 * D if separation is None else require_positive(separation, "separation")
     ns = 1.0 if noise_size is None else require_positive(noise_size, "noise_size")
     ss = _odd(D, floor=False) if smoothing_size is None else int(smoothing_size)
+    sample_frames = [np.asarray(f) for f in sample_frames]
+    sigma = float(np.median([_noise_sigma(f) for f in sample_frames])) if sample_frames \
+        else None
+    if threshold is None and sigma is not None:
+        threshold = 0.5 * sigma if sigma > 0 else None
     method = "given"
     if minmass is None:
         masses = []
         for f in sample_frames:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                c = trackpy.locate(np.asarray(f), tp_d, minmass=0, separation=sep,
-                                   noise_size=ns, smoothing_size=ss, percentile=percentile,
-                                   characterize=False)
+                c = trackpy.locate(f, tp_d, minmass=0, separation=sep, noise_size=ns,
+                                   smoothing_size=ss, percentile=percentile,
+                                   threshold=threshold, characterize=False)
             masses.append(c["mass"].to_numpy())
         m = np.concatenate(masses) if masses else np.array([])
         m = m[m > 0]
@@ -170,7 +188,7 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         lm = np.log(m)
         cut = _otsu(lm)
         lo, hi = np.median(lm[lm < cut]), np.median(lm[lm >= cut])
-        if hi - lo > math.log(3.0) and (lm >= cut).mean() > 0.2:
+        if hi - lo > math.log(3.0) and (lm >= cut).sum() >= 10:
             minmass, method = float(math.exp(cut)), "otsu split of log mass"
         else:
             minmass, method = float(0.2 * np.median(m)), "0.2 x median mass"
@@ -179,7 +197,8 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     return LocateParameters(grain_image_diameter=D, diameter=tp_d, separation=float(sep),
                             minmass=float(minmass), noise_size=float(ns),
                             smoothing_size=int(ss), percentile=float(percentile),
-                            minmass_method=method)
+                            threshold=None if threshold is None else float(threshold),
+                            minmass_method=method, noise_sigma=sigma)
 
 
 _WORKER_MOVIE: Movie | None = None
