@@ -177,7 +177,8 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
     arrays.update({f"{k}_err": e for k, e in errs.items() if e is not None})
     for name, a in arrays.items():
         if np.isinf(a).any():
-            msg = f"profiles column {name!r} has infinite values at rows {np.flatnonzero(np.isinf(a)).tolist()}"
+            rows = np.flatnonzero(np.isinf(a)).tolist()
+            msg = f"profiles column {name!r} has infinite values at rows {rows}"
             raise InputDataError(msg)
     if y.size != np.unique(y).size:
         msg = "profiles column 'y' has duplicate bin centres; one row per bin is expected"
@@ -785,7 +786,29 @@ def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation
         alpha=alpha, beta=beta, log_prefactor=c, stderr=stderr,
         fit_range=(float(yu.min()), float(yu.max())), n_points=n_used, chi2=chi2, dof=dof,
         chi2_dof=chi2 / dof if dof > 0 else float("nan"), p_value=p_value, scaled=scaled,
-        y=ym, rate=arate, rate_err=sg, dv=dv, dv_err=sd, used=used, success=success, message=message,
+        y=ym, rate=arate, rate_err=sg, dv=dv, dv_err=sd, used=used, success=success,
+        message=message,
         method="effective-variance weighted least squares in log-log, full covariance of "
                f"the central-difference shear rates; resolved bins chosen on {basis}",
         warnings=warnings)
+
+
+def fit_document(fit: TwoRegionFit, scaling: ScalingFit | None, *,
+                 scaling_error: str | None = None, source: str | None = None) -> dict[str, Any]:
+    """The content of ``fit.json``: the two-region fit, the scaling fit and all warnings.
+
+    ``scaling`` is ``None`` when the scaling fit was impossible; ``scaling_error``
+    then says why.
+    """
+    doc = fit.as_dict()
+    warnings = list(fit.warnings)
+    if scaling is not None:
+        doc["scaling"] = scaling.as_dict()
+        warnings += [w for w in scaling.warnings if w not in warnings]
+    else:
+        doc["scaling"] = {"success": False, "message": scaling_error or "not run"}
+        warnings.append(f"scaling fit not possible: {scaling_error}")
+    doc["warnings"] = warnings
+    if source is not None:
+        doc["profiles"] = source
+    return doc

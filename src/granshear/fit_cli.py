@@ -1,0 +1,162 @@
+"""``granshear fit`` and ``granshear report``: profiles -> fit.json -> report.html.
+
+``granshear fit profiles.csv --height H -o fit.json`` fits the two-region
+model (Bocquet et al. 2001, Sec. V.C) jointly to the mean velocity and the RMS
+fluctuation profile, and separately the log-log scaling of the fluctuation
+against the shear rate (Fig. 9).  ``fit.json`` holds the parameters, their
+standard errors and covariance, chi2/dof, the residuals, the scaling fit and
+the warnings; a sidecar ``fit.meta.json`` records the command and versions.
+
+``granshear report --profiles profiles.csv --fit fit.json -o OUTDIR`` writes a
+self-contained ``OUTDIR/report.html`` (figures embedded) and the figures as PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tomllib
+from pathlib import Path
+
+from .errors import InputDataError, InvalidParameterError
+from .io import check_output, sidecar_path, versions, write_json, write_sidecar
+
+__all__ = ["register"]
+
+logger = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    """Add the ``fit`` and ``report`` subcommands to ``sub``."""
+    f = sub.add_parser(
+        "fit", help="fit the two-region model and the fluctuation/shear-rate scaling",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("profiles", help="profiles CSV (columns y, v, dv_perp, dv_par, *_err)")
+    f.add_argument("--height", type=float, required=True,
+                   help="gap between the moving and the resting wall, in grain diameters")
+    f.add_argument("--fluctuation", choices=("perp", "par"), default="perp",
+                   help="RMS fluctuation to fit: perpendicular (default, as the paper) or "
+                        "parallel to the shear")
+    f.add_argument("--min-snr", type=float, default=3.0,
+                   help="scaling fit: a bin is resolved when value/error >= this (default 3)")
+    f.add_argument("-o", "--output", required=True, metavar="FIT.json", help="output JSON")
+    f.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    f.set_defaults(func=_run_fit)
+
+    r = sub.add_parser(
+        "report", help="HTML report with the figures of the fit and the model flow curve",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("--profiles", required=True, help="profiles CSV used for the fit")
+    r.add_argument("--fit", required=True, metavar="FIT.json", help="output of granshear fit")
+    r.add_argument("--closure", metavar="FILE.toml",
+                   help="closure coefficients for the flow curve (keys at top level or under "
+                        "[closure]); default: granshear.model.Closure with the fitted beta")
+    r.add_argument("-o", "--output", required=True, metavar="OUTDIR",
+                   help="output folder (created if missing)")
+    r.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    r.set_defaults(func=_run_report)
+
+
+def _run_fit(args) -> int:
+    from .fit import (fit_document, fit_scaling, fit_two_region, load_profiles,
+                      prepare_profiles)
+
+    out = Path(args.output)
+    if out.suffix != ".json":
+        msg = f"--output must end in .json, got {str(out)!r}"
+        raise InvalidParameterError(msg)
+    check_output(out, force=args.force, name="--output")  # before any work
+    check_output(sidecar_path(out), force=args.force, name="sidecar")
+    table = load_profiles(args.profiles)
+    prof = prepare_profiles(table, height=args.height, fluctuation=args.fluctuation)
+    fit = fit_two_region(prof, height=args.height)
+    scaling, err = None, None
+    try:
+        scaling = fit_scaling(prof, height=args.height, two_region=fit, min_snr=args.min_snr)
+    except InputDataError as exc:
+        err = str(exc)
+    doc = fit_document(fit, scaling, scaling_error=err, source=str(args.profiles))
+    doc["metadata"] = {"command": _command(args), "versions": versions()}
+    write_json(out, doc, force=args.force, name="--output")
+    write_sidecar(out, command=_command(args),
+                  parameters={"profiles": str(args.profiles), "height": args.height,
+                              "fluctuation": args.fluctuation, "min_snr": args.min_snr},
+                  diagnostics={"status": fit.status, "message": fit.message,
+                               "chi2_dof": fit.chi2_dof, "nfev": fit.nfev,
+                               "noise_model": fit.noise_model},
+                  warnings=doc["warnings"], force=args.force)
+    s = fit.stderr
+    print(f"delta = {fit.delta:.4g} +- {s['delta']:.2g} d, y_w = {fit.y_w:.4g} +- "
+          f"{s['y_w']:.2g} d, beta = {fit.beta:.4g} +- {s['beta']:.2g} "
+          f"(alpha = {fit.alpha:.4g} +- {s['alpha']:.2g}), chi2/dof = {fit.chi2_dof:.3g}",
+          file=sys.stderr)
+    if scaling is not None:
+        print(f"scaling: alpha = {scaling.alpha:.4g} +- {scaling.stderr['alpha']:.2g}, "
+              f"beta = {scaling.beta:.4g} +- {scaling.stderr['beta']:.2g} over y in "
+              f"[{scaling.fit_range[0]:.3g}, {scaling.fit_range[1]:.3g}] d "
+              f"({scaling.n_points} bins)", file=sys.stderr)
+    for w in doc["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0 if fit.status != 2 else 1
+
+
+def _command(args) -> str:
+    """The command line, rebuilt from the parsed arguments."""
+    skip = {"command", "func", "verbose"}
+    parts = ["granshear", args.command]
+    for k, v in vars(args).items():
+        if k in skip or v is None or v is False:
+            continue
+        if k == "profiles" and args.command == "fit":
+            parts.append(str(v))
+        elif v is True:
+            parts.append(f"--{k.replace('_', '-')}")
+        else:
+            parts += [f"--{k.replace('_', '-')}", str(v)]
+    return " ".join(parts)
+
+
+def _read_closure(path):
+    from .model import Closure
+
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        msg = f"--closure: file {str(p)!r} not found"
+        raise InputDataError(msg) from None
+    except tomllib.TOMLDecodeError as exc:
+        msg = f"--closure: {str(p)!r} is not valid TOML: {exc}"
+        raise InputDataError(msg) from None
+    data = data.get("closure", data)
+    try:
+        return Closure(**data)
+    except TypeError as exc:
+        msg = f"--closure: {str(p)!r} has keys Closure does not take: {exc}"
+        raise InputDataError(msg) from None
+
+
+def _run_report(args) -> int:
+    from .fit import load_profiles
+    from .report import make_report
+
+    try:
+        doc = json.loads(Path(args.fit).read_text())
+    except FileNotFoundError:
+        msg = f"--fit: file {str(args.fit)!r} does not exist"
+        raise InputDataError(msg) from None
+    except json.JSONDecodeError as exc:
+        msg = f"--fit: {str(args.fit)!r} is not valid JSON: {exc}"
+        raise InputDataError(msg) from None
+    closure = _read_closure(args.closure) if args.closure else None
+    table = load_profiles(args.profiles)
+    rep = make_report(table, doc, args.output, closure=closure, force=args.force,
+                      sources={"profiles": str(args.profiles), "fit": str(args.fit),
+                               "closure": args.closure})
+    for w in rep.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {rep.html} and {len(rep.figures)} figures", file=sys.stderr)
+    return 0

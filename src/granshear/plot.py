@@ -1,0 +1,166 @@
+"""Figures of the fit and the model, after Bocquet et al. (2001), Figs. 2, 3 and 9.
+
+Every function returns a :class:`matplotlib.figure.Figure` drawn on an Agg
+canvas without pyplot, so no global figure registry is touched and nothing
+stays open; :func:`png_bytes` renders one.  The fit parameters come as the
+``fit.json`` mapping (:func:`granshear.fit.fit_document`).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .fit import Profiles
+from .model.two_region import TwoRegion
+
+__all__ = ["velocity_figure", "fluctuation_figure", "scaling_figure", "residuals_figure",
+           "flow_curve_figure", "png_bytes", "NORMALIZE_AT"]
+
+NORMALIZE_AT = 3.0
+"""Distance from the moving wall (grain diameters) where Fig. 3 normalizes deltaV."""
+
+
+def _figure(width=5.0, height=3.8) -> Figure:
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def png_bytes(fig: Figure, dpi: int = 110) -> bytes:
+    """Render ``fig`` as PNG."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def _model(doc: Mapping[str, Any]) -> TwoRegion:
+    return TwoRegion(doc["delta"], doc["y_w"], doc["height"], doc["beta"])
+
+
+def _pm(doc, key, fmt=".3g"):
+    return f"{doc[key]:{fmt}} ± {doc['stderr'][key]:.2g}"
+
+
+def velocity_figure(prof: Profiles, doc: Mapping[str, Any]) -> Figure:
+    """Normalized mean velocity ``V/U`` against ``y/d`` with the fitted model (Fig. 2)."""
+    m, U = _model(doc), doc["U"]
+    fig = _figure()
+    ax = fig.add_subplot()
+    err = None if prof.v_err is None else prof.v_err / abs(U)
+    ax.errorbar(prof.y, prof.v / U, yerr=err, fmt="o", ms=3.5, mfc="none", c="k",
+                elinewidth=0.8, label="data / fitted U")
+    yy = np.linspace(0.0, m.height, 400)
+    ax.plot(yy, m.velocity(yy), "--", c="C3",
+            label=rf"two-region: $\delta$={doc['delta']:.3g}, $y_w$={doc['y_w']:.3g}, "
+                  rf"$\beta$={doc['beta']:.3g}")
+    ax.axvline(m.y_w, ls=":", c="0.5", lw=0.8)
+    ax.set_xlabel(r"$y/d$ (from the moving wall)")
+    ax.set_ylabel(r"$V/U$")
+    ax.set_xlim(0, m.height)
+    ax.legend(fontsize=7.5)
+    ax.set_title("mean velocity (cf. Fig. 2)", fontsize=9)
+    return fig
+
+
+def fluctuation_figure(prof: Profiles, doc: Mapping[str, Any]) -> Figure:
+    """RMS fluctuation normalized by the fitted ``deltaV(3d)``, log scale (Fig. 3)."""
+    m, A = _model(doc), doc["A"]
+    y0 = min(NORMALIZE_AT, m.height)
+    norm = A * float(m.fluctuation(np.array([y0]))[0])
+    fig = _figure()
+    ax = fig.add_subplot()
+    pos = prof.dv > 0  # a log axis cannot show noise-dominated negative values
+    err = None if prof.dv_err is None else prof.dv_err[pos] / norm
+    ax.errorbar(prof.y[pos], prof.dv[pos] / norm, yerr=err, fmt="o", ms=3.5, mfc="none",
+                c="k", elinewidth=0.8, label=rf"$\delta V_{{{prof.fluctuation}}}$ data")
+    yy = np.linspace(0.0, m.height, 400)
+    ax.plot(yy, m.fluctuation(yy) * A / norm, "--", c="C3",
+            label=rf"two-region: $\delta$={doc['delta']:.3g}, $y_w$={doc['y_w']:.3g}")
+    ax.axvline(m.y_w, ls=":", c="0.5", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$y/d$")
+    ax.set_ylabel(rf"$\delta V(y)/\delta V({y0:g}d)$ (fitted)")
+    ax.set_xlim(0, m.height)
+    ax.legend(fontsize=7.5)
+    ax.set_title("RMS velocity fluctuation (cf. Fig. 3)", fontsize=9)
+    return fig
+
+
+def scaling_figure(doc: Mapping[str, Any]) -> Figure:
+    """Log-log ``deltaV`` against ``|dV/dy|`` with the fitted power law (Fig. 9)."""
+    s = doc["scaling"]
+    pts = s["points"]
+    rate, rerr = np.asarray(pts["shear_rate"], float), np.asarray(pts["shear_rate_err"], float)
+    dv, derr = np.asarray(pts["dv"], float), np.asarray(pts["dv_err"], float)
+    used = np.asarray(pts["used"], bool)
+    fig = _figure()
+    ax = fig.add_subplot()
+    ok = (rate > 0) & (dv > 0)
+    ax.errorbar(rate[used], dv[used], xerr=rerr[used], yerr=derr[used], fmt="o", ms=3.5,
+                c="k", elinewidth=0.7, label="fitted bins")
+    rest = ok & ~used
+    if rest.any():
+        ax.plot(rate[rest], dv[rest], "o", ms=3.5, mfc="none", c="0.6",
+                label="outside fit range / unresolved")
+    xr = np.geomspace(rate[used].min(), rate[used].max(), 50)
+    ax.plot(xr, np.exp(s["log_prefactor"]) * xr ** s["alpha"], "--", c="C3",
+            label=rf"$\alpha$ = {s['alpha']:.3f} ± {s['stderr']['alpha']:.2g} "
+                  rf"($\beta$ = {s['beta']:.3g} ± {s['stderr']['beta']:.2g})")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$|dV/dy|$ (data units / d)")
+    ax.set_ylabel(r"$\delta V$")
+    fr = s["fit_range"]
+    ax.set_title(f"fluctuation vs shear rate (cf. Fig. 9); y in [{fr['y_min']:.3g}, "
+                 f"{fr['y_max']:.3g}] d", fontsize=9)
+    ax.legend(fontsize=7.5)
+    return fig
+
+
+def residuals_figure(doc: Mapping[str, Any]) -> Figure:
+    """Standardized residuals (data - model)/sigma of both fitted profiles."""
+    r = doc["residuals"]
+    y = np.asarray(r["y"], float)
+    fig = _figure(5.0, 4.6)
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, key, label in zip(axes, ("v", "dv"), ("V", rf"$\delta V_{{{doc['fluctuation']}}}$")):
+        z = np.asarray(r[key], float)
+        ax.axhspan(-1, 1, color="0.9")
+        ax.axhline(0, c="0.5", lw=0.8)
+        ax.plot(y, z, "o", ms=3.5, c="k")
+        ax.set_ylabel(f"{label}: (data-model)/σ", fontsize=8)
+    axes[-1].set_xlabel(r"$y/d$")
+    axes[0].set_title(f"residuals, chi2/dof = {doc['chi2_dof']:.3g}", fontsize=9)
+    return fig
+
+
+def flow_curve_figure(curve, limits) -> Figure:
+    """Friction ``sigma/P`` against ``U/U_c`` with the two exact limits.
+
+    ``curve`` has arrays ``U``, ``friction``, ``unphysical``; ``limits`` has
+    ``mu_d``, ``mu_W``, ``exponent`` and ``U_c`` (``granshear.model``).
+    """
+    fig = _figure()
+    ax = fig.add_subplot()
+    U = np.asarray(curve.U, float)
+    mu = np.asarray(curve.friction, float)
+    bad = np.asarray(curve.unphysical, bool)
+    x = U / limits.U_c
+    ax.loglog(x[~bad], mu[~bad], "k-", label="exact (semi-infinite cell)")
+    if bad.any():
+        ax.loglog(x[bad], mu[bad], ".", c="C3", ms=3, label=r"unphysical ($\rho_0T_0/P\geq1$)")
+    ax.axhline(limits.mu_d, ls="--", c="C0", label=rf"large U: $\mu_d$ = {limits.mu_d:.3g}")
+    ax.loglog(x, limits.mu_W * U ** limits.exponent, ":", c="C1",
+              label=rf"small U: $\mu_W U^{{{limits.exponent:.3g}}}$, $\mu_W$ = {limits.mu_W:.3g}")
+    ax.set_ylim(mu.min() / 1.5, mu.max() * 1.5)
+    ax.set_xlabel(r"$U/U_c$")
+    ax.set_ylabel(r"$\sigma/P$")
+    ax.legend(fontsize=7.5)
+    ax.set_title(f"flow curve, U_c = {limits.U_c:.3g} (P/(m rho0))^0.5", fontsize=9)
+    return fig

@@ -1,0 +1,280 @@
+"""The HTML report of a fit: every figure embedded, plus the PNGs beside it.
+
+:func:`make_report` writes, into one folder,
+
+``report.html``
+    self-contained (figures as base64 PNG), with the parameter table and its
+    uncertainties, the warnings and the provenance;
+``fig2_velocity.png``, ``fig3_fluctuation.png``, ``fig9_scaling.png``, ``residuals.png``, ``flow_curve.png``
+    the figures (see :mod:`granshear.plot`);
+
+each with its JSON sidecar.  All outputs are checked before anything is drawn
+and written atomically; existing files are refused unless ``force=True``.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import logging
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import plot
+from .errors import InputDataError, InvalidParameterError
+from .fit import prepare_profiles
+from .io import atomic_output, check_output, sidecar_path, to_jsonable, versions, write_sidecar
+
+__all__ = ["Report", "make_report", "FIGURES", "REQUIRED_FIT_KEYS"]
+
+logger = logging.getLogger(__name__)
+
+FIGURES = {
+    "fig2_velocity": "Normalized mean velocity V/U against y/d with the fitted two-region "
+                     "model (cf. the paper's Fig. 2). The dotted line marks y_w.",
+    "fig3_fluctuation": "RMS velocity fluctuation normalized by the fitted value at y = 3d "
+                        "(cf. Fig. 3), log scale; negative (noise-dominated) values omitted.",
+    "fig9_scaling": "Fluctuation against local shear rate on log-log axes with the fitted "
+                    "power law deltaV ~ |dV/dy|^alpha (cf. Fig. 9); hollow points were not "
+                    "fitted (inside y_w or unresolved).",
+    "residuals": "Standardized residuals (data - model)/sigma of the joint fit; the band "
+                 "is +-1.",
+    "flow_curve": "Model flow curve sigma/P against U/U_c (exact semi-infinite cell at "
+                  "constant pressure) with its large-U limit mu_d and small-U law "
+                  "mu_W U^exponent.",
+}
+"""Figure name -> caption, in report order."""
+
+REQUIRED_FIT_KEYS = ("delta", "y_w", "beta", "alpha", "U", "A", "height", "fluctuation",
+                     "stderr", "chi2_dof", "residuals", "scaling")
+
+
+@dataclass
+class Report:
+    """What :func:`make_report` wrote."""
+
+    html: Path
+    figures: dict[str, Path]
+    skipped: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _check_doc(doc: Mapping[str, Any]) -> None:
+    if not isinstance(doc, Mapping):
+        msg = f"fit must be the fit.json mapping, got {type(doc).__name__}"
+        raise InputDataError(msg)
+    missing = [k for k in REQUIRED_FIT_KEYS if k not in doc]
+    if missing:
+        msg = (f"fit.json lacks key(s) {missing}; is it the output of granshear fit? "
+               f"(need {list(REQUIRED_FIT_KEYS)})")
+        raise InputDataError(msg)
+    for k in ("delta", "y_w", "beta", "U", "A", "height"):
+        v = doc[k]
+        if not isinstance(v, (int, float)) or not np.isfinite(v):
+            msg = f"fit.json: {k!r} must be a finite number, got {v!r}"
+            raise InputDataError(msg)
+    missing = [k for k in ("delta", "y_w", "beta", "alpha") if k not in doc["stderr"]]
+    if missing:
+        msg = f"fit.json: 'stderr' lacks key(s) {missing}"
+        raise InputDataError(msg)
+
+
+def _flow_curve(doc, closure, warnings, n=121):
+    """The model flow curve figure, or a reason why it cannot be drawn."""
+    try:
+        from .model import Closure, exact_limits, flow_curve
+    except ImportError as exc:
+        return None, f"granshear.model has no flow curve yet ({exc})", None
+    note = None
+    if closure is None:
+        beta = float(doc["beta"])
+        if beta > 1.0:
+            closure = Closure(beta=beta)
+            note = (f"no closure given: granshear.model.Closure defaults with the fitted "
+                    f"beta = {beta:.4g}")
+        else:
+            closure = Closure()
+            note = (f"no closure given and the fitted beta = {beta:.4g} <= 1 is outside the "
+                    "closure's range: granshear.model.Closure defaults")
+        warnings.append(note)
+    limits = exact_limits(closure)
+    U = limits.U_c * np.geomspace(1e-3, 1e3, n)
+    curve = flow_curve(closure, U)
+    info = {"closure": closure.as_dict(), "limits": limits.as_dict(), "note": note}
+    return plot.flow_curve_figure(curve, limits), None, info
+
+
+def _param_rows(doc):
+    s = doc["stderr"]
+    rows = [("delta", "decay length of the temperature (d)"),
+            ("y_w", "width of the constant-temperature layer (d)"),
+            ("beta", "exponent of the viscosity divergence"),
+            ("alpha", "1/(2 beta - 1)"),
+            ("U", "wall speed (nuisance, data units)"),
+            ("A", "fluctuation amplitude deltaV0 (nuisance, data units)")]
+    out = []
+    for k, what in rows:
+        if k in doc:
+            err = s.get(k)
+            out.append((k, doc[k], err, what))
+    return out
+
+
+def _fmt(x, spec=".4g"):
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:{spec}}"
+
+
+def _html(doc, figures_b64, skipped, warnings, sources, flow_info) -> str:
+    e = html.escape
+    rows = "".join(
+        f"<tr><td>{e(k)}</td><td>{_fmt(v)}</td><td>{_fmt(err, '.2g')}</td><td>{e(w)}</td></tr>"
+        for k, v, err, w in _param_rows(doc))
+    sc = doc["scaling"]
+    if sc.get("success") is not None and "alpha" in sc:
+        fr = sc["fit_range"]
+        srows = (f"<tr><td>alpha</td><td>{_fmt(sc['alpha'])}</td>"
+                 f"<td>{_fmt(sc['stderr']['alpha'], '.2g')}</td><td>slope of ln deltaV vs "
+                 f"ln|dV/dy|</td></tr><tr><td>beta</td><td>{_fmt(sc['beta'])}</td>"
+                 f"<td>{_fmt(sc['stderr']['beta'], '.2g')}</td><td>(1/alpha + 1)/2</td></tr>")
+        stext = (f"<p>Fit range y in [{_fmt(fr['y_min'])}, {_fmt(fr['y_max'])}] d "
+                 f"({fr['n_points']} bins), chi2/dof = {_fmt(sc['chi2_dof'], '.3g')}"
+                 f"{', errors scaled by sqrt(chi2/dof)' if sc.get('errors_scaled_by_chi2') else ''}"
+                 f". Method: {e(sc.get('method', ''))}.</p>")
+    else:
+        srows, stext = "", f"<p>Scaling fit not available: {e(str(sc.get('message')))}</p>"
+    noise = doc.get("noise_model", {})
+    nlist = "".join(f"<li>{e(k)}: {e(str(v))}</li>" for k, v in noise.items())
+    wlist = "".join(f"<li>{e(w)}</li>" for w in warnings) or "<li>none</li>"
+    figs = []
+    for name, caption in FIGURES.items():
+        if name in figures_b64:
+            figs.append(f'<figure id="{name}"><img alt="{e(name)}" '
+                        f'src="data:image/png;base64,{figures_b64[name]}"/>'
+                        f"<figcaption><b>{e(name)}.png</b> {e(caption)}</figcaption></figure>")
+        else:
+            figs.append(f'<p class="skipped">Figure {e(name)} not drawn: '
+                        f"{e(skipped.get(name, 'unknown reason'))}</p>")
+    flow = ""
+    if flow_info:
+        lim = flow_info["limits"]
+        flow = ("<p>Flow curve closure: " + e(", ".join(
+            f"{k}={v}" for k, v in flow_info["closure"].items()))
+            + f"; mu_d = {_fmt(lim.get('mu_d'))}, mu_W = {_fmt(lim.get('mu_W'))}, "
+              f"exponent = {_fmt(lim.get('exponent'))}, U_c = {_fmt(lim.get('U_c'))}.</p>")
+    src = "".join(f"<li>{e(k)}: {e(str(v))}</li>" for k, v in sources.items() if v)
+    ver = e(", ".join(f"{k} {v}" for k, v in versions().items()))
+    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"/>
+<title>granshear report</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto;line-height:1.4}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:2px 8px}}
+figure{{margin:1.5em 0}}img{{max-width:100%}}figcaption{{font-size:90%}}
+.skipped{{color:#a00}}</style></head><body>
+<h1>Two-region fit of granular shear profiles</h1>
+<p>Model: Bocquet, Losert, Schalk, Lubensky &amp; Gollub, PRE 65, 011307 (2001), Sec. V.C.
+Gap H = {_fmt(doc['height'])} d; fluctuation fitted: {e(str(doc['fluctuation']))}.
+chi2/dof = {_fmt(doc['chi2_dof'], '.3g')}; status: {e(str(doc.get('message', '')))}.</p>
+<h2>Parameters (one-sigma errors)</h2>
+<table><tr><th>parameter</th><th>value</th><th>stderr</th><th>meaning</th></tr>{rows}</table>
+<h3>Noise model</h3><ul>{nlist}</ul>
+<h2>Scaling fit (Fig. 9)</h2>
+<table><tr><th>parameter</th><th>value</th><th>stderr</th><th>meaning</th></tr>{srows}</table>
+{stext}
+<h2>Warnings</h2><ul>{wlist}</ul>
+<h2>Figures</h2>
+{''.join(figs)}
+{flow}
+<h2>Provenance</h2><ul>{src}<li>created {created}</li><li>{ver}</li></ul>
+</body></html>
+"""
+
+
+def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os.PathLike, *,
+                closure=None, force: bool = False,
+                sources: Mapping[str, Any] | None = None) -> Report:
+    """Write ``report.html`` and the figure PNGs of a fit into ``outdir``.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        The profiles table that was fitted.
+    fit : mapping
+        The content of ``fit.json`` (:func:`granshear.fit.fit_document`).
+    outdir : path
+        Output folder; created if missing (its parent must exist).
+    closure : granshear.model.Closure, optional
+        Coefficients of the flow curve; default ``Closure(beta=fitted beta)``.
+    force : bool
+        Overwrite existing outputs.
+    sources : mapping, optional
+        Provenance recorded in the report (input file names).
+
+    Returns
+    -------
+    Report
+    """
+    _check_doc(fit)
+    out = Path(outdir)
+    if out.exists() and not out.is_dir():
+        msg = f"output {str(out)!r} exists and is not a folder"
+        raise InvalidParameterError(msg)
+    if not out.parent.exists():
+        msg = f"output folder {str(out)!r}: parent {str(out.parent)!r} does not exist"
+        raise InvalidParameterError(msg)
+    names = list(FIGURES)
+    targets = [out / "report.html"] + [out / f"{n}.png" for n in names]
+    if out.exists():  # refuse before drawing anything
+        for t in targets:
+            check_output(t, force=force, name="report output")
+            check_output(sidecar_path(t), force=force, name="sidecar")
+    prof = prepare_profiles(profiles, height=fit["height"], fluctuation=fit["fluctuation"])
+    warnings = list(fit.get("warnings", []))
+    skipped: dict[str, str] = {}
+    figs = {"fig2_velocity": plot.velocity_figure(prof, fit),
+            "fig3_fluctuation": plot.fluctuation_figure(prof, fit)}
+    sc = fit["scaling"]
+    if "points" in sc and "alpha" in sc:
+        figs["fig9_scaling"] = plot.scaling_figure(fit)
+    else:
+        skipped["fig9_scaling"] = f"no scaling fit in fit.json: {sc.get('message')}"
+    figs["residuals"] = plot.residuals_figure(fit)
+    fig, reason, flow_info = _flow_curve(fit, closure, warnings)
+    if fig is not None:
+        figs["flow_curve"] = fig
+    else:
+        skipped["flow_curve"] = reason
+    for name, why in skipped.items():
+        warnings.append(f"figure {name} not drawn: {why}")
+    out.mkdir(exist_ok=True)
+    params = {"sources": dict(sources or {}), "fit": {k: fit[k] for k in
+              ("delta", "y_w", "beta", "alpha", "height", "fluctuation")}}
+    b64, paths = {}, {}
+    for name in names:
+        if name not in figs:
+            continue
+        data = plot.png_bytes(figs[name])
+        path = out / f"{name}.png"
+        with atomic_output(path, force=force, mode="wb", name="figure") as fh:
+            fh.write(data)
+        write_sidecar(path, command="granshear report", parameters=params,
+                      diagnostics={"caption": FIGURES[name]}, force=force)
+        b64[name] = base64.b64encode(data).decode("ascii")
+        paths[name] = path
+    page = _html(fit, b64, skipped, warnings, dict(sources or {}), flow_info)
+    html_path = out / "report.html"
+    with atomic_output(html_path, force=force, name="report") as fh:
+        fh.write(page)
+    write_sidecar(html_path, command="granshear report", parameters=params,
+                  diagnostics={"figures": list(paths), "skipped": skipped,
+                               "flow_curve": to_jsonable(flow_info)},
+                  warnings=warnings, force=force)
+    logger.info("report: %s with %d figures", html_path, len(paths))
+    return Report(html=html_path, figures=paths, skipped=skipped, warnings=warnings)
