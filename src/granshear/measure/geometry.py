@@ -6,7 +6,8 @@ outside the image and must be either measured or inferred.  Two facts fix it:
 * the mean flow is azimuthal, so each step's chord ``d = p1 - p0`` is
   perpendicular to the radius through its midpoint ``m = (p0 + p1)/2``:
   ``d . (m - c) = 0``.  Every step gives one linear equation for the centre
-  ``c``; their least-squares solution is :func:`estimate_center`.  Position
+  ``c``; :func:`estimate_center` solves them (summed over image cells, by
+  instrumental variables to avoid the dilution bias of noisy regressors).  Position
   noise does not bias it to first order, because the noise of ``d`` and of
   ``m`` are uncorrelated (``cov(p1 - p0, (p0 + p1)/2) = 0`` for equal noise).
   Radial fluctuations only add scatter.  Fast steps (near the inner wall)
@@ -30,21 +31,28 @@ from ..errors import InputDataError
 __all__ = ["estimate_center", "estimate_inner_radius"]
 
 
-def estimate_center(x0, y0, x1, y1, *, n_grid: int = 48):
-    """Least-squares centre of rotation of a set of steps (all in px).
+def estimate_center(x0, y0, x1, y1, *, group=None, n_grid: int = 24):
+    """Centre of rotation of a set of steps (all in px), by instrumental variables.
 
-    The step equations ``d . c = d . m`` are summed over the cells of an
-    ``n_grid`` x ``n_grid`` grid first: a single step's radial fluctuation
-    enters both its chord and its equation error, which biases a per-step
-    fit; in the cell sums that bias is smaller by the number of steps per cell.
-    Each cell equation is normalised by ``|sum d|`` (a distance) and weighted
-    by its step count; cells whose mean chord is not significant (below 3
-    standard errors) are left out.
+    Each step satisfies ``d . c = d . m``.  Summed over the cells of an
+    ``n_grid`` x ``n_grid`` grid, a cell gives ``A . c = b`` with ``A = sum
+    d`` and ``b = sum d . m``.  Ordinary least squares on these equations is
+    biased (the regressor ``A`` is noisy: the fit is diluted towards a
+    too-close centre when the cells' direction noise is not small compared
+    with the spread of flow directions in the field of view).  Instead the
+    steps are split into two independent halves (``group``, e.g. particle
+    parity) and each half's cell equation is projected on the other half's
+    cell direction: ``sum_c Z_c (A_c . c - b_c) = 0`` with ``Z`` from the
+    other half, which is consistent because the two halves' noises are
+    independent.
 
     Parameters
     ----------
     x0, y0, x1, y1 : array_like, shape (n,)
         Start and end positions of each step, in px.
+    group : array_like of bool, shape (n,), optional
+        Split into independent halves; default: alternate steps (adequate
+        when consecutive steps belong to different grains).
     n_grid : int
         Cells per side of the grid over the bounding box of the midpoints.
 
@@ -53,16 +61,19 @@ def estimate_center(x0, y0, x1, y1, *, n_grid: int = 48):
     (cx, cy) : tuple of float
         Centre in px.
     diagnostics : dict
-        ``n_cells`` used, ``condition`` (of the 2x2 normal matrix; large means
-        the field of view covers too small an arc) and ``rms_residual_px``
-        (weighted RMS distance of the cell chords from perpendicularity).
+        ``n_cells`` used, ``condition`` of the 2x2 system (large: the field
+        of view covers too small an arc), ``direction_spread_rad`` of the
+        cell flow directions.
 
     Raises
     ------
     InputDataError
-        If fewer than 3 cells move significantly or all chords are parallel.
+        If fewer than 3 cells move in both halves or all chords are parallel.
     """
     x0, y0, x1, y1 = (np.asarray(a, dtype=float) for a in (x0, y0, x1, y1))
+    if group is None:
+        group = (np.arange(x0.size) % 2).astype(bool)
+    group = np.asarray(group, dtype=bool)
     dx, dy = x1 - x0, y1 - y0
     ox, oy = 0.5 * (x0 + x1).mean(), 0.5 * (y0 + y1).mean()
     mx, my = 0.5 * (x0 + x1) - ox, 0.5 * (y0 + y1) - oy  # origin at the data: well scaled
@@ -70,34 +81,39 @@ def estimate_center(x0, y0, x1, y1, *, n_grid: int = 48):
                  n_grid - 1)
     gy = np.clip(((my - my.min()) / (np.ptp(my) + 1e-12) * n_grid).astype(np.int64), 0,
                  n_grid - 1)
-    cell = gx * n_grid + gy
     m = n_grid * n_grid
-    cnt = np.bincount(cell, minlength=m).astype(float)
-    sdx, sdy = np.bincount(cell, dx, m), np.bincount(cell, dy, m)
-    sdm = np.bincount(cell, dx * mx + dy * my, m)
-    sdd = np.bincount(cell, dx * dx + dy * dy, m)
+    cell = gx * n_grid + gy + m * group  # cells of half 0, then of half 1
+    cnt = np.bincount(cell, minlength=2 * m).reshape(2, m).astype(float)
+    sdx = np.bincount(cell, dx, 2 * m).reshape(2, m)
+    sdy = np.bincount(cell, dy, 2 * m).reshape(2, m)
+    sdm = np.bincount(cell, dx * mx + dy * my, 2 * m).reshape(2, m)
     norm = np.hypot(sdx, sdy)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        spread = np.sqrt(np.maximum(sdd / cnt - (norm / cnt) ** 2, 0) / cnt)
-        use = (cnt >= 2) & (norm / cnt > 3 * spread) & (norm > 0)
+    use = (cnt >= 2).all(axis=0) & (norm > 0).all(axis=0)
     if use.sum() < 3:
         msg = ("cannot estimate the cell centre: fewer than 3 regions of the image move "
-               "significantly; pass the centre explicitly (--center CX CY)")
+               "in both halves of the tracks; pass the centre explicitly (--center CX CY)")
         raise InputDataError(msg)
-    hx, hy = sdx[use] / norm[use], sdy[use] / norm[use]
-    rhs = sdm[use] / norm[use]
-    wt = cnt[use]
-    mat = np.array([[(wt * hx * hx).sum(), (wt * hx * hy).sum()],
-                    [(wt * hx * hy).sum(), (wt * hy * hy).sum()]])
+    mat = np.zeros((2, 2))
+    rhs = np.zeros(2)
+    for h in (0, 1):
+        z = np.stack([sdx[1 - h, use], sdy[1 - h, use]]) / norm[1 - h, use]
+        a_ = np.stack([sdx[h, use], sdy[h, use]]) / norm[h, use]
+        wt = cnt[h, use]
+        mat += (z * wt) @ a_.T
+        rhs += (z * wt) @ (sdm[h, use] / norm[h, use])
     cond = float(np.linalg.cond(mat))
     if not np.isfinite(cond) or cond > 1e12:
         msg = ("cannot estimate the cell centre: all chords are parallel (the tracks cover no "
                "curvature); pass the centre explicitly (--center CX CY)")
         raise InputDataError(msg)
-    c = np.linalg.solve(mat, np.array([(wt * hx * rhs).sum(), (wt * hy * rhs).sum()]))
-    resid = hx * c[0] + hy * c[1] - rhs
-    diag = {"n_cells": int(use.sum()), "n_steps": int(dx.size), "condition": cond,
-            "rms_residual_px": float(np.sqrt(np.sum(wt * resid**2) / wt.sum()))}
+    c = np.linalg.solve(mat, rhs)
+    ang = np.arctan2(sdy.sum(axis=0)[use], sdx.sum(axis=0)[use])
+    wt = cnt.sum(axis=0)[use]
+    ang = np.angle(np.exp(1j * (ang - np.angle(np.sum(wt * np.exp(1j * ang))))))
+    diag = {"method": "instrumental variables over two halves of the steps",
+            "n_cells": int(use.sum()), "n_grid": int(n_grid), "n_steps": int(dx.size),
+            "condition": cond,
+            "direction_spread_rad": float(np.sqrt(np.sum(wt * ang**2) / wt.sum()))}
     return (float(c[0] + ox), float(c[1] + oy)), diag
 
 

@@ -89,6 +89,7 @@ _HEX_DENSITY = 2.0 / math.sqrt(3.0)
 _RESOLVE_Z = 2.0
 # per-step sums accumulated per (frame, bin)
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
+_MAX_BINS = 10_000
 _CHUNK = 1 << 19          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 2_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 2_000_000      # about this many rows feed the lag-based noise estimate
@@ -422,7 +423,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
 
     geometry: dict[str, Any] = {"grain_diameter_px": D}
     if center is None:
-        (cx, cy), cdiag = estimate_center(xs0, ys0, xs1, ys1)
+        (cx, cy), cdiag = estimate_center(xs0, ys0, xs1, ys1,
+                                         group=(particle[:-1][sub][ok_s] % 2).astype(bool))
         geometry["center_source"] = ("estimated from the velocity field (chords perpendicular "
                                      "to radii)")
         geometry["center_estimate"] = cdiag
@@ -477,6 +479,12 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         n_bins = max(1, int(np.ceil(sy.max() / w)))
     else:
         n_bins = max(1, int(np.ceil(require_positive(y_max, "y_max") / w)))
+    if n_bins > _MAX_BINS:
+        msg = (f"the tracks extend to y = {n_bins * w:.3g} d from the inner wall ({n_bins} bins): "
+               f"the geometry (centre ({cx:.1f}, {cy:.1f}) px, inner radius {R:.1f} px) does not "
+               "match the tracks, or the bin width is too small. Check --center / "
+               "--inner-radius or give --y-max")
+        raise InputDataError(msg)
     nb1 = n_bins + 3  # plus columns for steps inside the wall, beyond y_max and non-steps
 
     # ---- noise source
@@ -751,31 +759,38 @@ def _density(mx, my, r, R, D, w, n_bins, n, n_frames):
 
 def synthetic_tracks(*, n_frames=500, rows=None, grains_per_row=40, V=None, dv_par=None,
                      dv_perp=None, sigma=0.0, center=(-4000.0, 300.0), inner_radius=3400.0,
-                     grain_diameter=50.0, arc=0.25, with_ep=False, rng=None):
+                     grain_diameter=50.0, arc=0.25, fov=None, with_ep=False, rng=None):
     """Track table of grains circling the cell with known mean and fluctuating velocity.
 
-    Each grain sits on a row at distance ``y`` (d) from the inner wall and, per
-    frame, moves by ``V(y_mid) e_theta + dv_par(y) xi1 e_theta + dv_perp(y) xi2
-    e_r`` (``xi`` standard normal, ``y_mid`` the step midpoint) with radial
-    motion tied to its row by a weak restoring pull; the measured positions
-    carry Gaussian noise ``sigma`` (px) per coordinate.
+    Each grain belongs to a row at distance ``y_row`` (d) from the inner wall.
+    Per frame its radial offset follows ``y <- y_row + a (y - y_row) +
+    dv_perp(y_row) xi2`` (``a = 0.98``, started in its stationary state, a
+    weak pull that keeps rows apart) and it advances along the flow by
+    ``V(y_mid) + dv_par(y_row) xi1`` (``xi`` standard normal, ``y_mid`` the
+    step midpoint).  Measured positions carry Gaussian noise ``sigma`` (px)
+    per coordinate.  The exact per-step perpendicular variance is
+    ``2 dv_perp**2 / (1 + a)``.
 
     Parameters
     ----------
     rows : array_like of float
         Row distances from the wall (d); default ``0.5, 1.5, ... 9.5``.
     V, dv_par, dv_perp : callable y -> d/frame
-        Mean speed (positive = counterclockwise in x, y) and RMS fluctuations.
+        Mean speed (positive = from +x towards +y) and RMS fluctuations.
     arc : float
-        Angular width of the field of view (rad) over which grains start.
+        Angular width (rad) over which grains start.
+    fov : float or None
+        If given, only positions within ``+-fov/2`` rad of the start
+        direction are kept (a camera's field of view; grains leave and come
+        back, leaving gaps in their frame numbers).
 
     Returns
     -------
     tracks : pandas.DataFrame
-        frame, particle, x, y (px) [, ep].
+        frame, particle, x, y (px) [, ep], sorted by frame then particle.
     truth : dict
-        ``var_perp_step`` (exact per-step perpendicular variance per row,
-        d^2/frame^2, from the restoring pull), plus the inputs.
+        ``var_perp_step`` (per row), ``y_mid`` (true step midpoints, d, shape
+        ``(n_frames - 1, n_particles)``), ``particle_row``, and the inputs.
     """
     rng = np.random.default_rng(rng)
     rows = np.arange(0.5, 10, 1.0) if rows is None else np.asarray(rows, dtype=float)
@@ -783,24 +798,30 @@ def synthetic_tracks(*, n_frames=500, rows=None, grains_per_row=40, V=None, dv_p
     dv_par = dv_par or (lambda y: 0.05 + 0.0 * y)
     dv_perp = dv_perp or (lambda y: 0.04 + 0.0 * y)
     D = float(grain_diameter)
-    row = np.repeat(rows, grains_per_row)
-    npart = row.size
-    yrow = row.copy()
+    yrow = np.repeat(rows, grains_per_row)
+    npart = yrow.size
+    a = 0.98
+    s_perp = dv_perp(yrow) + 0.0 * yrow
+    s_par = dv_par(yrow) + 0.0 * yrow
     phi = rng.uniform(-arc / 2, arc / 2, npart)
-    ycur = yrow + 0.0
-    a = 0.98  # radial restoring pull: y <- yrow + a (y - yrow) + noise
+    ycur = yrow + s_perp / math.sqrt(1 - a * a) * rng.standard_normal(npart)
     X = np.empty((n_frames, npart))
     Y = np.empty((n_frames, npart))
+    PHI = np.empty((n_frames, npart))
+    ymid_all = np.empty((n_frames - 1, npart))
     cx, cy = center
     for t in range(n_frames):
         rad = inner_radius + ycur * D
         X[t] = cx + rad * np.cos(phi)
         Y[t] = cy + rad * np.sin(phi)
-        ynew = yrow + a * (ycur - yrow) + dv_perp(yrow) * rng.standard_normal(npart)
+        PHI[t] = phi
+        if t == n_frames - 1:
+            break
+        ynew = yrow + a * (ycur - yrow) + s_perp * rng.standard_normal(npart)
         ymid = 0.5 * (ycur + ynew)
-        vpar = V(ymid) + dv_par(yrow) * rng.standard_normal(npart)
-        radm = inner_radius + ymid * D
-        phi = phi + vpar * D / radm
+        ymid_all[t] = ymid
+        vpar = V(ymid) + s_par * rng.standard_normal(npart)
+        phi = phi + vpar * D / (inner_radius + ymid * D)
         ycur = ynew
     if sigma > 0:
         X = X + sigma * rng.standard_normal(X.shape)
@@ -811,8 +832,11 @@ def synthetic_tracks(*, n_frames=500, rows=None, grains_per_row=40, V=None, dv_p
     if with_ep:
         data["ep"] = np.full(frames.size, float(sigma))
     tracks = pd.DataFrame(data)
-    s2 = dv_perp(rows) ** 2
-    truth = {"rows": rows, "V": V, "dv_par": dv_par, "dv_perp": dv_perp,
-             "var_perp_step": 2 * s2 / (1 + a), "sigma": sigma, "center": center,
-             "inner_radius": inner_radius, "grain_diameter": D}
+    if fov is not None:
+        ang = np.angle(np.exp(1j * PHI.ravel()))
+        tracks = tracks[np.abs(ang) <= fov / 2].reset_index(drop=True)
+    truth = {"rows": rows, "V": V, "dv_par": dv_par, "dv_perp": dv_perp, "a": a,
+             "var_perp_step": 2 * dv_perp(rows) ** 2 / (1 + a), "sigma": sigma,
+             "center": center, "inner_radius": inner_radius, "grain_diameter": D,
+             "y_mid": ymid_all, "particle_row": yrow}
     return tracks, truth
