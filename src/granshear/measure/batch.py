@@ -96,7 +96,8 @@ def track_many(movies, outputs, *, diameter: float, force: bool = False,
     workers : int, optional
         Local worker count (default: CPUs).
     progress : bool
-        dask progress bar on stderr (local schedulers).
+        dask progress bar on stderr (local schedulers); the tasks themselves
+        show none (their bars would interleave).
 
     Returns
     -------
@@ -112,6 +113,7 @@ def track_many(movies, outputs, *, diameter: float, force: bool = False,
         raise InvalidParameterError(msg)
     for o in outputs:  # refuse before spending any time
         check_output(o, force=force, name="tracks")
+    track_options = dict(track_options, progress=False)
     tasks = [dask.delayed(_task, pure=False)(m, o, diameter, force, track_options)
              for m, o in zip(movies, outputs)]
     if scheduler in (None, "processes", "threads", "synchronous"):

@@ -89,7 +89,7 @@ def _cmd_track_batch(args) -> int:
         raise InvalidParameterError(msg)
     outputs = outputs_for(args.movies, out_dir, suffix=args.format)
     kw = _track_kwargs(args)
-    kw["progress"] = False  # one bar per task would interleave
+    del kw["progress"]  # track_many shows one bar for all movies
     results = track_many(args.movies, outputs, diameter=args.diameter, force=args.force,
                          scheduler=args.scheduler, workers=args.workers,
                          progress=not args.no_progress, **kw)
