@@ -302,6 +302,17 @@ def _estimates(S, noise_from_ep, noise2_lag, shear_correction, noise_correction)
             "var_par_raw": var_par_raw, "var_perp_raw": var_perp_raw}
 
 
+def _nanstd(a):
+    """Standard deviation over axis 0 ignoring NaN; NaN where fewer than 2 values."""
+    ok = np.isfinite(a)
+    k = ok.sum(axis=0)
+    z = np.where(ok, a, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = z.sum(axis=0) / k
+        var = (np.where(ok, a - mean, 0.0) ** 2).sum(axis=0) / (k - 1)
+    return np.where(k >= 2, np.sqrt(np.where(k >= 2, var, 0.0)), np.nan)
+
+
 def _gradient(v, y):
     """dV/dy by centred differences over the bins where v is finite (last axis)."""
     out = np.full(v.shape, np.nan)
@@ -655,18 +666,18 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     good = n >= 3
     grid_y = np.where(good, y_mean, centres)
     with np.errstate(invalid="ignore"):
-        v_err = np.nanstd(boot["v"], axis=0, ddof=1)
+        v_err = _nanstd(boot["v"])
     shear = _gradient(np.where(good, est["v"], np.nan)[None], grid_y)[0]
     shear_b = _gradient(np.where(good[None], boot["v"], np.nan), grid_y)
     with np.errstate(invalid="ignore"):
-        shear_err = np.nanstd(shear_b, axis=0, ddof=1)
+        shear_err = _nanstd(shear_b)
 
     fluct = {}
     unresolved = {}
     for comp in ("par", "perp"):
         var = est[f"var_{comp}"]
         with np.errstate(invalid="ignore"):
-            var_err = np.nanstd(boot[f"var_{comp}"], axis=0, ddof=1)
+            var_err = _nanstd(boot[f"var_{comp}"])
             resolved = good & (var > _RESOLVE_Z * var_err)
             dv = np.where(resolved, np.sqrt(np.where(resolved, var, 1.0)), np.nan)
             dv_err = np.where(resolved, var_err / (2 * np.where(resolved, dv, 1.0)), np.nan)

@@ -1,0 +1,415 @@
+"""Profiles from tracks: recovery of known V(y) and fluctuations, corrections, errors.
+
+Tolerances and why they follow from the sample sizes
+----------------------------------------------------
+The main case has ~1e5 steps per bin (100 grains per row x 1000 frames).
+Mean: the standard error of ``v`` is ~ sqrt(dv_par^2 + 2 sigma^2)/sqrt(n) ~
+2e-4 d/frame, under 0.3 % of the slowest bin's 0.075 d/frame, so 1 % is > 3
+standard errors.  Fluctuations: the relative standard error of a corrected
+variance is sqrt(2/n) (s^2 + 2 sigma^2)/s^2; in the outermost bin (s = 0.009,
+noise floor sqrt(2) sigma = 0.014 d/frame, i.e. the signal variance is 40 % of
+the noise's) that is 1.4 %, i.e. 0.7 % on the RMS, plus the error of the
+lag-estimated sigma (the bootstrap gives ~2 % in total there, ~0.3 % at the
+wall).  The tests check that the bootstrap errors are below half the
+tolerance (a third for the mean), so the bounds are a consequence of the
+sample size rather than luck.
+"""
+
+import json
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.errors import InputDataError, InvalidParameterError, OutputExistsError
+from granshear.io import sidecar_path
+from granshear.measure.geometry import estimate_center, estimate_inner_radius
+from granshear.measure.profiles import _stable_argsort_int, compute_profiles, synthetic_tracks
+
+D = 50.0
+V0, DELTA = 0.5, 5.0
+
+
+def V(y):
+    return V0 * np.exp(-y / DELTA)
+
+
+def dv_perp(y):
+    return 0.03 * np.exp(-y / 8.0)
+
+
+def dv_par(y):
+    return 0.05 + 0.0 * y
+
+
+@pytest.fixture(autouse=True)
+def _strict_float():
+    with np.errstate(all="raise", under="ignore"):
+        yield
+
+
+def _truth_mean(truth, n_bins, w=1.0):
+    """Bin averages of V at the true step midpoints."""
+    y = truth["y_mid"].ravel()
+    b = np.floor(y / w).astype(int)
+    ok = (b >= 0) & (b < n_bins)
+    n = np.bincount(b[ok], minlength=n_bins)
+    return np.bincount(b[ok], V(y[ok]), n_bins) / n
+
+
+def _fluct_truth(truth):
+    return np.sqrt(truth["var_perp_step"])
+
+
+@pytest.fixture(scope="module")
+def main_case():
+    rng = np.random.default_rng(20011307)
+    tracks, truth = synthetic_tracks(n_frames=1000, grains_per_row=100, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.5, rng=rng)
+    res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                           grain_diameter=D, y_max=10, rng=1)
+    return tracks, truth, res
+
+
+def test_mean_velocity_within_one_percent(main_case):
+    _, truth, res = main_case
+    t = res.table
+    expect = _truth_mean(truth, 10)
+    assert np.all(np.abs(t["v"] / expect - 1) < 0.01)
+    assert np.all(t["v_err"] < 0.01 / 3 * expect)
+    assert res.metadata["rotation_sign"] == 1.0
+
+
+def test_fluctuations_within_five_percent_down_to_the_noise_floor(main_case):
+    _, truth, res = main_case
+    t = res.table
+    perp = _fluct_truth(truth)
+    par = np.sqrt(dv_par(truth["rows"]) ** 2)
+    sigma_d = truth["sigma"] / D
+    # the outer bins are below the noise floor sqrt(2) sigma: the hard case
+    assert (perp < np.sqrt(2) * sigma_d).sum() >= 4
+    assert np.all(np.abs(t["dv_perp"] / perp - 1) < 0.05)
+    assert np.all(np.abs(t["dv_par"] / par - 1) < 0.05)
+    assert np.all(t["dv_perp_err"] < 0.05 / 2 * perp)
+    noise = res.metadata["noise"]
+    assert noise["method"].startswith("lag")
+    assert noise["sigma_px"] == pytest.approx(truth["sigma"], rel=0.05)
+
+
+def test_noise_correction_matters(main_case):
+    tracks, truth, _ = main_case
+    res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                           grain_diameter=D, y_max=10, rng=1, noise_correction=False)
+    perp = _fluct_truth(truth)
+    bias = res.table["dv_perp"] / perp - 1
+    assert bias.iloc[-1] > 0.3  # uncorrected: dominated by localization noise
+    assert np.all(bias > 0.05)
+
+
+def test_shear_broadening_correction_matters(rng):
+    # grains spread uniformly across the bins (rows every 0.1 d)
+    tracks, truth = synthetic_tracks(n_frames=600, grains_per_row=12, rows=np.arange(0.05, 2, 0.1),
+                                     V=V, dv_par=dv_par, dv_perp=dv_perp, sigma=0.5, rng=rng)
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=2, rng=1)
+    res = compute_profiles(tracks, **kw)
+    raw = compute_profiles(tracks, shear_correction=False, **kw)
+    # at the wall V' ~ 0.1 d/frame/d: var(V) in a bin of width 1 adds V'^2/12 ~ 8e-4, a third
+    # of dv_par^2 = 2.5e-3 (+15 % on the RMS); the statistical error is ~0.5 %
+    assert raw.table["dv_par"].iloc[0] / 0.05 - 1 > 0.10
+    assert np.all(np.abs(res.table["dv_par"] / 0.05 - 1) < 0.03)
+    # perpendicular fluctuations are not affected by the mean-flow gradient
+    assert np.allclose(raw.table["dv_perp"], res.table["dv_perp"])
+
+
+def test_shear_rate_and_units(main_case):
+    tracks, truth, res = main_case
+    t = res.table
+    expect = -V(t["y_mean"]) / DELTA
+    inner = slice(1, 9)  # centred differences; one-sided at the ends
+    # centred difference of an exponential over 1 d: sinh(h/delta)/(h/delta) - 1 = 0.7 %
+    assert np.allclose(t["shear_rate"][inner], expect[inner], rtol=0.03)
+    fast = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                            grain_diameter=D, y_max=10, rng=1, fps=250.0)
+    assert np.allclose(fast.table["v"], 250 * t["v"])
+    assert np.allclose(fast.table["shear_rate"], 250 * t["shear_rate"])
+    assert fast.metadata["units"]["v"] == "d/s"
+
+
+def test_ep_column_used_for_noise(rng):
+    tracks, truth = synthetic_tracks(n_frames=400, grains_per_row=60, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
+    res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                           grain_diameter=D, y_max=10, rng=1)
+    assert res.metadata["noise"]["method"] == "trackpy ep column"
+    assert res.metadata["noise"]["sigma_px"] == pytest.approx(0.5)
+    perp = _fluct_truth(truth)
+    err = res.table["dv_perp_err"]
+    assert np.all(np.abs(res.table["dv_perp"] - perp) < 4 * err)
+
+
+def test_bootstrap_errors_calibrated():
+    # over 40 seeds the truth lies within +-1 bootstrap error about 68 % of the time
+    hits, total = 0, 0
+    for seed in range(40):
+        tracks, truth = synthetic_tracks(n_frames=200, grains_per_row=25, rows=[0.5, 1.5, 2.5,
+                                         3.5], V=V, dv_par=dv_par, dv_perp=dv_perp, sigma=0.5,
+                                         rng=seed)
+        res = compute_profiles(tracks, center=truth["center"],
+                               inner_radius=truth["inner_radius"], grain_diameter=D, y_max=4,
+                               static_error=0.5, n_boot=200, rng=1000 + seed)
+        t = res.table
+        for est, err, tru in ((t["v"], t["v_err"], _truth_mean(truth, 4)),
+                              (t["dv_perp"], t["dv_perp_err"], _fluct_truth(truth))):
+            hits += int(np.sum(np.abs(est - tru) < err))
+            total += len(t)
+    frac = hits / total
+    print(f"bootstrap coverage: {frac:.2f}")
+    assert 0.50 < frac < 0.85, frac
+
+
+def test_unresolved_fluctuation_is_nan_and_recorded(rng):
+    tiny = lambda y: 0.0005 + 0.0 * y  # noqa: E731  (far below the noise floor)
+    tracks, truth = synthetic_tracks(n_frames=200, grains_per_row=20, rows=[0.5, 1.5],
+                                     V=V, dv_par=dv_par, dv_perp=tiny, sigma=2.0, rng=rng)
+    res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                           grain_diameter=D, y_max=2, static_error=2.0, rng=1)
+    t = res.table
+    # either resolved and compatible with the truth, or NaN and listed
+    for y, dv in zip(t["y"], t["dv_perp"]):
+        if np.isnan(dv):
+            assert y in res.metadata["unresolved_y"]["perp"]
+    assert res.metadata["unresolved_y"]["perp"]
+    assert any("unresolved" in w for w in res.warnings)
+
+
+def test_input_order_does_not_matter_and_input_is_not_modified(rng):
+    tracks, truth = synthetic_tracks(n_frames=100, grains_per_row=10, sigma=0.5, rng=rng)
+    shuffled = tracks.sample(frac=1.0, random_state=3)
+    by_particle = tracks.sort_values(["particle", "frame"], ignore_index=True)
+    before = shuffled.copy()
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=5)
+    a = compute_profiles(tracks, **kw).table
+    b = compute_profiles(shuffled, **kw).table
+    c = compute_profiles(by_particle, **kw).table
+    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(a, c)
+    pd.testing.assert_frame_equal(shuffled, before)
+
+
+def test_radix_argsort_is_stable():
+    a = np.array([70000, 3, 3, 2**40 + 1, 0, 70000, 5])
+    assert np.array_equal(_stable_argsort_int(a), np.argsort(a, kind="stable"))
+
+
+def test_rotation_sense_is_recorded(rng):
+    tracks, truth = synthetic_tracks(n_frames=100, grains_per_row=10, rng=rng,
+                                     V=lambda y: -V(y))
+    res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                           grain_diameter=D, y_max=10, rng=1)
+    assert res.metadata["rotation_sign"] == -1.0
+    assert np.all(res.table["v"] > 0)
+
+
+# --------------------------------------------------------------------------- geometry
+
+def test_geometry_estimated_full_ring(rng):
+    tracks, truth = synthetic_tracks(n_frames=600, grains_per_row=50, V=V, sigma=0.5, rng=rng)
+    res = compute_profiles(tracks, center=None, inner_radius=None, grain_diameter=D, y_max=10,
+                           rng=1)
+    g = res.metadata["geometry"]
+    assert np.hypot(*(np.array(g["center_px"]) - truth["center"])) < 0.1 * D
+    assert abs(g["inner_radius_px"] - truth["inner_radius"]) < 0.1 * D
+    assert g["center_source"].startswith("estimated")
+
+
+def test_geometry_estimated_from_a_field_of_view(rng):
+    # a 1-rad camera view: the curvature is weaker, the tolerance wider (0.5 d)
+    tracks, truth = synthetic_tracks(n_frames=1000, grains_per_row=100, V=V, sigma=0.5,
+                                     fov=1.0, rng=rng)
+    x0, y0 = tracks["x"].to_numpy(), tracks["y"].to_numpy()
+    res = compute_profiles(tracks, center=None, inner_radius=None, grain_diameter=D, y_max=10,
+                           rng=1)
+    g = res.metadata["geometry"]
+    assert np.hypot(*(np.array(g["center_px"]) - truth["center"])) < 0.5 * D
+    assert abs(g["inner_radius_px"] - truth["inner_radius"]) < 0.5 * D
+    assert any("gaps" in w for w in res.warnings)  # grains leave and re-enter the view
+    assert x0.size == len(tracks)
+
+
+def test_center_fit_exact_for_pure_rotation():
+    phi = np.linspace(0, 0.5, 400)
+    r = np.linspace(100, 140, 400)
+    c = np.array([12.0, -7.0])
+    x0, y0 = c[0] + r * np.cos(phi), c[1] + r * np.sin(phi)
+    x1, y1 = c[0] + r * np.cos(phi + 0.01), c[1] + r * np.sin(phi + 0.01)
+    (cx, cy), _ = estimate_center(x0, y0, x1, y1, n_grid=6)
+    assert cx == pytest.approx(12.0, abs=1e-6) and cy == pytest.approx(-7.0, abs=1e-6)
+
+
+def test_inner_radius_from_wall_row():
+    rng = np.random.default_rng(1)
+    r = np.concatenate([100 + 0.5 * 10 + rng.normal(0, 0.5, 5000),
+                        100 + 1.5 * 10 + rng.normal(0, 0.5, 5000)])
+    R, diag = estimate_inner_radius(r, 10.0)
+    assert R == pytest.approx(100.0, abs=0.5)
+
+
+# --------------------------------------------------------------------------- bad input
+
+@pytest.fixture
+def small(rng):
+    return synthetic_tracks(n_frames=60, grains_per_row=8, rng=rng)
+
+
+def _run(tracks, truth, **kw):
+    args = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+                y_max=10, rng=1)
+    args.update(kw)
+    return compute_profiles(tracks, **args)
+
+
+def test_missing_column(small):
+    tracks, truth = small
+    with pytest.raises(InputDataError, match=r"lack column\(s\) \['particle'\].*trackpy"):
+        _run(tracks.drop(columns="particle"), truth)
+
+
+def test_nan_positions(small):
+    tracks, truth = small
+    bad = tracks.copy()
+    bad.loc[5, "x"] = np.nan
+    with pytest.raises(InputDataError, match="NaN.*dropna"):
+        _run(bad, truth)
+
+
+def test_duplicate_rows(small):
+    tracks, truth = small
+    bad = pd.concat([tracks, tracks.iloc[[10]]], ignore_index=True)
+    with pytest.raises(InputDataError, match="duplicate.*drop_duplicates"):
+        _run(bad, truth)
+
+
+def test_tracks_inside_inner_radius(small):
+    tracks, truth = small
+    with pytest.raises(InputDataError, match="inside the inner radius.*--center"):
+        _run(tracks, truth, inner_radius=2 * truth["inner_radius"])
+
+
+def test_center_far_outside(small):
+    tracks, truth = small
+    with pytest.raises(InputDataError, match="centre"):
+        _run(tracks, truth, center=(1e6, -3e6), y_max=None)
+
+
+def test_unlinked_tracks(small):
+    tracks, truth = small
+    bad = tracks.copy()
+    bad["particle"] = np.arange(len(bad))
+    with pytest.raises(InputDataError, match="no step"):
+        _run(bad, truth)
+
+
+def test_empty_bins_warn_and_give_nan(rng):
+    tracks, truth = synthetic_tracks(n_frames=100, grains_per_row=10, rows=[0.5, 1.5, 4.5],
+                                     rng=rng)
+    res = _run(tracks, truth, y_max=5)
+    t = res.table
+    assert t["n"].iloc[2] == 0
+    assert t.iloc[2][["v", "dv_par", "dv_perp", "v_err"]].isna().all()
+    assert any("empty bin" in w for w in res.warnings)
+
+
+def test_bad_parameters(small):
+    tracks, truth = small
+    with pytest.raises(InvalidParameterError, match="grain_diameter"):
+        _run(tracks, truth, grain_diameter=0)
+    with pytest.raises(InvalidParameterError, match="bin_width"):
+        _run(tracks, truth, bin_width=-1)
+    with pytest.raises(InvalidParameterError, match="n_boot"):
+        _run(tracks, truth, n_boot=3)
+
+
+# --------------------------------------------------------------------------- CLI
+
+def _cli(argv):
+    import argparse
+
+    from granshear.measure.profiles_cli import register_profiles
+
+    parser = argparse.ArgumentParser()
+    register_profiles(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["profiles", *argv])
+    return args.func(args)
+
+
+@pytest.fixture
+def track_file(tmp_path, rng):
+    tracks, truth = synthetic_tracks(n_frames=80, grains_per_row=10, sigma=0.5, rng=rng)
+    path = tmp_path / "tracks.csv"
+    tracks.to_csv(path, index=False)
+    return path, truth
+
+
+def test_cli_writes_table_and_sidecar(track_file, tmp_path):
+    path, truth = track_file
+    before = (path.read_bytes(), os.stat(path).st_mtime_ns)
+    out = tmp_path / "profiles.csv"
+    cx, cy = truth["center"]
+    geo = ["--center", str(cx), str(cy), "--inner-radius", str(truth["inner_radius"]),
+           "--grain-diameter", str(D), "--y-max", "10"]
+    assert _cli([str(path), *geo, "-o", str(out)]) == 0
+    table = pd.read_csv(out)
+    assert list(table.columns[:4]) == ["y", "y_mean", "v", "dv_par"]
+    side = json.loads(sidecar_path(out).read_text())
+    assert side["command"] == "profiles"
+    assert side["parameters"]["grain_diameter_px"] == D
+    assert "block_length_frames" in side["diagnostics"]["bootstrap"]
+    assert "numpy" in side["versions"]
+    assert isinstance(side["warnings"], list)
+    # the input is untouched
+    assert (path.read_bytes(), os.stat(path).st_mtime_ns) == before
+    # no overwrite without --force
+    with pytest.raises(OutputExistsError):
+        _cli([str(path), *geo, "-o", str(out)])
+    assert _cli([str(path), *geo, "-o", str(out), "--force", "--bin-width", "2"]) == 0
+    assert len(pd.read_csv(out)) == 5
+
+
+def test_cli_parquet_and_experiment_file(track_file, tmp_path):
+    path, truth = track_file
+    pq = tmp_path / "tracks.parquet"
+    pd.read_csv(path).to_parquet(pq)
+    exp = tmp_path / "exp.toml"
+    cx, cy = truth["center"]
+    exp.write_text(f"[camera]\nfps = 100\npx_per_mm = 20.0\n\n[cell]\ncenter_px = [{cx}, {cy}]\n"
+                   f"inner_radius_px = {truth['inner_radius']}\ngap_mm = 25.0\n\n"
+                   "[grains]\ndiameter_mm = 2.5\n")
+    out = tmp_path / "p.parquet"
+    assert _cli([str(pq), "--experiment", str(exp), "-o", str(out)]) == 0
+    side = json.loads(sidecar_path(out).read_text())
+    assert side["parameters"]["grain_diameter_px"] == pytest.approx(50.0)
+    assert side["parameters"]["fps"] == 100
+    assert side["parameters"]["y_max_d"] == pytest.approx(10.0)  # gap 25 mm = 500 px = 10 d
+    table = pd.read_parquet(out)
+    assert len(table) == 10
+    # flags override the file
+    out2 = tmp_path / "p2.csv"
+    assert _cli([str(pq), "--experiment", str(exp), "--fps", "50", "-o", str(out2)]) == 0
+    assert json.loads(sidecar_path(out2).read_text())["parameters"]["fps"] == 50
+
+
+def test_cli_bad_experiment_key(track_file, tmp_path):
+    path, _ = track_file
+    exp = tmp_path / "exp.toml"
+    exp.write_text("[camera]\nframerate = 100\n")
+    with pytest.raises(InputDataError, match="unknown key.*framerate"):
+        _cli([str(path), "--experiment", str(exp), "-o", str(tmp_path / "p.csv")])
+
+
+def test_cli_needs_grain_diameter(track_file, tmp_path):
+    path, _ = track_file
+    with pytest.raises(InvalidParameterError, match="grain diameter"):
+        _cli([str(path), "-o", str(tmp_path / "p.csv")])
