@@ -162,24 +162,38 @@ def test_frames_stream_never_all_held(rng):
     assert alive["max"] <= 4  # 3 sample frames for the defaults + the one being located
 
 
-def test_memory_far_below_movie_size(tmp_path, rng):
-    """tracemalloc peak of tracking a streamed TIFF stays a fraction of the movie.
-
-    The annulus is 3 rows wide (few grains, so the feature table is small and
-    the test quick); each frame is 256 x 256 uint16 = 128 kB, 100 frames.
-    """
-    cell = CouetteCell(gap=3)
-    truth, _ = simulate_grains(cell, n_frames=100, v_wall=0.5, rng=rng)
-    path = write_tiff(tmp_path / "long.tif", render_frames(truth, cell, dtype="uint16",
-                                                           rng=rng))
-    size = 100 * 256 * 256 * 2
-    track_movie(path, D, progress=False, center=cell.center, inner_radius=80.0)  # warm up
+def _traced_peak(fn):
     tracemalloc.start()
     try:
-        res = track_movie(path, D, progress=False, center=cell.center, inner_radius=80.0)
-        peak = tracemalloc.get_traced_memory()[1]
+        out = fn()
+        return out, tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert res.tracks["frame"].nunique() == 100
-    print(f"tracemalloc peak {peak / 1e6:.2f} MB, movie {size / 1e6:.1f} MB")
-    assert peak < 0.25 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB movie"
+
+
+def test_memory_far_below_movie_size(tmp_path, rng):
+    """Tracking a streamed TIFF: the tracemalloc peak is a fraction of the movie
+    and grows with its length only by the feature table.
+
+    The annulus is 3 rows wide (few grains, so the feature table is small and
+    the test quick); each frame is 256 x 256 uint16 = 131 kB.  trackpy's
+    per-frame working arrays cost a constant ~3 MB (measured).
+    """
+    cell = CouetteCell(gap=3)
+    paths, sizes = {}, {}
+    for n in (10, 160):
+        truth, _ = simulate_grains(cell, n_frames=n, v_wall=0.5, rng=rng)
+        paths[n] = write_tiff(tmp_path / f"m{n}.tif",
+                              render_frames(truth, cell, dtype="uint16", rng=rng))
+        sizes[n] = n * 256 * 256 * 2
+    kw = {"progress": False, "center": cell.center, "inner_radius": 80.0}
+    track_movie(paths[10], D, **kw)  # warm up: imports and caches are not the point
+    _, p_short = _traced_peak(lambda: track_movie(paths[10], D, **kw))
+    res, p_long = _traced_peak(lambda: track_movie(paths[160], D, **kw))
+    assert res.tracks["frame"].nunique() == 160
+    print(f"tracemalloc peak {p_short / 1e6:.2f} MB (10 frames) and {p_long / 1e6:.2f} MB "
+          f"(160 frames, movie {sizes[160] / 1e6:.1f} MB)")
+    assert p_long < 0.25 * sizes[160]
+    # what grows is the feature table (a few copies while sorting and linking,
+    # measured ~300 B per grain and frame, i.e. ~0.15 of a frame here), not frames
+    assert p_long - p_short < 0.25 * (sizes[160] - sizes[10])

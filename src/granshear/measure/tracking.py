@@ -283,8 +283,9 @@ def locate_frames(movie, params: LocateParameters, *, frames=None, processes: in
         msg = ("no grains located in any frame; check --diameter "
                f"({params.grain_image_diameter:g} px) and --minmass ({params.minmass:g})")
         raise InputDataError(msg)
-    f = pd.concat(parts, ignore_index=True).sort_values(["frame", "y", "x"],
-                                                        ignore_index=True)
+    f = pd.concat(parts, ignore_index=True)
+    del parts  # keep at most two copies of the feature table alive
+    f = f.sort_values(["frame", "y", "x"], ignore_index=True)
     f["frame"] = f["frame"].astype(np.int64)
     return f
 
