@@ -392,7 +392,7 @@ def _delta_guess(p: Profiles, height: float) -> float:
     return height / 4.0
 
 
-def _y_w_grid(y: np.ndarray, y_w_max: float, n_max: int = 16) -> np.ndarray:
+def _y_w_grid(y: np.ndarray, y_w_max: float, n_max: int = 12) -> np.ndarray:
     mids = 0.5 * (y[1:] + y[:-1])
     grid = np.unique(np.concatenate([[0.0], y, mids]))
     grid = grid[grid <= y_w_max]
@@ -409,11 +409,14 @@ def _fit_once(prob: _Problem, p: Profiles, height: float, y_w_max: float, bounds
     x0 = np.array([_delta_guess(p, height), 1.75])
     costs, xs = [], []
     for yw in grid:
+        # coarse tolerances: the grid only has to find the basin, the refinement polishes
         res = optimize.least_squares(lambda x, yw=yw: prob.projected(x[0], yw, x[1]), x0,
                                      bounds=([dlo, blo], [dhi, bhi]), x_scale="jac",
-                                     method="trf")
+                                     method="trf", ftol=1e-5, xtol=1e-5, gtol=1e-5)
         costs.append(2 * res.cost)
         xs.append(res.x)
+        if res.success:  # continuation: neighbouring y_w have similar optima
+            x0 = res.x
     costs = np.array(costs)
     best = None
     # refine from the two best grid points (the chi2 in y_w is piecewise smooth)

@@ -1,0 +1,311 @@
+"""Tests of granshear.fit: recovery, honest uncertainties, failure modes.
+
+Synthetic profiles come from the two-region closed forms plus Gaussian noise of
+known sigma (granshear.fit.synthetic_profiles).  Tolerances are written down
+beside each assertion.
+"""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.errors import InputDataError, InvalidParameterError
+from granshear.fit import (
+    fit_scaling,
+    fit_two_region,
+    prepare_profiles,
+    shear_rate,
+    synthetic_profiles,
+)
+from granshear.model import two_region
+
+PAPER = dict(delta=4.7, y_w=2.8, beta=1.75, height=16.0)  # glass beads, Figs. 2, 3, 9
+SETS = [
+    PAPER,
+    dict(delta=3.0, y_w=1.5, beta=2.2, height=12.0),
+    dict(delta=6.0, y_w=4.0, beta=1.4, height=20.0),
+]
+# realistic noise: 1% of U on V, 3% of deltaV0 on deltaV (U = 1, A = 0.1)
+SIGMA_V, SIGMA_DV = 0.01, 0.003
+
+
+@pytest.fixture(autouse=True)
+def _strict_floats():
+    with np.errstate(all="raise", under="ignore"):
+        yield
+
+
+def _sample_errors(ps, n_samples=1000):
+    """Standard errors of a mean and an RMS over n_samples grains (both scale with deltaV)."""
+    y = np.arange(0.25, ps["height"], 0.5)
+    dv = 0.1 * two_region(ps["delta"], ps["y_w"], ps["height"], ps["beta"]).fluctuation(y)
+    return dv / math.sqrt(n_samples), dv / math.sqrt(2 * n_samples)
+
+
+# ------------------------------------------------------------------ recovery
+@pytest.mark.parametrize("ps", SETS, ids=["paper", "steep", "wide"])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_recovery_within_10_percent(ps, seed):
+    df = synthetic_profiles(**ps, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV,
+                            rng=np.random.default_rng(seed))
+    fit = fit_two_region(df, height=ps["height"])
+    assert fit.success, fit.message
+    assert fit.delta == pytest.approx(ps["delta"], rel=0.10)
+    assert fit.beta == pytest.approx(ps["beta"], rel=0.10)
+    assert fit.y_w == pytest.approx(ps["y_w"], abs=0.5)  # bins are 0.5 d wide
+    assert fit.alpha == pytest.approx(1 / (2 * fit.beta - 1), rel=1e-12)
+    assert 0.4 < fit.chi2_dof < 2.0  # 56 dof: 5-sigma band is ~ [0.05, 1.95]
+    assert fit.U == pytest.approx(1.0, rel=0.03)
+    assert fit.A == pytest.approx(0.1, rel=0.05)
+
+
+def test_exact_profiles_are_recovered_exactly(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=1e-9, sigma_dv=1e-9, rng=rng)
+    fit = fit_two_region(df, height=PAPER["height"])
+    for k in ("delta", "y_w", "beta"):
+        assert getattr(fit, k) == pytest.approx(PAPER[k], rel=1e-5), k
+
+
+def test_covariance_is_symmetric_positive_and_matches_stderr(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
+    fit = fit_two_region(df, height=16)
+    C = fit.covariance
+    assert C.shape == (5, 5)
+    np.testing.assert_allclose(C, C.T, rtol=1e-10, atol=0)
+    assert np.all(np.linalg.eigvalsh(C) > 0)
+    for i, k in enumerate(fit.names):
+        assert fit.stderr[k] == pytest.approx(math.sqrt(C[i, i]), rel=1e-12)
+    # alpha = 1/(2 beta - 1): first-order error propagation
+    assert fit.stderr["alpha"] == pytest.approx(2 * fit.stderr["beta"] / (2 * fit.beta - 1) ** 2)
+
+
+def test_coverage_of_one_sigma_intervals():
+    """The truth falls inside the reported 1-sigma intervals at ~68% (200 fits, 3 sets)."""
+    hits = {k: 0 for k in ("delta", "y_w", "beta", "alpha")}
+    n = 0
+    for ps, count in zip(SETS, (70, 65, 65)):
+        rng = np.random.default_rng(1307)
+        truth = dict(ps, alpha=1 / (2 * ps["beta"] - 1))
+        for _ in range(count):
+            df = synthetic_profiles(**ps, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
+            fit = fit_two_region(df, height=ps["height"])
+            for k in hits:
+                hits[k] += abs(getattr(fit, k) - truth[k]) <= fit.stderr[k]
+            n += 1
+    rates = {k: v / n for k, v in hits.items()}
+    # binomial sd at p = 0.683, n = 200 is 0.033: [0.55, 0.80] is about +-4 sd
+    for k, r in rates.items():
+        assert 0.55 <= r <= 0.80, (k, rates)
+
+
+def test_missing_error_columns_fall_back_to_estimated_noise(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng, errors=False)
+    fit = fit_two_region(df, height=16)
+    assert any("no standard errors for 'v'" in w for w in fit.warnings)
+    assert any("no standard errors for 'dv_perp'" in w for w in fit.warnings)
+    assert fit.noise_model["v"].startswith("estimated")
+    assert "chi2/dof" in fit.noise_model["covariance"]
+    # the estimated sigmas are the true ones within 25% (56 bins each)
+    assert fit.residuals["sigma_v"][0] == pytest.approx(SIGMA_V, rel=0.25)
+    assert fit.residuals["sigma_dv"][0] == pytest.approx(SIGMA_DV, rel=0.25)
+    assert fit.delta == pytest.approx(4.7, rel=0.1)
+    assert fit.beta == pytest.approx(1.75, rel=0.1)
+
+
+def test_parallel_fluctuation_uses_its_column(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng,
+                            fluctuation="par")
+    with pytest.raises(InputDataError, match="dv_perp"):
+        fit_two_region(df, height=16)
+    fit = fit_two_region(df, height=16, fluctuation="par")
+    assert fit.fluctuation == "par"
+    assert fit.beta == pytest.approx(1.75, rel=0.1)
+
+
+def test_nan_bins_are_dropped_with_a_warning(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
+    df.loc[[5, 30], "dv_perp"] = np.nan
+    df.loc[12, "v"] = np.nan
+    fit = fit_two_region(df, height=16)
+    assert fit.residuals["y"].size == len(df) - 3
+    assert any("dropped 3 bin(s) with NaN" in w for w in fit.warnings)
+
+
+def test_unsorted_rows_and_extra_columns_are_fine(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
+    ref = fit_two_region(df, height=16)
+    df2 = df.sample(frac=1.0, random_state=0).assign(n=100, density=0.6)
+    fit = fit_two_region(df2, height=16)
+    assert fit.beta == pytest.approx(ref.beta, rel=1e-6)
+
+
+# ------------------------------------------------------------------ failure modes
+def _good(rng, **kw):
+    return synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng, **kw)
+
+
+def test_too_few_bins(rng):
+    df = synthetic_profiles(**PAPER, y=[0.5, 2, 4, 6, 8], rng=rng)
+    with pytest.raises(InputDataError, match="too few usable bins: 5"):
+        fit_two_region(df, height=16)
+
+
+def test_too_few_bins_after_dropping_nan(rng):
+    df = _good(rng)
+    df.loc[4:, "v"] = np.nan
+    with pytest.raises(InputDataError, match="too few usable bins"):
+        fit_two_region(df, height=16)
+
+
+def test_nan_in_y(rng):
+    df = _good(rng)
+    df.loc[3, "y"] = np.nan
+    with pytest.raises(InputDataError, match="'y' has NaN at rows \\[3\\]"):
+        fit_two_region(df, height=16)
+
+
+def test_infinite_value(rng):
+    df = _good(rng)
+    df.loc[3, "v"] = np.inf
+    with pytest.raises(InputDataError, match="'v' has infinite values"):
+        fit_two_region(df, height=16)
+
+
+def test_missing_column(rng):
+    with pytest.raises(InputDataError, match=r"lacks column\(s\) \['v'\]"):
+        fit_two_region(_good(rng).drop(columns="v"), height=16)
+
+
+def test_no_decay_of_the_fluctuation(rng):
+    df = _good(rng)
+    df["dv_perp"] = 0.1 + 0.003 * rng.standard_normal(len(df))
+    with pytest.raises(InputDataError, match="no decay"):
+        fit_two_region(df, height=16)
+
+
+def test_velocity_must_decrease_from_the_moving_wall(rng):
+    df = _good(rng)
+    df["v"] = df["v"].to_numpy()[::-1]
+    with pytest.raises(InputDataError, match="'v' does not decrease"):
+        fit_two_region(df, height=16)
+
+
+def test_bins_outside_the_gap(rng):
+    with pytest.raises(InputDataError, match="outside \\[0, height\\]"):
+        fit_two_region(_good(rng), height=10)
+
+
+def test_duplicate_bins(rng):
+    df = _good(rng)
+    df.loc[4, "y"] = df.loc[3, "y"]
+    with pytest.raises(InputDataError, match="duplicate"):
+        fit_two_region(df, height=16)
+
+
+def test_non_positive_errors(rng):
+    df = _good(rng)
+    df.loc[7, "v_err"] = 0.0
+    with pytest.raises(InputDataError, match="'v_err' has non-positive"):
+        fit_two_region(df, height=16)
+
+
+@pytest.mark.parametrize("height", [0.0, -3.0, np.nan])
+def test_bad_height(rng, height):
+    with pytest.raises(InvalidParameterError, match="height"):
+        fit_two_region(_good(rng), height=height)
+
+
+def test_bad_fluctuation_choice(rng):
+    with pytest.raises(InvalidParameterError, match="fluctuation must be one of"):
+        fit_two_region(_good(rng), height=16, fluctuation="radial")
+
+
+def test_non_numeric_column(rng):
+    df = _good(rng).astype({"v": object})
+    df.loc[2, "v"] = "fast"
+    with pytest.raises(InputDataError, match="'v' must be numeric"):
+        prepare_profiles(df, height=16)
+
+
+# ------------------------------------------------------------------ scaling fit
+def test_shear_rate_of_a_linear_profile_and_its_covariance():
+    y = np.array([0.0, 0.5, 1.5, 2.0, 3.0])
+    v = 2.0 - 0.7 * y
+    ym, g, cov = shear_rate(y, v, np.full(5, 0.1))
+    np.testing.assert_allclose(ym, y[1:-1])
+    np.testing.assert_allclose(g, -0.7, rtol=1e-12)
+    h = y[2:] - y[:-2]
+    np.testing.assert_allclose(np.diag(cov), 2 * 0.01 / h**2, rtol=1e-12)
+    assert cov[0, 2] == pytest.approx(-0.01 / (h[0] * h[2]))  # share v[2]
+    assert cov[0, 1] == 0.0
+
+
+@pytest.mark.parametrize("ps", SETS, ids=["paper", "steep", "wide"])
+def test_scaling_fit_recovers_alpha(ps, rng):
+    sv, sd = _sample_errors(ps)
+    df = synthetic_profiles(**ps, sigma_v=sv, sigma_dv=sd, rng=rng)
+    tr = fit_two_region(df, height=ps["height"])
+    s = fit_scaling(df, height=ps["height"], two_region=tr)
+    alpha = 1 / (2 * ps["beta"] - 1)
+    assert s.success, s.message
+    assert s.alpha == pytest.approx(alpha, rel=0.10)
+    assert s.beta == pytest.approx(0.5 * (1 / s.alpha + 1), rel=1e-12)
+    assert s.fit_range[0] >= tr.y_w  # default range: beyond y_w
+    assert s.n_points >= 5
+    assert abs(s.alpha - alpha) < 4 * s.stderr["alpha"]
+
+
+def test_scaling_fit_coverage():
+    """1-sigma coverage of the scaling alpha over 120 synthetic profiles (2 sets)."""
+    hits = n = 0
+    for ps in SETS[:2]:
+        rng = np.random.default_rng(99)
+        sv, sd = _sample_errors(ps)
+        alpha = 1 / (2 * ps["beta"] - 1)
+        for _ in range(60):
+            df = synthetic_profiles(**ps, sigma_v=sv, sigma_dv=sd, rng=rng)
+            tr = fit_two_region(df, height=ps["height"])
+            s = fit_scaling(df, height=ps["height"], two_region=tr)
+            hits += abs(s.alpha - alpha) <= s.stderr["alpha"]
+            n += 1
+    # binomial sd at n = 120 is 0.043; a residual ~0.5-sigma bias of the log at low
+    # signal-to-noise lowers the rate a little
+    assert 0.50 <= hits / n <= 0.82, hits / n
+
+
+def test_scaling_fit_needs_errors_or_a_two_region_fit(rng):
+    df = _good(rng, errors=False)
+    with pytest.raises(InputDataError, match="no standard errors"):
+        fit_scaling(df, height=16, y_min=2.8)
+    tr = fit_two_region(df, height=16)
+    s = fit_scaling(df, height=16, two_region=tr)
+    assert any("estimated by the two-region fit" in w for w in s.warnings)
+
+
+def test_scaling_fit_too_few_resolved_bins(rng):
+    df = _good(rng)
+    with pytest.raises(InputDataError, match="only .* bin\\(s\\) .* resolved"):
+        fit_scaling(df, height=16, y_min=12.0)
+
+
+def test_scaling_fit_json_layout(rng):
+    df = _good(rng)
+    tr = fit_two_region(df, height=16)
+    d = fit_scaling(df, height=16, two_region=tr).as_dict()
+    assert {"alpha", "beta", "stderr", "fit_range", "chi2_dof", "points"} <= set(d)
+    assert set(d["stderr"]) >= {"alpha", "beta"}
+    assert set(d["fit_range"]) == {"y_min", "y_max", "n_points"}
+
+
+def test_profiles_from_csv_roundtrip(tmp_path, rng):
+    df = _good(rng)
+    p = tmp_path / "p.csv"
+    df.to_csv(p, index=False)
+    from granshear.fit import load_profiles
+
+    back = load_profiles(p)
+    pd.testing.assert_frame_equal(back, df, check_exact=False, rtol=1e-12)
+    with pytest.raises(InputDataError, match="does not exist"):
+        load_profiles(tmp_path / "nope.csv")
