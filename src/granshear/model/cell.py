@@ -309,16 +309,17 @@ def cell_family(closure: Closure, height: float, X0, *, ell: float | None = None
 
 def _scan_states(closure: Closure, U, height, ell):
     """All paper-pair states of ``(U, height)``: list of (X0, rho) roots."""
-    from .semi_infinite import wall_state
-
     Hmin = closure.delta * math.atanh(closure.delta / ell)
     if height <= Hmin:
         return [], Hmin
-    x_semi = float(wall_state(closure, np.array([U]), method="newton")[0][0]) \
-        if ell == closure.ell else 1.0
-    lo, hi = math.log(x_semi) - 8.0, math.log(x_semi) + 8.0
+    # centre the grid on the semi-infinite asymptotes (no inversion: U(x0) may fold)
+    from .asymptotics import exact_limits
+
+    L = exact_limits(closure)
+    x_guess = max(L.zeta_W * U**L.T_exponent, L.zeta_d * U**2)
+    lo, hi = math.log(x_guess) - 8.0, math.log(x_guess) + 8.0
     for _ in range(8):
-        z = np.linspace(lo, hi, 33)
+        z = np.linspace(lo, hi, int(round(4 * (hi - lo))) + 1)   # 1/4 step in ln x0
         Ug, _, _ = cell_family(closure, height, np.exp(z), ell=ell)
         f = np.log(Ug) - math.log(U)
         if f[0] < 0 < f[-1] or not np.all(np.isfinite(f)):
@@ -430,16 +431,19 @@ class _Collocation:
             except np.linalg.LinAlgError as exc:
                 raise ConvergenceError(f"collocation Jacobian singular: {exc}") from exc
             lam = 1.0
+            floor = 1e-11 * (1.0 + abs(U) + np.max(np.abs(s)) / self.c.delta**2)
             while True:
                 s_new = s + lam * step[:-1]
                 mu_new = mu + lam * step[-1]
                 if np.all(s_new > 0) and mu_new > 0:
                     F_new = self.residual(s_new, mu_new, U)
                     n_new = np.linalg.norm(F_new)
-                    if n_new < (1 - 1e-4 * lam) * norm or n_new < 1e-13:
+                    if n_new < (1 - 1e-4 * lam) * norm or n_new < floor:
                         break
                 lam *= 0.5
                 if lam < 1e-8:
+                    if norm < floor:   # already at the rounding floor
+                        return s, mu, it, norm
                     raise ConvergenceError(
                         f"collocation Newton stalled at residual {norm:.3g} after {it} steps")
             s, mu, F, norm = s_new, mu_new, F_new, n_new
@@ -645,8 +649,8 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
                           states=states, inner_radius=inner_radius)
     extra = {}
     if roots and inner_radius is None:
-        extra["first_integral_friction"] = states[0]["friction"]
-        extra["solver_agreement"] = abs(mu / states[0]["friction"] - 1)
+        extra["first_integral_friction"] = states[state]["friction"]
+        extra["solver_agreement"] = abs(mu / states[state]["friction"] - 1)
     out = _finish(closure, col, s, mu, U, height, walls, inner_radius, it, resn, extra)
     out.n_states, out.states = n_states, states
     if n_states is None:

@@ -217,24 +217,28 @@ class Closure:
         The default crossover gives
         ``Psi = X**beta / (beta (eta1 + eta0 X**(beta-1))) 2F1(1, 1; A + 1; w)``
         with ``A = beta/(beta-1)`` and ``w = eta0 X**(beta-1)/(eta1 + eta0 X**(beta-1))``.
-        For ``w >= 1/2`` the series converges slowly; there a cached piecewise
-        Chebyshev table of ``Psi(X) eta0 / X`` in ``ln X`` (degree 20 per unit,
-        built from the closed form, relative error < 1e-14) is used instead, and
-        beyond ``w = 1 - 1e-14`` the leading asymptote ``X/eta0`` minus its
-        first correction.
+        For ``1 <= Z = eta0 X**(beta-1)/eta1 <= 1e3`` the series converges
+        slowly; there a cached piecewise Chebyshev table of ``Psi(X) eta0 / X`` in
+        ``ln X`` (degree 20 per unit, built from the closed form) is used, and
+        beyond it the convergent ``1/Z`` series.  A user crossover is integrated
+        once by composite Gauss-Legendre quadrature in ``ln x`` (20 nodes per half
+        unit) into a cached Chebyshev table of ``ln Psi``, continued by the two
+        limits of Eq. (eta) beyond ``1e-14`` and ``1e14`` times the crossover
+        point.
         """
         X = np.asarray(X, dtype=float)
         if self.viscosity is not None:
-            return self._Psi_quadrature(X)
+            return _psi_integral_user(self, X)
         return _psi_integral_default(self, X)
 
     def _Psi_quadrature(self, X, n: int = 160):
         """``Psi`` by Gauss-Legendre in ``ln x`` plus the analytic ``x**(beta-1)/eta1`` tail."""
+        shape = np.shape(X)
         X = np.atleast_1d(np.asarray(X, dtype=float))
         out = np.zeros_like(X)
         pos = X > 0
         if not pos.any():
-            return out.reshape(np.shape(X))
+            return out.reshape(shape)
         Xp = X[pos]
         xc = (self.eta1 / self.eta0) ** (1.0 / (self.beta - 1.0))
         xmin = 1e-9 * np.minimum(Xp, xc)
@@ -244,7 +248,7 @@ class Closure:
         z = z0[:, None] + (z1 - z0)[:, None] * t[None, :]
         xs = np.exp(z)
         out[pos] = tail + ((self.psi(xs) * xs) * w[None, :]).sum(axis=1) * (z1 - z0)
-        return out
+        return out.reshape(shape)
 
     def _check_crossover(self, tol: float = 1e-3):
         lo = np.array([1e-10, 1e-12])
@@ -342,4 +346,60 @@ def _psi_integral_default(c: Closure, X):
                 term = (Xh**p - X_t**p) / p
             K += (-1.0) ** (n - 1) * r ** (-n) * term
         out[high] = (Xh - K) / c.eta0
+    return out
+
+
+_USER_SEG = 0.5      # segment width in ln x of the user-crossover table
+_USER_SPAN = 14.0    # decades either side of the crossover point x_c
+
+
+@lru_cache(maxsize=16)
+def _user_table(c: Closure):
+    """Cumulative ``Psi`` of a user crossover on Chebyshev nodes, as a ``ln Psi`` table."""
+    xc = (c.eta1 / c.eta0) ** (1.0 / (c.beta - 1.0))
+    z_lo = math.log(xc) - _USER_SPAN * math.log(10)
+    z_hi = math.log(xc) + _USER_SPAN * math.log(10)
+    edges = np.arange(z_lo, z_hi + _USER_SEG / 2, _USER_SEG)
+    k = np.arange(_TABLE_DEGREE + 1)
+    cn = np.cos(np.pi * (k + 0.5) / (_TABLE_DEGREE + 1))
+    t, w = gauss_legendre(20)
+    # Psi at the segment edges: analytic power-law tail below z_lo, then segment integrals
+    a, b = edges[:-1], edges[1:]
+    zz = a[:, None] + (b - a)[:, None] * t
+    seg_int = (c.psi(np.exp(zz)) * np.exp(zz) * w).sum(axis=1) * (b - a)
+    Psi_edge = np.concatenate([[math.exp(c.beta * z_lo) / (c.beta * c.eta1)],
+                               math.exp(c.beta * z_lo) / (c.beta * c.eta1) + np.cumsum(seg_int)])
+    # Psi at the Chebyshev nodes of each segment: edge value + partial integral
+    zn = 0.5 * (a + b)[:, None] + 0.5 * (b - a)[:, None] * cn          # (nseg, deg+1)
+    zq = a[:, None, None] + (zn - a[:, None])[..., None] * t             # (nseg, deg+1, 20)
+    part = (c.psi(np.exp(zq)) * np.exp(zq) * w).sum(axis=-1) * (zn - a[:, None])
+    vals = np.log(Psi_edge[:-1, None] + part)
+    T = np.cos(np.outer(k, np.arccos(cn)))
+    coef = vals @ T.T * (2.0 / (_TABLE_DEGREE + 1))
+    coef[:, 0] *= 0.5
+    return edges, coef, Psi_edge[0], Psi_edge[-1]
+
+
+def _psi_integral_user(c: Closure, X):
+    X = np.asarray(X, dtype=float)
+    edges, coef, P_lo, P_hi = _user_table(c)
+    out = np.zeros(X.shape)
+    with np.errstate(divide="ignore"):
+        z = np.log(X)
+    below = (X > 0) & (z < edges[0])
+    above = z >= edges[-1]
+    mid = (X > 0) & ~below & ~above
+    out[below] = P_lo * np.exp(c.beta * (z[below] - edges[0]))
+    out[above] = P_hi + (X[above] - math.exp(edges[-1])) / c.eta0
+    if mid.any():
+        zm = z[mid]
+        seg = np.clip(np.searchsorted(edges, zm) - 1, 0, len(edges) - 2)
+        u = (2 * zm - edges[seg] - edges[seg + 1]) / (edges[seg + 1] - edges[seg])
+        cf = coef.T[:, seg]
+        b1 = np.zeros_like(u)
+        b2 = np.zeros_like(u)
+        u2 = 2 * u
+        for j in range(cf.shape[0] - 1, 0, -1):
+            b1, b2 = u2 * b1 - b2 + cf[j], b1
+        out[mid] = np.exp(u * b1 - b2 + cf[0])
     return out

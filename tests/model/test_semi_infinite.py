@@ -1,0 +1,118 @@
+"""Exact semi-infinite flow curve and profiles against an independent solve_bvp solution."""
+
+import numpy as np
+import pytest
+from scipy.integrate import simpson
+
+import granshear.model.semi_infinite as si
+from granshear.errors import InvalidParameterError
+from granshear.model import Closure, exact_limits, flow_curve, profile
+
+from .reference import semi_infinite_bvp
+
+CLOSURES = [Closure(), Closure(beta=2.3, eta1=0.4, ell=9.0), Closure(beta=1.3, eta0=2.0)]
+
+
+@pytest.mark.parametrize("closure", CLOSURES, ids=["default", "beta2.3", "beta1.3"])
+@pytest.mark.parametrize("U", [0.02, 0.5, 3.0])
+def test_flow_curve_matches_solve_bvp_on_long_cell(closure, U):
+    # reference: solve_bvp (tol 1e-10) on 14 delta with the asymptotic far-field condition;
+    # the truncation error is ~exp(-28) (T ~ exp(-2y/delta)), so 1e-6 is a loose bound
+    fc = flow_curve(closure, [U])
+    sol = semi_infinite_bvp(closure, U, guess=(np.sqrt(fc.wall_temperature[0]), fc.friction[0]))
+    assert fc.friction[0] == pytest.approx(sol.p[0], rel=1e-6)
+    assert fc.wall_temperature[0] == pytest.approx(sol.sol(0.0)[0] ** 2, rel=1e-6)
+
+
+def test_profile_matches_solve_bvp_pointwise():
+    c = Closure()
+    U = 0.5
+    p = profile(c, U, y=np.linspace(0, 20, 41))
+    sol = semi_infinite_bvp(c, U, guess=(np.sqrt(p.wall_temperature), p.friction))
+    ref = sol.sol(p.y)
+    assert np.allclose(p.fluctuation, ref[0], rtol=1e-6)
+    assert np.allclose(p.velocity, ref[2], rtol=1e-6, atol=1e-9 * U)
+    assert np.allclose(p.shear_rate, -p.friction * c.rho0d3 * ref[0] * c.psi(ref[0] ** 2),
+                       rtol=1e-6)
+
+
+def test_energy_balance_across_the_half_space():
+    # sigma U + heat entering at the wall = int eps T dy, to 1e-6: the integral is taken
+    # independently by Simpson's rule over the returned profile (40 delta, 8001 points)
+    c = Closure()
+    p = profile(c, 0.7, y=np.linspace(0, 40 * c.delta, 8001))
+    diss = c.eps0 * simpson(p.fluctuation, x=p.y)
+    heating = p.friction * simpson(-p.shear_rate, x=p.y)   # int sigma gamma = sigma U
+    assert heating == pytest.approx(p.work, rel=1e-6)
+    assert p.work + p.heat_flux_in == pytest.approx(diss, rel=1e-6)
+    assert abs(p.energy_residual) < 1e-12
+
+
+def test_table_and_newton_inversions_agree():
+    c = Closure()
+    U = np.logspace(-5, 5, 300)
+    a = flow_curve(c, U, method="table")
+    b = flow_curve(c, U, method="newton")
+    assert np.allclose(a.friction, b.friction, rtol=1e-11)
+    assert np.allclose(a.wall_temperature, b.wall_temperature, rtol=1e-11)
+    assert a.info["tail"] < 1e-12
+
+
+def test_flow_curve_inverts_the_exact_map():
+    c = Closure()
+    U = np.logspace(-4, 4, 200)
+    fc = flow_curve(c, U)
+    assert np.allclose(si.speed_from_wall_temperature(c, fc.wall_temperature), U, rtol=1e-11)
+
+
+@pytest.mark.parametrize("x0", [1e-4, 0.3, 50.0])
+def test_quadrature_converges_under_refinement(monkeypatch, x0):
+    c = Closure()
+    errs = []
+    monkeypatch.setattr(si, "_TS_LEVEL", 7)
+    ref = si.speed_from_wall_temperature(c, x0)[0]
+    for level in (3, 4, 5):
+        monkeypatch.setattr(si, "_TS_LEVEL", level)
+        errs.append(abs(si.speed_from_wall_temperature(c, x0)[0] / ref - 1))
+    assert errs[0] > errs[1] > errs[2] or errs[2] < 1e-14
+    assert errs[2] < 1e-11   # the production level
+
+
+def test_unphysical_wall_temperature_is_marked_not_dropped():
+    c = Closure()
+    fc = flow_curve(c, np.logspace(-2, 2, 50))
+    assert np.array_equal(fc.unphysical, fc.wall_temperature >= 1)
+    assert fc.unphysical.any() and not fc.unphysical.all()
+    assert np.all(np.isfinite(fc.friction))
+
+
+def test_shape_is_preserved():
+    fc = flow_curve(Closure(), np.full((3, 4), 0.2))
+    assert fc.friction.shape == (3, 4)
+    assert np.allclose(fc.friction, fc.friction.flat[0], rtol=1e-13)
+
+
+@pytest.mark.parametrize("U", [[0.0], [-1.0], [np.nan], []])
+def test_bad_speeds(U):
+    with pytest.raises(InvalidParameterError, match="U must"):
+        flow_curve(Closure(), U)
+
+
+def test_bad_profile_depth():
+    with pytest.raises(InvalidParameterError, match="y must"):
+        profile(Closure(), 0.5, y=[-1.0, 2.0])
+
+
+def test_profile_relates_to_two_region_far_field():
+    # far from the wall T^(1/2) decays as exp(-y/delta) (the cosh of Eq. RMS_profile, H -> inf)
+    c = Closure()
+    p = profile(c, 0.5, y=np.array([40.0, 41.0]))
+    ratio = p.fluctuation[1] / p.fluctuation[0]
+    assert ratio == pytest.approx(np.exp(-1 / c.delta), rel=1e-4)
+
+
+def test_velocity_weakening_and_solid_friction():
+    c = Closure()
+    L = exact_limits(c)
+    fc = flow_curve(c, np.array([1e-3 * L.U_c, 1e-2 * L.U_c, 1e3 * L.U_c, 1e4 * L.U_c]))
+    assert fc.friction[0] > fc.friction[1] > fc.friction[2] > fc.friction[3] > L.mu_d
