@@ -5,7 +5,8 @@
 ``report.html``
     self-contained (figures as base64 PNG), with the parameter table and its
     uncertainties, the warnings and the provenance;
-``fig2_velocity.png``, ``fig3_fluctuation.png``, ``fig9_scaling.png``, ``residuals.png``, ``flow_curve.png``
+``fig2_velocity.png``, ``fig3_fluctuation.png``, ``fig9_scaling.png``,
+``residuals.png``, ``flow_curve.png``
     the figures (see :mod:`granshear.plot`);
 
 each with its JSON sidecar.  All outputs are checked before anything is drawn
@@ -143,9 +144,9 @@ def _html(doc, figures_b64, skipped, warnings, sources, flow_info) -> str:
                  f"<td>{_fmt(sc['stderr']['alpha'], '.2g')}</td><td>slope of ln deltaV vs "
                  f"ln|dV/dy|</td></tr><tr><td>beta</td><td>{_fmt(sc['beta'])}</td>"
                  f"<td>{_fmt(sc['stderr']['beta'], '.2g')}</td><td>(1/alpha + 1)/2</td></tr>")
+        scaled = ", errors scaled by sqrt(chi2/dof)" if sc.get("errors_scaled_by_chi2") else ""
         stext = (f"<p>Fit range y in [{_fmt(fr['y_min'])}, {_fmt(fr['y_max'])}] d "
-                 f"({fr['n_points']} bins), chi2/dof = {_fmt(sc['chi2_dof'], '.3g')}"
-                 f"{', errors scaled by sqrt(chi2/dof)' if sc.get('errors_scaled_by_chi2') else ''}"
+                 f"({fr['n_points']} bins), chi2/dof = {_fmt(sc['chi2_dof'], '.3g')}{scaled}"
                  f". Method: {e(sc.get('method', ''))}.</p>")
     else:
         srows, stext = "", f"<p>Scaling fit not available: {e(str(sc.get('message')))}</p>"

@@ -1,0 +1,155 @@
+"""Tests of granshear.report and ``granshear report``: every figure is in the HTML."""
+
+import base64
+import json
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+
+from granshear.cli import main
+from granshear.errors import InputDataError, OutputExistsError
+from granshear.fit import fit_document, fit_scaling, fit_two_region, synthetic_profiles
+from granshear.io import sidecar_path, to_jsonable
+from granshear.report import FIGURES, make_report
+
+PAPER = dict(delta=4.7, y_w=2.8, beta=1.75, height=16.0)
+PNG = b"\x89PNG\r\n\x1a\n"
+
+try:  # the flow curve needs the exact semi-infinite model
+    from granshear.model import exact_limits, flow_curve  # noqa: F401
+
+    FLOW_CURVE_REASON = None
+except ImportError as exc:  # pragma: no cover - only while the model is being written
+    FLOW_CURVE_REASON = f"granshear.model has no flow curve yet: {exc}"
+
+
+class _Images(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.images = {}
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "img":
+            a = dict(attrs)
+            self.images[a.get("alt")] = a.get("src", "")
+
+
+@pytest.fixture(autouse=True)
+def _strict_floats():
+    with np.errstate(all="raise", under="ignore"):
+        yield
+
+
+@pytest.fixture
+def inputs(tmp_path, rng):
+    df = synthetic_profiles(**PAPER, sigma_v=0.01, sigma_dv=0.003, rng=rng)
+    p = tmp_path / "profiles.csv"
+    df.to_csv(p, index=False)
+    fit = fit_two_region(df, height=16)
+    doc = to_jsonable(fit_document(fit, fit_scaling(df, height=16, two_region=fit)))
+    f = tmp_path / "fit.json"
+    f.write_text(json.dumps(doc))
+    return df, doc, p, f
+
+
+def _expected():
+    names = list(FIGURES)
+    if FLOW_CURVE_REASON:
+        names.remove("flow_curve")
+    return names
+
+
+def test_report_holds_every_figure(tmp_path, inputs):
+    df, doc, _, _ = inputs
+    out = tmp_path / "rep"
+    rep = make_report(df, doc, out)
+    parser = _Images()
+    parser.feed((out / "report.html").read_text())
+    assert set(parser.images) == set(_expected()) == set(rep.figures)
+    for name, src in parser.images.items():
+        assert src.startswith("data:image/png;base64,"), name
+        data = base64.b64decode(src.split(",", 1)[1])
+        assert data.startswith(PNG), name
+        png = out / f"{name}.png"
+        assert png.exists() and png.read_bytes() == data, name
+        assert sidecar_path(png).exists()
+    assert sidecar_path(out / "report.html").exists()
+    html = (out / "report.html").read_text()
+    for k in ("delta", "y_w", "beta", "alpha"):
+        assert f"<td>{k}</td>" in html
+    if FLOW_CURVE_REASON:  # only the flow curve may be missing, and the report says why
+        assert "flow_curve" in rep.skipped and "flow_curve not drawn" in html
+        pytest.skip(f"flow-curve figure not checked: {FLOW_CURVE_REASON}")
+    assert "no closure given" in html  # the default flow-curve closure is stated
+
+
+def test_report_figures_without_flow_curve_are_always_there(tmp_path, inputs):
+    df, doc, _, _ = inputs
+    rep = make_report(df, doc, tmp_path / "rep")
+    for name in ("fig2_velocity", "fig3_fluctuation", "fig9_scaling", "residuals"):
+        assert (tmp_path / "rep" / f"{name}.png").exists()
+        assert name in rep.figures
+
+
+def test_report_refuses_overwrite(tmp_path, inputs):
+    df, doc, _, _ = inputs
+    make_report(df, doc, tmp_path / "rep")
+    before = (tmp_path / "rep" / "report.html").read_text()
+    with pytest.raises(OutputExistsError, match="--force"):
+        make_report(df, doc, tmp_path / "rep")
+    assert (tmp_path / "rep" / "report.html").read_text() == before
+    make_report(df, doc, tmp_path / "rep", force=True)
+
+
+def test_report_cli(tmp_path, inputs, capsys):
+    _, _, p, f = inputs
+    out = tmp_path / "cli_rep"
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(out)]) == 0
+    parser = _Images()
+    parser.feed((out / "report.html").read_text())
+    assert len(parser.images) == len(_expected())
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+
+
+def test_report_cli_with_closure_file(tmp_path, inputs):
+    if FLOW_CURVE_REASON:
+        pytest.skip(FLOW_CURVE_REASON)
+    _, _, p, f = inputs
+    toml = tmp_path / "closure.toml"
+    toml.write_text("[closure]\nbeta = 1.75\neps0 = 0.05\nell = 8.0\n")
+    out = tmp_path / "rep"
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "--closure", str(toml),
+                 "-o", str(out)]) == 0
+    meta = json.loads(sidecar_path(out / "report.html").read_text())
+    assert meta["diagnostics"]["flow_curve"]["closure"]["eps0"] == 0.05
+    assert (out / "flow_curve.png").exists()
+
+
+def test_report_bad_inputs(tmp_path, inputs, capsys):
+    df, doc, p, f = inputs
+    with pytest.raises(InputDataError, match=r"lacks key\(s\) \['beta'"):
+        make_report(df, {k: v for k, v in doc.items() if k != "beta"}, tmp_path / "r1")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["report", "--profiles", str(p), "--fit", str(bad), "-o",
+                 str(tmp_path / "r2")]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "--closure",
+                 str(tmp_path / "none.toml"), "-o", str(tmp_path / "r3")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()
+
+
+def test_report_without_flow_curve_model_says_why(tmp_path, inputs, monkeypatch):
+    import granshear.model
+
+    monkeypatch.delattr(granshear.model, "flow_curve", raising=False)
+    df, doc, _, _ = inputs
+    rep = make_report(df, doc, tmp_path / "rep")
+    assert "flow_curve" in rep.skipped and "no flow curve" in rep.skipped["flow_curve"]
+    parser = _Images()
+    parser.feed((tmp_path / "rep" / "report.html").read_text())
+    assert set(parser.images) == set(FIGURES) - {"flow_curve"}
+    assert not (tmp_path / "rep" / "flow_curve.png").exists()
