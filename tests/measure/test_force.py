@@ -1,0 +1,154 @@
+"""Force channel: stress conversion, stick-slip detection, slip statistics, CLI."""
+
+import argparse
+import json
+import math
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.errors import InputDataError, InvalidParameterError, OutputExistsError
+from granshear.io import sidecar_path
+from granshear.measure.force import (
+    analyze_force, sensor_noise, stress_from_displacement, synthetic_sensor_signal,
+)
+
+
+@pytest.fixture(autouse=True)
+def _strict_float():
+    with np.errstate(all="raise", under="ignore"):
+        yield
+
+
+@pytest.fixture(scope="module")
+def stick_slip():
+    sig, truth = synthetic_sensor_signal("stick-slip", duration_s=20, rng=1)
+    res = analyze_force(sig["time"], sig["displacement_mm"] * 1e-3, motor_hz=0.05,
+                        filled_height_m=0.03)
+    return sig, truth, res
+
+
+def test_stress_exact_for_constant_displacement():
+    # sigma = k x r / (2 pi R^2 h): 220 N/m * 1 mm * 4.2 mm / (2 pi (51 mm)^2 30 mm)
+    s = stress_from_displacement(np.full(5, 1e-3), filled_height_m=0.03)
+    expect = 220 * 1e-3 * 4.2e-3 / (2 * math.pi * 0.051**2 * 0.03)
+    assert np.all(s == pytest.approx(expect, rel=1e-14))
+    t = np.arange(200) * 0.01
+    res = analyze_force(t, np.full(t.size, 1e-3), motor_hz=0.1, filled_height_m=0.03, window=5)
+    assert np.allclose(res.table["stress_Pa"], expect, rtol=1e-14)
+    # a constant deflection: the cylinder turns with the motor
+    assert np.allclose(res.table["velocity_over_motor"], 1.0)
+
+
+def test_sensor_noise_estimate(rng):
+    x = np.sin(np.linspace(0, 10, 20000)) * 1e-3 + 2e-6 * rng.standard_normal(20000)
+    # 20000 samples: the MAD estimate has ~1 % relative error
+    assert sensor_noise(x) == pytest.approx(2e-6, rel=0.04)
+
+
+def test_stick_slip_detected(stick_slip):
+    _, _, res = stick_slip
+    assert res.classification == "stick-slip"
+    assert res.statistics["sticking_fraction"] > 0.5
+    assert res.statistics["velocity_noise_over_motor"] <= 0.1
+
+
+def test_steady_sliding_not_stick_slip():
+    sig, truth = synthetic_sensor_signal("steady", duration_s=10, force_noise_N=0.02, rng=2)
+    res = analyze_force(sig["time"], sig["displacement_mm"] * 1e-3, motor_hz=0.05,
+                        filled_height_m=0.03)
+    assert res.classification == "steady sliding"
+    assert res.statistics["sticking_fraction"] < 0.01
+    assert res.statistics["mean_velocity_over_motor"] == pytest.approx(1.0, abs=0.02)
+    assert len(res.events) == 0
+
+
+def test_slip_statistics_match_generator(stick_slip):
+    _, truth, res = stick_slip
+    ev, tr = res.events, truth["events"]
+    win = res.statistics["window_s"]
+    t_end = 20.0
+    tr = tr[(tr["start_s"] > win) & (tr["end_s"] < t_end - win)].reset_index(drop=True)
+    assert len(ev) == len(tr) >= 10
+    # onsets and durations within one smoothing window (the filter blurs the edges)
+    assert np.all(np.abs(ev["start_s"] - tr["start_s"]) < win)
+    assert np.all(np.abs(ev["duration_s"] - tr["duration_s"]) < win)
+    # stress drops: the spring-force drop converted exactly, within 1 % (smoothing)
+    to_pa = 4.2e-3 / (2 * math.pi * 0.051**2 * 0.03)
+    assert np.allclose(ev["stress_drop_Pa"], tr["stress_drop_N"] * to_pa, rtol=0.01)
+    rec = res.statistics["recurrence_intervals_s"]
+    assert rec["mean"] == pytest.approx(np.diff(tr["start_s"]).mean(), rel=0.01)
+    assert rec["count"] == len(tr) - 1
+    assert res.statistics["stress_drops_Pa"]["std"] is not None
+
+
+def test_noise_too_high_is_unresolved():
+    sig, _ = synthetic_sensor_signal("steady", duration_s=2, sensor_noise_m=2e-4, rng=3)
+    res = analyze_force(sig["time"], sig["displacement_mm"] * 1e-3, motor_hz=0.05,
+                        filled_height_m=0.03, window=5)
+    assert res.classification == "unresolved"
+    assert res.warnings
+
+
+def test_bad_sensor_input():
+    t = np.arange(100) * 0.01
+    x = np.zeros(100)
+    with pytest.raises(InputDataError, match="uniformly"):
+        analyze_force(t ** 2, x, motor_hz=0.1, filled_height_m=0.03)
+    bad = x.copy()
+    bad[3] = np.nan
+    with pytest.raises(InputDataError, match="NaN"):
+        analyze_force(t, bad, motor_hz=0.1, filled_height_m=0.03)
+    with pytest.raises(InvalidParameterError, match="filled_height"):
+        analyze_force(t, x, motor_hz=0.1, filled_height_m=0)
+    with pytest.raises(InvalidParameterError, match="window"):
+        analyze_force(t, x, motor_hz=0.1, filled_height_m=0.03, window=4)
+
+
+# --------------------------------------------------------------------------- CLI
+
+def _cli(argv):
+    from granshear.measure.force_cli import register_force
+
+    parser = argparse.ArgumentParser()
+    register_force(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["force", *argv])
+    return args.func(args)
+
+
+def test_cli_force(tmp_path, stick_slip):
+    sig, truth, res = stick_slip
+    path = tmp_path / "sensor.csv"
+    sig.to_csv(path, index=False)
+    before = (path.read_bytes(), os.stat(path).st_mtime_ns)
+    out = tmp_path / "force.csv"
+    argv = [str(path), "--filled-height", "30", "--motor-hz", "0.05", "-o", str(out)]
+    assert _cli(argv) == 0
+    table = pd.read_csv(out)
+    assert {"time_s", "stress_Pa", "cylinder_velocity_rad_s"} <= set(table.columns)
+    side = json.loads(sidecar_path(out).read_text())
+    assert side["diagnostics"]["classification"] == "stick-slip"
+    assert side["parameters"]["units"] == "mm"
+    assert len(side["diagnostics"]["events"]["duration_s"]) == len(res.events)
+    assert (path.read_bytes(), os.stat(path).st_mtime_ns) == before
+    with pytest.raises(OutputExistsError):
+        _cli(argv)
+    assert _cli([*argv, "--force"]) == 0
+
+
+def test_cli_units_and_experiment(tmp_path, stick_slip):
+    sig, _, res = stick_slip
+    path = tmp_path / "sensor.csv"
+    pd.DataFrame({"time": sig["time"], "displacement": sig["displacement_mm"] / 1e3}).to_csv(
+        path, index=False)
+    exp = tmp_path / "exp.toml"
+    exp.write_text("[force]\nfilled_height_mm = 30\nmotor_hz = 0.05\n")
+    out = tmp_path / "f.csv"
+    with pytest.raises(InvalidParameterError, match="--units"):
+        _cli([str(path), "--experiment", str(exp), "-o", str(out)])
+    assert _cli([str(path), "--experiment", str(exp), "--units", "m", "-o", str(out)]) == 0
+    assert np.allclose(pd.read_csv(out)["stress_Pa"], res.table["stress_Pa"])
+    with pytest.raises(InvalidParameterError, match="filled height"):
+        _cli([str(path), "--units", "m", "--motor-hz", "1", "-o", str(tmp_path / "g.csv")])
