@@ -152,3 +152,17 @@ def test_cli_units_and_experiment(tmp_path, stick_slip):
     assert np.allclose(pd.read_csv(out)["stress_Pa"], res.table["stress_Pa"])
     with pytest.raises(InvalidParameterError, match="filled height"):
         _cli([str(path), "--units", "m", "--motor-hz", "1", "-o", str(tmp_path / "g.csv")])
+
+
+def test_wired_into_granshear_main(tmp_path, capsys):
+    from granshear.cli import main
+
+    sig, _ = synthetic_sensor_signal("steady", duration_s=2, rng=4)
+    path = tmp_path / "s.parquet"
+    sig.to_parquet(path)
+    out = tmp_path / "f.parquet"
+    argv = ["force", str(path), "--filled-height", "30", "--motor-hz", "0.05", "-o", str(out)]
+    assert main(argv) == 0
+    assert pd.read_parquet(out)["stuck"].mean() < 0.01
+    assert main(argv) == 2
+    assert "--force" in capsys.readouterr().err

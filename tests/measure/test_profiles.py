@@ -413,3 +413,23 @@ def test_cli_needs_grain_diameter(track_file, tmp_path):
     path, _ = track_file
     with pytest.raises(InvalidParameterError, match="grain diameter"):
         _cli([str(path), "-o", str(tmp_path / "p.csv")])
+
+
+def test_wired_into_granshear_main(track_file, tmp_path, capsys):
+    from granshear.cli import main
+
+    path, truth = track_file
+    out = tmp_path / "m.csv"
+    cx, cy = truth["center"]
+    argv = ["profiles", str(path), "--center", str(cx), str(cy), "--inner-radius",
+            str(truth["inner_radius"]), "--grain-diameter", str(D), "--y-max", "10", "-o",
+            str(out)]
+    assert main(argv) == 0
+    assert main(argv) == 2  # exists: refused with a message
+    assert "--force" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    pd.read_csv(path).drop(columns="x").to_csv(bad, index=False)
+    assert main(["profiles", str(bad), "--grain-diameter", "50", "-o",
+                 str(tmp_path / "b.csv")]) == 2
+    assert "lack column" in capsys.readouterr().err
+    assert not (tmp_path / "b.csv").exists()
