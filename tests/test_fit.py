@@ -133,6 +133,18 @@ def test_nan_bins_are_dropped_with_a_warning(rng):
     assert any("dropped 3 bin(s) with NaN" in w for w in fit.warnings)
 
 
+def test_negative_wall_speed(rng):
+    df = _good(rng)
+    ref = fit_two_region(df, height=16)
+    df["v"] = -df["v"]
+    fit = fit_two_region(df, height=16)
+    assert fit.U == pytest.approx(-ref.U, rel=1e-9)
+    assert fit.beta == pytest.approx(ref.beta, rel=1e-6)
+    s = fit_scaling(df, height=16, two_region=fit)
+    assert s.alpha == pytest.approx(fit_scaling(df.assign(v=-df["v"]), height=16,
+                                                two_region=ref).alpha, rel=1e-9)
+
+
 def test_unsorted_rows_and_extra_columns_are_fine(rng):
     df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
     ref = fit_two_region(df, height=16)
@@ -188,7 +200,7 @@ def test_no_decay_of_the_fluctuation(rng):
 def test_velocity_must_decrease_from_the_moving_wall(rng):
     df = _good(rng)
     df["v"] = df["v"].to_numpy()[::-1]
-    with pytest.raises(InputDataError, match="'v' does not decrease"):
+    with pytest.raises(InputDataError, match="'v' does not fall off"):
         fit_two_region(df, height=16)
 
 

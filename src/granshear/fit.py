@@ -218,8 +218,9 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
 def _check_decay(y, v, dv, dcol):
     """Refuse profiles that do not decay away from the moving wall."""
     q = max(2, y.size // 4)
-    if not np.mean(v[-q:]) < np.mean(v[:q]):
-        msg = ("profiles column 'v' does not decrease away from the moving wall (mean of the "
+    # the sign of v is the sense of rotation; only |v| must fall off
+    if not np.abs(np.mean(v[-q:])) < np.abs(np.mean(v[:q])):
+        msg = ("profiles column 'v' does not fall off away from the moving wall (mean of the "
                f"first {q} bins {np.mean(v[:q]):.4g}, of the last {q} {np.mean(v[-q:]):.4g}); "
                "is y measured from the moving wall?")
         raise InputDataError(msg)
@@ -727,6 +728,7 @@ def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation
             y_min = two_region.y_w
     y_max = np.inf if y_max is None else float(y_max)
     ym, rate, cov_g = shear_rate(p.y, p.v, v_err)
+    sense = 1.0 if np.mean(p.v[: max(2, p.n // 4)]) > 0 else -1.0  # rotation sense
     dv, sd = p.dv[1:-1], dv_err[1:-1]
     sg = np.sqrt(np.diag(cov_g))
     arate = np.abs(rate)
@@ -740,7 +742,7 @@ def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation
         sel_rate, sel_dv = arate, dv
         basis = "observed values (no two-region fit given; biased toward upward noise)"
     with np.errstate(divide="ignore", invalid="ignore"):
-        resolved = ((sel_rate >= min_snr * sg) & (sel_dv >= min_snr * sd) & (rate < 0)
+        resolved = ((sel_rate >= min_snr * sg) & (sel_dv >= min_snr * sd) & (rate * sense < 0)
                     & (dv > 0))
     in_range = (p.y[:-2] >= y_min) & (ym <= y_max)
     used = resolved & in_range
@@ -748,7 +750,7 @@ def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation
     if n_used < 3:
         msg = (f"scaling fit: only {n_used} bin(s) in y in [{y_min:g}, {y_max:g}] with both "
                f"|dV/dy| and {FLUCTUATIONS[p.fluctuation]} resolved (value >= {min_snr:g} "
-               "standard errors, dV/dy < 0); need at least 3")
+               "standard errors, |V| falling off); need at least 3")
         raise InputDataError(msg)
     x = np.log(arate[used])
     yv = np.log(dv[used])
