@@ -507,7 +507,8 @@ def _finish(closure, col, s, mu, U, height, walls, inner_radius, it, res, extra)
               "residual": (heating + flux_in - flux_out - dissipation) / dissipation,
               "work_minus_heating": (work - heating) / dissipation}
     N = float(np.dot(col.w, c.rho_c_d3 * (1 - X) * col.area))
-    diag = {"newton_iterations": it, "residual_norm": res, "order": len(s) - 1, **extra}
+    diag = {"newton_iterations": it, "residual_norm": res, "order": len(s) - 1,
+            "unphysical": bool(X.max() >= 1.0), **extra}
     return CellResult(
         success=True, status=0, message="converged", U=U, height=height, friction=mu,
         wall_temperature=float(X[0]), rest_temperature=float(X[-1]), y=col.y,
@@ -653,6 +654,8 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
         extra["solver_agreement"] = abs(mu / states[state]["friction"] - 1)
     out = _finish(closure, col, s, mu, U, height, walls, inner_radius, it, resn, extra)
     out.n_states, out.states = n_states, states
+    if out.diagnostics["unphysical"]:
+        out.message += "; rho0 T/P >= 1 near the moving wall (rho <= 0 there: value kept, marked)"
     if n_states is None:
         out.message = "converged (number of steady states not scanned for this wall pair)"
     elif inner_radius is not None:
