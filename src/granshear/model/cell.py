@@ -654,8 +654,6 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
         extra["solver_agreement"] = abs(mu / states[state]["friction"] - 1)
     out = _finish(closure, col, s, mu, U, height, walls, inner_radius, it, resn, extra)
     out.n_states, out.states = n_states, states
-    if out.diagnostics["unphysical"]:
-        out.message += "; rho0 T/P >= 1 near the moving wall (rho <= 0 there: value kept, marked)"
     if n_states is None:
         out.message = "converged (number of steady states not scanned for this wall pair)"
     elif inner_radius is not None:
@@ -664,6 +662,8 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
         out.n_states = None
     elif n_states > 1:
         out.message = f"converged; {n_states} steady states at this (U, H), returned #{state}"
+    if out.diagnostics["unphysical"]:
+        out.message += "; rho0 T/P >= 1 near the moving wall (rho <= 0 there: value kept, marked)"
     return out
 
 
