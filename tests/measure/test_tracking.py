@@ -192,3 +192,13 @@ def test_unreadable_movie(tmp_path):
     odd.write_bytes(b"\0" * 100)
     with pytest.raises(InputDataError, match="movie.xyz"):
         open_movie(odd)
+
+
+@pytest.mark.parametrize("v_wall", [-0.7, 1.2])
+def test_reversed_and_faster_than_a_spacing(v_wall):
+    """Clockwise rotation, and a wall row moving 1.2 spacings per frame."""
+    m = make_movie(n_frames=20, v_wall=v_wall, rng=np.random.default_rng(3))
+    res = track_movie(m.frames, D, progress=False)
+    s = link_scores(res.tracks, m.truth, D)
+    assert s["fraction_correct"] > 0.995
+    assert row_speed(s, m.cell, 0.5)[0] == pytest.approx(v_wall, rel=0.01)

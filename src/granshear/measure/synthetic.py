@@ -101,11 +101,12 @@ class CouetteCell:
 def exponential_profile(amplitude: float, decay: float, y0: float = 0.5) -> Profile:
     """Return ``f(y) = amplitude * exp(-(y - y0) / decay)`` (``y`` in grain diameters).
 
-    ``decay = inf`` gives a constant profile.
+    ``decay = inf`` gives a constant profile.  A negative amplitude of a
+    velocity profile reverses the sense of rotation.
     """
     a = float(amplitude)
-    if not math.isfinite(a) or a < 0:
-        msg = f"amplitude must be finite and >= 0, got {amplitude!r}"
+    if not math.isfinite(a):
+        msg = f"amplitude must be finite, got {amplitude!r}"
         raise InvalidParameterError(msg)
     lam = require_positive(decay, "decay") if math.isfinite(decay) else math.inf
 
