@@ -49,6 +49,7 @@ covariance then includes the ``chi2/dof`` scale and a warning says so.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -195,6 +196,13 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
     if (~keep).any():
         warnings.append(f"dropped {int((~keep).sum())} bin(s) with NaN (unresolved) at "
                         f"y = {np.round(y[~keep], 3).tolist()}")
+    # a bin without any fluctuation is a rigid layer (grains glued to the wall), which
+    # the model, with deltaV = deltaV0 > 0 up to y_w, does not describe
+    rigid = keep & (np.abs(dv) <= 1e-6 * np.nanmax(np.abs(dv), initial=0.0))
+    if rigid.any():
+        keep &= ~rigid
+        warnings.append(f"dropped {int(rigid.sum())} bin(s) without velocity fluctuation "
+                        f"(a rigid, e.g. glued, layer) at y = {np.round(y[rigid], 3).tolist()}")
     order = np.argsort(y[keep])
     y, v, dv = y[keep][order], v[keep][order], dv[keep][order]
     v_err = None if errs["v"] is None else errs["v"][keep][order]
@@ -232,11 +240,77 @@ def _check_decay(y, v, dv, dcol):
         raise InputDataError(msg)
 
 
+# ----------------------------------------------------------------- bin averages
+def resolve_bin_width(y: np.ndarray, bin_width: float | str | None) -> tuple[float, str | None]:
+    """The bin width to average the model over, and a warning if it had to be guessed.
+
+    ``"auto"``: the spacing of ``y`` when it is uniform (bins that tile the
+    gap, as ``granshear.measure`` writes them), else 0 (point values) with a
+    warning.  ``0`` or ``None``: the model is evaluated at the bin centres.
+    """
+    if bin_width is None:
+        return 0.0, None
+    if isinstance(bin_width, str):
+        if bin_width != "auto":
+            msg = f"bin_width must be a number >= 0, None or 'auto', got {bin_width!r}"
+            raise InvalidParameterError(msg)
+        d = np.diff(np.sort(np.asarray(y, dtype=float)))
+        if d.size and np.allclose(d, d[0], rtol=1e-6, atol=1e-9):
+            return float(d[0]), None
+        return 0.0, ("bin centres are not uniformly spaced (bins dropped or uneven): the "
+                     "model is compared at the bin centres, not averaged over the bins; "
+                     "give bin_width to average")
+    w = float(bin_width)
+    if not math.isfinite(w) or w < 0:
+        msg = f"bin_width must be finite and >= 0 (grain diameters), got {bin_width!r}"
+        raise InvalidParameterError(msg)
+    return w, None
+
+
+@functools.lru_cache(maxsize=8)
+def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def _bin_nodes(y, width, y_w, height, n=4):
+    """Gauss-Legendre nodes and normalized weights over each bin, split at ``y_w``."""
+    t, wt = _gauss_legendre(n)
+    a = np.clip(y - width / 2, 0.0, height)
+    b = np.clip(y + width / 2, 0.0, height)
+    c = np.clip(y_w, a, b)  # the fluctuation has a kink at y_w: integrate each side
+    nodes = np.concatenate([a[:, None] + (c - a)[:, None] * t,
+                            c[:, None] + (b - c)[:, None] * t], axis=1)
+    w = np.concatenate([(c - a)[:, None] * wt, (b - c)[:, None] * wt], axis=1)
+    return nodes, w / (b - a)[:, None]
+
+
+def bin_averaged(model: TwoRegion, y, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(V/U, deltaV/deltaV0)`` as measured in bins of ``width`` centred on ``y``.
+
+    The mean velocity is the bin average of ``V/U``; the RMS fluctuation is the
+    root of the bin average of its square.  ``width = 0`` gives point values.
+    """
+    y = np.asarray(y, dtype=float)
+    if width <= 0:
+        return model.velocity(y), model.fluctuation(y)
+    nodes, w = _bin_nodes(y, width, model.y_w, model.height)
+    a = np.clip(y - width / 2, 0.0, model.height)
+    b = np.clip(y + width / 2, 0.0, model.height)
+    # by parts, mean of V over [a, b] = V(a) + int_a^b (b - y) V'(y) dy / (b - a): V' is
+    # closed-form, so only one quadrature of V per bin is needed
+    f = model.velocity(a) + ((b[:, None] - nodes) * model.shear_rate(nodes) * w).sum(axis=1)
+    g = np.sqrt((model.fluctuation(nodes) ** 2 * w).sum(axis=1))
+    return f, g
+
+
 # ----------------------------------------------------------------- synthetic
 def synthetic_profiles(*, delta: float, y_w: float, beta: float, height: float,
                        U: float = 1.0, A: float = 0.1, y=None, sigma_v=0.01,
                        sigma_dv=0.003, rng: np.random.Generator, fluctuation: str = "perp",
-                       errors: bool = True) -> pd.DataFrame:
+                       errors: bool = True, bin_width: float | str | None = "auto"
+                       ) -> pd.DataFrame:
     """Two-region profiles plus Gaussian noise of known sigma (ground truth for tests).
 
     Parameters
@@ -253,6 +327,9 @@ def synthetic_profiles(*, delta: float, y_w: float, beta: float, height: float,
         Source of the noise.
     errors : bool
         Write the ``*_err`` columns (the true sigmas); ``False`` omits them.
+    bin_width : float, "auto" or None
+        Values are bin averages (:func:`bin_averaged`) over this width, as
+        measured; ``"auto"``: the spacing of ``y``; ``0``/``None``: point values.
 
     Returns
     -------
@@ -264,8 +341,9 @@ def synthetic_profiles(*, delta: float, y_w: float, beta: float, height: float,
     sv = np.broadcast_to(np.asarray(sigma_v, dtype=float), y.shape)
     sd = np.broadcast_to(np.asarray(sigma_dv, dtype=float), y.shape)
     col = FLUCTUATIONS[fluctuation]
-    out = {"y": y, "v": U * m.velocity(y) + sv * rng.standard_normal(y.size),
-           col: A * m.fluctuation(y) + sd * rng.standard_normal(y.size)}
+    f, g = bin_averaged(m, y, resolve_bin_width(y, bin_width)[0])
+    out = {"y": y, "v": U * f + sv * rng.standard_normal(y.size),
+           col: A * g + sd * rng.standard_normal(y.size)}
     if errors:
         out["v_err"] = np.array(sv)
         out[f"{col}_err"] = np.array(sd)
@@ -319,6 +397,7 @@ class TwoRegionFit:
     warnings: list[str]
     profile_y_w: dict[str, np.ndarray]
     nfev: int
+    bin_width: float = 0.0
     names: tuple[str, ...] = PARAMS
 
     def model(self) -> TwoRegion:
@@ -339,6 +418,7 @@ class TwoRegionFit:
             "model": "two_region",
             "height": self.height,
             "fluctuation": self.fluctuation,
+            "bin_width": self.bin_width,
             "delta": self.delta, "y_w": self.y_w, "beta": self.beta, "alpha": self.alpha,
             "U": self.U, "A": self.A,
             "stderr": dict(self.stderr),
@@ -355,15 +435,15 @@ class TwoRegionFit:
 class _Problem:
     """Standardized residuals of the joint fit, with U and A projected out."""
 
-    def __init__(self, p: Profiles, height: float, sv: np.ndarray, sd: np.ndarray):
-        self.p, self.height = p, height
+    def __init__(self, p: Profiles, height: float, sv: np.ndarray, sd: np.ndarray,
+                 width: float = 0.0):
+        self.p, self.height, self.width = p, height, width
         self.wv, self.wd = 1.0 / sv, 1.0 / sd
         self.nfev = 0
 
     def shapes(self, delta, y_w, beta):
         self.nfev += 1
-        m = TwoRegion(delta, y_w, self.height, beta)
-        return m.velocity(self.p.y), m.fluctuation(self.p.y)
+        return bin_averaged(TwoRegion(delta, y_w, self.height, beta), self.p.y, self.width)
 
     def linear(self, f, g):
         """Weighted least-squares U and A for given shapes."""
@@ -451,7 +531,7 @@ def _jacobian(fun, x, lo, hi, rel=1e-6):
 
 def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
                    fluctuation: str = "perp", y_w_max: float | None = None,
-                   max_iter: int = 4) -> TwoRegionFit:
+                   bin_width: float | str | None = "auto", max_iter: int = 4) -> TwoRegionFit:
     """Fit the two-region model jointly to ``v(y)`` and the RMS fluctuation ``dv(y)``.
 
     Parameters
@@ -465,6 +545,11 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
     y_w_max : float, optional
         Upper bound of ``y_w``; default the third-to-last bin centre, so that at
         least three bins lie beyond ``y_w`` and fix ``delta``.
+    bin_width : float, "auto" or None
+        Width of the profile bins (grain diameters): the model is averaged over
+        each bin (:func:`bin_averaged`) as the measurement averages the grains
+        in it.  ``"auto"`` takes the spacing of uniformly spaced bins; ``0`` or
+        ``None`` compares point values at the bin centres.
     max_iter : int
         Iterations of the noise estimate when error columns are missing.
 
@@ -483,6 +568,9 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         profiles, height=height, fluctuation=fluctuation)
     height = float(height)
     warnings = list(p.warnings)
+    width, why = resolve_bin_width(p.y, bin_width)
+    if why:
+        warnings.append(why)
     if y_w_max is None:
         y_w_max = float(p.y[-3])
     y_w_max = min(float(y_w_max), height * (1 - 1e-9))
@@ -499,7 +587,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
     n_iter = max_iter if (est_v or est_d) else 1
     nfev = 0
     for it in range(n_iter):
-        prob = _Problem(p, height, sv, sd)
+        prob = _Problem(p, height, sv, sd, width)
         if it == 0:
             x3, chi2, prof, res = _fit_once(prob, p, height, y_w_max, bounds)
         else:  # only the block weights changed: refine locally
@@ -517,7 +605,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
             sv = np.full(p.n, max(math.sqrt(np.sum(rv**2) / max(p.n - 2.5, 1)), 1e-300))
         if est_d:
             sd = np.full(p.n, max(math.sqrt(np.sum(rd**2) / max(p.n - 2.5, 1)), 1e-300))
-    prob = _Problem(p, height, sv, sd)
+    prob = _Problem(p, height, sv, sd, width)
     f, g = prob.shapes(*x3)
     U, A = prob.linear(f, g)
     theta = np.array([x3[0], x3[1], x3[2], U, A])
@@ -573,7 +661,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         U=float(U), A=float(A), height=height, stderr=stderr, covariance=cov, chi2=chi2,
         dof=dof, chi2_dof=chi2 / dof if dof > 0 else float("nan"), residuals=resid,
         success=status == 0, status=status, message=message, fluctuation=p.fluctuation,
-        noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev)
+        noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev, bin_width=width)
 
 
 # ----------------------------------------------------------------- scaling fit
