@@ -91,8 +91,8 @@ _RESOLVE_Z = 2.0
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
 _MAX_BINS = 10_000
 _CHUNK = 1 << 19          # steps per chunk of the main pass: temporaries stay in cache
-_SUBSAMPLE = 2_000_000    # steps used for the geometry, bin range and density
-_LAG_MAX = 2_000_000      # about this many rows feed the lag-based noise estimate
+_SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
+_LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
 
 
 @dataclass
@@ -157,7 +157,9 @@ def _validate_tracks(tracks) -> dict[str, np.ndarray]:
         if not np.issubdtype(col.dtype, np.number):
             msg = f"tracks column {name!r} is not numeric (dtype {col.dtype})"
             raise InputDataError(msg)
-        bad = ~np.isfinite(col) if np.issubdtype(col.dtype, np.floating) else None
+        floating = np.issubdtype(col.dtype, np.floating)
+        # a sum is finite only if every value is (barring overflow, then the full check)
+        bad = ~np.isfinite(col) if floating and not np.isfinite(col.sum()) else None
         if bad is not None and bad.any():
             msg = (f"tracks column {name!r} has {int(bad.sum())} NaN/inf value(s) (first at row "
                    f"{int(np.flatnonzero(bad)[0])}); drop those rows (tracks.dropna()) first")
@@ -169,7 +171,7 @@ def _validate_tracks(tracks) -> dict[str, np.ndarray]:
             if np.any(col != np.round(col)):
                 msg = f"tracks column {name!r} must hold integers; found non-integer values"
                 raise InputDataError(msg)
-        out[name] = col.astype(np.int64)
+        out[name] = col.astype(np.int64, copy=False)
     if "ep" in tracks.columns:
         ep = np.asarray(_column(tracks, "ep"), dtype=float)
         out["ep"] = ep
@@ -192,14 +194,26 @@ def _stable_argsort_int(a: np.ndarray) -> np.ndarray:
             return order
 
 
-def _order_rows(frame: np.ndarray, particle: np.ndarray):
+def _order_rows(frame: np.ndarray, particle: np.ndarray, chunk: int = 1 << 18):
     """Permutation to (particle, frame) order (None if ordered) and whether no frame gaps."""
-    dp = np.diff(particle)
-    df = np.diff(frame)
-    same = dp == 0
-    if np.all((dp > 0) | (same & (df > 0))):
-        return None, bool(np.all(df[same] == 1))
-    if np.all(df >= 0):  # frame-sorted (trackpy's natural order): one stable pass
+    ordered, unit, frame_sorted = True, True, True
+    n = frame.size
+    for s in range(0, n - 1, chunk):  # chunked: no full-size temporaries
+        e = min(n - 1, s + chunk)
+        dp = particle[s + 1:e + 1] - particle[s:e]
+        df = frame[s + 1:e + 1] - frame[s:e]
+        same = dp == 0
+        if ordered and not np.all((dp > 0) | (same & (df > 0))):
+            ordered = False
+        if ordered and unit and not np.all(df[same] == 1):
+            unit = False
+        if frame_sorted and not np.all(df >= 0):
+            frame_sorted = False
+        if not ordered and not frame_sorted:
+            break
+    if ordered:
+        return None, unit
+    if frame_sorted:  # trackpy's natural order: stable radix passes on the particle id
         return _stable_argsort_int(particle - particle.min()), False
     return np.lexsort((frame, particle)), False
 
@@ -538,38 +552,67 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     n_gap = 0
     m = n_fc * nb1
     inv_d, inv_w = 1.0 / D, 1.0 / w
+    size = min(_CHUNK, max(n_cand, 1))
+    fb = [np.empty(size) for _ in range(8)]  # reused work buffers: no allocation churn
+    ib = [np.empty(size, dtype=np.int64) for _ in range(2)]
+    bb = [np.empty(size, dtype=bool) for _ in range(2)]
     for c in range(n_chunks):
         s0, e0 = c * _CHUNK, min(n_cand, (c + 1) * _CHUNK)
-        same = particle[s0 + 1:e0 + 1] == particle[s0:e0]
+        k = e0 - s0
+        f1, f2, f3, f4, f5, f6, f7, f8 = (buf[:k] for buf in fb)
+        i1, i2 = (buf[:k] for buf in ib)
+        same, valid = (buf[:k] for buf in bb)
+        np.equal(particle[s0 + 1:e0 + 1], particle[s0:e0], out=same)
         f0 = frame[s0:e0]
-        dfr = frame[s0 + 1:e0 + 1] - f0
-        valid = same & (dfr == 1)
+        dfr = np.subtract(frame[s0 + 1:e0 + 1], f0, out=i1)
+        np.equal(dfr, 1, out=valid)
+        valid &= same
         if n_gap_possible:
             n_gap += int(np.count_nonzero(same & (dfr > 1)))
         xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
-        dx, dy = xb - xa, yb - ya
-        mx = 0.5 * (xa + xb) - cx
-        my = 0.5 * (ya + yb) - cy
-        r = np.hypot(mx, my)
+        dx = np.subtract(xb, xa, out=f1)
+        dy = np.subtract(yb, ya, out=f2)
+        mx = np.add(xa, xb, out=f3)
+        mx *= 0.5
+        mx -= cx
+        my = np.add(ya, yb, out=f4)
+        my *= 0.5
+        my -= cy
+        r = np.hypot(mx, my, out=f5)
         if not r.all() and np.any((r == 0) & valid):
             msg = "a step midpoint coincides with the cell centre; the centre is wrong"
             raise InputDataError(msg)
-        vp = (mx * dy - my * dx) / r  # px/frame; scaled to d/frame in the sums
-        vr = (mx * dx + my * dy) / r
-        t = (r - R) * inv_d
+        vp = np.multiply(mx, dy, out=f6)  # px/frame; scaled to d/frame in the sums
+        vp -= np.multiply(my, dx, out=f7)
+        vp /= r
+        vr = np.multiply(mx, dx, out=f8)
+        vr += np.multiply(my, dy, out=f7)
+        vr /= r
+        t = np.subtract(r, R, out=f1)
+        t *= inv_d
         # columns: 0 inside the wall, 1..n_bins the bins, n_bins+1 beyond, n_bins+2 no step
-        b = np.clip(np.floor(t * inv_w), -1, n_bins) + 1
-        b[~valid] = n_bins + 2
-        yoff = t - (b - 0.5) * w  # offset from the bin centre: avoids cancellation
-        key = fkey_of(f0) * nb1 + b.astype(np.int64)
+        b = np.multiply(t, inv_w, out=f2)
+        np.floor(b, out=b)
+        np.clip(b, -1, n_bins, out=b)
+        b += 1
+        np.putmask(b, np.logical_not(valid, out=same), n_bins + 2)
+        yoff = np.subtract(b, 0.5, out=f3)  # offset from the bin centre: avoids cancellation
+        yoff *= w
+        np.subtract(t, yoff, out=yoff)
+        key = np.subtract(f0, f_min, out=i1)
+        if coarse > 1:
+            key //= coarse
+        key *= nb1
+        np.copyto(i2, b, casting="unsafe")
+        key += i2
         F[:, 0] += np.bincount(key, minlength=m)
         F[:, 1] += np.bincount(key, yoff, m)
-        F[:, 2] += np.bincount(key, yoff * yoff, m)
+        F[:, 2] += np.bincount(key, np.multiply(yoff, yoff, out=f4), m)
         F[:, 3] += np.bincount(key, vp, m)
-        F[:, 4] += np.bincount(key, vp * vp, m)
-        F[:, 5] += np.bincount(key, vp * yoff, m)
+        F[:, 4] += np.bincount(key, np.multiply(vp, vp, out=f5), m)
+        F[:, 5] += np.bincount(key, np.multiply(vp, yoff, out=f7), m)
         F[:, 6] += np.bincount(key, vr, m)
-        F[:, 7] += np.bincount(key, vr * vr, m)
+        F[:, 7] += np.bincount(key, np.multiply(vr, vr, out=f1), m)
         if noise_from_ep:
             F[:, 8] += np.bincount(key, ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2, m)
         if use_lags and c % lag_every == 0:
