@@ -321,3 +321,24 @@ def test_profiles_from_csv_roundtrip(tmp_path, rng):
     pd.testing.assert_frame_equal(back, df, check_exact=False, rtol=1e-12)
     with pytest.raises(InputDataError, match="does not exist"):
         load_profiles(tmp_path / "nope.csv")
+
+
+def test_noise_free_table_without_errors(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=0.0, sigma_dv=0.0, rng=rng, errors=False)
+    fit = fit_two_region(df, height=16)
+    for k in ("delta", "y_w", "beta"):
+        assert getattr(fit, k) == pytest.approx(PAPER[k], rel=1e-4), k
+
+
+def test_bin_average_matches_brute_force():
+    from granshear.fit import bin_averaged
+
+    m = two_region(4.7, 2.8, 16.0, 1.75)
+    y = np.arange(0.5, 16, 1.0)
+    f, g = bin_averaged(m, y, 1.0)
+    fine = np.clip(y[:, None] + np.linspace(-0.5, 0.5, 20001), 0, 16)
+    # midpoint-rule reference: accurate to ~1e-7 here
+    np.testing.assert_allclose(f, m.velocity(fine).mean(axis=1), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(g, np.sqrt((m.fluctuation(fine) ** 2).mean(axis=1)), rtol=1e-6)
+    f0, g0 = bin_averaged(m, y, 0.0)
+    np.testing.assert_array_equal(f0, m.velocity(y))

@@ -582,8 +582,8 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
     bounds = ((dlo, _BETA_MIN), (dhi, _BETA_MAX))
     est_v, est_d = p.v_err is None, p.dv_err is None
     # starting noise levels for estimated blocks: 2% of the range
-    sv = p.v_err if not est_v else np.full(p.n, 0.02 * np.ptp(p.v) + 1e-300)
-    sd = p.dv_err if not est_d else np.full(p.n, 0.02 * np.ptp(p.dv) + 1e-300)
+    sv = p.v_err if not est_v else np.full(p.n, 0.02 * np.ptp(p.v))
+    sd = p.dv_err if not est_d else np.full(p.n, 0.02 * np.ptp(p.dv))
     n_iter = max_iter if (est_v or est_d) else 1
     nfev = 0
     for it in range(n_iter):
@@ -600,11 +600,14 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
             break
         r = prob.projected(*x3)
         rv, rd = r[: p.n] / prob.wv, r[p.n:] / prob.wd
-        # each block carries about half of the five parameters
+        # each block carries about half of the five parameters; the floor (1e-9 of the
+        # range) only matters for noise-free tables, where it keeps the weights finite
         if est_v:
-            sv = np.full(p.n, max(math.sqrt(np.sum(rv**2) / max(p.n - 2.5, 1)), 1e-300))
+            sv = np.full(p.n, max(math.sqrt(np.sum(rv**2) / max(p.n - 2.5, 1)),
+                                  1e-9 * np.ptp(p.v)))
         if est_d:
-            sd = np.full(p.n, max(math.sqrt(np.sum(rd**2) / max(p.n - 2.5, 1)), 1e-300))
+            sd = np.full(p.n, max(math.sqrt(np.sum(rd**2) / max(p.n - 2.5, 1)),
+                                  1e-9 * np.ptp(p.dv)))
     prob = _Problem(p, height, sv, sd, width)
     f, g = prob.shapes(*x3)
     U, A = prob.linear(f, g)
