@@ -60,7 +60,7 @@ from .reading import Movie, open_movie
 __all__ = [
     "LocateParameters", "default_locate_parameters", "locate_frames",
     "FlowGeometry", "FlowProfile", "estimate_geometry",
-    "LinkResult", "link_flow", "link_plain", "link_diagnostics",
+    "LinkResult", "link_flow", "link_plain", "link_diagnostics", "locate_diagnostics",
     "TrackResult", "track_movie", "table_format", "write_tracks", "read_tracks",
 ]
 
@@ -809,6 +809,24 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
                       diagnostics=diag, success=success, message=msg)
 
 
+def locate_diagnostics(features: pd.DataFrame) -> dict:
+    """Features per frame and a pixel-locking check.
+
+    ``subpixel_mid_fraction``: fraction of ``x`` and ``y`` whose fractional
+    part lies in [0.25, 0.75), over 0.5.  1 means no pixel locking; well below
+    1 means centroids are pulled to pixel centres (a mask too small for the
+    blobs; try a larger ``--diameter``), which biases small displacements.
+    """
+    per_frame = features.groupby("frame").size()
+    frac = np.concatenate([np.mod(features["x"].to_numpy(), 1.0),
+                           np.mod(features["y"].to_numpy(), 1.0)])
+    mid = float(((frac >= 0.25) & (frac < 0.75)).mean() / 0.5) if frac.size else float("nan")
+    return {"n_frames_with_features": int(per_frame.size),
+            "features_per_frame_median": float(per_frame.median()),
+            "features_per_frame_min": int(per_frame.min()),
+            "subpixel_mid_fraction": mid}
+
+
 # ----------------------------------------------------------------------------- wrapper
 @dataclass
 class TrackResult:
@@ -880,6 +898,7 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         tracks, diag = lr.tracks, lr.diagnostics | {"history": lr.history,
                                                      "success": lr.success,
                                                      "message": lr.message}
+    diag["locate"] = locate_diagnostics(features)
     cols = [c for c in FEATURE_COLUMNS if c in tracks.columns]
     tracks = tracks[cols + [c for c in tracks.columns if c not in cols]]
     tracks = tracks.sort_values(["frame", "particle"], ignore_index=True)
