@@ -131,6 +131,7 @@ def test_nan_bins_are_dropped_with_a_warning(rng):
     fit = fit_two_region(df, height=16)
     assert fit.residuals["y"].size == len(df) - 3
     assert any("dropped 3 bin(s) with NaN" in w for w in fit.warnings)
+    assert fit.bin_width == 0.5  # the table's spacing, not that of the remaining bins
 
 
 def test_negative_wall_speed(rng):

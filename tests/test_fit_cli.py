@@ -41,6 +41,7 @@ def test_fit_writes_fit_json_with_the_required_keys(tmp_path, profiles_csv):
     assert s["fit_range"]["y_min"] >= doc["y_w"]
     assert any("dropped 1 bin" in w for w in doc["warnings"])
     assert "numpy" in doc["metadata"]["versions"]
+    assert doc["bin_width"] == 0.5  # auto: the spacing of the synthetic bins
     meta = json.loads(sidecar_path(out).read_text())
     assert meta["parameters"]["height"] == 16.0
     assert "versions" in meta
@@ -79,6 +80,8 @@ def test_fit_without_error_columns_says_so(tmp_path, rng):
 @pytest.mark.parametrize("argv_tail, message", [
     (["--height", "8"], "outside [0, height]"),
     (["--height", "-1"], "height must be finite and > 0"),
+    (["--height", "16", "--bin-width", "wide"], "--bin-width must be a number"),
+    (["--height", "16", "--bin-width", "-1"], "bin_width must be finite and >= 0"),
 ])
 def test_fit_bad_input_exits_2_with_a_message(tmp_path, profiles_csv, capsys, argv_tail,
                                               message):

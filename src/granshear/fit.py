@@ -95,6 +95,8 @@ class Profiles:
         ``"perp"`` or ``"par"``.
     warnings : list of str
         What was dropped or missing.
+    spacing : float or None
+        Spacing of the table's bin centres, all rows, when uniform.
     """
 
     y: np.ndarray
@@ -104,6 +106,7 @@ class Profiles:
     dv_err: np.ndarray | None
     fluctuation: str
     warnings: list[str] = field(default_factory=list)
+    spacing: float | None = None  # of the table's bin centres when uniform (before dropping)
 
     @property
     def n(self) -> int:
@@ -203,6 +206,8 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
         keep &= ~rigid
         warnings.append(f"dropped {int(rigid.sum())} bin(s) without velocity fluctuation "
                         f"(a rigid, e.g. glued, layer) at y = {np.round(y[rigid], 3).tolist()}")
+    d = np.diff(np.sort(y))
+    spacing = float(d[0]) if d.size and np.allclose(d, d[0], rtol=1e-6, atol=1e-9) else None
     order = np.argsort(y[keep])
     y, v, dv = y[keep][order], v[keep][order], dv[keep][order]
     v_err = None if errs["v"] is None else errs["v"][keep][order]
@@ -220,7 +225,7 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
         warnings.append(f"{dcol!r} is negative (noise-dominated) at "
                         f"y = {np.round(y[dv < 0], 3).tolist()}")
     _check_decay(y, v, dv, dcol)
-    return Profiles(y, v, dv, v_err, dv_err, fluctuation, warnings)
+    return Profiles(y, v, dv, v_err, dv_err, fluctuation, warnings, spacing)
 
 
 def _check_decay(y, v, dv, dcol):
@@ -241,12 +246,15 @@ def _check_decay(y, v, dv, dcol):
 
 
 # ----------------------------------------------------------------- bin averages
-def resolve_bin_width(y: np.ndarray, bin_width: float | str | None) -> tuple[float, str | None]:
+def resolve_bin_width(y: np.ndarray, bin_width: float | str | None,
+                      spacing: float | None = None) -> tuple[float, str | None]:
     """The bin width to average the model over, and a warning if it had to be guessed.
 
-    ``"auto"``: the spacing of ``y`` when it is uniform (bins that tile the
-    gap, as ``granshear.measure`` writes them), else 0 (point values) with a
-    warning.  ``0`` or ``None``: the model is evaluated at the bin centres.
+    ``"auto"``: ``spacing`` if given (that of the whole table, before unresolved
+    bins were dropped), else the spacing of ``y`` when it is uniform (bins
+    that tile the gap, as ``granshear.measure`` writes them), else 0 (point
+    values) with a warning.  ``0`` or ``None``: the model is evaluated at the
+    bin centres.
     """
     if bin_width is None:
         return 0.0, None
@@ -254,6 +262,8 @@ def resolve_bin_width(y: np.ndarray, bin_width: float | str | None) -> tuple[flo
         if bin_width != "auto":
             msg = f"bin_width must be a number >= 0, None or 'auto', got {bin_width!r}"
             raise InvalidParameterError(msg)
+        if spacing is not None:
+            return float(spacing), None
         d = np.diff(np.sort(np.asarray(y, dtype=float)))
         if d.size and np.allclose(d, d[0], rtol=1e-6, atol=1e-9):
             return float(d[0]), None
@@ -568,7 +578,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         profiles, height=height, fluctuation=fluctuation)
     height = float(height)
     warnings = list(p.warnings)
-    width, why = resolve_bin_width(p.y, bin_width)
+    width, why = resolve_bin_width(p.y, bin_width, p.spacing)
     if why:
         warnings.append(why)
     if y_w_max is None:

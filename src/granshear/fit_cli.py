@@ -39,6 +39,9 @@ def register(sub) -> None:
     f.add_argument("--fluctuation", choices=("perp", "par"), default="perp",
                    help="RMS fluctuation to fit: perpendicular (default, as the paper) or "
                         "parallel to the shear")
+    f.add_argument("--bin-width", default="auto", metavar="W|auto",
+                   help="width of the profile bins in d; the model is averaged over each bin "
+                        "(default auto: the spacing of uniformly spaced bins; 0: point values)")
     f.add_argument("--min-snr", type=float, default=3.0,
                    help="scaling fit: a bin is resolved when value/error >= this (default 3)")
     f.add_argument("-o", "--output", required=True, metavar="FIT.json", help="output JSON")
@@ -71,7 +74,14 @@ def _run_fit(args) -> int:
     check_output(sidecar_path(out), force=args.force, name="sidecar")
     table = load_profiles(args.profiles)
     prof = prepare_profiles(table, height=args.height, fluctuation=args.fluctuation)
-    fit = fit_two_region(prof, height=args.height)
+    bin_width = args.bin_width
+    if bin_width != "auto":
+        try:
+            bin_width = float(bin_width)
+        except ValueError:
+            msg = f"--bin-width must be a number of grain diameters or 'auto', got {bin_width!r}"
+            raise InvalidParameterError(msg) from None
+    fit = fit_two_region(prof, height=args.height, bin_width=bin_width)
     scaling, err = None, None
     try:
         scaling = fit_scaling(prof, height=args.height, two_region=fit, min_snr=args.min_snr)
@@ -82,7 +92,8 @@ def _run_fit(args) -> int:
     write_json(out, doc, force=args.force, name="--output")
     write_sidecar(out, command=_command(args),
                   parameters={"profiles": str(args.profiles), "height": args.height,
-                              "fluctuation": args.fluctuation, "min_snr": args.min_snr},
+                              "fluctuation": args.fluctuation, "min_snr": args.min_snr,
+                              "bin_width": fit.bin_width},
                   diagnostics={"status": fit.status, "message": fit.message,
                                "chi2_dof": fit.chi2_dof, "nfev": fit.nfev,
                                "noise_model": fit.noise_model},
