@@ -32,10 +32,17 @@ local flow direction; inner radius: innermost grains touch the wall).
 Public API
 ----------
 LocateParameters, default_locate_parameters, locate_frames
+    trackpy locate with parameters derived from the grain diameter.
 FlowGeometry, FlowProfile, estimate_geometry
-link_flow, link_plain, LinkResult
-track_movie, TrackResult
-link_diagnostics
+    Wall position, flow direction and mean flow profile (px, px/frame).
+link_flow -> LinkResult, link_plain
+    Flow-predicted iterated linking; plain trackpy linking for comparison.
+link_diagnostics, locate_diagnostics
+    Link quality and pixel-locking checks.
+track_movie -> TrackResult
+    The convenience wrapper: movie -> tracks (trackpy schema, px).
+table_format, write_tracks, read_tracks
+    CSV / Parquet track tables chosen by extension, written atomically.
 """
 
 from __future__ import annotations
@@ -591,8 +598,8 @@ def estimate_geometry(features, *, grain_diameter: float, spacing: float | None 
             e = np.array([math.cos(ref), math.sin(ref)])
             nrm = np.array([-e[1], e[0]])
             proj = pts[moving] @ nrm
-            # normal must point away from the fast side
-            if np.corrcoef(proj, speed[moving])[0, 1] > 0 if moving.sum() > 2 else False:
+            # the normal points away from the fast side (the moving wall)
+            if np.corrcoef(proj, speed[moving])[0, 1] > 0:
                 e = -e
                 nrm = -nrm
             R = (float(np.quantile(x * nrm[0] + y * nrm[1], 0.001)) - 0.5 * D
