@@ -15,9 +15,10 @@ checked too, with the bootstrap error of the profile added to the tolerance.
 * fluctuations: true RMS >= 0.15 px/frame, i.e. above the step noise
   ``sqrt(2) * 0.1 px`` of the measured locating error (0.10-0.14 px RMS per
   coordinate, see test_tracking); the paper quotes the same 0.1 px/frame
-  resolution.  Below it the noise correction decides the result, and with
-  trackpy's ``ep`` (which underestimates the real error ~10x for touching
-  grains) the fluctuations come out too large there.
+  resolution.  Below it the noise correction decides the result: trackpy's
+  ``ep`` (~0.014 px here) is below the step noise seen on the slowest rows
+  (~0.025 px per coordinate), so the fluctuations come out too large there
+  (up to 2x at y = 15.5 d).
 """
 
 import numpy as np

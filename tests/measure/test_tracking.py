@@ -202,3 +202,13 @@ def test_reversed_and_faster_than_a_spacing(v_wall):
     s = link_scores(res.tracks, m.truth, D)
     assert s["fraction_correct"] > 0.995
     assert row_speed(s, m.cell, 0.5)[0] == pytest.approx(v_wall, rel=0.01)
+
+
+def test_other_formats_go_through_pims(tmp_path):
+    from PIL import Image
+
+    frame = (np.random.default_rng(0).random((32, 40)) * 255).astype(np.uint8)
+    Image.fromarray(frame).save(tmp_path / "one.png")
+    mv = open_movie(tmp_path / "one.png")
+    assert mv.kind == "pims" and len(mv) == 1
+    np.testing.assert_array_equal(mv[0], frame)
