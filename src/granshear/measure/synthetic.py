@@ -154,6 +154,7 @@ def simulate_grains(cell: CouetteCell | None = None, *, n_frames: int = 40,
                     decay: float = 2.0, fluct: float = 0.08, fluct_decay: float = 4.0,
                     ou_time: float = 5.0, spacing: float = 1.0, row_spacing: float = 1.0,
                     disorder: float = 0.2, brightness_spread: float = 0.1,
+                    speed_factor=None,
                     rng: np.random.Generator) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Exact grain positions in a sheared Couette cell.
 
@@ -183,6 +184,11 @@ def simulate_grains(cell: CouetteCell | None = None, *, n_frames: int = 40,
         indistinguishable from one moving by ``v - spacing``).
     brightness_spread : float
         Relative RMS spread of the grains' brightness.
+    speed_factor : array_like, shape (n_frames,), optional
+        Unsteady flow (e.g. stick-slip): the mean displacement of every row
+        from frame ``t - 1`` to ``t`` is ``speed_factor[t] * V(y)`` (element
+        0 is unused).  Default: steady, all ones.  The returned ``v`` is the
+        steady profile ``V(y)``.
     rng : numpy.random.Generator
 
     Returns
@@ -200,6 +206,14 @@ def simulate_grains(cell: CouetteCell | None = None, *, n_frames: int = 40,
     require_positive(ou_time, "ou_time")
     require_positive(spacing, "spacing")
     require_positive(row_spacing, "row_spacing")
+    if speed_factor is None:
+        phase = np.arange(n_frames, dtype=float)
+    else:
+        sf = np.asarray(speed_factor, dtype=float)
+        if sf.shape != (n_frames,) or not np.isfinite(sf).all():
+            msg = f"speed_factor must be {n_frames} finite numbers, got shape {sf.shape}"
+            raise InvalidParameterError(msg)
+        phase = np.concatenate([[0.0], np.cumsum(sf[1:])])
     if not 0 <= disorder < 0.5:
         msg = f"disorder must be in [0, 0.5) grain diameters, got {disorder!r}"
         raise InvalidParameterError(msg)
@@ -252,7 +266,7 @@ def simulate_grains(cell: CouetteCell | None = None, *, n_frames: int = 40,
                 u = a * u + s_par * rng.standard_normal(n)
                 w = a * w + s_perp * rng.standard_normal(n)
             r = rk + w
-            th = base + omega * t + u / rk
+            th = base + omega * phase[t] + u / rk
             x = cx + r * np.cos(th)
             y = cy + r * np.sin(th)
             inside = (x >= 0) & (x <= nx - 1) & (y >= 0) & (y <= ny - 1)
