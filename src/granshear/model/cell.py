@@ -232,7 +232,7 @@ def _family_integrals(closure: Closure, X0, rho, ell, n=64):
     return H, U, tau
 
 
-def _rho_for_height(closure: Closure, X0, height, ell, iters=40):
+def _rho_for_height(closure: Closure, X0, height, ell, iters=40, n=64, tol=1e-14):
     """Solve ``H(X0, rho) = height`` for rho in (0, kappa) (vectorised, bracketed Newton).
 
     ``H`` decreases with ``rho`` and ``H >= delta arccosh(rho**-0.5)``, which
@@ -251,7 +251,7 @@ def _rho_for_height(closure: Closure, X0, height, ell, iters=40):
     h = 1e-7
     for _ in range(iters):
         Hm, _, _ = _family_integrals(closure, np.concatenate([X0, X0]),
-                                     np.exp(np.concatenate([m, m + h])), ell)
+                                     np.exp(np.concatenate([m, m + h])), ell, n=n)
         f = np.log(Hm[: len(m)]) - lnh
         fp = (np.log(Hm[len(m):]) - lnh - f) / h
         a = np.where(f >= 0, m, a)
@@ -260,7 +260,7 @@ def _rho_for_height(closure: Closure, X0, height, ell, iters=40):
             new = m - f / fp
         inside = np.isfinite(new) & (new > a) & (new < b)
         new = np.where(inside, new, 0.5 * (a + b))
-        done = np.abs(new - m) < 1e-14
+        done = np.abs(new - m) < tol
         m = new
         if np.all(done):
             break
@@ -288,7 +288,8 @@ def _refine_state(closure: Closure, U, height, ell, X0, rho, iters=30):
     return math.exp(z[0]), math.exp(z[1])
 
 
-def cell_family(closure: Closure, height: float, X0, *, ell: float | None = None):
+def cell_family(closure: Closure, height: float, X0, *, ell: float | None = None,
+                n: int = 64, tol: float = 1e-14):
     """The paper-pair steady states of a planar gap, parametrised by the wall temperature.
 
     Returns ``(U, friction, rest_temperature)`` arrays for wall temperatures
@@ -296,12 +297,12 @@ def cell_family(closure: Closure, height: float, X0, *, ell: float | None = None
     """
     ell = closure.ell if ell is None else ell
     X0 = np.atleast_1d(np.asarray(X0, float))
-    rho = _rho_for_height(closure, X0, height, ell)
+    rho = _rho_for_height(closure, X0, height, ell, n=n, tol=tol)
     ok = np.isfinite(rho)
     U = np.full(X0.shape, np.nan)
     mu = np.full(X0.shape, np.nan)
     if ok.any():
-        _, Uo, tau = _family_integrals(closure, X0[ok], rho[ok], ell)
+        _, Uo, tau = _family_integrals(closure, X0[ok], rho[ok], ell, n=n)
         U[ok] = Uo
         mu[ok] = np.sqrt(tau * closure.eps0 / closure.rho0d3)
     return U, mu, rho * X0
@@ -317,17 +318,19 @@ def _scan_states(closure: Closure, U, height, ell):
 
     L = exact_limits(closure)
     x_guess = max(L.zeta_W * U**L.T_exponent, L.zeta_d * U**2)
-    lo, hi = math.log(x_guess) - 8.0, math.log(x_guess) + 8.0
+    lo, hi = math.log(x_guess) - 6.0, math.log(x_guess) + 6.0
     for _ in range(8):
-        z = np.linspace(lo, hi, int(round(4 * (hi - lo))) + 1)   # 1/4 step in ln x0
-        Ug, _, _ = cell_family(closure, height, np.exp(z), ell=ell)
+        # coarse, cheap pass (1/2 step in ln x0, 32 nodes, 1e-9 in rho) to find crossings;
+        # every crossing is then refined with the full rule
+        z = np.linspace(lo, hi, int(round(2 * (hi - lo))) + 1)
+        Ug, _, XHg = cell_family(closure, height, np.exp(z), ell=ell, n=32, tol=1e-9)
         f = np.log(Ug) - math.log(U)
         if f[0] < 0 < f[-1] or not np.all(np.isfinite(f)):
             break
-        lo, hi = (lo - 8.0, hi) if f[0] > 0 else (lo, hi + 8.0)
+        lo, hi = (lo - 6.0, hi) if f[0] > 0 else (lo, hi + 6.0)
     roots = []
     sign_change = np.nonzero(np.sign(f[:-1]) * np.sign(f[1:]) < 0)[0]
-    rho_g = _rho_for_height(closure, np.exp(z), height, ell)
+    rho_g = XHg / np.exp(z)
     for i in sign_change:
         w = f[i] / (f[i] - f[i + 1])   # linear interpolation between grid points
         X0 = math.exp(z[i] + w * (z[i + 1] - z[i]))
