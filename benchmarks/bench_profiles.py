@@ -19,6 +19,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import time
 
 import numpy as np
@@ -72,12 +74,14 @@ def baseline_pandas(tracks: pd.DataFrame, bin_width: float = 1.0) -> pd.DataFram
 
 
 def timeit(fn, repeat):
-    best = np.inf
+    """Best wall time and best CPU time (this process) over ``repeat`` runs."""
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t0)
-    return best, out
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best, best_cpu, out
 
 
 def main(argv=None):
@@ -86,6 +90,8 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=5001)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
+    logging.getLogger("granshear").setLevel(logging.ERROR)  # the warnings are expected here
+    print(f"load average before: {os.getloadavg()[0]:.2f} (2 shared CPUs: >1 means contention)")
     tracks = make_tracks(args.particles, args.frames)
     n_steps = args.particles * (args.frames - 1)
     print(f"track table: {len(tracks):,} rows, {n_steps:,} steps")
@@ -94,19 +100,23 @@ def main(argv=None):
         return compute_profiles(t, center=CENTER, inner_radius=R, grain_diameter=D,
                                 y_max=20.0, rng=0)
 
-    t_sorted, res = timeit(lambda: ours(tracks), args.repeat)
-    print(f"compute_profiles, particle-sorted: {t_sorted:.3f} s  "
-          f"{n_steps / t_sorted / 1e6:.1f} M steps/s  "
-          f"(block {res.metadata['bootstrap']['block_length_frames']} frames)")
+    def report(label, wall, cpu):
+        print(f"{label:<34} wall {wall:6.3f} s {n_steps / wall / 1e6:5.1f} M steps/s | "
+              f"cpu {cpu:6.3f} s {n_steps / cpu / 1e6:5.1f} M steps/s")
+
+    t_sorted, c_sorted, res = timeit(lambda: ours(tracks), args.repeat)
+    report("compute_profiles, particle-sorted:", t_sorted, c_sorted)
+    print(f"  (bootstrap block {res.metadata['bootstrap']['block_length_frames']} frames, "
+          f"{res.metadata['bootstrap']['n_boot']} replicates)")
     by_frame = tracks.sort_values(["frame", "particle"], kind="stable", ignore_index=True)
-    t_frame, _ = timeit(lambda: ours(by_frame), args.repeat)
-    print(f"compute_profiles, frame-sorted:    {t_frame:.3f} s  "
-          f"{n_steps / t_frame / 1e6:.1f} M steps/s")
-    t_base, _ = timeit(lambda: baseline_pandas(tracks), 1)
-    print(f"pandas groupby baseline:           {t_base:.3f} s  "
-          f"{n_steps / t_base / 1e6:.1f} M steps/s")
-    print(f"speed-up over baseline: {t_base / t_sorted:.1f}x (particle-sorted), "
-          f"{t_base / t_frame:.1f}x (frame-sorted)")
+    t_frame, c_frame, _ = timeit(lambda: ours(by_frame), args.repeat)
+    report("compute_profiles, frame-sorted:", t_frame, c_frame)
+    t_base, c_base, _ = timeit(lambda: baseline_pandas(tracks), 1)
+    report("pandas groupby baseline:", t_base, c_base)
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    print(f"speed-up over baseline (wall): {t_base / t_sorted:.1f}x (particle-sorted), "
+          f"{t_base / t_frame:.1f}x (frame-sorted); (cpu): {c_base / c_sorted:.1f}x, "
+          f"{c_base / c_frame:.1f}x")
 
 
 if __name__ == "__main__":

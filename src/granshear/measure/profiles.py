@@ -90,7 +90,7 @@ _RESOLVE_Z = 2.0
 # per-step sums accumulated per (frame, bin)
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
 _MAX_BINS = 10_000
-_CHUNK = 1 << 19          # steps per chunk of the main pass: temporaries stay in cache
+_CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
 
@@ -352,7 +352,7 @@ def _lag_chunk(x, y, particle, frame, s, e, cx, cy, fkey_of, out):
     for k in (1, 2, 3):
         xk, yk = x[i0 + k] - cx, y[i0 + k] - cy
         mx, my = 0.5 * (x0 + xk), 0.5 * (y0 + yk)
-        dr = ((xk - x0) * mx + (yk - y0) * my) / np.hypot(mx, my)
+        dr = ((xk - x0) * mx + (yk - y0) * my) / np.sqrt(mx * mx + my * my)
         out[:, 2 * k - 1] += np.bincount(key, dr, m)
         out[:, 2 * k] += np.bincount(key, dr * dr, m)
     return int(i0.size)
@@ -398,7 +398,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     rng : numpy.random.Generator, int or None
         Random source of the bootstrap.
     y_max : float or None
-        Outer edge of the last bin (d); default: the farthest step.
+        Outer edge of the last bin (d); default: the farthest step of a strided
+        subsample of at most 1e6 steps (steps beyond are counted in the metadata).
     noise_correction, shear_correction : bool
         Switch the two variance corrections (for diagnosis; keep both on).
 
@@ -578,7 +579,10 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         my = np.add(ya, yb, out=f4)
         my *= 0.5
         my -= cy
-        r = np.hypot(mx, my, out=f5)
+        # sqrt(mx^2 + my^2): np.hypot is ~7x slower and its overflow guard is not needed here
+        r = np.multiply(mx, mx, out=f5)
+        r += np.multiply(my, my, out=f6)
+        np.sqrt(r, out=r)
         if not r.all() and np.any((r == 0) & valid):
             msg = "a step midpoint coincides with the cell centre; the centre is wrong"
             raise InputDataError(msg)
@@ -595,7 +599,10 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         np.floor(b, out=b)
         np.clip(b, -1, n_bins, out=b)
         b += 1
-        np.putmask(b, np.logical_not(valid, out=same), n_bins + 2)
+        # non-steps to column n_bins + 2, by arithmetic (a masked store is slow on random masks)
+        b -= n_bins + 2
+        b *= valid
+        b += n_bins + 2
         yoff = np.subtract(b, 0.5, out=f3)  # offset from the bin centre: avoids cancellation
         yoff *= w
         np.subtract(t, yoff, out=yoff)
