@@ -21,6 +21,7 @@ _STAGES = (
     "granshear.model.cli",
     "granshear.measure.cli",
     "granshear.fit_cli",
+    "granshear.fit_model_cli",
     "granshear.dynamics_cli",
     "granshear.demo",
 )

@@ -1,0 +1,242 @@
+r"""Fit the full continuum model (closure coefficients) to measured profiles and stresses.
+
+The normalised profiles of the exact model depend on the closure only through
+``delta``, ``ell/delta``, ``beta`` and ``eta1/eta0``, and on the wall speed
+through ``U/c`` with ``c = (P/(m rho0))**0.5``: the loss coefficient ``eps0``
+cancels from ``tau = rho0 d^3 mu^2/eps0 = kappa x0/Psi(x0)``.  Because the model's
+temperature is ``T = m deltaV^2``, the measured fluctuations and the measured
+mean velocity share one unknown speed unit ``c`` (in the measurement's units, e.g.
+d/frame): fitting both with one scale ``c`` measures it, and with it the
+pressure ``P = m rho0 c^2``.  A measured friction ``sigma/P`` adds the product
+``eps0 eta0`` (``eta0`` is fixed to 1; only ``eps0 eta0`` is identifiable).
+
+Parameters are fitted in transformed coordinates (``ln delta``,
+``ln(ell/delta - 1)``, ``ln(beta - 1)``, ``ln(eta1/eta0)``, ``ln(U/c)``,
+``ln c``, optionally ``ln eps0`` and a free fluctuation amplitude ``ln A``) by
+weighted least squares on :func:`granshear.model.solve_cell`; the covariance
+comes from the Jacobian at the optimum.  Which parameters the data constrain is
+read from the singular values of the weighted Jacobian: a parameter is
+*constrained* when its relative standard error is below ``0.5``; the
+singular-value spectrum and the weakest direction are reported too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import least_squares
+
+from .errors import ConvergenceError, InputDataError, InvalidParameterError
+from .model import Closure, solve_cell
+
+__all__ = ["ClosureFit", "fit_closure"]
+
+_NAMES = ("delta", "ell_over_delta", "beta", "eta1", "U_over_c", "c")
+
+
+@dataclass
+class ClosureFit:
+    """Result of :func:`fit_closure`.
+
+    Attributes
+    ----------
+    values, stderr : dict
+        Best-fit value and standard error of each parameter (natural units:
+        ``delta``, ``ell`` in d; ``c`` in the profiles' speed unit).
+    constrained : dict of bool
+        ``stderr/value < 0.5`` (for ``ell`` the excess ``ell/delta - 1``).
+    covariance : ndarray
+        Of the transformed parameters (order ``names``).
+    names : list of str
+    singular_values : ndarray
+        Of the weighted Jacobian, largest first; ``weakest`` is the right
+        singular vector of the smallest.
+    chi2_dof : float
+    closure : Closure
+        The best-fit closure (``eta0 = 1``).
+    success : bool
+    message : str
+    """
+
+    values: dict
+    stderr: dict
+    constrained: dict
+    covariance: np.ndarray
+    names: list
+    singular_values: np.ndarray
+    weakest: dict
+    chi2_dof: float
+    closure: Closure
+    residuals: np.ndarray
+    success: bool
+    message: str
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"values": self.values, "stderr": self.stderr, "constrained": self.constrained,
+                "names": self.names, "covariance": self.covariance.tolist(),
+                "singular_values": self.singular_values.tolist(), "weakest": self.weakest,
+                "chi2_dof": self.chi2_dof, "closure": self.closure.as_dict(),
+                "success": self.success, "message": self.message, **self.extra}
+
+
+def _arrays(profiles: pd.DataFrame, fluctuation: str, height: float):
+    if fluctuation not in ("perp", "par"):
+        raise InvalidParameterError(f"fluctuation must be 'perp' or 'par', got {fluctuation!r}")
+    dcol = f"dv_{fluctuation}"
+    missing = [c for c in ("y", "v", dcol) if c not in profiles.columns]
+    if missing:
+        raise InputDataError(f"profiles lack columns {missing}; expected y, v, {dcol} "
+                             "(and their *_err columns) as written by granshear profiles")
+    y = profiles["y"].to_numpy(float)
+    v = profiles["v"].to_numpy(float)
+    dv = profiles[dcol].to_numpy(float)
+    ve = profiles["v_err"].to_numpy(float) if "v_err" in profiles else None
+    de = profiles[f"{dcol}_err"].to_numpy(float) if f"{dcol}_err" in profiles else None
+    ok = np.isfinite(y) & np.isfinite(v) & np.isfinite(dv) & (y >= 0) & (y <= height)
+    if ve is not None:
+        ok &= np.isfinite(ve) & (ve > 0)
+    if de is not None:
+        ok &= np.isfinite(de) & (de > 0)
+    if ok.sum() < 8:
+        raise InputDataError(f"only {int(ok.sum())} usable bins inside [0, height]; the full "
+                             "model has up to 8 parameters: give at least 8 resolved bins")
+    warnings = []
+    if ve is None or de is None:
+        warnings.append("profiles have no standard errors: using 2% of each profile's maximum "
+                        "as a uniform error and rescaling the covariance by chi2/dof")
+    y, v, dv = y[ok], v[ok], dv[ok]
+    ve = ve[ok] if ve is not None else np.full(y.shape, 0.02 * np.abs(v).max())
+    de = de[ok] if de is not None else np.full(y.shape, 0.02 * np.abs(dv).max())
+    return y, v, dv, ve, de, warnings
+
+
+def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "perp",
+                friction: tuple[float, float] | None = None, inner_radius: float | None = None,
+                free_amplitude: bool = False, start: Closure | None = None,
+                U_over_c: float = 0.5) -> ClosureFit:
+    """Fit closure coefficients of the exact finite-cell model to measured profiles.
+
+    Parameters
+    ----------
+    profiles : DataFrame
+        Columns ``y`` (d from the moving wall), ``v``, ``dv_perp`` / ``dv_par`` and
+        optionally ``v_err``, ``dv_*_err`` (any common speed unit).
+    height : float
+        Gap in grain diameters.
+    fluctuation : {"perp", "par"}
+    friction : (value, stderr), optional
+        Measured ``sigma/P`` at the moving wall; frees ``eps0`` (with ``eta0 = 1``).
+    inner_radius : float, optional
+        Annular cell (radius in d).
+    free_amplitude : bool
+        Give the fluctuations their own scale (anisotropy of ``deltaV``) instead of
+        the model's ``deltaV = c s``.
+    start : Closure, optional
+        Starting coefficients (default ``Closure()``).
+    U_over_c : float
+        Starting wall speed in model units.
+    """
+    height = float(height)
+    if not height > 0:
+        raise InvalidParameterError(f"height must be > 0 (gap in d), got {height!r}")
+    y, v, dv, ve, de, warnings = _arrays(profiles, fluctuation, height)
+    c0 = start or Closure()
+    names = list(_NAMES) + (["eps0"] if friction is not None else []) + (
+        ["amplitude"] if free_amplitude else [])
+    c_guess = max(abs(v).max(), 1e-12) / U_over_c
+
+    def unpack(p):
+        d = dict(zip(names, p))
+        delta = math.exp(d["delta"])
+        vals = {"delta": delta, "ell": delta * (1 + math.exp(d["ell_over_delta"])),
+                "beta": 1 + math.exp(d["beta"]), "eta1": math.exp(d["eta1"]),
+                "U_over_c": math.exp(d["U_over_c"]), "c": math.exp(d["c"])}
+        vals["eps0"] = math.exp(d["eps0"]) if "eps0" in d else c0.eps0
+        vals["amplitude"] = math.exp(d["amplitude"]) if "amplitude" in d else 1.0
+        return vals
+
+    def closure_of(vals):
+        rho0d3 = c0.rho0d3
+        lambda0 = vals["delta"] ** 2 * vals["eps0"] * rho0d3 / 2
+        return c0.with_(eta0=1.0, eta1=vals["eta1"], beta=vals["beta"], lambda0=lambda0,
+                        eps0=vals["eps0"], ell=vals["ell"])
+
+    cache = {}
+
+    def model(p):
+        key = tuple(np.round(p, 14))
+        if key in cache:
+            return cache[key]
+        vals = unpack(p)
+        cl = closure_of(vals)
+        r = solve_cell(cl, vals["U_over_c"], height, inner_radius=inner_radius, scan=False)
+        if not r.success:
+            cache[key] = None
+            return None
+        cache[key] = (r.sample(y, "velocity"), r.sample(y, "fluctuation"), r.friction)
+        return cache[key]
+
+    def resid(p):
+        out = model(p)
+        n_extra = 1 if friction is not None else 0
+        if out is None:
+            return np.full(2 * len(y) + n_extra, 1e3)
+        V, s, mu = out
+        vals = unpack(p)
+        rv = (vals["c"] * V - v) / ve
+        rd = (vals["c"] * vals["amplitude"] * s - dv) / de
+        res = [rv, rd]
+        if friction is not None:
+            res.append(np.array([(mu - friction[0]) / friction[1]]))
+        return np.concatenate(res)
+
+    p0 = [math.log(c0.delta), math.log(c0.ell / c0.delta - 1), math.log(c0.beta - 1),
+          math.log(c0.eta1 / c0.eta0), math.log(U_over_c), math.log(c_guess)]
+    if friction is not None:
+        p0.append(math.log(c0.eps0))
+    if free_amplitude:
+        p0.append(0.0)
+    sol = least_squares(resid, np.array(p0), method="trf", x_scale="jac", diff_step=1e-5,
+                        max_nfev=400)
+    if model(sol.x) is None:
+        raise ConvergenceError("fit_closure: the model has no steady state at the optimum")
+    J = sol.jac
+    dof = max(1, len(sol.fun) - len(names))
+    chi2_dof = float(sol.fun @ sol.fun / dof)
+    U_, S, Vt = np.linalg.svd(J, full_matrices=False)
+    cov = Vt.T @ np.diag(1.0 / np.maximum(S, S[0] * 1e-14) ** 2) @ Vt
+    if warnings:
+        cov = cov * chi2_dof
+    sd_t = np.sqrt(np.diag(cov))
+    vals = unpack(sol.x)
+    # back to natural units (delta method on the transforms)
+    d = dict(zip(names, sol.x))
+    sd = dict(zip(names, sd_t))
+    stderr = {"delta": vals["delta"] * sd["delta"],
+              "ell": vals["delta"] * math.exp(d["ell_over_delta"]) * sd["ell_over_delta"],
+              "beta": (vals["beta"] - 1) * sd["beta"], "eta1": vals["eta1"] * sd["eta1"],
+              "U_over_c": vals["U_over_c"] * sd["U_over_c"], "c": vals["c"] * sd["c"]}
+    if "eps0" in d:
+        stderr["eps0"] = vals["eps0"] * sd["eps0"]
+    if "amplitude" in d:
+        stderr["amplitude"] = vals["amplitude"] * sd["amplitude"]
+    values = {k: vals[k] for k in stderr}
+    # relative errors of the transformed parameters = relative errors of the excess values
+    constrained = {k: bool(sd[t] < 0.5) for k, t in (
+        ("delta", "delta"), ("ell", "ell_over_delta"), ("beta", "beta"), ("eta1", "eta1"),
+        ("U_over_c", "U_over_c"), ("c", "c"), ("eps0", "eps0"), ("amplitude", "amplitude"))
+        if t in sd}
+    weakest = dict(zip(names, Vt[-1].tolist()))
+    cl = closure_of(vals)
+    msg = sol.message
+    extra = {"warnings": warnings, "pressure_note":
+             "P = m rho0 c^2 with c in the profiles' speed unit (per grain mass and d^3)",
+             "n_bins": int(len(y)), "nfev": int(sol.nfev)}
+    return ClosureFit(values=values, stderr=stderr, constrained=constrained, covariance=cov,
+                      names=names, singular_values=S, weakest=weakest, chi2_dof=chi2_dof,
+                      closure=cl, residuals=sol.fun, success=bool(sol.success), message=msg,
+                      extra=extra)

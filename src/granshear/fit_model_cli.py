@@ -1,0 +1,53 @@
+"""``granshear fit-model profiles.csv --height H -o closure_fit.json``: fit the exact model."""
+
+from __future__ import annotations
+
+import sys
+
+import pandas as pd
+
+from .errors import InputDataError
+from .fit_model import fit_closure
+from .io import check_output, write_json, versions
+
+__all__ = ["register"]
+
+
+def register(sub):
+    p = sub.add_parser("fit-model", help="fit the closure coefficients of the exact model "
+                       "to profiles (and a measured friction); report what is constrained")
+    p.add_argument("profiles", help="profiles CSV/Parquet from granshear profiles")
+    p.add_argument("--height", type=float, required=True, help="gap in grain diameters")
+    p.add_argument("--fluctuation", choices=("perp", "par"), default="perp")
+    p.add_argument("--friction", type=float, nargs=2, metavar=("MU", "ERR"),
+                   help="measured sigma/P at the moving wall and its standard error")
+    p.add_argument("--inner-radius", type=float, default=None, help="annular cell radius (d)")
+    p.add_argument("--free-amplitude", action="store_true",
+                   help="fit the fluctuation scale separately (anisotropic deltaV)")
+    p.add_argument("-o", "--output", required=True, help="output JSON")
+    p.add_argument("--force", action="store_true")
+    p.set_defaults(func=_run)
+
+
+def _run(args):
+    check_output(args.output, force=args.force, name="--output")
+    path = str(args.profiles)
+    try:
+        table = pd.read_parquet(path) if path.endswith(".parquet") else pd.read_csv(path)
+    except FileNotFoundError:
+        raise InputDataError(f"profiles file {path!r} not found") from None
+    fit = fit_closure(table, height=args.height, fluctuation=args.fluctuation,
+                      friction=tuple(args.friction) if args.friction else None,
+                      inner_radius=args.inner_radius, free_amplitude=args.free_amplitude)
+    write_json(args.output, {"command": "fit-model", "input": path,
+                             "parameters": {"height": args.height,
+                                            "fluctuation": args.fluctuation,
+                                            "friction": args.friction,
+                                            "inner_radius": args.inner_radius,
+                                            "free_amplitude": args.free_amplitude},
+                             **fit.as_dict(), "versions": versions()}, force=args.force,
+               name="--output")
+    unc = [k for k, ok in fit.constrained.items() if not ok]
+    print(f"wrote {args.output}; not constrained by these data: {', '.join(unc) or 'none'}",
+          file=sys.stderr)
+    return 0
