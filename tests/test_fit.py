@@ -343,3 +343,36 @@ def test_bin_average_matches_brute_force():
     np.testing.assert_allclose(g, np.sqrt((m.fluctuation(fine) ** 2).mean(axis=1)), rtol=1e-6)
     f0, g0 = bin_averaged(m, y, 0.0)
     np.testing.assert_array_equal(f0, m.velocity(y))
+
+
+# ------------------------------------------------------------------ invariants
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(delta=st.floats(0.5, 20), y_w=st.floats(0, 15.9), beta=st.floats(0.55, 5),
+       width=st.floats(0.0, 2.0))
+def test_bin_averages_are_bounded_and_monotone(delta, y_w, beta, width):
+    from granshear.fit import bin_averaged
+
+    m = two_region(delta, y_w, 16.0, beta)
+    y = np.linspace(0.0, 16.0, 33)
+    f, g = bin_averaged(m, y, width)
+    assert np.all((f >= -1e-12) & (f <= 1 + 1e-12))
+    assert np.all((g > 0) & (g <= 1 + 1e-12))
+    assert np.all(np.diff(f) <= 1e-12) and np.all(np.diff(g) <= 1e-12)
+
+
+@pytest.mark.parametrize("scale_v, scale_dv", [(3.0, 0.5), (0.01, 20.0)])
+def test_fit_is_invariant_under_units_of_speed(rng, scale_v, scale_dv):
+    df = _good(rng)
+    ref = fit_two_region(df, height=16)
+    df2 = df.assign(v=df.v * scale_v, v_err=df.v_err * scale_v, dv_perp=df.dv_perp * scale_dv,
+                    dv_perp_err=df.dv_perp_err * scale_dv)
+    fit = fit_two_region(df2, height=16)
+    for k in ("delta", "y_w", "beta"):
+        assert getattr(fit, k) == pytest.approx(getattr(ref, k), rel=1e-5), k
+        assert fit.stderr[k] == pytest.approx(ref.stderr[k], rel=1e-3), k
+    assert fit.U == pytest.approx(scale_v * ref.U, rel=1e-6)
+    assert fit.A == pytest.approx(scale_dv * ref.A, rel=1e-6)

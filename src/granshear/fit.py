@@ -303,7 +303,7 @@ def bin_averaged(model: TwoRegion, y, width: float) -> tuple[np.ndarray, np.ndar
     root of the bin average of its square.  ``width = 0`` gives point values.
     """
     y = np.asarray(y, dtype=float)
-    if width <= 0:
+    if width <= 1e-9 * model.height:  # a bin this narrow is a point (and b - a may round to 0)
         return model.velocity(y), model.fluctuation(y)
     nodes, w = _bin_nodes(y, width, model.y_w, model.height)
     a = np.clip(y - width / 2, 0.0, model.height)
