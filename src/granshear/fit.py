@@ -37,6 +37,15 @@ standardized residuals in all five parameters at the optimum,
 and ``alpha``'s error from ``beta``'s by propagation,
 ``s_alpha = 2 s_beta / (2 beta - 1)^2``.
 
+Bins
+----
+The measurement averages the grains of a bin, so the model is averaged over
+each bin too (:func:`bin_averaged`; the bin width is the table's spacing by
+default): with 1 d bins and a velocity decaying over ~2 d the point value at
+the bin centre differs from the bin average by ~1%, several standard errors of
+a long run.  Bins without any fluctuation (grains glued to the moving wall)
+are dropped, as are unresolved (NaN) bins, with a warning.
+
 Noise model
 -----------
 Where the table gives standard errors they are the weights and the covariance
