@@ -292,6 +292,13 @@ def test_duplicate_rows(small):
         _run(bad, truth)
 
 
+def test_duplicate_rows_in_frame_sorted_tracks(small):
+    tracks, truth = small
+    bad = pd.concat([tracks, tracks.iloc[[10]]]).sort_values("frame", kind="stable")
+    with pytest.raises(InputDataError, match="duplicate.*particle 10 in frame 0"):
+        _run(bad.reset_index(drop=True), truth)
+
+
 def test_tracks_inside_inner_radius(small):
     tracks, truth = small
     with pytest.raises(InputDataError, match="inside the inner radius.*--center"):

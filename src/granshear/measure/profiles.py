@@ -195,7 +195,8 @@ def _stable_argsort_int(a: np.ndarray) -> np.ndarray:
 
 
 def _order_rows(frame: np.ndarray, particle: np.ndarray, chunk: int = 1 << 18):
-    """Permutation to (particle, frame) order (None if ordered) and whether no frame gaps."""
+    """How to walk the rows: ("sorted", None, no_gaps), ("frame", None, False) or
+    ("permute", permutation to (particle, frame) order, False)."""
     ordered, unit, frame_sorted = True, True, True
     n = frame.size
     for s in range(0, n - 1, chunk):  # chunked: no full-size temporaries
@@ -212,21 +213,66 @@ def _order_rows(frame: np.ndarray, particle: np.ndarray, chunk: int = 1 << 18):
         if not ordered and not frame_sorted:
             break
     if ordered:
-        return None, unit
-    if frame_sorted:  # trackpy's natural order: stable radix passes on the particle id
-        return _stable_argsort_int(particle - particle.min()), False
-    return np.lexsort((frame, particle)), False
+        return "sorted", None, unit
+    if frame_sorted:  # trackpy's natural order: steps found frame by frame, no permutation
+        return "frame", None, False
+    return "permute", np.lexsort((frame, particle)), False
+
+
+def _frame_sorted_pairs(frame, particle):
+    """Steps ``(i0, i1)`` (row indices) of frame-sorted rows, and the count across gaps.
+
+    Walks the frames keeping each particle's last row and frame, so that the
+    gathers of the main pass stay nearly sequential (a permutation to
+    particle order would make them random: ~3x slower).
+    """
+    n = frame.size
+    pid = particle - particle.min()
+    n_ids = int(pid.max()) + 1
+    if n_ids > 4 * n + 1024:  # sparse ids: compact them
+        pid = np.unique(particle, return_inverse=True)[1].astype(np.int64)
+        n_ids = int(pid.max()) + 1
+    last_row = np.full(n_ids, -1, dtype=np.int64)
+    last_frame = np.zeros(n_ids, dtype=np.int64)
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(frame)) + 1, [n]])
+    out0, out1 = [], []
+    n_gap = 0
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        ids = pid[a:b]
+        f = frame[a]
+        lr = last_row[ids]
+        lf = last_frame[ids]
+        seen = lr >= 0
+        ok = seen & (lf == f - 1)
+        if ok.any():
+            out0.append(lr[ok])
+            out1.append(np.arange(a, b)[ok])
+        n_gap += int(np.count_nonzero(seen & (lf < f - 1)))
+        last_row[ids] = np.arange(a, b)
+        last_frame[ids] = f
+        if np.any(last_row[ids] != np.arange(a, b)):
+            times = np.bincount(ids)
+            dup = int(np.flatnonzero(times > 1)[0])
+            p_dup = int(particle[a:b][ids == dup][0])
+            _raise_duplicates(int((times > 1).sum()), p_dup, int(f))
+    if not out0:
+        return np.empty(0, np.int64), np.empty(0, np.int64), n_gap
+    return np.concatenate(out0), np.concatenate(out1), n_gap
+
+
+def _raise_duplicates(count, p, f):
+    msg = (f"tracks have {count} duplicate (frame, particle) row(s), e.g. particle "
+           f"{p} in frame {f}; each particle may appear once per "
+           "frame: remove duplicates (tracks.drop_duplicates(['frame', 'particle'])) or "
+           "re-link the tracks")
+    raise InputDataError(msg)
 
 
 def _check_duplicates(frame, particle):
     dup = (np.diff(particle) == 0) & (np.diff(frame) == 0)
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
-        msg = (f"tracks have {int(dup.sum())} duplicate (frame, particle) row(s), e.g. particle "
-               f"{int(particle[i])} in frame {int(frame[i])}; each particle may appear once per "
-               "frame: remove duplicates (tracks.drop_duplicates(['frame', 'particle'])) or "
-               "re-link the tracks")
-        raise InputDataError(msg)
+        _raise_duplicates(int(dup.sum()), int(particle[i]), int(frame[i]))
 
 
 # --------------------------------------------------------------------------- helpers
@@ -336,26 +382,19 @@ def _gradient(v, y):
     return out
 
 
-def _lag_chunk(x, y, particle, frame, s, e, cx, cy, fkey_of, out):
-    """Add radial lag-k (k = 1, 2, 3) displacement sums of segments starting at rows s..e-1."""
-    e = min(e, particle.size - 3)
-    if e <= s:
-        return 0
-    ok = (particle[s + 3:e + 3] == particle[s:e]) & (frame[s + 3:e + 3] - frame[s:e] == 3)
-    if not ok.any():
-        return 0
-    i0 = np.flatnonzero(ok) + s
-    key = fkey_of(frame[i0])
+def _lag_add(x, y, rows, key, cx, cy, out):
+    """Add radial lag-k (k = 1, 2, 3) displacement sums of 4-frame segments ``rows``."""
     m = out.shape[0]
     out[:, 0] += np.bincount(key, minlength=m)
-    x0, y0 = x[i0] - cx, y[i0] - cy
+    r0 = rows[0]
+    x0, y0 = x[r0] - cx, y[r0] - cy
     for k in (1, 2, 3):
-        xk, yk = x[i0 + k] - cx, y[i0 + k] - cy
+        xk, yk = x[rows[k]] - cx, y[rows[k]] - cy
         mx, my = 0.5 * (x0 + xk), 0.5 * (y0 + yk)
         dr = ((xk - x0) * mx + (yk - y0) * my) / np.sqrt(mx * mx + my * my)
         out[:, 2 * k - 1] += np.bincount(key, dr, m)
         out[:, 2 * k] += np.bincount(key, dr * dr, m)
-    return int(i0.size)
+    return int(r0.size)
 
 
 def _noise2_from_lags(L):
@@ -428,29 +467,41 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     frame, particle, x, y = cols["frame"], cols["particle"], cols["x"], cols["y"]
     ep = cols.get("ep")
     n_rows = frame.size
-    order, is_sorted_strict_unit = _order_rows(frame, particle)
-    if order is not None:
+    mode, order, is_sorted_strict_unit = _order_rows(frame, particle)
+    if mode == "permute":
         frame, particle, x, y = frame[order], particle[order], x[order], y[order]
         ep = None if ep is None else ep[order]
-        _check_duplicates(frame, particle)  # (already excluded for ordered input)
+        _check_duplicates(frame, particle)  # (excluded by construction in the other modes)
+    pairs = None
+    n_gap_pairs = 0
+    if mode == "frame":
+        pairs = _frame_sorted_pairs(frame, particle)
+        n_gap_pairs = pairs[2]
+    no_step_msg = ("tracks contain no step between consecutive frames of the same particle; "
+                   "check that 'particle' links grains across frames (run the linker)")
 
     # ---- a strided subsample of the steps fixes the geometry and the bin range cheaply
-    n_cand = n_rows - 1
+    n_cand = n_rows - 1 if pairs is None else pairs[0].size
+    if n_cand == 0:
+        raise InputDataError(no_step_msg)
     stride = max(1, n_cand // _SUBSAMPLE)
     sub = slice(0, n_cand, stride)
-    ok_s = (particle[1:][sub] == particle[:-1][sub]) & ((frame[1:] - frame[:-1])[sub] == 1)
-    if not ok_s.any():
-        if stride == 1 or not ((particle[1:] == particle[:-1]) & (np.diff(frame) == 1)).any():
-            msg = ("tracks contain no step between consecutive frames of the same particle; "
-                   "check that 'particle' links grains across frames (run the linker)")
-            raise InputDataError(msg)
-    xs0, ys0 = x[:-1][sub][ok_s], y[:-1][sub][ok_s]
-    xs1, ys1 = x[1:][sub][ok_s], y[1:][sub][ok_s]
+    if pairs is None:
+        ok_s = (particle[1:][sub] == particle[:-1][sub]) & ((frame[1:] - frame[:-1])[sub] == 1)
+        if not ok_s.any():
+            if stride == 1 or not ((particle[1:] == particle[:-1])
+                                   & (np.diff(frame) == 1)).any():
+                raise InputDataError(no_step_msg)
+        r0s = np.arange(n_cand)[sub][ok_s]
+        r1s = r0s + 1
+    else:
+        r0s, r1s = pairs[0][sub], pairs[1][sub]
+    xs0, ys0, xs1, ys1 = x[r0s], y[r0s], x[r1s], y[r1s]
 
     geometry: dict[str, Any] = {"grain_diameter_px": D}
     if center is None:
         (cx, cy), cdiag = estimate_center(xs0, ys0, xs1, ys1,
-                                         group=(particle[:-1][sub][ok_s] % 2).astype(bool))
+                                         group=(particle[r0s] % 2).astype(bool))
         geometry["center_source"] = ("estimated from the velocity field (chords perpendicular "
                                      "to radii)")
         geometry["center_estimate"] = cdiag
@@ -549,10 +600,13 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     n_lag = 0
     n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
     lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
-    n_gap_possible = not is_sorted_strict_unit
-    n_gap = 0
+    n_gap_possible = not is_sorted_strict_unit and pairs is None
+    n_gap = n_gap_pairs
     m = n_fc * nb1
     inv_d, inv_w = 1.0 / D, 1.0 / w
+    if use_lags and pairs is not None:
+        nxt = np.full(n_rows, -1, dtype=np.int64)
+        nxt[pairs[0]] = pairs[1]
     size = min(_CHUNK, max(n_cand, 1))
     fb = [np.empty(size) for _ in range(8)]  # reused work buffers: no allocation churn
     ib = [np.empty(size, dtype=np.int64) for _ in range(2)]
@@ -563,14 +617,22 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         f1, f2, f3, f4, f5, f6, f7, f8 = (buf[:k] for buf in fb)
         i1, i2 = (buf[:k] for buf in ib)
         same, valid = (buf[:k] for buf in bb)
-        np.equal(particle[s0 + 1:e0 + 1], particle[s0:e0], out=same)
-        f0 = frame[s0:e0]
-        dfr = np.subtract(frame[s0 + 1:e0 + 1], f0, out=i1)
-        np.equal(dfr, 1, out=valid)
-        valid &= same
-        if n_gap_possible:
-            n_gap += int(np.count_nonzero(same & (dfr > 1)))
-        xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
+        if pairs is None:
+            np.equal(particle[s0 + 1:e0 + 1], particle[s0:e0], out=same)
+            f0 = frame[s0:e0]
+            dfr = np.subtract(frame[s0 + 1:e0 + 1], f0, out=i1)
+            np.equal(dfr, 1, out=valid)
+            valid &= same
+            if n_gap_possible:
+                n_gap += int(np.count_nonzero(same & (dfr > 1)))
+            xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
+            ra, rb = None, None
+        else:
+            ra, rb = pairs[0][s0:e0], pairs[1][s0:e0]
+            valid[:] = True
+            f0 = np.take(frame, ra, out=i2)
+            xa, xb = np.take(x, ra, out=f7), np.take(x, rb, out=f8)
+            ya, yb = np.take(y, ra, out=f5), np.take(y, rb, out=f6)
         dx = np.subtract(xb, xa, out=f1)
         dy = np.subtract(yb, ya, out=f2)
         mx = np.add(xa, xb, out=f3)
@@ -621,9 +683,25 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         F[:, 6] += np.bincount(key, vr, m)
         F[:, 7] += np.bincount(key, np.multiply(vr, vr, out=f1), m)
         if noise_from_ep:
-            F[:, 8] += np.bincount(key, ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2, m)
+            if ra is None:
+                e2 = ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2
+            else:
+                e2 = ep[ra] ** 2 + ep[rb] ** 2
+            F[:, 8] += np.bincount(key, e2, m)
         if use_lags and c % lag_every == 0:
-            n_lag += _lag_chunk(x, y, particle, frame, s0, e0, cx, cy, fkey_of, lag)
+            if ra is None:
+                e3 = min(e0, n_rows - 3)
+                ok = ((particle[s0 + 3:e3 + 3] == particle[s0:e3])
+                      & (frame[s0 + 3:e3 + 3] - frame[s0:e3] == 3))
+                r0 = np.flatnonzero(ok) + s0
+                rows = (r0, r0 + 1, r0 + 2, r0 + 3)
+            else:
+                r2 = nxt[rb]
+                r3 = np.where(r2 >= 0, nxt[np.maximum(r2, 0)], -1)
+                ok = r3 >= 0
+                rows = (ra[ok], rb[ok], r2[ok], r3[ok])
+            if rows[0].size:
+                n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, lag)
 
     F = F.reshape(n_fc, nb1, len(_STATS))
     col_n = F[:, :, 0].sum(axis=0)
