@@ -440,3 +440,27 @@ def test_wired_into_granshear_main(track_file, tmp_path, capsys):
                  str(tmp_path / "b.csv")]) == 2
     assert "lack column" in capsys.readouterr().err
     assert not (tmp_path / "b.csv").exists()
+
+
+def test_invariant_under_rotation_of_the_image(rng):
+    # rotating all positions about the cell centre changes nothing but the rounding
+    tracks, truth = synthetic_tracks(n_frames=100, grains_per_row=10, sigma=0.5, rng=rng)
+    cx, cy = truth["center"]
+    a = 0.7
+    rot = tracks.copy()
+    dx, dy = tracks["x"] - cx, tracks["y"] - cy
+    rot["x"] = cx + np.cos(a) * dx - np.sin(a) * dy
+    rot["y"] = cy + np.sin(a) * dx + np.cos(a) * dy
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=7)
+    t0 = compute_profiles(tracks, **kw).table
+    t1 = compute_profiles(rot, **kw).table
+    pd.testing.assert_frame_equal(t0.drop(columns="density"), t1.drop(columns="density"),
+                                  rtol=1e-7)
+    # a mirror image reverses the rotation sense but not the profiles
+    mir = tracks.copy()
+    mir["y"] = 2 * cy - tracks["y"]
+    res = compute_profiles(mir, **kw)
+    assert res.metadata["rotation_sign"] == -1.0
+    pd.testing.assert_frame_equal(t0.drop(columns="density"),
+                                  res.table.drop(columns="density"), rtol=1e-7)
