@@ -232,6 +232,19 @@ def _frame_sorted_pairs(frame, particle):
     if n_ids > 4 * n + 1024:  # sparse ids: compact them
         pid = np.unique(particle, return_inverse=True)[1].astype(np.int64)
         n_ids = int(pid.max()) + 1
+    f_min = int(frame[0])
+    n_frames = int(frame[-1]) - f_min + 1
+    if n_frames * n_ids <= 4 * n + 1024:  # dense tracks: a (frame, particle) grid of rows
+        itype = np.int32 if n < 2**31 - 1 else np.int64
+        grid = np.full((n_frames, n_ids), -1, dtype=itype)
+        grid[frame - f_min, pid] = np.arange(n, dtype=itype)
+        if np.count_nonzero(grid >= 0) != n:
+            _frame_duplicates(frame, particle, pid, n_ids)
+        a, b = grid[:-1], grid[1:]
+        ok = (a >= 0) & (b >= 0)
+        i0, i1 = a[ok].astype(np.int64), b[ok].astype(np.int64)
+        n_consecutive = n - int(np.count_nonzero(np.bincount(pid, minlength=n_ids)))
+        return i0, i1, n_consecutive - i0.size
     last_row = np.full(n_ids, -1, dtype=np.int64)
     last_frame = np.zeros(n_ids, dtype=np.int64)
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(frame)) + 1, [n]])
@@ -258,6 +271,15 @@ def _frame_sorted_pairs(frame, particle):
     if not out0:
         return np.empty(0, np.int64), np.empty(0, np.int64), n_gap
     return np.concatenate(out0), np.concatenate(out1), n_gap
+
+
+def _frame_duplicates(frame, particle, pid, n_ids):
+    """Find and report a duplicate (frame, particle) pair of frame-sorted rows."""
+    key = (frame - frame[0]) * n_ids + pid
+    srt = np.sort(key)
+    dup = srt[1:][srt[1:] == srt[:-1]]
+    i = int(np.flatnonzero(key == dup[0])[0])
+    _raise_duplicates(int(np.unique(dup).size), int(particle[i]), int(frame[i]))
 
 
 def _raise_duplicates(count, p, f):
