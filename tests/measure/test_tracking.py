@@ -212,3 +212,19 @@ def test_other_formats_go_through_pims(tmp_path):
     mv = open_movie(tmp_path / "one.png")
     assert mv.kind == "pims" and len(mv) == 1
     np.testing.assert_array_equal(mv[0], frame)
+
+
+def test_stick_slip_flow():
+    """Intermittent wall motion (paper Sec. IV): 4 stuck frames, 4 slipping at 0.9 d/frame."""
+    n = 40
+    sf = np.where((np.arange(n) // 4) % 2 == 0, 0.0, 2.0)
+    m = make_movie(n_frames=n, v_wall=0.45, speed_factor=sf, rng=np.random.default_rng(4))
+    res = track_movie(m.frames, D, progress=False)
+    assert link_scores(res.tracks, m.truth, D)["fraction_correct"] > 0.995
+    sc = res.diagnostics["speed_scale"]  # relative to the slipping flow
+    series = np.array(sc["series"])
+    assert series.min() < 0.05 and series.max() > 0.95
+    np.testing.assert_allclose(series, sf[sc["first_frame"]:] / 2, atol=0.05)
+    # steady-flow prediction, i.e. plain trackpy, fails on the slips
+    plain = link_plain(locate_frames(m.frames, res.locate, progress=False), 0.8 * D)
+    assert link_scores(plain, m.truth, D)["fraction_correct"] < 0.97

@@ -17,13 +17,18 @@ biases the mean velocity low.  We therefore
    parallel to the wall: a grain's own displacement gives a sharp peak, pairs
    with its neighbours give broad ones because the packing is disordered
    (``_pair_profile``);
+   Only the mobile frame pairs are used (all of them in a steady flow, the
+   slips of a stick-slip flow), and each frame pair gets its own speed factor
+   ``a_t`` (1 in a steady flow; ~0 while the wall sticks), from the same kind
+   of histogram of ``along / V`` in the fast strips;
 2. predict every grain's displacement from that flow (a rotation about the
-   cell centre by ``V(r) / r``, or a translation for a linear cell) and link
-   in the co-moving frame with a search radius of half a grain spacing
+   cell centre by ``a_t V(r) / r``, or a translation for a linear cell) and
+   link in the co-moving frame with a search radius of half a grain spacing
    (trackpy's ``predictor`` hook);
-3. re-estimate the flow profile (and, if they were not given, the centre and
-   inner radius) from the linked steps, and re-link, until the prediction
-   changes by less than ``tol`` grain spacings (at most ``iterations`` links).
+3. re-estimate the flow profile, the speed factors (and, if they were not
+   given, the centre and inner radius) from the linked steps, and re-link,
+   until the prediction changes by less than ``tol`` grain spacings (at most
+   ``iterations`` links).
 
 No parameter needs tuning; the geometry is optional and estimated from the
 flow field when missing (centre: least squares of the perpendiculars to the
@@ -379,11 +384,12 @@ class FlowProfile:
             return np.zeros_like(np.asarray(n, dtype=float))
         return np.interp(n, self.n[ok], self.v[ok])
 
-    def summary(self, grain_diameter: float) -> dict:
+    def summary(self, grain_diameter: float, scale: float = 1.0) -> dict:
+        """Valid strips in grain units; ``scale`` multiplies the speeds."""
         ok = self.valid
         return {"method": self.method,
                 "y_d": (self.n[ok] / grain_diameter).round(3).tolist(),
-                "v_d_per_frame": (self.v[ok] / grain_diameter).round(4).tolist(),
+                "v_d_per_frame": (scale * self.v[ok] / grain_diameter).round(4).tolist(),
                 "count": self.count[ok].astype(int).tolist()}
 
 
@@ -397,10 +403,32 @@ def _frame_groups(features):
     return {int(t): pos[order[s:e]] for t, s, e in zip(frames, starts, ends)}
 
 
-def _pairs(features, rmax, max_pairs_frames=40):
-    """All (start, end) feature pairs closer than ``rmax`` in successive frames."""
-    g = _frame_groups(features)
+def _mobile_frames(g, spacing, n_max=80):
+    """Start frames of the mobile frame pairs among (up to ``n_max``) pairs.
+
+    Mobility: the share of grains with no feature of the next frame within
+    0.1 spacing; pairs with at least half the highest mobility are kept.  In
+    a steady flow that is every pair; in a stick-slip flow the slips, so
+    that the flow (and its geometry) is estimated where there is one.
+    """
     ts = [t for t in sorted(g) if t + 1 in g]
+    if len(ts) > n_max:
+        ts = [ts[i] for i in np.linspace(0, len(ts) - 1, n_max).astype(int)]
+    if len(ts) < 4:
+        return ts
+    mob = []
+    for t in ts:
+        d, _ = cKDTree(g[t + 1]).query(g[t], distance_upper_bound=0.1 * spacing)
+        mob.append(float(np.mean(~np.isfinite(d))))
+    mob = np.array(mob)
+    return [t for t, m in zip(ts, mob) if m >= 0.5 * mob.max()]
+
+
+def _pairs(features, rmax, max_pairs_frames=40):
+    """All (start, end) feature pairs closer than ``rmax`` in successive frames
+    (the more mobile frame pairs, at most ``max_pairs_frames``)."""
+    g = _frame_groups(features)
+    ts = _mobile_frames(g, rmax / 1.6)
     if len(ts) > max_pairs_frames:
         ts = [ts[i] for i in np.linspace(0, len(ts) - 1, max_pairs_frames).astype(int)]
     p0, p1 = [], []
@@ -415,12 +443,24 @@ def _pairs(features, rmax, max_pairs_frames=40):
     return np.concatenate(p0), np.concatenate(p1)
 
 
-def _peak(values, lo, hi, binw, smooth):
-    """Location of the sharpest-highest peak of a 1-D sample (refined by a local mean)."""
+def _peak(values, lo, hi, binw, smooth, *, prior=None, odds=1.5):
+    """Location of the sharpest-highest peak of a 1-D sample (refined by a local mean).
+
+    With ``prior``, the highest peak within ``2 smooth`` of it is kept unless
+    the global peak is ``odds`` times higher (a near-perfect lattice makes a
+    grain's neighbours almost as sharp a peak as the grain itself).
+    """
     nb = max(int(round((hi - lo) / binw)) // 2 * 2 + 1, 3)
     h, e = np.histogram(values, bins=nb, range=(lo, hi))
     hs = gaussian_filter1d(h.astype(float), smooth / binw, mode="constant")
     k = int(np.argmax(hs))
+    if prior is not None:
+        mids = 0.5 * (e[1:] + e[:-1])
+        near = np.flatnonzero(np.abs(mids - prior) <= 2 * smooth)
+        if near.size:
+            kp = int(near[np.argmax(hs[near])])
+            if hs[k] <= odds * hs[kp]:
+                k = kp
     c = 0.5 * (e[k] + e[k + 1])
     win = values[np.abs(values - c) < 2.5 * smooth]
     return (float(win.mean()) if win.size else c), int(win.size)
@@ -448,17 +488,92 @@ def _pair_profile(features, geometry: FlowGeometry, spacing: float, *, strip: fl
 
 
 def _steps(tracks):
+    """Steps between consecutive frames: ``(x0, y0, x1, y1, frame0)``."""
     t = tracks.sort_values(["particle", "frame"])
     nxt = t.groupby("particle")[["frame", "x", "y"]].shift(-1)
     ok = (nxt["frame"] == t["frame"] + 1).to_numpy()
     return (t["x"].to_numpy()[ok], t["y"].to_numpy()[ok], nxt["x"].to_numpy()[ok],
-            nxt["y"].to_numpy()[ok])
+            nxt["y"].to_numpy()[ok], t["frame"].to_numpy()[ok])
+
+
+def _scale_of(scales, frames):
+    """Speed factor of the step leaving each of ``frames`` (1 where unknown)."""
+    if not scales:
+        return np.ones(np.shape(frames))
+    return np.array([scales.get(int(t) + 1, 1.0) for t in np.asarray(frames).ravel()])
+
+
+def _scale_summary(scales) -> dict:
+    """Statistics and series of the per-frame speed factors (empty: steady, all 1)."""
+    if not scales:
+        return {}
+    keys = sorted(scales)
+    a = np.array([scales[k] for k in keys])
+    return {"mean": float(a.mean()), "std": float(a.std()), "min": float(a.min()),
+            "max": float(a.max()), "first_frame": int(keys[0]),
+            "series": a.round(3).tolist()}
+
+
+def _fast(v, vmax):
+    return np.abs(v) >= 0.3 * vmax
+
+
+def _pair_scales(features, geometry, profile, spacing) -> dict:
+    """Per frame pair, the factor ``a_t`` of the flow relative to ``profile``.
+
+    For pairs starting where the profile is fast (>= 0.3 of its maximum),
+    ``q = along / V(n)`` peaks at ``a_t`` (own displacement; neighbours give
+    ``a_t +- spacing / V``, far away).  Keys are the frame the step arrives
+    in (what trackpy passes to the predictor); missing keys mean 1.
+    """
+    vmax = float(np.max(np.abs(profile.v[profile.valid]))) if profile.valid.any() else 0.0
+    if vmax < 0.1 * spacing:  # too slow everywhere to tell sticking from flowing
+        return {}
+    rmax = 1.6 * spacing
+    g = _frame_groups(features)
+    out = {}
+    for t in sorted(g):
+        if t + 1 not in g:
+            continue
+        a, b = g[t], g[t + 1]
+        va = profile(geometry.wall_distance(a[:, 0], a[:, 1]))
+        fast = _fast(va, vmax)
+        if fast.sum() < 5:
+            continue
+        a, va = a[fast], va[fast]
+        sdm = cKDTree(a).sparse_distance_matrix(cKDTree(b), rmax, output_type="ndarray")
+        p0, p1, v0 = a[sdm["i"]], b[sdm["j"]], va[sdm["i"]]
+        along, across = geometry.decompose(p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1])
+        keep = np.abs(across) < 0.4 * spacing
+        if keep.sum() < 5:
+            continue
+        q = along[keep] / v0[keep]
+        out[t + 1], _ = _peak(q, -1.0, 3.0, 0.01, 0.04, prior=1.0)
+    return out
+
+
+def _track_scales(steps, geometry, profile, spacing) -> dict:
+    """Least-squares ``a_t`` of the linked steps against ``profile`` (fast strips only)."""
+    x0, y0, x1, y1, t0 = steps
+    vmax = float(np.max(np.abs(profile.v[profile.valid]))) if profile.valid.any() else 0.0
+    if vmax < 0.1 * spacing or t0.size == 0:
+        return {}
+    v = profile(geometry.wall_distance(x0, y0))
+    along, _ = geometry.decompose(x0, y0, x1, y1)
+    fast = _fast(v, vmax)
+    df = pd.DataFrame({"t": t0[fast], "v": v[fast], "a": along[fast]})
+    df["q"] = df["a"] / df["v"]
+    med = df.groupby("t")["q"].transform("median")
+    df = df[np.abs(df["a"] - med * df["v"]) < 0.4 * spacing]  # drop mislinks
+    sums = df.assign(va=df["v"] * df["a"], vv=df["v"] ** 2).groupby("t")[["va", "vv"]].sum()
+    return {int(t) + 1: float(r.va / r.vv) for t, r in sums.iterrows() if r.vv > 0}
 
 
 def _track_profile(steps, geometry: FlowGeometry, spacing: float, *, strip: float,
-                   min_count: int = 10) -> FlowProfile:
-    x0, y0, x1, y1 = steps
+                   scales=None, min_count: int = 10) -> FlowProfile:
+    x0, y0, x1, y1, t0 = steps
     along, _ = geometry.decompose(x0, y0, x1, y1)
+    sc = _scale_of(scales, t0)
     n0 = geometry.wall_distance(x0, y0)
     if along.size == 0:
         return FlowProfile(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1, bool), "tracks")
@@ -468,13 +583,16 @@ def _track_profile(steps, geometry: FlowGeometry, spacing: float, *, strip: floa
     v = np.zeros(nc.size)
     cnt = np.zeros(nc.size)
     for i in range(nc.size):
-        vals = along[k == i]
+        sel = k == i
+        vals, a = along[sel], sc[sel]
         if vals.size >= min_count:
-            med = np.median(vals)
-            vals = vals[np.abs(vals - med) < 0.4 * spacing]  # drop mislinks
-            v[i], cnt[i] = vals.mean(), vals.size
+            # least squares of along = a_t * P with the mislinks trimmed
+            p0 = np.sum(a * vals) / max(np.sum(a * a), 1e-12)
+            ok = np.abs(vals - a * p0) < 0.4 * spacing
+            if np.sum(a[ok] ** 2) > 0:
+                v[i], cnt[i] = np.sum(a[ok] * vals[ok]) / np.sum(a[ok] ** 2), ok.sum()
     return FlowProfile(n=nc, v=v, count=cnt, valid=cnt >= min_count,
-                       method="linked steps (trimmed mean)")
+                       method="linked steps (trimmed least squares)")
 
 
 def _pair_field(features, spacing, cell):
@@ -503,7 +621,7 @@ def _pair_field(features, spacing, cell):
 
 
 def _step_field(steps, cell):
-    x0, y0, x1, y1 = steps
+    x0, y0, x1, y1 = steps[:4]
     p = np.stack([x0, y0], axis=1)
     ij = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
     key = ij[:, 0] * 1_000_003 + ij[:, 1]
@@ -621,12 +739,14 @@ def estimate_geometry(features, *, grain_diameter: float, spacing: float | None 
 
 
 # ----------------------------------------------------------------------------- link
-def _predictor(geometry: FlowGeometry, profile: FlowProfile):
+def _predictor(geometry: FlowGeometry, profile: FlowProfile, scales=None):
+    scales = scales or {}
+
     def predict(t, points):
         pos = np.array([p.pos for p in points], dtype=float).reshape(-1, 2)
         if pos.size == 0:
             return pos
-        v = profile(geometry.wall_distance(pos[:, 0], pos[:, 1]))
+        v = scales.get(int(t), 1.0) * profile(geometry.wall_distance(pos[:, 0], pos[:, 1]))
         x, y = geometry.displace(pos[:, 0], pos[:, 1], v)
         return np.stack([x, y], axis=1)
 
@@ -664,16 +784,17 @@ def link_plain(features: pd.DataFrame, search_range: float, *, memory: int = 0) 
 
 
 def link_diagnostics(tracks, geometry: FlowGeometry | None, profile: FlowProfile | None,
-                     spacing: float) -> dict:
+                     spacing: float, scales: dict | None = None) -> dict:
     """Link quality: fraction linked, long steps, residual after the prediction.
 
     ``fraction_linked``: features in all but the last frame whose particle is
     found in the next frame.  ``fraction_steps_over_half_spacing``: raw steps
     longer than half a grain spacing (a link a nearest-neighbour tracker would
     be unsure of).  ``residual_rms_px`` / ``residual_rms_spacing``: RMS of the
-    step minus the predicted displacement (2-D).
+    step minus the predicted displacement (2-D), the prediction being
+    ``scales[t + 1] * profile`` for a step leaving frame ``t``.
     """
-    x0, y0, x1, y1 = _steps(tracks)
+    x0, y0, x1, y1, t0 = _steps(tracks)
     last = tracks["frame"].max()
     n_cand = int((tracks["frame"] < last).sum())
     step = np.hypot(x1 - x0, y1 - y0)
@@ -683,7 +804,7 @@ def link_diagnostics(tracks, geometry: FlowGeometry | None, profile: FlowProfile
            "fraction_steps_over_half_spacing": float((step > 0.5 * spacing).mean())
            if step.size else 0.0}
     if geometry is not None and profile is not None and step.size:
-        v = profile(geometry.wall_distance(x0, y0))
+        v = _scale_of(scales, t0) * profile(geometry.wall_distance(x0, y0))
         px, py = geometry.displace(x0, y0, v)
         res = np.hypot(x1 - px, y1 - py)
         out["residual_rms_px"] = float(np.sqrt(np.mean(res**2)))
@@ -775,17 +896,24 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
     geometry, gdiag = estimate_geometry(features, grain_diameter=D, spacing=spacing,
                                         center=center, inner_radius=inner_radius)
     profile = _pair_profile(features, geometry, spacing, strip=2 * strip * D)
+    scales = _pair_scales(features, geometry, profile, spacing)
     fx = features["x"].to_numpy(dtype=float)
     fy = features["y"].to_numpy(dtype=float)
+    ft = features["frame"].to_numpy()
+
+    def predicted(geom, prof, sc):
+        v = _scale_of(sc, ft) * prof(geom.wall_distance(fx, fy))
+        return np.stack(geom.displace(fx, fy, v))
+
     history = []
     success = False
     tracks = None
     for it in range(iterations):
-        tracks = _trackpy_link(features, sr, _predictor(geometry, profile))
+        tracks = _trackpy_link(features, sr, _predictor(geometry, profile, scales))
         steps = _steps(tracks)
         entry = {"iteration": it + 1, "geometry": geometry.as_dict(),
-                 "flow_used": profile.summary(D),
-                 "link": link_diagnostics(tracks, geometry, profile, spacing)}
+                 "flow_used": profile.summary(D), "speed_scale_used": _scale_summary(scales),
+                 "link": link_diagnostics(tracks, geometry, profile, spacing, scales)}
         new_geom = geometry
         if center is None or inner_radius is None:
             new_geom, gd = estimate_geometry(
@@ -795,23 +923,26 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
                 new_geom = geometry
             else:
                 gdiag = gdiag | {"refined_from_tracks": gd}
-        new_profile = _track_profile(steps, new_geom, spacing, strip=strip * D)
-        old = np.stack(geometry.displace(fx, fy, profile(geometry.wall_distance(fx, fy))))
-        new = np.stack(new_geom.displace(fx, fy, new_profile(new_geom.wall_distance(fx, fy))))
+        new_profile = _track_profile(steps, new_geom, spacing, strip=strip * D, scales=scales)
+        new_scales = _track_scales(steps, new_geom, new_profile, spacing) if scales else {}
+        old = predicted(geometry, profile, scales)
+        new = predicted(new_geom, new_profile, new_scales)
         change = float(np.sqrt(np.mean(np.sum((new - old) ** 2, axis=0)))) / spacing
         entry["prediction_change_spacing"] = change
         history.append(entry)
-        geometry, profile = new_geom, new_profile
+        geometry, profile, scales = new_geom, new_profile, new_scales
         if change < tol:
             success = True
             break
     msg = (f"prediction converged after {len(history)} link(s)" if success else
            f"prediction still changed by {history[-1]['prediction_change_spacing']:.3f} "
            f"spacings after {iterations} links (tol {tol})")
-    diag = link_diagnostics(tracks, geometry, profile, spacing)
+    diag = link_diagnostics(tracks, geometry, profile, spacing, scales)
+    ss = _scale_summary(scales)
+    mean_scale = ss.get("mean", 1.0)
     diag.update({"spacing_px": spacing, "search_range_px": sr, "n_links": len(history),
                  "geometry": geometry.as_dict(), "geometry_estimation": gdiag,
-                 "flow": profile.summary(D)})
+                 "flow": profile.summary(D, scale=mean_scale), "speed_scale": ss})
     return LinkResult(tracks=tracks, geometry=geometry, profile=profile, history=history,
                       diagnostics=diag, success=success, message=msg)
 
