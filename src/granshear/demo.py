@@ -1,0 +1,150 @@
+"""``granshear demo [--out DIR]``: the whole pipeline on a synthetic experiment.
+
+A synthetic Couette-cell experiment with the paper's glass-bead numbers
+(two-region profiles with ``delta = 4.7 d``, ``y_w = 2.8 d``, ``alpha = 0.4`` so
+``beta = 1.75``, a gap of 16 d) is rendered as a movie and then run through the
+same stages a user runs, through the command line itself:
+
+    movie.tif -> granshear track -> tracks.csv -> granshear profiles -> profiles.csv
+              -> granshear fit -> fit.json -> granshear report -> report/report.html
+
+plus ``granshear model flow-curve`` and ``granshear model cell`` for the exact
+model.  It prints where the report is and how well the fit recovered the
+prescribed ``beta`` and ``delta``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InvalidParameterError, OutputExistsError
+
+__all__ = ["register", "run_demo", "PAPER"]
+
+#: the paper's glass-bead numbers (Figs. 2, 3, 9) and the synthetic camera
+PAPER = {"delta": 4.7, "y_w": 2.8, "beta": 1.75, "height": 16.0}
+
+
+def register(sub):
+    p = sub.add_parser("demo", help="the whole pipeline on a synthetic experiment with the "
+                       "paper's numbers: movie -> tracks -> profiles -> fit -> report")
+    p.add_argument("--out", default="granshear-demo", help="output folder (default ./granshear-demo)")
+    p.add_argument("--frames", type=int, default=400, help="frames of the synthetic movie")
+    p.add_argument("--seed", type=int, default=2001)
+    p.add_argument("--force", action="store_true", help="reuse a non-empty output folder")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args):
+    run_demo(args.out, frames=args.frames, seed=args.seed, force=args.force,
+             progress=not args.no_progress)
+    return 0
+
+
+class _Stages:
+    def __init__(self, n, stream=sys.stdout):
+        self.n, self.i, self.t0, self.stream = n, 0, time.perf_counter(), stream
+
+    def __call__(self, text):
+        self.i += 1
+        print(f"[{self.i}/{self.n}] {text} (t = {time.perf_counter() - self.t0:5.1f} s)",
+              file=self.stream, flush=True)
+
+
+def _run(argv):
+    from .cli import main
+
+    code = main(argv)
+    if code != 0:
+        raise RuntimeError(f"stage failed ({code}): granshear {' '.join(argv)}")
+
+
+def run_demo(out="granshear-demo", *, frames: int = 400, seed: int = 2001, force: bool = False,
+             progress: bool = True, v_wall: float = 0.5, fluct: float = 0.12,
+             shape=(256, 320)) -> dict:
+    """Run the demo into folder ``out``; returns a summary dict (also ``summary.json``)."""
+    from .measure.synthetic import CouetteCell, render_frames, simulate_grains, write_tiff
+    from .model import two_region
+
+    if frames < 20:
+        raise InvalidParameterError(f"frames must be >= 20, got {frames}")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not force:
+        msg = f"--out {str(out)!r} exists and is not empty; choose another folder or pass --force"
+        raise OutputExistsError(msg)
+    out.mkdir(parents=True, exist_ok=True)
+    fl = ["--force"] if force else []
+    quiet = [] if progress else ["--no-progress"]
+    step = _Stages(7)
+
+    # 1. synthetic experiment: rows sliding with the two-region V(y) and deltaV(y)
+    tr = two_region(PAPER["delta"], PAPER["y_w"], PAPER["height"], PAPER["beta"])
+    H = PAPER["height"]
+
+    def vel(y):
+        return v_wall * tr.velocity(np.clip(y, 0, H))
+
+    def perp(y):
+        return fluct * tr.fluctuation(np.clip(y, 0, H))
+
+    def par(y):  # the paper's parallel/perpendicular ratio, ~1.3
+        return 1.3 * perp(y)
+
+    D = 12.0
+    cell = CouetteCell(shape=tuple(shape), center=(shape[1] / 2, -24.0), inner_radius=80.0,
+                       grain_diameter=D, gap=H)
+    rng = np.random.default_rng(seed)
+    step(f"rendering a {frames}-frame synthetic movie: delta = {PAPER['delta']} d, "
+         f"y_w = {PAPER['y_w']} d, beta = {PAPER['beta']}, gap {H:g} d, wall {v_wall} d/frame")
+    truth, prescribed = simulate_grains(cell, n_frames=frames, velocity=vel, dv_par=par,
+                                        dv_perp=perp, v_wall=v_wall, rng=rng)
+    movie = out / "movie.tif"
+    if movie.exists() and force:
+        movie.unlink()
+    write_tiff(movie, render_frames(truth, cell, n_frames=frames, rng=rng))
+    prescribed.to_csv(out / "prescribed_profiles.csv", index=False)
+
+    cx, cy = cell.center
+    geo = ["--center", str(cx), str(cy), "--inner-radius", str(cell.inner_radius),
+           "--grain-diameter", str(D)]
+    step("granshear track (bandpass + centroid, flow-predicted linking)")
+    _run(["track", str(movie), "--diameter", "11", *geo, "-o", str(out / "tracks.csv"),
+          *fl, *quiet])
+    step("granshear profiles (block bootstrap, noise and shear-broadening corrections)")
+    _run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(H),
+          "-o", str(out / "profiles.csv"), *fl])
+    step("granshear fit (two-region model, and the deltaV ~ (dV/dy)^alpha scaling)")
+    _run(["fit", str(out / "profiles.csv"), "--height", str(H), "-o", str(out / "fit.json"), *fl])
+    step("granshear model flow-curve and model cell (exact continuum model)")
+    _run(["model", "flow-curve", "--beta", str(PAPER["beta"]), "--U-min", "1e-4",
+          "--U-max", "1e4", "-o", str(out / "flow_curve.csv"), "--plot",
+          str(out / "flow_curve.png"), *fl])
+    _run(["model", "cell", "--U", "0.5", "--height", str(H), "--inner-radius", str(51 / 0.75),
+          "-o", str(out / "cell_annular.csv"), "--plot", str(out / "cell_annular.png"), *fl])
+    step("granshear report")
+    _run(["report", "--profiles", str(out / "profiles.csv"), "--fit", str(out / "fit.json"),
+          "-o", str(out / "report"), *fl])
+
+    fit = json.loads((out / "fit.json").read_text())
+    summary = {"truth": PAPER, "fit": {k: fit.get(k) for k in ("delta", "y_w", "beta", "alpha")},
+               "stderr": fit.get("stderr"),
+               "relative_error": {k: fit[k] / PAPER[k] - 1 for k in ("delta", "beta", "y_w")},
+               "report": str(out / "report" / "report.html"), "frames": frames, "seed": seed}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    step("done")
+    re = summary["relative_error"]
+    se = fit.get("stderr", {})
+    print(f"fit: beta = {fit['beta']:.3f} +/- {se.get('beta', float('nan')):.3f} "
+          f"(truth 1.75, {re['beta']:+.1%}), delta = {fit['delta']:.2f} +/- "
+          f"{se.get('delta', float('nan')):.2f} d (truth 4.7, {re['delta']:+.1%}), "
+          f"y_w = {fit['y_w']:.2f} d (truth 2.8)")
+    print(f"report: {summary['report']}")
+    print(f"fit.json: {out / 'fit.json'}")
+    return summary
