@@ -464,3 +464,27 @@ def test_invariant_under_rotation_of_the_image(rng):
     assert res.metadata["rotation_sign"] == -1.0
     pd.testing.assert_frame_equal(t0.drop(columns="density"),
                                   res.table.drop(columns="density"), rtol=1e-7)
+
+
+def test_experiment_file_units(tmp_path):
+    from granshear.measure.experiment import load_experiment
+
+    p = tmp_path / "e.toml"
+    p.write_text("[camera]\npx_per_mm = 20\nfps = 500\n[cell]\ninner_radius_mm = 51\n"
+                 "gap = 12\ncenter_px = [1.5, -2]\n[grains]\ndiameter_mm = 0.75\n"
+                 "[force]\nmotor_hz = 0.1\n[notes]\nwho = 'anyone'\n")
+    e = load_experiment(p)
+    assert e.grain_diameter_px == pytest.approx(15.0)
+    assert e.inner_radius_px == pytest.approx(1020.0)
+    assert e.gap_px == pytest.approx(240.0)
+    assert e.center_px == (1.5, -2.0)
+    assert e.force == {"motor_hz": 0.1}
+    assert e.calibration().fps == 500
+    p.write_text("[cell]\ninner_radius_mm = 51\n")
+    with pytest.raises(InvalidParameterError, match="px_per_mm"):
+        load_experiment(p)
+    p.write_text("[cell\n")
+    with pytest.raises(InputDataError, match="not valid TOML"):
+        load_experiment(p)
+    with pytest.raises(InputDataError, match="does not exist"):
+        load_experiment(tmp_path / "missing.toml")

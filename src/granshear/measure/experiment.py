@@ -10,7 +10,7 @@ Example::
     [cell]
     center_px = [-640.0, 512.0]
     inner_radius_mm = 51.0    # or inner_radius_px
-    gap_mm = 12.0
+    gap_mm = 12.0             # (or gap, in mm; or gap_px)
 
     [grains]
     diameter_mm = 0.75
@@ -45,7 +45,7 @@ __all__ = ["Experiment", "load_experiment"]
 
 _KEYS = {
     "camera": {"fps", "px_per_mm", "grain_diameter_px"},
-    "cell": {"center_px", "inner_radius_px", "inner_radius_mm", "gap_mm", "gap_px"},
+    "cell": {"center_px", "inner_radius_px", "inner_radius_mm", "gap", "gap_mm", "gap_px"},
     "grains": {"diameter_mm"},
     "force": {"spring_constant_N_m", "sensor_radius_mm", "filled_height_mm", "motor_hz",
               "inner_radius_mm"},
@@ -153,8 +153,9 @@ def load_experiment(path) -> Experiment:
         r_px = None
     if "gap_px" in cell:
         gap_px = _num("cell", "gap_px", cell["gap_px"], p)
-    elif "gap_mm" in cell:
-        gap_px = mm_to_px("cell", "gap_mm") if scale is not None else None
+    elif "gap_mm" in cell or "gap" in cell:  # a bare "gap" is in mm, like the paper's 12 mm
+        key = "gap_mm" if "gap_mm" in cell else "gap"
+        gap_px = mm_to_px("cell", key) if scale is not None else None
     else:
         gap_px = None
     force = {k: _num("force", k, v, p) for k, v in data.get("force", {}).items()}

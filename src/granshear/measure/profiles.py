@@ -765,8 +765,16 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
             lag = None
         else:
             c0, vk = _noise2_from_lags(lag.sum(axis=0))
+            lin = 2 * vk[0] - vk[1]  # = 2 sigma^2 - 2 C1: exact only for uncorrelated steps
             noise_info.update(method="lag extrapolation (3 v1 - 3 v2 + v3 = 2 sigma^2)",
-                              lag_variances_px2=[float(v) for v in vk], n_segments=n_lag)
+                              lag_variances_px2=[float(v) for v in vk], n_segments=n_lag,
+                              linear_extrapolation_px2=float(lin))
+            # the two extrapolations differ by 2 (2 C1 - C2): correlated steps (caging)
+            if c0 > 0 and abs(lin - c0) > 0.25 * c0:
+                warnings.append(f"the linear and quadratic lag extrapolations of the noise "
+                                f"variance disagree ({lin:.3g} vs {c0:.3g} px^2): the steps are "
+                                "correlated (caging?) and the noise estimate is uncertain; "
+                                "prefer trackpy's ep column or --static-error")
             if not c0 > 0:
                 warnings.append(f"lag-extrapolated noise variance {c0:.3g} px^2 is not positive;"
                                 " assuming negligible localization noise")
