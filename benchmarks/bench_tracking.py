@@ -65,10 +65,14 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--v-wall", type=float, default=0.7)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--stick-slip", action="store_true",
+                    help="wall alternates 4 stuck frames and 4 frames at 2 x --v-wall")
     args = ap.parse_args(argv)
     n = args.size
     cell = CouetteCell(shape=(n, n), center=(n / 2, -0.094 * n), inner_radius=0.3125 * n)
-    m = make_movie(cell, n_frames=args.frames, v_wall=args.v_wall,
+    sf = (np.where((np.arange(args.frames) // 4) % 2 == 0, 0.0, 2.0) if args.stick_slip
+          else None)
+    m = make_movie(cell, n_frames=args.frames, v_wall=args.v_wall, speed_factor=sf,
                    rng=np.random.default_rng(20011307))
     D = cell.grain_diameter
     kw = default_locate_parameters(m.frames[:3], D).trackpy_kwargs()
@@ -85,7 +89,9 @@ def main(argv=None):
     fo, vo = _score(ours.tracks, m.truth, cell)
     print("command:", "python " + " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])))
     print(f"movie: {args.frames} frames {n}x{n} px, {len(m.truth) / args.frames:.0f} grains "
-          f"per frame, wall-row speed {args.v_wall} d/frame; {platform.processor() or '?'}, "
+          f"per frame, wall-row speed {args.v_wall} d/frame"
+          f"{' (stick-slip: 0 / 2x, 4 frames each)' if args.stick_slip else ''}; "
+          f"{platform.processor() or '?'}, "
           f"{os.cpu_count()} CPUs")
     print(f"plain trackpy (batch + link, search_range 0.8 d): {tp_:.2f} s  "
           f"(min of {args.repeat}); correct links {fp:.4f}; wall-row V {vp:+.3f} d/frame")

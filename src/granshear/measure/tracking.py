@@ -27,8 +27,8 @@ biases the mean velocity low.  We therefore
    (trackpy's ``predictor`` hook);
 3. re-estimate the flow profile, the speed factors (and, if they were not
    given, the centre and inner radius) from the linked steps, and re-link,
-   until the prediction changes by less than ``tol`` grain spacings (at most
-   ``iterations`` links).
+   until the prediction changes by less than ``tol`` grain spacings RMS, or
+   0.1 spacing for 99 % of the grains (at most ``iterations`` links).
 
 No parameter needs tuning; the geometry is optional and estimated from the
 flow field when missing (centre: least squares of the perpendiculars to the
@@ -498,9 +498,13 @@ def _steps(tracks):
 
 def _scale_of(scales, frames):
     """Speed factor of the step leaving each of ``frames`` (1 where unknown)."""
-    if not scales:
-        return np.ones(np.shape(frames))
-    return np.array([scales.get(int(t) + 1, 1.0) for t in np.asarray(frames).ravel()])
+    frames = np.asarray(frames, dtype=np.int64)
+    if not scales or frames.size == 0:
+        return np.ones(frames.shape)
+    keys = np.fromiter(scales.keys(), dtype=np.int64, count=len(scales))
+    lut = np.ones(max(int(keys.max()), int(frames.max()) + 1) + 1)
+    lut[keys] = np.fromiter(scales.values(), dtype=float, count=len(scales))
+    return lut[frames + 1]
 
 
 def _scale_summary(scales) -> dict:
@@ -865,7 +869,9 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
         Maximum number of trackpy links (>= 1).
     tol : float
         Stop when the predicted displacement changes by less than ``tol``
-        spacings (RMS over the features).
+        spacings (RMS over the features), or by less than 0.1 spacing for
+        99 % of them (such changes cannot alter a link within a search radius
+        of half a spacing).
     strip : float
         Width of the wall-parallel strips of the flow profile, grain diameters.
 
@@ -927,11 +933,16 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
         new_scales = _track_scales(steps, new_geom, new_profile, spacing) if scales else {}
         old = predicted(geometry, profile, scales)
         new = predicted(new_geom, new_profile, new_scales)
-        change = float(np.sqrt(np.mean(np.sum((new - old) ** 2, axis=0)))) / spacing
+        dist = np.sqrt(np.sum((new - old) ** 2, axis=0)) / spacing
+        change = float(np.sqrt(np.mean(dist**2)))
+        p99 = float(np.quantile(dist, 0.99)) if dist.size else 0.0
         entry["prediction_change_spacing"] = change
+        entry["prediction_change_p99_spacing"] = p99
         history.append(entry)
         geometry, profile, scales = new_geom, new_profile, new_scales
-        if change < tol:
+        # links only change when predictions move by a fair part of the
+        # 0.5-spacing search radius; 0.1 spacing for 99 % of grains is safe
+        if change < tol or p99 < 0.1:
             success = True
             break
     msg = (f"prediction converged after {len(history)} link(s)" if success else
