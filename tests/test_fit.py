@@ -100,6 +100,34 @@ def test_coverage_of_one_sigma_intervals():
         assert 0.55 <= r <= 0.80, (k, rates)
 
 
+def test_profile_interval_of_y_w_agrees_with_stderr_when_well_determined(rng):
+    df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
+    fit = fit_two_region(df, height=16, profile_y_w=True)
+    lo, hi = fit.y_w_interval
+    assert lo < fit.y_w < hi
+    # chi2 is nearly quadratic here: the interval is +-1 sigma within 20%
+    assert (hi - lo) / 2 == pytest.approx(fit.stderr["y_w"], rel=0.2)
+
+
+def test_y_w_at_the_wall_gets_a_profile_likelihood_error():
+    """y_w = 0: V does not depend on y_w and deltaV only through a factor (like A)."""
+    rng = np.random.default_rng(5)
+    flagged = 0
+    for _ in range(6):
+        df = synthetic_profiles(**dict(PAPER, y_w=0.0), sigma_v=SIGMA_V, sigma_dv=SIGMA_DV,
+                                rng=rng)
+        fit = fit_two_region(df, height=16)
+        if any("barely constrained" in w for w in fit.warnings):
+            flagged += 1
+            lo, hi = fit.y_w_interval
+            assert lo == 0.0 and 0 < hi < 1.0
+            assert fit.stderr["y_w"] == pytest.approx((hi - lo) / 2)
+        assert fit.stderr["y_w"] < 1.0  # the Jacobian alone gives ~1e5 here
+        assert fit.stderr["A"] < 0.02  # 20% of A: no blow-up through the degeneracy
+        assert np.all(np.linalg.eigvalsh(fit.covariance) > -1e-12)
+    assert flagged >= 1
+
+
 def test_missing_error_columns_fall_back_to_estimated_noise(rng):
     df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng, errors=False)
     fit = fit_two_region(df, height=16)

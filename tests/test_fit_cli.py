@@ -42,6 +42,8 @@ def test_fit_writes_fit_json_with_the_required_keys(tmp_path, profiles_csv):
     assert any("dropped 1 bin" in w for w in doc["warnings"])
     assert "numpy" in doc["metadata"]["versions"]
     assert doc["bin_width"] == 0.5  # auto: the spacing of the synthetic bins
+    iv = doc["y_w_interval"]
+    assert iv["lo"] < doc["y_w"] < iv["hi"]
     meta = json.loads(sidecar_path(out).read_text())
     assert meta["parameters"]["height"] == 16.0
     assert "versions" in meta

@@ -390,6 +390,8 @@ class TwoRegionFit:
     residuals : dict
         ``y``, standardized residuals ``v`` and ``dv`` (data minus model over
         sigma), and the sigmas used.
+    y_w_interval : (float, float) or None
+        Profile-likelihood 1-sigma interval of ``y_w`` (``profile_y_w=True``).
     success, status, message
         ``status`` 0: converged inside the bounds; 1: a parameter sits on a bound
         (its error is then not meaningful); 2: the optimizer failed.
@@ -417,6 +419,7 @@ class TwoRegionFit:
     profile_y_w: dict[str, np.ndarray]
     nfev: int
     bin_width: float = 0.0
+    y_w_interval: tuple[float, float] | None = None
     names: tuple[str, ...] = PARAMS
 
     def model(self) -> TwoRegion:
@@ -448,6 +451,10 @@ class TwoRegionFit:
             "noise_model": dict(self.noise_model),
             "profile_y_w": {k: np.asarray(v) for k, v in self.profile_y_w.items()},
             "nfev": self.nfev,
+            "y_w_interval": None if self.y_w_interval is None else {
+                "lo": self.y_w_interval[0], "hi": self.y_w_interval[1],
+                "method": "profile likelihood: chi2 minimized over the other parameters "
+                          "rises by 1 (by chi2/dof when the noise was estimated)"},
         }
 
 
@@ -492,7 +499,7 @@ def _delta_guess(p: Profiles, height: float) -> float:
     return height / 4.0
 
 
-def _y_w_grid(y: np.ndarray, y_w_max: float, n_max: int = 12) -> np.ndarray:
+def _y_w_grid(y: np.ndarray, y_w_max: float, n_max: int = 8) -> np.ndarray:
     mids = 0.5 * (y[1:] + y[:-1])
     grid = np.unique(np.concatenate([[0.0], y, mids]))
     grid = grid[grid <= y_w_max]
@@ -535,6 +542,28 @@ def _fit_once(prob: _Problem, p: Profiles, height: float, y_w_max: float, bounds
     return best.x, 2 * float(best.cost), {"y_w": grid, "chi2": costs}, best
 
 
+def _profile_interval(prob: _Problem, x3, chi2_min: float, y_w_max: float, bounds,
+                      delta_chi2: float) -> tuple[float, float]:
+    """Where the chi2 profiled over (delta, beta) rises by ``delta_chi2`` on each side of y_w."""
+    (dlo, blo), (dhi, bhi) = bounds
+    start = np.array([x3[0], x3[2]])
+
+    def excess(yw):
+        res = optimize.least_squares(lambda x: prob.projected(x[0], yw, x[1]), start,
+                                     bounds=([dlo, blo], [dhi, bhi]), x_scale="jac",
+                                     method="trf")
+        return 2 * res.cost - chi2_min - delta_chi2
+
+    ends = []
+    for edge in (0.0, y_w_max):
+        if edge == x3[1] or excess(edge) <= 0:  # the interval reaches the bound
+            ends.append(edge)
+        else:
+            ends.append(optimize.brentq(excess, min(edge, x3[1]), max(edge, x3[1]),
+                                        xtol=1e-3 * max(prob.height, 1.0)))
+    return float(ends[0]), float(ends[1])
+
+
 def _jacobian(fun, x, lo, hi, rel=1e-6):
     """Central-difference Jacobian, one-sided at bounds."""
     f0 = fun(x)
@@ -550,7 +579,8 @@ def _jacobian(fun, x, lo, hi, rel=1e-6):
 
 def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
                    fluctuation: str = "perp", y_w_max: float | None = None,
-                   bin_width: float | str | None = "auto", max_iter: int = 4) -> TwoRegionFit:
+                   bin_width: float | str | None = "auto", max_iter: int = 4,
+                   profile_y_w: bool = False) -> TwoRegionFit:
     """Fit the two-region model jointly to ``v(y)`` and the RMS fluctuation ``dv(y)``.
 
     Parameters
@@ -571,6 +601,14 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         ``None`` compares point values at the bin centres.
     max_iter : int
         Iterations of the noise estimate when error columns are missing.
+    profile_y_w : bool
+        Also compute the profile-likelihood interval of ``y_w`` (where chi2,
+        minimized over the other parameters, rises by 1, or by chi2/dof when
+        the noise was estimated): unlike ``stderr["y_w"]`` it does not assume
+        a smooth, quadratic chi2 and respects the bounds.  Roughly doubles
+        the cost.  It is always computed when ``y_w`` sits on a bound or is
+        nearly degenerate with the amplitude (``y_w`` within the first bins);
+        ``stderr["y_w"]`` is then half its width.
 
     Returns
     -------
@@ -657,8 +695,37 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         warnings.append("singular Jacobian: parameters not all determined; covariance is NaN")
         status = max(status, 1)
     scaled = est_v or est_d
+    # y_w inside the first bin: V does not depend on y_w to first order and deltaV beyond
+    # it only through a factor degenerate with A, so the linearized error of y_w (and of
+    # A) is meaningless; variance inflation > 100 (R^2 > 0.99 against the other columns)
+    vif = float(cov[1, 1] * (J[:, 1] @ J[:, 1])) if np.isfinite(cov).all() else np.inf
+    degenerate = not vif < 100.0
     if scaled and dof > 0:
         cov = cov * chi2 / dof  # noise level was estimated from these residuals
+    interval = None
+    if profile_y_w or degenerate or "y_w" in at_bound:
+        interval = _profile_interval(prob, x3, chi2, y_w_max, bounds,
+                                     chi2 / dof if (scaled and dof > 0) else 1.0)
+    if degenerate and interval is not None:
+        keep = [0, 2, 3, 4]
+        Jk = J[:, keep]
+        try:
+            ck = np.linalg.inv(Jk.T @ Jk) * (chi2 / dof if (scaled and dof > 0) else 1.0)
+        except np.linalg.LinAlgError:
+            ck = np.full((4, 4), np.nan)
+        # the others follow y_w along the valley: d(theta_k)/d(y_w) = b (linearized), so
+        # their marginal covariance is the conditional one plus b b^T var(y_w)
+        b = -np.linalg.lstsq(Jk, J[:, 1], rcond=None)[0]
+        var_yw = (0.5 * (interval[1] - interval[0])) ** 2
+        cov = np.zeros((5, 5))
+        cov[np.ix_(keep, keep)] = ck + np.outer(b, b) * var_yw
+        cov[1, 1] = var_yw
+        cov[1, keep] = cov[keep, 1] = b * var_yw
+        warnings.append(
+            f"y_w = {theta[1]:.3g} is barely constrained (it lies in the first bins, where "
+            "the profiles depend on it only through the amplitude): its error is half the "
+            f"profile-likelihood interval [{interval[0]:.3g}, {interval[1]:.3g}], propagated "
+            "to the other parameters along the chi2 valley")
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
     beta = float(theta[2])
     alpha = 1.0 / (2 * beta - 1)
@@ -683,7 +750,8 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         U=float(U), A=float(A), height=height, stderr=stderr, covariance=cov, chi2=chi2,
         dof=dof, chi2_dof=chi2 / dof if dof > 0 else float("nan"), residuals=resid,
         success=status == 0, status=status, message=message, fluctuation=p.fluctuation,
-        noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev, bin_width=width)
+        noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev, bin_width=width,
+        y_w_interval=interval)
 
 
 # ----------------------------------------------------------------- scaling fit

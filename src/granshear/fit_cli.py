@@ -81,7 +81,7 @@ def _run_fit(args) -> int:
         except ValueError:
             msg = f"--bin-width must be a number of grain diameters or 'auto', got {bin_width!r}"
             raise InvalidParameterError(msg) from None
-    fit = fit_two_region(prof, height=args.height, bin_width=bin_width)
+    fit = fit_two_region(prof, height=args.height, bin_width=bin_width, profile_y_w=True)
     scaling, err = None, None
     try:
         scaling = fit_scaling(prof, height=args.height, two_region=fit, min_snr=args.min_snr)
