@@ -70,8 +70,8 @@ def _run(args: argparse.Namespace) -> int:
         exp.grain_diameter_px if exp else None)
     fps = args.fps if args.fps is not None else (exp.fps if exp else None)
     if diameter is None:
-        msg = ("the grain diameter in px is needed: pass --grain-diameter D or give "
-               "[camera] grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
+        msg = ("the grain diameter in px is needed: pass --grain-diameter D or give [camera] "
+               "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
         raise InvalidParameterError(msg)
     tracks = read_table(args.tracks, name="tracks")
     y_max = args.y_max
