@@ -236,6 +236,9 @@ def test_geometry_estimated_from_a_field_of_view(rng):
     assert np.hypot(*(np.array(g["center_px"]) - truth["center"])) < 0.5 * D
     assert abs(g["inner_radius_px"] - truth["inner_radius"]) < 0.5 * D
     assert any("gaps" in w for w in res.warnings)  # grains leave and re-enter the view
+    # the reported uncertainty covers the actual error (it is conservative)
+    err = np.hypot(*(np.array(g["center_px"]) - truth["center"]))
+    assert g["center_estimate"]["uncertainty_px"] > err
     assert x0.size == len(tracks)
 
 

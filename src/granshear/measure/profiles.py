@@ -526,7 +526,30 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                                          group=(particle[r0s] % 2).astype(bool))
         geometry["center_source"] = ("estimated from the velocity field (chords perpendicular "
                                      "to radii)")
+        # uncertainty: the scatter of the estimates from 8 consecutive parts of the record
+        fs = frame[r0s]
+        part = np.minimum((np.argsort(np.argsort(fs, kind="stable")) * 8) // fs.size, 7)
+        est = []
+        for k in range(8):
+            h = part == k
+            try:
+                est.append(estimate_center(xs0[h], ys0[h], xs1[h], ys1[h],
+                                           group=(particle[r0s][h] % 2).astype(bool))[0])
+            except InputDataError:
+                pass
+        # robust scatter (MAD): estimates from small parts of a short arc are heavy-tailed
+        if len(est) >= 3:
+            e = np.array(est)
+            mad = 1.4826 * np.median(np.abs(e - np.median(e, axis=0)), axis=0)
+            spread = float(np.hypot(*mad) / np.sqrt(len(est)))
+        else:
+            spread = float("nan")
+        cdiag["uncertainty_px"] = spread  # conservative on short arcs (small parts: dilution)
         geometry["center_estimate"] = cdiag
+        if not spread <= 0.5 * D:
+            warnings.append(f"the estimated centre is uncertain by ~{spread:.3g} px (scatter "
+                            "over 8 parts of the record; small field of view?): y and the "
+                            "profiles inherit it; measure the centre and pass --center")
     else:
         try:
             cx, cy = (float(c) for c in center)
