@@ -46,7 +46,7 @@ def inputs(tmp_path, rng):
     df = synthetic_profiles(**PAPER, sigma_v=0.01, sigma_dv=0.003, rng=rng)
     p = tmp_path / "profiles.csv"
     df.to_csv(p, index=False)
-    fit = fit_two_region(df, height=16)
+    fit = fit_two_region(df, height=16, profile_y_w=True)
     doc = to_jsonable(fit_document(fit, fit_scaling(df, height=16, two_region=fit)))
     f = tmp_path / "fit.json"
     f.write_text(json.dumps(doc))
@@ -76,7 +76,7 @@ def test_report_holds_every_figure(tmp_path, inputs):
         assert sidecar_path(png).exists()
     assert sidecar_path(out / "report.html").exists()
     html = (out / "report.html").read_text()
-    for k in ("delta", "y_w", "beta", "alpha"):
+    for k in ("delta", "y_w", "beta", "alpha", "y_w interval"):
         assert f"<td>{k}</td>" in html
     if FLOW_CURVE_REASON:  # only the flow curve may be missing, and the report says why
         assert "flow_curve" in rep.skipped and "flow_curve not drawn" in html

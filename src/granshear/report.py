@@ -150,6 +150,10 @@ def _html(doc, figures_b64, skipped, warnings, sources, flow_info) -> str:
                  f". Method: {e(sc.get('method', ''))}.</p>")
     else:
         srows, stext = "", f"<p>Scaling fit not available: {e(str(sc.get('message')))}</p>"
+    iv = doc.get("y_w_interval")
+    if iv:
+        rows += (f"<tr><td>y_w interval</td><td>[{_fmt(iv['lo'])}, {_fmt(iv['hi'])}]</td>"
+                 f"<td></td><td>{e(iv.get('method', 'profile likelihood'))}</td></tr>")
     noise = doc.get("noise_model", {})
     nlist = "".join(f"<li>{e(k)}: {e(str(v))}</li>" for k, v in noise.items())
     wlist = "".join(f"<li>{e(w)}</li>" for w in warnings) or "<li>none</li>"
