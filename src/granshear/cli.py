@@ -24,6 +24,7 @@ _STAGES = (
     "granshear.fit_model_cli",
     "granshear.dynamics_cli",
     "granshear.demo",
+    "granshear.dem.cli",
 )
 
 

@@ -1,0 +1,322 @@
+"""Run a sheared DEM cell to steady state and reduce it to profiles and wall stresses.
+
+:func:`run_cell` drives LAMMPS segment by segment (see :mod:`.script`):
+
+1. constant pressure: equilibration segments until the steady-state test
+   passes (at least ``min_segments``, at most ``max_segments``);
+   constant volume: one segment compacting under the load ``P`` while shearing,
+   one moving the top wall to ``gap`` (first half) and holding it, then the same
+   equilibration loop;
+2. one production segment with per-atom dumps;
+3. :func:`granshear.dem.profiles.bin_profiles` on the dumps, block means of the
+   wall stresses over the production window.
+
+*Steady state*: the means of the shear stress (both walls) and of the gap
+(constant pressure) or the normal stress (constant volume) over the last two
+segments differ by less than three combined standard errors (4 block means per
+segment) or by less than ``rtol`` of their value (3% for stresses, 0.5% for the
+gap).  If ``max_segments`` pass without it, production runs anyway and the
+result says ``steady = False`` with a warning.
+
+*Restart*: every segment ends with a LAMMPS restart file and is recorded in
+``lammps/state.json``; ``resume=True`` continues from the last finished segment
+(the configuration must be identical).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputDataError, InvalidParameterError, OutputExistsError
+from ..io import atomic_output, check_output, write_json, write_sidecar
+from .config import CellConfig, build_packing
+from .engine import Engine, find_engine, processor_grid
+from .parse import concat_series, read_dump, read_series
+from .profiles import DemProfiles, bin_profiles, block_mean
+from .script import Segment, data_file, segment_script
+
+__all__ = ["RunResult", "run_cell", "steady_test", "load_run", "reduce_production"]
+
+log = logging.getLogger(__name__)
+
+PROFILES = "profiles.csv"
+WALLS = "walls.csv"
+WORK = "lammps"
+
+
+@dataclass
+class RunResult:
+    """A finished run: profiles, wall stresses (units ``P_ref``), diagnostics."""
+
+    config: CellConfig
+    profiles: DemProfiles
+    stresses: dict
+    steady: bool
+    segments: list
+    engine: dict
+    wallclock: float
+    outdir: Path
+    warnings: list = field(default_factory=list)
+
+    @property
+    def friction(self) -> float:
+        return self.stresses["sigma"] / self.stresses["p"]
+
+    def summary(self) -> dict:
+        return {"config": self.config.as_dict(), "stresses": self.stresses,
+                "friction": self.friction, "steady": self.steady,
+                "segments": self.segments, "engine": self.engine,
+                "wallclock_s": self.wallclock, "warnings": self.warnings}
+
+
+def _series_stats(s: dict, mode: str) -> dict:
+    sigma = 0.5 * (s["sigma_bottom"] + s["sigma_top"])
+    second = (s["y_top"] - s["y_bottom"]) if mode == "pressure" else 0.5 * (
+        s["p_bottom"] + s["p_top"])
+    out = {}
+    for name, v in (("sigma", sigma), ("gap" if mode == "pressure" else "p", second)):
+        out[name] = block_mean(v, 4) if len(v) >= 4 else (float(np.mean(v)), math.inf)
+    return out
+
+
+def steady_test(previous: dict, last: dict, mode: str, *, rtol_stress: float = 0.03,
+                rtol_gap: float = 0.005) -> tuple[bool, dict]:
+    """Compare two segments' wall series; return (steady, per-quantity details)."""
+    a, b = _series_stats(previous, mode), _series_stats(last, mode)
+    details, ok = {}, True
+    for name in a:
+        (m1, e1), (m2, e2) = a[name], b[name]
+        rtol = rtol_gap if name == "gap" else rtol_stress
+        tol = max(3.0 * math.hypot(e1, e2), rtol * abs(0.5 * (m1 + m2)))
+        passed = abs(m2 - m1) <= tol
+        details[name] = {"previous": m1, "last": m2, "difference": m2 - m1, "tolerance": tol,
+                         "passed": bool(passed)}
+        ok &= passed
+    return bool(ok), details
+
+
+def _state_path(work: Path) -> Path:
+    return work / "state.json"
+
+
+def _load_state(work: Path, config: CellConfig, resume: bool, force: bool) -> dict:
+    sp = _state_path(work)
+    if sp.exists():
+        state = json.loads(sp.read_text())
+        if resume:
+            if state["config"] != json.loads(json.dumps(config.as_dict())):
+                msg = (f"cannot resume in {str(work)!r}: it was run with a different "
+                       "configuration; use another output folder or --force to start again")
+                raise InvalidParameterError(msg)
+            return state
+        if not force:
+            msg = (f"{str(work)!r} holds a previous run; pass --resume to continue it or "
+                   "--force to start again")
+            raise OutputExistsError(msg)
+        for f in work.iterdir():
+            if f.is_file():
+                f.unlink()
+    return {"config": config.as_dict(), "segments": []}
+
+
+def _save_state(work: Path, state: dict):
+    write_json(_state_path(work), state, force=True, name="run state")
+
+
+def _plan(config: CellConfig, done: list) -> Segment | None:
+    """The next segment to run, or None when production is finished."""
+    kinds = [s["kind"] for s in done]
+    k = len(done)
+    seg_steps = config.steps(config.segment_time)
+    if "production" in kinds:
+        return None
+    if config.mode == "volume":
+        if k == 0:
+            return Segment(0, "compact", seg_steps)
+        if k == 1:
+            return Segment(1, "approach", seg_steps)  # speed filled in by the caller
+    eq = [s for s in done if s["kind"] == "equilibrate"]
+    steady = bool(eq) and eq[-1].get("steady", False)
+    if len(eq) >= config.min_segments and (steady or len(eq) >= config.max_segments):
+        steps = config.steps(config.production_time)
+        every = max(1, steps // int(config.frames))
+        return Segment(k, "production", every * int(config.frames), dump_every=every)
+    return Segment(k, "equilibrate", seg_steps)
+
+
+def run_cell(config: CellConfig, outdir: str | Path, *, engine: Engine | None = None,
+             force: bool = False, resume: bool = False, bin_width: float = 1.0,
+             n_blocks: int = 8, progress: Callable[[str], None] | None = None,
+             timeout: float | None = None) -> RunResult:
+    """Run ``config`` in ``outdir`` (created if absent) and write its results.
+
+    Writes ``outdir/profiles.csv`` and ``outdir/walls.csv`` with JSON sidecars
+    (atomically; refused if they exist unless ``force``) and keeps the LAMMPS
+    inputs, logs, restart files and dumps in ``outdir/lammps``.
+
+    Parameters
+    ----------
+    config : CellConfig
+    engine : Engine, optional
+        Default :func:`granshear.dem.engine.find_engine` (serial).
+    resume : bool
+        Continue an interrupted run from its last restart file.
+    bin_width : float
+        Profile bin width (d).
+    n_blocks : int
+        Blocks of frames (and of the wall series) for the uncertainties.
+    progress : callable, optional
+        Receives one-line progress messages.
+    timeout : float, optional
+        Wall-clock limit of each LAMMPS invocation (s).
+    """
+    if not (0 < bin_width <= 5):
+        msg = f"bin_width must be in (0, 5] d, got {bin_width!r}"
+        raise InvalidParameterError(msg)
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (PROFILES, WALLS):
+        check_output(out / name, force=force, name=name)
+    work = out / WORK
+    work.mkdir(exist_ok=True)
+    engine = engine or find_engine()
+    state = _load_state(work, config, resume, force)
+    say = progress or (lambda msg: log.info(msg))
+    grid = None
+    if engine.nprocs > 1:
+        lx, lz, _, _ = config.box
+        ly = config.gap or (config.n_grains * math.pi / 6 / (0.6 * config.area))
+        grid = processor_grid(engine.nprocs, lx, ly + 2, lz)
+    t_start = time.perf_counter()
+    if not state["segments"]:
+        rng = np.random.default_rng(config.seed)
+        packing = build_packing(config, rng)
+        (work / "cell.data").write_text(data_file(packing))
+    while (seg := _plan(config, state["segments"])) is not None:
+        if seg.kind == "approach":
+            seg = Segment(seg.index, "approach", seg.steps,
+                          approach_steps=config.steps(0.5 * config.segment_time))
+        start = "cell.data" if seg.index == 0 else f"seg_{seg.index - 1}.restart"
+        script = f"in.seg_{seg.index}"
+        (work / script).write_text(segment_script(config, seg, start=start,
+                                                  lammps_seed=config.seed % 900000 + 1,
+                                                  processors=grid))
+        say(f"segment {seg.index} ({seg.kind}): {seg.steps} steps of {config.timestep:.4g} tau")
+
+        def tick(done, total, line, _seg=seg):
+            say(f"  segment {_seg.index} ({_seg.kind}) {100 * done / max(total, 1):5.1f}%  "
+                f"{line}")
+        wall = engine.run(script, cwd=work, log_file=f"log.seg_{seg.index}",
+                          total_steps=seg.steps, progress=tick, timeout=timeout)
+        rec = {"index": seg.index, "kind": seg.kind, "steps": seg.steps, "start": start,
+               "wallclock_s": wall, "dump_every": seg.dump_every}
+        if seg.kind == "equilibrate":
+            eq = [s for s in state["segments"] if s["kind"] == "equilibrate"]
+            if eq:
+                ok, details = steady_test(read_series(work / f"walls_{eq[-1]['index']}.dat"),
+                                          read_series(work / f"walls_{seg.index}.dat"),
+                                          config.mode)
+                rec["steady"], rec["steady_test"] = ok, details
+                say(f"  steady-state test: {'passed' if ok else 'not yet'} "
+                    + ", ".join(f"{k} {v['previous']:.4g} -> {v['last']:.4g}"
+                                for k, v in details.items()))
+        state["segments"].append(rec)
+        _save_state(work, state)
+    return reduce_production(config, out, engine=engine.as_dict(), force=force,
+                             bin_width=bin_width, n_blocks=n_blocks,
+                             wallclock=time.perf_counter() - t_start)
+
+
+def reduce_production(config: CellConfig, outdir: str | Path, *, engine: dict | None = None,
+                      force: bool = False, bin_width: float = 1.0, n_blocks: int = 8,
+                      wallclock: float = math.nan) -> RunResult:
+    """Profiles and wall stresses from a finished run's files; writes the outputs."""
+    out = Path(outdir)
+    work = out / WORK
+    state = json.loads(_state_path(work).read_text())
+    segs = state["segments"]
+    prod = [s for s in segs if s["kind"] == "production"]
+    if not prod:
+        msg = f"{str(work)!r} has no finished production segment"
+        raise InputDataError(msg)
+    p = prod[-1]
+    series = read_series(work / f"walls_{p['index']}.dat")
+    frames = read_dump(work / f"dump_{p['index']}.txt")
+    yb = float(np.mean(series["y_bottom"]))
+    gap = float(np.mean(series["y_top"])) - yb
+    stresses = {}
+    for key in ("sigma_bottom", "sigma_top", "p_bottom", "p_top"):
+        stresses[key], stresses[key + "_err"] = block_mean(series[key], n_blocks)
+    stresses["sigma"] = 0.5 * (stresses["sigma_bottom"] + stresses["sigma_top"])
+    stresses["p"] = 0.5 * (stresses["p_bottom"] + stresses["p_top"])
+    stresses["sigma_err"] = 0.5 * math.hypot(stresses["sigma_bottom_err"], stresses["sigma_top_err"])
+    stresses["p_err"] = 0.5 * math.hypot(stresses["p_bottom_err"], stresses["p_top_err"])
+    stresses["gap"], stresses["gap_err"] = block_mean(series["y_top"] - series["y_bottom"],
+                                                      n_blocks)
+    stresses["friction"] = stresses["sigma"] / stresses["p"]
+    stresses["friction_err"] = abs(stresses["friction"]) * math.hypot(
+        stresses["sigma_err"] / stresses["sigma"], stresses["p_err"] / stresses["p"])
+    edges = np.arange(0.0, gap + 1e-9, bin_width)  # whole bins only
+    vel = np.stack([frames["vx"], frames["vy"], frames["vz"]], axis=-1)
+    prof = bin_profiles(frames["y"] - yb, vel, frames["radius"][0], edges=edges,
+                        area=config.area, n_blocks=min(n_blocks, frames.n_frames),
+                        speed_unit=config.speed_unit, rho0d3=config.rho0d3,
+                        p_bottom=stresses["p_bottom"], body_force=config.body_force)
+    eq = [s for s in segs if s["kind"] == "equilibrate"]
+    steady = bool(eq and eq[-1].get("steady", False))
+    warnings = []
+    if not steady:
+        warnings.append(f"steady state not reached after {len(eq)} equilibration segments "
+                        f"of {config.segment_time:g} tau; production ran anyway")
+    walls = pd.DataFrame(concat_series([read_series(work / f"walls_{s['index']}.dat")
+                                        for s in segs]))
+    walls.insert(1, "time", walls["step"] * config.timestep)
+    seg_of = np.concatenate([np.full(len(read_series(work / f"walls_{s['index']}.dat")["step"]),
+                                     s["index"]) for s in segs])
+    walls.insert(0, "segment", seg_of)
+    stresses["steps_total"] = int(sum(s["steps"] for s in segs))
+    stresses["sim_time"] = stresses["steps_total"] * config.timestep
+    stresses["production_time"] = p["steps"] * config.timestep
+    result = RunResult(config, prof, stresses, steady, segs, engine or {},
+                       wallclock if math.isfinite(wallclock) else
+                       sum(s["wallclock_s"] for s in segs), out, warnings)
+    parameters = {**config.as_dict(), "bin_width": bin_width, "n_blocks": n_blocks}
+    diag = {"units": {"length": "d", "speed": "(P/(m rho0))^0.5 (rho0 from restitution, phi_c)",
+                      "stress": "P (the imposed or reference normal stress)",
+                      "time": "tau = (m/(P d))^0.5", "T": "rho0 T / P_ref",
+                      "x": "rho0 T / P(y)"},
+            "derived": {"timestep": config.timestep, "contact_time": config.contact_time,
+                        "speed_unit_lj": config.speed_unit, "rho0d3": config.rho0d3,
+                        "box": config.box, "area": config.area,
+                        "y_bottom_plane": yb, "frames": prof.n_frames},
+            "stresses": stresses, "steady": steady, "segments": segs,
+            "engine": engine or {}, "wallclock_s": result.wallclock}
+    with atomic_output(out / PROFILES, force=force, name=PROFILES) as fh:
+        prof.table.to_csv(fh, index=False, float_format="%.7g")
+    write_sidecar(out / PROFILES, command="granshear dem run", parameters=parameters,
+                  diagnostics=diag, warnings=warnings, force=force)
+    with atomic_output(out / WALLS, force=force, name=WALLS) as fh:
+        walls.to_csv(fh, index=False, float_format="%.7g")
+    write_sidecar(out / WALLS, command="granshear dem run", parameters=parameters,
+                  diagnostics={"columns": list(walls.columns),
+                               "note": "time series of every segment; stresses in P_ref, "
+                                       "time in tau, y in d"}, force=force)
+    return result
+
+
+def load_run(outdir: str | Path) -> dict:
+    """Profiles table and sidecar of a finished run (for studies and reports)."""
+    out = Path(outdir)
+    side = json.loads((out / (PROFILES + ".json")).read_text())
+    return {"profiles": pd.read_csv(out / PROFILES), "sidecar": side,
+            "config": CellConfig.from_dict(side["parameters"]),
+            "stresses": side["diagnostics"]["stresses"]}

@@ -1,0 +1,291 @@
+r"""Validation studies: series of DEM runs reduced against the continuum model.
+
+``flow_curve_study``    constant pressure, a sweep of ``U``: friction ``sigma/P`` and
+                        the model's (finite cell with identical Kapitza walls and
+                        semi-infinite cell, default closure at the run's ``e``).
+``bagnold_study``       constant volume, a sweep of ``U``: ``sigma, P ~ U^a``; Bagnold
+                        (and the model, docs/model.md Sec. 9) say ``a = 2``.
+``restitution_study``   constant pressure, a sweep of ``e``: the decay length
+                        ``delta`` of the fluctuations, fitted where
+                        :math:`s'' = s/\delta^2`` (no shear heating), against
+                        ``delta \propto ((1 - e^2)(1 + e))^{-1/2}`` of Eq. (delta).
+``constitutive_study``  pooled bulk bins of finished runs: equation of state
+                        ``1 - phi/phi_c`` against ``x = rho0 T/P`` and the reduced
+                        viscosity ``eta/(m^{1/2} T^{1/2}/d^2)`` against ``1 - phi/phi_c``,
+                        with the exponent ``beta`` near RCP.
+
+Every study writes one CSV per table with a JSON sidecar; runs live in
+sub-folders and are reused with ``resume=True``.  Nothing here tunes a parameter
+toward the model: the model is evaluated with its default closure (and, where
+stated, with coefficients *measured* in the same runs).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InvalidParameterError, NoFlowError
+from ..io import atomic_output, write_sidecar
+from .config import CellConfig
+from .run import load_run, run_cell
+
+__all__ = ["flow_curve_study", "bagnold_study", "restitution_study", "constitutive_study",
+           "fit_power_law", "fit_decay_length", "shear_rate"]
+
+log = logging.getLogger(__name__)
+
+
+def _write_table(path: Path, table: pd.DataFrame, *, command: str, parameters: dict,
+                 diagnostics: dict, force: bool):
+    with atomic_output(path, force=force, name=path.name) as fh:
+        table.to_csv(fh, index=False, float_format="%.6g")
+    write_sidecar(path, command=command, parameters=parameters, diagnostics=diagnostics,
+                  force=force)
+
+
+def _runs(base: CellConfig, field: str, values, outdir, *, label, engine, resume, force,
+          bin_width, n_blocks, progress, timeout, **extra):
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for v in values:
+        cfg = base.with_(**{field: float(v)}, **extra)
+        sub = out / f"{label}_{v:g}"
+        if resume and (sub / "profiles.csv").exists():
+            results.append((v, load_run(sub)))
+            continue
+        if progress:
+            progress(f"== {label} = {v:g} -> {sub}")
+        run_cell(cfg, sub, engine=engine, force=force, resume=resume, bin_width=bin_width,
+                 n_blocks=n_blocks, progress=progress, timeout=timeout)
+        results.append((v, load_run(sub)))
+    return results
+
+
+def fit_power_law(x, y, yerr=None):
+    """Weighted least-squares ``ln y = ln A + a ln x``; returns (a, a_err, A)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0) & np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 2:
+        return math.nan, math.nan, math.nan
+    lx, ly = np.log(x[ok]), np.log(y[ok])
+    if yerr is not None:
+        w = (np.asarray(yerr, float)[ok] / y[ok]) ** -2
+        w = np.where(np.isfinite(w), w, 0.0)
+    else:
+        w = np.ones_like(lx)
+    A = np.column_stack([np.ones_like(lx), lx])
+    W = np.sqrt(w)[:, None]
+    coef, *_ = np.linalg.lstsq(A * W, ly * W[:, 0], rcond=None)
+    res = ly - A @ coef
+    dof = max(1, len(lx) - 2)
+    cov = np.linalg.pinv((A * W).T @ (A * W)) * max(1.0, (w * res**2).sum() / dof)
+    return float(coef[1]), float(math.sqrt(cov[1, 1])), float(math.exp(coef[0]))
+
+
+def shear_rate(y, V):
+    """``-dV/dy`` by centred differences (one-sided at the ends)."""
+    return -np.gradient(np.asarray(V, float), np.asarray(y, float))
+
+
+def fit_decay_length(y, s, s_err=None):
+    r"""Fit ``s(y) = A e^{-y/delta} + B e^{y/delta}`` (solutions of ``s'' = s/delta^2``).
+
+    Returns ``(delta, delta_err)`` from a scan of ``delta`` with linear ``A, B``.
+    """
+    y, s = np.asarray(y, float), np.asarray(s, float)
+    w = np.ones_like(s) if s_err is None else 1.0 / np.asarray(s_err, float) ** 2
+    ok = np.isfinite(s) & np.isfinite(w) & (s > 0)
+    y, s, w = y[ok], s[ok], w[ok]
+    if len(y) < 4:
+        return math.nan, math.nan
+    deltas = np.geomspace(0.3, 200.0, 800)
+    chi = np.empty_like(deltas)
+    for i, dl in enumerate(deltas):
+        M = np.column_stack([np.exp(-(y - y[0]) / dl), np.exp((y - y[-1]) / dl)])
+        Wm = np.sqrt(w)[:, None]
+        coef, *_ = np.linalg.lstsq(M * Wm, s * Wm[:, 0], rcond=None)
+        chi[i] = (w * (s - M @ coef) ** 2).sum()
+    i = int(np.argmin(chi))
+    best = deltas[i]
+    # delta chi^2 = 1 after rescaling chi^2 to dof (honest with underestimated errors)
+    scale = max(1.0, chi[i] / max(1, len(y) - 3))
+    inside = deltas[chi <= chi[i] + scale]
+    return float(best), float(0.5 * (inside.max() - inside.min()))
+
+
+# ----------------------------------------------------------------- flow curve
+def _model_friction(cfg: CellConfig, U: float, gap: float) -> tuple[float, float, str]:
+    from ..model import Closure, Wall, flow_curve, solve_cell
+
+    try:
+        closure = Closure(restitution=cfg.restitution, phi_c=cfg.phi_c)
+    except NoFlowError as exc:
+        return math.nan, math.nan, str(exc)
+    semi = float(flow_curve(closure, U).friction[0]) if U > 0 else math.nan
+    res = solve_cell(closure, U, gap, walls=(Wall.kapitza(), Wall.kapitza()))
+    return (res.friction if res.success else math.nan), semi, res.message
+
+
+def flow_curve_study(base: CellConfig, speeds, outdir, *, engine=None, resume=False,
+                     force=False, bin_width=1.0, n_blocks=8, progress=None, timeout=None):
+    """Constant-pressure runs at ``speeds`` (units ``(P/(m rho0))**0.5``) and the model."""
+    if base.mode != "pressure":
+        raise InvalidParameterError("flow_curve_study needs mode='pressure'")
+    runs = _runs(base, "speed", speeds, outdir, label="U", engine=engine, resume=resume,
+                 force=force, bin_width=bin_width, n_blocks=n_blocks, progress=progress,
+                 timeout=timeout)
+    rows = []
+    for U, r in runs:
+        st, prof = r["stresses"], r["profiles"]
+        model_cell, model_semi, msg = _model_friction(r["config"], U, st["gap"])
+        rows.append({"U": U, "friction": st["friction"], "friction_err": st["friction_err"],
+                     "sigma": st["sigma"], "p": st["p"], "gap": st["gap"],
+                     "slip_bottom": 1 - prof["V"].iloc[0] / U if U > 0 else math.nan,
+                     "x_wall": prof["x"].iloc[1], "phi_mid": float(prof["phi"].iloc[
+                         len(prof) // 2]),
+                     "steady": bool(r["sidecar"]["diagnostics"]["steady"]),
+                     "model_cell_friction": model_cell, "model_semi_friction": model_semi})
+    table = pd.DataFrame(rows)
+    a, a_err, _ = fit_power_law(table["U"], table["friction"], table["friction_err"])
+    diag = {"friction_exponent": a, "friction_exponent_err": a_err,
+            "model": "Closure(restitution=e, phi_c) defaults; finite cell: solve_cell with "
+                     "identical Kapitza walls at the measured gap; semi-infinite: flow_curve"}
+    _write_table(Path(outdir) / "flow_curve.csv", table, command="granshear dem study flow-curve",
+                 parameters=base.as_dict(), diagnostics=diag, force=True)
+    return table
+
+
+def bagnold_study(base: CellConfig, speeds, outdir, *, engine=None, resume=False, force=False,
+                  bin_width=1.0, n_blocks=8, progress=None, timeout=None):
+    """Constant-volume runs at ``speeds``; power laws of ``sigma`` and ``P`` in ``U``."""
+    if base.mode != "volume":
+        raise InvalidParameterError("bagnold_study needs mode='volume' and a gap")
+    runs = _runs(base, "speed", speeds, outdir, label="U", engine=engine, resume=resume,
+                 force=force, bin_width=bin_width, n_blocks=n_blocks, progress=progress,
+                 timeout=timeout)
+    rows = [{"U": U, "sigma": r["stresses"]["sigma"], "sigma_err": r["stresses"]["sigma_err"],
+             "p": r["stresses"]["p"], "p_err": r["stresses"]["p_err"],
+             "friction": r["stresses"]["friction"], "gap": r["stresses"]["gap"],
+             "steady": bool(r["sidecar"]["diagnostics"]["steady"])} for U, r in runs]
+    table = pd.DataFrame(rows)
+    fits = {}
+    for q in ("sigma", "p"):
+        a, ae, A = fit_power_law(table["U"], table[q], table[f"{q}_err"])
+        fits[q] = {"exponent": a, "exponent_err": ae, "prefactor": A}
+    table["sigma_over_U2"] = table["sigma"] / table["U"] ** 2
+    table["p_over_U2"] = table["p"] / table["U"] ** 2
+    _write_table(Path(outdir) / "bagnold.csv", table, command="granshear dem study bagnold",
+                 parameters=base.as_dict(), diagnostics={"fits": fits}, force=True)
+    return table
+
+
+def restitution_study(base: CellConfig, restitutions, outdir, *, engine=None, resume=False,
+                      force=False, bin_width=1.0, n_blocks=8, progress=None, timeout=None,
+                      fit_from: float = 0.5):
+    """Constant-pressure runs at several ``e``; ``delta`` fitted on the quiet part.
+
+    The fit uses the bins beyond the point where ``V`` has dropped below
+    ``fit_from * U`` (away from the sheared band, where the model reduces to
+    ``s'' = s/delta^2``), leaving out the bin at the far wall.
+    """
+    runs = _runs(base, "restitution", restitutions, outdir, label="e", engine=engine,
+                 resume=resume, force=force, bin_width=bin_width, n_blocks=n_blocks,
+                 progress=progress, timeout=timeout)
+    rows = []
+    for e, r in runs:
+        prof = r["profiles"]
+        U = r["config"].speed
+        s = np.sqrt(prof["x"].to_numpy())
+        s_err = 0.5 * prof["x_err"].to_numpy() / np.maximum(s, 1e-12)
+        start = int(np.argmax(prof["V"].to_numpy() < fit_from * U))
+        sl = slice(max(start, 1), len(prof) - 1)
+        dl, dl_err = fit_decay_length(prof["y"].to_numpy()[sl], s[sl], s_err[sl])
+        rows.append({"e": e, "delta": dl, "delta_err": dl_err,
+                     "delta_scaled": dl * math.sqrt((1 - e * e) * (1 + e)),
+                     "friction": r["stresses"]["friction"], "gap": r["stresses"]["gap"],
+                     "fit_from_y": float(prof["y"].iloc[sl.start]),
+                     "steady": bool(r["sidecar"]["diagnostics"]["steady"])})
+    table = pd.DataFrame(rows)
+    _write_table(Path(outdir) / "restitution.csv", table,
+                 command="granshear dem study restitution", parameters=base.as_dict(),
+                 diagnostics={"model": "delta ~ ((1-e^2)(1+e))^(-1/2): delta_scaled constant"},
+                 force=True)
+    return table
+
+
+# --------------------------------------------------------------- constitutive
+def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: bool = False,
+                       x_max_beta: float = 0.02):
+    """Equation of state and viscosity from the bulk bins of finished runs.
+
+    Returns ``{"table": DataFrame, "fits": dict}`` and writes
+    ``outdir/constitutive.csv`` (one row per bin) with a sidecar of the fits:
+
+    * EOS2 predicts ``1 - phi/phi_c = x``; fitted ``phi = phi_c (1 - a x)`` gives
+      ``phi_c`` and ``a`` (model: 1);
+    * reduced viscosity ``eta_bar = sigma/(gamma T^{1/2})`` (``m = d = 1``), against
+      ``xi = 1 - phi/phi_c`` with the fitted ``phi_c`` and against ``x``;
+      ``beta`` = minus the slope of ``ln eta_bar`` on the bins with ``x < x_max_beta``
+      (model: Enskog 1, paper 1.75, mode coupling 2.58).
+    """
+    rows = []
+    for d in run_dirs:
+        r = load_run(d)
+        prof, st, cfg = r["profiles"], r["stresses"], r["config"]
+        if cfg.body_force:
+            continue
+        y = prof["y"].to_numpy()
+        gap = st["gap"]
+        gamma_c = shear_rate(y, prof["V"].to_numpy())  # units c/d
+        T_lj = prof["T"].to_numpy() / cfg.rho0d3
+        gamma_lj = gamma_c * cfg.speed_unit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            eta = st["sigma"] / gamma_lj
+            eta_bar = eta / np.sqrt(T_lj)
+        keep = (y > wall_margin) & (y < gap - wall_margin)
+        for i in np.flatnonzero(keep):
+            rows.append({"run": str(d), "U": cfg.speed, "e": cfg.restitution, "y": y[i],
+                         "phi": prof["phi"].iloc[i], "phi_err": prof["phi_err"].iloc[i],
+                         "x": prof["x"].iloc[i], "x_err": prof["x_err"].iloc[i],
+                         "gamma": gamma_c[i], "eta_bar": eta_bar[i]})
+    table = pd.DataFrame(rows)
+    fits: dict = {}
+    if len(table) >= 3:
+        x, phi = table["x"].to_numpy(), table["phi"].to_numpy()
+        ok = np.isfinite(x) & np.isfinite(phi)
+        A = np.column_stack([np.ones(ok.sum()), x[ok]])
+        (c0, c1), *_ = np.linalg.lstsq(A, phi[ok], rcond=None)
+        res = phi[ok] - A @ np.array([c0, c1])
+        cov = np.linalg.inv(A.T @ A) * (res @ res) / max(1, ok.sum() - 2)
+        phi_c, a = c0, -c1 / c0
+        a_err = abs(a) * math.hypot(math.sqrt(cov[1, 1]) / abs(c1), math.sqrt(cov[0, 0]) / c0)
+        fits["eos"] = {"phi_c": phi_c, "phi_c_err": math.sqrt(cov[0, 0]), "slope_a": a,
+                       "slope_a_err": a_err, "model_slope": 1.0, "bins": int(ok.sum()),
+                       "x_range": [float(np.nanmin(x)), float(np.nanmax(x))]}
+        table["xi"] = 1 - table["phi"] / phi_c
+        good = (table["gamma"] > 0) & np.isfinite(table["eta_bar"]) & (table["eta_bar"] > 0)
+        for name, col in (("xi", "xi"), ("x", "x")):
+            sel = good & (table[col] > 0)
+            b_all = fit_power_law(table.loc[sel, col], table.loc[sel, "eta_bar"])
+            near = sel & (table["x"] < x_max_beta)
+            b_near = fit_power_law(table.loc[near, col], table.loc[near, "eta_bar"])
+            fits[f"viscosity_vs_{name}"] = {
+                "beta_all": -b_all[0], "beta_all_err": b_all[1], "bins_all": int(sel.sum()),
+                f"beta_near_rcp(x<{x_max_beta:g})": -b_near[0],
+                "beta_near_rcp_err": b_near[1], "bins_near": int(near.sum()),
+                "compare": {"enskog": 1.0, "paper": 1.75, "mode_coupling": 2.58}}
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_table(out / "constitutive.csv", table, command="granshear dem study constitutive",
+                 parameters={"runs": [str(d) for d in run_dirs], "wall_margin": wall_margin,
+                             "x_max_beta": x_max_beta},
+                 diagnostics={"fits": fits}, force=force)
+    log.info("constitutive fits: %s", json.dumps(fits, default=str))
+    return {"table": table, "fits": fits}
