@@ -37,6 +37,15 @@ standardized residuals in all five parameters at the optimum,
 and ``alpha``'s error from ``beta``'s by propagation,
 ``s_alpha = 2 s_beta / (2 beta - 1)^2``.
 
+Where ``y_w`` lies in the first bins the profiles barely depend on it: ``V/U``
+not at all to first order (the normalization cancels the change) and
+``deltaV`` beyond ``y_w`` only through a factor, degenerate with ``A``.  The
+linearized error is then meaningless (variance inflation > 100), so the error
+of ``y_w`` is half its profile-likelihood interval (chi2, minimized over the
+rest, rising by 1) and is propagated to the others along the chi2 valley.
+The same interval is available for any fit (``profile_y_w=True``; the CLI
+always reports it).
+
 Bins
 ----
 The measurement averages the grains of a bin, so the model is averaged over
@@ -75,7 +84,7 @@ from .model.two_region import TwoRegion
 __all__ = [
     "FLUCTUATIONS", "Profiles", "TwoRegionFit", "ScalingFit", "load_profiles",
     "prepare_profiles", "fit_two_region", "fit_scaling", "synthetic_profiles",
-    "shear_rate",
+    "shear_rate", "bin_averaged", "resolve_bin_width", "fit_document",
 ]
 
 logger = logging.getLogger(__name__)
