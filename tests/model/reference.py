@@ -79,3 +79,30 @@ def cell_bvp(closure, U, H, walls, *, tol=1e-10, guess=(1.0, 0.1), inner_radius=
     sol = solve_bvp(rhs, bc, y, Y, p=[mu0], tol=tol, max_nodes=200000)
     assert sol.success, sol.message
     return sol
+
+
+def body_force_bvp(closure, U, H, G, *, tol=1e-10, guess=(1.0, 0.1)):
+    """Planar paper-pair cell with dP/dy = G rho (p(H) = 1): state (theta, p theta', V, p)."""
+    c = closure
+    y = np.linspace(0, H, 300)
+    s0, mu0 = guess
+    ch = math.cosh(H / c.delta)
+    th = s0 * np.cosh((H - y) / c.delta) / ch
+    dth = -s0 * np.sinh((H - y) / c.delta) / (ch * c.delta)
+    Y = np.vstack([th, dth, U * (1 - y / H), np.ones_like(y)])
+
+    def f(y, Y, prm):
+        th, q, V, p = Y          # q = p theta'
+        mu = prm[0]
+        tau = c.rho0d3 * mu**2 / c.eps0
+        x = th * th / p
+        psi = c.psi(x)
+        return np.vstack([q / p, (p * th - tau * th * psi / p) / c.delta**2,
+                          -mu * c.rho0d3 * th * psi / p, G * c.rho_c_d3 * (1 - x)])
+
+    def bc(Ya, Yb, prm):
+        return np.array([Ya[1] / Ya[3] + Ya[0] / c.ell, Yb[1], Ya[2] - U, Yb[2], Yb[3] - 1.0])
+
+    sol = solve_bvp(f, bc, y, Y, p=[mu0], tol=tol, max_nodes=200000)
+    assert sol.success, sol.message
+    return sol

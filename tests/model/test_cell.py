@@ -192,3 +192,28 @@ def test_first_integral_method_returns_the_exact_state():
     assert r.friction == pytest.approx(c.friction, rel=1e-9)
     with pytest.raises(InvalidParameterError, match="first-integral"):
         solve_cell(C, 0.5, 16.0, method="first-integral", inner_radius=68.0)
+
+
+@pytest.mark.parametrize("G", [0.01, -0.01])
+def test_body_force_cell_agrees_with_solve_bvp(G):
+    from .reference import body_force_bvp
+
+    r = solve_cell(C, 0.5, 16.0, body_force=G)
+    assert r.success, r.message
+    sol = body_force_bvp(C, 0.5, 16.0, G, guess=(r.fluctuation[0], r.friction))
+    assert r.friction == pytest.approx(sol.p[0], rel=1e-6)
+    y = np.linspace(0, 16.0, 9)
+    assert np.allclose(r.sample(y, "pressure_profile"), sol.sol(y)[3], rtol=1e-6)
+    assert np.allclose(r.sample(y, "velocity"), sol.sol(y)[2], rtol=1e-6, atol=1e-9)
+    assert abs(r.energy["residual"]) < 1e-6
+    # a force toward the wall at rest lowers the pressure at the moving wall, and so the
+    # stress there in units of the rest-wall pressure
+    assert (r.pressure_profile[0] < 1) == (G > 0)
+
+
+def test_body_force_vanishing_recovers_constant_pressure():
+    r0 = solve_cell(C, 0.5, 16.0)
+    r = solve_cell(C, 0.5, 16.0, body_force=1e-7)
+    assert r.friction == pytest.approx(r0.friction, rel=1e-5)
+    with pytest.raises(InvalidParameterError, match="planar"):
+        solve_cell(C, 0.5, 16.0, body_force=0.01, inner_radius=68.0)

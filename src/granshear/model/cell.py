@@ -162,6 +162,7 @@ class CellResult:
     inner_radius: float | None = None
     method: str = "collocation"
     diagnostics: dict = field(default_factory=dict)
+    pressure_profile: np.ndarray | None = None
 
     def sample(self, y, quantity: str = "temperature"):
         """Spectral (barycentric) interpolation of a profile at distances ``y``."""
@@ -543,7 +544,7 @@ def _initial_guess(closure, col, U, height, walls, roots, ell0):
 def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
                inner_radius: float | None = None, grains_per_area: float | None = None,
                n: int | None = None, method: str = "collocation", scan: bool = True,
-               state: int = 0) -> CellResult:
+               state: int = 0, body_force: float = 0.0) -> CellResult:
     r"""Steady state of a finite gap ``height`` sheared at speed ``U``.
 
     Parameters
@@ -574,6 +575,15 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
         Count the steady states with the first-integral family where it applies.
     state : int
         Which state to return when several exist (ordered by wall temperature).
+    body_force : float
+        Planar cell with a body force ``g`` per grain mass pointing toward the
+        wall at rest (negative: toward the moving wall), as gravity in a
+        layer: ``dP/dy = rho m g``.  In units of ``P_H/(m d^2 ...)``, i.e. the
+        dimensionless ``G = m g d / (P_H d^3)`` with ``P_H`` the pressure at the
+        wall at rest, which is the pressure unit of the result (speeds in
+        ``(P_H/(m rho0))**0.5``).  The result carries ``pressure_profile``
+        (``P(y)/P_H``); ``temperature`` is then ``rho0 T/P_H`` and density and
+        packing use the local ``rho0 T/P(y)``.
 
     Returns
     -------
@@ -585,6 +595,15 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
     if method not in ("collocation", "first-integral"):
         raise InvalidParameterError(
             f"method must be 'collocation' or 'first-integral', got {method!r}")
+    body_force = float(body_force)
+    if not math.isfinite(body_force):
+        raise InvalidParameterError(f"body_force must be finite, got {body_force!r}")
+    if body_force != 0.0:
+        if inner_radius is not None or grains_per_area is not None:
+            raise InvalidParameterError(
+                "body_force is implemented for the planar cell at constant pressure only "
+                "(drop inner_radius / grains_per_area)")
+        return _solve_body_force(closure, U, height, walls, n, body_force)
     if grains_per_area is not None:
         return _constant_volume(closure, U, height, walls, inner_radius, grains_per_area, n)
 
@@ -718,3 +737,104 @@ def _constant_volume(closure, U, height, walls, inner_radius, N, n):
     r.message = (f"converged at constant volume: P = {P:.6g} P_ref, sigma = "
                  f"{r.friction * P:.6g} P_ref")
     return r
+
+
+# ---------------------------------------------------------- body force (P(y))
+def _solve_body_force(closure, U, height, walls, n, G, steps=(0.25, 0.5, 1.0)):
+    r"""Planar cell with a pressure that varies across the gap.
+
+    With ``theta = (rho0 T/P_H)**0.5`` and ``p = P/P_H`` the equations are
+
+    .. math::
+
+        \delta^2 (p\,\theta')' = p\,\theta - \tau\,\theta\,\psi(\theta^2/p)/p,
+        \qquad p' = G\,\rho_c d^3 (1 - \theta^2/p),\qquad p(H) = 1,
+
+    and ``dV/dy = -mu rho0 d^3 theta psi(theta^2/p)/p``.  Chebyshev collocation in
+    ``(theta, p, mu)``, Newton with a finite-difference Jacobian, continuation
+    in ``G`` from the constant-pressure state.
+    """
+    c = closure
+    base = solve_cell(c, U, height, walls=walls, n=n, scan=False)
+    if not base.success:
+        return base
+    col = _Collocation(c, height, walls, None, len(base.y) - 1)
+    N = len(col.y)
+    k_tau = c.rho0d3 / c.eps0
+
+    def residual(z, G):
+        th, p, mu = z[:N], z[N:2 * N], z[-1]
+        x = th * th / p
+        psi = c.psi(x)
+        tau = k_tau * mu**2
+        dth = col.D @ th
+        F1 = c.delta**2 * (col.D @ (p * dth)) - (p * th - tau * th * psi / p)
+        F1[0] = col._bc(walls[0], th[0], dth[0], +1)
+        F1[-1] = col._bc(walls[1], th[-1], dth[-1], -1)
+        F2 = col.D @ p - G * c.rho_c_d3 * (1.0 - x)
+        F2[-1] = p[-1] - 1.0
+        g = U - mu * c.rho0d3 * np.dot(col.w, th * psi / p)
+        return np.concatenate([F1, F2, [g]])
+
+    z = np.concatenate([base.fluctuation, np.ones(N), [base.friction]])
+    it_total = 0
+    for frac in steps:
+        Gs = G * frac
+        for it in range(60):
+            F = residual(z, Gs)
+            norm = np.linalg.norm(F)
+            if norm < 1e-11 * (1 + abs(U)):
+                break
+            J = np.empty((len(z), len(z)))
+            for j in range(len(z)):
+                h = 1e-7 * max(1.0, abs(z[j]))
+                zp = z.copy()
+                zp[j] += h
+                J[:, j] = (residual(zp, Gs) - F) / h
+            step = np.linalg.solve(J, -F)
+            if np.max(np.abs(step)) < 1e-12 * max(1.0, np.max(np.abs(z))):
+                break
+            lam = 1.0
+            while lam > 1e-6:
+                zn = z + lam * step
+                if np.all(zn[:2 * N] > 0) and zn[-1] > 0 and \
+                        np.linalg.norm(residual(zn, Gs)) < (1 - 1e-4 * lam) * norm:
+                    break
+                lam *= 0.5
+            else:
+                if norm < 1e-8 * (1 + abs(U)):   # at the rounding floor of the FD Jacobian
+                    break
+                return CellResult(False, 2, f"body-force Newton stalled at G = {Gs:g} "
+                                  f"(residual {norm:.3g})", U, height, walls=walls)
+            z = zn
+            it_total += 1
+        else:
+            return CellResult(False, 2, f"body-force Newton did not converge at G = {Gs:g}",
+                              U, height, walls=walls)
+    th, p, mu = z[:N], z[N:2 * N], z[-1]
+    x = th * th / p
+    psi = c.psi(x)
+    gamma = -mu * c.rho0d3 * th * psi / p
+    coef = np.polynomial.chebyshev.chebfit(2 * col.y / height - 1, gamma, N - 1)
+    icoef = np.polynomial.chebyshev.chebint(coef, lbnd=1.0) * height / 2.0
+    V = np.polynomial.chebyshev.chebval(2 * col.y / height - 1, icoef)
+    kflux = 2 * c.lambda0 / c.rho0d3
+    dth = col.D @ th
+    heating = float(np.dot(col.w, mu * (-gamma)))
+    dissipation = float(np.dot(col.w, c.eps0 * p * th))
+    flux_in = float(-kflux * p[0] * dth[0])
+    flux_out = float(-kflux * p[-1] * dth[-1])
+    energy = {"work": mu * U, "heating": heating, "dissipation": dissipation,
+              "flux_in": flux_in, "flux_out": flux_out,
+              "residual": (heating + flux_in - flux_out - dissipation) / dissipation,
+              "work_minus_heating": (mu * U - heating) / dissipation}
+    N_area = float(np.dot(col.w, c.rho_c_d3 * (1 - x)))
+    return CellResult(
+        success=True, status=0, message=f"converged with body force G = {G:g}", U=U,
+        height=height, friction=mu, wall_temperature=float(th[0] ** 2),
+        rest_temperature=float(th[-1] ** 2), y=col.y, temperature=th * th, fluctuation=th,
+        velocity=V, density=c.rho_c_d3 * (1 - x), packing_fraction=c.phi_c * (1 - x),
+        shear_rate=gamma, energy=energy, grains_per_area=N_area, walls=tuple(walls),
+        diagnostics={"newton_iterations": it_total, "order": N - 1, "body_force": G,
+                     "unphysical": bool(x.max() >= 1.0), "local_temperature_max": float(x.max())},
+        pressure_profile=p, method="collocation (body force)")
