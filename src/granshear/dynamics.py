@@ -113,6 +113,20 @@ class SpringSlider:
         _pos(self.drive, "drive")
         _pos(self.damping, "damping", allow_zero=True)
 
+    @classmethod
+    def from_apparatus(cls, closure: Closure, rotation_hz: float, *, apparatus=None,
+                       train=None, pressure_Pa: float | None = None):
+        """The experiment's slider (:func:`granshear.units.slider_in_grain_units`).
+
+        Returns ``(SpringSlider, units)`` with ``units`` the dict of conversions.
+        """
+        from .units import GLASS_BEADS, DriveTrain, slider_in_grain_units
+
+        u = slider_in_grain_units(GLASS_BEADS if apparatus is None else apparatus,
+                                  DriveTrain() if train is None else train, rotation_hz,
+                                  rho0d3=closure.rho0d3, pressure_Pa=pressure_Pa)
+        return cls(u["stiffness"], u["mass"], u["drive"], u["damping"]), u
+
     def at_pressure(self, p: float) -> "SpringSlider":
         """The same apparatus at pressure ``p`` times the reference, in its own units."""
         p = _pos(p, "p (pressure / reference pressure)")

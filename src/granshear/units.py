@@ -150,3 +150,79 @@ class Apparatus:
 
 
 GLASS_BEADS = Apparatus()
+
+
+# ------------------------------------------------------------------ dynamics (issue 5)
+@dataclass(frozen=True)
+class DriveTrain:
+    """What the spring-slider needs beyond :class:`Apparatus` (SI units).
+
+    The paper gives neither the inertia of the rotating cylinder nor a bearing
+    damping; the defaults are assumptions, stated as such.
+
+    Parameters
+    ----------
+    cylinder_inertia_kg_m2 : float
+        Moment of inertia of the rotating inner cylinder.  Default ``1e-3`` kg m^2 (a
+        0.4 kg shell of radius 51 mm: an assumption).
+    bearing_damping_N_m_s : float
+        Viscous torque per angular velocity in the bearings (default 0).
+    spring_lever_m : float or None
+        Radius at which the spring constant acts; default the sensor radius (4.2 mm):
+        torsional stiffness ``k r^2``.
+    """
+
+    cylinder_inertia_kg_m2: float = 1e-3
+    bearing_damping_N_m_s: float = 0.0
+    spring_lever_m: float | None = None
+
+    def __post_init__(self):
+        require_positive(self.cylinder_inertia_kg_m2, "cylinder_inertia_kg_m2")
+        if not (math.isfinite(self.bearing_damping_N_m_s) and self.bearing_damping_N_m_s >= 0):
+            raise InvalidParameterError(
+                f"bearing_damping_N_m_s must be finite and >= 0, got {self.bearing_damping_N_m_s!r}")
+        if self.spring_lever_m is not None:
+            require_positive(self.spring_lever_m, "spring_lever_m")
+
+
+def sheared_area_m2(apparatus: Apparatus) -> float:
+    """Area of the moving wall in contact with grains, ``2 pi R h_filled`` (m^2)."""
+    return 2 * math.pi * apparatus.inner_radius_m * apparatus.filled_height_m
+
+
+def model_pressure_Pa(apparatus: Apparatus, packing_fraction: float = 0.6) -> float:
+    """Pressure of the model: the lithostatic value at half the filled height (Pa).
+
+    (No Janssen screening: the filled height, 30 mm, is below the gap-scale depth
+    where wall friction would saturate it only by a factor ~2.)
+    """
+    return apparatus.hydrostatic_pressure_Pa(0.5 * apparatus.filled_height_m, packing_fraction)
+
+
+def slider_in_grain_units(apparatus: Apparatus, train: DriveTrain, rotation_hz: float, *,
+                          rho0d3: float, pressure_Pa: float | None = None) -> dict:
+    """The spring-slider of the experiment per unit wall area, in the grain units of ``P``.
+
+    Returns ``stiffness`` ``K = k_a d/P``, ``mass`` ``M = m_a d^2/(m rho0 d^3)``,
+    ``damping`` ``Gamma = gamma_a c/P``, ``drive`` ``V/c`` (the motor's surface speed)
+    with ``k_a = k r^2/(R^2 A)``, ``m_a = I/(R^2 A)``, ``gamma_a = gamma/(R^2 A)``,
+    ``A`` :func:`sheared_area_m2`; and the units used: ``pressure_Pa``,
+    ``speed_unit_m_s`` (``c``), ``time_unit_s`` (``d/c``), ``area_m2``.
+    """
+    f = require_positive(rotation_hz, "rotation_hz", "motor rate in Hz (0.001-1 Hz)")
+    P = model_pressure_Pa(apparatus) if pressure_Pa is None else require_positive(
+        pressure_Pa, "pressure_Pa")
+    rho0d3 = require_positive(rho0d3, "rho0d3")
+    d, m, R = apparatus.grain_diameter_m, apparatus.grain_mass_kg, apparatus.inner_radius_m
+    A = sheared_area_m2(apparatus)
+    lever = apparatus.sensor_radius_m if train.spring_lever_m is None else train.spring_lever_m
+    c = apparatus.speed_unit_m_s(P, rho0d3)
+    k_a = apparatus.spring_constant_N_m * lever**2 / (R**2 * A)
+    m_a = train.cylinder_inertia_kg_m2 / (R**2 * A)
+    g_a = train.bearing_damping_N_m_s / (R**2 * A)
+    return {"stiffness": k_a * d / P, "mass": m_a * d**2 / (m * rho0d3),
+            "damping": g_a * c / P, "drive": apparatus.wall_speed_m_s(f) / c,
+            "pressure_Pa": P, "speed_unit_m_s": c, "time_unit_s": d / c, "area_m2": A}
+
+
+__all__ += ["DriveTrain", "sheared_area_m2", "model_pressure_Pa", "slider_in_grain_units"]
