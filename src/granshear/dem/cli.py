@@ -48,7 +48,10 @@ def add_config_flags(p: argparse.ArgumentParser):
     e = p.add_argument_group("engine and outputs")
     e.add_argument("--np", dest="nprocs", type=int, default=1,
                    help="MPI ranks (mpirun -np N lmp ...); default 1")
-    e.add_argument("--lmp", default=None, help="LAMMPS executable (default: the dem extra's lmp)")
+    e.add_argument("--lmp", default=None, help="LAMMPS executable (default: the dem extra's lmp; "
+                   "or $GRANSHEAR_LMP)")
+    e.add_argument("--mpirun", default=None,
+                   help="MPI launcher taking '-np N' (default: the one beside lmp, or on PATH)")
     e.add_argument("--bin-width", type=float, default=1.0, help="profile bin width (d)")
     e.add_argument("--blocks", type=int, default=8, help="blocks for uncertainties")
     e.add_argument("--timeout", type=float, default=None, help="limit per LAMMPS call (s)")
@@ -82,7 +85,7 @@ def _progress(args):
 def _engine(args):
     from .engine import find_engine
 
-    return find_engine(args.lmp, nprocs=args.nprocs)
+    return find_engine(args.lmp, nprocs=args.nprocs, mpirun=args.mpirun)
 
 
 def register(sub):
