@@ -25,7 +25,8 @@ import pytest
 from granshear.errors import InputDataError, InvalidParameterError, OutputExistsError
 from granshear.io import sidecar_path
 from granshear.measure.geometry import estimate_center, estimate_inner_radius
-from granshear.measure.profiles import _stable_argsort_int, compute_profiles, synthetic_tracks
+from granshear.measure.profiles import compute_profiles, synthetic_tracks
+from granshear.measure.steps import stable_argsort_int
 
 D = 50.0
 V0, DELTA = 0.5, 5.0
@@ -201,7 +202,7 @@ def test_input_order_does_not_matter_and_input_is_not_modified(rng):
 
 def test_radix_argsort_is_stable():
     a = np.array([70000, 3, 3, 2**40 + 1, 0, 70000, 5])
-    assert np.array_equal(_stable_argsort_int(a), np.argsort(a, kind="stable"))
+    assert np.array_equal(stable_argsort_int(a), np.argsort(a, kind="stable"))
 
 
 def test_rotation_sense_is_recorded(rng):
