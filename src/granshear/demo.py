@@ -15,7 +15,6 @@ prescribed ``beta`` and ``delta``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time

@@ -68,3 +68,48 @@ def clenshaw_curtis(n: int) -> np.ndarray:
             v -= 2.0 * np.cos(2 * k * theta[1:-1]) / (4 * k**2 - 1)
     w[1:-1] = 2.0 * v / n
     return w
+
+
+def segment_nodes(edges: np.ndarray, degree: int) -> np.ndarray:
+    """First-kind Chebyshev points of every segment ``[edges[i], edges[i+1]]``: (nseg, degree+1)."""
+    k = np.arange(degree + 1)
+    cn = np.cos(np.pi * (k + 0.5) / (degree + 1))
+    a, b = edges[:-1, None], edges[1:, None]
+    return 0.5 * (a + b) + 0.5 * (b - a) * cn[None, :]
+
+
+def segment_coefficients(values: np.ndarray) -> np.ndarray:
+    """Chebyshev coefficients (nseg, degree+1) from values at :func:`segment_nodes`."""
+    degree = values.shape[1] - 1
+    k = np.arange(degree + 1)
+    cn = np.cos(np.pi * (k + 0.5) / (degree + 1))
+    T = np.cos(np.outer(k, np.arccos(cn)))
+    coef = values @ T.T * (2.0 / (degree + 1))
+    coef[:, 0] *= 0.5
+    return coef
+
+
+def segment_eval(edges: np.ndarray, coef: np.ndarray, z: np.ndarray, *, derivative: bool = False):
+    """Evaluate a piecewise Chebyshev series at ``z`` (Clenshaw); optionally ``d/dz`` too."""
+    seg = np.clip(np.searchsorted(edges, z) - 1, 0, len(edges) - 2)
+    a, b = edges[seg], edges[seg + 1]
+    u = (2 * z - a - b) / (b - a)
+    cf = coef.T[:, seg]  # (degree+1, n): contiguous rows for the recurrence
+    b1 = np.zeros_like(u)
+    b2 = np.zeros_like(u)
+    u2 = 2 * u
+    for j in range(cf.shape[0] - 1, 0, -1):
+        b1, b2 = u2 * b1 - b2 + cf[j], b1
+    val = u * b1 - b2 + cf[0]
+    if not derivative:
+        return val
+    n = cf.shape[0]
+    dcf = np.zeros_like(cf)
+    for j in range(n - 2, -1, -1):
+        dcf[j] = (dcf[j + 2] if j + 2 < n else 0.0) + 2 * (j + 1) * cf[j + 1]
+    dcf[0] *= 0.5
+    c1 = np.zeros_like(u)
+    c2 = np.zeros_like(u)
+    for j in range(n - 1, 0, -1):
+        c1, c2 = u2 * c1 - c2 + dcf[j], c1
+    return val, (u * c1 - c2 + dcf[0]) * 2 / (b - a)

@@ -38,7 +38,7 @@ import numpy as np
 from scipy import special
 
 from ..errors import InvalidParameterError, NoFlowError
-from ._quad import gauss_legendre
+from ._quad import gauss_legendre, segment_coefficients, segment_eval, segment_nodes
 
 __all__ = ["Closure"]
 
@@ -295,14 +295,8 @@ def _psi_table(c: Closure):
     z_hi = math.log(_Z_SERIES / r) / b
     n_seg = max(1, int(math.ceil(z_hi - z_lo)))
     edges = np.linspace(z_lo, z_hi, n_seg + 1)
-    k = np.arange(_TABLE_DEGREE + 1)
-    cn = np.cos(np.pi * (k + 0.5) / (_TABLE_DEGREE + 1))
-    a, bb = edges[:-1, None], edges[1:, None]
-    z = 0.5 * (a + bb) + 0.5 * (bb - a) * cn[None, :]
-    vals = _psi_integral_closed_form(c, np.exp(z)) * c.eta0 / np.exp(z)
-    T = np.cos(np.outer(k, np.arccos(cn)))
-    coef = vals @ T.T * (2.0 / (_TABLE_DEGREE + 1))
-    coef[:, 0] *= 0.5
+    z = segment_nodes(edges, _TABLE_DEGREE)
+    coef = segment_coefficients(_psi_integral_closed_form(c, np.exp(z)) * c.eta0 / np.exp(z))
     X_t = math.exp(z_hi)
     K_t = X_t - c.eta0 * float(_psi_integral_closed_form(c, np.array(X_t)))
     return edges, coef, X_t, K_t
@@ -322,16 +316,7 @@ def _psi_integral_default(c: Closure, X):
     edges, coef, X_t, K_t = _psi_table(c)
     mid = ~low & (Z <= _Z_SERIES)
     if mid.any():
-        z = lnX[mid]
-        seg = np.clip(np.searchsorted(edges, z) - 1, 0, len(edges) - 2)
-        u = (2 * z - edges[seg] - edges[seg + 1]) / (edges[seg + 1] - edges[seg])
-        cf = coef.T[:, seg]  # (degree+1, n), rows contiguous for the recurrence
-        b1 = np.zeros_like(u)
-        b2 = np.zeros_like(u)
-        u2 = 2 * u
-        for j in range(cf.shape[0] - 1, 0, -1):
-            b1, b2 = u2 * b1 - b2 + cf[j], b1
-        out[mid] = (u * b1 - b2 + cf[0]) * X[mid] / c.eta0
+        out[mid] = segment_eval(edges, coef, lnX[mid]) * X[mid] / c.eta0
     high = ~low & ~mid
     if high.any():
         # Psi = (X - K(X))/eta0, K(X) = int_0^X dx/(1 + r x^b)
@@ -360,8 +345,6 @@ def _user_table(c: Closure):
     z_lo = math.log(xc) - _USER_SPAN * math.log(10)
     z_hi = math.log(xc) + _USER_SPAN * math.log(10)
     edges = np.arange(z_lo, z_hi + _USER_SEG / 2, _USER_SEG)
-    k = np.arange(_TABLE_DEGREE + 1)
-    cn = np.cos(np.pi * (k + 0.5) / (_TABLE_DEGREE + 1))
     t, w = gauss_legendre(20)
     # Psi at the segment edges: analytic power-law tail below z_lo, then segment integrals
     a, b = edges[:-1], edges[1:]
@@ -370,13 +353,10 @@ def _user_table(c: Closure):
     Psi_edge = np.concatenate([[math.exp(c.beta * z_lo) / (c.beta * c.eta1)],
                                math.exp(c.beta * z_lo) / (c.beta * c.eta1) + np.cumsum(seg_int)])
     # Psi at the Chebyshev nodes of each segment: edge value + partial integral
-    zn = 0.5 * (a + b)[:, None] + 0.5 * (b - a)[:, None] * cn          # (nseg, deg+1)
+    zn = segment_nodes(edges, _TABLE_DEGREE)                            # (nseg, deg+1)
     zq = a[:, None, None] + (zn - a[:, None])[..., None] * t             # (nseg, deg+1, 20)
     part = (c.psi(np.exp(zq)) * np.exp(zq) * w).sum(axis=-1) * (zn - a[:, None])
-    vals = np.log(Psi_edge[:-1, None] + part)
-    T = np.cos(np.outer(k, np.arccos(cn)))
-    coef = vals @ T.T * (2.0 / (_TABLE_DEGREE + 1))
-    coef[:, 0] *= 0.5
+    coef = segment_coefficients(np.log(Psi_edge[:-1, None] + part))
     return edges, coef, Psi_edge[0], Psi_edge[-1]
 
 
@@ -392,14 +372,5 @@ def _psi_integral_user(c: Closure, X):
     out[below] = P_lo * np.exp(c.beta * (z[below] - edges[0]))
     out[above] = P_hi + (X[above] - math.exp(edges[-1])) / c.eta0
     if mid.any():
-        zm = z[mid]
-        seg = np.clip(np.searchsorted(edges, zm) - 1, 0, len(edges) - 2)
-        u = (2 * zm - edges[seg] - edges[seg + 1]) / (edges[seg + 1] - edges[seg])
-        cf = coef.T[:, seg]
-        b1 = np.zeros_like(u)
-        b2 = np.zeros_like(u)
-        u2 = 2 * u
-        for j in range(cf.shape[0] - 1, 0, -1):
-            b1, b2 = u2 * b1 - b2 + cf[j], b1
-        out[mid] = np.exp(u * b1 - b2 + cf[0])
+        out[mid] = np.exp(segment_eval(edges, coef, z[mid]))
     return out

@@ -35,7 +35,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from ..errors import ConvergenceError, InvalidParameterError
-from ._quad import gauss_legendre, tanh_sinh
+from ._quad import gauss_legendre, segment_coefficients, segment_eval, segment_nodes, tanh_sinh
 from .closure import Closure
 
 __all__ = ["FlowCurve", "SemiInfiniteProfile", "flow_curve", "profile", "wall_state",
@@ -111,38 +111,11 @@ _SEG_DEGREE = 16   # polynomial degree per segment (tail coefficients < 1e-13, t
 def _chebyshev_table(closure: Closure, zlo, zhi):
     """Piecewise Chebyshev interpolant of ``ln U`` against ``ln x0`` (exact nodes)."""
     edges = np.arange(np.floor(zlo), np.ceil(zhi) + _SEG_WIDTH, _SEG_WIDTH)
-    k = np.arange(_SEG_DEGREE + 1)
-    cnodes = np.cos(np.pi * (k + 0.5) / (_SEG_DEGREE + 1))  # first-kind points
-    a, b = edges[:-1, None], edges[1:, None]
-    z = 0.5 * (a + b) + 0.5 * (b - a) * cnodes[None, :]
+    z = segment_nodes(edges, _SEG_DEGREE)
     lnU = np.log(speed_from_wall_temperature(closure, np.exp(z.ravel()))).reshape(z.shape)
-    # discrete Chebyshev transform at first-kind points
-    T = np.cos(np.outer(k, np.arccos(cnodes)))  # T_j(c_i), shape (deg+1, deg+1)
-    coef = lnU @ T.T * (2.0 / (_SEG_DEGREE + 1))
-    coef[:, 0] *= 0.5
+    coef = segment_coefficients(lnU)
     tail = float(np.abs(coef[:, -2:]).max())
     return edges, coef, tail
-
-
-def _cheb_eval(coef, u):
-    """Clenshaw on per-point coefficient rows ``coef`` (n, deg+1) at ``u`` (n,)."""
-    b1 = np.zeros_like(u)
-    b2 = np.zeros_like(u)
-    for j in range(coef.shape[1] - 1, 0, -1):
-        b1, b2 = 2 * u * b1 - b2 + coef[:, j], b1
-    val = u * b1 - b2 + coef[:, 0]
-    # derivative via the derivative series
-    n = coef.shape[1]
-    dcoef = np.zeros_like(coef)
-    for j in range(n - 2, -1, -1):
-        dcoef[:, j] = (dcoef[:, j + 2] if j + 2 < n else 0.0) + 2 * (j + 1) * coef[:, j + 1]
-    dcoef[:, 0] *= 0.5
-    c1 = np.zeros_like(u)
-    c2 = np.zeros_like(u)
-    for j in range(n - 1, 0, -1):
-        c1, c2 = 2 * u * c1 - c2 + dcoef[:, j], c1
-    dval = u * c1 - c2 + dcoef[:, 0]
-    return val, dval
 
 
 def wall_state(closure: Closure, U, *, rtol: float = 1e-12, maxiter: int = 30,
@@ -173,11 +146,8 @@ def wall_state(closure: Closure, U, *, rtol: float = 1e-12, maxiter: int = 30,
         edges, coef, tail = _chebyshev_table(closure, zlo.min(), zhi.max())
         info["tail"] = tail
         for it in range(1, maxiter + 1):
-            seg = np.clip(np.searchsorted(edges, z) - 1, 0, len(edges) - 2)
-            a, b = edges[seg], edges[seg + 1]
-            u = (2 * z - a - b) / (b - a)
-            val, dval = _cheb_eval(coef[seg], u)
-            step = (val - lnU) / (dval * 2 / (b - a))
+            val, dval = segment_eval(edges, coef, z, derivative=True)
+            step = (val - lnU) / dval
             z = np.clip(z - step, zlo, zhi)
             if np.all(np.abs(step) < rtol):
                 break
