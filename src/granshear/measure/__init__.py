@@ -8,9 +8,15 @@ synthetic
 reading
     Lazy frame sequences from TIFF stacks, image folders and pims formats
     (:func:`~granshear.measure.reading.open_movie`).
+locate
+    Grain positions: trackpy bandpass + centroid, parameters derived from the
+    grain diameter (:func:`~granshear.measure.locate.locate_frames`).
+flowfield
+    Mean flow, cell geometry and per-frame speed estimated before linking
+    (:func:`~granshear.measure.flowfield.estimate_geometry`).
 tracking
-    Locate grains (trackpy bandpass + centroid) and link them with a
-    flow-predicted linker (:func:`~granshear.measure.tracking.track_movie`,
+    Flow-predicted linking and the movie -> tracks wrapper
+    (:func:`~granshear.measure.tracking.track_movie`,
     :func:`~granshear.measure.tracking.link_flow`).
 batch
     Many movies at once through dask (:func:`~granshear.measure.batch.track_many`).
@@ -22,4 +28,4 @@ Submodules are imported on demand so that ``import granshear.measure`` does
 not require trackpy.
 """
 
-__all__ = ["synthetic", "reading", "tracking", "batch", "cli"]
+__all__ = ["synthetic", "reading", "locate", "flowfield", "tracking", "batch", "cli"]

@@ -1,0 +1,292 @@
+"""Locate grains: trackpy's bandpass + centroid with parameters derived from the images.
+
+The paper (Sec. III) filters each frame with a bandpass (short-wavelength
+noise cutoff, long-wavelength cutoff of about one grain diameter, which also
+removes uneven illumination) and takes the centroid of each bright region,
+for a resolution better than 0.1 px.  :func:`trackpy.locate` does exactly
+that; this module chooses its parameters from the grain diameter and a few
+frames, and streams a movie through it frame by frame (optionally in
+worker processes that each open the movie themselves).
+
+Public API
+----------
+LocateParameters
+    The parameters handed to trackpy, with how they were derived.
+default_locate_parameters
+    Derive them from the grain diameter (px) and sample frames.
+locate_frames
+    Locate every frame of a movie -> feature table (trackpy columns, px).
+locate_diagnostics
+    Features per frame and a pixel-locking check.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import logging
+import math
+import sys
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputDataError, InvalidParameterError
+from ..units import require_positive
+from .reading import Movie, open_movie
+
+__all__ = ["LocateParameters", "default_locate_parameters", "locate_frames",
+           "locate_diagnostics"]
+
+
+@contextlib.contextmanager
+def _quiet_trackpy():
+    """trackpy installs its own INFO handler at import and logs every frame;
+    silence it for the duration of one call and restore its level after."""
+    lg = logging.getLogger("trackpy")
+    old = lg.level
+    lg.setLevel(max(old, logging.WARNING))
+    try:
+        yield
+    finally:
+        lg.setLevel(old)
+
+
+
+@dataclass(frozen=True)
+class LocateParameters:
+    """Parameters handed to :func:`trackpy.locate` (lengths in px).
+
+    ``diameter`` is trackpy's odd integer feature size, derived from the grain
+    image diameter given by the user (``grain_image_diameter``).
+    """
+
+    grain_image_diameter: float
+    diameter: int
+    separation: float
+    minmass: float
+    noise_size: float
+    smoothing_size: int
+    percentile: float = 64.0
+    threshold: float | None = None
+    minmass_method: str = ""
+    noise_sigma: float | None = None
+
+    def trackpy_kwargs(self) -> dict:
+        return {"diameter": self.diameter, "separation": self.separation,
+                "minmass": self.minmass, "noise_size": self.noise_size,
+                "smoothing_size": self.smoothing_size, "percentile": self.percentile,
+                "threshold": self.threshold}
+
+
+def _odd(n: float, *, floor: bool = True) -> int:
+    k = int(math.floor(n)) if floor else int(round(n))
+    if k % 2 == 0:
+        k -= 1
+    return max(k, 3)
+
+
+def _otsu(values: np.ndarray, nbins: int = 128) -> float:
+    hist, edges = np.histogram(values, bins=nbins)
+    mids = 0.5 * (edges[1:] + edges[:-1])
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * mids)
+    mu0 = m0 / np.maximum(w0, 1)
+    mu1 = (m0[-1] - m0) / np.maximum(w1, 1)
+    between = w0 * w1 * (mu0 - mu1) ** 2
+    return float(edges[int(np.argmax(between[:-1])) + 1])
+
+
+def _noise_sigma(frame) -> float:
+    """Pixel noise RMS from the median absolute difference of horizontal neighbours."""
+    a = np.asarray(frame, dtype=float)
+    return float(1.4826 * np.median(np.abs(np.diff(a, axis=1))) / math.sqrt(2))
+
+
+def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
+                              minmass=None, noise_size=None, smoothing_size=None,
+                              threshold=None, percentile: float = 64.0) -> LocateParameters:
+    """Derive trackpy's locate parameters from the grain diameter and a few frames.
+
+    Parameters
+    ----------
+    sample_frames : sequence of 2-D arrays
+        A few frames of the movie (3-5 suffice).
+    diameter : float
+        Diameter of a grain's image, px.
+    separation, minmass, noise_size, smoothing_size : optional
+        Override the derived value.  Defaults: trackpy diameter = the largest
+        odd integer <= 0.8 ``diameter`` (dense grains touch; a mask as wide as
+        a grain would take in its neighbours' light); ``separation`` = 0.6
+        ``diameter`` (neighbours are one diameter apart, so trackpy's default
+        ``diameter + 1`` would drop grains); ``noise_size`` = 1 px;
+        ``smoothing_size`` (the bandpass long-wavelength cutoff, "roughly one
+        particle diameter" in the paper) = odd ``diameter``; ``threshold``
+        (bandpassed values below it are zeroed, which keeps pixel-noise maxima
+        in dark regions from becoming candidates) = half the pixel-noise RMS
+        estimated from the frames (an overestimate where grains are dense, so
+        about 4 RMS of the smoothed noise); ``minmass`` from the mass
+        distribution of the candidate features (below).
+
+    Notes
+    -----
+    ``minmass``: all candidate maxima are located with ``minmass=0``.  If
+    their log-mass distribution is bimodal (Otsu split with class medians a
+    factor > 3 apart) the split is the threshold, else ``0.2 * median``
+    (true grains have a unimodal mass distribution; noise maxima are faint).
+    """
+    import trackpy
+
+    D = require_positive(diameter, "diameter", "give the grain image diameter in px")
+    if D < 4:
+        msg = f"diameter must be >= 4 px for sub-pixel centroids, got {diameter!r}"
+        raise InvalidParameterError(msg)
+    tp_d = _odd(0.8 * D)
+    sep = 0.6 * D if separation is None else require_positive(separation, "separation")
+    ns = 1.0 if noise_size is None else require_positive(noise_size, "noise_size")
+    ss = _odd(D, floor=False) if smoothing_size is None else int(smoothing_size)
+    sample_frames = [np.asarray(f) for f in sample_frames]
+    sigma = float(np.median([_noise_sigma(f) for f in sample_frames])) if sample_frames \
+        else None
+    if threshold is None and sigma is not None:
+        threshold = 0.5 * sigma if sigma > 0 else None
+    method = "given"
+    if minmass is None:
+        masses = []
+        for f in sample_frames:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                c = trackpy.locate(f, tp_d, minmass=0, separation=sep, noise_size=ns,
+                                   smoothing_size=ss, percentile=percentile,
+                                   threshold=threshold, characterize=False)
+            masses.append(c["mass"].to_numpy())
+        m = np.concatenate(masses) if masses else np.array([])
+        m = m[m > 0]
+        if m.size < 10:
+            msg = ("found fewer than 10 bright features in the sample frames; check "
+                   f"--diameter ({D:g} px) or that grains are bright on a dark background")
+            raise InputDataError(msg)
+        lm = np.log(m)
+        cut = _otsu(lm)
+        lo, hi = np.median(lm[lm < cut]), np.median(lm[lm >= cut])
+        if hi - lo > math.log(3.0) and (lm >= cut).sum() >= 10:
+            minmass, method = float(math.exp(cut)), "otsu split of log mass"
+        else:
+            minmass, method = float(0.2 * np.median(m)), "0.2 x median mass"
+    else:
+        minmass = float(minmass)
+    return LocateParameters(grain_image_diameter=D, diameter=tp_d, separation=float(sep),
+                            minmass=float(minmass), noise_size=float(ns),
+                            smoothing_size=int(ss), percentile=float(percentile),
+                            threshold=None if threshold is None else float(threshold),
+                            minmass_method=method, noise_sigma=sigma)
+
+
+_WORKER_MOVIE: Movie | None = None
+
+
+def _init_worker(source):
+    global _WORKER_MOVIE
+    _WORKER_MOVIE = open_movie(source)
+
+
+def _locate_one(frame, t, kw):
+    import trackpy
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        f = trackpy.locate(np.asarray(frame), **kw)
+    f["frame"] = t
+    return f
+
+
+def _locate_chunk(indices, kw, frames=None):
+    out = []
+    for k, t in enumerate(indices):
+        frame = frames[k] if frames is not None else _WORKER_MOVIE[t]
+        out.append(_locate_one(frame, t, kw))
+    return out
+
+
+def locate_frames(movie, params: LocateParameters, *, frames=None, processes: int = 1,
+                  chunk: int = 16, progress: bool = True) -> pd.DataFrame:
+    """Locate grains in every frame, streaming (one frame in memory per worker).
+
+    Parameters
+    ----------
+    movie : Movie, path or array
+    params : LocateParameters
+    frames : sequence of int, optional
+        Frame indices (default all).
+    processes : int
+        Worker processes (each opens the movie itself, so frames are never
+        pickled when the movie is a file).
+    chunk : int
+        Frames per task.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+
+    Returns
+    -------
+    DataFrame with trackpy's feature columns (``x``, ``y``, ``mass``, ``size``,
+    ``ecc``, ``signal``, ``raw_mass``, ``ep``, ``frame``), in px.
+    """
+    from tqdm.auto import tqdm
+
+    movie = open_movie(movie)
+    idx = list(range(len(movie))) if frames is None else [int(t) for t in frames]
+    kw = params.trackpy_kwargs()
+    parts: list[pd.DataFrame] = []
+    bar = tqdm(total=len(idx), desc="locate", unit="frame", disable=not progress,
+               file=sys.stderr)
+    processes = max(1, int(processes))
+    chunks = [idx[i:i + chunk] for i in range(0, len(idx), chunk)]
+    if processes == 1 or len(chunks) == 1:
+        for t in idx:
+            parts.append(_locate_one(movie[t], t, kw))
+            bar.update(1)
+    else:
+        in_memory = movie.path is None
+        init_args = () if in_memory else (movie.path,)
+        with cf.ProcessPoolExecutor(max_workers=processes,
+                                    initializer=None if in_memory else _init_worker,
+                                    initargs=init_args) as pool:
+            futs = {}
+            for c in chunks:
+                fr = [movie[t] for t in c] if in_memory else None
+                futs[pool.submit(_locate_chunk, c, kw, fr)] = len(c)
+            for fut in cf.as_completed(futs):
+                parts.extend(fut.result())
+                bar.update(futs[fut])
+    bar.close()
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        msg = ("no grains located in any frame; check --diameter "
+               f"({params.grain_image_diameter:g} px) and --minmass ({params.minmass:g})")
+        raise InputDataError(msg)
+    f = pd.concat(parts, ignore_index=True)
+    del parts  # keep at most two copies of the feature table alive
+    f = f.sort_values(["frame", "y", "x"], ignore_index=True)
+    f["frame"] = f["frame"].astype(np.int64)
+    return f
+
+
+def locate_diagnostics(features: pd.DataFrame) -> dict:
+    """Features per frame and a pixel-locking check.
+
+    ``subpixel_mid_fraction``: fraction of ``x`` and ``y`` whose fractional
+    part lies in [0.25, 0.75), over 0.5.  1 means no pixel locking; well below
+    1 means centroids are pulled to pixel centres (a mask too small for the
+    blobs; try a larger ``--diameter``), which biases small displacements.
+    """
+    per_frame = features.groupby("frame").size()
+    frac = np.concatenate([np.mod(features["x"].to_numpy(), 1.0),
+                           np.mod(features["y"].to_numpy(), 1.0)])
+    mid = float(((frac >= 0.25) & (frac < 0.75)).mean() / 0.5) if frac.size else float("nan")
+    return {"n_frames_with_features": int(per_frame.size),
+            "features_per_frame_median": float(per_frame.median()),
+            "features_per_frame_min": int(per_frame.min()),
+            "subpixel_mid_fraction": mid}
