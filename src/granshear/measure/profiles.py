@@ -466,126 +466,11 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     coarse = max(1, int(np.ceil(n_frames * nb1 / 4e6)))
     n_fc = (n_frames + coarse - 1) // coarse
 
-    def fkey_of(f):
-        return f - f_min if coarse == 1 else (f - f_min) // coarse
-
-    # ---- the full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments
-    F = np.zeros((n_fc * nb1, len(_STATS)))
-    lag = np.zeros((n_fc, 7)) if use_lags else None
-    n_lag = 0
-    n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
-    lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
-    n_gap_possible = not is_sorted_strict_unit and pairs is None
-    n_gap = n_gap_pairs
-    m = n_fc * nb1
-    inv_d, inv_w = 1.0 / D, 1.0 / w
-    if use_lags and pairs is not None:
-        nxt = np.full(n_rows, -1, dtype=np.int64)
-        nxt[pairs[0]] = pairs[1]
-    size = min(_CHUNK, max(n_cand, 1))
-    fb = [np.empty(size) for _ in range(8)]  # reused work buffers: no allocation churn
-    ib = [np.empty(size, dtype=np.int64) for _ in range(2)]
-    bb = [np.empty(size, dtype=bool) for _ in range(2)]
-    for c in range(n_chunks):
-        s0, e0 = c * _CHUNK, min(n_cand, (c + 1) * _CHUNK)
-        k = e0 - s0
-        f1, f2, f3, f4, f5, f6, f7, f8 = (buf[:k] for buf in fb)
-        i1, i2 = (buf[:k] for buf in ib)
-        same, valid = (buf[:k] for buf in bb)
-        if pairs is None:
-            np.equal(particle[s0 + 1:e0 + 1], particle[s0:e0], out=same)
-            f0 = frame[s0:e0]
-            dfr = np.subtract(frame[s0 + 1:e0 + 1], f0, out=i1)
-            np.equal(dfr, 1, out=valid)
-            valid &= same
-            if n_gap_possible:
-                n_gap += int(np.count_nonzero(same & (dfr > 1)))
-            xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
-            ra, rb = None, None
-        else:
-            ra, rb = pairs[0][s0:e0], pairs[1][s0:e0]
-            valid[:] = True
-            f0 = np.take(frame, ra, out=i2)
-            xa, xb = np.take(x, ra, out=f7), np.take(x, rb, out=f8)
-            ya, yb = np.take(y, ra, out=f5), np.take(y, rb, out=f6)
-        dx = np.subtract(xb, xa, out=f1)
-        dy = np.subtract(yb, ya, out=f2)
-        mx = np.add(xa, xb, out=f3)
-        mx *= 0.5
-        mx -= cx
-        my = np.add(ya, yb, out=f4)
-        my *= 0.5
-        my -= cy
-        # sqrt(mx^2 + my^2): np.hypot is ~7x slower and its overflow guard is not needed here
-        r = np.multiply(mx, mx, out=f5)
-        r += np.multiply(my, my, out=f6)
-        np.sqrt(r, out=r)
-        if not r.all() and np.any((r == 0) & valid):
-            msg = "a step midpoint coincides with the cell centre; the centre is wrong"
-            raise InputDataError(msg)
-        vp = np.multiply(mx, dy, out=f6)  # px/frame; scaled to d/frame in the sums
-        vp -= np.multiply(my, dx, out=f7)
-        vp /= r
-        vr = np.multiply(mx, dx, out=f8)
-        vr += np.multiply(my, dy, out=f7)
-        vr /= r
-        t = np.subtract(r, R, out=f1)
-        t *= inv_d
-        # columns: 0 inside the wall, 1..n_bins the bins, n_bins+1 beyond, n_bins+2 no step
-        b = np.multiply(t, inv_w, out=f2)
-        np.floor(b, out=b)
-        np.clip(b, -1, n_bins, out=b)
-        b += 1
-        # non-steps to column n_bins + 2, by arithmetic (a masked store is slow on random masks)
-        b -= n_bins + 2
-        b *= valid
-        b += n_bins + 2
-        yoff = np.subtract(b, 0.5, out=f3)  # offset from the bin centre: avoids cancellation
-        yoff *= w
-        np.subtract(t, yoff, out=yoff)
-        key = np.subtract(f0, f_min, out=i1)
-        if coarse > 1:
-            key //= coarse
-        key *= nb1
-        np.copyto(i2, b, casting="unsafe")
-        key += i2
-        F[:, 0] += np.bincount(key, minlength=m)
-        F[:, 1] += np.bincount(key, yoff, m)
-        F[:, 2] += np.bincount(key, np.multiply(yoff, yoff, out=f4), m)
-        F[:, 3] += np.bincount(key, vp, m)
-        F[:, 4] += np.bincount(key, np.multiply(vp, vp, out=f5), m)
-        F[:, 5] += np.bincount(key, np.multiply(vp, yoff, out=f7), m)
-        F[:, 6] += np.bincount(key, vr, m)
-        F[:, 7] += np.bincount(key, np.multiply(vr, vr, out=f1), m)
-        if noise_from_ep:
-            if ra is None:
-                e2 = ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2
-            else:
-                e2 = ep[ra] ** 2 + ep[rb] ** 2
-            F[:, 8] += np.bincount(key, e2, m)
-        if use_lags and c % lag_every == 0:
-            if ra is None:
-                e3 = min(e0, n_rows - 3)
-                ok = ((particle[s0 + 3:e3 + 3] == particle[s0:e3])
-                      & (frame[s0 + 3:e3 + 3] - frame[s0:e3] == 3))
-                r0 = np.flatnonzero(ok) + s0
-                rows = (r0, r0 + 1, r0 + 2, r0 + 3)
-            else:
-                r2 = nxt[rb]
-                r3 = np.where(r2 >= 0, nxt[np.maximum(r2, 0)], -1)
-                ok = r3 >= 0
-                rows = (ra[ok], rb[ok], r2[ok], r3[ok])
-            if rows[0].size:
-                n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, lag)
-
-    F = F.reshape(n_fc, nb1, len(_STATS))
-    col_n = F[:, :, 0].sum(axis=0)
-    n_inside, n_beyond = int(col_n[0]), int(col_n[n_bins + 1])
-    n_valid = int(col_n[:n_bins + 2].sum())
-    F = F[:, 1:n_bins + 1]
-    # px -> d in the velocity moments (and the ep noise)
-    for j, p_ in ((3, 1), (4, 2), (5, 1), (6, 1), (7, 2), (8, 2)):
-        F[:, :, j] *= inv_d**p_
+    F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid) = _accumulate(
+        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(cx, cy), R=R, D=D, w=w,
+        n_bins=n_bins, f_min=f_min, coarse=coarse, n_fc=n_fc, noise_from_ep=noise_from_ep,
+        use_lags=use_lags, n_gap_possible=not is_sorted_strict_unit and pairs is None)
+    n_gap += n_gap_pairs
     if n_valid == 0:
         msg = ("tracks contain no step between consecutive frames of the same particle; "
                "check that 'particle' links grains across frames (run the linker)")
@@ -752,6 +637,139 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     for wmsg in warnings:
         log.warning(wmsg)
     return ProfilesResult(table=table, metadata=metadata)
+
+
+def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_bins, f_min,
+                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible):
+    """The full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments.
+
+    Returns ``F`` (shape ``(n_fc, n_bins, len(_STATS))``, velocities in d),
+    the lag sums (or None), the number of lag segments, of steps across
+    gaps, and the counts (inside the wall, beyond the last bin, all steps).
+    """
+    cx, cy = center
+    n_rows = frame.size
+    nb1 = n_bins + 3
+
+    def fkey_of(f):
+        return f - f_min if coarse == 1 else (f - f_min) // coarse
+
+    F = np.zeros((n_fc * nb1, len(_STATS)))
+    lag = np.zeros((n_fc, 7)) if use_lags else None
+    n_lag = 0
+    n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
+    lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
+    n_gap = 0
+    m = n_fc * nb1
+    inv_d, inv_w = 1.0 / D, 1.0 / w
+    if use_lags and pairs is not None:
+        nxt = np.full(n_rows, -1, dtype=np.int64)
+        nxt[pairs[0]] = pairs[1]
+    size = min(_CHUNK, max(n_cand, 1))
+    fb = [np.empty(size) for _ in range(8)]  # reused work buffers: no allocation churn
+    ib = [np.empty(size, dtype=np.int64) for _ in range(2)]
+    bb = [np.empty(size, dtype=bool) for _ in range(2)]
+    for c in range(n_chunks):
+        s0, e0 = c * _CHUNK, min(n_cand, (c + 1) * _CHUNK)
+        k = e0 - s0
+        f1, f2, f3, f4, f5, f6, f7, f8 = (buf[:k] for buf in fb)
+        i1, i2 = (buf[:k] for buf in ib)
+        same, valid = (buf[:k] for buf in bb)
+        if pairs is None:
+            np.equal(particle[s0 + 1:e0 + 1], particle[s0:e0], out=same)
+            f0 = frame[s0:e0]
+            dfr = np.subtract(frame[s0 + 1:e0 + 1], f0, out=i1)
+            np.equal(dfr, 1, out=valid)
+            valid &= same
+            if n_gap_possible:
+                n_gap += int(np.count_nonzero(same & (dfr > 1)))
+            xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
+            ra, rb = None, None
+        else:
+            ra, rb = pairs[0][s0:e0], pairs[1][s0:e0]
+            valid[:] = True
+            f0 = np.take(frame, ra, out=i2)
+            xa, xb = np.take(x, ra, out=f7), np.take(x, rb, out=f8)
+            ya, yb = np.take(y, ra, out=f5), np.take(y, rb, out=f6)
+        dx = np.subtract(xb, xa, out=f1)
+        dy = np.subtract(yb, ya, out=f2)
+        mx = np.add(xa, xb, out=f3)
+        mx *= 0.5
+        mx -= cx
+        my = np.add(ya, yb, out=f4)
+        my *= 0.5
+        my -= cy
+        # sqrt(mx^2 + my^2): np.hypot is ~7x slower and its overflow guard is not needed here
+        r = np.multiply(mx, mx, out=f5)
+        r += np.multiply(my, my, out=f6)
+        np.sqrt(r, out=r)
+        if not r.all() and np.any((r == 0) & valid):
+            msg = "a step midpoint coincides with the cell centre; the centre is wrong"
+            raise InputDataError(msg)
+        vp = np.multiply(mx, dy, out=f6)  # px/frame; scaled to d/frame in the sums
+        vp -= np.multiply(my, dx, out=f7)
+        vp /= r
+        vr = np.multiply(mx, dx, out=f8)
+        vr += np.multiply(my, dy, out=f7)
+        vr /= r
+        t = np.subtract(r, R, out=f1)
+        t *= inv_d
+        # columns: 0 inside the wall, 1..n_bins the bins, n_bins+1 beyond, n_bins+2 no step
+        b = np.multiply(t, inv_w, out=f2)
+        np.floor(b, out=b)
+        np.clip(b, -1, n_bins, out=b)
+        b += 1
+        # non-steps to column n_bins + 2, by arithmetic (a masked store is slow on random masks)
+        b -= n_bins + 2
+        b *= valid
+        b += n_bins + 2
+        yoff = np.subtract(b, 0.5, out=f3)  # offset from the bin centre: avoids cancellation
+        yoff *= w
+        np.subtract(t, yoff, out=yoff)
+        key = np.subtract(f0, f_min, out=i1)
+        if coarse > 1:
+            key //= coarse
+        key *= nb1
+        np.copyto(i2, b, casting="unsafe")
+        key += i2
+        F[:, 0] += np.bincount(key, minlength=m)
+        F[:, 1] += np.bincount(key, yoff, m)
+        F[:, 2] += np.bincount(key, np.multiply(yoff, yoff, out=f4), m)
+        F[:, 3] += np.bincount(key, vp, m)
+        F[:, 4] += np.bincount(key, np.multiply(vp, vp, out=f5), m)
+        F[:, 5] += np.bincount(key, np.multiply(vp, yoff, out=f7), m)
+        F[:, 6] += np.bincount(key, vr, m)
+        F[:, 7] += np.bincount(key, np.multiply(vr, vr, out=f1), m)
+        if noise_from_ep:
+            if ra is None:
+                e2 = ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2
+            else:
+                e2 = ep[ra] ** 2 + ep[rb] ** 2
+            F[:, 8] += np.bincount(key, e2, m)
+        if use_lags and c % lag_every == 0:
+            if ra is None:
+                e3 = min(e0, n_rows - 3)
+                ok = ((particle[s0 + 3:e3 + 3] == particle[s0:e3])
+                      & (frame[s0 + 3:e3 + 3] - frame[s0:e3] == 3))
+                r0 = np.flatnonzero(ok) + s0
+                rows = (r0, r0 + 1, r0 + 2, r0 + 3)
+            else:
+                r2 = nxt[rb]
+                r3 = np.where(r2 >= 0, nxt[np.maximum(r2, 0)], -1)
+                ok = r3 >= 0
+                rows = (ra[ok], rb[ok], r2[ok], r3[ok])
+            if rows[0].size:
+                n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, lag)
+
+    F = F.reshape(n_fc, nb1, len(_STATS))
+    col_n = F[:, :, 0].sum(axis=0)
+    n_inside, n_beyond = int(col_n[0]), int(col_n[n_bins + 1])
+    n_valid = int(col_n[:n_bins + 2].sum())
+    F = F[:, 1:n_bins + 1]
+    # px -> d in the velocity moments (and the ep noise)
+    for j, p_ in ((3, 1), (4, 2), (5, 1), (6, 1), (7, 2), (8, 2)):
+        F[:, :, j] *= inv_d**p_
+    return F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid)
 
 
 def _density(mx, my, r, R, D, w, n_bins, n, n_frames):
