@@ -259,6 +259,82 @@ def _noise2_from_lags(L):
 
 # --------------------------------------------------------------------------- main
 
+def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
+    """Centre and inner radius (given or estimated) and the flow-direction check.
+
+    ``chords`` are the subsampled step ends ``(x0, y0, x1, y1)`` in px,
+    ``frames`` their frame numbers and ``group`` a split into two independent
+    halves (particle parity) for the centre fit.  Returns ``cx, cy, R``, the
+    geometry metadata and the midpoints ``(mx, my, r)`` about the centre.
+    """
+    xs0, ys0, xs1, ys1 = chords
+    geometry: dict[str, Any] = {"grain_diameter_px": D}
+    if center is None:
+        (cx, cy), cdiag = estimate_center(xs0, ys0, xs1, ys1, group=group)
+        geometry["center_source"] = ("estimated from the velocity field (chords perpendicular "
+                                     "to radii)")
+        # uncertainty: the scatter of the estimates from 8 consecutive parts of the record
+        fs = frames
+        part = np.minimum((np.argsort(np.argsort(fs, kind="stable")) * 8) // fs.size, 7)
+        est = []
+        for k in range(8):
+            h = part == k
+            try:
+                est.append(estimate_center(xs0[h], ys0[h], xs1[h], ys1[h], group=group[h])[0])
+            except InputDataError:
+                pass
+        # robust scatter (MAD): estimates from small parts of a short arc are heavy-tailed
+        if len(est) >= 3:
+            e = np.array(est)
+            mad = 1.4826 * np.median(np.abs(e - np.median(e, axis=0)), axis=0)
+            spread = float(np.hypot(*mad) / np.sqrt(len(est)))
+        else:
+            spread = float("nan")
+        cdiag["uncertainty_px"] = spread  # conservative on short arcs (small parts: dilution)
+        geometry["center_estimate"] = cdiag
+        if not spread <= 0.5 * D:
+            warnings.append(f"the estimated centre is uncertain by ~{spread:.3g} px (scatter "
+                            "over 8 parts of the record; small field of view?): y and the "
+                            "profiles inherit it; measure the centre and pass --center")
+    else:
+        try:
+            cx, cy = (float(c) for c in center)
+        except (TypeError, ValueError):
+            msg = f"center must be two numbers (cx, cy) in px, got {center!r}"
+            raise InvalidParameterError(msg) from None
+        if not (math.isfinite(cx) and math.isfinite(cy)):
+            msg = f"center must be finite, got {center!r}"
+            raise InvalidParameterError(msg)
+        geometry["center_source"] = "given"
+    geometry["center_px"] = [cx, cy]
+    smx, smy = 0.5 * (xs0 + xs1) - cx, 0.5 * (ys0 + ys1) - cy
+    sr = np.hypot(smx, smy)
+    if inner_radius is None:
+        R, rdiag = estimate_inner_radius(sr, D)
+        geometry["inner_radius_source"] = "estimated: innermost tracked grains touch the wall"
+        geometry["inner_radius_estimate"] = rdiag
+        if R <= 0:
+            msg = (f"estimated inner radius {R:.3g} px is not positive; the centre "
+                   f"({cx:.1f}, {cy:.1f}) px lies inside the tracked region. Give --inner-radius")
+            raise InputDataError(msg)
+    else:
+        R = require_positive(inner_radius, "inner_radius", "give it in px (--inner-radius)")
+        geometry["inner_radius_source"] = "given"
+    geometry["inner_radius_px"] = R
+
+    radial_fraction = _azimuthal_check(smx, smy, xs1 - xs0, ys1 - ys0)
+    geometry["radial_fraction_of_mean_motion"] = radial_fraction
+    if radial_fraction > 0.5:
+        msg = (f"the mean motion is not azimuthal about the centre ({cx:.1f}, {cy:.1f}) px: "
+               f"{radial_fraction:.0%} of it is radial. The centre is wrong (far from the cell "
+               "axis); give the correct --center or omit it to estimate it from the tracks")
+        raise InputDataError(msg)
+    if radial_fraction > 0.2:
+        warnings.append(f"{radial_fraction:.0%} of the coarse-grained mean motion is radial "
+                        "about the given centre; check the centre")
+    return cx, cy, R, geometry, (smx, smy, sr)
+
+
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
                      static_error=None, n_boot=200, rng=None, y_max=None,
                      noise_correction=True, shear_correction=True) -> ProfilesResult:
@@ -350,72 +426,9 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         r0s, r1s = pairs[0][sub], pairs[1][sub]
     xs0, ys0, xs1, ys1 = x[r0s], y[r0s], x[r1s], y[r1s]
 
-    geometry: dict[str, Any] = {"grain_diameter_px": D}
-    if center is None:
-        (cx, cy), cdiag = estimate_center(xs0, ys0, xs1, ys1,
-                                         group=(particle[r0s] % 2).astype(bool))
-        geometry["center_source"] = ("estimated from the velocity field (chords perpendicular "
-                                     "to radii)")
-        # uncertainty: the scatter of the estimates from 8 consecutive parts of the record
-        fs = frame[r0s]
-        part = np.minimum((np.argsort(np.argsort(fs, kind="stable")) * 8) // fs.size, 7)
-        est = []
-        for k in range(8):
-            h = part == k
-            try:
-                est.append(estimate_center(xs0[h], ys0[h], xs1[h], ys1[h],
-                                           group=(particle[r0s][h] % 2).astype(bool))[0])
-            except InputDataError:
-                pass
-        # robust scatter (MAD): estimates from small parts of a short arc are heavy-tailed
-        if len(est) >= 3:
-            e = np.array(est)
-            mad = 1.4826 * np.median(np.abs(e - np.median(e, axis=0)), axis=0)
-            spread = float(np.hypot(*mad) / np.sqrt(len(est)))
-        else:
-            spread = float("nan")
-        cdiag["uncertainty_px"] = spread  # conservative on short arcs (small parts: dilution)
-        geometry["center_estimate"] = cdiag
-        if not spread <= 0.5 * D:
-            warnings.append(f"the estimated centre is uncertain by ~{spread:.3g} px (scatter "
-                            "over 8 parts of the record; small field of view?): y and the "
-                            "profiles inherit it; measure the centre and pass --center")
-    else:
-        try:
-            cx, cy = (float(c) for c in center)
-        except (TypeError, ValueError):
-            msg = f"center must be two numbers (cx, cy) in px, got {center!r}"
-            raise InvalidParameterError(msg) from None
-        if not (math.isfinite(cx) and math.isfinite(cy)):
-            msg = f"center must be finite, got {center!r}"
-            raise InvalidParameterError(msg)
-        geometry["center_source"] = "given"
-    geometry["center_px"] = [cx, cy]
-    smx, smy = 0.5 * (xs0 + xs1) - cx, 0.5 * (ys0 + ys1) - cy
-    sr = np.hypot(smx, smy)
-    if inner_radius is None:
-        R, rdiag = estimate_inner_radius(sr, D)
-        geometry["inner_radius_source"] = "estimated: innermost tracked grains touch the wall"
-        geometry["inner_radius_estimate"] = rdiag
-        if R <= 0:
-            msg = (f"estimated inner radius {R:.3g} px is not positive; the centre "
-                   f"({cx:.1f}, {cy:.1f}) px lies inside the tracked region. Give --inner-radius")
-            raise InputDataError(msg)
-    else:
-        R = require_positive(inner_radius, "inner_radius", "give it in px (--inner-radius)")
-        geometry["inner_radius_source"] = "given"
-    geometry["inner_radius_px"] = R
-
-    radial_fraction = _azimuthal_check(smx, smy, xs1 - xs0, ys1 - ys0)
-    geometry["radial_fraction_of_mean_motion"] = radial_fraction
-    if radial_fraction > 0.5:
-        msg = (f"the mean motion is not azimuthal about the centre ({cx:.1f}, {cy:.1f}) px: "
-               f"{radial_fraction:.0%} of it is radial. The centre is wrong (far from the cell "
-               "axis); give the correct --center or omit it to estimate it from the tracks")
-        raise InputDataError(msg)
-    if radial_fraction > 0.2:
-        warnings.append(f"{radial_fraction:.0%} of the coarse-grained mean motion is radial "
-                        "about the given centre; check the centre")
+    cx, cy, R, geometry, (smx, smy, sr) = _resolve_geometry(
+        center, inner_radius, D, (xs0, ys0, xs1, ys1), frame[r0s],
+        (particle[r0s] % 2).astype(bool), warnings)
     sy = (sr - R) / D
 
     def inside_error(n_in, n_all):
