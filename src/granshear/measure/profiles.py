@@ -91,6 +91,7 @@ _RESOLVE_Z = 2.0
 # per-step sums accumulated per (frame, bin)
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
 _MAX_BINS = 10_000
+_MAX_BLOCKS = 20_000      # bootstrap blocks (the replicate matrix is n_boot x blocks)
 _CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
@@ -545,7 +546,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     m1, rho_v = _first_correlated_lags(F[:, :, 3], F[:, :, 0], thr, max_lag)
     m2, rho_u = _first_correlated_lags(F[:, :, 7], F[:, :, 0], thr, max_lag)
     mlag = max(m1, m2)
-    L = 2 * mlag + 1
+    # longer blocks than needed are still valid; cap the count to bound the bootstrap's cost
+    L = max(2 * mlag + 1, -(-n_fc // _MAX_BLOCKS))
     if n_fc // L < 10:
         warnings.append(f"only {n_fc // L} bootstrap block(s) of {L * coarse} frames: the errors "
                         "are unreliable; record more frames")
