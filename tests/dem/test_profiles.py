@@ -143,6 +143,17 @@ def test_steady_test(rng):
     assert not ok and not det["gap"]["passed"]
     ok, det = steady_test(_series(rng, 0.1, 10.0), _series(rng, 0.2, 10.0), "pressure")
     assert not det["sigma"]["passed"]
+    # a strongly drifting previous segment must not widen the tolerance
+    drift = _series(rng, 0.2, 10.0)
+    drift["y_top"] = np.linspace(18.0, 10.5, 40)
+    drift["sigma_bottom"] = drift["sigma_top"] = np.linspace(0.0, 0.15, 40)
+    ok, det = steady_test(drift, _series(rng, 0.2, 10.0), "pressure")
+    assert not det["gap"]["passed"] and not det["sigma"]["passed"]
+    # nor may a drift inside the last segment pass
+    last = _series(rng, 0.2, 10.0)
+    last["y_top"] = np.linspace(10.2, 9.8, 40)
+    ok, det = steady_test(_series(rng, 0.2, 10.0), last, "pressure")
+    assert not det["gap"]["passed"]
 
 
 def test_fit_power_law_and_decay_length():

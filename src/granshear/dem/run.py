@@ -11,12 +11,12 @@
 3. :func:`granshear.dem.profiles.bin_profiles` on the dumps, block means of the
    wall stresses over the production window.
 
-*Steady state*: the means of the shear stress (both walls) and of the gap
-(constant pressure) or the normal stress (constant volume) over the last two
-segments differ by less than three combined standard errors (4 block means per
-segment) or by less than ``rtol`` of their value (3% for stresses, 0.5% for the
-gap).  If ``max_segments`` pass without it, production runs anyway and the
-result says ``steady = False`` with a warning.
+*Steady state* (:func:`steady_test`): for the shear stress (both walls) and the
+gap (constant pressure) or the normal stress (constant volume), the last segment
+shows no significant drift and its mean agrees with the previous segment's, both
+within three (detrended block) standard errors or ``rtol`` of the value (3% for
+stresses, 0.5% for the gap).  If ``max_segments`` pass without it, production runs
+anyway and the result says ``steady = False`` with a warning.
 
 *Restart*: every segment ends with a LAMMPS restart file and is recorded in
 ``lammps/state.json``; ``resume=True`` continues from the last finished segment
@@ -78,28 +78,56 @@ class RunResult:
                 "wallclock_s": self.wallclock, "warnings": self.warnings}
 
 
-def _series_stats(s: dict, mode: str) -> dict:
+def _quantities(s: dict, mode: str) -> dict[str, np.ndarray]:
     sigma = 0.5 * (s["sigma_bottom"] + s["sigma_top"])
-    second = (s["y_top"] - s["y_bottom"]) if mode == "pressure" else 0.5 * (
-        s["p_bottom"] + s["p_top"])
-    out = {}
-    for name, v in (("sigma", sigma), ("gap" if mode == "pressure" else "p", second)):
-        out[name] = block_mean(v, 4) if len(v) >= 4 else (float(np.mean(v)), math.inf)
-    return out
+    if mode == "pressure":
+        return {"sigma": sigma, "gap": s["y_top"] - s["y_bottom"]}
+    return {"sigma": sigma, "p": 0.5 * (s["p_bottom"] + s["p_top"])}
+
+
+def _detrended(v: np.ndarray, n_blocks: int) -> tuple[float, float, float, float]:
+    """Mean, its standard error, drift over the series and its error, from block means.
+
+    The errors come from the scatter of the block means about their straight line,
+    so a steady drift shows as a drift, not as noise.
+    """
+    blocks = np.array([b.mean() for b in np.array_split(v, n_blocks)])
+    t = np.arange(n_blocks) - (n_blocks - 1) / 2
+    slope = float((t * (blocks - blocks.mean())).sum() / (t * t).sum())
+    res = blocks - blocks.mean() - slope * t
+    sd = math.sqrt((res * res).sum() / max(1, n_blocks - 2))
+    return (float(v.mean()), sd / math.sqrt(n_blocks), slope * n_blocks,
+            sd / math.sqrt((t * t).sum()) * n_blocks)
 
 
 def steady_test(previous: dict, last: dict, mode: str, *, rtol_stress: float = 0.03,
-                rtol_gap: float = 0.005) -> tuple[bool, dict]:
-    """Compare two segments' wall series; return (steady, per-quantity details)."""
-    a, b = _series_stats(previous, mode), _series_stats(last, mode)
+                rtol_gap: float = 0.005, n_blocks: int = 8) -> tuple[bool, dict]:
+    """Compare two segments' wall series; return (steady, per-quantity details).
+
+    For the shear stress and the gap (or the normal stress) it requires that the
+    last segment has no significant drift (its drift, from a straight line through
+    ``n_blocks`` block means, is below ``max(3 errors, rtol |mean|)``) and that the
+    two segments' means differ by less than ``max(3 sqrt(2) SE, rtol |mean|)``,
+    ``SE`` the detrended block error of the *last* segment (a drifting earlier
+    segment must not widen the tolerance).
+    """
+    qa, qb = _quantities(previous, mode), _quantities(last, mode)
     details, ok = {}, True
-    for name in a:
-        (m1, e1), (m2, e2) = a[name], b[name]
+    for name in qa:
+        va, vb = qa[name], qb[name]
+        if len(vb) < 2 * n_blocks or len(va) < 2:
+            details[name] = {"passed": False, "why": "too few samples"}
+            ok = False
+            continue
+        m1 = float(va.mean())
+        m2, se, drift, drift_err = _detrended(vb, n_blocks)
         rtol = rtol_gap if name == "gap" else rtol_stress
-        tol = max(3.0 * math.hypot(e1, e2), rtol * abs(0.5 * (m1 + m2)))
-        passed = abs(m2 - m1) <= tol
+        floor = rtol * abs(m2)
+        tol = max(3.0 * math.sqrt(2.0) * se, floor)
+        drift_tol = max(3.0 * drift_err, floor)
+        passed = abs(m2 - m1) <= tol and abs(drift) <= drift_tol
         details[name] = {"previous": m1, "last": m2, "difference": m2 - m1, "tolerance": tol,
-                         "passed": bool(passed)}
+                         "drift": drift, "drift_tolerance": drift_tol, "passed": bool(passed)}
         ok &= passed
     return bool(ok), details
 
