@@ -87,6 +87,7 @@ def main(argv=None):
     tp_, to = min(t_plain), min(t_ours)
     fp, vp = _score(plain, m.truth, cell)
     fo, vo = _score(ours.tracks, m.truth, cell)
+    _, vt = _score(m.truth, m.truth, cell)  # the exact steps, same grains in view
     print("command:", "python " + " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])))
     print(f"movie: {args.frames} frames {n}x{n} px, {len(m.truth) / args.frames:.0f} grains "
           f"per frame, wall-row speed {args.v_wall} d/frame"
@@ -97,6 +98,7 @@ def main(argv=None):
           f"(min of {args.repeat}); correct links {fp:.4f}; wall-row V {vp:+.3f} d/frame")
     print(f"granshear flow-predicted (defaults + locate + {ours.diagnostics['n_links']} links): "
           f"{to:.2f} s; correct links {fo:.4f}; wall-row V {vo:+.3f} d/frame")
+    print(f"truth: wall-row V {vt:+.3f} d/frame (mean of the exact steps)")
     print(f"ratio ours/plain = {to / tp_:.2f}  (target <= 1.5)")
     return 0
 
