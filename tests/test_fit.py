@@ -404,3 +404,24 @@ def test_fit_is_invariant_under_units_of_speed(rng, scale_v, scale_dv):
         assert fit.stderr[k] == pytest.approx(ref.stderr[k], rel=1e-3), k
     assert fit.U == pytest.approx(scale_v * ref.U, rel=1e-6)
     assert fit.A == pytest.approx(scale_dv * ref.A, rel=1e-6)
+
+
+def test_glued_wall_row_is_dropped(rng):
+    df = _good(rng)
+    df.loc[0, ["v", "dv_perp"]] = [1.0, 0.02]  # moves with the wall, fluctuates little
+    df.loc[0, ["v_err", "dv_perp_err"]] = [1e-6, 1e-6]
+    fit = fit_two_region(df, height=16)
+    assert fit.residuals["y"][0] == df.y[1]
+    assert any("rigid (glued) layer" in w for w in fit.warnings)
+    assert fit.beta == pytest.approx(1.75, rel=0.1)
+
+
+def test_fit_range(rng):
+    df = _good(rng)
+    fit = fit_two_region(df, height=16, y_min=1.0, y_max=12.0)
+    assert fit.residuals["y"].min() >= 1.0 and fit.residuals["y"].max() <= 12.0
+    assert fit.y_range == (1.0, 12.0)
+    assert fit.as_dict()["y_range"] == {"y_min": 1.0, "y_max": 12.0}
+    assert any("fit range" in w for w in fit.warnings)
+    with pytest.raises(InputDataError, match="too few usable bins"):
+        fit_two_region(df, height=16, y_min=14.0)

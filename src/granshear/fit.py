@@ -125,6 +125,7 @@ class Profiles:
     fluctuation: str
     warnings: list[str] = field(default_factory=list)
     spacing: float | None = None  # of the table's bin centres when uniform (before dropping)
+    y_range: tuple[float | None, float | None] = (None, None)  # requested fit range
 
     @property
     def n(self) -> int:
@@ -153,14 +154,18 @@ def _column(df: pd.DataFrame, name: str) -> np.ndarray:
 
 
 def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "perp",
-                     min_bins: int = MIN_BINS) -> Profiles:
+                     min_bins: int = MIN_BINS, y_min: float | None = None,
+                     y_max: float | None = None, wall_layer: bool = True) -> Profiles:
     """Validate a profiles table and keep its finite bins.
 
     Bins with NaN in ``v`` or the chosen fluctuation (or in a present error
     column) are dropped with a recorded warning; missing error columns are
-    recorded too.  Raises :class:`InputDataError` naming the problem for
-    missing columns, ``y`` outside ``[0, height]``, duplicate ``y``,
-    infinite values, non-positive errors or fewer than ``min_bins`` usable bins.
+    recorded too.  Bins outside ``[y_min, y_max]`` (grain diameters) are left
+    out.  With ``wall_layer``, leading bins whose fluctuation is below half its
+    maximum (grains glued to the moving wall) are dropped with a warning.
+    Raises :class:`InputDataError` naming the problem for missing columns,
+    ``y`` outside ``[0, height]``, duplicate ``y``, infinite values,
+    non-positive errors or fewer than ``min_bins`` usable bins.
     """
     if fluctuation not in FLUCTUATIONS:
         msg = f"fluctuation must be one of {sorted(FLUCTUATIONS)}, got {fluctuation!r}"
@@ -217,19 +222,41 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
     if (~keep).any():
         warnings.append(f"dropped {int((~keep).sum())} bin(s) with NaN (unresolved) at "
                         f"y = {np.round(y[~keep], 3).tolist()}")
-    # a bin without any fluctuation is a rigid layer (grains glued to the wall), which
-    # the model, with deltaV = deltaV0 > 0 up to y_w, does not describe
-    rigid = keep & (np.abs(dv) <= 1e-6 * np.nanmax(np.abs(dv), initial=0.0))
-    if rigid.any():
-        keep &= ~rigid
-        warnings.append(f"dropped {int(rigid.sum())} bin(s) without velocity fluctuation "
-                        f"(a rigid, e.g. glued, layer) at y = {np.round(y[rigid], 3).tolist()}")
     d = np.diff(np.sort(y))
     spacing = float(d[0]) if d.size and np.allclose(d, d[0], rtol=1e-6, atol=1e-9) else None
     order = np.argsort(y[keep])
     y, v, dv = y[keep][order], v[keep][order], dv[keep][order]
     v_err = None if errs["v"] is None else errs["v"][keep][order]
     dv_err = None if errs[dcol] is None else errs[dcol][keep][order]
+    sel = np.ones(y.size, bool)
+    lo = -np.inf if y_min is None else float(y_min)
+    hi = np.inf if y_max is None else float(y_max)
+    if y_min is not None or y_max is not None:
+        sel = (y >= lo) & (y <= hi)
+        if (~sel).any():
+            warnings.append(f"fit range y in [{lo:g}, {hi:g}] d excludes "
+                            f"{int((~sel).sum())} bin(s)")
+    if wall_layer and sel.any():
+        # grains glued to (or locked on) the moving wall move with it and fluctuate far less
+        # than the sheared grains beyond; the model's deltaV is largest at the wall, so
+        # leading bins below half the maximum are that rigid layer, not the flow
+        dmax = np.max(dv[sel])
+        first_max = int(np.flatnonzero(sel & (dv == dmax))[0])
+        rigid = np.zeros(y.size, bool)
+        for i in np.flatnonzero(sel):
+            if i >= first_max or not dv[i] < 0.5 * dmax:
+                break
+            rigid[i] = True
+        if rigid.any():
+            sel &= ~rigid
+            warnings.append(
+                f"dropped {int(rigid.sum())} bin(s) next to the moving wall at y = "
+                f"{np.round(y[rigid], 3).tolist()} whose {dcol} is below half its maximum: a "
+                "rigid (glued) layer moving with the wall, not described by the model "
+                "(set y_min / --y-min to choose the fit range yourself)")
+    y, v, dv = y[sel], v[sel], dv[sel]
+    v_err = None if v_err is None else v_err[sel]
+    dv_err = None if dv_err is None else dv_err[sel]
     for name, e in (("v_err", v_err), (f"{dcol}_err", dv_err)):
         if e is not None and (e <= 0).any():
             msg = (f"profiles column {name!r} has non-positive standard errors at "
@@ -243,7 +270,9 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
         warnings.append(f"{dcol!r} is negative (noise-dominated) at "
                         f"y = {np.round(y[dv < 0], 3).tolist()}")
     _check_decay(y, v, dv, dcol)
-    return Profiles(y, v, dv, v_err, dv_err, fluctuation, warnings, spacing)
+    return Profiles(y, v, dv, v_err, dv_err, fluctuation, warnings, spacing,
+                    (None if y_min is None else float(y_min),
+                     None if y_max is None else float(y_max)))
 
 
 def _check_decay(y, v, dv, dcol):
@@ -429,6 +458,7 @@ class TwoRegionFit:
     nfev: int
     bin_width: float = 0.0
     y_w_interval: tuple[float, float] | None = None
+    y_range: tuple[float | None, float | None] = (None, None)
     names: tuple[str, ...] = PARAMS
 
     def model(self) -> TwoRegion:
@@ -450,6 +480,7 @@ class TwoRegionFit:
             "height": self.height,
             "fluctuation": self.fluctuation,
             "bin_width": self.bin_width,
+            "y_range": {"y_min": self.y_range[0], "y_max": self.y_range[1]},
             "delta": self.delta, "y_w": self.y_w, "beta": self.beta, "alpha": self.alpha,
             "U": self.U, "A": self.A,
             "stderr": dict(self.stderr),
@@ -589,7 +620,8 @@ def _jacobian(fun, x, lo, hi, rel=1e-6):
 def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
                    fluctuation: str = "perp", y_w_max: float | None = None,
                    bin_width: float | str | None = "auto", max_iter: int = 4,
-                   profile_y_w: bool = False) -> TwoRegionFit:
+                   profile_y_w: bool = False, y_min: float | None = None,
+                   y_max: float | None = None) -> TwoRegionFit:
     """Fit the two-region model jointly to ``v(y)`` and the RMS fluctuation ``dv(y)``.
 
     Parameters
@@ -618,6 +650,9 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         the cost.  It is always computed when ``y_w`` sits on a bound or is
         nearly degenerate with the amplitude (``y_w`` within the first bins);
         ``stderr["y_w"]`` is then half its width.
+    y_min, y_max : float, optional
+        Fit range in ``y`` (grain diameters) when ``profiles`` is a table
+        (see :func:`prepare_profiles`).
 
     Returns
     -------
@@ -631,7 +666,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         Bad ``height`` or ``fluctuation``.
     """
     p = profiles if isinstance(profiles, Profiles) else prepare_profiles(
-        profiles, height=height, fluctuation=fluctuation)
+        profiles, height=height, fluctuation=fluctuation, y_min=y_min, y_max=y_max)
     height = float(height)
     warnings = list(p.warnings)
     width, why = resolve_bin_width(p.y, bin_width, p.spacing)
@@ -760,7 +795,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
         dof=dof, chi2_dof=chi2 / dof if dof > 0 else float("nan"), residuals=resid,
         success=status == 0, status=status, message=message, fluctuation=p.fluctuation,
         noise_model=noise, warnings=warnings, profile_y_w=prof, nfev=nfev, bin_width=width,
-        y_w_interval=interval)
+        y_w_interval=interval, y_range=p.y_range)
 
 
 # ----------------------------------------------------------------- scaling fit

@@ -42,6 +42,10 @@ def register(sub) -> None:
     f.add_argument("--bin-width", default="auto", metavar="W|auto",
                    help="width of the profile bins in d; the model is averaged over each bin "
                         "(default auto: the spacing of uniformly spaced bins; 0: point values)")
+    f.add_argument("--y-min", type=float, default=None,
+                   help="fit only bins with y >= this (d); leading bins of glued grains "
+                        "(fluctuation below half its maximum) are dropped anyway")
+    f.add_argument("--y-max", type=float, default=None, help="fit only bins with y <= this (d)")
     f.add_argument("--min-snr", type=float, default=3.0,
                    help="scaling fit: a bin is resolved when value/error >= this (default 3)")
     f.add_argument("-o", "--output", required=True, metavar="FIT.json", help="output JSON")
@@ -73,7 +77,8 @@ def _run_fit(args) -> int:
     check_output(out, force=args.force, name="--output")  # before any work
     check_output(sidecar_path(out), force=args.force, name="sidecar")
     table = load_profiles(args.profiles)
-    prof = prepare_profiles(table, height=args.height, fluctuation=args.fluctuation)
+    prof = prepare_profiles(table, height=args.height, fluctuation=args.fluctuation,
+                            y_min=args.y_min, y_max=args.y_max)
     bin_width = args.bin_width
     if bin_width != "auto":
         try:
@@ -93,7 +98,8 @@ def _run_fit(args) -> int:
     write_sidecar(out, command=_command(args),
                   parameters={"profiles": str(args.profiles), "height": args.height,
                               "fluctuation": args.fluctuation, "min_snr": args.min_snr,
-                              "bin_width": fit.bin_width},
+                              "bin_width": fit.bin_width, "y_min": args.y_min,
+                              "y_max": args.y_max},
                   diagnostics={"status": fit.status, "message": fit.message,
                                "chi2_dof": fit.chi2_dof, "nfev": fit.nfev,
                                "noise_model": fit.noise_model},

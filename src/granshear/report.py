@@ -240,7 +240,9 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         for t in targets:
             check_output(t, force=force, name="report output")
             check_output(sidecar_path(t), force=force, name="sidecar")
-    prof = prepare_profiles(profiles, height=fit["height"], fluctuation=fit["fluctuation"])
+    rng = fit.get("y_range") or {}
+    prof = prepare_profiles(profiles, height=fit["height"], fluctuation=fit["fluctuation"],
+                            y_min=rng.get("y_min"), y_max=rng.get("y_max"))
     warnings = list(fit.get("warnings", []))
     skipped: dict[str, str] = {}
     figs = {"fig2_velocity": plot.velocity_figure(prof, fit),
