@@ -112,8 +112,10 @@ def register_force(subparsers) -> argparse.ArgumentParser:
     p.add_argument("sensor", help="sensor table, .csv or .parquet: time (s), displacement")
     p.add_argument("-o", "--output", required=True, help="output table .csv or .parquet "
                    "(a JSON sidecar <output>.json is written beside it)")
-    p.add_argument("--filled-height", type=float, metavar="H", help="filled height (mm)")
-    p.add_argument("--motor-hz", type=float, metavar="F", help="motor rotation rate (Hz)")
+    p.add_argument("--filled-height", type=float, metavar="H", help="filled height of grains "
+                   "on the cylinder, mm (required here or as [force] filled_height_mm)")
+    p.add_argument("--motor-hz", type=float, metavar="F", help="motor rotation rate, Hz "
+                   "(required here or as [force] motor_hz)")
     p.add_argument("--units", choices=sorted(LENGTH_UNITS_M),
                    help="displacement unit (default: from the column name, e.g. displacement_mm)")
     p.add_argument("--time-column", help="name of the time column (default: time)")
