@@ -260,7 +260,7 @@ class QuasiSteadyFriction:
 
     def scalar(self, v: float) -> float:
         """Fast ``mu(v)`` for one ``v >= 0`` (table lookup; see :meth:`__call__`)."""
-        if v <= self.U_s:
+        if v < self.U_s:
             return self.static_friction
         u = (math.log(v) - self._z0) / self._h
         i = int(u)
@@ -349,21 +349,63 @@ def linear_stability_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFri
             "stable": bool(b > 0)}
 
 
+class _Joined:
+    """Dense output of consecutive solve_ivp segments."""
+
+    def __init__(self, sols):
+        self.sols = sols
+        self.edges = np.array([s.t[-1] for s in sols])
+
+    def __call__(self, t):
+        t = np.asarray(t, float)
+        k = np.clip(np.searchsorted(self.edges, t), 0, len(self.sols) - 1)
+        out = np.empty((2,) + t.shape)
+        for i in np.unique(k):
+            m = k == i
+            out[:, m] = self.sols[i].sol(t[m])
+        return out
+
+
 def _slip_phase(slider, friction, t0, phi0, v0, t_stop, rtol):
+    """One slip: (1) while ``v < U_s`` the stress is the constant ``mu_s``, until ``v``
+    reaches ``U_s``; (2) on the flow curve until ``v`` falls back to ``U_s``, where the
+    slip ends (the rest of the stop, ``~ M U_s/(mu_s - K phi)``, is neglected).  The
+    stages keep the integrator off the kink of the regularised stress at ``U_s``."""
     M, K, G, V = slider.mass, slider.stiffness, slider.damping, slider.drive
+    Us = friction.U_s
+    mus = friction.static_friction
 
-    def f(t, y):
-        # a forward slip: mu(v <= 0) = mu_s keeps the force continuous at the start
-        return [V - y[1], (K * y[0] - friction.scalar(max(y[1], 0.0)) - G * y[1]) / M]
+    def f1(t, y):
+        return [V - y[1], (K * y[0] - mus - G * y[1]) / M]
 
-    def stop(t, y):
-        return y[1]
+    def f2(t, y):
+        return [V - y[1], (K * y[0] - friction.scalar(max(y[1], Us)) - G * y[1]) / M]
 
-    stop.terminal, stop.direction = True, -1
-    sol = solve_ivp(f, (t0, t_stop), [phi0, v0], method="DOP853", events=stop,
-                    rtol=rtol, atol=1e-12 * max(V, 1e-12), dense_output=True,
-                    max_step=slider.period / 12)
-    return sol
+    def up(t, y):
+        return y[1] - Us
+
+    def down(t, y):
+        return y[1] - Us
+
+    up.terminal, up.direction = True, +1
+    down.terminal, down.direction = True, -1
+    opts = dict(method="DOP853", rtol=rtol, atol=1e-12 * max(V, 1e-12), dense_output=True,
+                max_step=slider.period / 12)
+    sols = []
+    t, y = t0, [phi0, v0]
+    if v0 < Us:
+        s1 = solve_ivp(f1, (t, t_stop), y, events=up, **opts)
+        if s1.status == -1:
+            return s1, None
+        sols.append(s1)
+        if s1.status != 1:
+            return s1, _Joined(sols)
+        t, y = float(s1.t[-1]), [float(s1.y[0, -1]), Us * (1 + 1e-12)]
+    s2 = solve_ivp(f2, (t, t_stop), y, events=down, **opts)
+    if s2.status == -1:
+        return s2, None
+    sols.append(s2)
+    return s2, _Joined(sols)
 
 
 def simulate_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFriction, *,
@@ -414,10 +456,10 @@ def simulate_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFriction, *
                 break
             stuck, v = False, 0.0
             continue
-        sol = _slip_phase(slider, friction, t, phi, v, t_end, rtol)
+        sol, dense = _slip_phase(slider, friction, t, phi, v, t_end, rtol)
         if sol.status == -1:
             raise ConvergenceError(f"slip integration failed: {sol.message}")
-        segs.append(("slip", t, sol.t[-1], sol.sol))
+        segs.append(("slip", t, sol.t[-1], dense))
         n_slips += 1
         t = float(sol.t[-1])
         phi, v = float(sol.y[0, -1]), 0.0
@@ -622,9 +664,16 @@ def simulate_coupled(slider: SpringSlider, model, *, t_end: float,
     def stop(t, y):
         return y[m] - stick_speed * V
 
+    def eos(t, y):
+        # the slip heats the wall layer towards x = 1 (rho = 0): stop before the equation
+        # of state leaves its range
+        _, s = model.full(y[:m], y[m])
+        return 0.98 - float(np.max(s * s))
+
     stop.terminal, stop.direction = True, -1
+    eos.terminal, eos.direction = True, -1
     sol = solve_ivp(f, (0.0, t_end), y0, method="BDF", jac=jac, rtol=rtol, atol=atol,
-                    events=stop, dense_output=True)
+                    events=(stop, eos), dense_output=True)
     if sol.status == -1:
         return SliderRun(*(np.empty(0),) * 6, regime="failed", slips={}, linear={},
                          status=2, message=sol.message)
@@ -632,16 +681,23 @@ def simulate_coupled(slider: SpringSlider, model, *, t_end: float,
     Y = sol.sol(tt)
     mu = np.array([model.wall_stress(Y[:m, i], Y[m, i]) for i in range(len(tt))])
     vel = Y[m]
+    stuck = sol.status == 1 and len(sol.t_events[0]) > 0
+    hot = sol.status == 1 and len(sol.t_events[1]) > 0
     status = 1 if sol.status == 1 else 0
-    regime = ("stick-slip" if status == 1 else
-              classify_velocity(tt[tt > tt[-1] / 3], vel[tt > tt[-1] / 3], V)["regime"])
+    if stuck:
+        regime, msg = "stick-slip", f"cylinder stopped (first stick) at t = {sol.t[-1]:.4g}"
+    elif hot:
+        regime = "unresolved"
+        msg = (f"stopped at t = {sol.t[-1]:.4g}: the slip heated the wall layer to "
+               "rho0 T/P = 0.98 (rho -> 0), outside the equation of state")
+    else:
+        late = tt > tt[-1] / 3
+        regime, msg = classify_velocity(tt[late], vel[late], V)["regime"], "reached t_end"
     return SliderRun(t=tt, velocity=vel, stretch=Y[m + 1], stress=K * Y[m + 1], granular=mu,
                      stuck=vel < stick_speed * V, regime=regime, slips={},
                      linear=linear_stability_coupled(slider, model), status=status,
-                     message=("cylinder stopped (first stick) at t = %.4g" % sol.t[-1]
-                              if status == 1 else "reached t_end"),
-                     diagnostics={"nfev": int(sol.nfev), "njev": int(sol.njev),
-                                  "order": model.n})
+                     message=msg, diagnostics={"nfev": int(sol.nfev), "njev": int(sol.njev),
+                                               "order": model.n})
 
 
 # ------------------------------------------------------------ phase diagram
