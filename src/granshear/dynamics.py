@@ -345,8 +345,8 @@ def linear_stability_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFri
     lam = np.roots([slider.mass, b, slider.stiffness])
     g = float(lam.real.max())
     return {"growth_rate": g, "frequency": float(np.abs(lam.imag).max()),
-            "hopf_margin": b, "dmu_dU": dmu, "friction": float(mu),
-            "stable": bool(b > 0)}
+            "hopf_margin": b, "dmu_dU": dmu, "friction": float(min(mu, friction.static_friction)),
+            "stable": bool(b > 0), "on_plateau": bool(V <= friction.U_s)}
 
 
 class _Joined:
@@ -408,6 +408,23 @@ def _slip_phase(slider, friction, t0, phi0, v0, t_stop, rtol):
     return s2, _Joined(sols)
 
 
+def _horizon(friction, K, M, V, cycles):
+    """``cycles`` x the larger of the natural period and the estimated stick-slip cycle.
+
+    A slip released at ``mu_s`` swings to about ``v_peak = V + (mu_s - mu_ss(V))/(K M)**0.5``
+    and drops the stress by ``~2 (mu_s - mu_ss(v_peak))``, which the motor reloads at
+    ``K V``.
+    """
+    K, M, V = (np.asarray(a, float) for a in (K, M, V))
+    mus = friction.static_friction
+    mu_V, _ = friction.steady(V)
+    v_peak = V + np.maximum(mus - mu_V, 0.0) / np.sqrt(K * M)
+    mu_p, _ = friction.steady(v_peak)
+    period = 2 * np.pi * np.sqrt(M / K)
+    reload = 2.0 * np.maximum(mus - mu_p, 0.0) / (K * V)
+    return cycles * np.maximum(period, reload + 0.5 * period)
+
+
 def simulate_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFriction, *,
                           cycles: int = 12, t_end: float | None = None,
                           start: str = "rest", perturbation: float = 1e-3,
@@ -431,10 +448,8 @@ def simulate_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFriction, *
         raise InvalidParameterError(f"start must be 'rest' or 'sliding', got {start!r}")
     M, K, V = slider.mass, slider.stiffness, slider.drive
     mus = friction.static_friction
-    mu_V, _ = friction.steady(V)
     if t_end is None:
-        reload = 2.0 * max(mus - float(mu_V), 0.0) / (K * V)
-        t_end = cycles * max(slider.period, reload + 0.5 * slider.period)
+        t_end = float(_horizon(friction, K, slider.mass, V, cycles))
     t_end = _pos(t_end, "t_end")
     segs = []   # (kind, t0, t1, payload)
     t = 0.0
@@ -740,8 +755,9 @@ def critical_air_flow(slider: SpringSlider, friction: QuasiSteadyFriction, drive
     """Air flow above which steady sliding is linearly stable (level (a)), per drive rate.
 
     Solves ``Gamma/p**0.5 + mu_ss'(V/p**0.5) = 0`` for ``p = 1 - q/q_max``.  NaN where
-    steady sliding is stable already without air (``q_c = 0`` would be reported as 0)
-    or still unstable at ``p = p_min``.
+    steady sliding is still unstable at ``p = p_min``, or where the drive is at or below the
+    cap speed ``U_s`` (on the static-friction plateau the criterion only tests the
+    regularisation); 0 where it is stable already without air.
     """
     drive = np.atleast_1d(np.asarray(drive, float))
     out = np.full(drive.shape, np.nan)
@@ -750,6 +766,8 @@ def critical_air_flow(slider: SpringSlider, friction: QuasiSteadyFriction, drive
             return linear_stability_quasi_steady(
                 slider.with_drive(V).at_pressure(math.exp(lnp)), friction)["hopf_margin"]
 
+        if V <= friction.U_s:
+            continue
         m0, m1 = margin(0.0), margin(math.log(p_min))
         if m0 > 0:
             out[i] = 0.0
@@ -883,10 +901,7 @@ def phase_diagram(slider: SpringSlider, friction: QuasiSteadyFriction, drive, ai
     M = np.array([c.mass for c in cells])
     G = np.array([c.damping for c in cells])
     Vp = np.array([c.drive for c in cells])
-    mu_V, _ = friction.steady(Vp)
-    period = 2 * np.pi * np.sqrt(M / K)
-    reload = 2.0 * np.maximum(friction.static_friction - mu_V, 0.0) / (K * Vp)
-    t_end = cycles * np.maximum(period, reload + 0.5 * period)
+    t_end = _horizon(friction, K, M, Vp, cycles)
     out = _batch_quasi_steady(K, M, G, Vp, friction, t_end)
     regime[...] = out["regime"].reshape(shape)
     pp = np.array([1 - q / q_max for V in drive for q in air])
