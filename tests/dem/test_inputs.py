@@ -119,3 +119,43 @@ def test_processor_grid_fills_every_rank(n):
 def test_processor_grid_refuses_thin_domains():
     with pytest.raises(InvalidParameterError, match="ranks"):
         processor_grid(64, 5.0, 5.0, 5.0)
+
+
+def test_annular_packing_fits_between_the_cylinders(rng):
+    c = CellConfig(geometry="annular", mode="volume", inner_radius=5, gap=6, lz=5,
+                   n_grains=1300)
+    p = build_packing(c, rng)
+    assert p.growth > 1  # shrunk to fit, grown in the first segment
+    flow = p.types == 1
+    r = np.hypot(p.positions[:, 0], p.positions[:, 1])
+    a = 0.5 * p.diameters
+    assert np.all(r[flow] - a[flow] > 5 + c.roughness + 0.5)
+    assert np.all(r[flow] + a[flow] < 11 - c.roughness - 0.5)
+    assert np.abs(r[p.types == 2] - 5).max() <= c.roughness
+    assert np.abs(r[p.types == 3] - 11).max() <= c.roughness
+    f = p.positions[flow]
+    dx = f[:, None, :] - f[None, :, :]
+    lz = c.box[1]
+    dx[..., 2] -= lz * np.round(dx[..., 2] / lz)
+    dist = np.linalg.norm(dx, axis=-1) + 10 * np.eye(len(f))
+    assert np.all(dist > a[flow][:, None] + a[flow][None, :])
+
+
+def test_annular_script_rotates_the_inner_cylinder():
+    c = CellConfig(geometry="annular", mode="volume", inner_radius=5, gap=6, lz=5,
+                   n_grains=1300, speed=0.5)
+    s = segment_script(c, Segment(0, "grow", 1000, growth=1.3), start="cell.data",
+                       lammps_seed=3)
+    period = 2 * math.pi * 5 / (0.5 * c.speed_unit)
+    assert f"fix drive bottom move rotate 0.0 0.0 0.0 0.0 0.0 1.0 {period:.10g}" in s
+    assert "atom_style sphere 1" in s and "boundary f f p" in s
+    assert "fix grow flow adapt 1 atom diameter v_grow scale yes reset no" in s
+    assert "ramp(1.0,1.3)" in s and "run 500" in s
+    p = segment_script(c, Segment(2, "production", 100, dump_every=10), start="seg_1.restart",
+                       lammps_seed=3)
+    assert "adapt" not in p and "dump frames flow custom 10" in p
+
+
+def test_annular_needs_constant_volume():
+    with pytest.raises(InvalidParameterError, match="mode"):
+        CellConfig(geometry="annular", gap=6)

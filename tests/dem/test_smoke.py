@@ -116,3 +116,19 @@ def test_smoke_constant_volume_under_mpi(tmp_path):
     assert np.prod([int(v) for v in line.split()[1:]]) == 2
     log = (tmp_path / "v" / "lammps" / "log.seg_3").read_text()
     assert "on 2 procs" in log
+
+
+@needs_lammps
+def test_smoke_annular(tmp_path):
+    from granshear.dem import run_cell
+
+    cfg = CellConfig(geometry="annular", mode="volume", inner_radius=4, gap=5, lz=4,
+                     n_grains=500, speed=0.5, segment_time=4, production_time=4, frames=8,
+                     min_segments=1, max_segments=1)
+    res = run_cell(cfg, tmp_path / "a", n_blocks=4)
+    assert [s["kind"] for s in res.segments] == ["grow", "equilibrate", "production"]
+    t = res.profiles.table
+    # grains grown to their diameters: mid-gap packing is dense
+    assert t["phi"].iloc[1:-1].min() > 0.45
+    assert t["V"].iloc[0] > t["V"].iloc[-1]  # sheared by the inner cylinder
+    assert res.stresses["p"] > 0 and math.isfinite(res.stresses["torque_balance"])

@@ -36,6 +36,8 @@ _CONFIG_FLAGS = (
     ("--sample-time", "sample_time", float, "wall time-series interval (tau)"),
     ("--frames", "frames", int, "per-atom frames dumped in production"),
     ("--seed", "seed", int, "random seed (packing and LAMMPS)"),
+    ("--geometry", "geometry", str, "'planar' or 'annular' (constant volume only)"),
+    ("--inner-radius", "inner_radius", float, "annular: radius of the rotating cylinder (d)"),
 )
 
 

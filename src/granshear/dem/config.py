@@ -19,6 +19,14 @@ random amount in ``[-roughness, roughness]``.  The bottom wall (type 2) moves at
 ``U`` along ``x``; the top wall (type 3) is at rest, either free to move along
 ``y`` under the constant load ``P`` (``mode="pressure"``) or fixed at the gap
 ``gap`` (``mode="volume"``).  Flow grains are type 1.
+
+Geometry (annular, constant volume only): the axis is ``z`` (periodic, length
+``lz``); the inner cylinder of glued grains (type 2, centres at radius
+``inner_radius``) rotates at surface speed ``U`` about it inside the outer one
+(type 3, radius ``inner_radius + gap``) at rest.  Flow is azimuthal, the gradient
+radial.  The flow grains start shrunk on a loose cylindrical lattice and are grown
+to their diameters during the first segment (``fix adapt``), which sets the volume
+without moving a wall.
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ from ..errors import InvalidParameterError
 __all__ = ["CellConfig", "Packing", "build_packing", "MODES", "GEOMETRIES"]
 
 MODES = ("pressure", "volume")
-GEOMETRIES = ("planar",)
+GEOMETRIES = ("planar", "annular")
 DENSITY = 6.0 / math.pi  # solid density giving m = 1 for d = 1
 HEX_ROW = math.sqrt(3.0) / 2.0
 
@@ -109,6 +117,7 @@ class CellConfig:
     frames: int = 120
     seed: int = 20011307
     geometry: str = "planar"
+    inner_radius: float = 8.0
 
     def __post_init__(self):
         def bad(name, why):
@@ -129,7 +138,13 @@ class CellConfig:
         if self.mode not in MODES:
             bad("mode", f"must be one of {MODES}")
         if self.geometry not in GEOMETRIES:
-            bad("geometry", f"must be one of {GEOMETRIES} (annular is not implemented)")
+            bad("geometry", f"must be one of {GEOMETRIES}")
+        if self.geometry == "annular":
+            if self.mode != "volume":
+                bad("mode", "must be 'volume' in the annular geometry (the outer cylinder is "
+                    "fixed)")
+            if not (math.isfinite(self.inner_radius) and self.inner_radius >= 3):
+                bad("inner_radius", "must be >= 3 d")
         if self.mode == "volume":
             if self.gap is None or not math.isfinite(self.gap) or self.gap <= 3:
                 bad("gap", "must be given and > 3 d at constant volume (mode='volume')")
@@ -177,15 +192,27 @@ class CellConfig:
 
     @property
     def box(self) -> tuple[float, float, int, int]:
-        """``(Lx, Lz, nx, nrows)`` of the hexagonal wall lattice (spacing d)."""
-        nx = max(4, round(self.lx))
+        """``(Lx, Lz, nx, nrows)`` of the hexagonal wall lattice (spacing d).
+
+        Annular: ``Lx`` is the inner circumference ``2 pi R`` and ``nx`` the grains
+        per ring of the inner wall.
+        """
         nrows = max(4, 2 * round(self.lz / (2 * HEX_ROW)))
+        if self.geometry == "annular":
+            nx = max(12, round(2 * math.pi * self.inner_radius))
+            return 2 * math.pi * self.inner_radius, nrows * HEX_ROW, nx, nrows
+        nx = max(4, round(self.lx))
         return float(nx), nrows * HEX_ROW, nx, nrows
 
     @property
     def area(self) -> float:
+        """Area of the moving wall (d^2): ``Lx Lz`` (planar) or ``2 pi R Lz`` (annular)."""
         lx, lz, _, _ = self.box
         return lx * lz
+
+    @property
+    def outer_radius(self) -> float:
+        return self.inner_radius + float(self.gap or 0.0)
 
     @property
     def contact_time(self) -> float:
@@ -220,6 +247,7 @@ class Packing:
     positions: np.ndarray
     box: tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
     top_y: float
+    growth: float = 1.0  # diameters are to be multiplied by this in the first segment
 
     @property
     def n(self) -> int:
@@ -240,7 +268,10 @@ def build_packing(config: CellConfig, rng: np.random.Generator) -> Packing:
     In pressure mode the top wall starts above the grains and falls under the load.
     At constant volume the grains must fit below ``gap`` at the lattice spacing;
     otherwise the run first compacts the cell under ``P`` (see :mod:`.run`).
+    Annular: see :func:`_annular_packing`.
     """
+    if config.geometry == "annular":
+        return _annular_packing(config, rng)
     lx, lz, nx, nrows = config.box
     w = config.polydispersity
     spacing = 1.0 + w + 0.05
@@ -261,3 +292,57 @@ def build_packing(config: CellConfig, rng: np.random.Generator) -> Packing:
     diam = np.concatenate([d_flow, np.ones(len(bottom) + len(topw))])
     box = ((0.0, lx), (-1.5, top + 1.5), (0.0, lz))
     return Packing(types, diam, pos, box, top)
+
+
+def _ring_wall(radius, nrows, roughness, rng):
+    n = max(12, round(2 * math.pi * radius))
+    it, iz = np.meshgrid(np.arange(n), np.arange(nrows), indexing="ij")
+    theta = 2 * math.pi * (it + 0.5 * (iz % 2)) / n
+    r = radius + rng.uniform(-roughness, roughness, size=theta.shape)
+    z = (iz + 0.5) * HEX_ROW
+    return np.column_stack([(r * np.cos(theta)).ravel(), (r * np.sin(theta)).ravel(),
+                            z.ravel()])
+
+
+def _annular_packing(config: CellConfig, rng: np.random.Generator) -> Packing:
+    """Two rough cylinders and shrunk flow grains on rings between them.
+
+    The flow grains' diameters are scaled by ``1/growth`` so that they fit on a
+    lattice with no overlaps; the first segment grows them back.
+    """
+    _, lz, _, nrows = config.box
+    R, Ro = config.inner_radius, config.outer_radius
+    w = config.polydispersity
+    clear = 0.5 + config.roughness + 0.05
+    for shrink in np.linspace(1.0, 0.4, 61):
+        dmax = shrink * (1 + w)
+        spacing = dmax + 0.02
+        radii = np.arange(R + clear + dmax / 2, Ro - clear - dmax / 2 + 1e-9, spacing)
+        nz = math.floor(lz / spacing)
+        per_ring = np.floor(2 * math.pi * radii / spacing).astype(int)
+        if nz >= 1 and len(radii) and per_ring.sum() * nz >= config.n_grains:
+            break
+    else:
+        msg = (f"{config.n_grains} grains cannot be placed between radii {R:g} and {Ro:g} "
+               f"over lz = {lz:.3g} d even shrunk to 0.4 d; enlarge the gap or lz")
+        from ..errors import InvalidParameterError
+
+        raise InvalidParameterError(msg)
+    sites = []
+    for r, n in zip(radii, per_ring):
+        theta = 2 * math.pi * (np.arange(n) + rng.uniform()) / n
+        for k in range(nz):
+            sites.append(np.column_stack([r * np.cos(theta), r * np.sin(theta),
+                                          np.full(n, (k + 0.5) * lz / nz)]))
+    sites = np.vstack(sites)
+    pick = np.sort(rng.choice(len(sites), size=config.n_grains, replace=False))
+    flow = sites[pick]
+    d_flow = rng.uniform(1 - w, 1 + w, size=config.n_grains) * shrink
+    inner = _ring_wall(R, nrows, config.roughness, rng)
+    outer = _ring_wall(Ro, nrows, config.roughness, rng)
+    pos = np.vstack([flow, inner, outer])
+    types = np.concatenate([np.full(len(flow), 1), np.full(len(inner), 2),
+                            np.full(len(outer), 3)])
+    diam = np.concatenate([d_flow, np.ones(len(inner) + len(outer))])
+    L = Ro + 1.5
+    return Packing(types, diam, pos, ((-L, L), (-L, L), (0.0, lz)), Ro, growth=1.0 / shrink)

@@ -71,7 +71,7 @@ class Engine:
         Raises :class:`LammpsRunError` with LAMMPS' ERROR line on failure.
         """
         t0 = time.perf_counter()
-        screen = Path(cwd) / (Path(log_file).stem + ".screen")
+        screen = Path(cwd) / (Path(log_file).name + ".screen")
         first_step = None
         with open(screen, "w") as out:
             proc = subprocess.Popen(self.command(script, log_file), cwd=cwd,

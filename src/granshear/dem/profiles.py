@@ -87,8 +87,9 @@ def bin_profiles(y, velocity, radius, *, edges, area, n_blocks: int = 8,
         Grain radii (d); mass is ``(2 radius)**3``.
     edges : ndarray, shape (B + 1,)
         Increasing bin edges in ``y`` (d).
-    area : float
-        Wall area ``Lx Lz`` (d^2).
+    area : float or ndarray, shape (B,)
+        Wall area ``Lx Lz`` (d^2), or per bin (annular: ``2 pi r Lz`` at the bin centre,
+        so that ``area * width`` is the shell volume).
     n_blocks : int
         Blocks of consecutive frames for the uncertainties (``2 <= n_blocks <= F``).
     speed_unit : float
@@ -164,7 +165,8 @@ def bin_profiles(y, velocity, radius, *, edges, area, n_blocks: int = 8,
             part = slab_volume(yc[ok], af[ok], edges[j[ok]], edges[j[ok] + 1])
             vol[block_of_frame[f]] += np.bincount(j[ok], weights=part, minlength=nbins)
     frames_per_block = np.bincount(block_of_frame, minlength=nb)[:, None]
-    phi = vol / (area * w[None, :] * frames_per_block)
+    area = np.broadcast_to(np.asarray(area, dtype=float), (nbins,))
+    phi = vol / (area[None, :] * w[None, :] * frames_per_block)
 
     def stat(arr, scale=1.0):
         arr = np.asarray(arr, dtype=float) * scale

@@ -160,14 +160,17 @@ def _save_state(work: Path, state: dict):
     write_json(_state_path(work), state, force=True, name="run state")
 
 
-def _plan(config: CellConfig, done: list) -> Segment | None:
+def _plan(config: CellConfig, done: list, growth: float = 1.0) -> Segment | None:
     """The next segment to run, or None when production is finished."""
     kinds = [s["kind"] for s in done]
     k = len(done)
     seg_steps = config.steps(config.segment_time)
     if "production" in kinds:
         return None
-    if config.mode == "volume":
+    if config.geometry == "annular":
+        if k == 0:
+            return Segment(0, "grow", seg_steps, growth=growth)
+    elif config.mode == "volume":
         if k == 0:
             return Segment(0, "compact", seg_steps)
         if k == 1:
@@ -223,13 +226,16 @@ def run_cell(config: CellConfig, outdir: str | Path, *, engine: Engine | None = 
     if engine.nprocs > 1:
         lx, lz, _, _ = config.box
         ly = config.gap or (config.n_grains * math.pi / 6 / (0.6 * config.area))
+        if config.geometry == "annular":
+            lx = ly = 2 * config.outer_radius + 3
         grid = processor_grid(engine.nprocs, lx, ly + 2, lz)
     t_start = time.perf_counter()
     if not state["segments"]:
         rng = np.random.default_rng(config.seed)
         packing = build_packing(config, rng)
         (work / "cell.data").write_text(data_file(packing))
-    while (seg := _plan(config, state["segments"])) is not None:
+        state["growth"] = packing.growth
+    while (seg := _plan(config, state["segments"], state.get("growth", 1.0))) is not None:
         if seg.kind == "approach":
             seg = Segment(seg.index, "approach", seg.steps,
                           approach_steps=config.steps(0.5 * config.segment_time))
@@ -284,19 +290,39 @@ def reduce_production(config: CellConfig, outdir: str | Path, *, engine: dict | 
     stresses = {}
     for key in ("sigma_bottom", "sigma_top", "p_bottom", "p_top"):
         stresses[key], stresses[key + "_err"] = block_mean(series[key], n_blocks)
-    stresses["sigma"] = 0.5 * (stresses["sigma_bottom"] + stresses["sigma_top"])
-    stresses["p"] = 0.5 * (stresses["p_bottom"] + stresses["p_top"])
-    stresses["sigma_err"] = 0.5 * math.hypot(stresses["sigma_bottom_err"], stresses["sigma_top_err"])
-    stresses["p_err"] = 0.5 * math.hypot(stresses["p_bottom_err"], stresses["p_top_err"])
+    if config.geometry == "annular":  # stresses differ between the walls: the moving one's
+        for q in ("sigma", "p"):
+            stresses[q], stresses[q + "_err"] = stresses[q + "_bottom"], stresses[q + "_bottom_err"]
+        rb, rt = float(np.mean(series["y_bottom"])), float(np.mean(series["y_top"]))
+        stresses["torque_balance"] = (stresses["sigma_top"] * rt**2
+                                      / (stresses["sigma_bottom"] * rb**2))
+    else:
+        stresses["sigma"] = 0.5 * (stresses["sigma_bottom"] + stresses["sigma_top"])
+        stresses["p"] = 0.5 * (stresses["p_bottom"] + stresses["p_top"])
+        stresses["sigma_err"] = 0.5 * math.hypot(stresses["sigma_bottom_err"],
+                                                 stresses["sigma_top_err"])
+        stresses["p_err"] = 0.5 * math.hypot(stresses["p_bottom_err"], stresses["p_top_err"])
     stresses["gap"], stresses["gap_err"] = block_mean(series["y_top"] - series["y_bottom"],
                                                       n_blocks)
     stresses["friction"] = stresses["sigma"] / stresses["p"]
     stresses["friction_err"] = abs(stresses["friction"]) * math.hypot(
         stresses["sigma_err"] / stresses["sigma"], stresses["p_err"] / stresses["p"])
     edges = np.arange(0.0, gap + 1e-9, bin_width)  # whole bins only
-    vel = np.stack([frames["vx"], frames["vy"], frames["vz"]], axis=-1)
-    prof = bin_profiles(frames["y"] - yb, vel, frames["radius"][0], edges=edges,
-                        area=config.area, n_blocks=min(n_blocks, frames.n_frames),
+    if config.geometry == "annular":
+        # (flow, gradient, vorticity) = (azimuthal, radial, axial); y = r - R_inner
+        x, y = frames["x"], frames["y"]
+        r = np.hypot(x, y)
+        ct, st_ = x / r, y / r
+        vx, vy = frames["vx"], frames["vy"]
+        vel = np.stack([-st_ * vx + ct * vy, ct * vx + st_ * vy, frames["vz"]], axis=-1)
+        ypos = r - yb
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        area = 2 * math.pi * (yb + centres) * config.box[1]
+    else:
+        vel = np.stack([frames["vx"], frames["vy"], frames["vz"]], axis=-1)
+        ypos, area = frames["y"] - yb, config.area
+    prof = bin_profiles(ypos, vel, frames["radius"][0], edges=edges,
+                        area=area, n_blocks=min(n_blocks, frames.n_frames),
                         speed_unit=config.speed_unit, rho0d3=config.rho0d3,
                         p_bottom=stresses["p_bottom"], body_force=config.body_force)
     eq = [s for s in segs if s["kind"] == "equilibrate"]

@@ -20,6 +20,7 @@ both normal stresses positive: ``sigma_b = -F_x(bottom)/A``, ``P_b = -F_y(bottom
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .config import DENSITY, CellConfig, Packing
@@ -35,7 +36,8 @@ DUMP_COLUMNS = ("id", "type", "radius", "x", "y", "z", "vx", "vy", "vz")
 class Segment:
     """One LAMMPS invocation.
 
-    ``kind``: ``"equilibrate"`` (top wall as in ``config.mode``), ``"compact"``
+    ``kind``: ``"equilibrate"`` (top wall as in ``config.mode``), ``"grow"`` (annular:
+    grow the flow grains' diameters by ``growth`` in the first half), ``"compact"``
     (constant-volume runs: first under the load ``P``), ``"approach"`` (move the top
     wall to ``config.gap`` in ``approach_steps``, then hold it), ``"production"``
     (as ``equilibrate`` plus per-atom dumps).
@@ -46,6 +48,7 @@ class Segment:
     steps: int
     approach_steps: int = 0
     dump_every: int = 0
+    growth: float = 1.0
 
 
 def data_file(packing: Packing) -> str:
@@ -78,6 +81,9 @@ def segment_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed:
 
     ``processors`` is the MPI grid (see :func:`granshear.dem.engine.processor_grid`).
     """
+    if config.geometry == "annular":
+        return _annular_script(config, seg, start=start, lammps_seed=lammps_seed,
+                               processors=processors)
     area = config.area
     U = config.speed * config.speed_unit  # LAMMPS units
     dt = config.timestep
@@ -142,6 +148,84 @@ def segment_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed:
     else:
         if not load_top:
             out.append("fix hold top move linear 0.0 0.0 0.0")
+        if seg.kind == "production":
+            out += [f"dump frames flow custom {seg.dump_every} dump_{seg.index}.txt "
+                    + " ".join(DUMP_COLUMNS),
+                    "dump_modify frames sort id format float %.7g"]
+        out.append(f"run {seg.steps}")
+    out.append(f"write_restart seg_{seg.index}.restart")
+    return "\n".join(out) + "\n"
+
+
+def _annular_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed: int,
+                    processors=None) -> str:
+    """Annular cell: inner cylinder (type 2) rotating about ``z``, outer (type 3) fixed.
+
+    Wall stresses from torques and radial forces on the wall grains:
+    ``sigma = |torque| / (2 pi R^2 Lz)`` and ``P = |sum f_r| / (2 pi R Lz)`` at the
+    inner (``R``) and outer (``R + gap``) centre radii; the series' ``y_bottom`` and
+    ``y_top`` are the mean radii of the two walls' grains.
+    """
+    R, Ro = config.inner_radius, config.outer_radius
+    _, lz, _, _ = config.box
+    U = config.speed * config.speed_unit
+    period = 2 * math.pi * R / U if U > 0 else 1e30
+    dt = config.timestep
+    k = config.sample_steps
+    thermo = max(k, seg.steps // 20 // k * k)
+    read = (f"read_data {start}" if start.endswith(".data") else f"read_restart {start}")
+    a_in, a_out = 2 * math.pi * R * lz, 2 * math.pi * Ro * lz
+    skin = 0.3 + (0.5 * (1 + config.polydispersity) * (seg.growth - 1) if seg.growth > 1 else 0)
+    out = [
+        f"# granshear DEM annular segment {seg.index} ({seg.kind}), written by granshear.dem",
+        "units lj", "atom_style sphere 1", "dimension 3", "boundary f f p",
+        "comm_modify vel yes",
+        *([f"processors {processors[0]} {processors[1]} {processors[2]}"] if processors else []),
+        read, _contact(config).rstrip(),
+        f"neighbor {skin:.4g} bin",
+        "neigh_modify delay 0 every 1 check yes exclude type 2 2 exclude type 3 3 "
+        "exclude type 2 3",
+        "group flow type 1", "group bottom type 2", "group top type 3",
+        f"timestep {dt:.10g}",
+        "fix integrate flow nve/sphere",
+        f"fix drive bottom move rotate 0.0 0.0 0.0 0.0 0.0 1.0 {period:.10g}",
+        "fix hold top move linear 0.0 0.0 0.0",
+    ]
+    if config.body_force > 0:
+        out.append("variable rr0 atom sqrt(x*x+y*y)")
+        out.append(f"variable gx atom {config.body_force:.10g}*mass*x/v_rr0")
+        out.append(f"variable gy atom {config.body_force:.10g}*mass*y/v_rr0")
+        out.append("fix body flow addforce v_gx v_gy 0.0")
+    if seg.index == 0:
+        out.append(f"velocity flow create 0.01 {lammps_seed} dist gaussian mom yes")
+    if seg.growth > 1:
+        out += [f"variable grow equal ramp(1.0,{seg.growth:.10g})",
+                "fix grow flow adapt 1 atom diameter v_grow scale yes reset no"]
+    out += [
+        "variable rr atom sqrt(x*x+y*y)",
+        "variable tq atom x*fy-y*fx",
+        "variable fr atom (x*fx+y*fy)/v_rr",
+        "compute fb bottom reduce sum v_tq v_fr",
+        "compute ft top reduce sum v_tq v_fr",
+        "compute yb bottom reduce ave v_rr", "compute yt top reduce ave v_rr",
+        "compute ke flow ke",
+        f"variable sb equal -c_fb[1]/{R * a_in:.10g}",
+        f"variable pb equal -c_fb[2]/{a_in:.10g}",
+        f"variable st equal c_ft[1]/{Ro * a_out:.10g}",
+        f"variable pt equal c_ft[2]/{a_out:.10g}",
+        "variable ybm equal c_yb", "variable ytm equal c_yt",
+        f"variable kin equal c_ke/{config.n_grains}",
+        f"fix series all ave/time 1 {k} {k} v_sb v_pb v_st v_pt v_ybm v_ytm v_kin "
+        f"file walls_{seg.index}.dat",
+        f"thermo {thermo}",
+        "thermo_style custom step time v_sb v_pb v_st v_pt v_ytm cpu",
+        "thermo_modify norm no flush yes",
+    ]
+    if seg.growth > 1:
+        grow_steps = seg.approach_steps or seg.steps // 2
+        out += [f"run {grow_steps}", "unfix grow", "neighbor 0.3 bin",
+                f"run {seg.steps - grow_steps}"]
+    else:
         if seg.kind == "production":
             out += [f"dump frames flow custom {seg.dump_every} dump_{seg.index}.txt "
                     + " ".join(DUMP_COLUMNS),

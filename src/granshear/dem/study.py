@@ -128,7 +128,7 @@ def _model_friction(cfg: CellConfig, U: float, gap: float) -> tuple[float, float
         closure = Closure(restitution=cfg.restitution, phi_c=cfg.phi_c)
     except NoFlowError as exc:
         return math.nan, math.nan, str(exc)
-    semi = float(flow_curve(closure, U).friction[0]) if U > 0 else math.nan
+    semi = float(np.ravel(flow_curve(closure, U).friction)[0]) if U > 0 else math.nan
     res = solve_cell(closure, U, gap, walls=(Wall.kapitza(), Wall.kapitza()))
     return (res.friction if res.success else math.nan), semi, res.message
 
