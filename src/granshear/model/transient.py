@@ -313,8 +313,9 @@ class TransientResult:
         ``solve_cell`` at the final speed: friction, wall temperature, and the
         relative differences of the final state from it.
     relaxation : dict
-        Late-time exponential fits ``|f(t) - f_inf| ~ A exp(-t/theta)`` of friction and
-        wall temperature: ``theta`` and the fit's window and rms log residual.
+        Late-time exponential fits ``|f(t) - f_inf| ~ A exp(-t/theta)`` of the friction,
+        the wall temperature and the velocity profile (its largest deviation from the
+        final steady profile): ``theta`` and the fit's window and rms log residual.
     energy : dict
         ``thermal_change`` (``E(t_end) - E(0)``), ``sources`` (time integral of
         ``heating - dissipation + flux_in - flux_out``) and their relative difference
@@ -480,7 +481,9 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
         after = sol.t >= t_ramp
         relax = {"friction": relaxation_time(sol.t[after], mu[after], ref.friction),
                  "wall_temperature": relaxation_time(sol.t[after], X[after, 0],
-                                                     ref.wall_temperature)}
+                                                     ref.wall_temperature),
+                 "velocity_profile": relaxation_time(
+                     sol.t[after], np.abs(V[after] - ref.velocity).max(axis=1), 0.0)}
     return TransientResult(
         True, 0, "reached t_end", sol.t, Ut, mu, X[:, 0], X[:, -1], model.y, V, X,
         steady=steady, relaxation=relax, energy=energy,
