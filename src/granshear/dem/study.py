@@ -69,7 +69,11 @@ def _runs(base: CellConfig, field: str, values, outdir, *, label, engine, resume
 
 
 def fit_power_law(x, y, yerr=None):
-    """Weighted least-squares ``ln y = ln A + a ln x``; returns (a, a_err, A)."""
+    """Weighted least-squares ``ln y = ln A + a ln x``; returns (a, a_err, A).
+
+    ``a_err`` is from the scatter about the line when ``yerr`` is None, else from
+    ``yerr`` inflated by ``chi^2/dof`` when that exceeds 1.
+    """
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = (x > 0) & (y > 0) & np.isfinite(x) & np.isfinite(y)
     if ok.sum() < 2:
@@ -85,7 +89,10 @@ def fit_power_law(x, y, yerr=None):
     coef, *_ = np.linalg.lstsq(A * W, ly * W[:, 0], rcond=None)
     res = ly - A @ coef
     dof = max(1, len(lx) - 2)
-    cov = np.linalg.pinv((A * W).T @ (A * W)) * max(1.0, (w * res**2).sum() / dof)
+    chi2 = (w * res**2).sum() / dof
+    # without errors the scatter is the error; with errors, never claim better than them
+    scale = chi2 if yerr is None else max(1.0, chi2)
+    cov = np.linalg.pinv((A * W).T @ (A * W)) * scale
     return float(coef[1]), float(math.sqrt(cov[1, 1])), float(math.exp(coef[0]))
 
 
@@ -221,6 +228,32 @@ def restitution_study(base: CellConfig, restitutions, outdir, *, engine=None, re
 
 
 # --------------------------------------------------------------- constitutive
+def _crossover_fit(x, eta_bar):
+    """Least squares in ``ln eta_bar`` of the closure's ``eta0/x + eta1/x**beta``."""
+    from scipy.optimize import least_squares
+
+    lx, le = np.log(x), np.log(eta_bar)
+
+    def res(p):
+        e0, e1, b = np.exp(p[0]), np.exp(p[1]), 1.0 + np.exp(p[2])
+        return np.log(e0 / x + e1 / x**b) - le
+
+    best = None
+    for b0 in (1.2, 1.75, 2.5):
+        r = least_squares(res, [0.0, np.log(0.1), np.log(b0 - 1.0)])
+        if best is None or r.cost < best.cost:
+            best = r
+    e0, e1, b = np.exp(best.x[0]), np.exp(best.x[1]), 1.0 + np.exp(best.x[2])
+    try:
+        J = best.jac
+        cov = np.linalg.inv(J.T @ J) * (2 * best.cost / max(1, len(lx) - 3))
+        b_err = float(np.exp(best.x[2]) * math.sqrt(cov[2, 2]))
+    except np.linalg.LinAlgError:
+        b_err = math.nan
+    return {"eta0": float(e0), "eta1": float(e1), "beta": float(b), "beta_err": b_err,
+            "rms_log_residual": float(np.sqrt(2 * best.cost / len(lx))), "points": len(lx)}
+
+
 def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: bool = False,
                        x_max_beta: float = 0.02):
     """Equation of state and viscosity from the bulk bins of finished runs.
@@ -235,7 +268,7 @@ def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: boo
       ``beta`` = minus the slope of ``ln eta_bar`` on the bins with ``x < x_max_beta``
       (model: Enskog 1, paper 1.75, mode coupling 2.58).
     """
-    rows = []
+    rows, run_rows = [], []
     for d in run_dirs:
         r = load_run(d)
         prof, st, cfg = r["profiles"], r["stresses"], r["config"]
@@ -250,6 +283,15 @@ def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: boo
             eta = st["sigma"] / gamma_lj
             eta_bar = eta / np.sqrt(T_lj)
         keep = (y > wall_margin) & (y < gap - wall_margin)
+        if keep.sum() >= 2:
+            g_fit = -np.polyfit(y[keep], prof["V"].to_numpy()[keep], 1)[0]
+            T_mean = float(np.mean(T_lj[keep]))
+            run_rows.append({"run": str(d), "U": cfg.speed, "e": cfg.restitution,
+                             "phi": float(prof["phi"][keep].mean()),
+                             "x": float(prof["x"][keep].mean()),
+                             "gamma": float(g_fit),
+                             "eta_bar": st["sigma"] / (g_fit * cfg.speed_unit)
+                             / math.sqrt(T_mean)})
         for i in np.flatnonzero(keep):
             rows.append({"run": str(d), "U": cfg.speed, "e": cfg.restitution, "y": y[i],
                          "phi": prof["phi"].iloc[i], "phi_err": prof["phi_err"].iloc[i],
@@ -281,11 +323,36 @@ def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: boo
                 f"beta_near_rcp(x<{x_max_beta:g})": -b_near[0],
                 "beta_near_rcp_err": b_near[1], "bins_near": int(near.sum()),
                 "compare": {"enskog": 1.0, "paper": 1.75, "mode_coupling": 2.58}}
+    runs = pd.DataFrame(run_rows)
+    if len(runs) >= 2:
+        A = np.column_stack([np.ones(len(runs)), runs["x"]])
+        (c0, c1), *_ = np.linalg.lstsq(A, runs["phi"], rcond=None)
+        runs["xi"] = 1 - runs["phi"] / c0
+        fits["eos_run_means"] = {"phi_c": float(c0), "slope_a": float(-c1 / c0),
+                                 "runs": len(runs)}
+        for col in ("x", "xi"):
+            b = fit_power_law(runs[col], runs["eta_bar"])
+            fits[f"viscosity_run_means_vs_{col}"] = {"beta": -b[0], "beta_err": b[1],
+                                                     "eta1": b[2], "runs": len(runs)}
+        srt = runs.sort_values("x")
+        lx, le = np.log(srt["x"].to_numpy()), np.log(srt["eta_bar"].to_numpy())
+        fits["viscosity_local_slopes_vs_x"] = {
+            "x_mid": np.exp(0.5 * (lx[1:] + lx[:-1])).tolist(),
+            "beta_local": (-np.diff(le) / np.diff(lx)).tolist()}
+        if len(runs) >= 4:
+            fits["viscosity_crossover_fit"] = _crossover_fit(srt["x"].to_numpy(),
+                                                             srt["eta_bar"].to_numpy())
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
+    if len(runs):
+        _write_table(out / "constitutive_runs.csv", runs,
+                     command="granshear dem study constitutive", parameters={
+                         "runs": [str(d) for d in run_dirs], "wall_margin": wall_margin},
+                     diagnostics={"note": "bulk means per run; gamma from a straight line "
+                                  "through V(y), eta_bar = sigma/(gamma T^1/2)"}, force=force)
     _write_table(out / "constitutive.csv", table, command="granshear dem study constitutive",
                  parameters={"runs": [str(d) for d in run_dirs], "wall_margin": wall_margin,
                              "x_max_beta": x_max_beta},
                  diagnostics={"fits": fits}, force=force)
     log.info("constitutive fits: %s", json.dumps(fits, default=str))
-    return {"table": table, "fits": fits}
+    return {"table": table, "runs": runs, "fits": fits}
