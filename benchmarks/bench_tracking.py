@@ -4,7 +4,9 @@ Usage::
 
     python benchmarks/bench_tracking.py [--frames 100] [--size 256] [--v-wall 0.7] [--repeat 3]
 
-Both pipelines locate with the same trackpy parameters; ours additionally
+Wall-clock and CPU (process) time are both reported: the machine may be shared,
+and CPU time is the less disturbed by other users.  Both pipelines locate with
+the same trackpy parameters; ours additionally
 derives those parameters from the images (3 sample frames), estimates the
 flow and the cell geometry, and links up to 3 times with a prediction.  The
 target is ``ours / plain <= 1.5`` in wall-clock time.  Link quality is scored
@@ -76,15 +78,18 @@ def main(argv=None):
                    rng=np.random.default_rng(20011307))
     D = cell.grain_diameter
     kw = default_locate_parameters(m.frames[:3], D).trackpy_kwargs()
-    t_plain, t_ours = [], []
+    t_plain, t_ours, c_plain, c_ours = [], [], [], []
     for _ in range(args.repeat):  # interleave so that machine load affects both alike
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plain = plain_trackpy(m.frames, kw, 0.8 * D)
         t_plain.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        c_plain.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
         ours = track_movie(m.frames, D, progress=False)
         t_ours.append(time.perf_counter() - t0)
+        c_ours.append(time.process_time() - c0)
     tp_, to = min(t_plain), min(t_ours)
+    cp, co = min(c_plain), min(c_ours)
     fp, vp = _score(plain, m.truth, cell)
     fo, vo = _score(ours.tracks, m.truth, cell)
     _, vt = _score(m.truth, m.truth, cell)  # the exact steps, same grains in view
@@ -94,12 +99,13 @@ def main(argv=None):
           f"{' (stick-slip: 0 / 2x, 4 frames each)' if args.stick_slip else ''}; "
           f"{platform.processor() or '?'}, "
           f"{os.cpu_count()} CPUs")
-    print(f"plain trackpy (batch + link, search_range 0.8 d): {tp_:.2f} s  "
+    print(f"plain trackpy (batch + link, search_range 0.8 d): wall {tp_:.2f} s, CPU {cp:.2f} s "
           f"(min of {args.repeat}); correct links {fp:.4f}; wall-row V {vp:+.3f} d/frame")
     print(f"granshear flow-predicted (defaults + locate + {ours.diagnostics['n_links']} links): "
-          f"{to:.2f} s; correct links {fo:.4f}; wall-row V {vo:+.3f} d/frame")
+          f"wall {to:.2f} s, CPU {co:.2f} s; correct links {fo:.4f}; "
+          f"wall-row V {vo:+.3f} d/frame")
     print(f"truth: wall-row V {vt:+.3f} d/frame (mean of the exact steps)")
-    print(f"ratio ours/plain = {to / tp_:.2f}  (target <= 1.5)")
+    print(f"ratio ours/plain = {to / tp_:.2f} wall, {co / cp:.2f} CPU  (target <= 1.5)")
     return 0
 
 
