@@ -61,6 +61,23 @@ def main():
               f"{theta:.3g} | {st.get('duration_mean', math.nan):.4g} | {kc:.3g} | {kc1:.3g} | "
               f"{run.regime} | {st.get('stress_drop_mean', math.nan):.4g} | "
               f"{st.get('recurrence_mean', math.nan) * tu:.4g} |")
+    # (a) against (b) on the same (16 d gap) flow curve
+    frg = QuasiSteadyFriction.from_model(c, height=GLASS_BEADS.gap_d, U_max=0.6)
+    print("\nGrowth rates of steady sliding (units c/d), bearing damping 0.9 and 1.1 times "
+          "the threshold -Z_0, level (a) on the 16 d gap's flow curve against level (b); "
+          "the one-time model predicts an added inertia theta (Gamma + Z_inf):\n")
+    print("| motor Hz | Gamma/Gamma_c | growth (a) | growth (b) | (b)/(a) | M/(M + theta(Gamma+Z_inf)) |")
+    print("|---|---|---|---|---|---|")
+    for hz in RATES_HZ[:3]:
+        sl, _ = SpringSlider.from_apparatus(c, hz)
+        cl = linear_stability_coupled(sl, gap)
+        g_c = -cl["Z0"]
+        for f in (0.9, 1.1):
+            s_f = SpringSlider(sl.stiffness, sl.mass, sl.drive, f * g_c)
+            ga = linear_stability_quasi_steady(s_f, frg)["growth_rate"]
+            gb = linear_stability_coupled(s_f, gap)["growth_rate"]
+            m_ratio = sl.mass / (sl.mass + cl["theta"] * (f * g_c + cl["Z_inf"]))
+            print(f"| {hz:g} | {f:g} | {ga:.4g} | {gb:.4g} | {gb / ga:.4g} | {m_ratio:.3g} |")
     print(f"\nThe spring's K = {s.stiffness:.3g} is far below K_c: memory does not "
           "stabilise it, and the slips last hundreds of relaxation times, so level (a) "
           "decides.  Without damping steady sliding is unstable at every rate.\n")

@@ -46,7 +46,12 @@ Two levels for the granular stress ``mu``:
               \left(1 + \frac{M}{\theta(\Gamma + Z_\infty)}\right),
 
     stable for ``K > K_c``: memory stabilises stiff springs, as in rate-and-state
-    friction; (a) is the limit ``theta -> 0``.
+    friction; (a) is the limit ``theta -> 0``.  For slow motions (``|s| theta << 1``) the
+    cubic reduces to (a) with the inertia ``M + theta (Gamma + Z_inf)`` and the damping
+    ``Gamma + Z_0 + K theta``: (a) gives the right *threshold* when ``K theta <<
+    |Gamma + Z_0|`` and the right *rates* only when also ``theta (Gamma + Z_inf) << M``
+    (``examples/apparatus_stick_slip.py``: for the experiment's spring the threshold
+    agrees, the growth rates of oscillatory or fast modes are 0.03-0.6 of (a)'s).
 
 Classification follows the experiment: a peak at ``v = 0`` in the distribution of the
 cylinder velocity (:func:`classify_velocity`).

@@ -193,8 +193,7 @@ def sheared_area_m2(apparatus: Apparatus) -> float:
 def model_pressure_Pa(apparatus: Apparatus, packing_fraction: float = 0.6) -> float:
     """Pressure of the model: the lithostatic value at half the filled height (Pa).
 
-    (No Janssen screening: the filled height, 30 mm, is below the gap-scale depth
-    where wall friction would saturate it only by a factor ~2.)
+    Janssen screening by wall friction is neglected (it would lower the value).
     """
     return apparatus.hydrostatic_pressure_Pa(0.5 * apparatus.filled_height_m, packing_fraction)
 
