@@ -56,3 +56,15 @@ def test_step_cli(tmp_path):
 def test_bad_input_exits_2(argv, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 2
+
+
+def test_simulate_coupled_cli(tmp_path):
+    # the experiment's slider at 0.05 Hz: the first slip heats the wall layer out of the
+    # equation of state's range (rho0 T/P -> 1) before the cylinder sticks
+    out = tmp_path / "b.json"
+    assert main(["dynamics", "simulate", "--drive-hz", "0.05", "--level", "coupled",
+                 "--t-end", "3000", "-o", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["status"] == 1
+    assert data["regime"] in ("unresolved", "stick-slip")
+    assert data["linear"]["stable"] is False

@@ -679,7 +679,11 @@ def simulate_coupled(slider: SpringSlider, model, *, t_end: float,
         return np.concatenate([fz, [(K * phi - mu - G * U) / M, V - U]])
 
     def jac(t, y):
-        return _coupled_jacobian(model, slider, y[:m], y[m], y[m + 1])
+        # an accepted BDF state can lie a rounding step outside 0 < x < 1 (its last
+        # Newton update is not evaluated); a zeroed entry only slows the next Newton
+        # iteration, while the NaN right-hand side makes the integrator step back
+        A = _coupled_jacobian(model, slider, y[:m], y[m], y[m + 1])
+        return np.nan_to_num(A, nan=0.0, posinf=0.0, neginf=0.0)
 
     def stop(t, y):
         return y[m] - stick_speed * V
@@ -688,7 +692,7 @@ def simulate_coupled(slider: SpringSlider, model, *, t_end: float,
         # the slip heats the wall layer towards x = 1 (rho = 0): stop before the equation
         # of state leaves its range
         _, s = model.full(y[:m], y[m])
-        return 0.98 - float(np.max(s * s))
+        return 0.95 - float(np.max(s * s))
 
     stop.terminal, stop.direction = True, -1
     eos.terminal, eos.direction = True, -1
@@ -709,7 +713,7 @@ def simulate_coupled(slider: SpringSlider, model, *, t_end: float,
     elif hot:
         regime = "unresolved"
         msg = (f"stopped at t = {sol.t[-1]:.4g}: the slip heated the wall layer to "
-               "rho0 T/P = 0.98 (rho -> 0), outside the equation of state")
+               "rho0 T/P = 0.95 (rho -> 0), outside the equation of state")
     else:
         late = tt > tt[-1] / 3
         regime, msg = classify_velocity(tt[late], vel[late], V)["regime"], "reached t_end"

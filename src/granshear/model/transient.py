@@ -430,7 +430,8 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
         return model.rhs(z, speed(t))
 
     def jac(t, z):
-        return model.jacobian(z, speed(t))[0]
+        # see dynamics.simulate_coupled: keep the Newton matrix finite at the range edge
+        return np.nan_to_num(model.jacobian(z, speed(t))[0], nan=0.0, posinf=0.0, neginf=0.0)
 
     t_first = max(t_ramp, 1e-3 * t_end)
     t_out = np.unique(np.concatenate([
