@@ -18,8 +18,12 @@ import time
 
 import numpy as np
 
-from granshear.dynamics import (QuasiSteadyFriction, SpringSlider, phase_diagram,
-                                simulate_quasi_steady)
+from granshear.dynamics import (
+    QuasiSteadyFriction,
+    SpringSlider,
+    phase_diagram,
+    simulate_quasi_steady,
+)
 from granshear.model import Closure
 from granshear.model.transient import step_response
 from granshear.units import DriveTrain
@@ -43,7 +47,7 @@ def main(argv=None):
     c = Closure()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     train = DriveTrain(bearing_damping_N_m_s=0.0102)
-    s0, u = SpringSlider.from_apparatus(c, 1e-3, train=train)
+    s0, _u = SpringSlider.from_apparatus(c, 1e-3, train=train)
     hz = np.geomspace(1e-3, 1.0, args.n)
     drive = hz * s0.drive / hz[0]
     air = np.linspace(0.0, 0.95, args.n)
@@ -74,7 +78,7 @@ def main(argv=None):
     print(f"event-driven, 25 cells: {dt:.2f} s (CPU {dc:.2f} s) -> {dt * args.n**2 / 25:.1f} s "
           f"for {args.n}x{args.n}; same regime in {agree}/25 cells")
     for n in (24, 32, 48):
-        r, best, med, cpu = _timed(lambda: step_response(c, 0.05, 0.1, 16.0, t_end=600.0, n=n),
+        r, best, med, cpu = _timed(lambda n=n: step_response(c, 0.05, 0.1, 16.0, t_end=600.0, n=n),
                                    args.repeat)
         print(f"step_response n={n}: best {best:.2f} s, median {med:.2f} s, CPU {cpu:.2f} s; "
               f"friction vs solve_cell {r.steady['friction_rel_diff']:.1e}, energy residual "

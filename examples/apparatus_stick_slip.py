@@ -14,10 +14,16 @@ import math
 
 import numpy as np
 
-from granshear.dynamics import (QuasiSteadyFriction, SpringSlider, critical_air_flow,
-                                critical_stiffness_coupled, linear_stability_coupled,
-                                linear_stability_quasi_steady, phase_diagram,
-                                simulate_quasi_steady)
+from granshear.dynamics import (
+    QuasiSteadyFriction,
+    SpringSlider,
+    critical_air_flow,
+    critical_stiffness_coupled,
+    linear_stability_coupled,
+    linear_stability_quasi_steady,
+    phase_diagram,
+    simulate_quasi_steady,
+)
 from granshear.model import Closure
 from granshear.model.transient import TransientModel
 from granshear.units import GLASS_BEADS, DriveTrain

@@ -6,11 +6,19 @@ import math
 import numpy as np
 import pytest
 
-from granshear.dynamics import (QuasiSteadyFriction, SpringSlider, _batch_quasi_steady,
-                                classify_velocity, critical_air_flow,
-                                critical_stiffness_coupled, linear_stability_coupled,
-                                linear_stability_quasi_steady, phase_diagram,
-                                simulate_coupled, simulate_quasi_steady)
+from granshear.dynamics import (
+    QuasiSteadyFriction,
+    SpringSlider,
+    _batch_quasi_steady,
+    classify_velocity,
+    critical_air_flow,
+    critical_stiffness_coupled,
+    linear_stability_coupled,
+    linear_stability_quasi_steady,
+    phase_diagram,
+    simulate_coupled,
+    simulate_quasi_steady,
+)
 from granshear.errors import InvalidParameterError
 from granshear.model import Closure, flow_curve
 from granshear.model.transient import TransientModel

@@ -71,11 +71,23 @@ from scipy.optimize import brentq
 from .errors import ConvergenceError, InvalidParameterError
 from .model.closure import Closure
 
-__all__ = ["SpringSlider", "QuasiSteadyFriction", "SliderRun", "simulate_quasi_steady",
-           "linear_stability_quasi_steady", "classify_velocity", "slip_statistics",
-           "simulate_coupled", "linear_stability_coupled", "critical_stiffness_coupled",
-           "one_time_critical_stiffness", "PhaseDiagram", "phase_diagram",
-           "critical_air_flow", "pressure_from_air_flow"]
+__all__ = [
+    "PhaseDiagram",
+    "QuasiSteadyFriction",
+    "SliderRun",
+    "SpringSlider",
+    "classify_velocity",
+    "critical_air_flow",
+    "critical_stiffness_coupled",
+    "linear_stability_coupled",
+    "linear_stability_quasi_steady",
+    "one_time_critical_stiffness",
+    "phase_diagram",
+    "pressure_from_air_flow",
+    "simulate_coupled",
+    "simulate_quasi_steady",
+    "slip_statistics",
+]
 
 log = logging.getLogger(__name__)
 
@@ -132,13 +144,13 @@ class SpringSlider:
                                   rho0d3=closure.rho0d3, pressure_Pa=pressure_Pa)
         return cls(u["stiffness"], u["mass"], u["drive"], u["damping"]), u
 
-    def at_pressure(self, p: float) -> "SpringSlider":
+    def at_pressure(self, p: float) -> SpringSlider:
         """The same apparatus at pressure ``p`` times the reference, in its own units."""
         p = _pos(p, "p (pressure / reference pressure)")
         return SpringSlider(self.stiffness / p, self.mass, self.drive / p**0.5,
                             self.damping / p**0.5)
 
-    def with_drive(self, drive: float) -> "SpringSlider":
+    def with_drive(self, drive: float) -> SpringSlider:
         return replace(self, drive=float(drive))
 
     @property
@@ -188,7 +200,7 @@ class QuasiSteadyFriction:
     @classmethod
     def from_model(cls, closure: Closure, *, height: float | None = None, walls=None,
                    static_friction: float | None = None, stick_speed: float = 1e-3,
-                   U_max: float = 100.0, nodes: int = 96) -> "QuasiSteadyFriction":
+                   U_max: float = 100.0, nodes: int = 96) -> QuasiSteadyFriction:
         """Table of the exact flow curve.
 
         Parameters
@@ -251,7 +263,7 @@ class QuasiSteadyFriction:
                 f"static_friction {self.static_friction:g} is below the whole flow curve "
                 f"(min {mu.min():.4g}): the grains could never stick")
         i = int(np.argmax(mu < self.static_friction))
-        f = lambda z: float(self._spl(z)) - math.log(self.static_friction)  # noqa: E731
+        f = lambda z: float(self._spl(z)) - math.log(self.static_friction)
         return math.exp(brentq(f, self.lnU[i - 1], self.lnU[i], xtol=1e-14))
 
     def steady(self, U):
@@ -394,8 +406,8 @@ def _slip_phase(slider, friction, t0, phi0, v0, t_stop, rtol):
 
     up.terminal, up.direction = True, +1
     down.terminal, down.direction = True, -1
-    opts = dict(method="DOP853", rtol=rtol, atol=1e-12 * max(V, 1e-12), dense_output=True,
-                max_step=slider.period / 12)
+    opts = {"method": "DOP853", "rtol": rtol, "atol": 1e-12 * max(V, 1e-12), "dense_output": True,
+                "max_step": slider.period / 12}
     sols = []
     t, y = t0, [phi0, v0]
     if v0 < Us:
@@ -451,7 +463,7 @@ def simulate_quasi_steady(slider: SpringSlider, friction: QuasiSteadyFriction, *
     """
     if start not in ("rest", "sliding"):
         raise InvalidParameterError(f"start must be 'rest' or 'sliding', got {start!r}")
-    M, K, V = slider.mass, slider.stiffness, slider.drive
+    _M, K, V = slider.mass, slider.stiffness, slider.drive
     mus = friction.static_friction
     if t_end is None:
         t_end = float(_horizon(friction, K, slider.mass, V, cycles))
@@ -605,8 +617,8 @@ def linear_stability_coupled(slider: SpringSlider, model) -> dict:
     z, cell = model.steady_state(V)
     mu = cell.friction
     h = 1e-4 * V
-    z2, c2 = model.steady_state(V + h)
-    z1, c1 = model.steady_state(V - h)
+    _z2, c2 = model.steady_state(V + h)
+    _z1, c1 = model.steady_state(V - h)
     Z0 = (c2.friction - c1.friction) / (2 * h)
     phi = (mu + slider.damping * V) / slider.stiffness
     A = _coupled_jacobian(model, slider, z, V, phi)
@@ -771,7 +783,7 @@ def critical_air_flow(slider: SpringSlider, friction: QuasiSteadyFriction, drive
     drive = np.atleast_1d(np.asarray(drive, float))
     out = np.full(drive.shape, np.nan)
     for i, V in enumerate(drive):
-        def margin(lnp):
+        def margin(lnp, V=V):
             return linear_stability_quasi_steady(
                 slider.with_drive(V).at_pressure(math.exp(lnp)), friction)["hopf_margin"]
 

@@ -176,7 +176,7 @@ def _run_simulate(args):
     _check_outputs(args)
     if not 0 <= args.air_flow < 1:
         raise InvalidParameterError(f"--air-flow must be in [0, 1), got {args.air_flow}")
-    closure, app, train, friction, slider_of = _setup(args)
+    closure, app, _train, friction, slider_of = _setup(args)
     s0, units = slider_of(args.drive_hz)
     p = 1 - args.air_flow
     s = s0.at_pressure(p)
@@ -223,7 +223,7 @@ def _run_phase(args):
         raise InvalidParameterError("--air-max must be in [0, 1)")
     if args.n_drive < 2 or args.n_air < 2:
         raise InvalidParameterError("--n-drive and --n-air must be >= 2")
-    closure, app, train, friction, slider_of = _setup(args)
+    _closure, _app, _train, friction, slider_of = _setup(args)
     hz = np.geomspace(args.hz_min, args.hz_max, args.n_drive)
     s0, units = slider_of(hz[0])
     drive = hz * (s0.drive / hz[0])

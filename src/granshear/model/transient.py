@@ -40,6 +40,7 @@ integration (``solve_ivp`` BDF or Radau) with the analytic Jacobian.  Planar onl
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -52,8 +53,13 @@ from ._quad import cheb, clenshaw_curtis, gauss_legendre
 from .cell import PAPER_WALLS, Wall, _barycentric, solve_cell
 from .closure import Closure
 
-__all__ = ["TransientModel", "TransientResult", "step_response", "relaxation_time",
-           "smooth_step"]
+__all__ = [
+    "TransientModel",
+    "TransientResult",
+    "relaxation_time",
+    "smooth_step",
+    "step_response",
+]
 
 
 def smooth_step(t, t_ramp: float):
@@ -195,7 +201,7 @@ class TransientModel:
 
     def _rhs(self, z, U):
         c = self.closure
-        V, s, X, psi, G, a, mu = self._fields(z, U)
+        _V, s, X, _psi, G, a, mu = self._fields(z, U)
         i = self.inner
         rho_rel = c.rho_c_d3 * (1.0 - X) / c.rho0d3
         fv = -(self.D @ mu)[i] / rho_rel[i]
@@ -212,7 +218,7 @@ class TransientModel:
 
     def _jacobian(self, z, U):
         c = self.closure
-        V, s, X, psi, G, a, mu = self._fields(z, U)
+        _V, s, X, psi, G, a, mu = self._fields(z, U)
         n, i, D, E = self.n, self.inner, self.D, self.E
         r3 = c.rho0d3
         dpsi = c.dpsi(X)
@@ -266,7 +272,7 @@ class TransientModel:
     def energy_rates(self, z, U) -> dict:
         """Instantaneous budget (units ``P c``): heating, dissipation, wall fluxes, work."""
         c = self.closure
-        V, s, X, psi, G, a, mu = self._fields(z, U)
+        _V, s, _X, _psi, _G, a, mu = self._fields(z, U)
         ds = self.D @ s
         return {"heating": float(self.w @ (mu * -a)), "dissipation": float(self.w @ (c.eps0 * s)),
                 "flux_in": float(-self.k * ds[0]), "flux_out": float(-self.k * ds[-1]),
@@ -455,7 +461,7 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
     src = 0.0
     work_int = 0.0
     heat_int = 0.0
-    for a, b in zip(tk[:-1], tk[1:]):
+    for a, b in itertools.pairwise(tk):
         for xq, wq in zip(gx, gw):
             tq = a + (b - a) * xq
             er = model.energy_rates(sol.sol(tq), speed(tq))
