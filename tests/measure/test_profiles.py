@@ -68,8 +68,9 @@ def main_case():
     rng = np.random.default_rng(20011307)
     tracks, truth = synthetic_tracks(n_frames=1000, grains_per_row=100, V=V, dv_par=dv_par,
                                      dv_perp=dv_perp, sigma=0.5, rng=rng)
+    # uniform localization noise: the pooled lag estimate is the precise choice here
     res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
-                           grain_diameter=D, y_max=10, rng=1)
+                           grain_diameter=D, y_max=10, rng=1, noise_source="pooled")
     return tracks, truth, res
 
 
@@ -94,7 +95,7 @@ def test_fluctuations_within_five_percent_down_to_the_noise_floor(main_case):
     assert np.all(np.abs(t["dv_par"] / par - 1) < 0.05)
     assert np.all(t["dv_perp_err"] < 0.05 / 2 * perp)
     noise = res.metadata["noise"]
-    assert noise["method"].startswith("lag")
+    assert noise["method"].startswith("pooled")
     assert noise["sigma_px"] == pytest.approx(truth["sigma"], rel=0.05)
 
 
@@ -142,7 +143,7 @@ def test_ep_column_used_for_noise(rng):
     tracks, truth = synthetic_tracks(n_frames=400, grains_per_row=60, V=V, dv_par=dv_par,
                                      dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
     res = compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
-                           grain_diameter=D, y_max=10, rng=1)
+                           grain_diameter=D, y_max=10, rng=1, noise_source="ep")
     assert res.metadata["noise"]["method"] == "trackpy ep column"
     assert res.metadata["noise"]["sigma_px"] == pytest.approx(0.5)
     perp = _fluct_truth(truth)
@@ -492,3 +493,32 @@ def test_experiment_file_units(tmp_path):
         load_experiment(p)
     with pytest.raises(InputDataError, match="does not exist"):
         load_experiment(tmp_path / "missing.toml")
+
+
+def test_noise_that_varies_across_the_gap_needs_the_per_bin_estimate(rng):
+    # localization noise 0.8 px for y < 5 d, 0.2 px beyond (as in rendered movies, where
+    # the fast rows near the wall are located worse); ep claims a uniform 0.05 px
+    tracks, truth = synthetic_tracks(n_frames=1000, grains_per_row=100, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.2, rng=rng)
+    cx, cy = truth["center"]
+    r = np.hypot(tracks["x"] - cx, tracks["y"] - cy)
+    near = ((r - truth["inner_radius"]) / D < 5).to_numpy()
+    extra = np.sqrt(0.8**2 - 0.2**2)
+    tracks = tracks.copy()
+    tracks.loc[near, "x"] += extra * rng.standard_normal(near.sum())
+    tracks.loc[near, "y"] += extra * rng.standard_normal(near.sum())
+    tracks["ep"] = 0.05
+    perp = _fluct_truth(truth)
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=1)
+    auto = compute_profiles(tracks, **kw)
+    pooled = compute_profiles(tracks, noise_source="pooled", **kw)
+    ep = compute_profiles(tracks, noise_source="ep", **kw)
+    err_auto = np.abs(auto.table["dv_perp"] / perp - 1)
+    assert np.all(err_auto < 0.05), err_auto
+    sig = np.array(auto.metadata["noise"]["sigma_px_per_bin"])
+    assert np.allclose(sig[:5], 0.8, rtol=0.1) and np.allclose(sig[5:], 0.2, rtol=0.25)
+    # one noise level for all bins, or trackpy's ep, misses it in some bins by > 10 %
+    for res in (pooled, ep):
+        bad = np.abs(res.table["dv_perp"] / perp - 1)
+        assert np.nanmax(bad.to_numpy()) > 0.10 or res.table["dv_perp"].isna().any()

@@ -41,8 +41,14 @@ radial displacement variance with the lag ``k``:
 quadratic extrapolation of :math:`v_1, v_2, v_3` to ``k = 0``,
 :math:`3v_1 - 3v_2 + v_3 = 2\sigma^2 + 2(C_2 - C_1)`, is exact both for
 uncorrelated steps (:math:`C_{j\ge1} = 0`) and for ballistic short-time motion
-(:math:`C_1 = C_2`); caged motion with strongly anti-correlated steps biases it
-(prefer ``ep`` then).  The noise is subtracted from both components.
+(:math:`C_1 = C_2`); caged motion with strongly anti-correlated steps biases it.
+The noise need not be uniform: in rendered movies it grows towards the moving
+wall (0.1 px far from it, 0.3 px at it, on the ``granshear demo`` movie), and
+trackpy's ``ep`` underestimates it about tenfold there (0.02 px), which made the
+weakest fluctuations 40 % too large.  By default (``noise_source="auto"``) each
+bin uses its own lag estimate where its bootstrap error is below 25 %, and
+``ep`` (or the pooled estimate) elsewhere.  The noise is subtracted from both
+components.
 
 *Uncertainties.*  Successive frames are correlated, so errors come from a
 block bootstrap over frames.  The block length is chosen from the
@@ -94,7 +100,8 @@ _MAX_BINS = 10_000
 _MAX_BLOCKS = 20_000      # bootstrap blocks (the replicate matrix is n_boot x blocks)
 _CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
-_LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
+_LAG_MAX = 4_000_000      # about this many rows feed the lag-based noise estimate
+_LAG_MIN_SEGMENTS = 400   # fewer 4-frame segments in a bin: that bin uses the pooled noise
 
 
 @dataclass
@@ -185,8 +192,9 @@ def _first_correlated_lags(series_sum, series_n, thr, max_lag):
     return m, rho
 
 
-def _estimates(S, noise_from_ep, noise2_lag, shear_correction, noise_correction):
-    """Per-bin estimators from sums ``S[..., bin, stat]`` (any leading shape)."""
+def _estimates(S, noise2, shear_correction, noise_correction):
+    """Per-bin estimators from sums ``S[..., bin, stat]`` (any leading shape); ``noise2``
+    is the per-bin noise variance ``2 sigma^2`` (d^2), broadcast against ``S[..., 0]``."""
     n = S[..., 0]
     with np.errstate(invalid="ignore", divide="ignore"):
         ym = S[..., 1] / n
@@ -205,7 +213,6 @@ def _estimates(S, noise_from_ep, noise2_lag, shear_correction, noise_correction)
             var_par = var_par_raw
         var_perp = var_perp_raw
         if noise_correction:
-            noise2 = S[..., 8] / n if noise_from_ep else noise2_lag
             var_par = var_par - noise2
             var_perp = var_perp - noise2
         small = n < 3
@@ -235,19 +242,87 @@ def _gradient(v, y):
     return out
 
 
-def _lag_add(x, y, rows, key, cx, cy, out):
-    """Add radial lag-k (k = 1, 2, 3) displacement sums of 4-frame segments ``rows``."""
+def _lag_add(x, y, rows, fkey, cx, cy, R, D, w, n_bins, out):
+    """Add radial lag-k (k = 1, 2, 3) displacement sums of 4-frame segments ``rows``.
+
+    ``out`` has shape ``(n_fc * n_bins, 7)``: segments are binned by the radius of
+    their mid-point, so that the noise is estimated where it is subtracted.
+    """
     m = out.shape[0]
-    out[:, 0] += np.bincount(key, minlength=m)
     r0 = rows[0]
     x0, y0 = x[r0] - cx, y[r0] - cy
+    x3, y3 = x[rows[3]] - cx, y[rows[3]] - cy
+    rm = 0.5 * (np.sqrt(x0 * x0 + y0 * y0) + np.sqrt(x3 * x3 + y3 * y3))
+    b = np.floor((rm - R) / (D * w)).astype(np.int64)
+    ok = (b >= 0) & (b < n_bins)
+    key = (fkey * n_bins + b)[ok]
+    out[:, 0] += np.bincount(key, minlength=m)
+    x0, y0 = x0[ok], y0[ok]
     for k in (1, 2, 3):
-        xk, yk = x[rows[k]] - cx, y[rows[k]] - cy
+        xk, yk = x[rows[k][ok]] - cx, y[rows[k][ok]] - cy
         mx, my = 0.5 * (x0 + xk), 0.5 * (y0 + yk)
         dr = ((xk - x0) * mx + (yk - y0) * my) / np.sqrt(mx * mx + my * my)
         out[:, 2 * k - 1] += np.bincount(key, dr, m)
         out[:, 2 * k] += np.bincount(key, dr * dr, m)
-    return int(r0.size)
+    return int(ok.sum())
+
+
+def _noise_per_bin(source, const, have_ep, lag, Stot, Sboot, W, starts, D, info, warnings):
+    """Per-bin noise variance ``2 sigma^2`` (d^2) and its bootstrap replicates.
+
+    ``"lag"``: the per-bin lag extrapolation (pooled over bins where a bin has
+    fewer than 400 segments or a non-positive estimate).  ``"ep"``: trackpy's
+    ``ep``.  ``"auto"``: the per-bin lag estimate where the data determine it
+    (bootstrap standard error below 25 % of the value), else ``ep`` (else the
+    pooled lag estimate).
+    """
+    n_boot, n_bins = Sboot.shape[0], Sboot.shape[1]
+    if const is not None:
+        return np.full(n_bins, const), np.full((n_boot, n_bins), const)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ep_bin = Stot[:, 8] / Stot[:, 0] if have_ep else None
+        ep_boot = Sboot[..., 8] / Sboot[..., 0] if have_ep else None
+    if lag is None:
+        if have_ep:
+            info["method"] = "trackpy ep column"
+            info["sigma_px"] = float(np.sqrt(np.nansum(Stot[:, 8]) / Stot[:, 0].sum() / 2) * D)
+            return np.nan_to_num(ep_bin), np.nan_to_num(ep_boot)
+        info["method"] = "none"
+        return np.zeros(n_bins), np.zeros((n_boot, n_bins))
+    Lb = np.add.reduceat(lag, starts, axis=0)                      # (blocks, bins, 7)
+    Lboot = (W @ Lb.reshape(Lb.shape[0], -1)).reshape(n_boot, *Lb.shape[1:])
+    Ltot = lag.sum(axis=0)
+    # lag sums are in px^2; ep sums were converted to d^2 in _accumulate
+    c0 = max(float(_noise2_from_lags(Ltot.sum(axis=0))[0]), 0.0) / D**2
+    c0b = np.maximum(_noise2_from_lags(Lboot.sum(axis=1))[0], 0.0) / D**2   # (n_boot,)
+    c_bin = _noise2_from_lags(Ltot)[0] / D**2
+    c_boot = _noise2_from_lags(Lboot)[0] / D**2                              # (n_boot, bins)
+    n_seg = Ltot[:, 0]
+    with np.errstate(invalid="ignore"):
+        c_err = _nanstd(c_boot)
+    enough = (n_seg >= _LAG_MIN_SEGMENTS) & np.isfinite(c_bin) & (c_bin > 0)
+    pooled, pooled_boot = np.full(n_bins, c0), np.repeat(c0b[:, None], n_bins, 1)
+    if source == "pooled":
+        use = np.zeros(n_bins, dtype=bool)
+        fb, fb_boot, fb_name = pooled, pooled_boot, "pooled lag"
+    elif source == "lag":
+        use = enough
+        fb, fb_boot, fb_name = pooled, pooled_boot, "pooled lag"
+    else:  # auto: a bin's own estimate where the data determine it (error < 25 %)
+        use = enough & (c_err < 0.25 * c_bin)
+        fb, fb_boot, fb_name = ((ep_bin, ep_boot, "ep") if have_ep
+                                else (pooled, pooled_boot, "pooled lag"))
+    noise2 = np.where(use, c_bin, fb)
+    noise2_boot = np.where(use[None], c_boot, fb_boot)
+    names = np.where(use, "lag", fb_name)
+    info["method"] = (f"{source}: lag extrapolation 3 v1 - 3 v2 + v3 = 2 sigma^2; per bin "
+                      + ", ".join(f"{k} x{int((names == k).sum())}" for k in np.unique(names)))
+    info["source_per_bin"] = [str(v) for v in names]
+    info["sigma_px_per_bin"] = [float(v) for v in np.sqrt(np.maximum(noise2, 0) / 2) * D]
+    info["segments_per_bin"] = [int(v) for v in n_seg]
+    info["sigma_px"] = float(np.sqrt(c0 / 2) * D)
+    info["sigma_px_err"] = float(np.std(np.sqrt(c0b / 2), ddof=1) * D)
+    return np.nan_to_num(noise2), np.nan_to_num(noise2_boot)
 
 
 def _noise2_from_lags(L):
@@ -337,7 +412,7 @@ def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
 
 
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
-                     static_error=None, n_boot=200, rng=None, y_max=None,
+                     static_error=None, noise_source="auto", n_boot=200, rng=None, y_max=None,
                      noise_correction=True, shear_correction=True) -> ProfilesResult:
     """Mean velocity and RMS fluctuation profiles from a track table.
 
@@ -359,8 +434,19 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     fps : float or None
         Frame rate; velocities in d/s when given, else d/frame.
     static_error : float or None
-        Localization error per coordinate in px; overrides ``ep`` and the
-        lag extrapolation.  ``0`` disables the noise correction.
+        Localization error per coordinate in px; overrides ``noise_source``.
+        ``0`` disables the noise correction.
+    noise_source : {"auto", "lag", "pooled", "ep"}
+        ``"lag"``: the noise variance of each bin from the lag dependence of the
+        radial displacement variance of the segments in that bin (pooled over
+        bins where a bin has fewer than 400 segments); ``"pooled"``: one lag
+        estimate for all bins (most precise when the noise is uniform);
+        ``"ep"``: trackpy's ``ep`` column; ``"auto"`` (default): the per-bin lag
+        estimate where its bootstrap error is below 25 % of its value, ``ep``
+        (else the pooled estimate) elsewhere.  On synthetic movies trackpy's ``ep``
+        underestimates the step noise about tenfold (0.02 px against 0.1-0.3 px
+        measured, growing towards the moving wall), which biases weak
+        fluctuations high; the per-bin lag estimate recovers them to ~7 %.
     n_boot : int
         Bootstrap replicates (>= 20).
     rng : numpy.random.Generator, int or None
@@ -455,25 +541,26 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
 
     # ---- noise source
     noise_info: dict[str, Any] = {}
-    noise_from_ep = False
-    use_lags = False
-    noise2_lag = 0.0
+    if noise_source not in ("auto", "lag", "pooled", "ep"):
+        msg = f"noise_source must be 'auto', 'lag', 'pooled' or 'ep', got {noise_source!r}"
+        raise InvalidParameterError(msg)
+    have_ep = ep is not None and bool(np.all(np.isfinite(ep)))
+    noise_const = None
+    acc_ep = use_lags = False
     if static_error is not None:
         s_err = float(static_error)
         if not math.isfinite(s_err) or s_err < 0:
             msg = f"static_error must be finite and >= 0 (px), got {static_error!r}"
             raise InvalidParameterError(msg)
-        noise2_lag = 2 * (s_err / D) ** 2
+        noise_const = 2 * (s_err / D) ** 2
         noise_info.update(method="given", sigma_px=s_err)
-    elif ep is not None and np.all(np.isfinite(ep)):
-        noise_from_ep = True
-        noise_info["method"] = "trackpy ep column"
     else:
-        if ep is not None:
-            warnings.append("the ep column has NaN values; localization noise estimated from "
-                            "the lag dependence of the displacement variance instead")
-        use_lags = True
-
+        if noise_source == "ep" and not have_ep:
+            warnings.append("noise_source='ep' but the tracks have no complete ep column; "
+                            "localization noise estimated from the lag dependence of the "
+                            "displacement variance instead")
+        acc_ep = have_ep and noise_source in ("auto", "ep")
+        use_lags = noise_source in ("auto", "lag", "pooled") or not have_ep
     f_min = int(frame.min())
     n_frames = int(frame.max()) - f_min + 1
     # coarsen frames so that the (frame, bin) arrays stay small
@@ -482,7 +569,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
 
     F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid) = _accumulate(
         frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(cx, cy), R=R, D=D, w=w,
-        n_bins=n_bins, f_min=f_min, coarse=coarse, n_fc=n_fc, noise_from_ep=noise_from_ep,
+        n_bins=n_bins, f_min=f_min, coarse=coarse, n_fc=n_fc, noise_from_ep=acc_ep,
         use_lags=use_lags, n_gap_possible=not is_sorted_strict_unit and pairs is None)
     n_gap += n_gap_pairs
     if n_valid == 0:
@@ -509,37 +596,21 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         msg = "no step falls in the radial bins; check the geometry and y_max"
         raise InputDataError(msg)
 
-    if use_lags:
-        if n_lag < 10:
-            warnings.append("too few 4-frame track segments to estimate the localization noise; "
-                            "no noise correction applied (give --static-error)")
-            noise_info.update(method="none (too few segments)", sigma_px=0.0)
-            lag = None
-        else:
-            c0, vk = _noise2_from_lags(lag.sum(axis=0))
-            lin = 2 * vk[0] - vk[1]  # = 2 sigma^2 - 2 C1: exact only for uncorrelated steps
-            noise_info.update(method="lag extrapolation (3 v1 - 3 v2 + v3 = 2 sigma^2)",
-                              lag_variances_px2=[float(v) for v in vk], n_segments=n_lag,
-                              linear_extrapolation_px2=float(lin))
-            # the two extrapolations differ by 2 (2 C1 - C2): correlated steps (caging)
-            if c0 > 0 and abs(lin - c0) > 0.25 * c0:
-                warnings.append(f"the linear and quadratic lag extrapolations of the noise "
-                                f"variance disagree ({lin:.3g} vs {c0:.3g} px^2): the steps are "
-                                "correlated (caging?) and the noise estimate is uncertain; "
-                                "prefer trackpy's ep column or --static-error")
-            if not c0 > 0:
-                warnings.append(f"lag-extrapolated noise variance {c0:.3g} px^2 is not positive;"
-                                " assuming negligible localization noise")
-                c0 = 0.0
-                lag = None
-            noise2_lag = c0 / D**2
-            noise_info["sigma_px"] = float(np.sqrt(c0 / 2))
-    if noise_from_ep:
-        tot = F[:, :, 8].sum() / n_binned
-        noise_info["sigma_px"] = float(np.sqrt(tot / 2) * D)
-    noise_info["sigma_d"] = noise_info.get("sigma_px", 0.0) / D
-    noise_info["corrected"] = bool(noise_correction)
-
+    if use_lags and n_lag < 10:
+        warnings.append("too few 4-frame track segments to estimate the localization noise "
+                        "from the lag dependence (give --static-error)")
+        lag = None
+    if lag is not None:
+        c0, vk = _noise2_from_lags(lag.sum(axis=(0, 1)))
+        lin = 2 * vk[0] - vk[1]  # = 2 sigma^2 - 2 C1: exact only for uncorrelated steps
+        noise_info.update(lag_variances_px2=[float(v) for v in vk], n_segments=n_lag,
+                          linear_extrapolation_px2=float(lin))
+        # the two extrapolations differ by 2 (2 C1 - C2): correlated steps (caging)
+        if c0 > 0 and abs(lin - c0) > 0.25 * c0:
+            warnings.append(f"the linear and quadratic lag extrapolations of the pooled "
+                            f"noise variance disagree ({lin:.3g} vs {c0:.3g} px^2): the steps "
+                            "are correlated (caging?) and the lag noise estimate is uncertain")
+        noise_info["pooled_lag_sigma_px"] = float(np.sqrt(max(c0, 0.0) / 2))
     # ---- block length from the autocorrelation of per-frame bin means
     thr = 3.0 / math.sqrt(max(n_fc, 1))
     max_lag = max(1, min(200, n_fc // 10))
@@ -558,18 +629,14 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     Stot = Sb.sum(axis=0)
     W = rng.multinomial(n_blocks, np.full(n_blocks, 1.0 / n_blocks), size=n_boot).astype(float)
     Sboot = (W @ Sb.reshape(n_blocks, -1)).reshape(n_boot, n_bins, len(_STATS))
-    if lag is not None and noise_correction:
-        Lb = np.add.reduceat(lag, starts, axis=0)
-        noise2_boot = (_noise2_from_lags(W @ Lb)[0] / D**2)[:, None]
-        noise_info["sigma_px_err"] = float(
-            np.std(np.sqrt(np.maximum(noise2_boot, 0) / 2), ddof=1) * D)
-    else:
-        noise2_boot = noise2_lag
+    noise2, noise2_boot = _noise_per_bin(
+        noise_source, noise_const, acc_ep, lag, Stot, Sboot, W, starts, D, noise_info,
+        warnings)
+    noise_info["corrected"] = bool(noise_correction)
 
-    est = _estimates(Stot[None], noise_from_ep, noise2_lag, shear_correction,
-                     noise_correction)
+    est = _estimates(Stot[None], noise2[None], shear_correction, noise_correction)
     est = {k: v[0] for k, v in est.items()}
-    boot = _estimates(Sboot, noise_from_ep, noise2_boot, shear_correction, noise_correction)
+    boot = _estimates(Sboot, noise2_boot, shear_correction, noise_correction)
 
     n = est["n"]
     centres = (np.arange(n_bins) + 0.5) * w
@@ -670,7 +737,7 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
         return f - f_min if coarse == 1 else (f - f_min) // coarse
 
     F = np.zeros((n_fc * nb1, len(_STATS)))
-    lag = np.zeros((n_fc, 7)) if use_lags else None
+    lag = np.zeros((n_fc * n_bins, 7)) if use_lags else None
     n_lag = 0
     n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
     lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
@@ -774,9 +841,12 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
                 ok = r3 >= 0
                 rows = (ra[ok], rb[ok], r2[ok], r3[ok])
             if rows[0].size:
-                n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, lag)
+                n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, R, D, w,
+                                  n_bins, lag)
 
     F = F.reshape(n_fc, nb1, len(_STATS))
+    if lag is not None:
+        lag = lag.reshape(n_fc, n_bins, 7)
     col_n = F[:, :, 0].sum(axis=0)
     n_inside, n_beyond = int(col_n[0]), int(col_n[n_bins + 1])
     n_valid = int(col_n[:n_bins + 2].sum())

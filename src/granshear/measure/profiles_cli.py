@@ -79,6 +79,7 @@ def _run(args: argparse.Namespace) -> int:
         y_max = exp.gap_px / diameter
     res = compute_profiles(tracks, center=center, inner_radius=inner, grain_diameter=diameter,
                            bin_width=args.bin_width, fps=fps, static_error=args.static_error,
+                           noise_source=args.noise_source,
                            n_boot=args.n_boot, rng=args.seed, y_max=y_max)
     write_table(res.table, out, force=args.force)
     params = {"tracks": str(args.tracks), "experiment": args.experiment,
@@ -115,6 +116,10 @@ def register_profiles(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="frame rate; velocities in d/s instead of d/frame")
     p.add_argument("--experiment", metavar="EXP.toml", help="experiment file ([camera], [cell], "
                    "[grains])")
+    p.add_argument("--noise-source", choices=("auto", "lag", "pooled", "ep"), default="auto",
+                   help="localization noise: per-bin lag dependence of the displacement "
+                   "variance (lag), one lag estimate for all bins (pooled), trackpy's ep, or auto "
+                   "(lag where determined, else ep)")
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")
