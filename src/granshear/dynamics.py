@@ -744,7 +744,10 @@ class PhaseDiagram:
     ``drive`` (units c of the reference pressure), ``air_flow`` (fractions of
     ``q_max``), ``regime`` (n_drive, n_air) strings, ``stable`` (linear prediction),
     ``growth_rate``, ``critical_air_flow`` (linear, per drive; NaN if none),
-    ``stress_mean`` (mean spring stress in units of the reference pressure).
+    ``stress_mean`` (mean spring stress in units of the reference pressure),
+    ``granular_mean`` (mean granular stress, the spring's minus the bearing damping's),
+    ``wall_ok`` (steady sliding at the drive keeps ``rho0 T0/P < 1`` at the wall; the
+    flow curve is used beyond, as the model marks it, not dropped).
     """
 
     drive: np.ndarray
@@ -754,7 +757,13 @@ class PhaseDiagram:
     growth_rate: np.ndarray
     stress_mean: np.ndarray
     critical_air_flow: np.ndarray
+    wall_ok: np.ndarray | None = None
+    granular_mean: np.ndarray | None = None
     parameters: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.wall_ok is None:
+            self.wall_ok = np.ones(self.regime.shape, bool)
 
     def agreement(self) -> float:
         """Fraction of cells where the simulation (steady vs not) agrees with linear stability."""
@@ -768,6 +777,10 @@ class PhaseDiagram:
                        "linear_stable": bool(self.stable[i, j]),
                        "growth_rate": self.growth_rate[i, j],
                        "stress_mean": self.stress_mean[i, j],
+                       "granular_stress_mean": (math.nan if self.granular_mean is None
+                                                else self.granular_mean[i, j]),
+                       "drive_over_c": V / (1 - q) ** 0.5,
+                       "wall_rho_positive": bool(self.wall_ok[i, j]),
                        "critical_air_flow": self.critical_air_flow[i]}
 
 
@@ -927,6 +940,9 @@ def phase_diagram(slider: SpringSlider, friction: QuasiSteadyFriction, drive, ai
     regime[...] = out["regime"].reshape(shape)
     pp = np.array([1 - q / q_max for V in drive for q in air])
     stress[...] = (out["stress_mean"] * pp).reshape(shape)
+    # mean granular stress = mean spring stress - bearing damping x mean speed (the
+    # inertial term averages out over whole cycles)
+    granular = ((out["stress_mean"] - G * out["mean_speed"]) * pp).reshape(shape)
     for k, c in enumerate(cells):
         lin = linear_stability_quasi_steady(c, friction)
         stable.flat[k] = lin["stable"]
@@ -934,8 +950,11 @@ def phase_diagram(slider: SpringSlider, friction: QuasiSteadyFriction, drive, ai
     if progress is not None:
         progress(len(cells), len(cells))
     qc = critical_air_flow(slider, friction, drive, q_max)
+    lim = friction.source.get("unphysical_above")
+    wall_ok = (Vp < lim if lim else np.ones(Vp.shape, bool)).reshape(shape)
     return PhaseDiagram(drive=drive, air_flow=air, regime=regime.astype(str), stable=stable,
                         growth_rate=growth, stress_mean=stress, critical_air_flow=qc,
+                        wall_ok=wall_ok, granular_mean=granular,
                         parameters={"slider": slider.__dict__, "q_max": q_max, "cycles": cycles,
                                     "static_friction": friction.static_friction,
                                     "friction_source": friction.source})
