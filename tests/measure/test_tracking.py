@@ -228,3 +228,12 @@ def test_stick_slip_flow():
     # steady-flow prediction, i.e. plain trackpy, fails on the slips
     plain = link_plain(locate_frames(m.frames, res.locate, progress=False), 0.8 * D)
     assert link_scores(plain, m.truth, D)["fraction_correct"] < 0.97
+
+
+def test_pixel_locking_raises_the_trackpy_diameter():
+    """A too-small --diameter (11 for 12 px grains -> trackpy 7) locks centroids to pixels."""
+    m, _, _ = located(0.3)
+    lp = default_locate_parameters(m.frames[:3], 11.0)
+    assert lp.diameter == 9 and "pixel locking" in lp.diameter_method
+    assert lp.subpixel_mid_fraction > 0.7
+    assert default_locate_parameters(m.frames[:3], D).diameter_method.startswith("largest")

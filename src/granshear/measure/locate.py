@@ -73,6 +73,8 @@ class LocateParameters:
     threshold: float | None = None
     minmass_method: str = ""
     noise_sigma: float | None = None
+    diameter_method: str = ""
+    subpixel_mid_fraction: float | None = None
 
     def trackpy_kwargs(self) -> dict:
         return {"diameter": self.diameter, "separation": self.separation,
@@ -106,6 +108,45 @@ def _noise_sigma(frame) -> float:
     return float(1.4826 * np.median(np.abs(np.diff(a, axis=1))) / math.sqrt(2))
 
 
+def _mid_fraction(x, y) -> float:
+    """Share of coordinates with fractional part in [0.25, 0.75), over 0.5 (1: no locking)."""
+    frac = np.concatenate([np.mod(np.asarray(x), 1.0), np.mod(np.asarray(y), 1.0)])
+    return float(((frac >= 0.25) & (frac < 0.75)).mean() / 0.5) if frac.size else float("nan")
+
+
+def _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold, minmass, D):
+    """minmass (derived unless given), how, and the pixel locking of the grains above it."""
+    import trackpy
+
+    cands = []
+    for f in frames:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cands.append(trackpy.locate(f, tp_d, minmass=0, separation=sep, noise_size=ns,
+                                        smoothing_size=ss, percentile=percentile,
+                                        threshold=threshold, characterize=False))
+    c = pd.concat(cands, ignore_index=True) if cands else pd.DataFrame(
+        {"x": [], "y": [], "mass": []})
+    c = c[c["mass"] > 0]
+    if minmass is not None:
+        mm, method = float(minmass), "given"
+    else:
+        m = c["mass"].to_numpy()
+        if m.size < 10:
+            msg = ("found fewer than 10 bright features in the sample frames; check "
+                   f"--diameter ({D:g} px) or that grains are bright on a dark background")
+            raise InputDataError(msg)
+        lm = np.log(m)
+        cut = _otsu(lm)
+        lo, hi = np.median(lm[lm < cut]), np.median(lm[lm >= cut])
+        if hi - lo > math.log(3.0) and (lm >= cut).sum() >= 10:
+            mm, method = float(math.exp(cut)), "otsu split of log mass"
+        else:
+            mm, method = float(0.2 * np.median(m)), "0.2 x median mass"
+    g = c[c["mass"] >= mm]
+    return mm, method, _mid_fraction(g["x"], g["y"])
+
+
 def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
                               minmass=None, noise_size=None, smoothing_size=None,
                               threshold=None, percentile: float = 64.0) -> LocateParameters:
@@ -133,13 +174,15 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
 
     Notes
     -----
+    Pixel locking: if the grains' centroids cluster on pixel centres (share
+    of fractional parts in [0.25, 0.75) below 0.7 of the uniform value) the
+    trackpy diameter is raised by 2 px, up to 1.3 ``diameter``.
+
     ``minmass``: all candidate maxima are located with ``minmass=0``.  If
     their log-mass distribution is bimodal (Otsu split with class medians a
     factor > 3 apart) the split is the threshold, else ``0.2 * median``
     (true grains have a unimodal mass distribution; noise maxima are faint).
     """
-    import trackpy
-
     D = require_positive(diameter, "diameter", "give the grain image diameter in px")
     if D < 4:
         msg = f"diameter must be >= 4 px for sub-pixel centroids, got {diameter!r}"
@@ -153,36 +196,24 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         else None
     if threshold is None and sigma is not None:
         threshold = 0.5 * sigma if sigma > 0 else None
-    method = "given"
-    if minmass is None:
-        masses = []
-        for f in sample_frames:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                c = trackpy.locate(f, tp_d, minmass=0, separation=sep, noise_size=ns,
-                                   smoothing_size=ss, percentile=percentile,
-                                   threshold=threshold, characterize=False)
-            masses.append(c["mass"].to_numpy())
-        m = np.concatenate(masses) if masses else np.array([])
-        m = m[m > 0]
-        if m.size < 10:
-            msg = ("found fewer than 10 bright features in the sample frames; check "
-                   f"--diameter ({D:g} px) or that grains are bright on a dark background")
-            raise InputDataError(msg)
-        lm = np.log(m)
-        cut = _otsu(lm)
-        lo, hi = np.median(lm[lm < cut]), np.median(lm[lm >= cut])
-        if hi - lo > math.log(3.0) and (lm >= cut).sum() >= 10:
-            minmass, method = float(math.exp(cut)), "otsu split of log mass"
-        else:
-            minmass, method = float(0.2 * np.median(m)), "0.2 x median mass"
-    else:
-        minmass = float(minmass)
+    d_method = "largest odd integer <= 0.8 diameter"
+    d_max = _odd(1.3 * D)
+    while True:
+        mm, method, mid = _minmass_and_locking(sample_frames, tp_d, sep, ns, ss, percentile,
+                                               threshold, minmass, D)
+        if mid >= 0.7 or tp_d + 2 > d_max:
+            break
+        # centroids stuck to pixel centres: the mask is too small for the blobs
+        d_method = (f"raised from {tp_d} to {tp_d + 2}: pixel locking "
+                    f"(subpixel mid fraction {mid:.2f} < 0.7)")
+        tp_d += 2
+    minmass = mm
     return LocateParameters(grain_image_diameter=D, diameter=tp_d, separation=float(sep),
                             minmass=float(minmass), noise_size=float(ns),
                             smoothing_size=int(ss), percentile=float(percentile),
                             threshold=None if threshold is None else float(threshold),
-                            minmass_method=method, noise_sigma=sigma)
+                            minmass_method=method, noise_sigma=sigma,
+                            diameter_method=d_method, subpixel_mid_fraction=mid)
 
 
 _WORKER_MOVIE: Movie | None = None
@@ -283,9 +314,7 @@ def locate_diagnostics(features: pd.DataFrame) -> dict:
     blobs; try a larger ``--diameter``), which biases small displacements.
     """
     per_frame = features.groupby("frame").size()
-    frac = np.concatenate([np.mod(features["x"].to_numpy(), 1.0),
-                           np.mod(features["y"].to_numpy(), 1.0)])
-    mid = float(((frac >= 0.25) & (frac < 0.75)).mean() / 0.5) if frac.size else float("nan")
+    mid = _mid_fraction(features["x"].to_numpy(), features["y"].to_numpy())
     return {"n_frames_with_features": int(per_frame.size),
             "features_per_frame_median": float(per_frame.median()),
             "features_per_frame_min": int(per_frame.min()),
