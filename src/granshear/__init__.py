@@ -1,14 +1,32 @@
 """granshear: dense granular shear flow, after Bocquet et al., PRE 65, 011307 (2001).
 
-Subpackages
------------
+Subpackages and modules
+-----------------------
 model
     The locally Newtonian hydrodynamic model: :class:`~granshear.model.Closure`,
     the two-region closed forms, the exact semi-infinite flow curve, the finite
-    and annular cells.
+    (planar, annular, body-force, constant-volume) cell, exact asymptotics, and
+    the time-dependent equations (:mod:`granshear.model.transient`).
 measure
     Movie -> grains -> tracks -> velocity and fluctuation profiles; force sensor;
     synthetic experiments with ground truth.
+fit
+    The two-region model fitted to profiles, and the Fig. 9 scaling fit.
+fit_model
+    The exact model's closure fitted to profiles, with an identifiability report.
+report, plot
+    The HTML report and its figures.
+dynamics
+    The sheared cylinder on its spring: stick-slip against steady sliding.
+dem
+    Particle simulations (LAMMPS) of the same physics, reduced by the same profile code.
+demo
+    ``granshear demo``: the whole pipeline on a synthetic experiment.
+errors, io, units
+    Exceptions; atomic outputs with JSON sidecars; the one place where laboratory
+    units become grain units.
+
+Submodules are imported on demand (``import granshear.model`` etc.).
 """
 
 from importlib.metadata import PackageNotFoundError, version
