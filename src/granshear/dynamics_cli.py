@@ -91,6 +91,8 @@ def register(sub):
     st.add_argument("--order", type=int, default=None, help="Chebyshev order")
     st.add_argument("--heat-capacity", type=float, default=1.0)
     st.add_argument("--compression", action="store_true", help="keep the P div v work")
+    st.add_argument("--inner-radius", type=float, default=None, metavar="D",
+                    help="annular cell: radius of the moving cylinder (d); default planar")
     _closure_flags(st)
     _output_flags(st)
     st.set_defaults(func=_run_step)
@@ -265,12 +267,14 @@ def _run_step(args):
     _check_outputs(args)
     closure = closure_from_args(args)
     r = step_response(closure, args.U1, args.U2, args.height, t_end=args.t_end, n=args.order,
-                      heat_capacity=args.heat_capacity, compression=args.compression)
+                      heat_capacity=args.heat_capacity, compression=args.compression,
+                      inner_radius=args.inner_radius)
     cols = {"t": r.t.tolist(), "U": r.U.tolist(), "friction": r.friction.tolist(),
             "wall_temperature": r.wall_temperature.tolist(),
             "rest_temperature": r.rest_temperature.tolist()}
     meta = {"parameters": {"U1": args.U1, "U2": args.U2, "height": args.height,
-                           "t_end": args.t_end, "closure": closure.as_dict()}, **r.summary()}
+                           "t_end": args.t_end, "inner_radius": args.inner_radius,
+                           "closure": closure.as_dict()}, **r.summary()}
     _write(args, cols, meta, "dynamics step")
     th = r.relaxation.get("friction", {}).get("theta", math.nan)
     print(f"relaxation time of the friction: {th:.4g} d/c", file=sys.stderr)

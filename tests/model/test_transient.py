@@ -127,3 +127,24 @@ def test_bad_parameters():
         step_response(C, 0.1, -0.1, 16.0)
     with pytest.raises(InvalidParameterError, match="implicit"):
         step_response(C, 0.1, 0.2, 16.0, method="RK45")
+
+
+def test_annular_cell_long_time_and_budget():
+    # the experiment's curvature: R = 68 d, H = 16 d
+    m = TransientModel(C, 16.0, n=24, inner_radius=68.0)
+    z, r = m.steady_state(0.1)
+    # solve_cell's Newton residual (~1e-11), divided by 2 s C(x) ~ 0.05 at the cold wall
+    assert np.abs(m.rhs(z, 0.1)).max() < 1e-8
+    assert m.wall_stress(z, 0.1) == pytest.approx(r.friction, rel=1e-10)
+    J, *_ = m.jacobian(z * 1.01, 0.11)
+    f0 = m.rhs(z * 1.01, 0.11)
+    Jn = np.array([(m.rhs(z * 1.01 + 1e-7 * np.eye(z.size)[k], 0.11) - f0) / 1e-7
+                   for k in range(z.size)]).T
+    assert np.abs(J - Jn).max() / np.abs(J).max() < 1e-6
+    res = step_response(C, 0.05, 0.1, 16.0, t_end=600.0, n=24, inner_radius=68.0)
+    ref = solve_cell(C, 0.1, 16.0, inner_radius=68.0)
+    assert abs(res.friction[-1] / ref.friction - 1) < 1e-6
+    assert abs(res.wall_temperature[-1] / ref.wall_temperature - 1) < 1e-6
+    assert abs(res.energy["residual"]) < 1e-6
+    # curvature changes the relaxation (5.34 d/c planar)
+    assert res.relaxation["friction"]["theta"] == pytest.approx(4.58, rel=0.02)

@@ -35,7 +35,8 @@ closure: ``rho0/rho_c = 2.42``).  Convective terms ``V . grad`` vanish in planar
 Discretisation: Chebyshev collocation in ``y`` (the nodes of ``solve_cell``), the wall
 conditions (:class:`~granshear.model.cell.Wall`) eliminated exactly, the wall speed a
 prescribed function or an external variable (:mod:`granshear.dynamics`); implicit
-integration (``solve_ivp`` BDF or Radau) with the analytic Jacobian.  Planar only.
+integration (``solve_ivp`` BDF or Radau) with the analytic Jacobian.  Planar or annular
+(``inner_radius``; the curvature terms of ``solve_cell``'s annular cell).
 """
 
 from __future__ import annotations
@@ -89,11 +90,15 @@ class TransientModel:
         ``c_v`` multiplying the paper's ``rho dT/dt`` (1 = paper, 1.5 = equipartition).
     compression : bool
         Keep the ``P div v`` work of the dilation (see the module docstring).
+    inner_radius : float, optional
+        Annular cell (inner cylinder of radius ``R`` moving, ``r = R + y``):
+        ``(rho/rho0) dV/dt = -(1/r^2) d(r^2 mu)/dr``, ``mu = -(G/rho0) r d(V/r)/dr``,
+        conduction ``(1/r) d(r k ds/dr)/dr``; budgets per unit moving-wall area.
     """
 
     def __init__(self, closure: Closure, height: float, *, walls=PAPER_WALLS,
                  n: int | None = None, heat_capacity: float = 1.0,
-                 compression: bool = False):
+                 compression: bool = False, inner_radius: float | None = None):
         height = float(height)
         if not (math.isfinite(height) and height > 0):
             raise InvalidParameterError(f"height must be finite and > 0 (gap in d), got {height!r}")
@@ -115,6 +120,22 @@ class TransientModel:
         self.D = -(2.0 / height) * D
         self.D2 = self.D @ self.D
         self.w = clenshaw_curtis(n) * height / 2.0
+        if inner_radius is None:
+            inv_r = np.zeros(n + 1)
+            self.area = np.ones(n + 1)
+        else:
+            R = float(inner_radius)
+            if not (math.isfinite(R) and R > 0):
+                raise InvalidParameterError(
+                    f"inner_radius must be finite and > 0 (cylinder radius in d), got {R!r}")
+            inv_r = 1.0 / (R + self.y)
+            self.area = (R + self.y) / R
+            inner_radius = R
+        self.inner_radius = inner_radius
+        self.Dv = self.D - np.diag(inv_r)            # V -> r d(V/r)/dr
+        self.Dm = self.D + np.diag(2.0 * inv_r)      # mu -> r^-2 d(r^2 mu)/dr
+        self.L = self.D2 + inv_r[:, None] * self.D   # s -> r^-1 d(r ds/dr)/dr
+        self.wa = self.w * self.area
         self.k = 2.0 * closure.lambda0 / closure.rho0d3
         self.inner = np.arange(1, n)
         self._build_bc()
@@ -176,7 +197,7 @@ class TransientModel:
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             psi = c.psi(X)
             G = 1.0 / (s * psi)
-            a = self.D @ V
+            a = self.Dv @ V
             mu = -G * a / c.rho0d3
         return V, s, X, psi, G, a, mu
 
@@ -204,8 +225,8 @@ class TransientModel:
         _V, s, X, _psi, G, a, mu = self._fields(z, U)
         i = self.inner
         rho_rel = c.rho_c_d3 * (1.0 - X) / c.rho0d3
-        fv = -(self.D @ mu)[i] / rho_rel[i]
-        N = self.k * (self.D2 @ s) + G * a * a / c.rho0d3 - c.eps0 * s
+        fv = -(self.Dm @ mu)[i] / rho_rel[i]
+        N = self.k * (self.L @ s) + G * a * a / c.rho0d3 - c.eps0 * s
         C, _ = self._C(X)
         fs = N[i] / (2.0 * s[i] * C[i])
         return np.concatenate([fv, fs])
@@ -219,27 +240,28 @@ class TransientModel:
     def _jacobian(self, z, U):
         c = self.closure
         _V, s, X, psi, G, a, mu = self._fields(z, U)
-        n, i, D, E = self.n, self.inner, self.D, self.E
+        n, i, E = self.n, self.inner, self.E
         r3 = c.rho0d3
         dpsi = c.dpsi(X)
         dG = -G * G * (psi + 2.0 * X * dpsi)            # dG/ds
-        DP = D[:, 1:n]                                   # d(D V)/dv_int
-        DU = D[:, 0]                                     # d(D V)/dU
+        Dm = self.Dm
+        DP = self.Dv[:, 1:n]                             # d(strain)/dv_int
+        DU = self.Dv[:, 0]                               # d(strain)/dU
         dmu_dv = -(G / r3)[:, None] * DP
         dmu_ds = (-(a * dG) / r3)[:, None] * E
         dmu_dU = -(G / r3) * DU
         rho_rel = c.rho_c_d3 * (1.0 - X) / r3
-        Dmu = D @ mu
-        fv_v = -(D @ dmu_dv)[i] / rho_rel[i, None]
-        fv_s = -(D @ dmu_ds)[i] / rho_rel[i, None]
+        Dmu = Dm @ mu
+        fv_v = -(Dm @ dmu_dv)[i] / rho_rel[i, None]
+        fv_s = -(Dm @ dmu_ds)[i] / rho_rel[i, None]
         # d(1/rho_rel)/ds_int on the diagonal
         fv_s[np.arange(n - 1), np.arange(n - 1)] -= Dmu[i] * (
             2.0 * s[i] * c.rho_c_d3 / r3) / rho_rel[i] ** 2
-        fv_U = -(D @ dmu_dU)[i] / rho_rel[i]
-        N = self.k * (self.D2 @ s) + G * a * a / r3 - c.eps0 * s
+        fv_U = -(Dm @ dmu_dU)[i] / rho_rel[i]
+        N = self.k * (self.L @ s) + G * a * a / r3 - c.eps0 * s
         dN_dv = (2.0 * G * a / r3)[:, None] * DP
         dN_dU = (2.0 * G * a / r3) * DU
-        dN_ds = (self.k * self.D2 + np.diag(dG * a * a / r3 - c.eps0)) @ E
+        dN_ds = (self.k * self.L + np.diag(dG * a * a / r3 - c.eps0)) @ E
         C, dC = self._C(X)
         den = 2.0 * s * C
         dden = 2.0 * C + 4.0 * X * dC                    # d(2 s C(s^2))/ds
@@ -262,27 +284,30 @@ class TransientModel:
         e = self.heat_capacity * c.rho_c_d3 / c.rho0d3 * (X - 0.5 * X * X)
         if self.compression:
             e = e - np.log1p(-X)
-        return float(self.w @ e)
+        return float(self.wa @ e)
 
     def kinetic_energy(self, z, U) -> float:
         c = self.closure
         V, s = self.full(z, U)
-        return float(self.w @ (0.5 * c.rho_c_d3 * (1 - s * s) / c.rho0d3 * V * V))
+        return float(self.wa @ (0.5 * c.rho_c_d3 * (1 - s * s) / c.rho0d3 * V * V))
 
     def energy_rates(self, z, U) -> dict:
         """Instantaneous budget (units ``P c``): heating, dissipation, wall fluxes, work."""
         c = self.closure
         _V, s, _X, _psi, _G, a, mu = self._fields(z, U)
         ds = self.D @ s
-        return {"heating": float(self.w @ (mu * -a)), "dissipation": float(self.w @ (c.eps0 * s)),
-                "flux_in": float(-self.k * ds[0]), "flux_out": float(-self.k * ds[-1]),
+        return {"heating": float(self.wa @ (mu * -a)),
+                "dissipation": float(self.wa @ (c.eps0 * s)),
+                "flux_in": float(-self.k * ds[0]),
+                "flux_out": float(-self.k * ds[-1] * self.area[-1]),
                 "work": float(mu[0] * U)}
 
     # ---------------------------------------------------------------- steady
     def steady_state(self, U: float):
         """State vector of the steady gap at ``U`` from :func:`solve_cell` on the same nodes,
         with the ``CellResult``."""
-        r = solve_cell(self.closure, U, self.height, walls=self.walls, n=self.n)
+        r = solve_cell(self.closure, U, self.height, walls=self.walls, n=self.n,
+                       inner_radius=self.inner_radius)
         if not r.success:
             raise ConvergenceError(f"no steady state to start from at U = {U:g}: {r.message}")
         return np.concatenate([r.velocity[1:-1], r.fluctuation[1:-1]]), r
@@ -386,8 +411,8 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
                   walls=PAPER_WALLS, t_end: float = 400.0, t_ramp: float = 1.0,
                   n: int | None = None, n_out: int = 801, method: str = "BDF",
                   rtol: float = 1e-9, atol: float = 1e-12, heat_capacity: float = 1.0,
-                  compression: bool = False, speed: Callable[[float], float] | None = None
-                  ) -> TransientResult:
+                  compression: bool = False, speed: Callable[[float], float] | None = None,
+                  inner_radius: float | None = None) -> TransientResult:
     r"""Response of the gap, steady at ``U1``, to a change of wall speed to ``U2``.
 
     The wall speed goes from ``U1`` to ``U2`` by :func:`smooth_step` over ``t_ramp``
@@ -411,7 +436,7 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
     method : {"BDF", "Radau"}
     rtol, atol : float
         Integrator tolerances.
-    heat_capacity, compression
+    heat_capacity, compression, inner_radius
         See :class:`TransientModel`.
 
     Returns
@@ -426,7 +451,7 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
     if method not in ("BDF", "Radau"):
         raise InvalidParameterError(f"method must be 'BDF' or 'Radau' (implicit), got {method!r}")
     model = TransientModel(closure, height, walls=walls, n=n, heat_capacity=heat_capacity,
-                           compression=compression)
+                           compression=compression, inner_radius=inner_radius)
     z0, _ = model.steady_state(U1)
     if speed is None:
         def speed(t):
@@ -476,7 +501,7 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
               "work": work_int, "heating": heat_int, "kinetic_change": dK,
               "mechanical_residual": (work_int - heat_int - dK) / max(abs(work_int), 1e-300)}
     ref = solve_cell(closure, U2 if speed is None else speed(t_end), height, walls=walls,
-                     n=model.n)
+                     n=model.n, inner_radius=model.inner_radius)
     steady = {}
     relax = {}
     if ref.success:
