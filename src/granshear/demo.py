@@ -114,7 +114,7 @@ def run_demo(out="granshear-demo", *, frames: int = 400, seed: int = 2001, force
     geo = ["--center", str(cx), str(cy), "--inner-radius", str(cell.inner_radius),
            "--grain-diameter", str(D)]
     step("granshear track (bandpass + centroid, flow-predicted linking)")
-    _run(["track", str(movie), "--diameter", "11", *geo, "-o", str(out / "tracks.csv"),
+    _run(["track", str(movie), "--diameter", str(D), *geo, "-o", str(out / "tracks.csv"),
           *fl, *quiet])
     step("granshear profiles (block bootstrap, noise and shear-broadening corrections)")
     _run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(H),
