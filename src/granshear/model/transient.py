@@ -1,4 +1,4 @@
-r"""Time-dependent shear flow across a planar or annular gap at constant pressure (Sec. V, Eqs. hydro).
+r"""Time-dependent shear flow across a planar or annular gap at constant P (Sec. V, Eqs. hydro).
 
 Grain units (``d = m = 1``, stresses in ``P``, speeds in ``c = (P/(m rho0))**0.5``,
 ``x = rho0 T/P = 1 - rho/rho_c``, ``s = x**0.5``) and **time in units of
