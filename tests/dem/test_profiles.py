@@ -164,3 +164,14 @@ def test_fit_power_law_and_decay_length():
     s = 0.3 * np.exp(-y / 4.0) + 0.01 * np.exp((y - 14) / 4.0)
     dl, dl_err = fit_decay_length(y, s, 1e-4 * np.ones_like(y))
     assert dl == pytest.approx(4.0, rel=0.01)
+
+
+def test_crossover_fit_recovers_the_closure_viscosity():
+    from granshear.dem.study import _crossover_fit
+
+    x = np.geomspace(1e-3, 0.05, 6)
+    eta = 0.9 / x + 0.002 / x**2.1
+    fit = _crossover_fit(x, eta)
+    assert fit["beta"] == pytest.approx(2.1, rel=1e-4)
+    assert fit["eta0"] == pytest.approx(0.9, rel=1e-4)
+    assert fit["eta1"] == pytest.approx(0.002, rel=1e-3)

@@ -97,15 +97,23 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
         written["flow_curve.csv"] = True
         prof = _profiles(_sub(root, "fc", "U_"), "U")
         _write(out, "profiles_flow_curve.csv", prof, "profiles of the flow-curve runs")
-    for name, sub, prefix, key, fname in (("bagnold", "bg", "U_", "U", "bagnold.csv"),
-                                          ("restitution", "rs", "e_", "e", "restitution.csv")):
+    for name, sub, prefix, key, fname, target in (
+            ("bagnold", "bg", "U_", "U", "bagnold.csv", "bagnold"),
+            ("bagnold", "bg145", "U_", "U", "bagnold.csv", "bagnold_gap14.5"),
+            ("bagnold", "bgk", "U_", "U", "bagnold.csv", "bagnold_stiff"),
+            ("flow curve", "fck", "U_", "U", "flow_curve.csv", "flow_curve_stiff"),
+            ("restitution", "rs", "e_", "e", "restitution.csv", "restitution")):
         p = root / sub / fname
         if p.exists():
-            _write(out, fname, pd.read_csv(p), f"{name} study table",
+            _write(out, target + ".csv", pd.read_csv(p), f"{name} study table ({sub})",
                    extra=json.loads((root / sub / (fname + ".json")).read_text())["diagnostics"])
-            _write(out, f"profiles_{name}.csv", _profiles(_sub(root, sub, prefix), key),
-                   f"profiles of the {name} runs")
-            written[fname] = True
+            _write(out, f"profiles_{target}.csv", _profiles(_sub(root, sub, prefix), key),
+                   f"profiles of the {name} runs ({sub})")
+            written[target] = True
+    p = root / "const_rs" / "constitutive_runs.csv"
+    if p.exists():
+        _write(out, "constitutive_restitution_runs.csv", pd.read_csv(p),
+               "bulk means per run of the restitution runs (U = 0.5)")
     for name, sub in (("body_force", "bf"), ("annular", "an"), ("default_run", "default")):
         d = root / sub
         if (d / "profiles.csv").exists():
