@@ -284,6 +284,7 @@ def _run_step(args):
         ax[0].plot(r.t, r.friction)
         ax[0].axhline(r.steady.get("friction", math.nan), ls=":", c="k")
         ax[0].set_xscale("symlog", linthresh=1.0)
+        ax[0].set_xlim(left=0.0)
         ax[0].set_xlabel("t (d/c)")
         ax[0].set_ylabel("sigma/P at the wall")
         for k in np.linspace(0, len(r.t) - 1, 6).astype(int):
