@@ -48,13 +48,13 @@ def _cli(args):
 
 
 class _Stages:
-    def __init__(self, n, stream=sys.stdout):
-        self.n, self.i, self.t0, self.stream = n, 0, time.perf_counter(), stream
+    def __init__(self, n):
+        self.n, self.i, self.t0 = n, 0, time.perf_counter()
 
     def __call__(self, text):
         self.i += 1
         print(f"[{self.i}/{self.n}] {text} (t = {time.perf_counter() - self.t0:5.1f} s)",
-              file=self.stream, flush=True)
+              file=sys.stdout, flush=True)
 
 
 def _run(argv):

@@ -21,9 +21,9 @@ __all__ = ["register"]
 
 
 def _closure_flags(p):
-    from .model.cli import _add_closure_flags
+    from .model.cli import add_closure_flags
 
-    _add_closure_flags(p)
+    add_closure_flags(p)
 
 
 def _apparatus_flags(p):

@@ -6,7 +6,8 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["gauss_legendre", "tanh_sinh", "cheb", "clenshaw_curtis"]
+__all__ = ["gauss_legendre", "tanh_sinh", "cheb", "clenshaw_curtis", "barycentric",
+           "segment_nodes", "segment_coefficients", "segment_eval"]
 
 
 @lru_cache(maxsize=32)
@@ -113,3 +114,20 @@ def segment_eval(edges: np.ndarray, coef: np.ndarray, z: np.ndarray, *, derivati
     for j in range(n - 1, 0, -1):
         c1, c2 = u2 * c1 - c2 + dcf[j], c1
     return val, (u * c1 - c2 + dcf[0]) * 2 / (b - a)
+
+
+def barycentric(xn, fn, x):
+    """Barycentric interpolation on Chebyshev-Lobatto points ``xn`` (any order)."""
+    n = len(xn) - 1
+    w = (-1.0) ** np.arange(n + 1)
+    w[0] *= 0.5
+    w[-1] *= 0.5
+    diff = x[..., None] - xn
+    exact = np.isclose(diff, 0.0, atol=1e-14, rtol=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = w / diff
+        out = (c * fn).sum(-1) / c.sum(-1)
+    hit = exact.any(-1)
+    if np.any(hit):
+        out = np.where(hit, fn[np.argmax(exact, axis=-1)], out)
+    return out

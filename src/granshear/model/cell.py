@@ -40,7 +40,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..errors import ConvergenceError, InvalidParameterError
-from ._quad import cheb, clenshaw_curtis, gauss_legendre
+from ._quad import barycentric, cheb, clenshaw_curtis, gauss_legendre
 from .closure import Closure
 
 __all__ = ["Wall", "CellResult", "solve_cell", "cell_family"]
@@ -168,7 +168,7 @@ class CellResult:
         """Spectral (barycentric) interpolation of a profile at distances ``y``."""
         y = np.asarray(y, dtype=float)
         vals = getattr(self, quantity)
-        return _barycentric(self.y, vals, y)
+        return barycentric(self.y, vals, y)
 
     def summary(self) -> dict:
         return {"success": self.success, "status": self.status, "message": self.message,
@@ -179,23 +179,6 @@ class CellResult:
                 "grains_per_area": self.grains_per_area, "energy": self.energy,
                 "walls": [str(w) for w in self.walls], "inner_radius": self.inner_radius,
                 "method": self.method, "diagnostics": self.diagnostics}
-
-
-def _barycentric(xn, fn, x):
-    """Barycentric interpolation on Chebyshev-Lobatto points ``xn`` (any order)."""
-    n = len(xn) - 1
-    w = (-1.0) ** np.arange(n + 1)
-    w[0] *= 0.5
-    w[-1] *= 0.5
-    diff = x[..., None] - xn
-    exact = np.isclose(diff, 0.0, atol=1e-14, rtol=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = w / diff
-        out = (c * fn).sum(-1) / c.sum(-1)
-    hit = exact.any(-1)
-    if np.any(hit):
-        out = np.where(hit, fn[np.argmax(exact, axis=-1)], out)
-    return out
 
 
 # ------------------------------------------------------ first-integral family
@@ -435,7 +418,9 @@ class _Collocation:
             except np.linalg.LinAlgError as exc:
                 raise ConvergenceError(f"collocation Jacobian singular: {exc}") from exc
             lam = 1.0
-            floor = 1e-11 * (1.0 + abs(U) + np.max(np.abs(s)) / self.c.delta**2)
+            # rounding floor of the residual: the largest terms it is made of, times ~1e-12
+            floor = 1e-12 * len(s) * (1.0 + abs(U) + np.max(np.abs(self.D2 @ s))
+                                      + np.max(np.abs(s)) / self.c.delta**2)
             while True:
                 s_new = s + lam * step[:-1]
                 mu_new = mu + lam * step[-1]

@@ -25,12 +25,12 @@ from .cell import Wall, solve_cell
 from .closure import Closure
 from .semi_infinite import flow_curve, profile
 
-__all__ = ["register", "closure_from_args"]
+__all__ = ["register", "closure_from_args", "add_closure_flags"]
 
 _CLOSURE_KEYS = ("eta0", "eta1", "beta", "lambda0", "eps0", "restitution", "phi_c", "ell")
 
 
-def _add_closure_flags(p: argparse.ArgumentParser):
+def add_closure_flags(p: argparse.ArgumentParser):
     g = p.add_argument_group("closure (grain units; defaults from granshear.model.Closure)")
     g.add_argument("--closure", metavar="FILE.toml", help="TOML file with closure coefficients")
     for key in _CLOSURE_KEYS:
@@ -74,7 +74,7 @@ def register(sub):
     msub = model.add_subparsers(dest="model_command", metavar="MODEL_COMMAND")
 
     fc = msub.add_parser("flow-curve", help="exact friction sigma/P and wall temperature vs U")
-    _add_closure_flags(fc)
+    add_closure_flags(fc)
     fc.add_argument("--U", type=float, nargs="+", help="wall speeds (units (P/(m rho0))^0.5)")
     fc.add_argument("--U-min", type=float, default=1e-3)
     fc.add_argument("--U-max", type=float, default=1e2)
@@ -83,7 +83,7 @@ def register(sub):
     fc.set_defaults(func=_run_flow_curve)
 
     pr = msub.add_parser("profile", help="exact profiles across the semi-infinite cell")
-    _add_closure_flags(pr)
+    add_closure_flags(pr)
     pr.add_argument("--U", type=float, required=True, help="wall speed")
     pr.add_argument("--depth", type=float, default=None, help="profile depth in d (default 8 delta)")
     pr.add_argument("--n", type=int, default=201)
@@ -91,7 +91,7 @@ def register(sub):
     pr.set_defaults(func=_run_profile)
 
     ce = msub.add_parser("cell", help="finite gap: planar or annular, constant P or volume")
-    _add_closure_flags(ce)
+    add_closure_flags(ce)
     ce.add_argument("--U", type=float, required=True, help="moving-wall speed")
     ce.add_argument("--height", type=float, required=True, help="gap in grain diameters")
     ce.add_argument("--inner-radius", type=float, default=None, help="annular cell: inner radius (d)")

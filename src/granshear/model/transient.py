@@ -51,7 +51,8 @@ from scipy.integrate import solve_ivp
 
 from ..errors import ConvergenceError, InvalidParameterError
 from ._quad import cheb, clenshaw_curtis, gauss_legendre
-from .cell import PAPER_WALLS, Wall, _barycentric, solve_cell
+from ._quad import barycentric
+from .cell import PAPER_WALLS, Wall, solve_cell
 from .closure import Closure
 
 __all__ = [
@@ -316,7 +317,7 @@ class TransientModel:
         """Spectral interpolation of ``velocity``, ``fluctuation`` or ``temperature`` at ``y``."""
         V, s = self.full(z, U)
         f = {"velocity": V, "fluctuation": s, "temperature": s * s}[quantity]
-        return _barycentric(self.y, f, np.asarray(y, dtype=float))
+        return barycentric(self.y, f, np.asarray(y, dtype=float))
 
 
 # ------------------------------------------------------------------ results
