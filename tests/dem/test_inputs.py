@@ -159,3 +159,9 @@ def test_annular_script_rotates_the_inner_cylinder():
 def test_annular_needs_constant_volume():
     with pytest.raises(InvalidParameterError, match="mode"):
         CellConfig(geometry="annular", gap=6)
+
+
+def test_processor_grid_avoids_splitting_the_gap():
+    assert processor_grid(2, 10.0, 20.0, 10.0)[1] == 1
+    assert processor_grid(4, 10.0, 20.0, 10.0) == (2, 1, 2)
+    assert processor_grid(4, 4.0, 40.0, 4.0) == (1, 4, 1)  # only possible with a y split

@@ -263,6 +263,9 @@ def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: boo
 
     * EOS2 predicts ``1 - phi/phi_c = x``; fitted ``phi = phi_c (1 - a x)`` gives
       ``phi_c`` and ``a`` (model: 1);
+    * the loss coefficient from the energy balance of each run,
+      ``eps0 = sigma U / (P int T^{1/2} dy)`` (the model's ``eps T = eps0 P T^{1/2}``
+      integrated over the gap must absorb the wall's power; constant if the law holds);
     * reduced viscosity ``eta_bar = sigma/(gamma T^{1/2})`` (``m = d = 1``), against
       ``xi = 1 - phi/phi_c`` with the fitted ``phi_c`` and against ``x``;
       ``beta`` = minus the slope of ``ln eta_bar`` on the bins with ``x < x_max_beta``
@@ -286,7 +289,13 @@ def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: boo
         if keep.sum() >= 2:
             g_fit = -np.polyfit(y[keep], prof["V"].to_numpy()[keep], 1)[0]
             T_mean = float(np.mean(T_lj[keep]))
+            # energy balance: wall power sigma U = int eps T dy = eps0 P int T^1/2 dy
+            w = np.diff(prof["y"].to_numpy()).mean() if len(prof) > 1 else 1.0
+            root_T = float(np.nansum(np.sqrt(np.clip(T_lj, 0, None))) * w)
+            eps0 = (st["sigma_bottom"] * cfg.speed * cfg.speed_unit / (st["p"] * root_T)
+                    if cfg.geometry == "planar" else math.nan)
             run_rows.append({"run": str(d), "U": cfg.speed, "e": cfg.restitution,
+                             "eps0_energy": eps0,
                              "phi": float(prof["phi"][keep].mean()),
                              "x": float(prof["x"][keep].mean()),
                              "gamma": float(g_fit),
@@ -334,6 +343,10 @@ def constitutive_study(run_dirs, outdir, *, wall_margin: float = 1.5, force: boo
             b = fit_power_law(runs[col], runs["eta_bar"])
             fits[f"viscosity_run_means_vs_{col}"] = {"beta": -b[0], "beta_err": b[1],
                                                      "eta1": b[2], "runs": len(runs)}
+        if runs["eps0_energy"].notna().sum() >= 2:
+            b = fit_power_law(runs["U"], runs["eps0_energy"])
+            fits["eps0_energy_vs_U"] = {"exponent": b[0], "exponent_err": b[1],
+                                        "model_exponent": 0.0}
         srt = runs.sort_values("x")
         lx, le = np.log(srt["x"].to_numpy()), np.log(srt["eta_bar"].to_numpy())
         fits["viscosity_local_slopes_vs_x"] = {

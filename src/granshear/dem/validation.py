@@ -110,10 +110,16 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
             _write(out, f"profiles_{target}.csv", _profiles(_sub(root, sub, prefix), key),
                    f"profiles of the {name} runs ({sub})")
             written[target] = True
-    p = root / "const_rs" / "constitutive_runs.csv"
-    if p.exists():
-        _write(out, "constitutive_restitution_runs.csv", pd.read_csv(p),
-               "bulk means per run of the restitution runs (U = 0.5)")
+    for sub, target, note in (
+            ("const_rs", "constitutive_restitution_runs.csv",
+             "bulk means per run of the restitution runs (U = 0.5)"),
+            ("const_k", "constitutive_stiff_runs.csv",
+             "bulk means per run of the stiff (k_n = 1e4 P d) flow-curve runs")):
+        p = root / sub / "constitutive_runs.csv"
+        if p.exists():
+            fits_sub = json.loads((root / sub / "constitutive.csv.json").read_text())
+            _write(out, target, pd.read_csv(p), note,
+                   extra={"fits": fits_sub["diagnostics"]["fits"]})
     for name, sub in (("body_force", "bf"), ("annular", "an"), ("default_run", "default")):
         d = root / sub
         if (d / "profiles.csv").exists():
