@@ -100,7 +100,7 @@ _MAX_BINS = 10_000
 _MAX_BLOCKS = 20_000      # bootstrap blocks (the replicate matrix is n_boot x blocks)
 _CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
-_LAG_MAX = 4_000_000      # about this many rows feed the lag-based noise estimate
+_LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
 _LAG_MIN_SEGMENTS = 400   # fewer 4-frame segments in a bin: that bin uses the pooled noise
 
 
