@@ -11,16 +11,7 @@ from granshear.measure.synthetic import (
 )
 
 
-@pytest.fixture
-def rng():
-    return np.random.default_rng(20011307)
-
-
-@pytest.fixture(autouse=True)
-def _strict_floats():
-    old = np.seterr(all="raise", under="ignore")
-    yield
-    np.seterr(**old)
+# rng: tests/conftest.py; floating-point errors raise: tests/measure/conftest.py
 
 
 def test_truth_schema_and_determinism():

@@ -21,16 +21,7 @@ from granshear.measure.tracking import (
 D = 12.0
 
 
-@pytest.fixture
-def rng():
-    return np.random.default_rng(20011307)
-
-
-@pytest.fixture(autouse=True)
-def _strict_floats():
-    old = np.seterr(all="raise", under="ignore")
-    yield
-    np.seterr(**old)
+# rng: tests/conftest.py; floating-point errors raise: tests/measure/conftest.py
 
 
 _CACHE = {}
