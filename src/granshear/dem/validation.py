@@ -11,6 +11,12 @@ table (with a JSON sidecar) plus the model columns computed here:
   are not measured and keep their defaults), with its friction normalised at the
   largest speed so that the *shape* of the flow curve is compared.
 * ``profiles_flow_curve.csv``: every flow-curve run's profiles with a ``U`` column.
+* ``model_body_force.csv``, ``model_annular.csv`` (:func:`compare_with_model`): the
+  body-force and annular runs beside the model solved in the same configuration
+  (pressure varying across the gap; annular curvature), for both choices of walls.
+  They are computed from the committed ``profiles_*.csv`` and their sidecars alone,
+  so ``python -m granshear.dem.validation --compare docs/validation`` redoes them
+  without any LAMMPS run.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import pandas as pd
 from ..io import atomic_output, write_sidecar
 from .run import load_run
 
-__all__ = ["build_tables"]
+__all__ = ["WALL_CHOICES", "build_tables", "compare_with_model"]
 
 
 def _write(out: Path, name: str, table: pd.DataFrame, note: str, force: bool = True,
@@ -129,15 +135,155 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
                    extra={"stresses": r["stresses"], "config": r["config"].as_dict(),
                           "wallclock_s": r["sidecar"]["diagnostics"]["wallclock_s"]})
             written[name] = True
+    written.update(compare_with_model(out))
+    return written
+
+
+WALL_CHOICES = ("symmetric", "paper")
+"""Model walls compared: identical Kapitza walls (as the DEM's two rough walls) and the
+paper's pair (Kapitza at the moving wall, zero heat flux at the wall at rest)."""
+
+
+def _walls(choice):
+    from ..model.cell import PAPER_WALLS, Wall
+    return (Wall.kapitza(), Wall.kapitza()) if choice == "symmetric" else PAPER_WALLS
+
+
+def _lengths(y, v_over_u, s, y_min, s_err=None):
+    """Decay lengths by the estimators of the text: log-linear fit of ``V/U`` and the
+    two-exponential fit of ``s`` (:func:`granshear.dem.study.fit_decay_length`, weighted
+    by ``s_err`` where given; the model's profiles are exact and get no error), both
+    over the bins with ``y >= y_min``."""
+    from .study import fit_decay_length
+    keep = (y >= y_min) & (v_over_u > 0)
+    slope = np.polyfit(y[keep], np.log(v_over_u[keep]), 1)[0] if keep.sum() >= 3 else np.nan
+    sel = y >= y_min
+    delta, delta_err = fit_decay_length(y[sel], s[sel], None if s_err is None else s_err[sel])
+    return {"velocity_length": float(-1.0 / slope) if slope < 0 else math.nan,
+            "s_delta": delta, "s_delta_err": delta_err if s_err is not None else None}
+
+
+def _run_info(outdir: Path, name: str):
+    path = outdir / f"profiles_{name}.csv"
+    side = outdir / f"profiles_{name}.csv.json"
+    if not (path.exists() and side.exists()):
+        return None
+    diag = json.loads(side.read_text())["diagnostics"]
+    return pd.read_csv(path), diag["config"], diag["stresses"]
+
+
+def compare_with_model(outdir: str | Path, *, y_min: float = 2.5, force: bool = True) -> dict:
+    r"""The body-force and annular DEM runs against the model in the same configuration.
+
+    Reads ``profiles_body_force.csv`` / ``profiles_annular.csv`` and their sidecars in
+    ``outdir`` (either may be missing) and writes ``model_body_force.csv`` and
+    ``model_annular.csv``: per DEM bin ``y``, the DEM's ``V/U``, ``x = rho0 T/P``,
+    ``phi`` and ``P`` (with errors) beside the model's, for both wall choices of
+    :data:`WALL_CHOICES`.  The closure is the default at the run's restitution and
+    ``phi_c``.
+
+    * Body force: planar cell at the measured gap, ``solve_cell(..., body_force=g)``
+      with ``G = m g d/(P_H d^3) = g`` in the DEM's units (``P_H = 1``, the load on the
+      wall at rest), ``U`` in ``(P_H/(m rho0))^(1/2)``; ``x`` is the local
+      ``rho0 T/P(y)``.
+    * Annular: constant pressure equal to the measured normal stress on the inner
+      cylinder, ``U/c`` at that pressure, curvature with the run's inner radius.  (The
+      DEM holds the volume; its pressure varies little across the gap, 0.54 to 0.48.)
+
+    The sidecars carry the frictions and the decay lengths of ``V/U`` and
+    ``s = x^(1/2)`` of DEM and model by the same estimators, from ``y >= y_min``.
+    Where the model has no steady state the model columns are NaN and the sidecar
+    says why.
+    """
+    from ..errors import ConvergenceError, InvalidParameterError
+    from ..model import Closure, solve_cell
+
+    out = Path(outdir)
+    written = {}
+    for name in ("body_force", "annular"):
+        info = _run_info(out, name)
+        if info is None:
+            continue
+        prof, cfg, st = info
+        closure = Closure(restitution=cfg["restitution"], phi_c=cfg["phi_c"])
+        y = prof["y"].to_numpy(float)
+        U = float(cfg["speed"])
+        table = pd.DataFrame({"y": y, "dem_v_over_u": prof["V"] / U,
+                              "dem_v_over_u_err": prof["V_err"] / U,
+                              "dem_x": prof["x"], "dem_x_err": prof["x_err"],
+                              "dem_phi": prof["phi"], "dem_pressure": prof["pressure"]})
+        dem_s = np.sqrt(np.clip(prof["x"].to_numpy(float), 0, None))
+        dem_s_err = prof["x_err"].to_numpy(float) / (2 * np.where(dem_s > 0, dem_s, np.nan))
+        summary = {"dem": {"friction_moving_wall": st["sigma_bottom"] / st["p_bottom"],
+                           "friction_moving_wall_err": st.get("friction_err"),
+                           "sigma_over_P_ref": st["sigma_bottom"],
+                           "pressure_moving_wall": st["p_bottom"],
+                           **_lengths(y, table["dem_v_over_u"].to_numpy(), dem_s, y_min,
+                                       dem_s_err)},
+                   "y_min": y_min, "closure": closure.as_dict(),
+                   "planar_minimum_gap_identical_walls":
+                       2 * closure.delta * math.atanh(closure.delta / closure.ell)}
+        if name == "body_force":
+            gap, G, p_scale = float(st["gap"]), float(cfg["body_force"]), 1.0
+            kwargs = {"body_force": G}
+            U_model = U
+            summary["configuration"] = (f"planar, gap {gap:.4g} d, body force G = {G:g} "
+                                        f"toward the wall at rest, U = {U:g} (P_H/(m rho0))^1/2")
+        else:
+            gap, p_scale = float(st["gap"]), float(st["p_bottom"])
+            kwargs = {"inner_radius": float(cfg["inner_radius"])}
+            U_model = U / math.sqrt(p_scale)
+            summary["configuration"] = (f"annular, R = {cfg['inner_radius']:g} d, gap {gap:.4g}"
+                                        f" d, constant P = {p_scale:.4g} (inner wall), "
+                                        f"U/c = {U_model:.4g}")
+        for choice in WALL_CHOICES:
+            key = f"model_{choice}"
+            try:
+                res = solve_cell(closure, U_model, gap, walls=_walls(choice), **kwargs)
+                ok, why = bool(res.success), str(res.message)
+            except (ConvergenceError, InvalidParameterError) as exc:
+                res, ok, why = None, False, str(exc)
+            if not ok:
+                for col in ("v_over_u", "x", "phi", "pressure"):
+                    table[f"{key}_{col}"] = np.nan
+                summary[key] = {"success": False, "message": why}
+                continue
+            yy = np.clip(y, 0.0, gap)
+            p = (res.sample(yy, "pressure_profile") if name == "body_force"
+                 else np.ones_like(yy))
+            x = res.sample(yy, "temperature") / p
+            v = res.sample(yy, "velocity") / U_model
+            table[f"{key}_v_over_u"] = v
+            table[f"{key}_x"] = x
+            table[f"{key}_phi"] = res.sample(yy, "packing_fraction")
+            table[f"{key}_pressure"] = p * p_scale
+            p0 = float(res.pressure_profile[0]) if name == "body_force" else 1.0
+            summary[key] = {"success": True, "message": why,
+                            "friction_moving_wall": float(res.friction) / p0,
+                            "sigma_over_P_ref": float(res.friction) * p_scale,
+                            "pressure_moving_wall": p0 * p_scale,
+                            "wall_temperature": float(res.wall_temperature) / p0,
+                            **_lengths(y, v, np.sqrt(np.clip(x, 0, None)), y_min)}
+        _write(out, f"model_{name}.csv", table,
+               f"{name} DEM run against the model in the same configuration",
+               force=force, extra=summary)
+        written[f"model_{name}"] = True
     return written
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("root")
+    ap.add_argument("root", nargs="?", help="folder of finished studies (fc, bg, ...)")
     ap.add_argument("outdir")
+    ap.add_argument("--compare", action="store_true",
+                    help="only recompute the model comparisons from the tables in OUTDIR")
     args = ap.parse_args(argv)
-    print(build_tables(args.root, args.outdir))
+    if args.compare:
+        print(compare_with_model(args.outdir))
+    elif args.root is None:
+        ap.error("ROOT is required unless --compare is given")
+    else:
+        print(build_tables(args.root, args.outdir))
 
 
 if __name__ == "__main__":  # pragma: no cover
