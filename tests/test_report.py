@@ -3,11 +3,13 @@
 import base64
 import json
 from html.parser import HTMLParser
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from granshear.cli import main
+from granshear.dem.report import VALIDATION_FIGURES, default_validation_folder
 from granshear.errors import InputDataError, OutputExistsError
 from granshear.fit import fit_document, fit_scaling, fit_two_region, synthetic_profiles
 from granshear.io import sidecar_path, to_jsonable
@@ -105,7 +107,8 @@ def test_report_refuses_overwrite(tmp_path, inputs):
 def test_report_cli(tmp_path, inputs, capsys):
     _, _, p, f = inputs
     out = tmp_path / "cli_rep"
-    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(out)]) == 0
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(out),
+                 "--validation", "none"]) == 0
     parser = _Images()
     parser.feed((out / "report.html").read_text())
     assert len(parser.images) == len(_expected())
@@ -153,3 +156,64 @@ def test_report_without_flow_curve_model_says_why(tmp_path, inputs, monkeypatch)
     parser.feed((tmp_path / "rep" / "report.html").read_text())
     assert set(parser.images) == set(FIGURES) - {"flow_curve"}
     assert not (tmp_path / "rep" / "flow_curve.png").exists()
+
+
+VALIDATION = Path(__file__).resolve().parents[1] / "docs" / "validation"
+
+
+def test_report_validation_section_holds_every_dem_figure(tmp_path, inputs):
+    """The particle-simulation section: every dem_* figure embedded and written, and
+    its table quoting the committed DEM and model numbers."""
+    df, doc, _, _ = inputs
+    out = tmp_path / "rep"
+    rep = make_report(df, doc, out, validation=VALIDATION)
+    parser = _Images()
+    page = (out / "report.html").read_text()
+    parser.feed(page)
+    assert set(VALIDATION_FIGURES) <= set(parser.images)
+    assert set(parser.images) == set(_expected()) | set(VALIDATION_FIGURES)
+    for name in VALIDATION_FIGURES:
+        png = out / f"{name}.png"
+        assert png.read_bytes().startswith(PNG) and sidecar_path(png).exists()
+        assert name in rep.figures
+    assert "The model against a particle simulation (LAMMPS)" in page
+    side = json.loads((VALIDATION / "model_body_force.csv.json").read_text())["diagnostics"]
+    assert f"{side['dem']['friction_moving_wall']:.3g}" in page
+    assert f"{side['model_symmetric']['friction_moving_wall']:.3g}" in page
+    assert "no steady state" in page  # annular, identical walls
+
+
+def test_report_validation_with_missing_tables_says_which(tmp_path, inputs):
+    df, doc, _, _ = inputs
+    partial = tmp_path / "val"
+    partial.mkdir()
+    for suffix in (".csv", ".csv.json"):
+        name = "model_annular" + suffix
+        (partial / name).write_bytes((VALIDATION / name).read_bytes())
+    rep = make_report(df, doc, tmp_path / "rep", validation=partial)
+    assert set(rep.skipped) == {"dem_flow_curve", "dem_viscosity", "dem_body_force"}
+    assert "flow_curve.csv not in" in rep.skipped["dem_flow_curve"]
+    assert "dem_annular" in rep.figures
+    assert not (tmp_path / "rep" / "dem_flow_curve.png").exists()
+
+
+def test_report_validation_bad_folder(tmp_path, inputs, capsys):
+    df, doc, p, f = inputs
+    with pytest.raises(InputDataError, match="validation: .* is not a folder"):
+        make_report(df, doc, tmp_path / "r1", validation=tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(tmp_path / "r2"),
+                 "--validation", str(tmp_path / "empty")]) == 2
+    assert "holds none of" in capsys.readouterr().err
+    assert not (tmp_path / "r1").exists() and not (tmp_path / "r2").exists()
+
+
+def test_report_cli_finds_the_source_tree_validation(tmp_path, inputs):
+    """``--validation auto`` (the default) uses docs/validation of this clone."""
+    assert default_validation_folder() == VALIDATION
+    _, _, p, f = inputs
+    out = tmp_path / "rep"
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(out)]) == 0
+    assert (out / "dem_flow_curve.png").exists()
+    meta = json.loads(sidecar_path(out / "report.html").read_text())
+    assert "dem_annular" in meta["diagnostics"]["figures"]

@@ -62,13 +62,16 @@ def register(sub) -> None:
                         "[closure]); default: granshear.model.Closure with the fitted beta")
     r.add_argument("-o", "--output", required=True, metavar="OUTDIR",
                    help="output folder (created if missing)")
+    r.add_argument("--validation", default="auto", metavar="DIR|auto|none",
+                   help="folder of reduced DEM validation tables to add the particle-"
+                        "simulation section (default auto: docs/validation of the source "
+                        "tree, if granshear runs from a clone)")
     r.add_argument("--force", action="store_true", help="overwrite existing outputs")
     r.set_defaults(func=_run_report)
 
 
 def _run_fit(args) -> int:
-    from .fit import (fit_document, fit_scaling, fit_two_region, load_profiles,
-                      prepare_profiles)
+    from .fit import fit_document, fit_scaling, fit_two_region, load_profiles, prepare_profiles
 
     out = Path(args.output)
     if out.suffix != ".json":
@@ -170,9 +173,20 @@ def _run_report(args) -> int:
         raise InputDataError(msg) from None
     closure = _read_closure(args.closure) if args.closure else None
     table = load_profiles(args.profiles)
+    validation = args.validation
+    if validation == "auto":
+        from .dem.report import default_validation_folder
+        validation = default_validation_folder()
+        if validation is None:
+            print("note: no docs/validation found; the report has no particle-simulation "
+                  "section (give --validation DIR)", file=sys.stderr)
+    elif validation == "none":
+        validation = None
     rep = make_report(table, doc, args.output, closure=closure, force=args.force,
                       sources={"profiles": str(args.profiles), "fit": str(args.fit),
-                               "closure": args.closure})
+                               "closure": args.closure,
+                               "validation": None if validation is None else str(validation)},
+                      validation=validation)
     for w in rep.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {rep.html} and {len(rep.figures)} figures", file=sys.stderr)

@@ -8,6 +8,9 @@
 ``fig2_velocity.png``, ``fig3_fluctuation.png``, ``fig9_scaling.png``,
 ``residuals.png``, ``flow_curve.png``
     the figures (see :mod:`granshear.plot`);
+``dem_*.png``
+    with ``validation=``, the particle-simulation section: LAMMPS runs against the
+    model (:mod:`granshear.dem.report`, from the reduced tables of docs/validation);
 
 each with its JSON sidecar.  All outputs are checked before anything is drawn
 and written atomically; existing files are refused unless ``force=True``.
@@ -128,11 +131,18 @@ def _param_rows(doc):
     return out
 
 
+def _caption(name):
+    if name in FIGURES:
+        return FIGURES[name]
+    from .dem.report import VALIDATION_FIGURES
+    return VALIDATION_FIGURES[name]
+
+
 def _fmt(x, spec=".4g"):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:{spec}}"
 
 
-def _html(doc, figures_b64, skipped, warnings, sources, flow_info) -> str:
+def _html(doc, figures_b64, skipped, warnings, sources, flow_info, validation=None) -> str:
     e = html.escape
     rows = "".join(
         f"<tr><td>{e(k)}</td><td>{_fmt(v)}</td><td>{_fmt(err, '.2g')}</td><td>{e(w)}</td></tr>"
@@ -173,6 +183,21 @@ def _html(doc, figures_b64, skipped, warnings, sources, flow_info) -> str:
             f"{k}={v}" for k, v in flow_info["closure"].items()))
             + f"; mu_d = {_fmt(lim.get('mu_d'))}, mu_W = {_fmt(lim.get('mu_W'))}, "
               f"exponent = {_fmt(lim.get('exponent'))}, U_c = {_fmt(lim.get('U_c'))}.</p>")
+    dem = ""
+    if validation is not None:
+        from .dem.report import VALIDATION_FIGURES, validation_html
+        vf = []
+        for name, caption in VALIDATION_FIGURES.items():
+            if name in figures_b64:
+                vf.append(f'<figure id="{name}"><img alt="{e(name)}" '
+                          f'src="data:image/png;base64,{figures_b64[name]}"/>'
+                          f"<figcaption><b>{e(name)}.png</b> {e(caption)}</figcaption>"
+                          "</figure>")
+            else:
+                vf.append(f'<p class="skipped">Figure {e(name)} not drawn: '
+                          f"{e(skipped.get(name, 'unknown reason'))}</p>")
+        dem = ("<h2>The model against a particle simulation (LAMMPS)</h2>"
+               + validation_html(validation) + "".join(vf))
     src = "".join(f"<li>{e(k)}: {e(str(v))}</li>" for k, v in sources.items() if v)
     ver = e(", ".join(f"{k} {v}" for k, v in versions().items()))
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -197,6 +222,7 @@ chi2/dof = {_fmt(doc['chi2_dof'], '.3g')}; status: {e(str(doc.get('message', '')
 <h2>Figures</h2>
 {''.join(figs)}
 {flow}
+{dem}
 <h2>Provenance</h2><ul>{src}<li>created {created}</li><li>{ver}</li></ul>
 </body></html>
 """
@@ -204,7 +230,7 @@ chi2/dof = {_fmt(doc['chi2_dof'], '.3g')}; status: {e(str(doc.get('message', '')
 
 def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os.PathLike, *,
                 closure=None, force: bool = False,
-                sources: Mapping[str, Any] | None = None) -> Report:
+                sources: Mapping[str, Any] | None = None, validation=None) -> Report:
     """Write ``report.html`` and the figure PNGs of a fit into ``outdir``.
 
     Parameters
@@ -221,6 +247,9 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         Overwrite existing outputs.
     sources : mapping, optional
         Provenance recorded in the report (input file names).
+    validation : path, optional
+        Folder of reduced DEM validation tables (``docs/validation``): adds the
+        section comparing LAMMPS runs with the model and its ``dem_*.png`` figures.
 
     Returns
     -------
@@ -234,7 +263,12 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
     if not out.parent.exists():
         msg = f"output folder {str(out)!r}: parent {str(out.parent)!r} does not exist"
         raise InvalidParameterError(msg)
+    vdata = None
     names = list(FIGURES)
+    if validation is not None:
+        from .dem.report import VALIDATION_FIGURES, load_validation
+        vdata = load_validation(validation)
+        names += list(VALIDATION_FIGURES)
     targets = [out / "report.html"] + [out / f"{n}.png" for n in names]
     if out.exists():  # refuse before drawing anything
         for t in targets:
@@ -258,6 +292,11 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         figs["flow_curve"] = fig
     else:
         skipped["flow_curve"] = reason
+    if vdata is not None:
+        from .dem.report import validation_figures
+        vfigs, vskipped = validation_figures(vdata)
+        figs.update(vfigs)
+        skipped.update(vskipped)
     for name, why in skipped.items():
         warnings.append(f"figure {name} not drawn: {why}")
     out.mkdir(exist_ok=True)
@@ -272,10 +311,10 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         with atomic_output(path, force=force, mode="wb", name="figure") as fh:
             fh.write(data)
         write_sidecar(path, command="granshear report", parameters=params,
-                      diagnostics={"caption": FIGURES[name]}, force=force)
+                      diagnostics={"caption": _caption(name)}, force=force)
         b64[name] = base64.b64encode(data).decode("ascii")
         paths[name] = path
-    page = _html(fit, b64, skipped, warnings, dict(sources or {}), flow_info)
+    page = _html(fit, b64, skipped, warnings, dict(sources or {}), flow_info, vdata)
     html_path = out / "report.html"
     with atomic_output(html_path, force=force, name="report") as fh:
         fh.write(page)

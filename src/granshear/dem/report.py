@@ -1,0 +1,261 @@
+"""The particle-simulation section of ``granshear report``: DEM against the model.
+
+:func:`load_validation` reads the reduced tables of ``docs/validation`` (or any
+folder written by :mod:`granshear.dem.validation`); :func:`validation_figures` draws
+them beside the model and :func:`validation_html` writes the section's summary.
+Nothing here runs LAMMPS: the section is built from the committed tables.
+
+Figures (name -> caption in :data:`VALIDATION_FIGURES`):
+
+``dem_flow_curve``
+    friction ``sigma/P`` against ``U`` at constant pressure: DEM, the model's finite
+    cell and semi-infinite cell with the default closure;
+``dem_viscosity``
+    ``eta/(m^1/2 T^1/2/d^2)`` against ``x = rho0 T/P`` from the bulk of each run, with
+    the Enskog (``beta = 1``), paper (1.75) and mode-coupling (2.58) slopes;
+``dem_body_force``, ``dem_annular``
+    ``V/U`` and ``x`` across the gap, DEM against the model solved in the same
+    configuration (both wall choices), from ``model_*.csv``.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputDataError
+
+__all__ = ["VALIDATION_FIGURES", "load_validation", "validation_figures", "validation_html"]
+
+VALIDATION_FIGURES = {
+    "dem_flow_curve": "LAMMPS (inelastic frictionless spheres, e = 0.9, constant pressure) "
+                      "against the model with its default closure: friction sigma/P against "
+                      "the wall speed U in (P/(m rho0))^0.5. The DEM's friction rises with "
+                      "U; the model's falls (velocity weakening). The dotted line takes the viscosity "
+                      "measured in the same runs, the other coefficients at their defaults.",
+    "dem_viscosity": "Viscosity eta/(m^0.5 T^0.5/d^2) measured in the bulk of each DEM run "
+                     "against x = rho0 T/P, with power laws x^-beta for Enskog (1), the "
+                     "paper (1.75) and mode coupling (2.58) through the middle point.",
+    "dem_body_force": "Body force toward the wall at rest (pressure varying across the "
+                      "gap): V/U and x = rho0 T/P(y) of the DEM against the model solved "
+                      "in the same configuration, identical Kapitza walls and the paper's "
+                      "walls.",
+    "dem_annular": "Annular cell (inner cylinder rotating): V/U and x of the DEM against "
+                   "the model with curvature at the inner wall's pressure (paper's walls; "
+                   "identical walls have no steady state in this gap).",
+}
+"""Figure name -> caption, in report order."""
+
+_TABLES = {"flow_curve": "flow_curve.csv", "constitutive_runs": "constitutive_runs.csv",
+           "body_force": "model_body_force.csv", "annular": "model_annular.csv"}
+
+
+def load_validation(folder) -> dict:
+    """Read the reduced validation tables of ``folder``.
+
+    Returns a dict with the tables present (``flow_curve``, ``constitutive_runs``,
+    ``body_force``, ``annular``; each a DataFrame) and ``sidecars`` (their JSON
+    diagnostics).  Raises :class:`~granshear.errors.InputDataError` if ``folder`` is
+    not a folder or holds none of them.
+    """
+    path = Path(folder)
+    if not path.is_dir():
+        msg = (f"validation: {str(path)!r} is not a folder (give the folder of reduced "
+               "tables, e.g. docs/validation)")
+        raise InputDataError(msg)
+    out: dict = {"sidecars": {}, "folder": str(path)}
+    for key, name in _TABLES.items():
+        f = path / name
+        if not f.exists():
+            continue
+        try:
+            out[key] = pd.read_csv(f)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            msg = f"validation: {str(f)!r} is not a readable CSV table: {exc}"
+            raise InputDataError(msg) from None
+        side = f.with_name(f.name + ".json")
+        if side.exists():
+            out["sidecars"][key] = json.loads(side.read_text()).get("diagnostics", {})
+    if len(out) == 2:
+        msg = (f"validation: {str(path)!r} holds none of {sorted(_TABLES.values())} "
+               "(write them with python -m granshear.dem.validation)")
+        raise InputDataError(msg)
+    return out
+
+
+def _figure(width=5.0, height=3.8):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _flow_curve_figure(t):
+    fig = _figure()
+    ax = fig.add_subplot()
+    steady = t["steady"].astype(str).str.lower() == "true"
+    for mask, mk, lab in ((steady, "o", "DEM (steady)"), (~steady, "s", "DEM (not steady)")):
+        if mask.any():
+            ax.errorbar(t["U"][mask], t["friction"][mask], yerr=t["friction_err"][mask],
+                        fmt=mk, c="k", mfc="none" if mk == "s" else "k", ms=5, label=lab)
+    ax.plot(t["U"], t["model_cell_friction"], "-", c="C0",
+            label="model, cell of the measured gap")
+    ax.plot(t["U"], t["model_semi_friction"], "--", c="C1", label="model, semi-infinite")
+    if "model_measured_viscosity_friction" in t:
+        ax.plot(t["U"], t["model_measured_viscosity_friction"], ":", c="C2",
+                label="model, measured viscosity")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$U\,/\,(P/m\rho_0)^{1/2}$")
+    ax.set_ylabel(r"$\sigma/P$")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2)
+    ax.set_title("flow curve at constant pressure: DEM vs model", fontsize=9)
+    return fig
+
+
+def _viscosity_figure(t):
+    fig = _figure()
+    ax = fig.add_subplot()
+    x, eta = t["x"].to_numpy(float), t["eta_bar"].to_numpy(float)
+    ok = (x > 0) & (eta > 0)
+    ax.loglog(x[ok], eta[ok], "ko", label="DEM, bulk of each run")
+    if ok.sum() >= 1:
+        lx = np.geomspace(x[ok].min(), x[ok].max(), 20)
+        xm = math.exp(np.log(x[ok]).mean())
+        em = math.exp(np.log(eta[ok]).mean())
+        for beta, style, name in ((1.0, "--", "Enskog"), (1.75, "-", "paper"),
+                                  (2.58, ":", "mode coupling")):
+            ax.loglog(lx, em * (lx / xm) ** -beta, style, label=rf"{name}, $\beta$ = {beta:g}")
+    ax.set_xlabel(r"$x = \rho_0 T/P$")
+    ax.set_ylabel(r"$\eta\,/\,(m^{1/2}T^{1/2}/d^2)$")
+    ax.legend(fontsize=7.5)
+    ax.set_title("viscosity toward random close packing", fontsize=9)
+    return fig
+
+
+def _profiles_figure(t, title):
+    fig = _figure(8.0, 3.6)
+    a1, a2 = fig.subplots(1, 2)
+    fig.subplots_adjust(wspace=0.35)
+    y = t["y"]
+    a1.errorbar(y, t["dem_v_over_u"], yerr=t["dem_v_over_u_err"], fmt="ko", ms=4, label="DEM")
+    a2.errorbar(y, t["dem_x"], yerr=t["dem_x_err"], fmt="ko", ms=4, label="DEM")
+    for choice, c, lab in (("symmetric", "C0", "model, identical walls"),
+                           ("paper", "C1", "model, paper's walls")):
+        col = f"model_{choice}_v_over_u"
+        if col in t and t[col].notna().any():
+            a1.plot(y, t[col], "-", c=c, label=lab)
+            xs = t[f"model_{choice}_x"].where(t[f"model_{choice}_x"] > 0)
+            a2.plot(y, xs, "-", c=c, label=lab)
+    a1.set_xlabel(r"$y/d$")
+    a1.set_ylabel(r"$V/U$")
+    a1.set_yscale("log")
+    a2.set_xlabel(r"$y/d$")
+    a2.set_ylabel(r"$x = \rho_0 T/P$")
+    a2.set_yscale("log")
+    a1.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    return fig
+
+
+def validation_figures(data: dict) -> tuple[dict, dict]:
+    """Figures for the tables in ``data`` (:func:`load_validation`).
+
+    Returns ``(figures, skipped)``: name -> matplotlib Figure, and name -> why a figure
+    was not drawn (its table is missing).
+    """
+    figs, skipped = {}, {}
+    makers = {"dem_flow_curve": ("flow_curve", _flow_curve_figure),
+              "dem_viscosity": ("constitutive_runs", _viscosity_figure),
+              "dem_body_force": ("body_force", lambda t: _profiles_figure(
+                  t, "body force toward the wall at rest: DEM vs model")),
+              "dem_annular": ("annular", lambda t: _profiles_figure(
+                  t, "annular cell: DEM vs model with curvature"))}
+    for name, (key, make) in makers.items():
+        if key in data:
+            figs[name] = make(data[key])
+        else:
+            skipped[name] = f"{_TABLES[key]} not in {data['folder']}"
+    return figs, skipped
+
+
+def _f(v, spec=".3g"):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return "n/a"
+    return "n/a" if not math.isfinite(v) else f"{v:{spec}}"
+
+
+def validation_html(data: dict) -> str:
+    """The section's text: a table of DEM against model numbers (HTML fragment)."""
+    e = html.escape
+    rows = []
+    fc = data.get("flow_curve")
+    if fc is not None and len(fc):
+        lo, hi = fc.iloc[int(np.argmin(fc["U"]))], fc.iloc[int(np.argmax(fc["U"]))]
+        rows.append(("flow curve, sigma/P at U = " + _f(lo["U"]) + " and " + _f(hi["U"]),
+                     f"{_f(lo['friction'])}, {_f(hi['friction'])}",
+                     f"{_f(lo['model_cell_friction'])}, {_f(hi['model_cell_friction'])} (cell)"))
+    fits = data["sidecars"].get("constitutive_runs", {}).get("fits", {})
+    vis = fits.get("viscosity_run_means_vs_x") or {}
+    if "beta" in vis:
+        rows.append(("viscosity exponent beta (eta ~ x^-beta, run means)",
+                     f"{_f(vis['beta'])} ± {_f(vis.get('beta_err'), '.2g')}",
+                     "1 (Enskog), 1.75 (paper), 2.58 (mode coupling)"))
+    eos = fits.get("eos") or {}
+    if "phi_c" in eos:
+        rows.append(("equation of state phi = phi_c (1 - a x): phi_c, a",
+                     (f"{_f(eos['phi_c'], '.4g')} ± {_f(eos.get('phi_c_err'), '.1g')}, "
+                      f"{_f(eos['slope_a'])} ± {_f(eos.get('slope_a_err'), '.2g')}"),
+                     "0.637, 1"))
+    loss = fits.get("eps0_energy_vs_U") or {}
+    if "exponent" in loss:
+        rows.append(("loss coefficient eps0 from the energy balance ~ U^k: k",
+                     f"{_f(loss['exponent'])} ± {_f(loss.get('exponent_err'), '.1g')}",
+                     "0 (eps0 a constant)"))
+    for key, label in (("body_force", "body force"), ("annular", "annular")):
+        side = data["sidecars"].get(key)
+        if not side:
+            continue
+        dem = side["dem"]
+        mods = []
+        for choice, name in (("symmetric", "identical walls"), ("paper", "paper's walls")):
+            m = side.get(f"model_{choice}", {})
+            mods.append(f"{name}: " + (_f(m["friction_moving_wall"]) if m.get("success")
+                                       else "no steady state"))
+        rows.append((f"{label}: sigma/P at the moving wall",
+                     (f"{_f(dem['friction_moving_wall'])} ± "
+                      f"{_f(dem.get('friction_moving_wall_err'), '.2g')}"), "; ".join(mods)))
+        mods = []
+        for choice, name in (("symmetric", "identical walls"), ("paper", "paper's walls")):
+            m = side.get(f"model_{choice}", {})
+            if m.get("success"):
+                mods.append(f"{name}: {_f(m['s_delta'])}")
+        rows.append((f"{label}: decay length of (rho0 T/P)^1/2 (d)",
+                     f"{_f(dem['s_delta'])} ± {_f(dem.get('s_delta_err'), '.2g')}",
+                     "; ".join(mods)))
+    body = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td><td>{e(c)}</td></tr>"
+                   for a, b, c in rows)
+    return ("<p>Inelastic spheres sheared with LAMMPS (<code>granshear dem</code>), reduced "
+            "to the model's quantities; reduced tables read from "
+            f"<code>{e(data['folder'])}</code>. docs/validation.md has the full account; "
+            "in short, the model localises the flow qualitatively but misses the flow "
+            "curve's trend, the temperature scale and the wall friction.</p>"
+            "<table><tr><th>quantity</th><th>DEM</th><th>model (default closure)</th></tr>"
+            f"{body}</table>")
+
+
+def default_validation_folder() -> Path | None:
+    """``docs/validation`` of the source tree granshear runs from, if it is there
+    (an editable install from a clone); ``None`` otherwise."""
+    root = Path(__file__).resolve().parents[3]
+    folder = root / "docs" / "validation"
+    return folder if (folder / _TABLES["flow_curve"]).exists() else None
