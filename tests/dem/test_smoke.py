@@ -132,3 +132,16 @@ def test_smoke_annular(tmp_path):
     assert t["phi"].iloc[1:-1].min() > 0.45
     assert t["V"].iloc[0] > t["V"].iloc[-1]  # sheared by the inner cylinder
     assert res.stresses["p"] > 0 and math.isfinite(res.stresses["torque_balance"])
+    # the experiment's profile code on the same frames (camera view, chord steps):
+    # the mean velocity agrees with the per-atom one within 3 combined standard errors
+    # plus 0.01 U (tolerance for the chord-vs-arc and step-averaging difference)
+    import pandas as pd
+
+    cam = pd.read_csv(tmp_path / "a" / "camera_profiles.csv")
+    both = cam.merge(t[["y", "V", "V_err"]], on="y")
+    assert len(both) == len(t)
+    tol = 3 * np.hypot(both["v_err"], both["V_err"]) + 0.01 * cfg.speed
+    assert np.all(np.abs(both["v"] - both["V"]) <= tol)
+    side = json.loads((tmp_path / "a" / "camera_profiles.csv.json").read_text())
+    assert side["diagnostics"]["measure_metadata"]["geometry"]
+    assert side["diagnostics"]["against_profiles_csv"]["bins"] == len(t)

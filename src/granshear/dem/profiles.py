@@ -36,7 +36,8 @@ import pandas as pd
 from ..errors import InputDataError, InvalidParameterError
 from .config import DENSITY
 
-__all__ = ["DemProfiles", "bin_profiles", "slab_volume", "block_mean", "PROFILE_COLUMNS"]
+__all__ = ["DemProfiles", "bin_profiles", "slab_volume", "block_mean", "PROFILE_COLUMNS",
+           "camera_profiles"]
 
 PROFILE_COLUMNS = ("y", "n", "V", "V_err", "dvx", "dvx_err", "dvy", "dvy_err", "dvz",
                    "dvz_err", "T", "T_err", "phi", "phi_err", "pressure", "x", "x_err")
@@ -200,3 +201,62 @@ def bin_profiles(y, velocity, radius, *, edges, area, n_blocks: int = 8,
         "phi": ph, "phi_err": ph_err, "pressure": pressure, "x": x, "x_err": x_err,
     })
     return DemProfiles(table, edges, F, nb, {"dropped_outside": int((~inside).sum())})
+
+
+def camera_profiles(x, y, ids, *, inner_radius: float, sample_time: float, speed_unit: float,
+                    bin_width: float = 1.0, n_boot: int = 200, rng=None):
+    """The annular run seen as the experiment sees it: :mod:`granshear.measure.profiles`.
+
+    The grain centres of every frame, projected on the plane normal to the axis
+    (all grains, not only a top layer: the DEM cell is periodic along the axis), are
+    turned into a trackpy track table (``particle`` = LAMMPS id, exact positions, so
+    no localization noise: ``static_error=0``) and reduced by the experiment's own
+    :func:`~granshear.measure.profiles.compute_profiles` about the axis, with the
+    inner cylinder's grain-centre radius as the inner radius and ``d`` as the grain
+    diameter.  The velocities are then chord steps over ``sample_time``, as a
+    camera's are over one frame, and the fluctuations those of the displacement
+    over that time (smaller than the instantaneous ones of :func:`bin_profiles`
+    wherever the grains collide within a frame).
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (F, N)
+        Centres of the flowing grains (d), the cylinders' axis at the origin.
+    ids : ndarray, shape (N,)
+        Atom ids (the same order in every frame).
+    inner_radius : float
+        Radius of the inner cylinder's grain centres (d): ``y`` is measured from it.
+    sample_time : float
+        Time between frames (tau).
+    speed_unit : float
+        ``c`` in LAMMPS units: speeds are returned in ``c``.
+
+    Returns
+    -------
+    granshear.measure.profiles.ProfilesResult
+        With ``v``, ``dv_par``, ``dv_perp`` and their errors in units of ``c`` and
+        ``shear_rate`` in ``c/d``.
+    """
+    from ..measure.profiles import compute_profiles
+
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.ndim != 2 or x.shape != y.shape or np.shape(ids) != x.shape[1:]:
+        msg = f"x, y must be (frames, grains) and ids (grains,); got {x.shape}, {y.shape}, " \
+              f"{np.shape(ids)}"
+        raise InputDataError(msg)
+    if not (sample_time > 0 and speed_unit > 0 and inner_radius > 0):
+        msg = ("sample_time, speed_unit and inner_radius must be > 0; got "
+               f"{sample_time!r}, {speed_unit!r}, {inner_radius!r}")
+        raise InvalidParameterError(msg)
+    F, N = x.shape
+    shift = float(np.ceil(np.abs(np.concatenate([x.ravel(), y.ravel()])).max() + 2.0))
+    tracks = pd.DataFrame({"frame": np.repeat(np.arange(F), N),
+                           "particle": np.tile(np.asarray(ids, dtype=np.int64), F),
+                           "x": x.ravel() + shift, "y": y.ravel() + shift})
+    res = compute_profiles(tracks, center=(shift, shift), inner_radius=float(inner_radius),
+                           grain_diameter=1.0, bin_width=bin_width,
+                           fps=1.0 / (sample_time * speed_unit), static_error=0.0,
+                           n_boot=n_boot, rng=rng)
+    res.metadata["units"] = {"length": "d", "speed": "c = (P/(m rho0))^0.5",
+                             "note": "chord steps over one dump interval, as a camera's"}
+    return res

@@ -50,6 +50,8 @@ log = logging.getLogger(__name__)
 
 PROFILES = "profiles.csv"
 WALLS = "walls.csv"
+CAMERA = "camera_profiles.csv"
+"""Annular runs only: the frames reduced by the experiment's profile code."""
 WORK = "lammps"
 
 
@@ -215,7 +217,7 @@ def run_cell(config: CellConfig, outdir: str | Path, *, engine: Engine | None = 
         raise InvalidParameterError(msg)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
-    for name in (PROFILES, WALLS):
+    for name in (PROFILES, WALLS) + ((CAMERA,) if config.geometry == "annular" else ()):
         check_output(out / name, force=force, name=name)
     work = out / WORK
     work.mkdir(exist_ok=True)
@@ -328,6 +330,12 @@ def reduce_production(config: CellConfig, outdir: str | Path, *, engine: dict | 
     eq = [s for s in segs if s["kind"] == "equilibrate"]
     steady = bool(eq and eq[-1].get("steady", False))
     warnings = []
+    camera = None
+    if config.geometry == "annular":  # computed before anything is written
+        try:
+            camera = _camera(frames, config, yb, prof)
+        except InputDataError as exc:
+            warnings.append(f"camera view ({CAMERA}) not written: {exc}")
     if not steady:
         warnings.append(f"steady state not reached after {len(eq)} equilibration segments "
                         f"of {config.segment_time:g} tau; production ran anyway")
@@ -358,6 +366,12 @@ def reduce_production(config: CellConfig, outdir: str | Path, *, engine: dict | 
         prof.table.to_csv(fh, index=False, float_format="%.7g")
     write_sidecar(out / PROFILES, command="granshear dem run", parameters=parameters,
                   diagnostics=diag, warnings=warnings, force=force)
+    if camera is not None:
+        with atomic_output(out / CAMERA, force=force, name=CAMERA) as fh:
+            camera["table"].to_csv(fh, index=False, float_format="%.7g")
+        write_sidecar(out / CAMERA, command="granshear dem run", parameters=parameters,
+                      diagnostics=camera["diagnostics"], warnings=camera["warnings"],
+                      force=force)
     with atomic_output(out / WALLS, force=force, name=WALLS) as fh:
         walls.to_csv(fh, index=False, float_format="%.7g")
     write_sidecar(out / WALLS, command="granshear dem run", parameters=parameters,
@@ -365,6 +379,26 @@ def reduce_production(config: CellConfig, outdir: str | Path, *, engine: dict | 
                                "note": "time series of every segment; stresses in P_ref, "
                                        "time in tau, y in d"}, force=force)
     return result
+
+
+def _camera(frames, config, r_inner, prof):
+    """Annular run through :func:`granshear.measure.profiles.compute_profiles` (the
+    experiment's code), with how far its mean velocity is from :func:`bin_profiles`."""
+    from .profiles import camera_profiles
+
+    dt = float(np.median(np.diff(frames.steps))) * config.timestep
+    cam = camera_profiles(frames["x"], frames["y"], frames["id"][0].astype(np.int64),
+                          inner_radius=r_inner, sample_time=dt, speed_unit=config.speed_unit,
+                          bin_width=float(prof.edges[1] - prof.edges[0]), rng=config.seed)
+    both = cam.table.merge(prof.table[["y", "V", "V_err"]], on="y", how="inner")
+    z = (both["v"] - both["V"]) / np.hypot(both["v_err"], both["V_err"])
+    compare = {"bins": len(both), "max_abs_dv": float(np.nanmax(np.abs(both["v"] - both["V"]))),
+               "max_abs_z": float(np.nanmax(np.abs(z))),
+               "note": "mean velocity of the camera view (chord steps over one dump "
+                       "interval) minus that of the per-atom velocities, in c"}
+    return {"table": cam.table, "warnings": cam.warnings,
+            "diagnostics": {"measure_metadata": cam.metadata, "dump_interval_tau": dt,
+                            "against_profiles_csv": compare}}
 
 
 def load_run(outdir: str | Path) -> dict:

@@ -135,6 +135,14 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
                    extra={"stresses": r["stresses"], "config": r["config"].as_dict(),
                           "wallclock_s": r["sidecar"]["diagnostics"]["wallclock_s"]})
             written[name] = True
+            cam = d / "camera_profiles.csv"
+            if cam.exists():  # annular: the experiment's profile code on the same frames
+                side = json.loads((d / "camera_profiles.csv.json").read_text())["diagnostics"]
+                _write(out, f"camera_profiles_{name}.csv", pd.read_csv(cam),
+                       f"the {name} run through granshear.measure.profiles (camera view)",
+                       extra={"against_profiles_csv": side["against_profiles_csv"],
+                              "dump_interval_tau": side["dump_interval_tau"]})
+                written[f"camera_{name}"] = True
     written.update(compare_with_model(out))
     return written
 
