@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from granshear.dem.validation import WALL_CHOICES, compare_with_model
+from granshear.dem.validation import WALL_CHOICES, compare_restitution, compare_with_model
 from granshear.model import Closure, Wall, solve_cell
 
 VALIDATION = Path(__file__).resolve().parents[2] / "docs" / "validation"
@@ -114,3 +114,24 @@ def test_annular_without_a_state_is_reported_not_hidden(compared):
 def test_missing_runs_write_nothing(tmp_path):
     assert compare_with_model(tmp_path) == {}
     assert list(tmp_path.iterdir()) == []
+
+
+def test_restitution_with_body_force_reproduces_and_scales(tmp_path):
+    """The decay length against e: the committed comparison is what the code gives
+    (rel. 1e-5, the CSV's precision); the model fitted over the DEM's bins follows the
+    closure's (1 - e^2)^-1/2 for the paper's walls (k within 0.02 of 1/2); e = 0.95
+    has no flowing state (delta > ell) and says so."""
+    for name in ("restitution_body_force", "profiles_restitution_body_force"):
+        for suffix in (".csv", ".csv.json"):
+            shutil.copy(VALIDATION / (name + suffix), tmp_path / (name + suffix))
+    assert compare_restitution(tmp_path) == {"model_restitution_body_force": True}
+    fresh = pd.read_csv(tmp_path / "model_restitution_body_force.csv")
+    committed = pd.read_csv(VALIDATION / "model_restitution_body_force.csv")
+    np.testing.assert_allclose(fresh.to_numpy(float), committed.to_numpy(float),
+                               rtol=1e-5, atol=1e-9, equal_nan=True)
+    side = json.loads((tmp_path / "model_restitution_body_force.csv.json").read_text())
+    fits = side["diagnostics"]["power_law_fits"]
+    assert fits["closure_delta"]["k"] == pytest.approx(0.5, abs=1e-12)
+    assert fits["model_paper_delta"]["k"] == pytest.approx(0.5, abs=0.02)
+    assert "e=0.95 paper" in side["diagnostics"]["failures"]
+    assert fresh.loc[fresh["e"] == 0.95, "model_paper_delta"].isna().all()

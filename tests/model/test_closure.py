@@ -96,6 +96,29 @@ def test_ell_not_above_delta_means_no_flow():
     assert issubclass(NoFlowError, ValueError)
 
 
+@pytest.mark.parametrize("e", [0.3, 0.7, 0.85])
+def test_at_restitution_scales_delta_as_enskog_loss(e):
+    """Enskog loss ~ 1 - e^2 and the dropped rho_c/rho0 ~ 1/(1+e): delta ~ (1-e^2)^-1/2
+    (the (1+e) of rho0 cancels); nothing else changes (rel. 1e-14)."""
+    ref = Closure(ell=30.0)
+    c = ref.at_restitution(e)
+    assert c.delta == pytest.approx(ref.delta * math.sqrt((1 - 0.81) / (1 - e * e)), rel=1e-14)
+    assert c.eps0 * c.rho0d3 / (1 - e * e) == pytest.approx(
+        ref.eps0 * ref.rho0d3 / (1 - 0.81), rel=1e-14)
+    for name in ("eta0", "eta1", "beta", "lambda0", "ell", "phi_c"):
+        assert getattr(c, name) == getattr(ref, name)
+    assert c.at_restitution(0.9).eps0 == pytest.approx(ref.eps0, rel=1e-14)
+
+
+def test_at_restitution_errors():
+    with pytest.raises(InvalidParameterError, match="restitution must be in \\(0, 1\\)"):
+        Closure().at_restitution(1.0)
+    with pytest.raises(InvalidParameterError, match="reference closure"):
+        Closure(restitution=1.0, eps0=0.03).at_restitution(0.9)
+    with pytest.raises(NoFlowError, match="ell"):  # delta grows past ell = 6 d
+        Closure().at_restitution(0.95)
+
+
 def test_crossover_with_wrong_limits_is_rejected():
     with pytest.raises(InvalidParameterError, match="eta1"):
         Closure(viscosity=lambda x: 1.0 / x + 2.0 / x**1.75)   # wrong eta1

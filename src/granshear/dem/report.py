@@ -45,6 +45,9 @@ VALIDATION_FIGURES = {
                       "gap): V/U and x = rho0 T/P(y) of the DEM against the model solved "
                       "in the same configuration, identical Kapitza walls and the paper's "
                       "walls.",
+    "dem_restitution": "Decay length delta of (rho0 T/P)^0.5 against 1 - e^2 with a body "
+                       "force (where the flow localises): DEM against the model solved in "
+                       "the same configuration with the Enskog loss, delta ~ (1-e^2)^-1/2.",
     "dem_annular": "Annular cell (inner cylinder rotating): V/U and x of the DEM against "
                    "the model with curvature at the inner wall's pressure (paper's walls; "
                    "identical walls have no steady state in this gap).",
@@ -52,7 +55,8 @@ VALIDATION_FIGURES = {
 """Figure name -> caption, in report order."""
 
 _TABLES = {"flow_curve": "flow_curve.csv", "constitutive_runs": "constitutive_runs.csv",
-           "body_force": "model_body_force.csv", "annular": "model_annular.csv"}
+           "body_force": "model_body_force.csv", "annular": "model_annular.csv",
+           "restitution": "model_restitution_body_force.csv"}
 
 
 def load_validation(folder) -> dict:
@@ -165,6 +169,25 @@ def _profiles_figure(t, title):
     return fig
 
 
+def _restitution_figure(t):
+    fig = _figure()
+    ax = fig.add_subplot()
+    q = t["one_minus_e2"]
+    ax.errorbar(q, t["dem_delta"], yerr=t["dem_delta_err"], fmt="ko", ms=5, label="DEM")
+    ax.plot(q, t["closure_delta"], "-", c="k", lw=0.8, label=r"closure $\delta$")
+    for choice, c, lab in (("paper", "C1", "model, paper's walls"),
+                           ("symmetric", "C0", "model, identical walls")):
+        ax.plot(q, t[f"model_{choice}_delta"], "s--", c=c, ms=4, label=lab)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$1 - e^2$")
+    ax.set_ylabel(r"$\delta\,/\,d$")
+    ax.legend(fontsize=7.5, loc="lower left")
+    es = ", ".join(f"{e:g}" for e in sorted(t["e"], reverse=True))
+    ax.set_title(f"decay length against restitution (body force); e = {es}", fontsize=9)
+    return fig
+
+
 def validation_figures(data: dict) -> tuple[dict, dict]:
     """Figures for the tables in ``data`` (:func:`load_validation`).
 
@@ -176,6 +199,7 @@ def validation_figures(data: dict) -> tuple[dict, dict]:
               "dem_viscosity": ("constitutive_runs", _viscosity_figure),
               "dem_body_force": ("body_force", lambda t: _profiles_figure(
                   t, "body force toward the wall at rest: DEM vs model")),
+              "dem_restitution": ("restitution", _restitution_figure),
               "dem_annular": ("annular", lambda t: _profiles_figure(
                   t, "annular cell: DEM vs model with curvature"))}
     for name, (key, make) in makers.items():
@@ -242,6 +266,12 @@ def validation_html(data: dict) -> str:
         rows.append((f"{label}: decay length of (rho0 T/P)^1/2 (d)",
                      f"{_f(dem['s_delta'])} ± {_f(dem.get('s_delta_err'), '.2g')}",
                      "; ".join(mods)))
+    rs_side = data["sidecars"].get("restitution", {}).get("power_law_fits", {})
+    if "dem_delta" in rs_side:
+        dem, mod = rs_side["dem_delta"], rs_side.get("model_paper_delta", {})
+        rows.append(("body force: delta ~ (1 - e^2)^-k, k",
+                     f"{_f(dem['k'])} ± {_f(dem['k_err'], '.2g')}",
+                     f"{_f(mod.get('k'))} (paper's walls); 0.5 (Enskog loss)"))
     body = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td><td>{e(c)}</td></tr>"
                    for a, b, c in rows)
     return ("<p>Inelastic spheres sheared with LAMMPS (<code>granshear dem</code>), reduced "

@@ -8,7 +8,9 @@ r"""Validation studies: series of DEM runs reduced against the continuum model.
 ``restitution_study``   constant pressure, a sweep of ``e``: the decay length
                         ``delta`` of the fluctuations, fitted where
                         :math:`s'' = s/\delta^2`` (no shear heating), against
-                        ``delta \propto ((1 - e^2)(1 + e))^{-1/2}`` of Eq. (delta).
+                        ``delta \propto (1 - e^2)^{-1/2}`` of Eq. (delta) (Enskog loss
+                        ``\propto 1 - e^2``; the ``1 + e`` of ``rho0`` cancels against
+                        the dropped ``rho_c/rho0``, see ``Closure.at_restitution``).
 ``constitutive_study``  pooled bulk bins of finished runs: equation of state
                         ``1 - phi/phi_c`` against ``x = rho0 T/P`` and the reduced
                         viscosity ``eta/(m^{1/2} T^{1/2}/d^2)`` against ``1 - phi/phi_c``,
@@ -215,14 +217,15 @@ def restitution_study(base: CellConfig, restitutions, outdir, *, engine=None, re
         sl = slice(max(start, 1), len(prof) - 1)
         dl, dl_err = fit_decay_length(prof["y"].to_numpy()[sl], s[sl], s_err[sl])
         rows.append({"e": e, "delta": dl, "delta_err": dl_err,
-                     "delta_scaled": dl * math.sqrt((1 - e * e) * (1 + e)),
+                     "delta_scaled": dl * math.sqrt(1 - e * e),
                      "friction": r["stresses"]["friction"], "gap": r["stresses"]["gap"],
                      "fit_from_y": float(prof["y"].iloc[sl.start]),
                      "steady": bool(r["sidecar"]["diagnostics"]["steady"])})
     table = pd.DataFrame(rows)
     _write_table(Path(outdir) / "restitution.csv", table,
                  command="granshear dem study restitution", parameters=base.as_dict(),
-                 diagnostics={"model": "delta ~ ((1-e^2)(1+e))^(-1/2): delta_scaled constant"},
+                 diagnostics={"model": "delta ~ (1-e^2)^(-1/2): delta_scaled = "
+                                       "delta (1-e^2)^(1/2) constant"},
                  force=True)
     return table
 

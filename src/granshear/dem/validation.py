@@ -32,7 +32,7 @@ import pandas as pd
 from ..io import atomic_output, write_sidecar
 from .run import load_run
 
-__all__ = ["WALL_CHOICES", "build_tables", "compare_with_model"]
+__all__ = ["WALL_CHOICES", "build_tables", "compare_restitution", "compare_with_model"]
 
 
 def _write(out: Path, name: str, table: pd.DataFrame, note: str, force: bool = True,
@@ -108,11 +108,14 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
             ("bagnold", "bg145", "U_", "U", "bagnold.csv", "bagnold_gap14.5"),
             ("bagnold", "bgk", "U_", "U", "bagnold.csv", "bagnold_stiff"),
             ("flow curve", "fck", "U_", "U", "flow_curve.csv", "flow_curve_stiff"),
-            ("restitution", "rs", "e_", "e", "restitution.csv", "restitution")):
+            ("restitution", "rs", "e_", "e", "restitution.csv", "restitution"),
+            ("restitution", "rs_bf", "e_", "e", "restitution.csv",
+             "restitution_body_force")):
         p = root / sub / fname
         if p.exists():
+            side = json.loads((root / sub / (fname + ".json")).read_text())
             _write(out, target + ".csv", pd.read_csv(p), f"{name} study table ({sub})",
-                   extra=json.loads((root / sub / (fname + ".json")).read_text())["diagnostics"])
+                   extra={**side["diagnostics"], "config": side["parameters"]})
             _write(out, f"profiles_{target}.csv", _profiles(_sub(root, sub, prefix), key),
                    f"profiles of the {name} runs ({sub})")
             written[target] = True
@@ -144,6 +147,7 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
                               "dump_interval_tau": side["dump_interval_tau"]})
                 written[f"camera_{name}"] = True
     written.update(compare_with_model(out))
+    written.update(compare_restitution(out))
     return written
 
 
@@ -279,6 +283,83 @@ def compare_with_model(outdir: str | Path, *, y_min: float = 2.5, force: bool = 
     return written
 
 
+def compare_restitution(outdir: str | Path, *, force: bool = True) -> dict:
+    r"""Decay length against restitution where the flow localises (body force).
+
+    Reads ``restitution_body_force.csv`` (the DEM study: ``delta`` from the
+    two-exponential fit of ``s = x^(1/2)`` beyond the point where ``V < U/2``),
+    ``profiles_restitution_body_force.csv`` and the study's configuration, solves the
+    model in the same configuration at every ``e`` and applies the *same* fit over
+    the *same* bins to the model's ``s``.  The closure at ``e`` is the default one
+    carried to that restitution as the paper's Eq. (delta) says
+    (:meth:`granshear.model.Closure.at_restitution`: Enskog loss ``\propto 1 - e^2``,
+    so ``delta \propto (1 - e^2)^(-1/2)``; where ``delta`` then reaches the Kapitza
+    length there is no flowing state, and the row says so).  Writes
+    ``model_restitution_body_force.csv``: per ``e`` the DEM's and the model's fitted
+    lengths, the closure's ``delta`` and ``1 - e^2``; the sidecar holds
+    power-law fits ``delta ~ (1 - e^2)^(-k)`` (the model's bulk ``k`` is 1/2).
+    """
+    from ..errors import GranshearError
+    from ..model import Closure, solve_cell
+    from .study import fit_decay_length, fit_power_law
+
+    out = Path(outdir)
+    study, prof = out / "restitution_body_force.csv", out / "profiles_restitution_body_force.csv"
+    if not (study.exists() and prof.exists()):
+        return {}
+    table = pd.read_csv(study)
+    profiles = pd.read_csv(prof)
+    cfg = json.loads((out / (study.name + ".json")).read_text())["diagnostics"]["config"]
+    U, G = float(cfg["speed"]), float(cfg["body_force"])
+    rows, info = [], {}
+    for _, row in table.iterrows():
+        e = float(row["e"])
+        p = profiles[np.isclose(profiles["e"], e)]
+        y = p["y"].to_numpy(float)
+        sel = (y >= row["fit_from_y"]) & (y < y.max())  # the study's bins: far wall left out
+        reference = Closure(phi_c=cfg["phi_c"])
+        out_row = {"e": e, "dem_delta": row["delta"], "dem_delta_err": row["delta_err"],
+                   "fit_from_y": row["fit_from_y"],
+                   "closure_delta": reference.delta * math.sqrt(
+                       (1 - reference.restitution**2) / (1 - e * e)),
+                   "one_minus_e2": 1 - e * e}
+        for choice in WALL_CHOICES:
+            try:
+                closure = reference.at_restitution(e)
+                res = solve_cell(closure, U, float(p["gap"].iloc[0]), walls=_walls(choice),
+                                 body_force=G)
+                ok = bool(res.success)
+            except GranshearError as exc:
+                ok, res = False, exc
+            if ok:
+                yy = np.clip(y[sel], 0, res.height)
+                s = np.sqrt(np.clip(res.sample(yy, "temperature")
+                                    / res.sample(yy, "pressure_profile"), 0, None))
+                out_row[f"model_{choice}_delta"] = fit_decay_length(yy, s)[0]
+                out_row[f"model_{choice}_friction"] = (float(res.friction)
+                                                        / float(res.pressure_profile[0]))
+            else:
+                out_row[f"model_{choice}_delta"] = math.nan
+                out_row[f"model_{choice}_friction"] = math.nan
+                info[f"e={e:g} {choice}"] = str(getattr(res, "message", res))
+        rows.append(out_row)
+    t = pd.DataFrame(rows)
+    fits = {}
+    for col in ("dem_delta", "model_symmetric_delta", "model_paper_delta", "closure_delta"):
+        ok = np.isfinite(t[col]) & (t[col] > 0)
+        if ok.sum() >= 2:
+            err = t["dem_delta_err"][ok] if col == "dem_delta" else None
+            slope, k_err = fit_power_law(t["one_minus_e2"][ok], t[col][ok], err)[:2]
+            fits[col] = {"k": -slope, "k_err": k_err, "points": int(ok.sum())}
+    _write(out, "model_restitution_body_force.csv", t,
+           "decay length against restitution with a body force: DEM vs model",
+           force=force, extra={"power_law_fits": fits, "failures": info,
+                               "configuration": f"planar, body force G = {G:g}, U = {U:g}",
+                               "model_k": 0.5,
+                               "closure": "Closure().at_restitution(e): eps0 ~ (1-e^2)/(1+e)"})
+    return {"model_restitution_body_force": True}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", nargs="?", help="folder of finished studies (fc, bg, ...)")
@@ -287,7 +368,7 @@ def main(argv=None):
                     help="only recompute the model comparisons from the tables in OUTDIR")
     args = ap.parse_args(argv)
     if args.compare:
-        print(compare_with_model(args.outdir))
+        print({**compare_with_model(args.outdir), **compare_restitution(args.outdir)})
     elif args.root is None:
         ap.error("ROOT is required unless --compare is given")
     else:

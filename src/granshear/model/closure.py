@@ -173,6 +173,30 @@ class Closure:
         """A copy with some coefficients changed (validated again)."""
         return replace(self, **changes)
 
+    def at_restitution(self, e: float) -> "Closure":
+        r"""The same grains at another restitution ``e``, as the paper's Eq. (delta) reads.
+
+        The Enskog loss coefficient is proportional to ``1 - e^2`` (Sec. V.A) and the
+        paper's ``eps0`` is that coefficient times the dropped constant
+        ``rho_c/rho0 \propto 1/(1+e)`` (Eq. transport); ``lambda0``, ``eta0``,
+        ``eta1``, ``beta`` and the Kapitza length ``ell`` are kept.  So
+        ``eps0(e) = eps0 (1 - e^2)(1 + e_ref) / ((1 - e_ref^2)(1 + e))`` and
+        ``delta(e) = delta (1 - e_ref^2)^(1/2) / (1 - e^2)^(1/2)``: the ``(1+e)`` of
+        ``rho0`` cancels, ``delta \propto (1 - e^2)^(-1/2)``.  Raises (as any closure
+        does) when ``delta`` then reaches ``ell``: no flowing state.
+        """
+        e = float(e)
+        if not (0 < e < 1):
+            msg = (f"restitution must be in (0, 1) to rescale the loss (1 - e^2 = 0 "
+                   f"has no loss), got {e!r}")
+            raise InvalidParameterError(msg)
+        e0 = float(self.restitution)
+        if not e0 < 1:
+            msg = "at_restitution needs a reference closure with restitution < 1"
+            raise InvalidParameterError(msg)
+        eps0 = self.eps0 * (1 - e * e) * (1 + e0) / ((1 - e0 * e0) * (1 + e))
+        return replace(self, restitution=e, eps0=eps0)
+
     def as_dict(self) -> dict:
         """The coefficients as a plain dict (the crossover as its name)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "viscosity"}
