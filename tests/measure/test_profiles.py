@@ -201,6 +201,34 @@ def test_input_order_does_not_matter_and_input_is_not_modified(rng):
     pd.testing.assert_frame_equal(shuffled, before)
 
 
+def test_frame_grid_pairs_and_particle_order_agree_with_missing_rows(rng):
+    """Frame-sorted input goes through the dense frame grid (or, with sparse particle
+    ids, through explicit index pairs); particle-sorted input through consecutive rows.
+    With 15% of the rows missing (gaps in the tracks) all three give the same table
+    (pandas' default rtol 1e-5: sums in another order) and count the same gaps."""
+    from granshear.measure.steps import frame_sorted_grid
+
+    tracks, truth = synthetic_tracks(n_frames=80, grains_per_row=10, sigma=0.5, rng=rng)
+    keep = rng.random(len(tracks)) > 0.15
+    frame_sorted = tracks[keep].sort_values(["frame", "x"], ignore_index=True)
+    by_particle = frame_sorted.sort_values(["particle", "frame"], ignore_index=True)
+    sparse = frame_sorted.assign(particle=frame_sorted["particle"] * 10**7)
+    cols = {k: frame_sorted[k].to_numpy() for k in ("frame", "particle", "x", "y")}
+    assert frame_sorted_grid(cols["frame"], cols["particle"], cols["x"], cols["y"]) is not None
+    sp = sparse["particle"].to_numpy()
+    assert frame_sorted_grid(cols["frame"], sp, cols["x"], cols["y"]) is None
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=5)
+    a = compute_profiles(frame_sorted, **kw)
+    b = compute_profiles(by_particle, **kw)
+    c = compute_profiles(sparse, **kw)
+    pd.testing.assert_frame_equal(a.table, b.table)
+    pd.testing.assert_frame_equal(a.table, c.table)
+    gaps = [w for w in a.warnings if "across gaps" in w]
+    assert gaps and gaps == [w for w in b.warnings if "across gaps" in w]
+    assert gaps == [w for w in c.warnings if "across gaps" in w]
+
+
 def test_radix_argsort_is_stable():
     a = np.array([70000, 3, 3, 2**40 + 1, 0, 70000, 5])
     assert np.array_equal(stable_argsort_int(a), np.argsort(a, kind="stable"))

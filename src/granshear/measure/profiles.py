@@ -80,7 +80,13 @@ import pandas as pd
 from ..errors import InputDataError, InvalidParameterError
 from ..units import Calibration, require_positive
 from .geometry import estimate_center, estimate_inner_radius
-from .steps import check_duplicates, frame_sorted_pairs, order_rows, validate_tracks
+from .steps import (
+    check_duplicates,
+    frame_sorted_grid,
+    frame_sorted_pairs,
+    order_rows,
+    validate_tracks,
+)
 
 __all__ = ["ProfilesResult", "compute_profiles", "synthetic_tracks", "TABLE_COLUMNS"]
 
@@ -489,26 +495,32 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         check_duplicates(frame, particle)  # (excluded by construction in the other modes)
     pairs = None
     n_gap_pairs = 0
+    step = 1  # row offset of a step: 1 in particle order, n_ids on the frame grid
     if mode == "frame":
-        pairs = frame_sorted_pairs(frame, particle)
-        n_gap_pairs = pairs[2]
+        grid = frame_sorted_grid(frame, particle, x, y, ep)
+        if grid is not None:
+            frame, particle, x, y, ep, step, n_gap_pairs = grid
+        else:
+            pairs = frame_sorted_pairs(frame, particle)
+            n_gap_pairs = pairs[2]
     no_step_msg = ("tracks contain no step between consecutive frames of the same particle; "
                    "check that 'particle' links grains across frames (run the linker)")
 
     # ---- a strided subsample of the steps fixes the geometry and the bin range cheaply
-    n_cand = n_rows - 1 if pairs is None else pairs[0].size
+    n_cand = frame.size - step if pairs is None else pairs[0].size
     if n_cand == 0:
         raise InputDataError(no_step_msg)
     stride = max(1, n_cand // _SUBSAMPLE)
     sub = slice(0, n_cand, stride)
     if pairs is None:
-        ok_s = (particle[1:][sub] == particle[:-1][sub]) & ((frame[1:] - frame[:-1])[sub] == 1)
+        ok_s = ((particle[step:][sub] == particle[:-step][sub])
+                & ((frame[step:] - frame[:-step])[sub] == 1))
         if not ok_s.any():
-            if stride == 1 or not ((particle[1:] == particle[:-1])
-                                   & (np.diff(frame) == 1)).any():
+            if stride == 1 or not ((particle[step:] == particle[:-step])
+                                   & (frame[step:] - frame[:-step] == 1)).any():
                 raise InputDataError(no_step_msg)
         r0s = np.arange(n_cand)[sub][ok_s]
-        r1s = r0s + 1
+        r1s = r0s + step
     else:
         r0s, r1s = pairs[0][sub], pairs[1][sub]
     xs0, ys0, xs1, ys1 = x[r0s], y[r0s], x[r1s], y[r1s]
@@ -570,7 +582,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid) = _accumulate(
         frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(cx, cy), R=R, D=D, w=w,
         n_bins=n_bins, f_min=f_min, coarse=coarse, n_fc=n_fc, noise_from_ep=acc_ep,
-        use_lags=use_lags, n_gap_possible=not is_sorted_strict_unit and pairs is None)
+        use_lags=use_lags, n_gap_possible=not is_sorted_strict_unit and pairs is None
+        and step == 1, step=step)
     n_gap += n_gap_pairs
     if n_valid == 0:
         msg = ("tracks contain no step between consecutive frames of the same particle; "
@@ -722,8 +735,11 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
 
 
 def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_bins, f_min,
-                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible):
+                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1):
     """The full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments.
+
+    ``pairs`` None: a step joins rows ``i`` and ``i + step`` (particle-sorted rows,
+    ``step = 1``, or the frame grid of :func:`frame_sorted_grid`, ``step = n_ids``).
 
     Returns ``F`` (shape ``(n_fc, n_bins, len(_STATS))``, velocities in d),
     the lag sums (or None), the number of lag segments, of steps across
@@ -758,14 +774,15 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
         i1, i2 = (buf[:k] for buf in ib)
         same, valid = (buf[:k] for buf in bb)
         if pairs is None:
-            np.equal(particle[s0 + 1:e0 + 1], particle[s0:e0], out=same)
+            s1, e1 = s0 + step, e0 + step
+            np.equal(particle[s1:e1], particle[s0:e0], out=same)
             f0 = frame[s0:e0]
-            dfr = np.subtract(frame[s0 + 1:e0 + 1], f0, out=i1)
+            dfr = np.subtract(frame[s1:e1], f0, out=i1)
             np.equal(dfr, 1, out=valid)
             valid &= same
             if n_gap_possible:
                 n_gap += int(np.count_nonzero(same & (dfr > 1)))
-            xa, xb, ya, yb = x[s0:e0], x[s0 + 1:e0 + 1], y[s0:e0], y[s0 + 1:e0 + 1]
+            xa, xb, ya, yb = x[s0:e0], x[s1:e1], y[s0:e0], y[s1:e1]
             ra, rb = None, None
         else:
             ra, rb = pairs[0][s0:e0], pairs[1][s0:e0]
@@ -824,17 +841,21 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
         F[:, 7] += np.bincount(key, np.multiply(vr, vr, out=f1), m)
         if noise_from_ep:
             if ra is None:
-                e2 = ep[s0:e0] ** 2 + ep[s0 + 1:e0 + 1] ** 2
+                e2 = ep[s0:e0] ** 2 + ep[s0 + step:e0 + step] ** 2
             else:
                 e2 = ep[ra] ** 2 + ep[rb] ** 2
             F[:, 8] += np.bincount(key, e2, m)
         if use_lags and c % lag_every == 0:
             if ra is None:
-                e3 = min(e0, n_rows - 3)
-                ok = ((particle[s0 + 3:e3 + 3] == particle[s0:e3])
-                      & (frame[s0 + 3:e3 + 3] - frame[s0:e3] == 3))
+                e3 = min(e0, n_rows - 3 * step)
+                k3 = 3 * step
+                ok = ((particle[s0 + k3:e3 + k3] == particle[s0:e3])
+                      & (frame[s0 + k3:e3 + k3] - frame[s0:e3] == 3))
+                if step > 1:  # on the grid the two rows between must be present too
+                    ok &= ((particle[s0 + step:e3 + step] == particle[s0:e3])
+                           & (particle[s0 + 2 * step:e3 + 2 * step] == particle[s0:e3]))
                 r0 = np.flatnonzero(ok) + s0
-                rows = (r0, r0 + 1, r0 + 2, r0 + 3)
+                rows = (r0, r0 + step, r0 + 2 * step, r0 + 3 * step)
             else:
                 r2 = nxt[rb]
                 r3 = np.where(r2 >= 0, nxt[np.maximum(r2, 0)], -1)

@@ -112,8 +112,58 @@ def order_rows(frame: np.ndarray, particle: np.ndarray, chunk: int = 1 << 18):
     return "permute", np.lexsort((frame, particle)), False
 
 
+def frame_sorted_grid(frame, particle, x, y, ep=None):
+    """Frame-sorted rows laid out on a dense (frame, particle) grid, or ``None``.
+
+    When the tracks fill a good part of the grid (``n_frames * n_ids <= 4 n``), the
+    rows are scattered to grid order (frame-major: row ``(f - f_min) * n_ids + id``),
+    so that a particle's step is the pair of entries ``n_ids`` apart and the main
+    pass reads contiguous slices, as for particle-sorted input, instead of gathering
+    through index pairs.  Empty grid entries get a unique negative particle number
+    (they never pair) and zero positions.  The scatter is cheap: one frame's row of
+    the grid stays in cache while it is written.
+
+    Returns ``(frame_g, particle_g, x_g, y_g, ep_g, step, n_gap)`` with ``step`` the
+    row offset of a step (``n_ids``) and ``n_gap`` the steps across gaps in the frame
+    numbers; raises on duplicate (frame, particle) rows.
+    """
+    n = frame.size
+    pid = particle - particle.min()
+    n_ids = int(pid.max()) + 1
+    if n_ids > 4 * n + 1024:
+        return None
+    f_min = int(frame[0])
+    n_frames = int(frame[-1]) - f_min + 1
+    size = n_frames * n_ids
+    if size > 4 * n + 1024 or n_frames < 2:
+        return None
+    itype = np.int32 if size < 2**31 - 1 else np.int64  # half the memory traffic
+    key = (frame - f_min) * n_ids + pid
+    particle_g = np.arange(-1, -size - 1, -1, dtype=itype)
+    particle_g[key] = pid
+    present = particle_g >= 0
+    if np.count_nonzero(present) != n:
+        _frame_duplicates(frame, particle, pid, n_ids)
+
+    def scatter(v):
+        out = np.zeros(size)
+        out[key] = v
+        return out
+
+    x_g, y_g = scatter(x), scatter(y)
+    ep_g = None if ep is None else scatter(ep)
+    frame_g = np.empty((n_frames, n_ids), dtype=itype if f_min + n_frames < 2**31 else np.int64)
+    frame_g[:] = np.arange(f_min, f_min + n_frames)[:, None]  # (np.repeat is 10x slower)
+    frame_g = frame_g.reshape(-1)
+    n_steps = int(np.count_nonzero(present[:-n_ids] & present[n_ids:]))
+    n_consecutive = n - int(np.count_nonzero(np.bincount(pid, minlength=n_ids)))
+    return frame_g, particle_g, x_g, y_g, ep_g, n_ids, n_consecutive - n_steps
+
+
 def frame_sorted_pairs(frame, particle):
     """Steps ``(i0, i1)`` (row indices) of frame-sorted rows, and the count across gaps.
+
+    Used where :func:`frame_sorted_grid` declines (tracks too sparse for a grid).
 
     Walks the frames keeping each particle's last row and frame, so that the
     gathers of the main pass stay nearly sequential (a permutation to
