@@ -75,6 +75,20 @@ def _contact(config: CellConfig) -> str:
             f"damping coeff_restitution {tangential}\n")
 
 
+def _series_block(config, seg, k, thermo) -> list[str]:
+    """The wall time series (stresses ``v_sb v_pb v_st v_pt`` defined by the caller,
+    wall positions, kinetic energy per grain) every ``k`` steps, and the thermo line."""
+    return [
+        "variable ybm equal c_yb", "variable ytm equal c_yt",
+        f"variable kin equal c_ke/{config.n_grains}",
+        f"fix series all ave/time 1 {k} {k} v_sb v_pb v_st v_pt v_ybm v_ytm v_kin "
+        f"file walls_{seg.index}.dat",
+        f"thermo {thermo}",
+        "thermo_style custom step time v_sb v_pb v_st v_pt v_ytm cpu",
+        "thermo_modify norm no flush yes",
+    ]
+
+
 def segment_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed: int,
                    processors: tuple[int, int, int] | None = None) -> str:
     """Input script of one segment; ``start`` is the data or restart file name.
@@ -127,15 +141,7 @@ def segment_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed:
         out += ["compute ft top reduce sum fx fy",
                 f"variable st equal c_ft[1]/{area:.10g}",
                 f"variable pt equal c_ft[2]/{area:.10g}"]
-    out += [
-        "variable ybm equal c_yb", "variable ytm equal c_yt",
-        f"variable kin equal c_ke/{config.n_grains}",
-        f"fix series all ave/time 1 {k} {k} v_sb v_pb v_st v_pt v_ybm v_ytm v_kin "
-        f"file walls_{seg.index}.dat",
-        f"thermo {thermo}",
-        "thermo_style custom step time v_sb v_pb v_st v_pt v_ytm cpu",
-        "thermo_modify norm no flush yes",
-    ]
+    out += _series_block(config, seg, k, thermo)
     if seg.kind == "approach":
         t_move = seg.approach_steps * dt
         out += ["run 0 post no",  # makes the wall positions current for the next line
@@ -213,13 +219,7 @@ def _annular_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed
         f"variable pb equal -c_fb[2]/{a_in:.10g}",
         f"variable st equal c_ft[1]/{Ro * a_out:.10g}",
         f"variable pt equal c_ft[2]/{a_out:.10g}",
-        "variable ybm equal c_yb", "variable ytm equal c_yt",
-        f"variable kin equal c_ke/{config.n_grains}",
-        f"fix series all ave/time 1 {k} {k} v_sb v_pb v_st v_pt v_ybm v_ytm v_kin "
-        f"file walls_{seg.index}.dat",
-        f"thermo {thermo}",
-        "thermo_style custom step time v_sb v_pb v_st v_pt v_ytm cpu",
-        "thermo_modify norm no flush yes",
+        *_series_block(config, seg, k, thermo),
     ]
     if seg.growth > 1:
         grow_steps = seg.approach_steps or seg.steps // 2
