@@ -100,6 +100,31 @@ def test_coverage_of_one_sigma_intervals():
         assert 0.55 <= r <= 0.80, (k, rates)
 
 
+def test_errors_three_times_too_small_are_scaled_back_honest():
+    """Standard-error columns 3x too small (chi2/dof ~ 9): the errors are scaled by
+    sqrt(chi2/dof) (Birge) and the 1-sigma coverage stays ~68% (90 fits; binomial sd
+    0.05, window +-3 sd); the unscaled errors, kept in the noise model, would cover
+    ~26%."""
+    ps = SETS[0]
+    rng = np.random.default_rng(20011307)
+    truth = dict(ps, alpha=1 / (2 * ps["beta"] - 1))
+    hits = raw_hits = n = 0
+    for _ in range(90):
+        df = synthetic_profiles(**ps, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
+        df["v_err"] /= 3
+        df["dv_perp_err"] /= 3
+        fit = fit_two_region(df, height=ps["height"])
+        assert fit.chi2_dof > 2
+        raw = fit.noise_model["stderr_unscaled"]["beta"]
+        assert fit.stderr["beta"] == pytest.approx(raw * math.sqrt(fit.chi2_dof), rel=1e-9)
+        assert any("scaled by sqrt(chi2/dof)" in w for w in fit.warnings)
+        hits += abs(fit.beta - truth["beta"]) <= fit.stderr["beta"]
+        raw_hits += abs(fit.beta - truth["beta"]) <= raw
+        n += 1
+    assert 0.53 <= hits / n <= 0.83, hits / n
+    assert raw_hits / n < 0.45
+
+
 def test_profile_interval_of_y_w_agrees_with_stderr_when_well_determined(rng):
     df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng)
     fit = fit_two_region(df, height=16, profile_y_w=True)

@@ -57,8 +57,12 @@ are dropped, as are unresolved (NaN) bins, with a warning.
 
 Noise model
 -----------
-Where the table gives standard errors they are the weights and the covariance
-is not rescaled, so ``chi2/dof`` is a goodness-of-fit check.  Where a quantity
+Where the table gives standard errors they are the weights and ``chi2/dof`` is a
+goodness-of-fit check; the covariance is not rescaled unless the fit fails it
+(chi2 p-value below 0.05, the rule of the scaling fit): then the errors are scaled
+by ``sqrt(chi2/dof)`` (Birge ratio) so that they cover the misfit, the unscaled
+ones are kept in ``noise_model["stderr_unscaled"]``, and a warning names the worst
+bin.  Where a quantity
 has no error column (or the column is empty), that quantity's noise is taken
 as *constant in y* (one absolute sigma per quantity) and estimated from the
 residual scatter of the fit, iterated to self-consistency; the reported
@@ -452,7 +456,7 @@ class TwoRegionFit:
     status: int
     message: str
     fluctuation: str
-    noise_model: dict[str, str]
+    noise_model: dict[str, Any]
     warnings: list[str]
     profile_y_w: dict[str, np.ndarray]
     nfev: int
@@ -744,17 +748,20 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
     # A) is meaningless; variance inflation > 100 (R^2 > 0.99 against the other columns)
     vif = float(cov[1, 1] * (J[:, 1] @ J[:, 1])) if np.isfinite(cov).all() else np.inf
     degenerate = not vif < 100.0
-    if scaled and dof > 0:
-        cov = cov * chi2 / dof  # noise level was estimated from these residuals
+    # with the table's errors, a misfit beyond them (p < 0.05, as for the scaling fit)
+    # scales the covariance by chi2/dof (Birge ratio), so the errors cover the misfit
+    birge = (not scaled) and dof > 0 and bool(stats.chi2.sf(chi2, dof) < 0.05)
+    factor = chi2 / dof if ((scaled or birge) and dof > 0) else 1.0
+    cov_unscaled = cov
+    cov = cov * factor  # noise estimated from these residuals, or a misfit beyond them
     interval = None
     if profile_y_w or degenerate or "y_w" in at_bound:
-        interval = _profile_interval(prob, x3, chi2, y_w_max, bounds,
-                                     chi2 / dof if (scaled and dof > 0) else 1.0)
+        interval = _profile_interval(prob, x3, chi2, y_w_max, bounds, factor)
     if degenerate and interval is not None:
         keep = [0, 2, 3, 4]
         Jk = J[:, keep]
         try:
-            ck = np.linalg.inv(Jk.T @ Jk) * (chi2 / dof if (scaled and dof > 0) else 1.0)
+            ck = np.linalg.inv(Jk.T @ Jk) * factor
         except np.linalg.LinAlgError:
             ck = np.full((4, 4), np.nan)
         # the others follow y_w along the valley: d(theta_k)/d(y_w) = b (linearized), so
@@ -781,12 +788,21 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
              f"estimated: constant sigma_v = {sv[0]:.4g} from the residual scatter",
         "dv": f"standard errors from column '{FLUCTUATIONS[p.fluctuation]}_err'" if not est_d
               else f"estimated: constant sigma_dv = {sd[0]:.4g} from the residual scatter",
-        "covariance": "inv(J^T J) * chi2/dof" if scaled else "inv(J^T J) (not rescaled)",
+        "covariance": ("inv(J^T J) * chi2/dof" if scaled else
+                       "inv(J^T J) * chi2/dof (Birge ratio: chi2 p-value < 0.05 with the "
+                       "table's errors)" if birge else "inv(J^T J) (not rescaled)"),
     }
     resid = {"y": p.y, "v": r[: p.n], "dv": r[p.n:], "sigma_v": sv, "sigma_dv": sd}
-    if not scaled and dof > 0 and chi2 / dof > 2.0:
-        warnings.append(f"chi2/dof = {chi2 / dof:.3g} > 2: the model does not describe the "
-                        "profiles within their standard errors; the errors are then too small")
+    if birge:
+        se_raw = np.sqrt(np.clip(np.diag(cov_unscaled), 0, None))
+        noise["stderr_unscaled"] = {n: float(v) for n, v in zip(PARAMS, se_raw)}
+        worst = int(np.argmax(np.abs(r)))
+        where = (f"{'v' if worst < p.n else 'dv'} at y = {p.y[worst % p.n]:g} d, "
+                 f"{r[worst]:+.3g} sigma")
+        warnings.append(f"chi2/dof = {chi2 / dof:.3g} (p < 0.05): the model does not describe "
+                        "the profiles within their standard errors (largest residual: "
+                        f"{where}); the parameter errors are scaled by sqrt(chi2/dof) = "
+                        f"{math.sqrt(chi2 / dof):.3g}")
     logger.info("two-region fit: delta=%.4g y_w=%.4g beta=%.4g chi2/dof=%.3g", *theta[:3],
                 chi2 / max(dof, 1))
     return TwoRegionFit(
