@@ -453,6 +453,14 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         underestimates the step noise about tenfold (0.02 px against 0.1-0.3 px
         measured, growing towards the moving wall), which biases weak
         fluctuations high; the per-bin lag estimate recovers them to ~7 %.
+        Caveat: the lag estimate ``3 v1 - 3 v2 + v3`` is exact for white noise on
+        top of ballistic or diffusive motion, but motion that decorrelates within
+        a few frames (caged rattling, an Ornstein-Uhlenbeck position with lag-one
+        correlation ``rho``) adds ``2 s^2 (1 - rho)^3`` to it (``s^2`` the rattling
+        variance): on noise-free synthetic tracks with short caging this takes
+        1-26 % off ``dv_perp``.  A warning says so when the linear and quadratic
+        extrapolations disagree; with a trustworthy ``ep`` or a known
+        ``static_error``, pass it.
     n_boot : int
         Bootstrap replicates (>= 20).
     rng : numpy.random.Generator, int or None
