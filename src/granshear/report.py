@@ -142,6 +142,21 @@ def _fmt(x, spec=".4g"):
     return "n/a" if x is None or not np.isfinite(x) else f"{x:{spec}}"
 
 
+def _figures_html(captions, figures_b64, skipped) -> list[str]:
+    """One embedded ``<figure>`` per name of ``captions`` (or why it was not drawn)."""
+    e = html.escape
+    out = []
+    for name, caption in captions.items():
+        if name in figures_b64:
+            out.append(f'<figure id="{name}"><img alt="{e(name)}" '
+                       f'src="data:image/png;base64,{figures_b64[name]}"/>'
+                       f"<figcaption><b>{e(name)}.png</b> {e(caption)}</figcaption></figure>")
+        else:
+            out.append(f'<p class="skipped">Figure {e(name)} not drawn: '
+                       f"{e(skipped.get(name, 'unknown reason'))}</p>")
+    return out
+
+
 def _html(doc, figures_b64, skipped, warnings, sources, flow_info, validation=None) -> str:
     e = html.escape
     rows = "".join(
@@ -167,15 +182,7 @@ def _html(doc, figures_b64, skipped, warnings, sources, flow_info, validation=No
     noise = doc.get("noise_model", {})
     nlist = "".join(f"<li>{e(k)}: {e(str(v))}</li>" for k, v in noise.items())
     wlist = "".join(f"<li>{e(w)}</li>" for w in warnings) or "<li>none</li>"
-    figs = []
-    for name, caption in FIGURES.items():
-        if name in figures_b64:
-            figs.append(f'<figure id="{name}"><img alt="{e(name)}" '
-                        f'src="data:image/png;base64,{figures_b64[name]}"/>'
-                        f"<figcaption><b>{e(name)}.png</b> {e(caption)}</figcaption></figure>")
-        else:
-            figs.append(f'<p class="skipped">Figure {e(name)} not drawn: '
-                        f"{e(skipped.get(name, 'unknown reason'))}</p>")
+    figs = _figures_html(FIGURES, figures_b64, skipped)
     flow = ""
     if flow_info:
         lim = flow_info["limits"]
@@ -186,18 +193,9 @@ def _html(doc, figures_b64, skipped, warnings, sources, flow_info, validation=No
     dem = ""
     if validation is not None:
         from .dem.report import VALIDATION_FIGURES, validation_html
-        vf = []
-        for name, caption in VALIDATION_FIGURES.items():
-            if name in figures_b64:
-                vf.append(f'<figure id="{name}"><img alt="{e(name)}" '
-                          f'src="data:image/png;base64,{figures_b64[name]}"/>'
-                          f"<figcaption><b>{e(name)}.png</b> {e(caption)}</figcaption>"
-                          "</figure>")
-            else:
-                vf.append(f'<p class="skipped">Figure {e(name)} not drawn: '
-                          f"{e(skipped.get(name, 'unknown reason'))}</p>")
         dem = ("<h2>The model against a particle simulation (LAMMPS)</h2>"
-               + validation_html(validation) + "".join(vf))
+               + validation_html(validation)
+               + "".join(_figures_html(VALIDATION_FIGURES, figures_b64, skipped)))
     src = "".join(f"<li>{e(k)}: {e(str(v))}</li>" for k, v in sources.items() if v)
     ver = e(", ".join(f"{k} {v}" for k, v in versions().items()))
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")

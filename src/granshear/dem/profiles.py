@@ -249,7 +249,7 @@ def camera_profiles(x, y, ids, *, inner_radius: float, sample_time: float, speed
                f"{sample_time!r}, {speed_unit!r}, {inner_radius!r}")
         raise InvalidParameterError(msg)
     F, N = x.shape
-    shift = float(np.ceil(np.abs(np.concatenate([x.ravel(), y.ravel()])).max() + 2.0))
+    shift = float(np.ceil(max(np.abs(x).max(), np.abs(y).max()) + 2.0))
     tracks = pd.DataFrame({"frame": np.repeat(np.arange(F), N),
                            "particle": np.tile(np.asarray(ids, dtype=np.int64), F),
                            "x": x.ravel() + shift, "y": y.ravel() + shift})

@@ -29,6 +29,8 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputDataError
+from ..plot import _figure
+from ..report import _fmt
 
 __all__ = ["VALIDATION_FIGURES", "load_validation", "validation_figures", "validation_html"]
 
@@ -53,6 +55,9 @@ VALIDATION_FIGURES = {
                    "identical walls have no steady state in this gap).",
 }
 """Figure name -> caption, in report order."""
+
+_WALLS = (("symmetric", "C0", "identical walls"), ("paper", "C1", "paper's walls"))
+"""Model wall choices of :data:`granshear.dem.validation.WALL_CHOICES`: colour, label."""
 
 _TABLES = {"flow_curve": "flow_curve.csv", "constitutive_runs": "constitutive_runs.csv",
            "body_force": "model_body_force.csv", "annular": "model_annular.csv",
@@ -85,20 +90,11 @@ def load_validation(folder) -> dict:
         side = f.with_name(f.name + ".json")
         if side.exists():
             out["sidecars"][key] = json.loads(side.read_text()).get("diagnostics", {})
-    if len(out) == 2:
+    if not any(key in out for key in _TABLES):
         msg = (f"validation: {str(path)!r} holds none of {sorted(_TABLES.values())} "
                "(write them with python -m granshear.dem.validation)")
         raise InputDataError(msg)
     return out
-
-
-def _figure(width=5.0, height=3.8):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height))
-    FigureCanvasAgg(fig)
-    return fig
 
 
 def _flow_curve_figure(t):
@@ -151,13 +147,12 @@ def _profiles_figure(t, title):
     y = t["y"]
     a1.errorbar(y, t["dem_v_over_u"], yerr=t["dem_v_over_u_err"], fmt="ko", ms=4, label="DEM")
     a2.errorbar(y, t["dem_x"], yerr=t["dem_x_err"], fmt="ko", ms=4, label="DEM")
-    for choice, c, lab in (("symmetric", "C0", "model, identical walls"),
-                           ("paper", "C1", "model, paper's walls")):
+    for choice, c, name in _WALLS:
         col = f"model_{choice}_v_over_u"
         if col in t and t[col].notna().any():
-            a1.plot(y, t[col], "-", c=c, label=lab)
+            a1.plot(y, t[col], "-", c=c, label=f"model, {name}")
             xs = t[f"model_{choice}_x"].where(t[f"model_{choice}_x"] > 0)
-            a2.plot(y, xs, "-", c=c, label=lab)
+            a2.plot(y, xs, "-", c=c, label=f"model, {name}")
     a1.set_xlabel(r"$y/d$")
     a1.set_ylabel(r"$V/U$")
     a1.set_yscale("log")
@@ -175,9 +170,8 @@ def _restitution_figure(t):
     q = t["one_minus_e2"]
     ax.errorbar(q, t["dem_delta"], yerr=t["dem_delta_err"], fmt="ko", ms=5, label="DEM")
     ax.plot(q, t["closure_delta"], "-", c="k", lw=0.8, label=r"closure $\delta$")
-    for choice, c, lab in (("paper", "C1", "model, paper's walls"),
-                           ("symmetric", "C0", "model, identical walls")):
-        ax.plot(q, t[f"model_{choice}_delta"], "s--", c=c, ms=4, label=lab)
+    for choice, c, name in reversed(_WALLS):
+        ax.plot(q, t[f"model_{choice}_delta"], "s--", c=c, ms=4, label=f"model, {name}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel(r"$1 - e^2$")
@@ -211,11 +205,7 @@ def validation_figures(data: dict) -> tuple[dict, dict]:
 
 
 def _f(v, spec=".3g"):
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return "n/a"
-    return "n/a" if not math.isfinite(v) else f"{v:{spec}}"
+    return _fmt(v, spec)
 
 
 def validation_html(data: dict) -> str:
@@ -250,19 +240,13 @@ def validation_html(data: dict) -> str:
         if not side:
             continue
         dem = side["dem"]
-        mods = []
-        for choice, name in (("symmetric", "identical walls"), ("paper", "paper's walls")):
-            m = side.get(f"model_{choice}", {})
-            mods.append(f"{name}: " + (_f(m["friction_moving_wall"]) if m.get("success")
-                                       else "no steady state"))
+        models = [(name, side.get(f"model_{choice}", {})) for choice, _, name in _WALLS]
+        mods = [f"{name}: " + (_f(m["friction_moving_wall"]) if m.get("success")
+                               else "no steady state") for name, m in models]
         rows.append((f"{label}: sigma/P at the moving wall",
                      (f"{_f(dem['friction_moving_wall'])} ± "
                       f"{_f(dem.get('friction_moving_wall_err'), '.2g')}"), "; ".join(mods)))
-        mods = []
-        for choice, name in (("symmetric", "identical walls"), ("paper", "paper's walls")):
-            m = side.get(f"model_{choice}", {})
-            if m.get("success"):
-                mods.append(f"{name}: {_f(m['s_delta'])}")
+        mods = [f"{name}: {_f(m['s_delta'])}" for name, m in models if m.get("success")]
         rows.append((f"{label}: decay length of (rho0 T/P)^1/2 (d)",
                      f"{_f(dem['s_delta'])} ± {_f(dem.get('s_delta_err'), '.2g')}",
                      "; ".join(mods)))

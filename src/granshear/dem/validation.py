@@ -161,6 +161,19 @@ def _walls(choice):
     return (Wall.kapitza(), Wall.kapitza()) if choice == "symmetric" else PAPER_WALLS
 
 
+def _solve(closure, U, gap, choice, **kwargs):
+    """``solve_cell`` with the walls of ``choice``; returns ``(result, None)`` or, where
+    the model has no steady state or the solver fails, ``(None, why)``."""
+    from ..errors import GranshearError
+    from ..model import solve_cell
+
+    try:
+        res = solve_cell(closure, U, gap, walls=_walls(choice), **kwargs)
+    except GranshearError as exc:
+        return None, str(exc)
+    return (res, None) if res.success else (None, str(res.message))
+
+
 def _lengths(y, v_over_u, s, y_min, s_err=None):
     """Decay lengths by the estimators of the text: log-linear fit of ``V/U`` and the
     two-exponential fit of ``s`` (:func:`granshear.dem.study.fit_decay_length`, weighted
@@ -207,8 +220,7 @@ def compare_with_model(outdir: str | Path, *, y_min: float = 2.5, force: bool = 
     Where the model has no steady state the model columns are NaN and the sidecar
     says why.
     """
-    from ..errors import ConvergenceError, InvalidParameterError
-    from ..model import Closure, solve_cell
+    from ..model import Closure
 
     out = Path(outdir)
     written = {}
@@ -250,12 +262,8 @@ def compare_with_model(outdir: str | Path, *, y_min: float = 2.5, force: bool = 
                                         f"U/c = {U_model:.4g}")
         for choice in WALL_CHOICES:
             key = f"model_{choice}"
-            try:
-                res = solve_cell(closure, U_model, gap, walls=_walls(choice), **kwargs)
-                ok, why = bool(res.success), str(res.message)
-            except (ConvergenceError, InvalidParameterError) as exc:
-                res, ok, why = None, False, str(exc)
-            if not ok:
+            res, why = _solve(closure, U_model, gap, choice, **kwargs)
+            if res is None:
                 for col in ("v_over_u", "x", "phi", "pressure"):
                     table[f"{key}_{col}"] = np.nan
                 summary[key] = {"success": False, "message": why}
@@ -270,7 +278,7 @@ def compare_with_model(outdir: str | Path, *, y_min: float = 2.5, force: bool = 
             table[f"{key}_phi"] = res.sample(yy, "packing_fraction")
             table[f"{key}_pressure"] = p * p_scale
             p0 = float(res.pressure_profile[0]) if name == "body_force" else 1.0
-            summary[key] = {"success": True, "message": why,
+            summary[key] = {"success": True, "message": str(res.message),
                             "friction_moving_wall": float(res.friction) / p0,
                             "sigma_over_P_ref": float(res.friction) * p_scale,
                             "pressure_moving_wall": p0 * p_scale,
@@ -300,7 +308,7 @@ def compare_restitution(outdir: str | Path, *, force: bool = True) -> dict:
     power-law fits ``delta ~ (1 - e^2)^(-k)`` (the model's bulk ``k`` is 1/2).
     """
     from ..errors import GranshearError
-    from ..model import Closure, solve_cell
+    from ..model import Closure
     from .study import fit_decay_length, fit_power_law
 
     out = Path(outdir)
@@ -323,15 +331,15 @@ def compare_restitution(outdir: str | Path, *, force: bool = True) -> dict:
                    "closure_delta": reference.delta * math.sqrt(
                        (1 - reference.restitution**2) / (1 - e * e)),
                    "one_minus_e2": 1 - e * e}
+        try:
+            closure, why = reference.at_restitution(e), None
+        except GranshearError as exc:  # delta reaches ell: no flowing state
+            closure, why = None, str(exc)
         for choice in WALL_CHOICES:
-            try:
-                closure = reference.at_restitution(e)
-                res = solve_cell(closure, U, float(p["gap"].iloc[0]), walls=_walls(choice),
-                                 body_force=G)
-                ok = bool(res.success)
-            except GranshearError as exc:
-                ok, res = False, exc
-            if ok:
+            res = None
+            if closure is not None:
+                res, why = _solve(closure, U, float(p["gap"].iloc[0]), choice, body_force=G)
+            if res is not None:
                 yy = np.clip(y[sel], 0, res.height)
                 s = np.sqrt(np.clip(res.sample(yy, "temperature")
                                     / res.sample(yy, "pressure_profile"), 0, None))
@@ -341,7 +349,7 @@ def compare_restitution(outdir: str | Path, *, force: bool = True) -> dict:
             else:
                 out_row[f"model_{choice}_delta"] = math.nan
                 out_row[f"model_{choice}_friction"] = math.nan
-                info[f"e={e:g} {choice}"] = str(getattr(res, "message", res))
+                info[f"e={e:g} {choice}"] = why
         rows.append(out_row)
     t = pd.DataFrame(rows)
     fits = {}

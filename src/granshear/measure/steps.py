@@ -112,6 +112,25 @@ def order_rows(frame: np.ndarray, particle: np.ndarray, chunk: int = 1 << 18):
     return "permute", np.lexsort((frame, particle)), False
 
 
+def _grid_extent(frame, particle, *, compact: bool):
+    """Zero-based particle ids, their count, the first frame, the number of frames of
+    frame-sorted rows, and whether the (frame, id) grid is dense enough to build
+    (at most ``4 n + 1024`` entries).  Sparse ids are renumbered when ``compact``,
+    else the grid is declared not dense."""
+    n = frame.size
+    limit = 4 * n + 1024
+    pid = particle - particle.min()
+    n_ids = int(pid.max()) + 1
+    if n_ids > limit:
+        if not compact:
+            return pid, n_ids, int(frame[0]), int(frame[-1]) - int(frame[0]) + 1, False
+        pid = np.unique(particle, return_inverse=True)[1].astype(np.int64)
+        n_ids = int(pid.max()) + 1
+    f_min = int(frame[0])
+    n_frames = int(frame[-1]) - f_min + 1
+    return pid, n_ids, f_min, n_frames, n_frames * n_ids <= limit
+
+
 def frame_sorted_grid(frame, particle, x, y, ep=None):
     """Frame-sorted rows laid out on a dense (frame, particle) grid, or ``None``.
 
@@ -128,15 +147,10 @@ def frame_sorted_grid(frame, particle, x, y, ep=None):
     numbers; raises on duplicate (frame, particle) rows.
     """
     n = frame.size
-    pid = particle - particle.min()
-    n_ids = int(pid.max()) + 1
-    if n_ids > 4 * n + 1024:
+    pid, n_ids, f_min, n_frames, dense = _grid_extent(frame, particle, compact=False)
+    if not dense or n_frames < 2:
         return None
-    f_min = int(frame[0])
-    n_frames = int(frame[-1]) - f_min + 1
     size = n_frames * n_ids
-    if size > 4 * n + 1024 or n_frames < 2:
-        return None
     itype = np.int32 if size < 2**31 - 1 else np.int64  # half the memory traffic
     key = (frame - f_min) * n_ids + pid
     particle_g = np.arange(-1, -size - 1, -1, dtype=itype)
@@ -170,14 +184,8 @@ def frame_sorted_pairs(frame, particle):
     particle order would make them random: ~3x slower).
     """
     n = frame.size
-    pid = particle - particle.min()
-    n_ids = int(pid.max()) + 1
-    if n_ids > 4 * n + 1024:  # sparse ids: compact them
-        pid = np.unique(particle, return_inverse=True)[1].astype(np.int64)
-        n_ids = int(pid.max()) + 1
-    f_min = int(frame[0])
-    n_frames = int(frame[-1]) - f_min + 1
-    if n_frames * n_ids <= 4 * n + 1024:  # dense tracks: a (frame, particle) grid of rows
+    pid, n_ids, f_min, n_frames, dense = _grid_extent(frame, particle, compact=True)
+    if dense:  # dense tracks once the ids are compacted: a (frame, particle) grid of rows
         itype = np.int32 if n < 2**31 - 1 else np.int64
         grid = np.full((n_frames, n_ids), -1, dtype=itype)
         grid[frame - f_min, pid] = np.arange(n, dtype=itype)
