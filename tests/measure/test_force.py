@@ -107,6 +107,29 @@ def test_bad_sensor_input():
         analyze_force(t, x, motor_hz=0.1, filled_height_m=0.03, window=4)
 
 
+@pytest.mark.parametrize("kw, match", [
+    ({"filled_height_m": 1e297}, "filled_height_m = 1e.297 m is beyond"),
+    ({"spring_constant_N_m": 1e305}, "spring_constant_N_m .* beyond"),
+    ({"inner_radius_m": 1e4}, "inner_radius_m .* beyond"),
+    ({"lever_arm_m": 1e-200, "inner_radius_m": 900.0, "filled_height_m": 900.0},
+     "not representable"),
+    ({"motor_hz": 1e9}, "motor_hz .* beyond"),
+])
+def test_out_of_range_apparatus_is_refused(kw, match):
+    """Absurd apparatus numbers (a unit mistake) are refused, never turned into 1e-300 Pa or inf."""
+    t = np.arange(100) * 0.01
+    x = 1e-4 * (1 + 0.1 * np.sin(t))
+    args = {"motor_hz": 0.1, "filled_height_m": 0.03, **kw}
+    with pytest.raises(InvalidParameterError, match=match):
+        analyze_force(t, x, **args)
+
+
+def test_huge_displacement_is_refused():
+    t = np.arange(100) * 0.01
+    with pytest.raises(InputDataError, match="displacement reaches 1.1e.303 m"):
+        analyze_force(t, np.full(100, 1.1e303), motor_hz=0.1, filled_height_m=0.03)
+
+
 # --------------------------------------------------------------------------- CLI
 
 def _cli(argv):

@@ -69,12 +69,41 @@ def stress_from_displacement(x_m, *, filled_height_m, spring_constant_N_m=GLASS_
 
     ``sigma = k x r / (2 pi R^2 h)``; see the module docstring for the lever arm.
     """
-    k = require_positive(spring_constant_N_m, "spring_constant_N_m")
-    r = require_positive(lever_arm_m, "lever_arm_m")
-    R = require_positive(inner_radius_m, "inner_radius_m")
-    h = require_positive(filled_height_m, "filled_height_m", "give the filled height "
-                         "(--filled-height, mm)")
-    return np.asarray(x_m, dtype=float) * (k * r / (2 * math.pi * R**2 * h))
+    k = _in_range(spring_constant_N_m, "spring_constant_N_m", _MAX_SPRING_N_M, "N/m",
+                  "set --spring-constant (N/m)")
+    r = _in_range(lever_arm_m, "lever_arm_m", _MAX_LENGTH_M, "m", "set --sensor-radius (mm)")
+    R = _in_range(inner_radius_m, "inner_radius_m", _MAX_LENGTH_M, "m", "set --inner-radius (mm)")
+    h = _in_range(filled_height_m, "filled_height_m", _MAX_LENGTH_M, "m", "give the filled "
+                  "height (--filled-height, mm)")
+    factor = k * r / (2 * math.pi * R**2 * h)
+    with np.errstate(over="ignore", under="ignore"):
+        stress = np.asarray(x_m, dtype=float) * factor
+    if not (np.all(np.isfinite(stress)) and factor >= _MIN_FACTOR):
+        msg = (f"the stress k x r / (2 pi R^2 h) is not representable for k = {k:g} N/m, "
+               f"r = {r:g} m, R = {R:g} m, h = {h:g} m (factor {factor:.3g} Pa/m); check the "
+               "units of --spring-constant, --sensor-radius, --inner-radius, --filled-height")
+        raise InvalidParameterError(msg)
+    return stress
+
+
+#: largest accepted length (m) and spring constant (N/m): far beyond any laboratory
+#: cell, small enough that the stress and velocity arithmetic cannot overflow; a value
+#: above them is a unit mistake (e.g. metres given as millimetres twice)
+_MAX_LENGTH_M = 1e3
+_MAX_SPRING_N_M = 1e12
+_MAX_MOTOR_HZ = 1e6
+#: smallest stress per metre of deflection (Pa/m) kept: below it the stresses are
+#: subnormal floats that have lost their digits
+_MIN_FACTOR = 1e-200
+
+
+def _in_range(value, name, upper, unit, hint):
+    v = require_positive(value, name, hint)
+    if v > upper:
+        msg = (f"{name} = {v:g} {unit} is beyond {upper:g} {unit}, no laboratory cell's; "
+               f"check its unit; {hint}")
+        raise InvalidParameterError(msg)
+    return v
 
 
 def _check_window(window, n):
@@ -204,13 +233,20 @@ def analyze_force(time_s, displacement_m, *, motor_hz, filled_height_m,
             msg = (f"sensor column {name!r} has {int(bad.sum())} NaN/inf value(s) (first at row "
                    f"{int(np.flatnonzero(bad)[0])}); remove or interpolate them first")
             raise InputDataError(msg)
+    big = np.abs(x) > _MAX_LENGTH_M
+    if big.any():
+        msg = (f"sensor displacement reaches {float(np.abs(x).max()):.3g} m (row "
+               f"{int(np.flatnonzero(big)[0])}), beyond {_MAX_LENGTH_M:g} m; check its unit "
+               "(--units, or the column name's suffix)")
+        raise InputDataError(msg)
     dts = np.diff(t)
     dt = float(np.median(dts))
     if not dt > 0 or np.any(np.abs(dts - dt) > 1e-3 * dt):
         msg = ("sensor samples must be uniformly spaced in increasing time (max deviation "
                f"{float(np.max(np.abs(dts - dt))):.3g} s from dt = {dt:.3g} s); resample first")
         raise InputDataError(msg)
-    f_m = require_positive(motor_hz, "motor_hz", "give the motor rate in Hz (--motor-hz)")
+    f_m = _in_range(motor_hz, "motor_hz", _MAX_MOTOR_HZ, "Hz",
+                    "give the motor rate in Hz (--motor-hz)")
     r = require_positive(lever_arm_m, "lever_arm_m")
     k_sigma = require_positive(k_sigma, "k_sigma", "a multiple of the velocity noise, e.g. 3")
     try:
