@@ -77,9 +77,11 @@ def test_binary_collision_has_the_requested_restitution(tmp_path, steps, tol):
 @needs_lammps
 def test_smoke_run_cli(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["dem", "run", str(out), "--speed", "0.5", *SMALL]) == 0
-    printed = capsys.readouterr().out
-    assert "sigma/P" in printed
+    # --resume on a folder with no run starts one, and says so (queue scripts rely on it)
+    assert main(["dem", "run", str(out), "--speed", "0.5", "--resume", *SMALL]) == 0
+    captured = capsys.readouterr()
+    assert "sigma/P" in captured.out
+    assert "nothing to resume" in captured.err
     import pandas as pd
 
     prof = pd.read_csv(out / "profiles.csv")

@@ -169,10 +169,20 @@ def register(sub):
     v.set_defaults(func=_render)
 
 
+def _say_if_nothing_to_resume(args):
+    """``--resume`` where no run was started: say that a new run starts (queues rely on it)."""
+    from pathlib import Path
+
+    if args.resume and not (Path(args.outdir) / "lammps" / "state.json").exists():
+        print(f"granshear dem: nothing to resume in {args.outdir!r}; starting a new run",
+              file=sys.stderr)
+
+
 def _run(args):
     from ..dem.run import run_cell
 
     cfg = config_from_args(args)
+    _say_if_nothing_to_resume(args)
     res = run_cell(cfg, args.outdir, engine=_engine(args), force=args.force,
                    resume=args.resume, bin_width=args.bin_width, n_blocks=args.blocks,
                    progress=_progress(args), timeout=args.timeout)
@@ -331,6 +341,7 @@ def _gravity(args):
     if args.dump_stress:
         kw["dump_stress"] = True
     cfg = GravityCellConfig(**kw)
+    _say_if_nothing_to_resume(args)
     res = run_gravity_cell(cfg, args.outdir, engine=_engine(args), force=args.force,
                            resume=args.resume, bin_width=args.bin_width,
                            top_layer=args.top_layer, n_blocks=args.blocks,
