@@ -183,7 +183,8 @@ def _spec_ngf(theory):
     return FitSpec((_U(1e-4, 30.0, 0.3),
                     FreeParameter("A", float(theory.A), 0.02, 20.0, True,
                                   "nonlocal amplitude")),
-                   fluctuation="dv = A g d (Zhang & Kamrin 2017: g = F(phi) deltaV/d, free A)")
+                   fluctuation="dv = A_dv g d (Zhang & Kamrin 2017: g = F(phi) deltaV/d, "
+                               "free A_dv; A is the nonlocal amplitude)")
 
 
 def _spec_ekt(theory):
@@ -484,7 +485,8 @@ def _stat_entry(prob, spec, sol_x, warnings):
                         f"the profiles within their errors (largest residual {what} at y = "
                         f"{prob.y[prob.mask][worst % m]:g} d, {res[worst]:+.3g} sigma); errors "
                         f"scaled by sqrt(chi2/dof) = {math.sqrt(chi2 / dof):.3g}")
-    names = [p.name for p in spec.free] + ["V_w"] + (["A"] if prob.fluct else [])
+    names = [p.name for p in spec.free] + ["V_w"] + ([_amplitude_name(spec)] if prob.fluct
+                                                     else [])
     sd_raw = np.sqrt(np.clip(np.diag(cov), 0, None))
     sd_z = sd_raw * math.sqrt(factor)
     values, stderr, stderr_raw, constrained, degenerate_with = {}, {}, {}, {}, {}
@@ -522,6 +524,13 @@ def _stat_entry(prob, spec, sol_x, warnings):
         residuals={"y": prob.y.tolist(), "v": res[: prob.n].tolist(),
                    "dv": res[prob.n:].tolist() if prob.fluct else None},
         at_bound=at_bound, result=r, Vw=Vw, A=A, jacobian=J)
+
+
+def _amplitude_name(spec: FitSpec) -> str:
+    """Key of the fluctuation amplitude in a fit's values: ``"A"``, or ``"A_dv"`` when the
+    theory has a free parameter of its own named ``A`` (NGF's nonlocal amplitude), which
+    the amplitude would otherwise overwrite in the values, errors and fitted theory."""
+    return "A_dv" if any(p.name == "A" for p in spec.free) else "A"
 
 
 def _theta(prob: _Problem, z):

@@ -1,0 +1,34 @@
+"""A hostile user's inputs that once gave a wrong number with exit 0 (or a traceback).
+
+Each test names the command line that misbehaved and what it printed before the fix.
+The one-line-error cases are in ``test_bad_inputs.py``; these check the numbers.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from granshear.cli import main
+
+DEMO_PROFILES = Path(__file__).resolve().parents[1] / "data" / "demo_profiles.csv"
+
+
+def test_compare_ngf_keeps_its_nonlocal_amplitude_apart_from_the_fluctuation_scale(
+        tmp_path, capsys):
+    # `granshear compare profiles.csv --height 16 --theories ngf`: the joint fit reported the
+    # fluctuation scale (83.9) as NGF's nonlocal amplitude A (fitted in [0.02, 20]) and built
+    # the fitted theory with it; with v_err empty the scale reached 109 and compare stopped
+    # with "A must be finite and in (0, 100)"
+    out = tmp_path / "c.json"
+    assert main(["compare", str(DEMO_PROFILES), "--height", "16", "--theories", "ngf",
+                 "--no-progress", "-o", str(out)]) == 0
+    capsys.readouterr()
+    doc = json.loads(out.read_text())
+    vel, joint = doc["fits"]["ngf"], doc["fluctuation_fits"]["ngf"]
+    assert 0.02 <= joint["values"]["A"] <= 20.0
+    assert joint["theory_params"]["A"] == pytest.approx(joint["values"]["A"])
+    assert "A_dv" in joint["values"] and "A_dv" in joint["stderr"]
+    assert "A_dv" not in vel["values"]  # no fluctuation observable in the velocity fit
