@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 from .errors import InvalidParameterError
 
-__all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive", "length_to_m",
-           "LENGTH_UNITS_M"]
+__all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive", "require_in_range",
+           "LABORATORY_RANGES", "length_to_m", "LENGTH_UNITS_M"]
 
 
 def require_positive(value: float, name: str, hint: str = "") -> float:
@@ -27,6 +27,51 @@ def require_positive(value: float, name: str, hint: str = "") -> float:
         raise InvalidParameterError(msg) from None
     if not math.isfinite(v) or v <= 0:
         msg = f"{name} must be finite and > 0, got {value!r}{'; ' + hint if hint else ''}"
+        raise InvalidParameterError(msg)
+    return v
+
+
+#: (lowest, highest) accepted SI value of each kind of apparatus number: far beyond any
+#: laboratory cell on both sides, so that a value outside is a unit mistake (millimetres
+#: given as metres, or twice converted) and the stress, speed and time arithmetic can
+#: neither overflow nor underflow.  ``granshear force`` and ``granshear dynamics`` share it.
+LABORATORY_RANGES = {
+    "m": (1e-6, 1e3),            # lengths: a micron to a kilometre
+    "N/m": (1e-6, 1e12),         # spring constants
+    "Hz": (1e-9, 1e6),           # motor rates: one turn in 30 years to a megahertz
+    "kg m^2": (1e-12, 1e6),      # moments of inertia
+    "N m s": (0.0, 1e6),         # bearing damping (0 allowed: none)
+    "Pa": (1e-6, 1e9),           # granular pressures
+    "kg/m^3": (1.0, 1e5),        # grain densities
+    "m/s^2": (1e-6, 1e3),        # gravity
+}
+
+
+def require_in_range(value: float, name: str, unit: str, hint: str = "") -> float:
+    """Return ``float(value)`` if it is finite, > 0 and inside ``LABORATORY_RANGES[unit]``.
+
+    Raises :class:`InvalidParameterError` naming ``name``, the value, the bound it
+    crosses and ``hint`` (which flag to fix).  The damping range starts at 0 and
+    admits 0.
+    """
+    lower, upper = LABORATORY_RANGES[unit]
+    if lower == 0.0:
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            msg = f"{name} must be a number, got {value!r}"
+            raise InvalidParameterError(msg) from None
+        if not (math.isfinite(v) and v >= 0):
+            msg = f"{name} must be finite and >= 0, got {value!r}{'; ' + hint if hint else ''}"
+            raise InvalidParameterError(msg)
+    else:
+        v = require_positive(value, name, hint)
+    tail = f"; check its unit{'; ' + hint if hint else ''}"
+    if v > upper:
+        msg = f"{name} = {v:g} {unit} is beyond {upper:g} {unit}, no laboratory cell's{tail}"
+        raise InvalidParameterError(msg)
+    if v < lower and v != 0.0:
+        msg = f"{name} = {v:g} {unit} is below {lower:g} {unit}, no laboratory cell's{tail}"
         raise InvalidParameterError(msg)
     return v
 
@@ -163,10 +208,13 @@ class Apparatus:
     gravity_m_s2: float = 9.81
 
     def __post_init__(self):
-        for name in ("inner_radius_m", "gap_m", "grain_diameter_m", "grain_density_kg_m3",
-                     "spring_constant_N_m", "sensor_radius_m", "filled_height_m",
-                     "gravity_m_s2"):
-            require_positive(getattr(self, name), name)
+        for name in ("inner_radius_m", "gap_m", "grain_diameter_m", "sensor_radius_m",
+                     "filled_height_m"):
+            require_in_range(getattr(self, name), name, "m")
+        require_in_range(self.grain_density_kg_m3, "grain_density_kg_m3", "kg/m^3")
+        require_in_range(self.spring_constant_N_m, "spring_constant_N_m", "N/m",
+                         "set --spring (N/m)")
+        require_in_range(self.gravity_m_s2, "gravity_m_s2", "m/s^2")
 
     @property
     def grain_mass_kg(self) -> float:
@@ -222,12 +270,12 @@ class DriveTrain:
     spring_lever_m: float | None = None
 
     def __post_init__(self):
-        require_positive(self.cylinder_inertia_kg_m2, "cylinder_inertia_kg_m2")
-        if not (math.isfinite(self.bearing_damping_N_m_s) and self.bearing_damping_N_m_s >= 0):
-            raise InvalidParameterError(
-                f"bearing_damping_N_m_s must be finite and >= 0, got {self.bearing_damping_N_m_s!r}")
+        require_in_range(self.cylinder_inertia_kg_m2, "cylinder_inertia_kg_m2", "kg m^2",
+                         "set --inertia (kg m^2)")
+        require_in_range(self.bearing_damping_N_m_s, "bearing_damping_N_m_s", "N m s",
+                         "set --bearing-damping (N m s)")
         if self.spring_lever_m is not None:
-            require_positive(self.spring_lever_m, "spring_lever_m")
+            require_in_range(self.spring_lever_m, "spring_lever_m", "m")
 
 
 def sheared_area_m2(apparatus: Apparatus) -> float:
@@ -253,9 +301,10 @@ def slider_in_grain_units(apparatus: Apparatus, train: DriveTrain, rotation_hz: 
     ``A`` :func:`sheared_area_m2`; and the units used: ``pressure_Pa``,
     ``speed_unit_m_s`` (``c``), ``time_unit_s`` (``d/c``), ``area_m2``.
     """
-    f = require_positive(rotation_hz, "rotation_hz", "motor rate in Hz (0.001-1 Hz)")
-    P = model_pressure_Pa(apparatus) if pressure_Pa is None else require_positive(
-        pressure_Pa, "pressure_Pa")
+    f = require_in_range(rotation_hz, "rotation_hz", "Hz",
+                         "the motor rate in Hz, 0.001-1 Hz in the paper (--drive-hz, --hz-min, --hz-max)")
+    P = model_pressure_Pa(apparatus) if pressure_Pa is None else require_in_range(
+        pressure_Pa, "pressure_Pa", "Pa", "set --pressure (Pa)")
     rho0d3 = require_positive(rho0d3, "rho0d3")
     d, m, R = apparatus.grain_diameter_m, apparatus.grain_mass_kg, apparatus.inner_radius_m
     A = sheared_area_m2(apparatus)

@@ -202,6 +202,23 @@ CASES = [
       "-o", "{out}.csv"], ["--grain-diameter-mm"]),
     (["profiles", "{wrongcols}", "--grain-diameter", "12", "--grain-diameter-mm", "0.7",
       "--px-per-mm", "20", "-o", "{out}.csv"], ["--px-per-mm"]),
+    # third pass: apparatus numbers below any laboratory cell (granshear.units.LABORATORY_RANGES)
+    (["force", "{sensor_ok}", "--filled-height", "1e-300", "--motor-hz", "0.01",
+      "-o", "{out}.csv"], ["filled_height"]),  # printed 5.7e299 Pa with exit 0
+    (["force", "{sensor_ok}", "--filled-height", "30", "--inner-radius", "1e-300",
+      "--motor-hz", "0.01", "-o", "{out}.csv"], ["inner_radius"]),  # ZeroDivisionError
+    (["force", "{sensor_ok}", "--filled-height", "30", "--motor-hz", "1e-300",
+      "-o", "{out}.csv"], ["motor_hz"]),  # velocity_over_motor 1e298 with exit 0
+    (["dynamics", "simulate", "--drive-hz", "1e-300", "-o", "{out}.csv"], ["drive-hz"]),
+    (["dynamics", "simulate", "--drive-hz", "0.01", "--inertia", "1e-300",
+      "-o", "{out}.csv"], ["inertia"]),
+    (["dynamics", "simulate", "--drive-hz", "0.01", "--spring", "1e-300",
+      "-o", "{out}.csv"], ["spring"]),
+    (["dynamics", "simulate", "--drive-hz", "0.01", "--pressure", "1e300",
+      "-o", "{out}.csv"], ["pressure"]),
+    (["dynamics", "simulate", "--drive-hz", "0.01", "--bearing-damping", "1e300",
+      "-o", "{out}.csv"], ["damping"]),
+    (["dynamics", "phase-diagram", "--hz-min", "1e-300", "-o", "{out}.csv"], ["hz"]),
 ]
 
 

@@ -112,7 +112,9 @@ def test_bad_sensor_input():
     ({"spring_constant_N_m": 1e305}, "spring_constant_N_m .* beyond"),
     ({"inner_radius_m": 1e4}, "inner_radius_m .* beyond"),
     ({"lever_arm_m": 1e-200, "inner_radius_m": 900.0, "filled_height_m": 900.0},
-     "not representable"),
+     "lever_arm_m = 1e-200 m is below"),  # was "not representable"; now below any cell's
+    ({"filled_height_m": 1e-303}, "filled_height_m = 1e-303 m is below"),  # was 5.7e299 Pa
+    ({"inner_radius_m": 1e-303}, "inner_radius_m .* below"),  # was a ZeroDivisionError
     ({"motor_hz": 1e9}, "motor_hz .* beyond"),
 ])
 def test_out_of_range_apparatus_is_refused(kw, match):

@@ -54,7 +54,7 @@ import pandas as pd
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from ..errors import InputDataError, InvalidParameterError
-from ..units import GLASS_BEADS, require_positive
+from ..units import GLASS_BEADS, LABORATORY_RANGES, require_in_range, require_positive
 
 __all__ = ["ForceResult", "analyze_force", "cylinder_velocity", "sensor_noise",
            "stress_from_displacement", "synthetic_sensor_signal"]
@@ -69,12 +69,12 @@ def stress_from_displacement(x_m, *, filled_height_m, spring_constant_N_m=GLASS_
 
     ``sigma = k x r / (2 pi R^2 h)``; see the module docstring for the lever arm.
     """
-    k = _in_range(spring_constant_N_m, "spring_constant_N_m", _MAX_SPRING_N_M, "N/m",
-                  "set --spring-constant (N/m)")
-    r = _in_range(lever_arm_m, "lever_arm_m", _MAX_LENGTH_M, "m", "set --sensor-radius (mm)")
-    R = _in_range(inner_radius_m, "inner_radius_m", _MAX_LENGTH_M, "m", "set --inner-radius (mm)")
-    h = _in_range(filled_height_m, "filled_height_m", _MAX_LENGTH_M, "m", "give the filled "
-                  "height (--filled-height, mm)")
+    k = require_in_range(spring_constant_N_m, "spring_constant_N_m", "N/m",
+                         "set --spring-constant (N/m)")
+    r = require_in_range(lever_arm_m, "lever_arm_m", "m", "set --sensor-radius (mm)")
+    R = require_in_range(inner_radius_m, "inner_radius_m", "m", "set --inner-radius (mm)")
+    h = require_in_range(filled_height_m, "filled_height_m", "m", "give the filled "
+                         "height (--filled-height, mm)")
     factor = k * r / (2 * math.pi * R**2 * h)
     with np.errstate(over="ignore", under="ignore"):
         stress = np.asarray(x_m, dtype=float) * factor
@@ -86,24 +86,12 @@ def stress_from_displacement(x_m, *, filled_height_m, spring_constant_N_m=GLASS_
     return stress
 
 
-#: largest accepted length (m) and spring constant (N/m): far beyond any laboratory
-#: cell, small enough that the stress and velocity arithmetic cannot overflow; a value
-#: above them is a unit mistake (e.g. metres given as millimetres twice)
-_MAX_LENGTH_M = 1e3
-_MAX_SPRING_N_M = 1e12
-_MAX_MOTOR_HZ = 1e6
+#: largest accepted displacement (m): the longest laboratory length of
+#: :data:`granshear.units.LABORATORY_RANGES`, as for every apparatus number here
+_MAX_LENGTH_M = LABORATORY_RANGES["m"][1]
 #: smallest stress per metre of deflection (Pa/m) kept: below it the stresses are
 #: subnormal floats that have lost their digits
 _MIN_FACTOR = 1e-200
-
-
-def _in_range(value, name, upper, unit, hint):
-    v = require_positive(value, name, hint)
-    if v > upper:
-        msg = (f"{name} = {v:g} {unit} is beyond {upper:g} {unit}, no laboratory cell's; "
-               f"check its unit; {hint}")
-        raise InvalidParameterError(msg)
-    return v
 
 
 def _check_window(window, n):
@@ -245,8 +233,7 @@ def analyze_force(time_s, displacement_m, *, motor_hz, filled_height_m,
         msg = ("sensor samples must be uniformly spaced in increasing time (max deviation "
                f"{float(np.max(np.abs(dts - dt))):.3g} s from dt = {dt:.3g} s); resample first")
         raise InputDataError(msg)
-    f_m = _in_range(motor_hz, "motor_hz", _MAX_MOTOR_HZ, "Hz",
-                    "give the motor rate in Hz (--motor-hz)")
+    f_m = require_in_range(motor_hz, "motor_hz", "Hz", "give the motor rate in Hz (--motor-hz)")
     r = require_positive(lever_arm_m, "lever_arm_m")
     k_sigma = require_positive(k_sigma, "k_sigma", "a multiple of the velocity noise, e.g. 3")
     try:
