@@ -112,15 +112,18 @@ def _flow_curve(doc, closure, warnings, n=121):
         return None, f"granshear.model has no flow curve yet ({exc})", None
     note = None
     if closure is None:
+        from .model.closure import COEFFICIENT_RANGES
+
         beta = float(doc["beta"])
-        if beta > 1.0:
+        lo, hi = COEFFICIENT_RANGES["beta"]
+        if lo <= beta <= hi:
             closure = Closure(beta=beta)
             note = (f"no closure given: granshear.model.Closure defaults with the fitted "
                     f"beta = {beta:.4g}")
         else:
             closure = Closure()
-            note = (f"no closure given and the fitted beta = {beta:.4g} <= 1 is outside the "
-                    "closure's range: granshear.model.Closure defaults")
+            note = (f"no closure given and the fitted beta = {beta:.4g} is outside the "
+                    f"closure's range [{lo:g}, {hi:g}]: granshear.model.Closure defaults")
         warnings.append(note)
     from .operating_point import experiment_operating_point
 

@@ -219,6 +219,24 @@ CASES = [
     (["dynamics", "simulate", "--drive-hz", "0.01", "--bearing-damping", "1e300",
       "-o", "{out}.csv"], ["damping"]),
     (["dynamics", "phase-diagram", "--hz-min", "1e-300", "-o", "{out}.csv"], ["hz"]),
+    # closure coefficients and wall speeds the numerics cannot take (Closure's
+    # COEFFICIENT_RANGES, model.validity.MIN_SPEED); before: internal errors or warnings
+    (M + ["cell", "--U", "0.5", "--height", "16", "--eta0", "1e-300"], ["eta0"]),  # Overflow
+    (M + ["flow-curve", "--U", "1", "--eta1", "1e300"], ["eta1"]),  # OverflowError
+    (M + ["profile", "--U", "0.5", "--lambda0", "1e-300"], ["lambda0"]),
+    (M + ["profile", "--U", "0.5", "--eps0", "1e300"], ["eps0"]),  # "height ... 2e-149 d"
+    (M + ["cell", "--U", "0.5", "--height", "16", "--beta", "1.005"], ["beta"]),  # Overflow
+    (M + ["profile", "--U", "0.5", "--beta", "1e300"], ["beta"]),
+    (M + ["profile", "--U", "0.5", "--ell", "1e300"], ["ell"]),  # 6 lines of RuntimeWarning
+    (M + ["cell", "--U", "0.5", "--height", "16", "--moving-wall", "kapitza:inf"],
+     ["ell = inf"]),
+    (M + ["cell", "--U", "0.5", "--height", "16", "--rest-wall", "temperature:inf"],
+     ["temperature"]),
+    (M + ["cell", "--U", "0.5", "--height", "16", "--rest-wall", "kapitza:x"], ["kapitza:x"]),
+    (M + ["cell", "--U", "1e-300", "--height", "16"], ["U"]),  # ValueError: math domain error
+    (M + ["flow-curve", "--U-min", "1", "--U-max", "inf"], ["--U-max"]),  # a 600-char array
+    (["dynamics", "step", "--U1", "0.1", "--U2", "0.2", "--beta", "1.001", "-o", "{out}.csv"],
+     ["beta"]),
 ]
 
 

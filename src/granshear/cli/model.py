@@ -233,6 +233,10 @@ def _run_flow_curve(args):
     else:
         if not (0 < args.U_min < args.U_max):
             raise InvalidParameterError("--U-min and --U-max must satisfy 0 < U-min < U-max")
+        from ..model.validity import check_speeds
+
+        check_speeds(args.U_min, "--U-min")
+        check_speeds(args.U_max, "--U-max")
         _check_n(args.n)
         U = np.logspace(np.log10(args.U_min), np.log10(args.U_max), args.n)
     fc = flow_curve(closure, U)

@@ -41,7 +41,7 @@ from scipy.optimize import brentq
 
 from ..errors import ConvergenceError, InvalidParameterError
 from ._quad import barycentric, cheb, clenshaw_curtis, gauss_legendre
-from .closure import Closure
+from .closure import Closure, _within
 from .validity import check_speeds, validity_summary, validity_warning
 
 __all__ = ["Wall", "CellResult", "solve_cell", "cell_family"]
@@ -67,10 +67,17 @@ class Wall:
         if self.kind not in self._KINDS:
             msg = f"Wall kind must be one of {self._KINDS}, got {self.kind!r}"
             raise InvalidParameterError(msg)
-        if self.kind == "temperature" and (self.value is None or not self.value > 0):
-            raise InvalidParameterError("Wall.temperature(x) needs x = rho0 T/P > 0")
-        if self.kind == "kapitza" and self.value is not None and not self.value > 0:
-            raise InvalidParameterError("Wall.kapitza(ell) needs ell > 0 (grain diameters)")
+        v = self.value
+        if self.kind == "temperature" and (v is None or not 0 < v <= 1e6):
+            raise InvalidParameterError(
+                f"Wall.temperature(x) needs a finite x = rho0 T/P in (0, 1e6] (a wall "
+                f"condition like temperature:0.2), got {v!r}")
+        if self.kind == "kapitza" and v is not None:
+            if not v > 0:
+                raise InvalidParameterError(
+                    f"Wall.kapitza(ell) needs ell > 0 (grain diameters, e.g. kapitza:6), got "
+                    f"{v!r}")
+            _within("ell", v)
 
     @classmethod
     def kapitza(cls, ell: float | None = None) -> "Wall":
@@ -96,7 +103,13 @@ class Wall:
         kind, _, val = str(text).partition(":")
         kind = {"zero-flux": "adiabatic", "flux0": "adiabatic", "fixed": "temperature"}.get(
             kind, kind)
-        return cls(kind, float(val) if val else None)
+        try:
+            value = float(val) if val else None
+        except ValueError:
+            msg = (f"wall {text!r}: {val!r} is not a number; use kapitza[:ELL] | adiabatic | "
+                   "temperature:X")
+            raise InvalidParameterError(msg) from None
+        return cls(kind, value)
 
     def ell(self, closure: Closure) -> float:
         return closure.ell if self.value is None else self.value

@@ -40,7 +40,7 @@ from scipy import special
 from ..errors import InvalidParameterError, NoFlowError
 from ._quad import gauss_legendre, segment_coefficients, segment_eval, segment_nodes
 
-__all__ = ["Closure"]
+__all__ = ["Closure", "COEFFICIENT_RANGES"]
 
 PHI_MAX = 0.74048  # close packing of equal spheres, pi / (3 sqrt 2)
 
@@ -51,6 +51,24 @@ def _positive(name: str, value: float) -> float:
         msg = f"{name} must be finite and > 0, got {value!r}"
         raise InvalidParameterError(msg)
     return v
+
+
+#: accepted range of each coefficient: the kinetic-theory coefficients are numbers of
+#: order one, and beyond these ranges the closed forms overflow (eta0 = 1e-300 raised an
+#: OverflowError, beta = 1.005 one too, ell = 1e300 filled stderr with RuntimeWarnings):
+#: a value outside is a typo or a unit mistake, refused with the range in the message
+COEFFICIENT_RANGES = {"eta0": (1e-6, 1e6), "eta1": (1e-6, 1e6), "lambda0": (1e-6, 1e6),
+                      "eps0": (1e-6, 1e6), "beta": (1.01, 25.0), "ell": (0.0, 1e6)}
+
+
+def _within(name: str, value: float) -> None:
+    lo, hi = COEFFICIENT_RANGES[name]
+    v = float(value)
+    if not lo <= v <= hi:
+        why = ("a Kapitza length in d; a longer one is an adiabatic wall" if name == "ell"
+               else "a dimensionless coefficient; kinetic theory gives numbers of order 1")
+        msg = f"{name} = {v:g} is outside [{lo:g}, {hi:g}] ({why}); check the value"
+        raise InvalidParameterError(msg)
 
 
 @dataclass(frozen=True)
@@ -106,10 +124,17 @@ class Closure:
     def __post_init__(self):
         for name in ("eta0", "eta1", "lambda0", "eps0", "ell"):
             _positive(name, getattr(self, name))
+            _within(name, getattr(self, name))
         beta = float(self.beta)
         if not math.isfinite(beta) or beta <= 1.0:
             msg = (f"beta must be > 1 (the viscosity must diverge faster than Enskog's "
                    f"1/(1 - rho/rho_c)), got {self.beta!r}")
+            raise InvalidParameterError(msg)
+        lo, hi = COEFFICIENT_RANGES["beta"]
+        if not lo <= beta <= hi:
+            msg = (f"beta must be in [{lo:g}, {hi:g}] (the paper's glass beads 1.75, mode "
+                   f"coupling 2.58), got {self.beta!r}: nearer 1 the closed forms overflow "
+                   f"(x^(1/(beta-1))), far above it the flow curve cannot be bracketed")
             raise InvalidParameterError(msg)
         e = float(self.restitution)
         if not (0.0 < e <= 1.0):

@@ -14,11 +14,15 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["outside_validity", "validity_summary", "validity_warning", "MAX_SPEED",
-           "check_speeds"]
+           "MIN_SPEED", "check_speeds"]
 
 #: largest wall speed (units ``(P/(m rho0))**0.5``) the solvers take: the model's validity
 #: ends near ``U ~ 0.5``; above ~1e100 the solutions overflow double precision
 MAX_SPEED = 1e12
+#: smallest wall speed the solvers take: the friction sigma/P there is already ~1e4 and
+#: rho0 T/P ~1e-14 (the quasi-static limit, no flow the model describes); near 1e-300 the
+#: flow-curve bracket and the cell's state scan fail (a math domain error)
+MIN_SPEED = 1e-12
 
 
 def check_speeds(U, name: str = "U"):
@@ -31,13 +35,23 @@ def check_speeds(U, name: str = "U"):
         raise InvalidParameterError(f"{name} must be a number (wall speed), got {U!r}") from None
     if a.size == 0:
         raise InvalidParameterError(f"{name} must hold at least one wall speed")
-    if np.any(~np.isfinite(a)) or np.any(a <= 0):
+    flat = a.ravel()
+    bad = ~np.isfinite(flat) | (flat <= 0)
+    if bad.any():
+        where = f" (first of {int(bad.sum())} at index {int(np.flatnonzero(bad)[0])})" \
+            if a.ndim else ""
         raise InvalidParameterError(
-            f"{name} must be finite and > 0 (wall speed in units of (P/(m rho0))^0.5), got {U!r}")
+            f"{name} must be finite and > 0 (wall speed in units of (P/(m rho0))^0.5), got "
+            f"{float(flat[bad][0])!r}{where}")
     if np.any(a > MAX_SPEED):
         raise InvalidParameterError(
             f"{name} = {float(a.max()):.3g} is above {MAX_SPEED:g} (P/(m rho0))^0.5, beyond "
             "what the solvers represent (the model's validity ends near 0.5): give the wall "
+            "speed in the model's units")
+    if np.any(a < MIN_SPEED):
+        raise InvalidParameterError(
+            f"{name} = {float(a.min()):.3g} is below {MIN_SPEED:g} (P/(m rho0))^0.5, where the "
+            "friction exceeds 1e4 (the quasi-static limit, outside the model): give the wall "
             "speed in the model's units")
     return a if a.ndim else float(a)
 
