@@ -136,6 +136,11 @@ class Profiles:
         return int(self.y.size)
 
 
+#: the largest |value| of each speed column (v, the fluctuation, their errors) must lie in
+#: this range, whatever the unit; outside, the least-squares sums overflow or underflow
+#: (v * 1e300 and v * 1e-300 were internal errors in fit, fit-model and compare)
+SPEED_RANGE = (1e-12, 1e12)
+
 #: a gap this many times wider than the table's last bin is a wrong height (or unit)
 MAX_HEIGHT_OVER_EXTENT = 10.0
 
@@ -231,6 +236,16 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
         if np.isinf(a).any():
             rows = np.flatnonzero(np.isinf(a)).tolist()
             msg = f"profiles column {name!r} has infinite values at rows {rows}"
+            raise InputDataError(msg)
+    lo_s, hi_s = SPEED_RANGE
+    for name, a in arrays.items():
+        finite = np.abs(a[np.isfinite(a)])
+        # an all-zero column is left to the clearer checks below (errors > 0, decay)
+        if name != "y" and finite.size and finite.max() > 0 and not (
+                lo_s <= finite.max() <= hi_s):
+            msg = (f"profiles column {name!r} reaches |{name}| = {finite.max():.3g}, outside "
+                   f"[{lo_s:g}, {hi_s:g}] (a speed in any unit: d/frame, mm/s, m/s); check the "
+                   "table's unit (the fits would overflow)")
             raise InputDataError(msg)
     if y.size != np.unique(y).size:
         msg = "profiles column 'y' has duplicate bin centres; one row per bin is expected"

@@ -47,6 +47,15 @@ def files(tmp_path_factory):
     f["prof"] = d / "profiles.csv"  # the demo's
     f["prof"].write_bytes((Path(__file__).resolve().parents[1] / "data"
                            / "demo_profiles.csv").read_bytes())
+    import pandas as pd
+
+    demo = pd.read_csv(f["prof"])
+    for name, scale in (("prof_huge", 1e300), ("prof_tiny", 1e-300)):  # a unit gone wrong
+        f[name] = d / f"{name}.csv"
+        t = demo.copy()
+        for c in ("v", "v_err", "dv_perp", "dv_perp_err", "dv_par", "dv_par_err"):
+            t[c] *= scale
+        t.to_csv(f[name], index=False)
     f["clip"] = d / "clip.tif"  # the packaged DEM clip
     f["clip"].write_bytes((Path(granshear.__file__).parent / "data"
                            / "dem_clip.tif").read_bytes())
@@ -237,6 +246,12 @@ CASES = [
     (M + ["flow-curve", "--U-min", "1", "--U-max", "inf"], ["--U-max"]),  # a 600-char array
     (["dynamics", "step", "--U1", "0.1", "--U2", "0.2", "--beta", "1.001", "-o", "{out}.csv"],
      ["beta"]),
+    # profiles whose speeds are 1e300 or 1e-300 (fit.SPEED_RANGE): were internal errors
+    (["fit", "{prof_huge}", "--height", "16", "-o", "{out}.json"], ["'v'"]),
+    (["fit", "{prof_tiny}", "--height", "16", "-o", "{out}.json"], ["'v'"]),
+    (["fit-model", "{prof_huge}", "--height", "16", "-o", "{out}.json"], ["'v'"]),
+    (["compare", "{prof_tiny}", "--height", "16", "--no-progress", "-o", "{out}.json"],
+     ["'v'"]),
 ]
 
 
