@@ -33,7 +33,7 @@ import numpy as np
 from .errors import InputDataError, InvalidParameterError, OutputExistsError
 
 __all__ = [
-    "atomic_output", "check_output", "file_fingerprint", "find_sidecar", "read_sidecar",
+    "atomic_output", "check_output", "file_fingerprint", "find_sidecar", "read_sidecar", "read_toml",
     "sidecar_path", "to_jsonable", "versions", "write_json", "write_sidecar", "SIDECAR_SUFFIX",
 ]
 
@@ -122,6 +122,34 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+def read_toml(path: str | os.PathLike, *, what: str) -> dict[str, Any]:
+    """The parsed TOML file ``path``; ``what`` names it in the message (``"--closure"``).
+
+    Raises
+    ------
+    InputDataError
+        If the path does not exist, is a folder, is not UTF-8 text or not valid TOML.
+    """
+    import tomllib
+
+    p = Path(path)
+    if p.is_dir():
+        msg = f"{what}: {str(p)!r} is a folder; give a TOML file"
+        raise InputDataError(msg)
+    if not p.exists():
+        msg = f"{what}: file {str(p)!r} does not exist"
+        raise InputDataError(msg)
+    try:
+        with open(p, "rb") as fh:
+            return tomllib.load(fh)
+    except UnicodeDecodeError:
+        msg = f"{what}: {str(p)!r} is not a text (UTF-8) file; give a TOML file"
+        raise InputDataError(msg) from None
+    except tomllib.TOMLDecodeError as exc:
+        msg = f"{what}: {str(p)!r} is not valid TOML: {exc}"
+        raise InputDataError(msg) from None
 
 
 def file_fingerprint(path: str | os.PathLike) -> dict[str, Any]:

@@ -38,6 +38,13 @@ def files(tmp_path_factory):
     f["good_json"].write_text("{}\n")
     f["bad_json"].write_text("{not json")
     f["toml_bad"].write_text("beta = = 2\n")
+    # TOML that parses but holds the wrong things, and a binary file named .toml
+    for name, text in (("toml_list", "beta = [1, 2]\n"), ("toml_str", "beta = 'abc'\n"),
+                       ("toml_bool", "eta0 = true\n"), ("toml_int", "closure = 5\n")):
+        f[name] = d / f"{name}.toml"
+        f[name].write_text(text)
+    f["toml_bin"] = d / "binary.toml"
+    f["toml_bin"].write_bytes(b"\xff\xfe\x00beta")
     f["sensor_text"] = d / "sensor_text.csv"
     f["sensor_text"].write_text("time,displacement_mm\n"
                                 + "".join(f"{0.01 * i},abc\n" for i in range(100)))
@@ -252,6 +259,17 @@ CASES = [
     (["fit-model", "{prof_huge}", "--height", "16", "-o", "{out}.json"], ["'v'"]),
     (["compare", "{prof_tiny}", "--height", "16", "--no-progress", "-o", "{out}.json"],
      ["'v'"]),
+    # TOML files (granshear.io.read_toml, cli.model.closure_file_params): were internal
+    # errors (TypeError, ValueError, UnicodeDecodeError), "does not exist" for a folder, and
+    # `eta0 = true` silently read as eta0 = 1
+    (M + ["cell", "--U", "0.5", "--height", "16", "--closure", "{toml_list}"], ["beta"]),
+    (M + ["cell", "--U", "0.5", "--height", "16", "--closure", "{toml_str}"], ["beta"]),
+    (M + ["cell", "--U", "0.5", "--height", "16", "--closure", "{toml_bool}"], ["eta0"]),
+    (M + ["cell", "--U", "0.5", "--height", "16", "--closure", "{toml_int}"], ["table"]),
+    (M + ["cell", "--U", "0.5", "--height", "16", "--closure", "{toml_bin}"], ["binary.toml"]),
+    (["force", "{sensor_ok}", "--experiment", "{toml_bin}", "-o", "{out}.csv"],
+     ["--experiment"]),
+    (["force", "{sensor_ok}", "--experiment", "{dir}", "-o", "{out}.csv"], ["is a folder"]),
 ]
 
 

@@ -17,7 +17,6 @@ import argparse
 import json
 import logging
 import sys
-import tomllib
 from pathlib import Path
 
 from ..errors import InputDataError, InvalidParameterError
@@ -173,22 +172,9 @@ def _command(args) -> str:
 
 def _read_closure(path):
     from ..model import Closure
+    from .model import closure_file_params
 
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        msg = f"--closure: file {str(p)!r} not found"
-        raise InputDataError(msg) from None
-    except tomllib.TOMLDecodeError as exc:
-        msg = f"--closure: {str(p)!r} is not valid TOML: {exc}"
-        raise InputDataError(msg) from None
-    data = data.get("closure", data)
-    try:
-        return Closure(**data)
-    except TypeError as exc:
-        msg = f"--closure: {str(p)!r} has keys Closure does not take: {exc}"
-        raise InputDataError(msg) from None
+    return Closure(**closure_file_params(path))
 
 
 def _read_json(path, flag):

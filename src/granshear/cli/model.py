@@ -17,8 +17,6 @@ import argparse
 import csv
 import io as _io
 import sys
-import tomllib
-from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +27,7 @@ from ..model.cell import Wall, solve_cell
 from ..model.closure import Closure
 from ..model.semi_infinite import flow_curve, profile
 
-__all__ = ["register", "closure_from_args", "add_closure_flags"]
+__all__ = ["register", "closure_from_args", "closure_file_params", "add_closure_flags"]
 
 _CLOSURE_KEYS = ("eta0", "eta1", "beta", "lambda0", "eps0", "restitution", "phi_c", "ell")
 _CLOSURE_HELP = {
@@ -53,24 +51,36 @@ def add_closure_flags(p: argparse.ArgumentParser):
                        help=f"{_CLOSURE_HELP[key]} (default {getattr(defaults, key):g})")
 
 
+def closure_file_params(path, flag: str = "--closure") -> dict:
+    """The closure coefficients of a TOML file (keys at top level or under ``[closure]``).
+
+    Every key must be one of the closure's and every value a number (a TOML boolean or
+    string is refused, not read as 1 or parsed); the error names ``flag`` and the file.
+    """
+    from ..errors import InputDataError
+    from ..io import read_toml
+
+    data = read_toml(path, what=flag)
+    data = data.get("closure", data)
+    where = f"{flag}: {str(path)!r}"
+    if not isinstance(data, dict):
+        raise InputDataError(f"{where}: [closure] must be a table of coefficients")
+    unknown = set(data) - set(_CLOSURE_KEYS)
+    if unknown:
+        raise InvalidParameterError(
+            f"{flag}: unknown keys {sorted(unknown)} in {str(path)!r}; allowed: "
+            f"{list(_CLOSURE_KEYS)}")
+    for key, value in data.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputDataError(f"{where}: {key} must be a number, got {value!r}")
+    return {k: float(v) for k, v in data.items()}
+
+
 def closure_from_args(args) -> Closure:
     """Build a :class:`Closure` from a TOML file and/or flags (flags win)."""
     params: dict = {}
     if getattr(args, "closure", None):
-        path = Path(args.closure)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise InvalidParameterError(f"--closure: file {str(path)!r} not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InvalidParameterError(f"--closure: {str(path)!r} is not valid TOML: {exc}") from None
-        data = data.get("closure", data)
-        unknown = set(data) - set(_CLOSURE_KEYS)
-        if unknown:
-            raise InvalidParameterError(
-                f"--closure: unknown keys {sorted(unknown)} in {str(path)!r}; allowed: "
-                f"{list(_CLOSURE_KEYS)}")
-        params.update(data)
+        params.update(closure_file_params(args.closure))
     for key in _CLOSURE_KEYS:
         v = getattr(args, key, None)
         if v is not None:

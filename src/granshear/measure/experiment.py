@@ -33,7 +33,6 @@ Experiment, load_experiment(path) -> Experiment
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -95,16 +94,10 @@ def load_experiment(path) -> Experiment:
     InvalidParameterError
         If a length in mm is given without the image scale ``px_per_mm``.
     """
+    from ..io import read_toml
+
     p = Path(path)
-    if not p.is_file():
-        msg = f"experiment file {str(p)!r} does not exist"
-        raise InputDataError(msg)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        msg = f"experiment file {str(p)!r} is not valid TOML: {exc}"
-        raise InputDataError(msg) from None
+    data = read_toml(p, what="--experiment")
     for section, keys in _KEYS.items():
         sec = data.get(section, {})
         if not isinstance(sec, dict):
