@@ -32,3 +32,18 @@ def test_compare_ngf_keeps_its_nonlocal_amplitude_apart_from_the_fluctuation_sca
     assert joint["theory_params"]["A"] == pytest.approx(joint["values"]["A"])
     assert "A_dv" in joint["values"] and "A_dv" in joint["stderr"]
     assert "A_dv" not in vel["values"]  # no fluctuation observable in the velocity fit
+
+
+def test_coupled_simulation_that_stops_early_says_so(tmp_path, capsys):
+    # `granshear dynamics simulate --drive-hz 0.01 --level coupled` stops at t = 74.9 d/c of
+    # the 2e4 asked (the slip heats the wall layer out of the equation of state); it printed
+    # only "unresolved" with exit 0 and an empty warnings list in the sidecar
+    out = tmp_path / "run.csv"
+    assert main(["dynamics", "simulate", "--drive-hz", "0.01", "--level", "coupled",
+                 "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    side = json.loads((tmp_path / "run.csv.meta.json").read_text())
+    assert side["diagnostics"]["status"] != 0
+    warned = [w for w in side["warnings"] if "ended at t =" in w]
+    assert warned and "equation of state" in warned[0]
+    assert "warning: the simulation ended at t =" in err

@@ -227,7 +227,13 @@ def _run_simulate(args):
                            "pressure_ratio": p, "static_friction": friction.static_friction,
                            "closure": closure.as_dict()},
             **run.summary()}
-    _write(args, cols, meta, "dynamics simulate")
+    # a run that stopped early (e.g. the slip heated the wall layer out of the equation of
+    # state) is kept up to where it stopped, but said on stderr and in the sidecar: it
+    # printed only "unresolved" with exit 0
+    requested = "" if args.level == "quasi-steady" else f" of the requested {t_end:.4g}"
+    stopped = ([f"the simulation ended at t = {float(run.t[-1]):.4g} d/c{requested}: "
+                f"{run.message}"] if run.status else [])
+    _write(args, cols, meta, "dynamics simulate", warnings=stopped)
     print(f"{args.drive_hz:g} Hz, q = {args.air_flow:g}: {run.regime} "
           f"(linear: {'stable' if run.linear.get('stable') else 'unstable'})", file=sys.stderr)
     if args.plot:
