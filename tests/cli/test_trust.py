@@ -47,3 +47,44 @@ def test_coupled_simulation_that_stops_early_says_so(tmp_path, capsys):
     warned = [w for w in side["warnings"] if "ended at t =" in w]
     assert warned and "equation of state" in warned[0]
     assert "warning: the simulation ended at t =" in err
+
+
+def _noisy(real, fail=False):
+    """``real`` preceded by numpy floating-point warnings (as an extreme input gives)."""
+    import numpy as np
+
+    from granshear.errors import ConvergenceError
+
+    def wrapped(*a, **k):
+        with np.errstate(over="warn", invalid="warn"):
+            np.array([1e308]) * 10.0
+            np.sqrt(np.array([-1.0]))
+        if fail:
+            raise ConvergenceError("flow-curve inversion did not converge")
+        return real(*a, **k)
+    return wrapped
+
+
+@pytest.mark.parametrize("fail", [False, True])
+def test_numpy_warnings_do_not_flood_stderr(tmp_path, capsys, monkeypatch, fail):
+    # `granshear model cell --moving-wall kapitza:inf`, `fit` on a 1e300 table, ... printed
+    # RuntimeWarnings with their source lines (4-12 lines) before the one error line
+    import sys
+    import warnings
+
+    import granshear.cli.model as cli_model
+
+    # print warnings to stderr as a terminal does (pytest would otherwise record them)
+    monkeypatch.setattr(warnings, "showwarning", lambda m, c, f, n, file=None, line=None:
+                        sys.stderr.write(warnings.formatwarning(m, c, f, n, line)))
+    monkeypatch.setattr(cli_model, "flow_curve", _noisy(cli_model.flow_curve, fail))
+    rc = main(["model", "flow-curve", "--U", "0.1", "-o", str(tmp_path / "fc.csv")])
+    err = capsys.readouterr().err
+    assert "RuntimeWarning" not in err and "np.sqrt" not in err
+    if fail:
+        assert rc == 1 and err.strip().splitlines() == [
+            "granshear model: failed: flow-curve inversion did not converge"]
+    else:
+        notes = [ln for ln in err.splitlines() if "floating-point warning" in ln]
+        assert rc == 0 and len(notes) == 1 and "2 floating-point" in notes[0], err
+        assert "overflow" in notes[0] and "-v" in notes[0]

@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 
 from ..errors import ConvergenceError, GranshearError
 
@@ -228,6 +229,41 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     prog = f"granshear {args.command}"
+    with _numeric_warnings(prog, args.verbose) as done:
+        rc = _run(args, prog)
+        done(rc)
+    return rc
+
+
+@contextlib.contextmanager
+def _numeric_warnings(prog: str, verbose: bool):
+    """Collect numpy's floating-point RuntimeWarnings (overflow, invalid value, ...) instead
+    of printing each with its source line: a failed command says why in its one error
+    line, a successful one adds a single note line; ``-v`` shows them all as they come."""
+    seen: list[str] = []
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if verbose or not issubclass(category, RuntimeWarning):
+            previous(message, category, filename, lineno, file, line)
+            return
+        seen.append(f"{message} ({os.path.basename(filename)}:{lineno})")
+
+    def done(rc: int) -> None:
+        if rc == 0 and seen:
+            print(f"{prog}: note: {len(seen)} floating-point warning(s) on the way (first: "
+                  f"{seen[0]}); rerun with -v to see them",
+                  file=sys.stderr)
+
+    warnings.showwarning = show
+    try:
+        yield done
+    finally:
+        warnings.showwarning = previous
+
+
+def _run(args, prog: str) -> int:
+    """``args.func(args)`` with every failure turned into one line and an exit code."""
     try:
         with _signals_raise():
             return int(args.func(args) or 0)
