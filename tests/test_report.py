@@ -126,7 +126,7 @@ def test_report_bad_inputs(tmp_path, inputs, capsys):
     assert "not valid JSON" in capsys.readouterr().err
     assert main(["report", "--profiles", str(p), "--fit", str(f), "--closure",
                  str(tmp_path / "none.toml"), "-o", str(tmp_path / "r3")]) == 2
-    assert "does not exist" in capsys.readouterr().err  # as for every input file
+    assert "not found" in capsys.readouterr().err
     assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()
 
 

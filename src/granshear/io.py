@@ -139,7 +139,7 @@ def read_toml(path: str | os.PathLike, *, what: str) -> dict[str, Any]:
         msg = f"{what}: {str(p)!r} is a folder; give a TOML file"
         raise InputDataError(msg)
     if not p.exists():
-        msg = f"{what}: file {str(p)!r} does not exist"
+        msg = f"{what}: file {str(p)!r} not found (it does not exist; check the path)"
         raise InputDataError(msg)
     try:
         with open(p, "rb") as fh:

@@ -88,3 +88,21 @@ def test_numpy_warnings_do_not_flood_stderr(tmp_path, capsys, monkeypatch, fail)
         notes = [ln for ln in err.splitlines() if "floating-point warning" in ln]
         assert rc == 0 and len(notes) == 1 and "2 floating-point" in notes[0], err
         assert "overflow" in notes[0] and "-v" in notes[0]
+
+
+@pytest.mark.parametrize("ell, what", [("1e3", "peaks at y"), ("1e5", "nearly uniform")])
+def test_cell_whose_band_left_the_moving_wall_is_flagged(tmp_path, capsys, ell, what):
+    # `granshear model cell --U 0.05 --height 40 --ell 1e3` printed "converged" and friction
+    # 0.85 (1.06 at ell = 1e5): a band in mid-gap (uniform shear), one of several states of
+    # a nearly adiabatic moving wall; the band at the wall gives 0.63 (ell = 500: 0.631)
+    out = tmp_path / "cell.csv"
+    assert main(["model", "cell", "--U", "0.05", "--height", "40", "--ell", ell,
+                 "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    side = json.loads((tmp_path / "cell.csv.meta.json").read_text())
+    assert any(what in w and "several steady states" in w for w in side["warnings"])
+    assert f"warning: the temperature {what}" in err or f"temperature is {what}" in err
+    # the paper's band at the wall is not flagged
+    assert main(["model", "cell", "--U", "0.05", "--height", "40", "--ell", "500",
+                 "-o", str(tmp_path / "ok.csv")]) == 0
+    assert "several steady states" not in capsys.readouterr().err

@@ -774,7 +774,38 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
         out.message += _TWO_BANDS
     if out.warnings:
         out.message += "; outside the model's validity near the moving wall (see warnings)"
+    detached = None if symmetric else _detached_band(closure, out, walls, height)
+    if detached:
+        out.warnings.append(detached)
+        out.message += "; the shear band is detached from the moving wall (see warnings)"
     return out
+
+
+def _detached_band(closure, out, walls, height):
+    """A warning if, in a gap wider than 4 delta, the flow is not a band at the moving wall.
+
+    With a Kapitza length far above delta the moving wall is nearly adiabatic, the band's
+    position is not fixed by the walls, and the solver can land on a band in mid-gap (at
+    ell = 1e3 d, U = 0.05, H = 40 d: friction 0.85) or on uniform shear at one temperature
+    (ell = 1e5 d: 1.06), where the band at the wall gives 0.63.
+    """
+    if walls[0].kind == "temperature" or walls[1].kind == "temperature":
+        return None  # a hot wall at rest can legitimately hold the band
+    if height <= 4.0 * closure.delta:
+        return None  # a narrow gap has a nearly uniform temperature (the paper's Fig. 7)
+    y = np.linspace(0.0, height, 401)
+    T = np.asarray(out.sample(y, "temperature"), float)
+    if not np.all(np.isfinite(T)) or (T[0] >= 0.5 * T.max() and T[0] > 10.0 * T[-1]):
+        return None
+    i = int(np.argmax(T))
+    where = (f"is nearly uniform (rho0 T/P = {T[0]:.3g} at the moving wall, {T[-1]:.3g} at "
+             "the wall at rest)" if T.max() < 2.0 * T.min() else
+             f"peaks at y = {y[i]:.3g} d, away from the moving wall ({T[i]:.3g} there, "
+             f"{T[0]:.3g} at the moving wall)")
+    return (f"the temperature {where}: the moving wall (ell = {walls[0].ell(closure):g} d, "
+            f"delta = {closure.delta:.3g} d) does not pin the shear band there, so this is "
+            "one of several steady states; the band at the moving wall is the paper's (use "
+            "an ell of a few delta)")
 
 
 def _constant_volume(closure, U, height, walls, inner_radius, N, n):

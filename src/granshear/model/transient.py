@@ -517,7 +517,7 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
     if not sol.success:
         msg = f"integrator failed at t = {sol.t[-1]:.4g} d/c: {sol.message}"
         target = solve_cell(closure, U2, height, walls=walls, inner_radius=inner_radius)
-        if target.success and target.warnings:
+        if target.success and target.wall_temperature >= 1.0:  # outside validity
             x_last = model.full(sol.y[:, -1], speed(sol.t[-1]))[1] ** 2
             msg += (f"; the steady state at U2 = {U2:g} is outside the model's validity "
                     f"(rho0 T/P = {target.wall_temperature:.3g} >= 1 at the moving wall, "
