@@ -270,6 +270,9 @@ CASES = [
     (["force", "{sensor_ok}", "--experiment", "{toml_bin}", "-o", "{out}.csv"],
      ["--experiment"]),
     (["force", "{sensor_ok}", "--experiment", "{dir}", "-o", "{out}.csv"], ["is a folder"]),
+    # constant volume with almost no grains: "converged" on a state of -1.6e-11 grains/d^2
+    (M + ["cell", "--U", "0.5", "--height", "16", "--grains-per-area", "1e-300",
+          "-o", "{out}.csv"], ["grains_per_area"]),
 ]
 
 

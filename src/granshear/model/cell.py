@@ -844,6 +844,13 @@ def _constant_volume(closure, U, height, walls, inner_radius, N, n):
     lnu = brentq(count, lo, hi, xtol=1e-13, rtol=1e-13)
     r = cache.get(lnu) or solve_cell(closure, math.exp(lnu), height, walls=walls,
                                      inner_radius=inner_radius, n=n, scan=False)
+    # brentq stops on the speed, not on the count: with N tiny (1e-300) it converged where
+    # the count crosses 0, returning a state of -1.6e-11 grains per d^2 as "converged"
+    if not abs(r.grains_per_area / N - 1.0) < 1e-6:
+        raise ConvergenceError(
+            f"constant volume: no steady state holds grains_per_area = {N:g} (the nearest "
+            f"found holds {r.grains_per_area:.3g} per d^2, with negative densities outside "
+            "the model's validity); give more grains per d^2 of wall")
     u_dimless = math.exp(lnu)
     P = (U / u_dimless) ** 2
     r.pressure = P
