@@ -85,9 +85,12 @@ class FlowGeometry:
         """Positions after moving ``v`` px along the flow."""
         if self.kind == "circular":
             cx, cy = self.center
-            z = (x - cx) + 1j * (y - cy)
-            z = z * np.exp(1j * v / np.maximum(np.abs(z), 1e-9))
-            return z.real + cx, z.imag + cy
+            dx, dy = x - cx, y - cy
+            e = np.exp(1j * v / np.maximum(np.hypot(dx, dy), 1e-9))
+            # the rotation in real arithmetic: numpy's vectorised complex product
+            # rounds differently at the start and end of an array, which would make
+            # a prediction depend on where a window of frames begins
+            return dx * e.real - dy * e.imag + cx, dx * e.imag + dy * e.real + cy
         ex, ey = self.direction
         return x + v * ex, y + v * ey
 
@@ -156,10 +159,11 @@ def _mobile_frames(g, spacing, n_max=80):
     return [t for t, m in zip(ts, mob) if m >= 0.5 * mob.max()]
 
 
-def _pairs(features, rmax, max_pairs_frames=40):
+def _pairs(features, rmax, max_pairs_frames=40, *, groups=None):
     """All (start, end) feature pairs closer than ``rmax`` in successive frames
-    (the more mobile frame pairs, at most ``max_pairs_frames``)."""
-    g = _frame_groups(features)
+    (the more mobile frame pairs, at most ``max_pairs_frames``).  ``groups``: the
+    positions per frame (a mapping frame -> (n, 2) array) instead of ``features``."""
+    g = _frame_groups(features) if groups is None else groups
     ts = _mobile_frames(g, rmax / 1.6)
     if len(ts) > max_pairs_frames:
         ts = [ts[i] for i in np.linspace(0, len(ts) - 1, max_pairs_frames).astype(int)]
@@ -199,9 +203,9 @@ def _peak(values, lo, hi, binw, smooth, *, prior=None, odds=1.5):
 
 
 def _pair_profile(features, geometry: FlowGeometry, spacing: float, *, strip: float,
-                  min_count: int = 20) -> FlowProfile:
+                  min_count: int = 20, groups=None) -> FlowProfile:
     rmax = 1.6 * spacing
-    p0, p1 = _pairs(features, rmax)
+    p0, p1 = _pairs(features, rmax, groups=groups)
     along, across = geometry.decompose(p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1])
     n0 = geometry.wall_distance(p0[:, 0], p0[:, 1])
     keep = np.abs(across) < 0.4 * spacing
@@ -254,6 +258,28 @@ def _fast(v, vmax):
     return np.abs(v) >= 0.3 * vmax
 
 
+def _vmax(profile) -> float:
+    return float(np.max(np.abs(profile.v[profile.valid]))) if profile.valid.any() else 0.0
+
+
+def _pair_scale(a, b, geometry, profile, spacing, vmax):
+    """``a_t`` of one frame pair (positions of frames t and t + 1), or None (too few fast grains)."""
+    rmax = 1.6 * spacing
+    va = profile(geometry.wall_distance(a[:, 0], a[:, 1]))
+    fast = _fast(va, vmax)
+    if fast.sum() < 5:
+        return None
+    a, va = a[fast], va[fast]
+    sdm = cKDTree(a).sparse_distance_matrix(cKDTree(b), rmax, output_type="ndarray")
+    p0, p1, v0 = a[sdm["i"]], b[sdm["j"]], va[sdm["i"]]
+    along, across = geometry.decompose(p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1])
+    keep = np.abs(across) < 0.4 * spacing
+    if keep.sum() < 5:
+        return None
+    q = along[keep] / v0[keep]
+    return _peak(q, -1.0, 3.0, 0.01, 0.04, prior=1.0)[0]
+
+
 def _pair_scales(features, geometry, profile, spacing) -> dict:
     """Per frame pair, the factor ``a_t`` of the flow relative to ``profile``.
 
@@ -262,29 +288,16 @@ def _pair_scales(features, geometry, profile, spacing) -> dict:
     ``a_t +- spacing / V``, far away).  Keys are the frame the step arrives
     in (what trackpy passes to the predictor); missing keys mean 1.
     """
-    vmax = float(np.max(np.abs(profile.v[profile.valid]))) if profile.valid.any() else 0.0
+    vmax = _vmax(profile)
     if vmax < 0.1 * spacing:  # too slow everywhere to tell sticking from flowing
         return {}
-    rmax = 1.6 * spacing
     g = _frame_groups(features)
     out = {}
     for t in sorted(g):
-        if t + 1 not in g:
-            continue
-        a, b = g[t], g[t + 1]
-        va = profile(geometry.wall_distance(a[:, 0], a[:, 1]))
-        fast = _fast(va, vmax)
-        if fast.sum() < 5:
-            continue
-        a, va = a[fast], va[fast]
-        sdm = cKDTree(a).sparse_distance_matrix(cKDTree(b), rmax, output_type="ndarray")
-        p0, p1, v0 = a[sdm["i"]], b[sdm["j"]], va[sdm["i"]]
-        along, across = geometry.decompose(p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1])
-        keep = np.abs(across) < 0.4 * spacing
-        if keep.sum() < 5:
-            continue
-        q = along[keep] / v0[keep]
-        out[t + 1], _ = _peak(q, -1.0, 3.0, 0.01, 0.04, prior=1.0)
+        if t + 1 in g:
+            a_t = _pair_scale(g[t], g[t + 1], geometry, profile, spacing, vmax)
+            if a_t is not None:
+                out[t + 1] = a_t
     return out
 
 
@@ -331,10 +344,10 @@ def _track_profile(steps, geometry: FlowGeometry, spacing: float, *, strip: floa
                        method="linked steps (trimmed least squares)")
 
 
-def _pair_field(features, spacing, cell):
+def _pair_field(features, spacing, cell, *, groups=None):
     """Coarse 2-D displacement field: per cell, the peak of the pair histogram."""
     rmax = 1.6 * spacing
-    p0, p1 = _pairs(features, rmax)
+    p0, p1 = _pairs(features, rmax, groups=groups)
     d = p1 - p0
     ij = np.floor((p0 - p0.min(axis=0)) / cell).astype(int)
     keys = ij[:, 0] * 100000 + ij[:, 1]
@@ -416,21 +429,35 @@ def estimate_geometry(features, *, grain_diameter: float, spacing: float | None 
     """
     D = require_positive(grain_diameter, "grain_diameter")
     spacing = spacing or D
-    diag: dict = {}
-    source = {"center": "given" if center is not None else "estimated",
-              "inner_radius": "given" if inner_radius is not None else "estimated"}
     x = features["x"].to_numpy(dtype=float)
     y = features["y"].to_numpy(dtype=float)
-    if center is None:
+
+    def field():
         if steps is not None:
             # average the steps in small cells first: a noisy chord direction
             # would bias a per-step fit (errors in variables)
             pts, u, wts = _step_field(steps, 2 * spacing)
-            diag["center_method"] = "linked steps averaged in 2-spacing cells"
-        else:
-            pts, u, cnt = _pair_field(features, spacing, 4 * spacing)
-            wts = cnt * np.hypot(u[:, 0], u[:, 1]) ** 2 if len(u) else cnt
-            diag["center_method"] = "pair-displacement field"
+            return pts, u, wts, "linked steps averaged in 2-spacing cells"
+        pts, u, cnt = _pair_field(features, spacing, 4 * spacing)
+        wts = cnt * np.hypot(u[:, 0], u[:, 1]) ** 2 if len(u) else cnt
+        return pts, u, wts, "pair-displacement field"
+
+    def low(fn):
+        v = fn(x, y)
+        return float(np.quantile(v, 0.001)), float(v.min())
+
+    return _geometry_from(D, spacing, center, inner_radius, field, low, lambda: _extent(x, y))
+
+
+def _geometry_from(D, spacing, center, inner_radius, field, low, extent):
+    """:func:`estimate_geometry` given how to get its data: ``field()`` -> ``(points, flow
+    vectors, weights, method)``; ``low(fn)`` -> (0.1 % quantile, minimum) of ``fn(x, y)``
+    over all features; ``extent()`` -> the larger side of their bounding box, px."""
+    diag: dict = {}
+    source = {"center": "given" if center is not None else "estimated",
+              "inner_radius": "given" if inner_radius is not None else "estimated"}
+    if center is None:
+        pts, u, wts, diag["center_method"] = field()
         speed = np.hypot(u[:, 0], u[:, 1]) if len(u) else np.array([])
         moving = speed > 0.05 * spacing
         if moving.sum() < 3:
@@ -447,7 +474,7 @@ def estimate_geometry(features, *, grain_diameter: float, spacing: float | None 
         diag["direction_spread_deg"] = spread
         cen = None
         if spread >= 3.0:
-            cen, cdiag = _fit_center(pts[moving], u[moving], wts[moving], extent=_extent(x, y))
+            cen, cdiag = _fit_center(pts[moving], u[moving], wts[moving], extent=extent())
             diag["center_fit"] = cdiag
         if cen is None:
             e = np.array([math.cos(ref), math.sin(ref)])
@@ -457,7 +484,7 @@ def estimate_geometry(features, *, grain_diameter: float, spacing: float | None 
             if np.corrcoef(proj, speed[moving])[0, 1] > 0:
                 e = -e
                 nrm = -nrm
-            R = (float(np.quantile(x * nrm[0] + y * nrm[1], 0.001)) - 0.5 * D
+            R = (low(lambda x, y: x * nrm[0] + y * nrm[1])[0] - 0.5 * D
                  if inner_radius is None else float(inner_radius))
             diag["kind"] = "linear (no curvature detected)"
             return FlowGeometry("linear", None, R, (float(e[0]), float(e[1])),
@@ -465,10 +492,10 @@ def estimate_geometry(features, *, grain_diameter: float, spacing: float | None 
         center = cen
     cx, cy = map(float, center)
     if inner_radius is None:
-        r = np.hypot(x - cx, y - cy)
-        R = float(np.quantile(r, 0.001)) - 0.5 * D  # innermost grains touch the wall
+        q, r_min = low(lambda x, y: np.hypot(x - cx, y - cy))
+        R = q - 0.5 * D  # innermost grains touch the wall
         diag["inner_radius_fit"] = {"method": "0.1% quantile of grain radii - d/2",
-                                    "r_min": float(r.min())}
+                                    "r_min": r_min}
     else:
         R = float(inner_radius)
     diag["kind"] = "circular"

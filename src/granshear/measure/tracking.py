@@ -263,99 +263,17 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
     -------
     LinkResult
     """
-    D = require_positive(grain_diameter, "grain_diameter", "give it in px (--grain-diameter)")
-    for c in ("frame", "x", "y"):
-        if c not in features.columns:
-            msg = f"features lack column {c!r}; expected trackpy's schema (frame, x, y)"
-            raise InputDataError(msg)
-    th = check_outlier_threshold(outlier_threshold, "outlier_threshold")
-    spot_rule = th is not None and th.size == 2 and spot_appearance(features) is not None
-    if th is not None and th.size == 2 and not spot_rule:
-        log.warning("the features have no 'mass' or 'size' column: links are judged by "
-                    "their step alone (the spot rule of the outlier threshold is off)")
-    iterations = int(iterations)
-    if iterations < 1:
-        msg = f"iterations must be >= 1, got {iterations}"
-        raise InvalidParameterError(msg)
-    if spacing is None:
-        g = _frame_groups(features)
-        ds = []
-        for t in list(g)[:: max(1, len(g) // 5)][:5]:
-            if len(g[t]) > 1:
-                dd, _ = cKDTree(g[t]).query(g[t], k=2)
-                ds.append(dd[:, 1])
-        spacing = float(np.median(np.concatenate(ds))) if ds else D
-    spacing = require_positive(spacing, "spacing")
-    sr = 0.5 * spacing if search_range is None else require_positive(search_range,
-                                                                      "search_range")
-    geometry, gdiag = estimate_geometry(features, grain_diameter=D, spacing=spacing,
-                                        center=center, inner_radius=inner_radius)
-    profile = _pair_profile(features, geometry, spacing, strip=2 * strip * D)
-    scales = _pair_scales(features, geometry, profile, spacing)
-    fx = features["x"].to_numpy(dtype=float)
-    fy = features["y"].to_numpy(dtype=float)
-    ft = features["frame"].to_numpy()
+    from .streamlink import TableSource, TableSink, link_stream
 
-    def predicted(geom, prof, sc):
-        v = _scale_of(sc, ft) * prof(geom.wall_distance(fx, fy))
-        return np.stack(geom.displace(fx, fy, v))
-
-    history = []
-    success = False
-    tracks = None
-    for it in range(iterations):
-        n_pairs = max(int(features["frame"].nunique()) - 1, 0)
-        with progress_bar(n_pairs, f"link pass {it + 1}", "frame pair",
-                          enabled=progress) as bar:
-            stats = {}
-            tracks, steps = _flow_link(features, sr, geometry, profile, scales, bar.update,
-                                       outlier_threshold, stats)
-        entry = {"iteration": it + 1, "geometry": geometry.as_dict(),
-                 "flow_used": profile.summary(D), "speed_scale_used": _scale_summary(scales),
-                 "link": link_diagnostics(tracks, geometry, profile, spacing, scales,
-                                          steps=steps)}
-        new_geom = geometry
-        if center is None or inner_radius is None:
-            new_geom, gd = estimate_geometry(
-                features, grain_diameter=D, spacing=spacing, steps=steps, center=center,
-                inner_radius=inner_radius)
-            if new_geom.kind != geometry.kind:  # keep the first decision
-                new_geom = geometry
-            else:
-                gdiag = gdiag | {"refined_from_tracks": gd}
-        new_profile = _track_profile(steps, new_geom, spacing, strip=strip * D, scales=scales)
-        new_scales = _track_scales(steps, new_geom, new_profile, spacing) if scales else {}
-        old = predicted(geometry, profile, scales)
-        new = predicted(new_geom, new_profile, new_scales)
-        dist = np.sqrt(np.sum((new - old) ** 2, axis=0)) / spacing
-        change = float(np.sqrt(np.mean(dist**2)))
-        p99 = float(np.quantile(dist, 0.99)) if dist.size else 0.0
-        entry["prediction_change_spacing"] = change
-        entry["prediction_change_p99_spacing"] = p99
-        history.append(entry)
-        geometry, profile, scales = new_geom, new_profile, new_scales
-        # links only change when predictions move by a fair part of the
-        # 0.5-spacing search radius; 0.1 spacing for 99 % of grains is safe
-        if change < tol or p99 < 0.1:
-            success = True
-            break
-    msg = (f"prediction converged after {len(history)} link(s)" if success else
-           f"prediction still changed by {history[-1]['prediction_change_spacing']:.3f} "
-           f"spacings after {iterations} links (tol {tol})")
-    diag = link_diagnostics(tracks, geometry, profile, spacing, scales, steps=steps)
-    ss = _scale_summary(scales)
-    mean_scale = ss.get("mean", 1.0)
-    n_opt = stats.get("n_links", 0) + stats.get("n_refused", 0)
-    diag.update({"outlier_spot_rule": bool(spot_rule),
-                 "outlier_threshold": None if outlier_threshold is None else
-                 np.atleast_1d(outlier_threshold).astype(float).tolist(),
-                 "n_refused": int(stats.get("n_refused", 0)),
-                 "fraction_refused": stats.get("n_refused", 0) / n_opt if n_opt else 0.0})
-    diag.update({"spacing_px": spacing, "search_range_px": sr, "n_links": len(history),
-                 "geometry": geometry.as_dict(), "geometry_estimation": gdiag,
-                 "flow": profile.summary(D, scale=mean_scale), "speed_scale": ss})
-    return LinkResult(tracks=tracks, geometry=geometry, profile=profile, history=history,
-                      diagnostics=diag, success=success, message=msg)
+    source = TableSource(features)
+    sink = TableSink()
+    res = link_stream(source, grain_diameter=grain_diameter, spacing=spacing, center=center,
+                      inner_radius=inner_radius, search_range=search_range,
+                      iterations=iterations, tol=tol, strip=strip, progress=progress,
+                      outlier_threshold=outlier_threshold, sink=sink)
+    return LinkResult(tracks=sink.tracks, geometry=res.geometry, profile=res.profile,
+                      history=res.history, diagnostics=res.diagnostics, success=res.success,
+                      message=res.message)
 
 
 # ----------------------------------------------------------------------------- wrapper
