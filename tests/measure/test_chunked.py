@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -248,24 +249,31 @@ def test_killed_worker_then_resume(movie_path, tmp_path):
 @pytest.mark.parametrize("suffix", [".parquet", ".csv"])
 def test_lean_tracks_written_chunk_by_chunk_equal_the_full_table(movie_path, tmp_path,
                                                                   suffix):
-    """A lean run holds only frame, particle, x, y and the chunk row; written chunk by
-    chunk from the chunk files it gives the file of the full in-memory table, byte for
-    byte (CSV) or frame-equal (Parquet)."""
+    """A lean run links chunk file by chunk file and returns no table; written chunk by
+    chunk from the chunk files and its per-chunk track files it gives the file of the
+    full in-memory table, byte for byte (CSV) or frame-equal (Parquet).  A lean plain
+    link holds only frame, particle, x, y, mass, size and the chunk row."""
     from granshear.measure.tracking import read_tracks, write_tracks, write_tracks_chunked
 
     kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0}
     full = track_movie(movie_path, D, **kw)
     lean = track_movie(movie_path, D, workers=2, chunk_frames=7, lean=True,
                        checkpoint=tmp_path / "ck", **kw)
-    assert list(lean.tracks.columns) == ["frame", "particle", "x", "y", "mass", "size", "_row"]
-    assert lean.tracks["_row"].dtype == np.int32
+    assert lean.tracks is None
     files = lean.diagnostics["chunks"]["files"]
     assert [f[:2] for f in files] == [(0, 7), (7, 14), (14, 21), (21, 28), (28, 30)]
+    assert all(Path(f[3]).parent == tmp_path / "ck" / "link" for f in files)
     a, b = tmp_path / f"full{suffix}", tmp_path / f"chunked{suffix}"
     write_tracks(full.tracks, a)
-    write_tracks_chunked(lean.tracks, files, b)
+    write_tracks_chunked(None, files, b)
     pd.testing.assert_frame_equal(read_tracks(a), read_tracks(b))
     if suffix == ".csv":
         assert a.read_bytes() == b.read_bytes()
+    same = {k: v for k, v in full.diagnostics.items() if k not in ("chunks", "timing_s")}
+    assert {k: lean.diagnostics[k] for k in same} == same  # the same numbers, to the bit
+    plain = track_movie(movie_path, D, chunk_frames=7, lean=True, link="plain",
+                        checkpoint=tmp_path / "ck2", **kw)
+    assert list(plain.tracks.columns) == ["frame", "particle", "x", "y", "mass", "size", "_row"]
+    assert plain.tracks["_row"].dtype == np.int32
     with pytest.raises(InvalidParameterError, match="checkpoint"):
         locate_chunked(movie_path, full.locate, columns=["x", "y"], progress=False)

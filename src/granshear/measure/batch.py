@@ -62,7 +62,8 @@ def track_to_file(movie, output, *, diameter: float, force: bool = False,
         # joined back chunk by chunk as the table is written
         res = track_movie(movie, diameter, checkpoint=ckpt, resume=resume,
                           lean=ckpt is not None, **track_options)
-        quality = assess_tracks(res.tracks, res.parameters, res.diagnostics)
+        quality = assess_tracks(res.tracks, res.parameters, res.diagnostics,
+                                center_from_steps=res.center_from_steps)
     except GranshearError as exc:
         # a verdict on the input or the parameters: resuming would only repeat it, so the
         # located chunks are not kept (an interruption or an OSError keeps them)
@@ -93,7 +94,8 @@ def track_to_file(movie, output, *, diameter: float, force: bool = False,
     if ckpt is not None:
         shutil.rmtree(ckpt, ignore_errors=True)
     return {"movie": str(movie), "output": str(output), "ok": True,
-            "n_rows": int(len(res.tracks)),
+            "n_rows": int(res.diagnostics["n_features"] if res.tracks is None
+                          else len(res.tracks)),
             "fraction_linked": res.diagnostics.get("fraction_linked"),
             "warnings": warnings}
 

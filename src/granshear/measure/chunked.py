@@ -154,7 +154,8 @@ def _open_checkpoint(folder: Path, manifest: dict, resume: bool) -> set[str]:
 def locate_chunked(movie, params: LocateParameters, *, chunk_frames: int = 100,
                    workers: int = 1, scheduler: str | None = None, checkpoint=None,
                    resume: bool = False, manifest_extra: dict | None = None,
-                   progress: bool = True, columns=None) -> tuple[pd.DataFrame, dict]:
+                   progress: bool = True, columns=None,
+                   collect: bool = True) -> tuple[pd.DataFrame | None, dict]:
     """Locate every frame of ``movie`` in chunks of ``chunk_frames`` frames.
 
     Parameters
@@ -184,6 +185,11 @@ def locate_chunked(movie, params: LocateParameters, *, chunk_frames: int = 100,
         be read back chunk by chunk later (needs ``checkpoint``).  The main
         process then holds 44 B per feature for ``x, y, mass, size`` instead of
         the ~80 B of all nine columns.
+    collect : bool
+        False: locate only, and return no table (``features`` is None): the
+        chunk files, listed in ``info["files"]``, are the result (needs
+        ``checkpoint``; :class:`granshear.measure.streamlink.ChunkFileSource`
+        reads them).
 
     Returns
     -------
@@ -203,7 +209,7 @@ def locate_chunked(movie, params: LocateParameters, *, chunk_frames: int = 100,
     if workers < 1:
         msg = f"workers must be >= 1, got {workers}"
         raise InvalidParameterError(msg)
-    if columns is not None and checkpoint is None:
+    if (columns is not None or not collect) and checkpoint is None:
         msg = "columns needs a checkpoint folder (the other columns stay in its chunk files)"
         raise InvalidParameterError(msg)
     movie = open_movie(movie)
@@ -242,6 +248,12 @@ def locate_chunked(movie, params: LocateParameters, *, chunk_frames: int = 100,
                 bar.update(b - a)
         else:
             _run_pool(workers, todo, source, kw, out_of, movie, in_memory, bar, refine)
+    info = {"n_chunks": len(bounds), "chunk_frames": chunk_frames, "chunks_resumed": resumed,
+            "workers": workers if scheduler is None else None, "scheduler": scheduler}
+    if columns is not None or not collect:
+        info["files"] = [(a, b, str(folder / _chunk_name(a, b))) for a, b in bounds]
+    if not collect:
+        return None, info
     parts = []
     cols = None if columns is None else list(dict.fromkeys([*columns, "frame"]))
     for a, b in bounds:
@@ -253,18 +265,19 @@ def locate_chunked(movie, params: LocateParameters, *, chunk_frames: int = 100,
         if len(df):
             parts.append(df)
     if not parts:
-        msg = ("no grains located in any frame; check --diameter "
-               f"({params.grain_image_diameter:g} px) and --minmass ({params.minmass:g})")
-        raise InputDataError(msg)
+        raise no_grains_error(params)
     f = pd.concat(parts, ignore_index=True)
     del parts
     f = f.sort_values(["frame", "y", "x"], ignore_index=True)
     f["frame"] = f["frame"].astype(np.int64)
-    info = {"n_chunks": len(bounds), "chunk_frames": chunk_frames, "chunks_resumed": resumed,
-            "workers": workers if scheduler is None else None, "scheduler": scheduler}
-    if columns is not None:
-        info["files"] = [(a, b, str(folder / _chunk_name(a, b))) for a, b in bounds]
     return f, info
+
+
+def no_grains_error(params: LocateParameters) -> InputDataError:
+    """The error of a movie in which no frame has a grain."""
+    msg = ("no grains located in any frame; check --diameter "
+           f"({params.grain_image_diameter:g} px) and --minmass ({params.minmass:g})")
+    return InputDataError(msg)
 
 
 def _run_pool(workers, todo, source, kw, out_of, movie, in_memory, bar, refine):

@@ -62,16 +62,22 @@ def check_diameter(diameter, frame_shape, *, name: str = "--diameter") -> float:
     return d
 
 
-def assess_tracks(tracks: pd.DataFrame, parameters: dict, diagnostics: dict) -> list[str]:
+def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: dict, *,
+                  center_from_steps=None) -> list[str]:
     """Check a tracking result; raise if it holds no grains, return warnings otherwise.
 
     Parameters
     ----------
-    tracks : DataFrame
-        trackpy schema (``frame``, ``particle``, ``x``, ``y``; px).
+    tracks : DataFrame or None
+        trackpy schema (``frame``, ``particle``, ``x``, ``y``; px); None for a
+        streamed run, judged by its ``diagnostics`` (``n_features``, ``n_tracks``)
+        and ``center_from_steps``.
     parameters, diagnostics : dict
         Of :class:`granshear.measure.tracking.TrackResult` (``n_frames``,
         ``center``, ``inner_radius``; ``fraction_linked``, ``spacing_px``).
+    center_from_steps : callable, optional
+        ``() -> (cx, cy) or None``: the centre the linked steps turn about
+        (:attr:`granshear.measure.tracking.TrackResult.center_from_steps`).
 
     Raises
     ------
@@ -82,13 +88,16 @@ def assess_tracks(tracks: pd.DataFrame, parameters: dict, diagnostics: dict) -> 
     """
     warnings: list[str] = []
     n_frames = int(parameters.get("n_frames") or 0)
-    if tracks.empty or n_frames < 3:
+    n_rows = int(diagnostics.get("n_features", 0)) if tracks is None else len(tracks)
+    if n_rows == 0 or n_frames < 3:
         return warnings
     linked = diagnostics.get("fraction_linked")
-    length = float(tracks.groupby("particle").size().mean())
+    n_tracks = (int(diagnostics["n_tracks"]) if tracks is None
+                else int(tracks["particle"].nunique()))
+    length = n_rows / n_tracks
     if linked is not None and linked < MIN_FRACTION_LINKED and length < MIN_MEAN_TRACK_LENGTH:
         msg = (f"no grain-like features in the movie: only {linked:.0%} of the "
-               f"{len(tracks)} features link to the next frame and tracks last {length:.2g} "
+               f"{n_rows} features link to the next frame and tracks last {length:.2g} "
                f"frames on average (grains persist: > {MIN_FRACTION_LINKED:.0%}, > "
                f"{MIN_MEAN_TRACK_LENGTH:g} frames); check --diameter ({parameters.get('diameter')} "
                "px) and that the movie shows the grains")
@@ -99,12 +108,15 @@ def assess_tracks(tracks: pd.DataFrame, parameters: dict, diagnostics: dict) -> 
         from .flowfield import _steps, estimate_geometry
 
         try:
-            geom, _ = estimate_geometry(tracks, grain_diameter=float(
-                parameters.get("grain_diameter") or spacing), spacing=spacing,
-                steps=_steps(tracks))
+            if tracks is None:
+                own = center_from_steps() if center_from_steps is not None else None
+            else:
+                geom, _ = estimate_geometry(tracks, grain_diameter=float(
+                    parameters.get("grain_diameter") or spacing), spacing=spacing,
+                    steps=_steps(tracks))
+                own = geom.as_dict().get("center")
         except (InputDataError, InvalidParameterError, ValueError, np.linalg.LinAlgError):
             return warnings
-        own = geom.as_dict().get("center")
         if own is not None:
             off = math.hypot(own[0] - center[0], own[1] - center[1])
             if off > CENTER_TOLERANCE_SPACINGS * spacing:
@@ -112,7 +124,7 @@ def assess_tracks(tracks: pd.DataFrame, parameters: dict, diagnostics: dict) -> 
                     f"--center ({center[0]:g}, {center[1]:g}) px is {off:.0f} px "
                     f"({off / spacing:.1f} grain spacings) from the centre the linked steps "
                     f"turn about ({own[0]:.1f}, {own[1]:.1f}) px: the flow prediction is off "
-                    f"and linking degrades ({tracks['particle'].nunique()} tracks of "
+                    f"and linking degrades ({n_tracks} tracks of "
                     f"{length:.3g} frames on average); check --center or omit it to have it "
                     "estimated")
     return warnings

@@ -281,11 +281,13 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
 class TrackResult:
     """Outcome of :func:`track_movie`: tracks (trackpy schema, px) and how they were made."""
 
-    tracks: pd.DataFrame
+    tracks: pd.DataFrame | None
     locate: LocateParameters
     link: LinkResult | None
     parameters: dict
     diagnostics: dict
+    #: a streamed run (``tracks`` None): the centre its final linked steps turn about
+    center_from_steps: object = None
 
 
 def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
@@ -337,12 +339,17 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         ``link="flow"``: refuse links whose step is an outlier among its
         neighbours' (see :func:`link_flow`); ``None`` keeps them all.
     lean : bool
-        Keep only what linking reads (``frame, x, y`` and the spot rule's
-        ``mass, size``), the ``particle`` labels and ``_row`` (the row in the
-        chunk file) in memory; the other columns stay in the ``checkpoint``
-        chunk files, listed in ``diagnostics["chunks"]["files"]``, and
-        :func:`write_tracks_chunked` joins them back chunk by chunk.  Needs
-        ``checkpoint``.
+        Needs ``checkpoint``.  ``link="flow"``: link chunk file by chunk file
+        (:mod:`granshear.measure.streamlink`), holding one chunk, the frame
+        pair being linked and a few numbers per frame, never the movie's
+        features; the tracks are not returned (``tracks`` is None) but left in
+        ``checkpoint/link/tracks-<first frame>.npy`` (particle and row in the
+        chunk file), listed with the chunk files in
+        ``diagnostics["chunks"]["files"]`` as ``(first, end, chunk file,
+        track file)``, and :func:`write_tracks_chunked` writes the table chunk
+        by chunk.  ``link="plain"``: only what linking reads (``frame, x, y,
+        mass, size``), ``particle`` and ``_row`` are held; files as
+        ``(first, end, chunk file)``.
 
     Notes
     -----
@@ -382,16 +389,25 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
               "iterations": iterations, "outlier_threshold": None if outlier_threshold is None
               else np.atleast_1d(outlier_threshold).astype(float).tolist()}
     t0 = time.perf_counter()
+    stream = lean and link == "flow"
     features, chunk_info = locate_chunked(
         movie, lp, chunk_frames=chunk_frames, workers=workers, scheduler=scheduler,
         checkpoint=checkpoint, resume=resume, progress=progress,
         manifest_extra={k: v for k, v in params.items()
                         if k not in ("movie", "locate", "outlier_threshold")},
-        columns=list(LINK_COLUMNS) if lean else None)
+        columns=list(LINK_COLUMNS) if lean else None, collect=not stream)
     timing["locate"] = time.perf_counter() - t0
     params.update({"workers": chunk_info["workers"], "scheduler": scheduler,
                    "chunk_frames": chunk_frames})
     t0 = time.perf_counter()
+    if stream:
+        res = _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range,
+                                iterations, progress, outlier_threshold, checkpoint)
+        res.parameters.update(params)
+        res.diagnostics["timing_s"] = timing | {"link": time.perf_counter() - t0}
+        if owned:
+            movie.close()
+        return res
     if link == "plain":
         sr = 0.8 * D if search_range is None else search_range
         tracks = link_plain(features, sr)
@@ -414,6 +430,46 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     if owned:
         movie.close()
     return TrackResult(tracks=tracks, locate=lp, link=lr, parameters=params, diagnostics=diag)
+
+
+def _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range, iterations,
+                      progress, outlier_threshold, checkpoint) -> TrackResult:
+    """The flow link of a ``lean`` run, chunk file by chunk file (see :func:`track_movie`)."""
+    from pathlib import Path
+
+    from .chunked import no_grains_error
+    from .streamlink import ChunkFileSource, ChunkTrackSink, link_stream, steps_center
+
+    source = ChunkFileSource(chunk_info["files"])
+    if source.n_features == 0:
+        raise no_grains_error(lp)
+    folder = Path(checkpoint) / "link"
+    sink = ChunkTrackSink(folder)
+    sr = link_stream(source, grain_diameter=D, center=center, inner_radius=inner_radius,
+                     search_range=search_range, iterations=iterations, progress=progress,
+                     outlier_threshold=outlier_threshold, sink=sink, steps_folder=folder)
+    diag = sr.diagnostics | {"history": sr.history, "success": sr.success,
+                             "message": sr.message}
+    diag["locate"] = _locate_diagnostics_stream(source)
+    chunk_info["files"] = [(a, b, p, str(sink.path(a))) for a, b, p in chunk_info["files"]]
+    diag["chunks"] = chunk_info
+    lr = LinkResult(tracks=None, geometry=sr.geometry, profile=sr.profile, history=sr.history,
+                    diagnostics=sr.diagnostics, success=sr.success, message=sr.message)
+    return TrackResult(tracks=None, locate=lp, link=lr, parameters={}, diagnostics=diag,
+                       center_from_steps=lambda: steps_center(sr, source, grain_diameter=D))
+
+
+def _locate_diagnostics_stream(source) -> dict:
+    """:func:`locate_diagnostics` of a feature source, window by window."""
+    n_mid = n = 0
+    for x, y in source.xy():
+        frac = np.concatenate([np.mod(x, 1.0), np.mod(y, 1.0)])
+        n_mid += int(np.count_nonzero((frac >= 0.25) & (frac < 0.75)))
+        n += frac.size
+    return {"n_frames_with_features": int(source.frames.size),
+            "features_per_frame_median": float(np.median(source.counts)),
+            "features_per_frame_min": int(source.counts.min()),
+            "subpixel_mid_fraction": float(n_mid / n / 0.5) if n else float("nan")}
 
 
 TABLE_SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
@@ -468,29 +524,42 @@ def write_tracks_chunked(tracks: pd.DataFrame, files, path, *, force: bool = Fal
 
     Parameters
     ----------
-    tracks : DataFrame
-        ``frame``, ``particle``, ``_row``, sorted by ``frame`` then ``particle``.
-    files : list of (first, end, path)
-        The chunk files (``diagnostics["chunks"]["files"]``).
+    tracks : DataFrame or None
+        ``frame``, ``particle``, ``_row``, sorted by ``frame`` then ``particle``;
+        None for a streamed run, whose ``files`` name each chunk's track file.
+    files : list of (first, end, path) or (first, end, path, track path)
+        The chunk files (``diagnostics["chunks"]["files"]``); a track file
+        holds the chunk's ``particle`` and ``_row`` (int64, shape (2, n),
+        sorted by frame then particle), and is absent for a chunk without
+        features.
     path : path
         Output (.csv or .parquet).
     """
+    import os
+
     import pyarrow as pa
 
     from ..io import atomic_output
 
     fmt = table_format(path)
-    frame = tracks["frame"].to_numpy()
-    rows = tracks["_row"].to_numpy()
-    particle = tracks["particle"].to_numpy()
+    if tracks is not None:
+        frame = tracks["frame"].to_numpy()
+        rows = tracks["_row"].to_numpy()
+        particle = tracks["particle"].to_numpy()
 
     def chunks():
-        for a, b, f in files:
-            i0, i1 = np.searchsorted(frame, [a, b])
-            if i1 <= i0:
+        for a, b, f, *tf in files:
+            if tracks is None:
+                if not os.path.exists(tf[0]):
+                    continue
+                lab, sel = np.load(tf[0])
+            else:
+                i0, i1 = np.searchsorted(frame, [a, b])
+                lab, sel = particle[i0:i1], rows[i0:i1]
+            if not sel.size:
                 continue
-            full = pd.read_parquet(f).iloc[rows[i0:i1]].reset_index(drop=True)
-            full["particle"] = particle[i0:i1]
+            full = pd.read_parquet(f).iloc[sel].reset_index(drop=True)
+            full["particle"] = lab
             cols = [c for c in FEATURE_COLUMNS if c in full.columns]
             yield pa.Table.from_pandas(full[cols + [c for c in full.columns if c not in cols]],
                                        preserve_index=False)
