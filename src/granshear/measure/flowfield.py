@@ -87,9 +87,10 @@ class FlowGeometry:
             cx, cy = self.center
             dx, dy = x - cx, y - cy
             e = np.exp(1j * v / np.maximum(np.hypot(dx, dy), 1e-9))
-            # the rotation in real arithmetic: numpy's vectorised complex product
-            # rounds differently at the start and end of an array, which would make
-            # a prediction depend on where a window of frames begins
+            # modulus and rotation in real arithmetic: numpy's complex abs/product
+            # (|z| and z * e) gave results that depended on the position in the
+            # array, so a prediction depended on where a window of frames began
+            # (tests/measure/test_streamlink.py)
             return dx * e.real - dy * e.imag + cx, dx * e.imag + dy * e.real + cy
         ex, ey = self.direction
         return x + v * ex, y + v * ey

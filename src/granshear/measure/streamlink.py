@@ -78,7 +78,7 @@ def _seq_total(acc: float, values) -> float:
 
 def _linear_quantile(n: int, q: float, order_stat) -> float:
     """numpy's default (``linear``) quantile of ``n`` values from ``order_stat(k)``."""
-    virtual = n * q + (1 + q * (1 - 1 - 1)) - 1  # numpy's virtual index, alpha = beta = 1
+    virtual = (n - 1) * q  # numpy's virtual index of the linear method
     if virtual >= n - 1:
         return float(order_stat(n - 1))
     if virtual < 0:
