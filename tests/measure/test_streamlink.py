@@ -7,7 +7,12 @@ import pandas as pd
 import pytest
 
 from granshear.measure.streamlink import (
-    ChunkFileSource, ChunkTrackSink, TableSink, TableSource, link_stream, seq_add,
+    ChunkFileSource,
+    ChunkTrackSink,
+    TableSink,
+    TableSource,
+    link_stream,
+    seq_add,
     stream_quantile,
 )
 from granshear.measure.synthetic import CouetteCell, simulate_grain_chunks
@@ -43,7 +48,7 @@ def test_stream_quantile_equals_numpy(rng, cap, bins):
         cuts = np.sort(rng.integers(0, n + 1, size=4))
         parts = np.split(v, cuts)
         for q in (0.0, 0.001, 0.3, 0.5, 0.99, 1.0):
-            got = stream_quantile(lambda: iter(parts), q, cap=cap, bins=bins)
+            got = stream_quantile(lambda p=parts: iter(p), q, cap=cap, bins=bins)
             assert got == np.quantile(v, q), (n, q)
 
 

@@ -47,14 +47,27 @@ from scipy.spatial import cKDTree
 from ..errors import InputDataError, InvalidParameterError
 from ..units import require_positive
 from .flowfield import (
-    FlowGeometry, FlowProfile, _fast, _geometry_from, _pair_field, _pair_profile,
-    _pair_scale, _scale_summary, _vmax,
+    FlowGeometry,
+    FlowProfile,
+    _fast,
+    _geometry_from,
+    _pair_field,
+    _pair_profile,
+    _pair_scale,
+    _scale_summary,
+    _vmax,
 )
 from .linking import OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs
 from .progress import progress_bar
 
-__all__ = ["TableSource", "ChunkFileSource", "link_stream", "StreamLinkResult", "seq_add",
-           "stream_quantile"]
+__all__ = [
+    "ChunkFileSource",
+    "StreamLinkResult",
+    "TableSource",
+    "link_stream",
+    "seq_add",
+    "stream_quantile",
+]
 
 
 # ------------------------------------------------------------------ accumulation tools
@@ -83,7 +96,7 @@ def _linear_quantile(n: int, q: float, order_stat) -> float:
         return float(order_stat(n - 1))
     if virtual < 0:
         return float(order_stat(0))
-    k = int(math.floor(virtual))
+    k = math.floor(virtual)
     gamma = np.float64(virtual - k)
     a, b = np.float64(order_stat(k)), np.float64(order_stat(k + 1))
     diff = b - a
@@ -284,7 +297,7 @@ class FrameGroups(Mapping):
 
     def __init__(self, source: _Source):
         self.source = source
-        self._set = set(int(t) for t in source.frames)
+        self._set = {int(t) for t in source.frames}
 
     def __getitem__(self, t):
         if int(t) not in self._set:
@@ -486,7 +499,7 @@ def _link_pass(source, sr, geometry, profile, lut, outlier_threshold, spacing, s
         t = w["frame"].to_numpy(np.int64)
         app = spot_appearance(w)
         if carry is not None:
-            cx, cy, ct, capp, clab = carry
+            cx, cy, ct, capp, _ = carry
             x, y, t = np.concatenate([cx, x]), np.concatenate([cy, y]), np.concatenate([ct, t])
             if app is not None:
                 app = np.concatenate([capp, app])
