@@ -101,9 +101,11 @@ def test_chunk_files_give_the_table_result(rng, tmp_path):
     sink = TableSink()
     ref = link_stream(TableSource(joined), grain_diameter=D, sink=sink)
     tsink = ChunkTrackSink(tmp_path / "link")
-    res = link_stream(ChunkFileSource(files), grain_diameter=D, sink=tsink,
-                      steps_folder=tmp_path / "link")
-    assert res.diagnostics == ref.diagnostics and res.history == ref.history
+    for cache in (None, tmp_path / "link", tmp_path / "link"):  # none, written, read
+        res = link_stream(ChunkFileSource(files, cache=cache), grain_diameter=D, sink=tsink,
+                          steps_folder=tmp_path / "link")
+        assert res.diagnostics == ref.diagnostics and res.history == ref.history
+    assert len(list((tmp_path / "link").glob("sorted-*.npy"))) == len(files)
     back = []
     for a, _, p in files:
         lab, rows = np.load(tsink.path(a))

@@ -440,10 +440,10 @@ def _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range, ite
     from .chunked import no_grains_error
     from .streamlink import ChunkFileSource, ChunkTrackSink, link_stream, steps_center
 
-    source = ChunkFileSource(chunk_info["files"])
+    folder = Path(checkpoint) / "link"
+    source = ChunkFileSource(chunk_info["files"], cache=folder)
     if source.n_features == 0:
         raise no_grains_error(lp)
-    folder = Path(checkpoint) / "link"
     sink = ChunkTrackSink(folder)
     sr = link_stream(source, grain_diameter=D, center=center, inner_radius=inner_radius,
                      search_range=search_range, iterations=iterations, progress=progress,
