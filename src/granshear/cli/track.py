@@ -218,7 +218,9 @@ def register(sub) -> None:
         "parallel and resumable runs",
         "The movie is located in chunks of frames, by local worker processes or on a "
         "dask.distributed cluster; the tracks are the same as a serial run's.  Located chunks "
-        "are checkpointed in <output>.checkpoint/ (removed after success).")
+        "are checkpointed in <output>.checkpoint/ (removed after success), and the flow "
+        "linker reads them back one chunk at a time, so memory is bounded by the chunk, "
+        "not the movie length.")
     w.add_argument("--workers", type=int, metavar="N",
                    help="local worker processes that locate the chunks (default 1)")
     w.add_argument("--scheduler", metavar="ADDRESS",

@@ -18,6 +18,10 @@ tracking
     Flow-predicted linking and the movie -> tracks wrapper
     (:func:`~granshear.measure.tracking.track_movie`,
     :func:`~granshear.measure.tracking.link_flow`).
+streamlink
+    The flow-predicted link over a stream of frame windows (an in-memory table or
+    the chunk files of a checkpointed run), memory bounded by a window
+    (:func:`~granshear.measure.streamlink.link_stream`).
 batch
     Many movies at once through dask (:func:`~granshear.measure.batch.track_many`).
 cli

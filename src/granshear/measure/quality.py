@@ -77,7 +77,7 @@ def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: di
         ``center``, ``inner_radius``; ``fraction_linked``, ``spacing_px``).
     center_from_steps : callable, optional
         ``() -> (cx, cy) or None``: the centre the linked steps turn about
-        (:attr:`granshear.measure.tracking.TrackResult.center_from_steps`).
+        (``TrackResult.center_from_steps`` of :func:`granshear.measure.tracking.track_movie`).
 
     Raises
     ------

@@ -16,7 +16,7 @@ disk, so several passes cost reading them again, not memory):
 * quantiles are exact (:func:`stream_quantile`: numpy's ``linear`` method on
   order statistics found by histogram refinement over repeated passes);
 * the sampled frame pairs of the pair-histogram estimates (at most 160
-  frames) are read on demand (:class:`FrameGroups`).
+  frames) are read on demand.
 
 Memory is one window plus what a frame pair needs, and a few numbers per
 frame (the speed factors).  The linked steps of a pass are kept per window
