@@ -316,21 +316,22 @@ class FrameGroups(Mapping):
 
     def __init__(self, source: _Source):
         self.source = source
-        self._set = {int(t) for t in source.frames}
 
     def __getitem__(self, t):
-        if int(t) not in self._set:
+        if t not in self:
             raise KeyError(t)
         return self.source._frame_positions(int(t))
 
     def __contains__(self, t):
-        return int(t) in self._set
+        fr = self.source.frames
+        k = int(np.searchsorted(fr, t))
+        return k < fr.size and int(fr[k]) == int(t)
 
     def __iter__(self):
         return (int(t) for t in self.source.frames)
 
     def __len__(self):
-        return len(self._set)
+        return int(self.source.frames.size)
 
 
 # ------------------------------------------------------------------ the steps of a pass
