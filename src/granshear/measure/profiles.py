@@ -76,6 +76,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -539,7 +540,29 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         r1s = r0s + step
     else:
         r0s, r1s = pairs[0][sub], pairs[1][sub]
-    xs0, ys0, xs1, ys1 = x[r0s], y[r0s], x[r1s], y[r1s]
+    have_ep = ep is not None and bool(np.all(np.isfinite(ep)))
+    f_min = int(frame.min())
+    n_frames = int(frame.max()) - f_min + 1
+    pl = _plan(D, w, (x[r0s], y[r0s], x[r1s], y[r1s]), frame[r0s],
+               (particle[r0s] % 2).astype(bool), center=center, inner_radius=inner_radius,
+               y_max=y_max, noise_source=noise_source, static_error=static_error,
+               have_ep=have_ep, n_frames=n_frames, warnings=warnings)
+    F, lag, n_lag, n_gap, counts = _accumulate(
+        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(pl.cx, pl.cy), R=pl.R, D=D,
+        w=w, n_bins=pl.n_bins, f_min=f_min, coarse=pl.coarse, n_fc=pl.n_fc,
+        noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
+        n_gap_possible=not is_sorted_strict_unit and pairs is None and step == 1, step=step)
+    return _complete(pl, F, lag, n_lag, n_gap + n_gap_pairs, counts, n_rows=n_rows,
+                     n_frames=n_frames, cal=cal, w=w, n_boot=n_boot, rng=rng,
+                     noise_source=noise_source, noise_correction=noise_correction,
+                     shear_correction=shear_correction, warnings=warnings)
+
+
+def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, noise_source,
+          static_error, have_ep, n_frames, warnings):
+    """Geometry, bins, noise source and frame coarsening from the strided subsample of the
+    steps (``chords`` ``(x0, y0, x1, y1)`` px, their frames and particle-parity groups)."""
+    xs0, ys0, xs1, ys1 = chords
     extent = max(float(np.ptp(xs0)), float(np.ptp(ys0))) if xs0.size else 0.0
     if D > extent / 2:
         msg = (f"grain_diameter {D:.4g} px is more than half the extent of the tracks "
@@ -548,8 +571,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         raise InvalidParameterError(msg)
 
     cx, cy, R, geometry, (smx, smy, sr) = _resolve_geometry(
-        center, inner_radius, D, (xs0, ys0, xs1, ys1), frame[r0s],
-        (particle[r0s] % 2).astype(bool), warnings)
+        center, inner_radius, D, (xs0, ys0, xs1, ys1), sub_frames, sub_group, warnings)
     sy = (sr - R) / D
 
     def inside_error(n_in, n_all):
@@ -584,7 +606,6 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     if noise_source not in ("auto", "lag", "pooled", "ep"):
         msg = f"noise_source must be 'auto', 'lag', 'pooled' or 'ep', got {noise_source!r}"
         raise InvalidParameterError(msg)
-    have_ep = ep is not None and bool(np.all(np.isfinite(ep)))
     noise_const = None
     acc_ep = use_lags = False
     if static_error is not None:
@@ -601,18 +622,25 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                             "displacement variance instead")
         acc_ep = have_ep and noise_source in ("auto", "ep")
         use_lags = noise_source in ("auto", "lag", "pooled") or not have_ep
-    f_min = int(frame.min())
-    n_frames = int(frame.max()) - f_min + 1
     # coarsen frames so that the (frame, bin) arrays stay small
     coarse = max(1, int(np.ceil(n_frames * nb1 / 4e6)))
     n_fc = (n_frames + coarse - 1) // coarse
 
-    F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid) = _accumulate(
-        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(cx, cy), R=R, D=D, w=w,
-        n_bins=n_bins, f_min=f_min, coarse=coarse, n_fc=n_fc, noise_from_ep=acc_ep,
-        use_lags=use_lags, n_gap_possible=not is_sorted_strict_unit and pairs is None
-        and step == 1, step=step)
-    n_gap += n_gap_pairs
+    return SimpleNamespace(cx=cx, cy=cy, R=R, geometry=geometry, smx=smx, smy=smy, sr=sr,
+                           n_bins=n_bins, noise_info=noise_info, noise_const=noise_const,
+                           acc_ep=acc_ep, use_lags=use_lags, coarse=coarse, n_fc=n_fc,
+                           inside_error=inside_error)
+
+
+def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_boot, rng,
+              noise_source, noise_correction, shear_correction, warnings) -> ProfilesResult:
+    """Everything after the accumulation: the checks on the counts, the noise, the block
+    bootstrap and the table (from the per-(frame, bin) sums ``F`` and lag sums ``lag``)."""
+    n_inside, n_beyond, n_valid = counts
+    D = cal.grain_diameter_px
+    R, geometry, smx, smy, sr, n_bins = pl.R, pl.geometry, pl.smx, pl.smy, pl.sr, pl.n_bins
+    noise_info, noise_const, acc_ep = pl.noise_info, pl.noise_const, pl.acc_ep
+    use_lags, coarse, n_fc, inside_error = pl.use_lags, pl.coarse, pl.n_fc, pl.inside_error
     if n_valid == 0:
         msg = ("tracks contain no step between consecutive frames of the same particle; "
                "check that 'particle' links grains across frames (run the linker)")
