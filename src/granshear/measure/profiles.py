@@ -547,7 +547,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                (particle[r0s] % 2).astype(bool), center=center, inner_radius=inner_radius,
                y_max=y_max, noise_source=noise_source, static_error=static_error,
                have_ep=have_ep, n_frames=n_frames, warnings=warnings)
-    F, lag, n_lag, n_gap, counts = _accumulate(
+    F, lag, counts, n_lag, n_gap = _accumulate(
         frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(pl.cx, pl.cy), R=pl.R, D=D,
         w=w, n_bins=pl.n_bins, f_min=f_min, coarse=pl.coarse, n_fc=pl.n_fc,
         noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
@@ -793,7 +793,8 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
 
 
 def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_bins, f_min,
-                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1):
+                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1, out=None,
+                lag_select=None):
     """The full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments.
 
     ``pairs`` None: a step joins rows ``i`` and ``i + step`` (particle-sorted rows,
@@ -802,6 +803,12 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     Returns ``F`` (shape ``(n_fc, n_bins, len(_STATS))``, velocities in d),
     the lag sums (or None), the number of lag segments, of steps across
     gaps, and the counts (inside the wall, beyond the last bin, all steps).
+
+    With ``out = (F, lag)`` (raw sums, shapes ``(n_fc * (n_bins + 3), 9)`` and
+    ``(n_fc * n_bins, 7)`` or None) the sums are added there and only the numbers
+    of lag segments and gap steps are returned (:func:`_finish_sums` completes
+    them); ``lag_select`` (pairs only, bool per step) then says which steps start
+    a lag segment, instead of every ``ceil(n_cand / 1e6)``-th chunk.
     """
     cx, cy = center
     n_rows = frame.size
@@ -810,8 +817,11 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     def fkey_of(f):
         return f - f_min if coarse == 1 else (f - f_min) // coarse
 
-    F = np.zeros((n_fc * nb1, len(_STATS)))
-    lag = np.zeros((n_fc * n_bins, 7)) if use_lags else None
+    if out is None:
+        F = np.zeros((n_fc * nb1, len(_STATS)))
+        lag = np.zeros((n_fc * n_bins, 7)) if use_lags else None
+    else:
+        F, lag = out
     n_lag = 0
     n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
     lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
@@ -903,7 +913,7 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
             else:
                 e2 = ep[ra] ** 2 + ep[rb] ** 2
             F[:, 8] += np.bincount(key, e2, m)
-        if use_lags and c % lag_every == 0:
+        if use_lags and (lag_select is not None or c % lag_every == 0):
             if ra is None:
                 e3 = min(e0, n_rows - 3 * step)
                 k3 = 3 * step
@@ -918,11 +928,23 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
                 r2 = nxt[rb]
                 r3 = np.where(r2 >= 0, nxt[np.maximum(r2, 0)], -1)
                 ok = r3 >= 0
+                if lag_select is not None:
+                    ok &= lag_select[s0:e0]
                 rows = (ra[ok], rb[ok], r2[ok], r3[ok])
             if rows[0].size:
                 n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, R, D, w,
                                   n_bins, lag)
 
+    if out is not None:
+        return n_lag, n_gap
+    return (*_finish_sums(F, lag, n_fc, n_bins, D), n_lag, n_gap)
+
+
+def _finish_sums(F, lag, n_fc, n_bins, D):
+    """Raw sums of :func:`_accumulate` -> ``F`` of the bins (velocities in d), ``lag`` and
+    the counts ``(inside the wall, beyond the last bin, all steps)``."""
+    nb1 = n_bins + 3
+    inv_d = 1.0 / D
     F = F.reshape(n_fc, nb1, len(_STATS))
     if lag is not None:
         lag = lag.reshape(n_fc, n_bins, 7)
@@ -933,7 +955,7 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     # px -> d in the velocity moments (and the ep noise)
     for j, p_ in ((3, 1), (4, 2), (5, 1), (6, 1), (7, 2), (8, 2)):
         F[:, :, j] *= inv_d**p_
-    return F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid)
+    return F, lag, (n_inside, n_beyond, n_valid)
 
 
 def _density(mx, my, r, R, D, w, n_bins, n, n_frames):

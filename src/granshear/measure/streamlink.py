@@ -255,11 +255,13 @@ class ChunkFileSource(_Source):
         self.files = [(int(a), int(b), str(p)) for a, b, p in files]
         names = set(pq.read_schema(self.files[0][2]).names) if self.files else set()
         self.columns = ("x", "y", *[c for c in _LINK_OPTIONAL if c in names], "frame", "_row")
-        fr = []
-        for _, _, p in self.files:
-            fr.append(pd.read_parquet(p, columns=["frame"])["frame"].to_numpy(np.int64))
-        allf = np.concatenate(fr) if fr else np.zeros(0, np.int64)
-        self.frames, self.counts = np.unique(allf, return_counts=True)
+        fs, cs = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+        for _, _, p in self.files:  # per file: the chunks hold disjoint, ascending frames
+            f, c = np.unique(pd.read_parquet(p, columns=["frame"])["frame"].to_numpy(np.int64),
+                             return_counts=True)
+            fs.append(f)
+            cs.append(c)
+        self.frames, self.counts = np.concatenate(fs), np.concatenate(cs)
         self._firsts = np.array([a for a, _, _ in self.files], dtype=np.int64)
         self._cache = (None, None)
         self.cache = None if cache is None else Path(cache)
