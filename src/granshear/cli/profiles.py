@@ -3,7 +3,11 @@
 A thin layer over :func:`granshear.measure.profiles.compute_profiles`: read
 the tracks (CSV or Parquet), take the geometry from the flags and/or an
 experiment TOML file (flags win), write the table (CSV or Parquet, by the
-output's extension) atomically plus its JSON sidecar.
+output's extension) atomically plus its JSON sidecar.  A track table sorted by
+frame (as ``granshear track`` writes it) is read in windows of frames
+(:func:`granshear.measure.profiles_stream.profiles_of_file`: the same numbers,
+memory bounded by the window, checkpointed in ``<output>.checkpoint/`` so that
+``--resume`` continues an interrupted run); other tables are read whole.
 """
 
 from __future__ import annotations
@@ -24,9 +28,7 @@ __all__ = ["register", "read_table", "write_table", "numeric_column"]
 _READERS = {".csv": pd.read_csv, ".parquet": pd.read_parquet, ".pq": pd.read_parquet}
 
 
-def read_table(path, *, name: str = "input") -> pd.DataFrame:
-    """Read a CSV or Parquet table (by extension); never modifies the file."""
-    p = Path(path)
+def _check_table_path(p: Path, name: str):
     reader = _READERS.get(p.suffix.lower())
     if reader is None:
         msg = f"{name} {str(p)!r}: unknown format {p.suffix!r}; use .csv or .parquet"
@@ -34,6 +36,13 @@ def read_table(path, *, name: str = "input") -> pd.DataFrame:
     if not p.is_file():
         msg = f"{name} {str(p)!r} does not exist"
         raise InputDataError(msg)
+    return reader
+
+
+def read_table(path, *, name: str = "input") -> pd.DataFrame:
+    """Read a CSV or Parquet table (by extension); never modifies the file."""
+    p = Path(path)
+    reader = _check_table_path(p, name)
     try:
         return reader(p)
     except (ValueError, OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
@@ -85,15 +94,25 @@ def _run(args: argparse.Namespace) -> int:
                "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
         raise InvalidParameterError(msg)
     px_per_mm = _px_per_mm(args, exp, diameter)
-    tracks = read_table(args.tracks, name="tracks")
     y_max = args.y_max
     if y_max is None and exp is not None and exp.gap_px is not None:
         y_max = exp.gap_px / diameter
-    res = compute_profiles(tracks, center=center, inner_radius=inner, grain_diameter=diameter,
-                           bin_width=args.bin_width, fps=fps, px_per_mm=px_per_mm,
-                           static_error=args.static_error,
-                           noise_source=args.noise_source,
-                           n_boot=args.n_boot, rng=args.seed, y_max=y_max)
+    kw = {"center": center, "inner_radius": inner, "grain_diameter": diameter,
+          "bin_width": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
+          "static_error": args.static_error, "noise_source": args.noise_source,
+          "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max}
+    _check_table_path(Path(args.tracks), "tracks")
+    from ..measure.profiles_stream import is_frame_sorted
+
+    ckpt = None
+    if is_frame_sorted(args.tracks):
+        res, ckpt = _streamed(args, out, kw)
+    else:
+        if args.resume:
+            print("granshear profiles: the tracks are not sorted by frame, so they are read "
+                  "whole and there is nothing to resume", file=sys.stderr)
+        tracks = read_table(args.tracks, name="tracks")
+        res = compute_profiles(tracks, **kw)
     write_table(res.table, out, force=args.force)
     params = {"tracks": str(args.tracks), "experiment": args.experiment,
               "center_px": list(center) if center is not None else None,
@@ -110,9 +129,43 @@ def _run(args: argparse.Namespace) -> int:
     if conv["mm_per_d"] is not None:
         units += (f"; also in mm and {conv['physical_speed_unit']} (columns *_mm*, "
                   f"d = {conv['mm_per_d']:.4g} mm)")
+    if ckpt is not None:
+        import shutil
+
+        shutil.rmtree(ckpt, ignore_errors=True)
     print(f"wrote {out} ({len(res.table)} bins; {units}) and its sidecar "
           f"{sidecar_path(out).name}", file=sys.stderr)
     return 0
+
+
+def _streamed(args, out, kw):
+    """Profiles of a frame-sorted track file, window by window, checkpointed beside ``out``."""
+    import shutil
+
+    from ..errors import GranshearError
+    from ..measure.batch import checkpoint_path
+    from ..measure.profiles_stream import profiles_of_file
+
+    if args.window_rows < 1:
+        msg = f"--window-rows must be >= 1, got {args.window_rows}"
+        raise InvalidParameterError(msg)
+    ckpt = checkpoint_path(out)
+    existed = ckpt.exists()
+    try:
+        res = profiles_of_file(args.tracks, window_rows=args.window_rows, checkpoint=ckpt,
+                               resume=args.resume, progress=not args.no_progress, **kw)
+    except GranshearError:
+        # a verdict on the input or the parameters: resuming would only repeat it
+        if ckpt.is_dir() and not existed:
+            shutil.rmtree(ckpt, ignore_errors=True)
+        raise
+    except BaseException:
+        if ckpt.is_dir():
+            print(f"granshear profiles: the sums so far are kept in {str(ckpt)!r}; rerun the "
+                  "same command with --resume to continue", file=sys.stderr)
+        raise
+    res.metadata["input"] = {"read": "in windows of frames", "window_rows": args.window_rows}
+    return res, ckpt
 
 
 def _px_per_mm(args, exp, diameter_px):
@@ -170,6 +223,17 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    g = p.add_argument_group(
+        "long track tables",
+        "A table sorted by frame (as granshear track writes it) is read in windows of "
+        "frames, so memory does not grow with its length; the sums are checkpointed in "
+        "<output>.checkpoint/ after each window (removed after success).")
+    g.add_argument("--window-rows", type=int, default=1 << 20, metavar="N",
+                   help="rows per window, whole frames (default 1048576)")
+    g.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from <output>.checkpoint/ (refused if "
+                        "the parameters or the track file differ)")
+    g.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_run)
     return p
 

@@ -107,10 +107,13 @@ def _windows(path: Path, columns, window_rows: int):
 
 def is_frame_sorted(path) -> bool:
     """True if the rows of the track file are sorted by frame and not by (particle, frame)."""
+    import pyarrow as pa
+
     try:
         scan = _scan(Path(path), 1 << 20, check_only_order=True)
-    except InputDataError:
-        return False
+    except (InputDataError, ValueError, OSError, pd.errors.ParserError,
+            pd.errors.EmptyDataError, pa.ArrowException):
+        return False  # the whole-table reader says what is wrong
     return scan["frame_sorted"] and not scan["particle_ordered"]
 
 

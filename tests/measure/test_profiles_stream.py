@@ -1,0 +1,171 @@
+"""Profiles of a track file read in frame windows = compute_profiles of the whole table."""
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.cli import main
+from granshear.errors import InputDataError
+from granshear.measure.batch import checkpoint_path
+from granshear.measure.profiles import compute_profiles, synthetic_tracks
+from granshear.measure.profiles_stream import _scan, is_frame_sorted, profiles_of_file
+
+RTOL = 1e-12  # sums accumulated window by window: rounding only
+
+
+def _close(a, b, path=""):
+    """Recursive equality of metadata, floats to RTOL."""
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and isinstance(b, float):
+        assert (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=RTOL,
+                                                                 abs_tol=1e-300), path
+    else:
+        assert a == b, path
+
+
+def _same(res, ref):
+    assert list(res.table.columns) == list(ref.table.columns)
+    np.testing.assert_allclose(res.table.to_numpy(float), ref.table.to_numpy(float),
+                               rtol=RTOL, atol=0, equal_nan=True)
+    _close(res.metadata, ref.metadata)
+
+
+@pytest.fixture(scope="module")
+def tables(tmp_path_factory):
+    """One synthetic flow as three frame-sorted track files: the (frame, particle) orders
+    compute_profiles walks differ (dense grid, compacted ids, frame by frame)."""
+    tr, truth = synthetic_tracks(n_frames=200, rng=np.random.default_rng(4), with_ep=True)
+    folder = tmp_path_factory.mktemp("stream")
+    out = {}
+    for name, t in {"grid": tr, "compact": tr.assign(particle=tr["particle"] * 100003),
+                    "walk": tr.assign(particle=tr["particle"] * 100003 + tr["frame"] // 7)}.items():
+        t = t.sort_values(["frame", "particle"], ignore_index=True)
+        p = folder / f"{name}.parquet"
+        t.to_parquet(p, index=False)
+        t.to_csv(folder / f"{name}.csv", index=False)
+        out[name] = (t, p)
+    return out, truth
+
+
+@pytest.mark.parametrize("mode", ["grid", "compact", "walk"])
+def test_windows_give_compute_profiles(tables, mode):
+    out, truth = tables
+    t, p = out[mode]
+    assert _scan(p, 1 << 20)["mode"] == mode
+    kw = {"center": truth["center"], "inner_radius": truth["inner_radius"],
+          "grain_diameter": truth["grain_diameter"], "rng": 3}
+    for ns in ("auto", "lag", "pooled", "ep"):
+        ref = compute_profiles(t, noise_source=ns, **kw)
+        for path, rows in ((p, 3000), (p.with_suffix(".csv"), 50_000)):
+            _same(profiles_of_file(path, noise_source=ns, window_rows=rows, **kw), ref)
+    ref = compute_profiles(t, static_error=0.0, **kw)  # no noise correction
+    _same(profiles_of_file(p, static_error=0.0, window_rows=7000, **kw), ref)
+    est = {"center": None, "inner_radius": None, "grain_diameter": truth["grain_diameter"],
+           "rng": 3}
+    _same(profiles_of_file(p, window_rows=5000, **est), compute_profiles(t, **est))
+
+
+@pytest.mark.slow
+def test_long_table_strided_subsample_and_lag_chunks(tmp_path):
+    """> 2e6 steps: compute_profiles takes every 2nd step for the bin range, the flow
+    check and the density, and every 3rd chunk for the lag noise estimate; the windows
+    pick the same ones."""
+    tr, truth = synthetic_tracks(n_frames=5400, rng=np.random.default_rng(5))
+    tr = tr.sort_values(["frame", "particle"], ignore_index=True)
+    p = tmp_path / "long.parquet"
+    tr.to_parquet(p, index=False)
+    sc = _scan(p, 1 << 20)
+    assert sc["n_cand"] > 2_000_000
+    kw = {"center": truth["center"], "inner_radius": truth["inner_radius"],
+          "grain_diameter": truth["grain_diameter"], "rng": 3}
+    _same(profiles_of_file(p, window_rows=300_000, **kw), compute_profiles(tr, **kw))
+
+
+def test_input_checks(tables, tmp_path):
+    out, truth = tables
+    t, _ = out["grid"]
+    kw = {"center": truth["center"], "inner_radius": truth["inner_radius"],
+          "grain_diameter": truth["grain_diameter"]}
+    by_particle = tmp_path / "bp.parquet"
+    t.sort_values(["particle", "frame"]).to_parquet(by_particle, index=False)
+    assert not is_frame_sorted(by_particle)
+    with pytest.raises(InputDataError, match="not sorted by frame"):
+        profiles_of_file(by_particle, **kw)
+    dup = tmp_path / "dup.parquet"
+    pd.concat([t.iloc[:5], t]).sort_values(["frame", "particle"]).to_parquet(dup, index=False)
+    with pytest.raises(InputDataError, match="5 duplicate"):
+        profiles_of_file(dup, **kw)
+    nan = tmp_path / "nan.parquet"
+    t.assign(x=t["x"].where(t.index != 7)).to_parquet(nan, index=False)
+    with pytest.raises(InputDataError, match=r"'x' has 1 NaN/inf value\(s\) \(first at row 7\)"):
+        profiles_of_file(nan, **kw)
+
+
+def test_resume_after_sigkill_gives_the_uninterrupted_result(tables, tmp_path):
+    """The CLI on a frame-sorted file checkpoints after each window: killed part-way, the
+    same command refuses to start over, --resume finishes it with the uninterrupted
+    table; progress lines on stderr; the checkpoint is gone afterwards."""
+    out, truth = tables
+    _, p = out["walk"]
+    cx, cy = truth["center"]
+    args = ["profiles", str(p), "--center", str(cx), str(cy), "--inner-radius",
+            str(truth["inner_radius"]), "--grain-diameter", str(truth["grain_diameter"]),
+            "--window-rows", "600"]
+    ref = tmp_path / "ref.csv"
+    assert main([*args, "-o", str(ref)]) == 0
+    assert not checkpoint_path(ref).exists()
+    res = tmp_path / "p.csv"
+    ckpt = checkpoint_path(res)
+    proc = subprocess.Popen([sys.executable, "-m", "granshear.cli", *args, "-o", str(res)],
+                            stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    try:
+        while True:
+            assert proc.poll() is None, "the run ended before it could be killed"
+            assert time.monotonic() - t0 < 120
+            if (ckpt / "profiles-state.npz").exists():
+                break
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL and not res.exists()
+    with np.load(ckpt / "profiles-state.npz") as z:
+        done = int(z["done_rows"])
+    n_rows = len(pd.read_parquet(p, columns=["frame"]))
+    assert 0 < done < n_rows
+    assert main([*args, "-o", str(res)]) == 2  # refuses to start over the checkpoint
+    assert main([*args, "-o", str(res), "--resume"]) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(res), pd.read_csv(ref), rtol=RTOL)
+    assert not ckpt.exists()
+    side = json.loads((tmp_path / "p.csv.meta.json").read_text())
+    assert side["diagnostics"]["input"]["read"] == "in windows of frames"
+
+
+def test_progress_lines(tables, tmp_path, capsys):
+    out, truth = tables
+    _, p = out["grid"]
+    cx, cy = truth["center"]
+    assert main(["profiles", str(p), "--center", str(cx), str(cy), "--inner-radius",
+                 str(truth["inner_radius"]), "--grain-diameter", str(truth["grain_diameter"]),
+                 "-o", str(tmp_path / "q.csv")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    n = len(pd.read_parquet(p, columns=["frame"]))
+    assert any(line.startswith(f"profiles: {n}/{n} rows (100%)") for line in err)
