@@ -228,8 +228,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "A table sorted by frame (as granshear track writes it) is read in windows of "
         "frames, so memory does not grow with its length; the sums are checkpointed in "
         "<output>.checkpoint/ after each window (removed after success).")
-    g.add_argument("--window-rows", type=int, default=1 << 20, metavar="N",
-                   help="rows per window, whole frames (default 1048576)")
+    g.add_argument("--window-rows", type=int, default=1 << 18, metavar="N",
+                   help="rows per window, whole frames (default 262144)")
     g.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from <output>.checkpoint/ (refused if "
                         "the parameters or the track file differ)")

@@ -110,7 +110,7 @@ def is_frame_sorted(path) -> bool:
     import pyarrow as pa
 
     try:
-        scan = _scan(Path(path), 1 << 20, check_only_order=True)
+        scan = _scan(Path(path), 1 << 18, check_only_order=True)
     except (InputDataError, ValueError, OSError, pd.errors.ParserError,
             pd.errors.EmptyDataError, pa.ArrowException):
         return False  # the whole-table reader says what is wrong
@@ -346,7 +346,7 @@ def _save_state(folder: Path, **arrays):
 def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
                      px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
                      rng=None, y_max=None, noise_correction=True, shear_correction=True,
-                     window_rows: int = 1 << 20, checkpoint=None, resume: bool = False,
+                     window_rows: int = 1 << 18, checkpoint=None, resume: bool = False,
                      progress: bool = False) -> ProfilesResult:
     """:func:`~granshear.measure.profiles.compute_profiles` of a frame-sorted track file,
     read in windows of about ``window_rows`` rows (whole frames).
