@@ -74,8 +74,12 @@ def _batches(path: Path, columns, rows: int):
         return
     import pyarrow.parquet as pq
 
-    for b in pq.ParquetFile(path).iter_batches(batch_size=rows, columns=columns):
-        yield b.to_pandas()
+    with pq.ParquetFile(path) as pf:
+        for i in range(pf.num_row_groups):
+            t = pf.read_row_group(i, columns=columns, use_threads=False)
+            for k in range(0, t.num_rows, rows):
+                yield t.slice(k, rows).to_pandas()
+            del t
 
 
 def _windows(path: Path, columns, window_rows: int):
