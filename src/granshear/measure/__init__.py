@@ -22,6 +22,9 @@ streamlink
     The flow-predicted link over a stream of frame windows (an in-memory table or
     the chunk files of a checkpointed run), memory bounded by a window
     (:func:`~granshear.measure.streamlink.link_stream`).
+profiles_stream
+    The profiles of a long frame-sorted track file read in windows of frames,
+    checkpointed (:func:`~granshear.measure.profiles_stream.profiles_of_file`).
 batch
     Many movies at once through dask (:func:`~granshear.measure.batch.track_many`).
 cli

@@ -47,11 +47,18 @@ import pandas as pd
 from ..errors import InputDataError, InvalidParameterError
 from ..units import Calibration, require_positive
 from .profiles import (
-    _CHUNK, _LAG_MAX, _SUBSAMPLE, ProfilesResult, _accumulate, _complete, _finish_sums, _plan,
+    _CHUNK,
+    _LAG_MAX,
+    _SUBSAMPLE,
+    ProfilesResult,
+    _accumulate,
+    _complete,
+    _finish_sums,
+    _plan,
 )
 from .progress import progress_bar
 
-__all__ = ["profiles_of_file", "is_frame_sorted"]
+__all__ = ["is_frame_sorted", "profiles_of_file"]
 
 _REQUIRED = ("frame", "particle", "x", "y")
 _LOOKAHEAD = 3  # frames after a window: a lag segment spans 3 steps
