@@ -76,6 +76,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -539,7 +540,29 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         r1s = r0s + step
     else:
         r0s, r1s = pairs[0][sub], pairs[1][sub]
-    xs0, ys0, xs1, ys1 = x[r0s], y[r0s], x[r1s], y[r1s]
+    have_ep = ep is not None and bool(np.all(np.isfinite(ep)))
+    f_min = int(frame.min())
+    n_frames = int(frame.max()) - f_min + 1
+    pl = _plan(D, w, (x[r0s], y[r0s], x[r1s], y[r1s]), frame[r0s],
+               (particle[r0s] % 2).astype(bool), center=center, inner_radius=inner_radius,
+               y_max=y_max, noise_source=noise_source, static_error=static_error,
+               have_ep=have_ep, n_frames=n_frames, warnings=warnings)
+    F, lag, counts, n_lag, n_gap = _accumulate(
+        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(pl.cx, pl.cy), R=pl.R, D=D,
+        w=w, n_bins=pl.n_bins, f_min=f_min, coarse=pl.coarse, n_fc=pl.n_fc,
+        noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
+        n_gap_possible=not is_sorted_strict_unit and pairs is None and step == 1, step=step)
+    return _complete(pl, F, lag, n_lag, n_gap + n_gap_pairs, counts, n_rows=n_rows,
+                     n_frames=n_frames, cal=cal, w=w, n_boot=n_boot, rng=rng,
+                     noise_source=noise_source, noise_correction=noise_correction,
+                     shear_correction=shear_correction, warnings=warnings)
+
+
+def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, noise_source,
+          static_error, have_ep, n_frames, warnings):
+    """Geometry, bins, noise source and frame coarsening from the strided subsample of the
+    steps (``chords`` ``(x0, y0, x1, y1)`` px, their frames and particle-parity groups)."""
+    xs0, ys0, xs1, ys1 = chords
     extent = max(float(np.ptp(xs0)), float(np.ptp(ys0))) if xs0.size else 0.0
     if D > extent / 2:
         msg = (f"grain_diameter {D:.4g} px is more than half the extent of the tracks "
@@ -548,8 +571,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         raise InvalidParameterError(msg)
 
     cx, cy, R, geometry, (smx, smy, sr) = _resolve_geometry(
-        center, inner_radius, D, (xs0, ys0, xs1, ys1), frame[r0s],
-        (particle[r0s] % 2).astype(bool), warnings)
+        center, inner_radius, D, (xs0, ys0, xs1, ys1), sub_frames, sub_group, warnings)
     sy = (sr - R) / D
 
     def inside_error(n_in, n_all):
@@ -584,7 +606,6 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     if noise_source not in ("auto", "lag", "pooled", "ep"):
         msg = f"noise_source must be 'auto', 'lag', 'pooled' or 'ep', got {noise_source!r}"
         raise InvalidParameterError(msg)
-    have_ep = ep is not None and bool(np.all(np.isfinite(ep)))
     noise_const = None
     acc_ep = use_lags = False
     if static_error is not None:
@@ -601,18 +622,25 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                             "displacement variance instead")
         acc_ep = have_ep and noise_source in ("auto", "ep")
         use_lags = noise_source in ("auto", "lag", "pooled") or not have_ep
-    f_min = int(frame.min())
-    n_frames = int(frame.max()) - f_min + 1
     # coarsen frames so that the (frame, bin) arrays stay small
     coarse = max(1, int(np.ceil(n_frames * nb1 / 4e6)))
     n_fc = (n_frames + coarse - 1) // coarse
 
-    F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid) = _accumulate(
-        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(cx, cy), R=R, D=D, w=w,
-        n_bins=n_bins, f_min=f_min, coarse=coarse, n_fc=n_fc, noise_from_ep=acc_ep,
-        use_lags=use_lags, n_gap_possible=not is_sorted_strict_unit and pairs is None
-        and step == 1, step=step)
-    n_gap += n_gap_pairs
+    return SimpleNamespace(cx=cx, cy=cy, R=R, geometry=geometry, smx=smx, smy=smy, sr=sr,
+                           n_bins=n_bins, noise_info=noise_info, noise_const=noise_const,
+                           acc_ep=acc_ep, use_lags=use_lags, coarse=coarse, n_fc=n_fc,
+                           inside_error=inside_error)
+
+
+def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_boot, rng,
+              noise_source, noise_correction, shear_correction, warnings) -> ProfilesResult:
+    """Everything after the accumulation: the checks on the counts, the noise, the block
+    bootstrap and the table (from the per-(frame, bin) sums ``F`` and lag sums ``lag``)."""
+    n_inside, n_beyond, n_valid = counts
+    D = cal.grain_diameter_px
+    R, geometry, smx, smy, sr, n_bins = pl.R, pl.geometry, pl.smx, pl.smy, pl.sr, pl.n_bins
+    noise_info, noise_const, acc_ep = pl.noise_info, pl.noise_const, pl.acc_ep
+    use_lags, coarse, n_fc, inside_error = pl.use_lags, pl.coarse, pl.n_fc, pl.inside_error
     if n_valid == 0:
         msg = ("tracks contain no step between consecutive frames of the same particle; "
                "check that 'particle' links grains across frames (run the linker)")
@@ -765,7 +793,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
 
 
 def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_bins, f_min,
-                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1):
+                coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1, out=None,
+                lag_select=None):
     """The full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments.
 
     ``pairs`` None: a step joins rows ``i`` and ``i + step`` (particle-sorted rows,
@@ -774,6 +803,12 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     Returns ``F`` (shape ``(n_fc, n_bins, len(_STATS))``, velocities in d),
     the lag sums (or None), the number of lag segments, of steps across
     gaps, and the counts (inside the wall, beyond the last bin, all steps).
+
+    With ``out = (F, lag)`` (raw sums, shapes ``(n_fc * (n_bins + 3), 9)`` and
+    ``(n_fc * n_bins, 7)`` or None) the sums are added there and only the numbers
+    of lag segments and gap steps are returned (:func:`_finish_sums` completes
+    them); ``lag_select`` (pairs only, bool per step) then says which steps start
+    a lag segment, instead of every ``ceil(n_cand / 1e6)``-th chunk.
     """
     cx, cy = center
     n_rows = frame.size
@@ -782,8 +817,11 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     def fkey_of(f):
         return f - f_min if coarse == 1 else (f - f_min) // coarse
 
-    F = np.zeros((n_fc * nb1, len(_STATS)))
-    lag = np.zeros((n_fc * n_bins, 7)) if use_lags else None
+    if out is None:
+        F = np.zeros((n_fc * nb1, len(_STATS)))
+        lag = np.zeros((n_fc * n_bins, 7)) if use_lags else None
+    else:
+        F, lag = out
     n_lag = 0
     n_chunks = (n_cand + _CHUNK - 1) // _CHUNK
     lag_every = max(1, int(np.ceil(n_cand / _LAG_MAX)))
@@ -875,7 +913,7 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
             else:
                 e2 = ep[ra] ** 2 + ep[rb] ** 2
             F[:, 8] += np.bincount(key, e2, m)
-        if use_lags and c % lag_every == 0:
+        if use_lags and (lag_select is not None or c % lag_every == 0):
             if ra is None:
                 e3 = min(e0, n_rows - 3 * step)
                 k3 = 3 * step
@@ -890,11 +928,23 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
                 r2 = nxt[rb]
                 r3 = np.where(r2 >= 0, nxt[np.maximum(r2, 0)], -1)
                 ok = r3 >= 0
+                if lag_select is not None:
+                    ok &= lag_select[s0:e0]
                 rows = (ra[ok], rb[ok], r2[ok], r3[ok])
             if rows[0].size:
                 n_lag += _lag_add(x, y, rows, fkey_of(frame[rows[0]]), cx, cy, R, D, w,
                                   n_bins, lag)
 
+    if out is not None:
+        return n_lag, n_gap
+    return (*_finish_sums(F, lag, n_fc, n_bins, D), n_lag, n_gap)
+
+
+def _finish_sums(F, lag, n_fc, n_bins, D):
+    """Raw sums of :func:`_accumulate` -> ``F`` of the bins (velocities in d), ``lag`` and
+    the counts ``(inside the wall, beyond the last bin, all steps)``."""
+    nb1 = n_bins + 3
+    inv_d = 1.0 / D
     F = F.reshape(n_fc, nb1, len(_STATS))
     if lag is not None:
         lag = lag.reshape(n_fc, n_bins, 7)
@@ -905,7 +955,7 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     # px -> d in the velocity moments (and the ep noise)
     for j, p_ in ((3, 1), (4, 2), (5, 1), (6, 1), (7, 2), (8, 2)):
         F[:, :, j] *= inv_d**p_
-    return F, lag, n_lag, n_gap, (n_inside, n_beyond, n_valid)
+    return F, lag, (n_inside, n_beyond, n_valid)
 
 
 def _density(mx, my, r, R, D, w, n_bins, n, n_frames):

@@ -263,99 +263,17 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
     -------
     LinkResult
     """
-    D = require_positive(grain_diameter, "grain_diameter", "give it in px (--grain-diameter)")
-    for c in ("frame", "x", "y"):
-        if c not in features.columns:
-            msg = f"features lack column {c!r}; expected trackpy's schema (frame, x, y)"
-            raise InputDataError(msg)
-    th = check_outlier_threshold(outlier_threshold, "outlier_threshold")
-    spot_rule = th is not None and th.size == 2 and spot_appearance(features) is not None
-    if th is not None and th.size == 2 and not spot_rule:
-        log.warning("the features have no 'mass' or 'size' column: links are judged by "
-                    "their step alone (the spot rule of the outlier threshold is off)")
-    iterations = int(iterations)
-    if iterations < 1:
-        msg = f"iterations must be >= 1, got {iterations}"
-        raise InvalidParameterError(msg)
-    if spacing is None:
-        g = _frame_groups(features)
-        ds = []
-        for t in list(g)[:: max(1, len(g) // 5)][:5]:
-            if len(g[t]) > 1:
-                dd, _ = cKDTree(g[t]).query(g[t], k=2)
-                ds.append(dd[:, 1])
-        spacing = float(np.median(np.concatenate(ds))) if ds else D
-    spacing = require_positive(spacing, "spacing")
-    sr = 0.5 * spacing if search_range is None else require_positive(search_range,
-                                                                      "search_range")
-    geometry, gdiag = estimate_geometry(features, grain_diameter=D, spacing=spacing,
-                                        center=center, inner_radius=inner_radius)
-    profile = _pair_profile(features, geometry, spacing, strip=2 * strip * D)
-    scales = _pair_scales(features, geometry, profile, spacing)
-    fx = features["x"].to_numpy(dtype=float)
-    fy = features["y"].to_numpy(dtype=float)
-    ft = features["frame"].to_numpy()
+    from .streamlink import TableSource, TableSink, link_stream
 
-    def predicted(geom, prof, sc):
-        v = _scale_of(sc, ft) * prof(geom.wall_distance(fx, fy))
-        return np.stack(geom.displace(fx, fy, v))
-
-    history = []
-    success = False
-    tracks = None
-    for it in range(iterations):
-        n_pairs = max(int(features["frame"].nunique()) - 1, 0)
-        with progress_bar(n_pairs, f"link pass {it + 1}", "frame pair",
-                          enabled=progress) as bar:
-            stats = {}
-            tracks, steps = _flow_link(features, sr, geometry, profile, scales, bar.update,
-                                       outlier_threshold, stats)
-        entry = {"iteration": it + 1, "geometry": geometry.as_dict(),
-                 "flow_used": profile.summary(D), "speed_scale_used": _scale_summary(scales),
-                 "link": link_diagnostics(tracks, geometry, profile, spacing, scales,
-                                          steps=steps)}
-        new_geom = geometry
-        if center is None or inner_radius is None:
-            new_geom, gd = estimate_geometry(
-                features, grain_diameter=D, spacing=spacing, steps=steps, center=center,
-                inner_radius=inner_radius)
-            if new_geom.kind != geometry.kind:  # keep the first decision
-                new_geom = geometry
-            else:
-                gdiag = gdiag | {"refined_from_tracks": gd}
-        new_profile = _track_profile(steps, new_geom, spacing, strip=strip * D, scales=scales)
-        new_scales = _track_scales(steps, new_geom, new_profile, spacing) if scales else {}
-        old = predicted(geometry, profile, scales)
-        new = predicted(new_geom, new_profile, new_scales)
-        dist = np.sqrt(np.sum((new - old) ** 2, axis=0)) / spacing
-        change = float(np.sqrt(np.mean(dist**2)))
-        p99 = float(np.quantile(dist, 0.99)) if dist.size else 0.0
-        entry["prediction_change_spacing"] = change
-        entry["prediction_change_p99_spacing"] = p99
-        history.append(entry)
-        geometry, profile, scales = new_geom, new_profile, new_scales
-        # links only change when predictions move by a fair part of the
-        # 0.5-spacing search radius; 0.1 spacing for 99 % of grains is safe
-        if change < tol or p99 < 0.1:
-            success = True
-            break
-    msg = (f"prediction converged after {len(history)} link(s)" if success else
-           f"prediction still changed by {history[-1]['prediction_change_spacing']:.3f} "
-           f"spacings after {iterations} links (tol {tol})")
-    diag = link_diagnostics(tracks, geometry, profile, spacing, scales, steps=steps)
-    ss = _scale_summary(scales)
-    mean_scale = ss.get("mean", 1.0)
-    n_opt = stats.get("n_links", 0) + stats.get("n_refused", 0)
-    diag.update({"outlier_spot_rule": bool(spot_rule),
-                 "outlier_threshold": None if outlier_threshold is None else
-                 np.atleast_1d(outlier_threshold).astype(float).tolist(),
-                 "n_refused": int(stats.get("n_refused", 0)),
-                 "fraction_refused": stats.get("n_refused", 0) / n_opt if n_opt else 0.0})
-    diag.update({"spacing_px": spacing, "search_range_px": sr, "n_links": len(history),
-                 "geometry": geometry.as_dict(), "geometry_estimation": gdiag,
-                 "flow": profile.summary(D, scale=mean_scale), "speed_scale": ss})
-    return LinkResult(tracks=tracks, geometry=geometry, profile=profile, history=history,
-                      diagnostics=diag, success=success, message=msg)
+    source = TableSource(features)
+    sink = TableSink()
+    res = link_stream(source, grain_diameter=grain_diameter, spacing=spacing, center=center,
+                      inner_radius=inner_radius, search_range=search_range,
+                      iterations=iterations, tol=tol, strip=strip, progress=progress,
+                      outlier_threshold=outlier_threshold, sink=sink)
+    return LinkResult(tracks=sink.tracks, geometry=res.geometry, profile=res.profile,
+                      history=res.history, diagnostics=res.diagnostics, success=res.success,
+                      message=res.message)
 
 
 # ----------------------------------------------------------------------------- wrapper
@@ -363,11 +281,13 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
 class TrackResult:
     """Outcome of :func:`track_movie`: tracks (trackpy schema, px) and how they were made."""
 
-    tracks: pd.DataFrame
+    tracks: pd.DataFrame | None
     locate: LocateParameters
     link: LinkResult | None
     parameters: dict
     diagnostics: dict
+    #: a streamed run (``tracks`` None): the centre its final linked steps turn about
+    center_from_steps: object = None
 
 
 def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
@@ -419,12 +339,17 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         ``link="flow"``: refuse links whose step is an outlier among its
         neighbours' (see :func:`link_flow`); ``None`` keeps them all.
     lean : bool
-        Keep only what linking reads (``frame, x, y`` and the spot rule's
-        ``mass, size``), the ``particle`` labels and ``_row`` (the row in the
-        chunk file) in memory; the other columns stay in the ``checkpoint``
-        chunk files, listed in ``diagnostics["chunks"]["files"]``, and
-        :func:`write_tracks_chunked` joins them back chunk by chunk.  Needs
-        ``checkpoint``.
+        Needs ``checkpoint``.  ``link="flow"``: link chunk file by chunk file
+        (:mod:`granshear.measure.streamlink`), holding one chunk, the frame
+        pair being linked and a few numbers per frame, never the movie's
+        features; the tracks are not returned (``tracks`` is None) but left in
+        ``checkpoint/link/tracks-<first frame>.npy`` (particle and row in the
+        chunk file), listed with the chunk files in
+        ``diagnostics["chunks"]["files"]`` as ``(first, end, chunk file,
+        track file)``, and :func:`write_tracks_chunked` writes the table chunk
+        by chunk.  ``link="plain"``: only what linking reads (``frame, x, y,
+        mass, size``), ``particle`` and ``_row`` are held; files as
+        ``(first, end, chunk file)``.
 
     Notes
     -----
@@ -464,16 +389,25 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
               "iterations": iterations, "outlier_threshold": None if outlier_threshold is None
               else np.atleast_1d(outlier_threshold).astype(float).tolist()}
     t0 = time.perf_counter()
+    stream = lean and link == "flow"
     features, chunk_info = locate_chunked(
         movie, lp, chunk_frames=chunk_frames, workers=workers, scheduler=scheduler,
         checkpoint=checkpoint, resume=resume, progress=progress,
         manifest_extra={k: v for k, v in params.items()
                         if k not in ("movie", "locate", "outlier_threshold")},
-        columns=list(LINK_COLUMNS) if lean else None)
+        columns=list(LINK_COLUMNS) if lean else None, collect=not stream)
     timing["locate"] = time.perf_counter() - t0
     params.update({"workers": chunk_info["workers"], "scheduler": scheduler,
                    "chunk_frames": chunk_frames})
     t0 = time.perf_counter()
+    if stream:
+        res = _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range,
+                                iterations, progress, outlier_threshold, checkpoint)
+        res.parameters.update(params)
+        res.diagnostics["timing_s"] = timing | {"link": time.perf_counter() - t0}
+        if owned:
+            movie.close()
+        return res
     if link == "plain":
         sr = 0.8 * D if search_range is None else search_range
         tracks = link_plain(features, sr)
@@ -496,6 +430,46 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     if owned:
         movie.close()
     return TrackResult(tracks=tracks, locate=lp, link=lr, parameters=params, diagnostics=diag)
+
+
+def _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range, iterations,
+                      progress, outlier_threshold, checkpoint) -> TrackResult:
+    """The flow link of a ``lean`` run, chunk file by chunk file (see :func:`track_movie`)."""
+    from pathlib import Path
+
+    from .chunked import no_grains_error
+    from .streamlink import ChunkFileSource, ChunkTrackSink, link_stream, steps_center
+
+    folder = Path(checkpoint) / "link"
+    source = ChunkFileSource(chunk_info["files"], cache=folder)
+    if source.n_features == 0:
+        raise no_grains_error(lp)
+    sink = ChunkTrackSink(folder)
+    sr = link_stream(source, grain_diameter=D, center=center, inner_radius=inner_radius,
+                     search_range=search_range, iterations=iterations, progress=progress,
+                     outlier_threshold=outlier_threshold, sink=sink, steps_folder=folder)
+    diag = sr.diagnostics | {"history": sr.history, "success": sr.success,
+                             "message": sr.message}
+    diag["locate"] = _locate_diagnostics_stream(source)
+    chunk_info["files"] = [(a, b, p, str(sink.path(a))) for a, b, p in chunk_info["files"]]
+    diag["chunks"] = chunk_info
+    lr = LinkResult(tracks=None, geometry=sr.geometry, profile=sr.profile, history=sr.history,
+                    diagnostics=sr.diagnostics, success=sr.success, message=sr.message)
+    return TrackResult(tracks=None, locate=lp, link=lr, parameters={}, diagnostics=diag,
+                       center_from_steps=lambda: steps_center(sr, source, grain_diameter=D))
+
+
+def _locate_diagnostics_stream(source) -> dict:
+    """:func:`locate_diagnostics` of a feature source, window by window."""
+    n_mid = n = 0
+    for x, y in source.xy():
+        frac = np.concatenate([np.mod(x, 1.0), np.mod(y, 1.0)])
+        n_mid += int(np.count_nonzero((frac >= 0.25) & (frac < 0.75)))
+        n += frac.size
+    return {"n_frames_with_features": int(source.frames.size),
+            "features_per_frame_median": float(np.median(source.counts)),
+            "features_per_frame_min": int(source.counts.min()),
+            "subpixel_mid_fraction": float(n_mid / n / 0.5) if n else float("nan")}
 
 
 TABLE_SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
@@ -550,29 +524,42 @@ def write_tracks_chunked(tracks: pd.DataFrame, files, path, *, force: bool = Fal
 
     Parameters
     ----------
-    tracks : DataFrame
-        ``frame``, ``particle``, ``_row``, sorted by ``frame`` then ``particle``.
-    files : list of (first, end, path)
-        The chunk files (``diagnostics["chunks"]["files"]``).
+    tracks : DataFrame or None
+        ``frame``, ``particle``, ``_row``, sorted by ``frame`` then ``particle``;
+        None for a streamed run, whose ``files`` name each chunk's track file.
+    files : list of (first, end, path) or (first, end, path, track path)
+        The chunk files (``diagnostics["chunks"]["files"]``); a track file
+        holds the chunk's ``particle`` and ``_row`` (int64, shape (2, n),
+        sorted by frame then particle), and is absent for a chunk without
+        features.
     path : path
         Output (.csv or .parquet).
     """
+    import os
+
     import pyarrow as pa
 
     from ..io import atomic_output
 
     fmt = table_format(path)
-    frame = tracks["frame"].to_numpy()
-    rows = tracks["_row"].to_numpy()
-    particle = tracks["particle"].to_numpy()
+    if tracks is not None:
+        frame = tracks["frame"].to_numpy()
+        rows = tracks["_row"].to_numpy()
+        particle = tracks["particle"].to_numpy()
 
     def chunks():
-        for a, b, f in files:
-            i0, i1 = np.searchsorted(frame, [a, b])
-            if i1 <= i0:
+        for a, b, f, *tf in files:
+            if tracks is None:
+                if not os.path.exists(tf[0]):
+                    continue
+                lab, sel = np.load(tf[0])
+            else:
+                i0, i1 = np.searchsorted(frame, [a, b])
+                lab, sel = particle[i0:i1], rows[i0:i1]
+            if not sel.size:
                 continue
-            full = pd.read_parquet(f).iloc[rows[i0:i1]].reset_index(drop=True)
-            full["particle"] = particle[i0:i1]
+            full = pd.read_parquet(f).iloc[sel].reset_index(drop=True)
+            full["particle"] = lab
             cols = [c for c in FEATURE_COLUMNS if c in full.columns]
             yield pa.Table.from_pandas(full[cols + [c for c in full.columns if c not in cols]],
                                        preserve_index=False)
