@@ -8,6 +8,7 @@ import pytest
 
 from granshear.cli import main
 from granshear.dem.config import CellConfig
+from granshear.dem.gravity import GravityCellConfig
 from granshear.dem.render import Camera, render_run
 from granshear.dem.script import DUMP_COLUMNS, SERIES_COLUMNS
 from granshear.errors import InputDataError, InvalidParameterError
@@ -132,13 +133,91 @@ def test_cli_render(tmp_path, capsys):
     assert "state.json" in err and "Traceback" not in err
 
 
-def test_gravity_run_is_refused_by_name(tmp_path):
-    """A `dem gravity` folder (free surface, no two-wall config) is a clear input error,
-    not an internal one (it was a TypeError from CellConfig)."""
-    run = tmp_path / "g"
-    (run / "lammps").mkdir(parents=True)
-    config = {"geometry": "planar", "lx": 8.0, "gap": 10.0, "fill_height": 8.0}
-    (run / "lammps" / "state.json").write_text(json.dumps({"config": config, "segments": []}))
-    with pytest.raises(InputDataError, match="dem gravity"):
-        render_run(run, tmp_path / "m.tif")
-    assert not list(tmp_path.glob("m*"))
+GCFG = GravityCellConfig(geometry="planar", lx=8.0, gap=6.0, fill_height=4.0)
+
+
+def _gravity_folder(tmp_path, frames, config=GCFG, dump_every=10, stress=True):
+    """A 'granshear dem gravity' folder whose production dump holds the given frames."""
+    from granshear.dem.gravity import dump_columns
+
+    cfg = config.with_(dump_stress=stress)
+    cols = dump_columns(cfg)
+    work = tmp_path / "g" / "lammps"
+    work.mkdir(parents=True)
+    state = {"config": cfg.as_dict(),
+             "segments": [{"index": 3, "kind": "production", "steps": dump_every * len(frames),
+                           "dump_every": dump_every}]}
+    (work / "state.json").write_text(json.dumps(state))
+    lines = []
+    for k, atoms in enumerate(frames):
+        lines += ["ITEM: TIMESTEP", str(k * dump_every), "ITEM: NUMBER OF ATOMS",
+                  str(len(atoms)), "ITEM: BOX BOUNDS pp ff mm", "0 8", "-1.5 7.5", "-1.5 12",
+                  "ITEM: ATOMS " + " ".join(cols)]
+        lines += [" ".join(f"{v:.7g}" for v in (*a, *([0.0] * (len(cols) - len(a)))))
+                  for a in atoms]
+    (work / "dump_3.txt").write_text("\n".join(lines) + "\n")
+    return tmp_path / "g"
+
+
+def test_gravity_free_surface_layer_is_what_the_camera_sees(tmp_path):
+    """A planar gravity run filmed from above: the layer is the grains seen from above
+    (>= half the disc through the z-buffer), the depth is below the local surface, the
+    flow's period wraps across the frame and a grain crossing it starts a new track."""
+    def frame(x5):
+        return [_atom(1, 2.0, 2.0, 5.0),   # on top
+                _atom(2, 2.3, 2.0, 4.2),   # under grain 1: 0.376 of its disc visible
+                _atom(3, 5.0, 3.0, 3.6),   # in a hole beside grain 4: 0.963 visible
+                _atom(4, 5.9, 3.0, 5.0),
+                _atom(5, x5, 4.5, 5.0, vx=0.2)]  # crossing the periodic end x = 8
+    run = _gravity_folder(tmp_path, [frame(7.9), frame(0.1)])
+    cam = Camera(px_per_d=10, photons=1e6, read_noise=0.0, blur=0.0, supersample=3)
+    res = render_run(run, tmp_path / "m.tif", camera=cam)
+    g = res["geometry"]
+    assert g["cell"] == "gravity" and g["geometry"] == "planar" and g["shape"] == [80, 80]
+    assert g["frame_interval_tau"] == pytest.approx(10 * GCFG.timestep)
+    assert g["fps_for_speeds"] == pytest.approx(1 / g["frame_interval_tau"])
+    # the polar code's planar limit: a centre 1e7 px beyond the moving wall's row (y = 0)
+    assert g["wall_row_px"] == pytest.approx(10.0)
+    pe = g["polar_equivalent"]
+    assert pe["center_px"][1] + pe["inner_radius_px"] == pytest.approx(g["wall_row_px"])
+    truth = pd.read_csv(res["truth"])
+    t0 = truth[truth.frame == 0].set_index("atom")
+    assert set(t0.index) == {1, 3, 4, 5}     # grain 2 is mostly hidden under grain 1
+    # visible fraction of grain 3: a lens of two r = 0.5 d discs 0.9 d apart is hidden
+    r0, dist = 0.5, 0.9
+    lens = 2 * r0**2 * np.arccos(dist / (2 * r0)) - dist / 2 * np.sqrt(4 * r0**2 - dist**2)
+    assert t0.loc[3, "visible"] == pytest.approx(1 - lens / (np.pi * r0**2), abs=0.01)
+    assert t0.loc[3, "depth"] == pytest.approx(5.5 - 4.1)  # below grain 4's top, 0.9 d away
+    assert t0.loc[1, "depth"] == pytest.approx(0.0)
+    assert t0.loc[1, "x"] == pytest.approx(20.0) and t0.loc[1, "y"] == pytest.approx(30.0)
+    # grain 5 crosses x = 8: the same atom, a new particle label (no step across the frame)
+    t5 = truth[truth.atom == 5].sort_values("frame")
+    assert t5["x"].tolist() == pytest.approx([79.0, 1.0])
+    assert t5["particle"].nunique() == 2
+    import tifffile
+
+    f = tifffile.imread(tmp_path / "m.tif")[0].astype(float)
+    bg = f[2, 40]                                   # beyond the moving wall: background
+    assert f[55, 1] > 3 * bg                        # grain 5's other half, at the left edge
+    # grain 3, 1.4 d below the local surface, is in shadow (exp(-0.4/0.4) of full light)
+    assert f[40, 48:53].max() < 0.6 * f[40, 57:62].max()
+    # a dump without the needed columns is an input error
+    bad = _gravity_folder(tmp_path / "b", [frame(7.9)])
+    d = bad / "lammps" / "dump_3.txt"
+    d.write_text(d.read_text().replace(" vz", " wz"))
+    with pytest.raises(InputDataError, match="columns"):
+        render_run(bad, tmp_path / "b.tif")
+    assert not list(tmp_path.glob("b.tif*"))
+
+
+def test_gravity_annulus_seen_down_the_axis(tmp_path):
+    cfg = GravityCellConfig(geometry="annular", inner_radius=4.0, gap=4.0, fill_height=4.0)
+    run = _gravity_folder(tmp_path, [[_atom(1, 6.0, 0.0, 3.0), _atom(2, 0.0, -6.0, 3.2)]] * 2,
+                          config=cfg, stress=False)
+    res = render_run(run, tmp_path / "a.tif", camera=Camera(px_per_d=8))
+    g = res["geometry"]
+    assert g["inner_radius_px"] == pytest.approx(32.0) and "polar_equivalent" not in g
+    truth = pd.read_csv(res["truth"])
+    cx, cy = g["center_px"]
+    t = truth[truth.frame == 0].set_index("particle")
+    assert t.loc[1, "x"] == pytest.approx(cx + 48) and t.loc[2, "y"] == pytest.approx(cy - 48)

@@ -134,12 +134,17 @@ def register(sub):
     v = dsub.add_parser(
         "render", help="film a finished run as the experiment's camera sees it",
         description="Render the production dump of RUN_DIR as a multi-page TIFF: the top "
-        "layer of grains seen down the axis (lit spheres, z-buffered, the layer below "
-        "through the gaps), uneven lighting, noise.  Writes <movie>.truth.csv (the layer's "
-        "true positions per frame, trackpy schema, px) and <movie>.meta.json (camera geometry: "
-        "centre, inner radius px, px per d, frame interval in tau).",
+        "layer of grains seen from above (lit spheres, z-buffered, the layer below "
+        "through the gaps), uneven lighting, noise.  A 'granshear dem run' cell is seen down "
+        "the axis onto the layer --thickness below --depth; a 'granshear dem gravity' cell "
+        "onto its free surface (the layer: grains with --min-visible of their disc seen "
+        "from above; planar: the flow along the image's x, periodic across the frame).  "
+        "Writes <movie>.truth.csv (the layer's true positions per frame, trackpy schema, "
+        "px) and <movie>.meta.json (camera geometry: centre, inner radius px, px per d, "
+        "frame interval; planar: the centre and radius for 'granshear profiles').",
         epilog="example: granshear dem render out/ -o movie.tif --stride 5 --px-per-d 12")
-    v.add_argument("run_dir", help="a finished 'granshear dem run' folder (with its dumps)")
+    v.add_argument("run_dir", help="a finished 'granshear dem run' or 'granshear dem gravity' "
+                   "folder (with its dumps)")
     v.add_argument("-o", "--output", required=True, help="movie (.tif)")
     from ..dem.render import Camera
 
@@ -149,8 +154,12 @@ def register(sub):
             ("--stride", "stride", int, "one frame every STRIDE dump frames (frame interval)"),
             ("--start", "start", int, "first dump frame"),
             ("--frames", "n_frames", int, "number of frames (default all)"),
-            ("--thickness", "thickness", float, "layer filmed: centres this deep (d)"),
-            ("--depth", "depth", float, "top of the layer below the cell's top (d)"),
+            ("--thickness", "thickness", float, "layer filmed: centres this deep (d); at a "
+             "free surface, grains whose top is this close to the local surface are fully lit"),
+            ("--min-visible", "min_visible", float, "free surface: the layer is the grains "
+             "with this fraction of their disc seen from above"),
+            ("--depth", "depth", float,
+             "two-wall cell: top of the layer below the cell's top (d)"),
             ("--exposure", "exposure", float, "exposure time (tau; 0 instantaneous)"),
             ("--blur", "blur", float, "defocus, Gaussian px"),
             ("--photons", "photons", float, "photo-electrons at peak (shot noise)"),
@@ -198,7 +207,8 @@ def _run(args):
 def _render(args):
     from ..dem.render import Camera, render_run
 
-    names = ("px_per_d", "stride", "start", "n_frames", "thickness", "depth", "exposure",
+    names = ("px_per_d", "stride", "start", "n_frames", "thickness", "min_visible", "depth",
+             "exposure",
              "blur", "photons", "read_noise", "supersample", "bits", "seed")
     cam = Camera(**{n: getattr(args, n) for n in names},
                  shape=None if args.shape is None else tuple(args.shape),
@@ -214,7 +224,8 @@ def _render(args):
         print(file=sys.stderr)
     g = res["geometry"]
     print(f"wrote {res['movie']} ({res['n_frames']} frames, {g['shape'][0]} x {g['shape'][1]} "
-          f"px, {g['px_per_d']:g} px/d, frame interval {g['frame_interval_tau']:.4g} tau), "
+          f"px, {g['px_per_d']:g} px/d, frame interval {g['frame_interval_tau']:.4g} "
+          f"{g.get('time_unit', 'tau')}), "
           f"{res['truth']} and {res['sidecar']}")
     return 0
 

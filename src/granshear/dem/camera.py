@@ -24,6 +24,9 @@ particle_profiles
     Per-particle (instantaneous-velocity) profiles from a truth table.
 read_camera_geometry
     The camera geometry of a rendered movie's sidecar.
+polar_geometry
+    Centre and inner radius for the profile code (a planar cell in the polar
+    code's limit of infinite radius).
 """
 
 from __future__ import annotations
@@ -35,10 +38,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import InputDataError, InvalidParameterError
+from ..errors import InputDataError
 from ..io import find_sidecar, sidecar_path
 
-__all__ = ["compare_camera", "particle_profiles", "read_camera_geometry", "TOLERANCES"]
+__all__ = ["compare_camera", "particle_profiles", "polar_geometry", "read_camera_geometry",
+           "TOLERANCES"]
 
 #: issue 10's tolerances: relative difference of the mean velocity and of the fluctuations
 TOLERANCES = {"v": 0.02, "dv_par": 0.05, "dv_perp": 0.05}
@@ -55,6 +59,28 @@ def read_camera_geometry(movie) -> dict:
         msg = (f"cannot read the camera geometry of {str(movie)!r} from {str(p)!r} ({exc}); "
                "render the movie with 'granshear dem render'")
         raise InputDataError(msg) from None
+
+
+def polar_geometry(geometry: dict) -> tuple[tuple[float, float], float]:
+    """``(center_px, inner_radius_px)`` for the (polar) profile code.
+
+    Annular movies: the cell's own.  Planar movies: the sidecar's
+    ``polar_equivalent``, a centre 1e7 px beyond the moving wall, so that the
+    polar code measures the planar flow in its limit of infinite radius
+    (azimuthal = along the flow to a relative 1e-5, radial = across it; the
+    curvature moves no position by more than 1e-3 px over a 200-px frame).
+    """
+    kind = geometry.get("geometry", "annular")
+    if kind == "annular":
+        return (tuple(float(c) for c in geometry["center_px"]),
+                float(geometry["inner_radius_px"]))
+    pe = geometry.get("polar_equivalent")
+    if not pe:
+        msg = (f"the camera geometry of a {kind!r} movie has no polar_equivalent (centre and "
+               "inner radius for the polar profile code); render it again with "
+               "'granshear dem render'")
+        raise InputDataError(msg)
+    return tuple(float(c) for c in pe["center_px"]), float(pe["inner_radius_px"])
 
 
 def particle_profiles(truth: pd.DataFrame, *, center, inner_radius: float,
@@ -116,8 +142,9 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         unless ``truth`` and ``geometry`` are given).
     truth : DataFrame or path, optional
     geometry : dict, optional
-        ``center_px``, ``inner_radius_px``, ``px_per_d``, ``fps_for_speeds_in_c``
-        (speeds are reported in ``c``).
+        ``center_px``, ``inner_radius_px`` (planar: ``polar_equivalent``),
+        ``px_per_d``, ``fps_for_speeds`` (speeds in the run's unit: ``c`` for a
+        two-wall run, ``(g d)^1/2`` under gravity).
     strides : sequence of int
         Frame intervals (in movie frames) at which to compare.
     bin_width : float
@@ -156,13 +183,9 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         except OSError as exc:
             msg = f"cannot read the truth table {str(truth)!r}: {exc}"
             raise InputDataError(msg) from None
-    if geometry.get("geometry", "annular") != "annular":
-        msg = "compare_camera needs an annular movie (the profile code is polar)"
-        raise InvalidParameterError(msg)
     k = float(geometry["px_per_d"])
-    center = tuple(float(c) for c in geometry["center_px"])
-    R = float(geometry["inner_radius_px"])
-    fps = float(geometry["fps_for_speeds_in_c"])
+    center, R = polar_geometry(geometry)
+    fps = float(geometry.get("fps_for_speeds") or geometry["fps_for_speeds_in_c"])
     y_max = float(geometry["gap_d"]) if geometry.get("gap_d") else None
     y_max = math.floor(y_max / bin_width) * bin_width if y_max else None
     if tracks is None:

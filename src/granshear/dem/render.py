@@ -7,10 +7,22 @@ the per-atom dump of a finished ``granshear dem run``: it looks along ``-z``
 layer of grains whose centres lie within ``thickness`` below the plane
 ``z_top = lz - depth`` (the axial period is cut there, as at a free surface).
 
+A ``granshear dem gravity`` run has a real free surface, and the camera looks
+down ``-z`` onto it (annular: down the axis; planar: the flow along the image's
+``x``, periodic across the frame, the moving wall at the image row
+``wall_row_px``).  There the filmed layer is what the camera sees: a grain is in
+it in a frame when at least ``min_visible`` (default half) of its disc is seen
+from above through the z-buffer; its ``depth`` is that of its top below the
+local surface, the highest grain top within ``SURFACE_RADIUS`` (1 d)
+horizontally.  The surface is neither flat nor level (it dilates near the moving
+wall), so no plane would do.  A planar cell's sidecar also gives the centre and
+inner radius with which the polar profile code measures it in its planar limit
+(``polar_equivalent``, a centre 1e7 px beyond the moving wall).
+
 Image formation, per frame (one dump frame every ``stride``):
 
-* every grain within ``thickness + below`` of ``z_top`` is a sphere of its own
-  radius; a z-buffer keeps, at each sub-pixel, the highest sphere surface, so
+* every grain within ``thickness + below`` of ``z_top`` (of the local surface) is
+  a sphere of its own radius; a z-buffer keeps, at each sub-pixel, the highest sphere surface, so
   grains overlap in projection, the layer below shows through the gaps and is
   partly hidden, and a grain sinking out of the layer is progressively hidden;
 * the visible surface is shaded (Lambert plus a Blinn-Phong highlight) under a
@@ -64,6 +76,14 @@ __all__ = ["Camera", "render_run", "render_frames", "iter_production", "TRUTH_CO
 TRUTH_COLUMNS = ("frame", "particle", "x", "y", "vx", "vy", "depth", "visible", "radius")
 #: frames larger than this many pixels (times supersample^2) are refused
 _MAX_PIXELS = 64_000_000
+#: per-atom columns the renderer reads
+_NEEDED = ("id", "radius", "x", "y", "z", "vx", "vy", "vz")
+#: free surface: a grain's local surface height is the highest grain top within this
+#: horizontal distance of its centre (d)
+SURFACE_RADIUS = 1.0
+#: the planar cell's flow is profiled by the polar code about a centre this far (px)
+#: beyond the moving wall: the planar limit, curvature errors below 1e-3 px
+PLANAR_RADIUS_PX = 1.0e7
 
 
 @dataclass(frozen=True)
@@ -90,6 +110,10 @@ class Camera:
         How deep under the layer grains are still drawn (d).
     shadow : float
         Brightness decay length of grains under the layer (d).
+    min_visible : float
+        Free surface (a ``granshear dem gravity`` run): a grain belongs to the
+        filmed layer in a frame when at least this fraction of its disc is seen
+        from above (not hidden by higher grains in the z-buffer).
     light : (float, float, float)
         Direction towards the light (normalised); tilted, so the highlight is
         off the grain's centre.
@@ -127,6 +151,7 @@ class Camera:
     depth: float = 0.0
     below: float = 1.5
     shadow: float = 0.4
+    min_visible: float = 0.5
     light: tuple[float, float, float] = (-0.35, -0.25, 0.9)
     ambient: float = 0.12
     diffuse: float = 0.7
@@ -166,6 +191,8 @@ class Camera:
                 bad(name, "must be finite and >= 0")
         if not self.shadow > 0:
             bad("shadow", "must be > 0 d")
+        if not 0 < self.min_visible <= 1:
+            bad("min_visible", "must be a fraction in (0, 1]")
         if not self.photons > 0:
             bad("photons", "must be > 0")
         if int(self.supersample) < 1 or int(self.exposure_samples) < 1:
@@ -192,24 +219,35 @@ class _Geometry:
     center: tuple[float, float]
     inner_radius: float   # d, inner cylinder's grain-centre radius (annular) / y_bottom
     outer_radius: float   # d
-    lz: float
+    lz: float             # axial period (two-wall cells; NaN under gravity)
     lx: float
+    free_surface: bool = False
     extras: dict = field(default_factory=dict)
 
 
-def _run_files(run_dir: Path):
+@dataclass
+class _Run:
+    """A finished run folder: which cell, its dump, and its units."""
+
+    kind: str            # "two_wall" (granshear dem run) or "gravity" (granshear dem gravity)
+    config: object       # CellConfig or GravityCellConfig
+    dump: Path
+    walls: Path
+    production: dict
+    speed_unit: float    # the output speed unit in LAMMPS units
+    speed_name: str
+    time_name: str
+
+
+def _run_files(run_dir: Path) -> _Run:
     work = run_dir / "lammps"
     sp = work / "state.json"
     if not sp.is_file():
-        msg = (f"{str(run_dir)!r} is not a finished 'granshear dem run' folder (no "
-               "lammps/state.json); run 'granshear dem run' into it first")
+        msg = (f"{str(run_dir)!r} is not a finished 'granshear dem run' or 'granshear dem "
+               "gravity' folder (no lammps/state.json); run one of them into it first")
         raise InputDataError(msg)
     state = json.loads(sp.read_text())
-    if "fill_height" in state.get("config", {}):
-        msg = (f"{str(run_dir)!r} is a 'granshear dem gravity' run (free surface under "
-               "gravity); the renderer films 'granshear dem run' cells only so far; "
-               "render a 'granshear dem run' folder")
-        raise InputDataError(msg)
+    gravity = "fill_height" in state.get("config", {})
     prod = [s for s in state.get("segments", []) if s.get("kind") == "production"]
     if not prod:
         msg = f"{str(run_dir)!r} has no finished production segment (no per-atom dumps)"
@@ -217,12 +255,20 @@ def _run_files(run_dir: Path):
     p = prod[-1]
     dump = work / f"dump_{p['index']}.txt"
     if not dump.is_file():
+        again = ("'granshear dem gravity --resume'" if gravity
+                 else "'granshear dem run --resume'")
         msg = (f"{str(run_dir)!r}: the production dump {dump.name} is missing (were the raw "
-               "dumps removed?); rerun with 'granshear dem run --resume' after deleting "
-               "the production entry, or render another run")
+               f"dumps removed?); rerun with {again} after deleting the production entry, "
+               "or render another run")
         raise InputDataError(msg)
     walls = work / f"walls_{p['index']}.dat"
-    return CellConfig.from_dict(state["config"]), dump, walls, p
+    if gravity:
+        from .gravity import GravityCellConfig
+
+        config = GravityCellConfig.from_dict(state["config"])
+        return _Run("gravity", config, dump, walls, p, 1.0, "(g d)^1/2", "(d/g)^1/2")
+    config = CellConfig.from_dict(state["config"])
+    return _Run("two_wall", config, dump, walls, p, config.speed_unit, "c", "tau")
 
 
 def iter_production(run_dir) -> Iterator[tuple[int, np.ndarray, dict[str, np.ndarray]]]:
@@ -230,9 +276,7 @@ def iter_production(run_dir) -> Iterator[tuple[int, np.ndarray, dict[str, np.nda
 
     Yields ``(step, box (3, 2), columns)`` with columns sorted by atom id.
     """
-    from .script import DUMP_COLUMNS
-
-    _, dump, _, _ = _run_files(Path(run_dir))
+    dump = _run_files(Path(run_dir)).dump
     with open(dump) as fh:
         while True:
             head = [fh.readline() for _ in range(9)]
@@ -242,8 +286,9 @@ def iter_production(run_dir) -> Iterator[tuple[int, np.ndarray, dict[str, np.nda
                 msg = f"{str(dump)!r} is not a LAMMPS text dump (bad frame header)"
                 raise InputDataError(msg)
             cols = head[8].split()[2:]
-            if cols != list(DUMP_COLUMNS):
-                msg = f"{str(dump)!r} has atom columns {cols}, expected {list(DUMP_COLUMNS)}"
+            if not set(_NEEDED).issubset(cols):
+                msg = (f"{str(dump)!r} has atom columns {cols}, expected at least "
+                       f"{list(_NEEDED)}")
                 raise InputDataError(msg)
             n = int(head[3])
             box = np.array([head[5 + j].split()[:2] for j in range(3)], dtype=float)
@@ -257,12 +302,19 @@ def iter_production(run_dir) -> Iterator[tuple[int, np.ndarray, dict[str, np.nda
             yield int(head[1]), box, {c: a[:, i] for i, c in enumerate(cols)}
 
 
-def _geometry(config: CellConfig, walls: Path, camera: Camera) -> _Geometry:
-    from .parse import read_series
+def _geometry(run: _Run, camera: Camera) -> _Geometry:
+    config = run.config
+    if run.kind == "gravity":
+        # the walls' grain-centre planes (planar: moving wall at y = 0) or radii
+        yb = config.inner_radius if config.geometry == "annular" else 0.0
+        yt = yb + config.gap
+        lx, lz = config.lx_lattice, math.nan
+    else:
+        from .parse import read_series
 
-    s = read_series(walls)
-    yb, yt = float(np.mean(s["y_bottom"])), float(np.mean(s["y_top"]))
-    lx, lz, _, _ = config.box
+        s = read_series(run.walls)
+        yb, yt = float(np.mean(s["y_bottom"])), float(np.mean(s["y_top"]))
+        lx, lz, _, _ = config.box
     k = camera.px_per_d
     if config.geometry == "annular":
         extent = 2 * (yt + 1.0)
@@ -273,7 +325,8 @@ def _geometry(config: CellConfig, walls: Path, camera: Camera) -> _Geometry:
                                  int(math.ceil(lx * k)))
         center = camera.center or (0.0, 1.0 * k)
     g = _Geometry(config.geometry, (int(shape[0]), int(shape[1])),
-                  (float(center[0]), float(center[1])), yb, yt, float(lz), float(lx))
+                  (float(center[0]), float(center[1])), yb, yt, float(lz), float(lx),
+                  free_surface=run.kind == "gravity")
     ny, nx = g.shape
     if ny * nx * camera.supersample**2 > _MAX_PIXELS:
         msg = (f"a {ny} x {nx} px frame at supersample {camera.supersample} needs "
@@ -317,17 +370,66 @@ def _illumination(shape, camera: Camera):
     return (1.0 + camera.gradient * (u + 0.5 * v)) * fall
 
 
+def _local_surface(x, y, top, g: _Geometry, radius: float = SURFACE_RADIUS):
+    """The highest grain top within ``radius`` (horizontally) of each grain, d.
+
+    On a grid of 0.25 d cells: each cell holds the highest top of the grains whose
+    centres fall in it, a disc-shaped maximum filter spreads it over ``radius``
+    (periodic along the planar cell's flow).
+    """
+    from scipy import ndimage
+
+    cell = 0.25
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    y0 = float(y.min()) - radius - cell
+    iy = np.floor((y - y0) / cell).astype(np.int64)
+    if g.geometry == "planar":
+        ncx = max(1, int(round(g.lx / cell)))
+        ix = np.floor(np.mod(x, g.lx) / (g.lx / ncx)).astype(np.int64) % ncx
+        wrap = True
+    else:
+        x0 = float(x.min()) - radius - cell
+        ix = np.floor((x - x0) / cell).astype(np.int64)
+        ncx = int(ix.max()) + int(radius / cell) + 2
+        wrap = False
+    ncy = int(iy.max()) + int(radius / cell) + 2
+    grid = np.full((ncy, ncx), -np.inf)
+    np.maximum.at(grid, (iy, ix), top)
+    m = int(math.ceil(radius / cell))
+    oy, ox = np.mgrid[-m:m + 1, -m:m + 1]
+    foot = oy * oy + ox * ox <= (radius / cell) ** 2
+    if wrap:  # periodic along x: pad with the other end of the period
+        grid = np.concatenate([grid[:, -m:], grid, grid[:, :m]], axis=1)
+    surf = ndimage.maximum_filter(grid, footprint=foot, mode="constant", cval=-np.inf)
+    return surf[iy, ix + m] if wrap else surf[iy, ix]
+
+
+def _layer(cols, g: _Geometry, camera: Camera):
+    """Per grain: centre height for the z-buffer (d, any origin), depth ``h`` (d), the
+    grains drawn, and the layer (``None``: chosen by visibility, at a free surface).
+
+    Two-wall cell: ``h`` is the centre's depth below the plane ``z_top = lz - depth``
+    (the axial period cut there); the layer is ``h < thickness``.  Free surface: ``h``
+    is the depth of the grain's top below the local surface (the highest top within
+    ``SURFACE_RADIUS``); the layer is decided from the z-buffer (``min_visible``).
+    """
+    if not g.free_surface:
+        z_top = g.lz - camera.depth
+        h = np.mod(z_top - cols["z"], g.lz)
+        return -h, h, h < camera.thickness + camera.below, h < camera.thickness
+    top = cols["z"] + cols["radius"]
+    h = _local_surface(cols["x"], cols["y"], top, g) - top
+    return cols["z"], h, h < camera.thickness + camera.below, None
+
+
 def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, inner_mask,
                 rng, velocity_scale):
     """One frame (float image, 0-1 scale) and the truth of the layer's grains."""
     k = camera.px_per_d
     ss = int(camera.supersample)
     ny, nx = g.shape
-    z_top = g.lz - camera.depth
-    # depth below z_top of each grain's centre, in [0, lz) (the period is cut at z_top)
-    h = np.mod(z_top - cols["z"], g.lz)
-    drawn = h < camera.thickness + camera.below
-    in_layer = h < camera.thickness
+    zc0, h, drawn, in_layer = _layer(cols, g, camera)
     L = np.asarray(camera.light, float)
     L = L / np.linalg.norm(L)
     Hv = L + np.array([0.0, 0.0, 1.0])
@@ -342,10 +444,20 @@ def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, i
     for tau in dt_sub:
         xd = cols["x"][idx_all] + tau * cols["vx"][idx_all]
         yd = cols["y"][idx_all] + tau * cols["vy"][idx_all]
-        zc = -h[idx_all] + tau * cols["vz"][idx_all]
+        zc = zc0[idx_all] + tau * cols["vz"][idx_all]
         X, Y = _to_image(xd, yd, g, k)
+        own = np.arange(idx_all.size)
+        if g.geometry == "planar":
+            # the flow is periodic: a grain cut by one end of the period shows at the other
+            W = g.lx * k
+            edge = float(R_all.max()) * k + 2.0
+            lo, hi = X - g.center[0] < edge, X - g.center[0] > W - edge
+            own = np.concatenate([own, own[lo], own[hi]])
+            X = np.concatenate([X, X[lo] + W, X[hi] - W])
+            Y = Y[own]
+        R_im, zc_im, br_im = R_all[own], zc[own], bright_all[own]
         # sub-pixel grid: sub-pixel (a, b) of pixel (i, j) has centre j - 0.5 + (b + 0.5)/ss
-        Rp = (R_all * k).astype(np.float32)
+        Rp = (R_im * k).astype(np.float32)
         hw = int(math.ceil(float(Rp.max()) * ss)) + 1
         off = np.arange(-hw, hw + 1)
         sx0 = np.rint((X + 0.5) * ss - 0.5).astype(np.int64)
@@ -367,18 +479,18 @@ def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, i
         ddx = np.broadcast_to(dx, ok.shape)[ok][inb]
         ddy = np.broadcast_to(dy, ok.shape)[ok][inb]
         nz = np.sqrt(1 - r2)
-        top = (zc[gi] + R_all[gi] * nz).astype(np.float64)  # sphere surface height, d
+        top = (zc_im[gi] + R_im[gi] * nz).astype(np.float64)  # sphere surface height, d
         sub = SY * (nx * ss) + SX
         zbuf = np.full(ny * ss * nx * ss, -np.inf)
         np.maximum.at(zbuf, sub, top)
         win = np.flatnonzero(top == zbuf[sub])
-        np.add.at(disc_count, idx_all[gi], 1.0 / len(dt_sub))
-        np.add.at(vis_count, idx_all[gi[win]], 1.0 / len(dt_sub))
+        np.add.at(disc_count, idx_all[own[gi]], 1.0 / len(dt_sub))
+        np.add.at(vis_count, idx_all[own[gi[win]]], 1.0 / len(dt_sub))
         nx_, ny_, nz_ = ddx[win], ddy[win], nz[win]
         lam = np.clip(nx_ * L[0] + ny_ * L[1] + nz_ * L[2], 0, None)
         spec = np.clip(nx_ * Hv[0] + ny_ * Hv[1] + nz_ * Hv[2], 0, None) ** camera.shininess
-        val = bright_all[gi[win]] * (camera.ambient + camera.diffuse * lam
-                                     + camera.specular * spec)
+        val = br_im[gi[win]] * (camera.ambient + camera.diffuse * lam
+                                + camera.specular * spec)
         img = np.zeros(ny * ss * nx * ss)
         img[sub[win]] = val
         acc += img.reshape(ny, ss, nx, ss).mean(axis=(1, 3))
@@ -391,13 +503,17 @@ def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, i
         img = ndimage.gaussian_filter(img, camera.blur)
     img = rng.poisson(np.clip(img, 0, None) * camera.photons) / camera.photons
     img = img + camera.read_noise * rng.standard_normal(img.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        visible = vis_count / disc_count
+    if in_layer is None:  # at a free surface the camera's layer is what it sees
+        in_layer = (disc_count > 0) & (visible >= camera.min_visible)
     sel = in_layer & (disc_count > 0)
     X, Y = _to_image(cols["x"][sel], cols["y"][sel], g, k)
     inside = (X >= 0) & (X <= nx - 1) & (Y >= 0) & (Y <= ny - 1)
     truth = {"particle": cols["id"][sel][inside].astype(np.int64), "x": X[inside],
              "y": Y[inside], "vx": velocity_scale * cols["vx"][sel][inside],
              "vy": velocity_scale * cols["vy"][sel][inside], "depth": h[sel][inside],
-             "visible": (vis_count[sel] / disc_count[sel])[inside],
+             "visible": visible[sel][inside],
              "radius": cols["radius"][sel][inside]}
     return img, truth
 
@@ -410,6 +526,9 @@ def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
     Yields the images (uint8 or uint16); the truth of each frame is appended to
     ``truth_out`` (a list of DataFrames) when given, with the instantaneous
     velocities times ``velocity_scale`` (px per frame per LAMMPS velocity unit).
+    Planar cells: ``particle`` labels one grain's stretch between crossings of the
+    periodic end of the frame (its dump id is ``atom``), so that no true step
+    jumps across the frame.
     """
     rng = np.random.default_rng(camera.seed)
     top = 255.0 if camera.bits == 8 else 4095.0
@@ -425,6 +544,7 @@ def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
     ne = int(camera.exposure_samples) if camera.exposure > 0 else 1
     dt_sub = (camera.exposure * ((np.arange(ne) + 0.5) / ne - 0.5)) if ne > 1 else np.zeros(1)
     frame = 0
+    prev = None
     for i, (_, _, cols) in enumerate(dump_frames):
         if i < camera.start or (i - camera.start) % int(camera.stride):
             continue
@@ -432,6 +552,18 @@ def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
             return
         img, truth = _render_one(cols, g, camera, dt_sub, illum, inner_mask, rng,
                                  velocity_scale)
+        if g.geometry == "planar":
+            # a grain that crosses the periodic end of the frame starts a new track
+            x_now = np.mod(cols["x"], g.lx)
+            if prev is None or prev[0].shape != x_now.shape:
+                crossings = np.zeros(x_now.size, np.int64)
+            else:
+                crossings = prev[1] + (np.abs(x_now - prev[0]) > 0.5 * g.lx)
+            prev = (x_now, crossings)
+            at = np.searchsorted(cols["id"], truth["particle"])
+            base = int(cols["id"].max()) + 1
+            truth = {**truth, "atom": truth["particle"],
+                     "particle": truth["particle"] + base * crossings[at]}
         if truth_out is not None:
             truth_out.append(pd.DataFrame({"frame": frame, **truth}))
         yield np.clip(np.rint(0.8 * top * img), 0, top).astype(dtype)
@@ -479,8 +611,9 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
     truth_path = out.with_name(truth_name or (out.stem + ".truth.csv"))
     for p, name in ((out, "movie"), (truth_path, "truth table"), (sidecar_path(out), "sidecar")):
         check_output(p, force=force, name=name)
-    config, dump, walls, prod = _run_files(run_dir)
-    g = _geometry(config, walls, camera)
+    run = _run_files(run_dir)
+    config, dump, prod = run.config, run.dump, run.production
+    g = _geometry(run, camera)
     dump_dt = int(prod["dump_every"]) * config.timestep
     n_dump = int(prod["steps"]) // max(int(prod["dump_every"]), 1)
     available = max(0, (n_dump - camera.start + camera.stride - 1) // camera.stride)
@@ -517,25 +650,50 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
                          compression="gzip" if truth_path.suffix == ".gz" else None)
     k = camera.px_per_d
     frame_dt = camera.stride * dump_dt
-    geometry = {"geometry": g.geometry, "shape": list(g.shape),
+    annular = g.geometry == "annular"
+    geometry = {"geometry": g.geometry, "cell": run.kind, "shape": list(g.shape),
                 "center_px": list(g.center), "px_per_d": k,
                 "grain_diameter_px": k,
-                "inner_radius_px": g.inner_radius * k if g.geometry == "annular" else None,
-                "outer_radius_px": g.outer_radius * k if g.geometry == "annular" else None,
+                "inner_radius_px": g.inner_radius * k if annular else None,
+                "outer_radius_px": g.outer_radius * k if annular else None,
                 "inner_radius_d": g.inner_radius, "outer_radius_d": g.outer_radius,
                 "gap_d": g.outer_radius - g.inner_radius,
                 "frame_interval_tau": frame_dt, "dump_interval_tau": dump_dt,
-                "speed_unit_lj": config.speed_unit,
-                "fps_for_speeds_in_c": 1.0 / (frame_dt * config.speed_unit),
-                "n_frames": n_written,
-                "z_top_d": g.lz - camera.depth, "lz_d": g.lz}
+                "time_unit": run.time_name, "speed_unit": run.speed_name,
+                "speed_unit_lj": run.speed_unit,
+                "fps_for_speeds": 1.0 / (frame_dt * run.speed_unit),
+                "n_frames": n_written}
+    if run.kind == "two_wall":
+        geometry.update({"fps_for_speeds_in_c": geometry["fps_for_speeds"],
+                         "z_top_d": g.lz - camera.depth, "lz_d": g.lz})
+    else:
+        geometry.update({"layer": f"grains with >= {camera.min_visible:g} of their disc "
+                                  "seen from above", "surface_radius_d": SURFACE_RADIUS})
+    if not annular:
+        # the polar profile code in the planar limit: a centre far beyond the moving
+        # wall's image row, on the side away from the flow
+        wall_row = g.center[1]
+        geometry.update({"wall_row_px": wall_row, "flow_direction": [1.0, 0.0],
+                         "polar_equivalent": {
+                             "center_px": [g.center[0] + 0.5 * g.lx * k,
+                                           wall_row - PLANAR_RADIUS_PX],
+                             "inner_radius_px": PLANAR_RADIUS_PX}})
+    depth_note = ("centre below z_top (d)" if run.kind == "two_wall" else
+                  "the grain's top below the local free surface, the highest grain top "
+                  f"within {SURFACE_RADIUS:g} d (d)")
     notes = {"truth": f"{truth_path.name}: the layer's grains per frame (trackpy schema, px); "
-                      "vx, vy: instantaneous velocities, px/frame; depth: centre below "
-                      "z_top (d); visible: fraction of the disc not hidden; radius in d",
-             "inner_radius": "radius of the inner cylinder's grain centres (the origin of y "
-                             "in the run's profiles.csv)",
-             "speeds": "profiles with --fps fps_for_speeds_in_c give speeds in c = "
-                       "(P/(m rho0))^0.5"}
+                      f"vx, vy: instantaneous velocities, px/frame; depth: {depth_note}; "
+                      "visible: fraction of the disc not hidden; radius in d",
+             "inner_radius": ("radius of the inner cylinder's grain centres (the origin of y "
+                              "in the run's profiles)" if annular else
+                              "inner_radius_d: the moving wall's grain-centre plane (y = 0 "
+                              "of the run's profiles), at image row wall_row_px"),
+             "speeds": f"profiles with --fps fps_for_speeds give speeds in {run.speed_name}"}
+    if not annular:
+        notes["planar"] = ("the flow is along +x (image columns), periodic over the image "
+                           "width; 'granshear profiles' (polar) measures it with "
+                           "polar_equivalent's centre and inner radius, the planar limit "
+                           "(curvature errors < 1e-3 px)")
     write_sidecar(out, command="granshear dem render",
                   parameters={"run": str(run_dir), "camera": asdict(camera),
                               "config": config.as_dict()},
