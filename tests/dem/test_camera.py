@@ -96,3 +96,28 @@ def test_demo_movie_dem(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["movie"] == "dem" and "against_truth" in summary
     assert (out / "comparison.csv").exists() and (out / "profiles.csv").exists()
+
+
+GRAVITY_CLIP = Path(__file__).parent / "data" / "gravity_clip.tif"
+
+
+def test_pipeline_on_a_gravity_free_surface_clip():
+    """A planar 'granshear dem gravity' run (635 frictional grains, 81 frames 0.5 (d/g)^1/2
+    apart) filmed from above: compare_camera measures it through the polar code's planar
+    limit.  The truth through the profile code is the particles' own mean velocity (no
+    geometric error from the limit), and the camera's mean velocity agrees with the truth
+    within the errors in every bin; in the three fast bins within 6 % (measured -1.2,
+    -5.2, +0.4 %; docs/validation.md Sec. 10 (f))."""
+    g = read_camera_geometry(GRAVITY_CLIP)
+    assert g["geometry"] == "planar" and g["cell"] == "gravity"
+    res = compare_camera(GRAVITY_CLIP, strides=(1,), min_steps=400, n_boot=50)
+    t = res["table"]
+    assert len(t) == 10 and (t["n_camera"] > 200).all()
+    # the polar code in its planar limit: truth chord steps = per-particle velocities
+    z = (t["v_truth"] - t["v_particle"]) / t["v_truth_err"]
+    assert np.abs(z).max() < 3, z.tolist()
+    assert t["v_truth"].iloc[0] > 0.15 and t["v_truth"].iloc[-1] < 0.01  # decays from the wall
+    zc = (t["v_camera"] - t["v_truth"]) / np.hypot(t["v_camera_err"], t["v_truth_err"])
+    assert np.abs(zc).max() < 2.5, zc.tolist()
+    assert np.abs(t["v_rel"].iloc[:3]).max() < 0.06
+    assert res["summary"][1]["v"]["bins_checked"] >= 8
