@@ -42,6 +42,9 @@ planar movie with its polar equivalent):
 
     python benchmarks/camera_paired.py OUT.csv STRIDES MOVIE:TRACKS[:LABEL] ...
 
+also draws OUT.png (the mean velocity's split for the first and the last two-wall
+movies, the noise reaching the steps against the correction for every movie).
+
 ``TRACKS`` are the movie's tracks made by the pipeline (csv or parquet;
 ``granshear track`` or ``compare_camera``'s); ``STRIDES`` e.g. ``1,2,10``.
 """
@@ -181,7 +184,9 @@ def paired(movie, tracks, strides, label):
                 continue
             vt = at[mt].mean()
             d_along = ac[mp] - ag[mp]
-            row = {"movie": label, "stride": s, "y": b + 0.5, "n_camera": int(mc.sum()),
+            row = {"movie": label, "stride": s,
+                   "interval": s * float(g["frame_interval_tau"]), "y": b + 0.5,
+                   "n_camera": int(mc.sum()),
                    "n_truth": int(mt.sum()), "good": mg.sum() / mc.sum(),
                    "swap": (mc & swap).sum() / mc.sum(),
                    "outside": (mc & ~good & ~swap).sum() / mc.sum(),
@@ -216,6 +221,46 @@ def paired(movie, tracks, strides, label):
     return pd.DataFrame(rows)
 
 
+def figure(t, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.4))
+    def near_one(m):  # the stride closest to one time unit
+        b = t[t.movie == m]
+        return int(b["stride"].to_numpy()[np.argmin(np.abs(np.log(b["interval"])))])
+
+    two_wall = [m for m in t["movie"].unique() if not str(m).startswith("gravity")]
+    picks = [(m, near_one(m)) for m in (two_wall[:1] + two_wall[-1:])]
+    for (m, s), mk in zip(dict.fromkeys(picks), ("o", "s")):
+        b = t[(t.movie == m) & (t.stride == s)]
+        ax[0].errorbar(b.y, 100 * b.bias_v, 100 * b.bias_v_err, fmt=mk + "-", color="k",
+                       label=f"{m}, stride {s}: pipeline's own (paired)")
+        for q, c in (("sampling_v", "C0"), ("offset_v", "C1"), ("links_v", "C2"),
+                     ("total_v", "C3")):
+            ax[0].plot(b.y, 100 * b[q], mk + ":", color=c, mfc="none",
+                       label=f"{m}: {q[:-2]}")
+    ax[0].axhspan(-2, 2, color="0.9")
+    ax[0].set(xlabel="y (d)", ylabel="camera / truth - 1, mean velocity (%)",
+              ylim=(-15, 15), title="mean velocity, split")
+    ax[0].legend(fontsize=6, ncol=2)
+    for k, m in enumerate(t["movie"].unique()):
+        b = t[(t.movie == m) & (t.stride == near_one(m))]
+        ax[1].loglog(b.par_corrected, b.par_noise, "os^vD<>p"[k % 8], color=f"C{k % 10}",
+                     label=f"{m} ({b.interval.iloc[0]:.2g} time units)")
+    lim = [1e-2, 1e2]
+    ax[1].plot(lim, lim, "k-", lw=0.5)
+    ax[1].set(xlabel="noise the correction subtracts / true variance (dv_par)",
+              ylabel="noise that reaches the steps / true variance",
+              title="noise in ~1-time-unit steps against its correction")
+    ax[1].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(out, strides, *movies):
     strides = tuple(int(v) for v in strides.split(","))
     parts = []
@@ -224,6 +269,7 @@ def main(out, strides, *movies):
         parts.append(paired(movie, tracks, strides, lab[0] if lab else Path(movie).stem))
     t = pd.concat(parts, ignore_index=True)
     t.to_csv(out, index=False, float_format="%.5g")
+    figure(t, str(Path(out).with_suffix(".png")))
     pd.set_option("display.width", 250)
     pd.set_option("display.max_columns", 40)
     print(t.round(4).to_string())

@@ -274,7 +274,8 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
         g = _locate_one(f, 0, kw)
         pos.append((g["x"].to_numpy(), g["y"].to_numpy()))
     # unblurred (noise_size 0): white pixel noise, so the fit's covariance is its error
-    tm = estimate_template(frames, pos, noise_size=0.0, smoothing_size=ss, radius=1.5 * D)
+    tm = estimate_template(frames, pos, noise_size=0.0, smoothing_size=ss, radius=1.5 * D,
+                           fit_radius=0.5 * tp_d)
     return {"refine": refine, "refine_template": tm.values, "refine_step": tm.step,
             "refine_fit_radius": 0.5 * tp_d}
 

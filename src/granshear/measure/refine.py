@@ -237,7 +237,7 @@ def _crop(frame, x, y, max_spots):
 
 def estimate_template(frames, positions, *, noise_size: float, smoothing_size: int,
                       radius: float, step: float = 0.5, n_iter: int = 3,
-                      max_spots: int = 120) -> SpotTemplate:
+                      max_spots: int = 120, fit_radius: float | None = None) -> SpotTemplate:
     """Measure the radial spot profile of a movie by least squares.
 
     Parameters
@@ -258,6 +258,21 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
         Alternations of profile and amplitudes.
     max_spots : int
         Grains used per frame (a window around the median grain; bounds the memory).
+    fit_radius : float, optional
+        When given, the grains' positions are refined (:func:`refine_positions`,
+        this radius) with each new profile before the next alternation: trackpy's
+        positions are pushed away from touching neighbours, and a profile fitted at
+        them is wrong in the overlap.
+
+    Notes
+    -----
+    Pixels closer than ``radius`` to the border of a sample window are left out of
+    the profile's least squares (their light may come from grains beyond the
+    window, which no located spot models).  On the demo's synthetic movie, whose
+    spots are known, the two measures together bring the refined radial steps'
+    gain from 0.984-0.991 to 0.994-0.998, that of the exact isolated-spot profile
+    (alone, the positions overshoot to 1.004-1.009 and the border to 0.974-0.981;
+    ``benchmarks/synthetic_gain.py``, docs/validation.md Sec. 10 (a)).
     """
     from scipy import sparse
 
@@ -269,6 +284,7 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
              for f, (x, y) in zip(frames, positions)]
     images = [linear_bandpass(c[0], noise_size, smoothing_size) for c in crops]
     pos = [(c[1], c[2]) for c in crops]
+    raw = [c[0] for c in crops] if fit_radius is not None else None
     del crops
     if sum(p[0].size for p in pos) < 10:
         msg = "fewer than 10 located grains in the sample frames: cannot measure the spot"
@@ -281,6 +297,14 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
         Atb = np.zeros(K + 1)
         for B, (x, y), a in zip(images, pos, amps):
             w = _Windows(x, y, B.shape, tmpl.radius)
+            # light near the window's border may come from grains beyond it, which no
+            # located spot models: those pixels would widen the profile's tail
+            ny, nx = B.shape
+            m = min(tmpl.radius, 0.25 * min(ny, nx))
+            py, px = np.divmod(w.pix, nx)
+            inner = (px >= m) & (px < nx - m) & (py >= m) & (py < ny - m)
+            w.spot, w.pix, w.dx, w.dy, w.r = (v[inner] for v in (w.spot, w.pix, w.dx, w.dy,
+                                                                   w.r))
             order = np.argsort(w.pix, kind="stable")
             pix_sorted = w.pix[order]
             flatB = B.ravel()
@@ -307,6 +331,12 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
                   "bright on a dark background"
             raise InputDataError(msg)
         tmpl = SpotTemplate(step, tuple(float(v) for v in p / p[0]))
+        if raw is not None and it < n_iter - 1:
+            # the next profile is fitted at positions refined with this one
+            located = [refine_positions(f, x, y, tmpl, noise_size=noise_size,
+                                        smoothing_size=smoothing_size,
+                                        fit_radius=fit_radius)[:2]
+                       for f, (x, y) in zip(raw, located)]
         amps = [_amplitudes(B, x, y, tmpl)[0] for B, (x, y) in zip(images, located)]
         pos = []
         for j, (B, (x, y)) in enumerate(zip(images, located)):
