@@ -8,8 +8,11 @@ nearest-neighbour distance.  A gain below 1 lowers ``dv_perp`` by the same fract
 
     python benchmarks/synthetic_gain.py N_ITER NF [fit|none]
 
-Measured (docs/validation.md Sec. 10 (a)): fit 0.985-0.993 whatever the sweeps (3, 6,
-12) and the neighbour distance; trackpy alone 0.92-0.95.
+Measured (docs/validation.md Sec. 10 (a)): with the template fitted at trackpy's
+positions, fit 0.985-0.993 on 60 frames whatever the sweeps (3, 6, 12) and the neighbour
+distance (0.9935-0.9967 on 400); trackpy alone 0.92-0.95.  With the self-consistent
+template (positions refined while it is measured, window borders left out): 0.984 /
+0.998 / 0.994 in y 1-5 / 5-10 / 10-16 d on 60 frames, 0.996 / 0.996 / 0.998 on 400.
 """
 import itertools
 import sys
