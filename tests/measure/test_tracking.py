@@ -67,10 +67,19 @@ def test_flow_linking_recovers_truth(v_wall):
     assert res.success, res.message
     s = link_scores(res.tracks, m.truth, D)
     assert s["fraction_correct"] > 0.995
+    # against the same frames' true positions (the prescribed profile differs from this
+    # realization's own by up to 0.44 %); measured: within 1.7 % (row 1.5 d, v_wall 0.3;
+    # 0.6 % at most over 120 frames, docs/validation.md Sec. 10 (a))
+    t = m.truth.sort_values(["particle", "frame"])
+    nxt = t.groupby("particle")[["frame", "x", "y"]].shift(-1)
+    ok = (nxt["frame"] == t["frame"] + 1).to_numpy()
+    true_steps = {"x0": t["x"].to_numpy()[ok], "y0": t["y"].to_numpy()[ok],
+                  "x1": nxt["x"].to_numpy()[ok], "y1": nxt["y"].to_numpy()[ok]}
     for k, y in enumerate((0.5, 1.5, 2.5)):
         v, n = row_speed(s, m.cell, y)
         assert n > 300
-        assert v == pytest.approx(m.profiles.loc[k, "v"], rel=0.02)
+        assert v == pytest.approx(row_speed(true_steps, m.cell, y)[0], rel=0.02)
+        assert v == pytest.approx(m.profiles.loc[k, "v"], rel=0.025)
     d = res.diagnostics
     assert d["fraction_linked"] > 0.97
     assert d["residual_rms_spacing"] < 0.1
