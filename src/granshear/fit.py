@@ -200,6 +200,14 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
     if fluctuation not in FLUCTUATIONS:
         msg = f"fluctuation must be one of {sorted(FLUCTUATIONS)}, got {fluctuation!r}"
         raise InvalidParameterError(msg)
+    for name, bound in (("y_min", y_min), ("y_max", y_max)):
+        if bound is not None and not math.isfinite(float(bound)):
+            msg = f"{name} (--{name.replace('_', '-')}) must be finite (d), got {bound!r}"
+            raise InvalidParameterError(msg)
+    if y_min is not None and y_max is not None and not float(y_min) < float(y_max):
+        msg = (f"the fit range is empty: y_min = {y_min!r} >= y_max = {y_max!r} (--y-min, "
+               "--y-max, grain diameters from the moving wall)")
+        raise InvalidParameterError(msg)
     height = float(height)
     if not math.isfinite(height) or height <= 0:
         msg = f"height must be finite and > 0 (the gap in grain diameters), got {height!r}"

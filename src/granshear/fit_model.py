@@ -129,6 +129,17 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
     height = float(height)
     if not height > 0:
         raise InvalidParameterError(f"height must be > 0 (gap in d), got {height!r}")
+    if friction is not None:
+        try:
+            mu, mu_err = (float(f) for f in friction)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(
+                f"friction must be (value, stderr) numbers, got {friction!r}") from None
+        if not (math.isfinite(mu) and mu > 0 and math.isfinite(mu_err) and mu_err > 0):
+            raise InvalidParameterError(
+                f"friction (--friction MU ERR) must be a measured sigma/P > 0 and its standard "
+                f"error > 0, both finite, got {friction!r}")
+        friction = (mu, mu_err)
     y, v, dv, ve, de, warnings, no_errors = _arrays(profiles, fluctuation, height)
     c0 = start or Closure()
     names = list(_NAMES) + (["eps0"] if friction is not None else []) + (

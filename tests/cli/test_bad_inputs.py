@@ -273,6 +273,14 @@ CASES = [
     # constant volume with almost no grains: "converged" on a state of -1.6e-11 grains/d^2
     (M + ["cell", "--U", "0.5", "--height", "16", "--grains-per-area", "1e-300",
           "-o", "{out}.csv"], ["grains_per_area"]),
+    # fit ranges and a measured friction: "too few usable bins: 0" / an internal error
+    (["fit", "{prof}", "--height", "16", "--y-min", "10", "--y-max", "5", "-o", "{out}.json"],
+     ["y_min"]),
+    (["compare", "{prof}", "--height", "16", "--y-min", "nan", "-o", "{out}.json"], ["y_min"]),
+    (["fit-model", "{prof}", "--height", "16", "--friction", "nan", "0.1", "-o", "{out}.json"],
+     ["friction"]),
+    (["fit-model", "{prof}", "--height", "16", "--friction", "0.3", "0", "-o", "{out}.json"],
+     ["friction"]),
 ]
 
 
