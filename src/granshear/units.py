@@ -44,6 +44,8 @@ LABORATORY_RANGES = {
     "Pa": (1e-6, 1e9),           # granular pressures
     "kg/m^3": (1.0, 1e5),        # grain densities
     "m/s^2": (1e-6, 1e3),        # gravity
+    "frames/s": (1e-6, 1e9),     # camera frame rates: one frame in 11 days to 1e9 fps
+    "px/mm": (1e-6, 1e6),        # image scales
 }
 
 
@@ -116,9 +118,11 @@ class Calibration:
         require_positive(self.grain_diameter_px, "grain_diameter_px",
                          "give the grain diameter in pixels (--grain-diameter)")
         if self.fps is not None:
-            require_positive(self.fps, "fps", "give the frame rate in frames per second (--fps)")
+            require_in_range(self.fps, "fps", "frames/s",
+                             "give the frame rate in frames per second (--fps)")
         if self.px_per_mm is not None:
-            require_positive(self.px_per_mm, "px_per_mm", "give the image scale in px per mm")
+            require_in_range(self.px_per_mm, "px_per_mm", "px/mm",
+                             "give the image scale in px per mm (--px-per-mm)")
 
     @classmethod
     def from_mm(cls, grain_diameter_mm: float, px_per_mm: float,

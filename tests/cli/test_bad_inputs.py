@@ -51,6 +51,14 @@ def files(tmp_path_factory):
     f["sensor_ok"] = d / "sensor.csv"
     f["sensor_ok"].write_text("time,displacement_mm\n" + "".join(
         f"{0.01 * i},{0.01 * np.sin(i / 5)}\n" for i in range(400)))
+    f["tracks"] = d / "tracks.csv"  # two frames of 40 grains in the demo's cell
+    rows = ["frame,particle,x,y"]
+    for k in range(40):
+        r, a = 85.0 + 4 * (k % 10), 0.2 + 0.03 * k
+        for fr in (0, 1):
+            rows.append(f"{fr},{k},{160 + r * np.cos(a + 0.01 * fr)},"
+                        f"{-24 + r * np.sin(a + 0.01 * fr)}")
+    f["tracks"].write_text("\n".join(rows) + "\n")
     f["prof"] = d / "profiles.csv"  # the demo's
     f["prof"].write_bytes((Path(__file__).resolve().parents[1] / "data"
                            / "demo_profiles.csv").read_bytes())
@@ -281,6 +289,9 @@ CASES = [
      ["friction"]),
     (["fit-model", "{prof}", "--height", "16", "--friction", "0.3", "0", "-o", "{out}.json"],
      ["friction"]),
+    # camera numbers (units.Calibration): --fps 1e300 wrote v = 5e299 d/s with exit 0
+    (["profiles", "{tracks}", "--center", "160", "-24", "--inner-radius", "80",
+      "--grain-diameter", "12", "--fps", "1e300", "-o", "{out}.csv"], ["fps"]),
 ]
 
 
