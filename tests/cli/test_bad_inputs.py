@@ -292,6 +292,7 @@ CASES = [
     # camera numbers (units.Calibration): --fps 1e300 wrote v = 5e299 d/s with exit 0
     (["profiles", "{tracks}", "--center", "160", "-24", "--inner-radius", "80",
       "--grain-diameter", "12", "--fps", "1e300", "-o", "{out}.csv"], ["fps"]),
+    (["demo", "--out", "{good_json}", "--no-progress"], ["is a file"]),  # "Not a directory"
 ]
 
 

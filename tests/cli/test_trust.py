@@ -106,3 +106,22 @@ def test_cell_whose_band_left_the_moving_wall_is_flagged(tmp_path, capsys, ell, 
     assert main(["model", "cell", "--U", "0.05", "--height", "40", "--ell", "500",
                  "-o", str(tmp_path / "ok.csv")]) == 0
     assert "several steady states" not in capsys.readouterr().err
+
+
+def test_interrupted_demo_removes_the_parent_folders_it_made(tmp_path, capsys, monkeypatch):
+    # `timeout -s INT 5 granshear demo --out new/a/b` removed b but left new/a behind
+    import granshear.cli.demo as demo
+
+    def interrupted(out, **kw):
+        (out / "movie.tif").write_bytes(b"half a movie")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo, "_stages", interrupted)
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--out", "new/a/b", "--no-progress"]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+    # an existing empty folder is emptied again, not removed
+    (tmp_path / "mine").mkdir()
+    assert main(["demo", "--out", "mine", "--no-progress"]) == 130
+    assert (tmp_path / "mine").is_dir() and list((tmp_path / "mine").iterdir()) == []

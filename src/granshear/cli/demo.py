@@ -76,12 +76,20 @@ def run_demo_dem(out="granshear-demo", *, force: bool = False, progress: bool = 
 
 @contextlib.contextmanager
 def _demo_folder(out: Path, force: bool):
-    """The demo's output folder: refused if it holds files (unless ``force``), created,
-    and removed again if the demo fails or is interrupted and the folder was new."""
-    if out.exists() and any(out.iterdir()) and not force:
+    """The demo's output folder: refused if it is a file or holds files (unless ``force``),
+    created, and removed again, with any parent folders created for it, if the demo fails
+    or is interrupted and the folder was new (an existing empty folder is emptied)."""
+    existed = out.exists()
+    if existed and not out.is_dir():
+        msg = f"--out {str(out)!r} is a file; give a folder (new, or empty) for the demo"
+        raise InvalidParameterError(msg)
+    if existed and any(out.iterdir()) and not force:
         msg = f"--out {str(out)!r} exists and is not empty; choose another folder or pass --force"
         raise OutputExistsError(msg)
-    fresh = not out.exists() or not any(out.iterdir())
+    fresh = not existed or not any(out.iterdir())
+    top = out.absolute()  # the highest folder this call creates (--out a/b/c makes a/b too)
+    while not top.parent.exists():
+        top = top.parent
     out.mkdir(parents=True, exist_ok=True)
     try:
         yield
@@ -89,8 +97,14 @@ def _demo_folder(out: Path, force: bool):
         from . import acknowledge_signal
 
         acknowledge_signal()  # no re-delivered signal may cut the cleanup short
-        if fresh:  # an interrupted or failed demo leaves no half-filled folder behind
-            shutil.rmtree(out, ignore_errors=True)
+        if fresh and existed:  # the user's empty folder: leave it empty
+            for child in out.iterdir():
+                if child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child, ignore_errors=True)
+                else:
+                    child.unlink(missing_ok=True)
+        elif fresh:  # an interrupted or failed demo leaves no half-filled folder behind
+            shutil.rmtree(top, ignore_errors=True)
         raise
 
 
