@@ -14,6 +14,7 @@ with a one-line deprecation notice.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import math
@@ -113,9 +114,29 @@ def atomic_output(path: str | os.PathLike, *, force: bool = False, mode: str = "
             msg = f"{name} {str(p)!r} appeared while writing; not overwritten (use --force)"
             raise OutputExistsError(msg)
         os.replace(tmp_path, p)
+    except OSError as exc:
+        if exc.filename is not None and exc.errno is not None:
+            raise
+        # a writer's error without the path (a full disk: "No space left on device", or
+        # numpy's "81920 requested and 7936 written" without even an errno): name the output
+        code = exc.errno
+        if code is None and _nearly_full(p.parent):
+            code = errno.ENOSPC
+        cause = exc.strerror or str(exc) or type(exc).__name__
+        raise OSError(code, f"{name} could not be written ({cause})", str(p)) from exc
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def _nearly_full(folder: Path) -> bool:
+    """Whether ``folder``'s file system has less than 1 MiB free."""
+    import shutil
+
+    try:
+        return shutil.disk_usage(folder).free < (1 << 20)
+    except OSError:
+        return False
 
 
 def _umask() -> int:

@@ -125,3 +125,29 @@ def test_interrupted_demo_removes_the_parent_folders_it_made(tmp_path, capsys, m
     (tmp_path / "mine").mkdir()
     assert main(["demo", "--out", "mine", "--no-progress"]) == 130
     assert (tmp_path / "mine").is_dir() and list((tmp_path / "mine").iterdir()) == []
+
+
+@pytest.mark.parametrize("exc", [OSError(28, "No space left on device"),
+                                 OSError("81920 requested and 7936 written")])
+def test_full_disk_names_the_output_and_leaves_nothing(tmp_path, capsys, monkeypatch, exc):
+    # on a full disk `granshear model flow-curve -o /full/fc.csv` said only "No space left on
+    # device" and the demo "81920 requested and 7936 written" (numpy's tofile, no errno)
+    import shutil
+    import types
+
+    import granshear.cli.model as cli_model
+
+    class Writer:
+        def __init__(self, fh):
+            pass
+
+        def writerow(self, row):
+            raise exc
+
+    monkeypatch.setattr(cli_model, "csv", types.SimpleNamespace(writer=Writer))
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: types.SimpleNamespace(free=4096))
+    out = tmp_path / "fc.csv"
+    assert main(["model", "flow-curve", "--U", "0.1", "-o", str(out)]) == 2
+    line, = capsys.readouterr().err.strip().splitlines()
+    assert str(out) in line and "free some space" in line, line
+    assert list(tmp_path.iterdir()) == []
