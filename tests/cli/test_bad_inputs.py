@@ -293,6 +293,7 @@ CASES = [
     (["profiles", "{tracks}", "--center", "160", "-24", "--inner-radius", "80",
       "--grain-diameter", "12", "--fps", "1e300", "-o", "{out}.csv"], ["fps"]),
     (["demo", "--out", "{good_json}", "--no-progress"], ["is a file"]),  # "Not a directory"
+    (["dynamics", "step", "--U1", "0.05", "--U2", "0.05", "-o", "{out}.csv"], ["U2"]),  # > 3 min
 ]
 
 

@@ -472,6 +472,12 @@ def step_response(closure: Closure, U1: float, U2: float, height: float, *,
     TransientResult
     """
     U1, U2 = check_speeds(U1, "U1"), check_speeds(U2, "U2")
+    if speed is None and abs(U2 / U1 - 1.0) < 1e-9:
+        # nothing relaxes: the implicit integrator then stalls on rounding for minutes
+        # (--U1 0.05 --U2 0.05 ran > 3 min) and the relaxation time is undefined
+        raise InvalidParameterError(
+            f"U1 = {U1:g} and U2 = {U2:g} are the same wall speed: a step response needs "
+            "two different speeds (--U1, --U2)")
     if not (math.isfinite(float(t_end)) and float(t_end) > 0):
         raise InvalidParameterError(f"t_end must be finite and > 0, got {t_end!r}")
     if not (t_ramp >= 0 and t_ramp < t_end):
