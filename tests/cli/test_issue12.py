@@ -183,6 +183,18 @@ def test_track_says_wrote_and_warns_on_a_wrong_center(tmp_path, capsys, movies):
     assert any("--center" in w for w in side["warnings"])
 
 
+@pytest.mark.parametrize("checkpoint", [False, True])
+def test_track_movie_of_noise_says_no_grains(tmp_path, movies, checkpoint):
+    """The flow link finds no flow in noise, but the verdict is that there are no grains
+    (in memory and streamed from a checkpoint's chunk files)."""
+    from granshear.errors import InputDataError
+    from granshear.measure.tracking import track_movie
+
+    kw = {"checkpoint": tmp_path / "ck", "lean": True} if checkpoint else {}
+    with pytest.raises(InputDataError, match="no grain-like features"):
+        track_movie(str(movies["noise"]), 12, progress=False, **kw)
+
+
 def test_track_pure_noise_is_an_error(tmp_path, capsys, movies):
     out = tmp_path / "n.csv"
     assert main(["track", str(movies["noise"]), "--diameter", "12", "-o", str(out),

@@ -401,8 +401,12 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                    "chunk_frames": chunk_frames})
     t0 = time.perf_counter()
     if stream:
-        res = _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range,
-                                iterations, progress, outlier_threshold, checkpoint)
+        try:
+            res = _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range,
+                                    iterations, progress, outlier_threshold, checkpoint)
+        except InputDataError as exc:
+            _raise_if_noise(exc, lambda: _feature_sample(chunk_info["files"]), D, params)
+            raise
         res.parameters.update(params)
         res.diagnostics["timing_s"] = timing | {"link": time.perf_counter() - t0}
         if owned:
@@ -414,9 +418,14 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         diag = link_diagnostics(tracks, None, None, D) | {"search_range_px": sr}
         lr = None
     else:
-        lr = link_flow(features, grain_diameter=D, center=center, inner_radius=inner_radius,
-                       search_range=search_range, iterations=iterations, progress=progress,
-                       outlier_threshold=outlier_threshold)
+        try:
+            lr = link_flow(features, grain_diameter=D, center=center,
+                           inner_radius=inner_radius, search_range=search_range,
+                           iterations=iterations, progress=progress,
+                           outlier_threshold=outlier_threshold)
+        except InputDataError as exc:
+            _raise_if_noise(exc, lambda: features, D, params)
+            raise
         tracks, diag = lr.tracks, lr.diagnostics | {"history": lr.history,
                                                      "success": lr.success,
                                                      "message": lr.message}
@@ -430,6 +439,45 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     if owned:
         movie.close()
     return TrackResult(tracks=tracks, locate=lp, link=lr, parameters=params, diagnostics=diag)
+
+
+def _feature_sample(files, n_frames: int = 200) -> pd.DataFrame:
+    """The features of the first chunk files, up to about ``n_frames`` frames."""
+    parts, seen = [], 0
+    for a, b, p, *_ in files:
+        parts.append(pd.read_parquet(p, columns=["frame", "x", "y"]))
+        seen += b - a
+        if seen >= n_frames:
+            break
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(
+        columns=["frame", "x", "y"])
+
+
+def _raise_if_noise(exc, sample, D, params) -> None:
+    """When the flow link failed, say so if the features are not grains at all.
+
+    A movie of noise has no detectable flow either, but the useful message is that it
+    shows no grains (:func:`granshear.measure.quality.assess_tracks`): judged on plain
+    links of a sample of the features (up to 200 frames).
+    """
+    from .quality import assess_tracks
+
+    feats = sample()
+    feats = feats[feats["frame"] < feats["frame"].min() + 200] if len(feats) else feats
+    if len(feats) == 0 or feats["frame"].nunique() < 3:
+        return
+    # the flow link's own search range: half the median nearest-neighbour distance
+    ds = []
+    for _, g in feats.groupby("frame"):
+        if len(g) > 1:
+            xy = g[["x", "y"]].to_numpy(dtype=float)
+            ds.append(cKDTree(xy).query(xy, k=2)[0][:, 1])
+    if not ds:
+        return
+    tracks = link_plain(feats, 0.5 * float(np.median(np.concatenate(ds))))
+    diag = link_diagnostics(tracks, None, None, D)
+    assess_tracks(tracks, {"n_frames": int(feats["frame"].nunique()),
+                           "diameter": params.get("diameter")}, diag)
 
 
 def _link_chunk_files(chunk_info, lp, D, center, inner_radius, search_range, iterations,
