@@ -4,10 +4,13 @@ Inputs (not committed: raw dumps and movies):
   RUN      an annular 'granshear dem run' folder (Sec. 10 of docs/validation.md)
   MOVIE    'granshear dem render RUN -o MOVIE' (defaults: 10 px/d, stride 1)
   TRACKS   tracks of MOVIE (granshear track, the default touching-grain fit), parquet
-  DEMO     folder with prescribed_profiles.csv and cmp_none/, cmp_fit/ profiles + fit.json
-           of the demo's synthetic movie tracked with --refine none / fit
+  OUT      the folder the tables and the figure go to (docs/validation)
+  DEMO     optional: folder with prescribed_profiles.csv and cmp_none/, cmp_fit/ profiles +
+           fit.json of the demo's synthetic movie tracked with --refine none / fit; without
+           it camera_synthetic_refine.csv (+ _fit.json) are left as they are and the
+           figure's third panel is read from that committed table
 
-    python benchmarks/camera_validation.py MOVIE TRACKS DEMO docs/validation
+    python benchmarks/camera_validation.py MOVIE TRACKS docs/validation [DEMO]
 """
 
 from __future__ import annotations
@@ -25,9 +28,9 @@ from granshear.measure.interval import extrapolate_to_zero_interval, profiles_at
 STRIDES = (1, 2, 3, 5, 10)
 
 
-def main(movie, tracks, demo, out):
+def main(movie, tracks, out, demo=None):
     out = Path(out)
-    tracks = pd.read_parquet(tracks)
+    tracks = pd.read_parquet(tracks) if str(tracks).endswith(".parquet") else pd.read_csv(tracks)
     g = read_camera_geometry(movie)
     # (1) pipeline against the truth at several strides, and each noise correction
     rows = []
@@ -62,6 +65,10 @@ def main(movie, tracks, demo, out):
     z = pd.concat(zrows, ignore_index=True)
     z.to_csv(out / "camera_dem_zero_interval.csv", index=False, float_format="%.5g")
     # (3) the demo's synthetic movie: trackpy's centroids against the refinement
+    if demo is None:
+        s = pd.read_csv(out / "camera_synthetic_refine.csv")
+        figure(cmp, z, s, part, out / "camera_dem.png")
+        return
     demo = Path(demo)
     p = pd.read_csv(demo / "prescribed_profiles.csv")
     srows, fits = [], {}
@@ -122,4 +129,4 @@ def figure(cmp, z, s, part, path):
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:5])
+    main(*sys.argv[1:])
