@@ -94,10 +94,11 @@ def _run(args: argparse.Namespace) -> int:
                "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
         raise InvalidParameterError(msg)
     px_per_mm = _px_per_mm(args, exp, diameter)
+    center_used = _offset_center(args.position_offset, center)
     y_max = args.y_max
     if y_max is None and exp is not None and exp.gap_px is not None:
         y_max = exp.gap_px / diameter
-    kw = {"center": center, "inner_radius": inner, "grain_diameter": diameter,
+    kw = {"center": center_used, "inner_radius": inner, "grain_diameter": diameter,
           "bin_width": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
           "static_error": args.static_error, "noise_source": args.noise_source,
           "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max}
@@ -119,7 +120,10 @@ def _run(args: argparse.Namespace) -> int:
               "inner_radius_px": inner, "grain_diameter_px": diameter,
               "bin_width_d": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
               "grain_diameter_mm": args.grain_diameter_mm, "static_error_px": args.static_error,
-              "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max}
+              "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
+              "position_offset_px": (list(args.position_offset)
+                                     if args.position_offset is not None else None),
+              "center_px_used": list(center_used) if center_used is not None else None}
     meta = dict(res.metadata)
     warnings = meta.pop("warnings", [])
     write_sidecar(out, command="profiles", command_line=getattr(args, "command_line", None),
@@ -166,6 +170,28 @@ def _streamed(args, out, kw):
         raise
     res.metadata["input"] = {"read": "in windows of frames", "window_rows": args.window_rows}
     return res, ckpt
+
+
+def _offset_center(offset, center):
+    """The centre that makes every position count as shifted by ``offset`` (px).
+
+    The profiles use positions only relative to the centre (``y = |x - c| - R``; steps
+    do not change under a common shift), so adding ``offset`` to every feature is
+    exactly subtracting it from the centre.
+    """
+    if offset is None:
+        return center
+    import math
+
+    if not all(math.isfinite(v) for v in offset):
+        msg = f"--position-offset must be two finite numbers in px, got {list(offset)}"
+        raise InvalidParameterError(msg)
+    if center is None:
+        msg = ("--position-offset needs the cell centre: pass --center CX CY or give "
+               "[cell] center_px in --experiment (an estimated centre would follow the "
+               "features and absorb part of the offset)")
+        raise InvalidParameterError(msg)
+    return (center[0] - offset[0], center[1] - offset[1])
 
 
 def _px_per_mm(args, exp, diameter_px):
@@ -220,6 +246,10 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")
     p.add_argument("--y-max", type=float, metavar="Y", help="outer edge of the last bin (d)")
+    p.add_argument("--position-offset", nargs=2, type=float, metavar=("DX", "DY"),
+                   help="add DX, DY px to every position before binning: the measured offset "
+                   "of the located spots from the grains' centres under a fixed light (the "
+                   "highlight; docs/validation.md Sec. 10 (h)); needs the centre")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
