@@ -10,7 +10,10 @@ neighbours), fits a circle to those points (or takes the centroid of the spot's
 support above the gap level) and reports that centre relative to the located position: the offset a user would add
 to every feature to put it on the disc.  The truth beside a rendered movie (the
 median of feature - true centre over matched features) says whether that is right;
-it is read for the comparison only.
+it is read for the comparison only.  For an annular movie the decentring of the
+first layer's ring about the cell's centre is reported too (``ring_offset``: the
+cell's symmetry says the true ring is centred), alone and relative to the truth's own
+ring.
 
     python benchmarks/camera_outline.py MOVIE TRACKS [MOVIE TRACKS ...]
 
@@ -97,6 +100,25 @@ def outline_centres(spot, h, D, n_rays=72):
     return out
 
 
+def ring_offset(table, g, hi=1.4):
+    """Decentring (d) of the first layer's ring about the cell's centre (annular only).
+
+    The distances ``r`` from the centre of the positions within ``hi`` d of the inner
+    wall, fitted as ``r0 + sx cos(theta) + sy sin(theta)``: a common shift ``s`` of all
+    positions gives ``(sx, sy) = s``; a packing centred on the axis gives zero.
+    Returns (sx, sy), their standard errors, and the number of positions used.
+    """
+    c = np.asarray(g["center_px"], float)
+    R, D = float(g["inner_radius_px"]), float(g["px_per_d"])
+    dx, dy = table["x"].to_numpy() - c[0], table["y"].to_numpy() - c[1]
+    r, th = np.hypot(dx, dy), np.arctan2(dy, dx)
+    m = (r > R) & (r < R + hi * D)
+    A = np.c_[np.ones(m.sum()), np.cos(th[m]), np.sin(th[m])]
+    coef = np.linalg.lstsq(A, r[m], rcond=None)[0]
+    cov = np.linalg.inv(A.T @ A) * np.var(r[m] - A @ coef)
+    return coef[1:] / D, np.sqrt(np.diag(cov))[1:] / D, int(m.sum())
+
+
 def truth_offset(tracks, truth, D):
     """Median feature - true centre (px) over features within 0.3 D of a true grain."""
     d0 = []
@@ -130,6 +152,13 @@ def main(*args):
             c = c / D
             print(f"  {name:>14}: ({c[0]:+.4f}, {c[1]:+.4f}) d, "
                   f"{100 * np.dot(c, t) / np.dot(t, t):+.0f} % of the truth's offset", flush=True)
+        if g.get("geometry") == "annular":
+            (sc, ec, n), (st, et, _) = ring_offset(tr, g), ring_offset(truth, g)
+            for name, c in (("ring, camera", -sc), ("ring, - truth's", st - sc)):
+                print(f"  {name:>14}: ({c[0]:+.4f}, {c[1]:+.4f}) d, "
+                      f"{100 * np.dot(c, t) / np.dot(t, t):+.0f} % of the truth's offset "
+                      f"(the truth's own ring: ({st[0]:+.4f}, {st[1]:+.4f}) +- {et[0]:.4f} d; "
+                      f"{n} positions)", flush=True)
 
 
 if __name__ == "__main__":
