@@ -4,11 +4,11 @@ A fixed light puts every spot's brightness centre off the grain's centre (the
 highlight, docs/validation.md Sec. 10 (f), (g)).  The grain's *outline* (its limb,
 where the brightness falls steeply into the dark gaps) should not move with the light.
 This measures, from the movie and its tracks alone, the mean spot around the located
-positions on a 0.25 px grid (all features of a few sample frames), finds along 36
-rays the radius of its steepest fall (or of its darkest point, the gap to the
-neighbours), fits a circle to those points (or takes the centroid of the spot's
-support above the gap level) and reports that centre relative to the located position: the offset a user would add
-to every feature to put it on the disc.  The truth beside a rendered movie (the
+positions on a 0.25 px grid (all features of 10 sample frames), finds along 72 rays
+the radius of its steepest fall (or of its darkest point, the gap to the neighbours),
+fits a circle to those points (or takes the centroid of the spot's support above the
+gap level) and reports that centre relative to the located position: the offset a
+user would add to every feature to put it on the disc.  The truth beside a rendered movie (the
 median of feature - true centre over matched features) says whether that is right;
 it is read for the comparison only.  For an annular movie the decentring of the
 first layer's ring about the cell's centre is reported too (``ring_offset``: the
