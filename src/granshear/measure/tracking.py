@@ -74,8 +74,8 @@ from scipy.spatial import cKDTree
 from ..errors import InputDataError, InvalidParameterError
 from ..units import require_positive
 from .flowfield import (
-    FlowGeometry, FlowProfile, _frame_groups, _pair_profile, _pair_scales, _scale_of,
-    _scale_summary, _steps, _track_profile, _track_scales, estimate_geometry,
+    FlowGeometry, FlowProfile, _scale_of,
+    _steps, estimate_geometry,
 )
 from .locate import (
     LocateParameters, _quiet_trackpy, default_locate_parameters, locate_diagnostics,
@@ -84,7 +84,6 @@ from .locate import (
 from .linking import (
     OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs, spot_appearance,
 )
-from .progress import progress_bar
 from .reading import Movie, open_movie
 
 __all__ = [
