@@ -153,7 +153,7 @@ def main(*args):
             print(f"  {name:>14}: ({c[0]:+.4f}, {c[1]:+.4f}) d, "
                   f"{100 * np.dot(c, t) / np.dot(t, t):+.0f} % of the truth's offset", flush=True)
         if g.get("geometry") == "annular":
-            (sc, _ec, n), (st, _et, _) = ring_offset(tr, g), ring_offset(truth, g)
+            (sc, _ec, n), (st, et, _) = ring_offset(tr, g), ring_offset(truth, g)
             for name, c in (("ring, camera", -sc), ("ring, - truth's", st - sc)):
                 print(f"  {name:>14}: ({c[0]:+.4f}, {c[1]:+.4f}) d, "
                       f"{100 * np.dot(c, t) / np.dot(t, t):+.0f} % of the truth's offset "
