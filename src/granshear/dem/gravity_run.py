@@ -44,7 +44,7 @@ from .parse import read_dump
 from .profiles import block_mean
 
 __all__ = ["run_gravity_cell", "reduce_gravity_run", "gravity_processor_grid", "layer_profiles", "read_gravity_series",
-           "max_overlap"]
+           "max_overlap", "gap_coordinates", "free_surface"]
 
 log = logging.getLogger(__name__)
 
@@ -274,6 +274,28 @@ def layer_profiles(ypos, vflow, vgrad, mask, *, edges, n_blocks: int = 8) -> pd.
     return pd.DataFrame(rows)
 
 
+def gap_coordinates(config: GravityCellConfig, frames) -> tuple[np.ndarray, ...]:
+    """Each grain's distance from the moving wall and its velocity along the flow and
+    across the gap, arrays ``(frames, grains)`` (d, ``(g d)^1/2``).
+
+    Planar: ``y``, ``v_x``, ``v_y``.  Annular: ``r - R`` (``R`` the inner radius), the
+    azimuthal and the radial velocity.  ``frames`` maps the dump columns to arrays.
+    """
+    x, y = frames["x"], frames["y"]
+    if config.geometry == "annular":
+        rr = np.hypot(x, y)
+        ct, st = x / rr, y / rr
+        return (rr - config.inner_radius, -st * frames["vx"] + ct * frames["vy"],
+                ct * frames["vx"] + st * frames["vy"])
+    return y, frames["vx"], frames["vy"]
+
+
+def free_surface(frames) -> np.ndarray:
+    """The free surface per frame, ``(frames, 1)`` (d): the 95th percentile of the
+    grains' tops ``z + radius``."""
+    return np.percentile(frames["z"] + frames["radius"], 95, axis=1)[:, None]
+
+
 def reduce_gravity_run(config: GravityCellConfig, outdir, *, engine: dict | None = None,
                        force: bool = False, bin_width: float = 1.0, top_layer: float = 1.5,
                        n_blocks: int = 8, wallclock: float = math.nan) -> dict:
@@ -293,19 +315,10 @@ def reduce_gravity_run(config: GravityCellConfig, outdir, *, engine: dict | None
     fr_err = abs(fr) * math.hypot(fsh_err / fsh, fno_err / fno)
     x, y, z = frames["x"], frames["y"], frames["z"]
     r = frames["radius"]
-    if config.geometry == "annular":
-        rr = np.hypot(x, y)
-        ct, st = x / rr, y / rr
-        vflow = -st * frames["vx"] + ct * frames["vy"]
-        vgrad = ct * frames["vx"] + st * frames["vy"]
-        ypos = rr - config.inner_radius
-        lx = None
-    else:
-        vflow, vgrad, ypos = frames["vx"], frames["vy"], y
-        lx = config.lx_lattice
+    ypos, vflow, vgrad = gap_coordinates(config, frames)
+    lx = None if config.geometry == "annular" else config.lx_lattice
     top = z + r
-    # the free surface per frame: the 95th percentile of the grains' tops
-    surface = np.percentile(top, 95, axis=1)[:, None]
+    surface = free_surface(frames)
     in_top = top >= surface - top_layer
     mid = 0.5 * np.median(surface)
     in_bulk = np.abs(z - mid) <= 1.0

@@ -527,7 +527,9 @@ def write_finite_size(dirs, outdir, *, force: bool = True, base_run: str | None 
 
 
 def _cell_key(par: dict) -> tuple:
-    return (float(par["lx"]), float(par["fill_height"]), float(par["gap"]),
+    annular = par.get("geometry", "planar") == "annular"
+    return (float(par["lx"]) if not annular else -float(par["inner_radius"]),
+            float(par["fill_height"]), float(par["gap"]),
             float(par.get("gravity", 1.0)), int(par["seed"]))
 
 
@@ -536,18 +538,24 @@ def split_gravity_runs(dirs) -> dict:
 
     ``stick_slip``: the spring-driven runs.  Of the speed-driven runs, ``flow_curve``: those
     of the most common cell (size, gap, gravity and seed: the base cell the flow curve is
-    measured in); ``finite_size``: every speed-driven run at a wall speed run in more than
-    one cell (the base run at that speed included).
+    measured in); ``cells``: the annular runs and the planar runs of another gap than the
+    base cell's (the issue's large cells, :mod:`granshear.dem.gravity_cells`);
+    ``finite_size``: every other speed-driven run at a wall speed run in more than one
+    cell (the base run at that speed included).
     """
     dirs = [Path(d) for d in dirs]
     par = {d: _sidecar(d)["parameters"] for d in dirs}
     spring = [d for d in dirs if par[d].get("drive") == "spring"]
     speed = [d for d in dirs if par[d].get("drive") != "spring"]
-    out = {"flow_curve": [], "stick_slip": spring, "finite_size": []}
+    out = {"flow_curve": [], "stick_slip": spring, "finite_size": [], "cells": []}
     if speed:
         keys = [_cell_key(par[d]) for d in speed]
-        base = max(set(keys), key=lambda k: (keys.count(k), -k[0] * k[1]))
+        base = max(set(keys), key=lambda k: (keys.count(k), -abs(k[0]) * k[1]))
         out["flow_curve"] = [d for d, k in zip(speed, keys) if k == base]
+        out["cells"] = [d for d, k in zip(speed, keys) if k != base and (
+            par[d].get("geometry", "planar") == "annular" or k[2] != base[2])]
+        speed = [d for d in speed if d not in out["cells"]]
+        keys = [_cell_key(par[d]) for d in speed]
         cells: dict[float, set] = {}
         for d, k in zip(speed, keys):
             cells.setdefault(round(float(par[d]["speed"]), 9), set()).add(k)
