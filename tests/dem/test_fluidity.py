@@ -173,3 +173,50 @@ def test_run_fields_refuses_a_run_without_stresses(tmp_path):
     (tmp_path / "gravity_profiles.csv.meta.json").write_text(json.dumps(side))
     with pytest.raises(InputDataError, match="dump_stress"):
         run_fields(tmp_path)
+
+
+def _ring(rng, *, R=6.0, frames=8, n=6000, omega=0.0, tau=0.0, shear=0.0):
+    """Grains uniform in area in the annulus R < r < R + GAP, swirling at v_theta =
+    omega r + shear (R + GAP - r), each carrying the contact stress of a pure azimuthal
+    shear sigma_r theta = tau on a pressure of 2, in Cartesian components."""
+    r = np.sqrt(rng.uniform(R**2, (R + GAP) ** 2, (frames, n)))
+    th = rng.uniform(0, 2 * np.pi, (frames, n))
+    c, s = np.cos(th), np.sin(th)
+    vt = omega * r + shear * (R + GAP - r)
+    out = {"radius": np.full((frames, n), 0.5), "x": r * c, "y": r * s,
+           "z": rng.uniform(0, H, (frames, n)), "vx": -s * vt, "vy": c * vt,
+           "vz": np.zeros((frames, n))}
+    # sigma = -2 I + tau (e_r e_theta + e_theta e_r)
+    out.update(zip(STRESS_DUMP_COLUMNS, (-2 - 2 * tau * s * c, -2 + 2 * tau * s * c,
+                                         np.full_like(r, -2.0), tau * (c * c - s * s),
+                                         0 * r, 0 * r)))
+    return out
+
+
+def test_annulus_fields_rotate_the_stress_and_see_no_shear_in_a_rigid_rotation(rng):
+    from granshear.dem.fluidity import cylindrical_frames
+
+    R = 6.0
+    kw = dict(lx=None, y_edges=np.arange(0, GAP + 0.1, 1.0), z_edges=[0.0, H], n_blocks=4,
+              inner_radius=R)
+    rigid = stress_fields(cylindrical_frames(_ring(rng, omega=0.05, tau=0.3), inner_radius=R),
+                          **kw)
+    # v_theta = omega r: no strain (the planar dV/dy would be omega = 0.05).  What is left
+    # is the bins' mean radius lying off their centres (uniform in area: dr^2/(12 r)) and
+    # the one-sided differences at the two edge bins: below 2% of omega
+    assert np.nanmax(np.abs(rigid["gdot"])) < 0.02 * 0.05
+    n = len(_ring(rng)["x"][0])
+    r_c = R + rigid["y"]
+    # the ring's volume 2 pi r dr dz, the stress sums of the grains in it: sigma = S N / V
+    expect_n = 8 * n * 2 * r_c * 1.0 / ((R + GAP) ** 2 - R**2)
+    np.testing.assert_allclose(rigid["n_samples"], expect_n, rtol=0.08)
+    vol = 2 * np.pi * r_c * 1.0 * H
+    np.testing.assert_allclose(rigid["sxy"], 0.3 * rigid["n_samples"] / 8 / vol, rtol=1e-9)
+    np.testing.assert_allclose(rigid["syy"], -2 * rigid["n_samples"] / 8 / vol, rtol=1e-9)
+    sheared = stress_fields(cylindrical_frames(_ring(rng, shear=0.02), inner_radius=R), **kw)
+    # v = s (R + GAP - r): r d(v/r)/dr = -s (R + GAP)/r; interior bins (centred
+    # differences); 1%: the bins' mean radius off their centres, as above
+    inner = sheared.iloc[1:-1]
+    np.testing.assert_allclose(inner["gdot"], 0.02 * (R + GAP) / (R + inner["y"]), rtol=0.01)
+    with pytest.raises(InvalidParameterError, match="inner_radius"):
+        stress_fields(cylindrical_frames(_ring(rng), inner_radius=R), **{**kw, "inner_radius": -1})

@@ -186,3 +186,18 @@ def test_committed_cell_bands_regenerate_from_the_committed_profiles():
                 want = getattr(r, col)
                 if math.isfinite(want):
                     assert again.loc[r.layer, col] == pytest.approx(want, rel=2e-3), (run, r.layer, col)
+
+
+def test_report_row_per_cell(tmp_path, rng):
+    from granshear.dem.report import load_validation, validation_html
+
+    cfg = GravityCellConfig(geometry="annular", inner_radius=6, gap=8, fill_height=8,
+                            speed=0.2)
+    cell = fake_run(tmp_path / "ann", U=0.2, friction=0.45, err=0.004, cfg=cfg)
+    _profiles(cell, 2.0, 3.0)
+    _write_run_dump(cell, cfg, _bed(rng, cfg, frames=8, n=2000))
+    ref = fake_run(tmp_path / "fc_U0.2", U=0.2, friction=0.38)
+    write_cells_study([cell], tmp_path / "val", reference_dirs=[ref])
+    text = validation_html(load_validation(tmp_path / "val"))
+    assert "annulus R = 6 d, gap 8 d" in text and "0.45 ± 0.004" in text
+    assert "base cell (" in text and "0.38" in text and "delta 4.7" in text

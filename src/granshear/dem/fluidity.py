@@ -44,7 +44,7 @@ from .config import DENSITY
 from .gravity import STRESS_DUMP_COLUMNS
 from .study import fit_power_law
 
-__all__ = ["stress_fields", "weight_check", "lithostatic_gradient", "zhang_kamrin_test",
+__all__ = ["stress_fields", "cylindrical_frames", "weight_check", "lithostatic_gradient", "zhang_kamrin_test",
            "run_fields", "FIELD_COLUMNS"]
 
 #: per-bin quantities of :func:`stress_fields` that carry a block error ``<name>_err``
@@ -72,7 +72,7 @@ def _bin_sums(frames: dict, iy, iz, ny, nz, sel):
     return out
 
 
-def _fields(sums, *, n_frames, vbin, ny, nz, dy, min_count):
+def _fields(sums, *, n_frames, vbin, ny, nz, dy, min_count, r_centre=None):
     """Bin fields from the sums of :func:`_bin_sums` over ``n_frames`` frames."""
     c = sums["count"]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -87,8 +87,13 @@ def _fields(sums, *, n_frames, vbin, ny, nz, dy, min_count):
         mu = np.abs(sig["xy"]) / p
         dv = np.sqrt((kin["xx"] + kin["yy"] + kin["zz"]) / M)
         Vx = V["vx"].reshape(ny, nz)
-        gdot = np.abs(np.gradient(Vx, dy, axis=0)).ravel() if ny > 1 else np.full(c.shape,
-                                                                                  np.nan)
+        if ny > 1:
+            dVdy = np.gradient(Vx, dy, axis=0)
+            if r_centre is not None:  # annulus: r d(V/r)/dr = dV/dr - V/r
+                dVdy = dVdy - Vx / r_centre[:, None]
+            gdot = np.abs(dVdy).ravel()
+        else:
+            gdot = np.full(c.shape, np.nan)
         g = gdot / mu
         out = {"phi": sums["vol"] / vol, "V": V["vx"], "dv": dv,
                "sxx": sig["xx"], "syy": sig["yy"], "szz": sig["zz"], "sxy": sig["xy"],
@@ -96,9 +101,46 @@ def _fields(sums, *, n_frames, vbin, ny, nz, dy, min_count):
     return out
 
 
-def stress_fields(frames, *, lx: float, y_edges, z_edges, n_blocks: int = 8,
-                  min_count: int = 20) -> pd.DataFrame:
-    """Stress, shear rate and fluidity per ``(y, z)`` bin of the planar gravity cell.
+def cylindrical_frames(frames, *, inner_radius: float) -> dict:
+    """The annulus' grains in the gap's frame: ``x`` along the flow (azimuthal), ``y``
+    across the gap (``r - inner_radius``), ``z`` up.
+
+    Returns a dict of arrays with ``y = r - R``, ``vx = v_theta``, ``vy = v_r`` and, if
+    present, the contact stresses rotated (``c_sa[1..6]`` become ``theta theta, r r,
+    z z, theta r, theta z, r z``); the other columns unchanged.  Units as the input.
+    """
+    if not (math.isfinite(inner_radius) and inner_radius > 0):
+        raise InvalidParameterError(f"inner_radius must be finite and > 0, got {inner_radius!r}")
+    x, y = np.asarray(frames["x"], float), np.asarray(frames["y"], float)
+    r = np.hypot(x, y)
+    c, s = x / r, y / r
+    out = {k: np.asarray(frames[k]) for k in frames}
+    vx, vy = np.asarray(frames["vx"], float), np.asarray(frames["vy"], float)
+    out["x"] = np.arctan2(y, x) * r  # arc length at the grain's radius
+    out["y"] = r - inner_radius
+    out["vx"], out["vy"] = -s * vx + c * vy, c * vx + s * vy
+    if all(col in frames for col in STRESS_DUMP_COLUMNS):
+        sxx, syy, szz, sxy, sxz, syz = (np.asarray(frames[col], float)
+                                        for col in STRESS_DUMP_COLUMNS)
+        rot = (s * s * sxx - 2 * s * c * sxy + c * c * syy,       # theta theta
+               c * c * sxx + 2 * s * c * sxy + s * s * syy,       # r r
+               szz,
+               s * c * (syy - sxx) + (c * c - s * s) * sxy,       # theta r
+               -s * sxz + c * syz,                                # theta z
+               c * sxz + s * syz)                                 # r z
+        out.update(zip(STRESS_DUMP_COLUMNS, rot))
+    return out
+
+
+def stress_fields(frames, *, lx: float | None, y_edges, z_edges, n_blocks: int = 8,
+                  min_count: int = 20, inner_radius: float | None = None) -> pd.DataFrame:
+    r"""Stress, shear rate and fluidity per ``(y, z)`` bin of the gravity cell.
+
+    Planar cell: bins are slabs ``lx dy dz``.  Annulus (``inner_radius`` given, frames
+    from :func:`cylindrical_frames`): bins are rings of volume ``2 pi (R + y) dy dz``,
+    ``x``/``y`` components are azimuthal/radial, and the shear rate is
+    :math:`\dot\gamma = |\partial_r V - V/r|` (the rate of strain of a swirl; zero
+    for a rigid rotation).
 
     Parameters
     ----------
@@ -106,8 +148,9 @@ def stress_fields(frames, *, lx: float, y_edges, z_edges, n_blocks: int = 8,
         Arrays ``(frames, grains)``: ``radius, y, z, vx, vy, vz`` and the contact
         stresses ``STRESS_DUMP_COLUMNS`` (``m g d``), as
         :func:`granshear.dem.parse.read_dump` returns them.
-    lx : float
-        Periodic length along the flow (d): a bin's volume is ``lx dy dz``.
+    lx : float or None
+        Periodic length along the flow (d): a bin's volume is ``lx dy dz`` (None
+        with ``inner_radius``).
     y_edges, z_edges : array_like
         Bin edges across the gap (from the moving wall) and in height (d); the
         ``y`` bins must be uniform (the shear rate is a centred difference).
@@ -115,6 +158,8 @@ def stress_fields(frames, *, lx: float, y_edges, z_edges, n_blocks: int = 8,
         Blocks of frames for the errors.
     min_count : int
         Fewest grain-frames for a bin's values (else NaN), per block.
+    inner_radius : float, optional
+        The annulus' inner radius ``R`` (d): ring bins and the cylindrical shear rate.
 
     Returns
     -------
@@ -135,8 +180,10 @@ def stress_fields(frames, *, lx: float, y_edges, z_edges, n_blocks: int = 8,
     dy = np.diff(ye)
     if not np.allclose(dy, dy[0], rtol=1e-9):
         raise InvalidParameterError("y_edges must be uniform (centred differences)")
-    if not (math.isfinite(lx) and lx > 0):
+    if inner_radius is None and not (lx is not None and math.isfinite(lx) and lx > 0):
         raise InvalidParameterError(f"lx must be finite and > 0, got {lx!r}")
+    if inner_radius is not None and not (math.isfinite(inner_radius) and inner_radius > 0):
+        raise InvalidParameterError(f"inner_radius must be finite and > 0, got {inner_radius!r}")
     arr = {c: np.asarray(frames[c], float) for c in need}
     F = arr["y"].shape[0]
     if F < 2:
@@ -147,8 +194,13 @@ def stress_fields(frames, *, lx: float, y_edges, z_edges, n_blocks: int = 8,
     iz = np.digitize(arr["z"], ze) - 1
     inside = (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
     iy, iz = np.clip(iy, 0, ny - 1), np.clip(iz, 0, nz - 1)
-    vbin = lx * dy[0] * np.diff(ze)[None, :].repeat(ny, 0).ravel()
-    kw = dict(vbin=vbin, ny=ny, nz=nz, dy=dy[0])
+    dz = np.diff(ze)[None, :].repeat(ny, 0)
+    if inner_radius is None:
+        vbin, r_centre = (lx * dy[0] * dz).ravel(), None
+    else:
+        r_centre = inner_radius + 0.5 * (ye[1:] + ye[:-1])
+        vbin = (2 * math.pi * r_centre[:, None] * dy[0] * dz).ravel()
+    kw = dict(vbin=vbin, ny=ny, nz=nz, dy=dy[0], r_centre=r_centre)
     per = []
     for blk in np.array_split(np.arange(F), n_blocks):
         sub = {c: a[blk].ravel() for c, a in arr.items()}
@@ -251,7 +303,8 @@ def zhang_kamrin_test(fields: pd.DataFrame, *, mask=None, min_snr: float = 2.0) 
 
 def run_fields(outdir, *, bin_width: float = 1.0, bin_height: float = 1.0,
                n_blocks: int = 8, wall_margin: float = 1.5) -> pd.DataFrame:
-    """:func:`stress_fields` of a finished planar gravity run written with ``dump_stress``.
+    """:func:`stress_fields` of a finished gravity run written with ``dump_stress``
+    (planar, or annular through :func:`cylindrical_frames`).
 
     Reads the run's sidecar (configuration, surface height) and its production
     dump.  Adds ``bulk``: bins more than ``wall_margin`` (d) from both walls, the
@@ -270,9 +323,6 @@ def run_fields(outdir, *, bin_width: float = 1.0, bin_height: float = 1.0,
     except OSError as exc:
         raise InputDataError(f"cannot read the run's sidecar in {str(out)!r}: {exc}") from None
     cfg = GravityCellConfig.from_dict(side["parameters"])
-    if cfg.geometry != "planar":
-        raise InvalidParameterError("run_fields needs a planar run (bins along the flow "
-                                    "are the periodic length)")
     if not cfg.dump_stress:
         raise InputDataError(f"{str(out)!r} was run without dump_stress (--dump-stress): "
                              "its dumps hold no stresses")
@@ -280,9 +330,13 @@ def run_fields(outdir, *, bin_width: float = 1.0, bin_height: float = 1.0,
     prod = [s for s in state["segments"] if s["kind"] == "production"][-1]
     frames = read_dump(out / WORK / f"dump_{prod['index']}.txt", dump_columns(cfg))
     h = float(side["diagnostics"]["surface_height"])
-    t = stress_fields(frames.columns, lx=cfg.lx_lattice,
+    annular = cfg.geometry == "annular"
+    cols = (cylindrical_frames(frames.columns, inner_radius=cfg.inner_radius) if annular
+            else frames.columns)
+    t = stress_fields(cols, lx=None if annular else cfg.lx_lattice,
                       y_edges=np.arange(0.0, cfg.gap + 1e-9, bin_width),
-                      z_edges=np.arange(0.0, h + bin_height, bin_height), n_blocks=n_blocks)
+                      z_edges=np.arange(0.0, h + bin_height, bin_height), n_blocks=n_blocks,
+                      inner_radius=cfg.inner_radius if annular else None)
     t["bulk"] = ((t["y"] > wall_margin) & (t["y"] < cfg.gap - wall_margin)
                  & (t["z"] > wall_margin) & (t["z"] < h - wall_margin))
     return t

@@ -17,7 +17,8 @@ and at depth:
   function of the table (so the committed table regenerates its numbers);
 * :func:`write_cells_study` -- ``gravity_cells.csv`` (one row per run and layer),
   ``gravity_cells_profiles.csv`` (the profiles those rows are fitted to) and, for the
-  planar runs with stress dumps, ``gravity_cells_fluidity.csv``; the sidecar holds the
+  runs with stress dumps, ``gravity_cells_fluidity.csv`` (:func:`granshear.dem.fluidity.run_fields`,
+  ring bins and the cylindrical shear rate in the annulus); the sidecar holds the
   wall friction of every cell against the base cell's runs at the same wall speed,
   against the finite-size error quoted for the base cell, and the theories at the
   cell's own mid-height pressure.
@@ -211,7 +212,9 @@ def cell_rows(outdir, *, slab: float = 2.0) -> tuple[pd.DataFrame, pd.DataFrame]
     Returns ``(bands, profiles)``: :func:`layer_bands` of the run's ``gravity_profiles.csv``
     (layers ``top`` and ``bulk``) and of :func:`depth_profiles`, each row with the run's
     cell (geometry, inner radius, lx, gap, filled height, grains), wall speed and wall
-    friction (block error, steadiness); the profiles with ``run`` and ``gap`` columns.
+    friction (``friction_err_blocks``: the block error of the ratio, or the propagated
+    ``friction_err`` where the run has no wall series; steadiness); the profiles with
+    ``run`` and ``gap`` columns.
     """
     run = gravity_run_row(outdir)
     side, cfg, _ = _production(outdir)
@@ -223,7 +226,8 @@ def cell_rows(outdir, *, slab: float = 2.0) -> tuple[pd.DataFrame, pd.DataFrame]
             "lx": cfg.lx_lattice if cfg.geometry == "planar" else math.nan,
             "gap": cfg.gap, "fill_height": cfg.fill_height, "n_grains": run["n_grains"],
             "seed": cfg.seed, "U": run["U"], "friction": run["friction"],
-            "friction_err_blocks": run["friction_err_blocks"], "steady": run["steady"],
+            "friction_err_blocks": _err(run), "friction_err": run["friction_err"],
+            "steady": run["steady"],
             "shear_segments": run["shear_segments"], "surface_height": run["surface_height"],
             "phi_mean": run["phi_mean"], "P_mid": run["P_mid"], "U_theory": run["U_theory"],
             "max_overlap": run["max_overlap"], "k_n": run["k_n"],
@@ -263,7 +267,9 @@ def _friction_against(row: dict, refs: list[dict], fs_rel: float | None) -> list
 
 def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, slab: float = 2.0,
                       fluidity_bin: float = 2.0) -> dict:
-    """``gravity_cells.csv``, ``gravity_cells_profiles.csv`` (and ``gravity_cells_fluidity.csv``).
+    """``gravity_cells.csv``, ``gravity_cells_profiles.csv`` (and ``gravity_cells_fluidity.csv``:
+    the fluidity fields of the runs with stress dumps in 2 d x 2 d bins, the Zhang-Kamrin
+    test of their bulk bins per run in the sidecar).
 
     ``dirs``: the finished large-cell runs (their dumps are read).  ``reference_dirs``: the
     base cell's runs (sidecars only); each cell's wall friction is compared with those at
@@ -284,9 +290,9 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
     bands, profs = pd.concat(bands, ignore_index=True), pd.concat(profs, ignore_index=True)
     refs = [gravity_run_row(d) for d in reference_dirs]
     fs_rel = None
-    fs_side = out / "gravity_finite_size.csv.meta.json"
-    if fs_side.exists():
-        summ = json.loads(fs_side.read_text())["diagnostics"]["summary"]
+    fs_side = read_sidecar(out / "gravity_finite_size.csv")
+    if fs_side:
+        summ = fs_side.get("diagnostics", {}).get("summary", {})
         fs_rel = max((v["friction"]["finite_size_error_relative"] for v in summ.values()),
                      default=None)
     runs = {}
@@ -321,18 +327,21 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
     for d in dirs:
         side = read_sidecar(d / PROFILES, required=True, what="the run's sidecar")
         par = side["parameters"]
-        if not par.get("dump_stress") or par.get("geometry", "planar") != "planar":
+        if not par.get("dump_stress"):
             continue
         row = gravity_run_row(d)
         t = run_fields(d, bin_width=fluidity_bin, bin_height=fluidity_bin).assign(
             run=d.name, U=row["U"])
-        w = weight_check(run_fields(d), width=row["gap"] - 1.0, gravity=row["gravity"])
-        inner = w[(w["z"] > 1.0) & (w["z"] < row["surface_height"] - 1.0)]
-        weights[d.name] = {"slab_ratio_min": float(inner["ratio"].min()),
-                           "slab_ratio_max": float(inner["ratio"].max()),
-                           **lithostatic_gradient(w, z_min=1.0,
-                                                  z_max=row["surface_height"] - 1.0,
-                                                  gravity=row["gravity"])}
+        if par.get("geometry", "planar") == "planar":
+            # the slabs' vertical stress against the weight above (the annulus' rings would
+            # need area weights across the gap: not checked)
+            w = weight_check(run_fields(d), width=row["gap"] - 1.0, gravity=row["gravity"])
+            inner = w[(w["z"] > 1.0) & (w["z"] < row["surface_height"] - 1.0)]
+            weights[d.name] = {"slab_ratio_min": float(inner["ratio"].min()),
+                               "slab_ratio_max": float(inner["ratio"].max()),
+                               **lithostatic_gradient(w, z_min=1.0,
+                                                      z_max=row["surface_height"] - 1.0,
+                                                      gravity=row["gravity"])}
         try:
             tests[d.name] = zhang_kamrin_test(t, mask=t["bulk"])
         except InputDataError as exc:

@@ -80,7 +80,8 @@ _TABLES = {"flow_curve": "flow_curve.csv", "constitutive_runs": "constitutive_ru
            "restitution": "model_restitution_body_force.csv",
            "gravity_flow_curve": "gravity_flow_curve.csv",
            "gravity_stick_slip": "gravity_stick_slip.csv",
-           "gravity_finite_size": "gravity_finite_size.csv"}
+           "gravity_finite_size": "gravity_finite_size.csv",
+           "gravity_cells": "gravity_cells.csv"}
 
 
 def load_validation(folder) -> dict:
@@ -375,6 +376,28 @@ def validation_html(data: dict) -> str:
         rows.append((f"frictional grains: finite-size spread at U = {_f(gfs['U'].iloc[0])} "
                      f"({int(gfs['n_grains'].min())}-{int(gfs['n_grains'].max())} grains, bulk)",
                      ", ".join(parts), ""))
+    gcl = data.get("gravity_cells")
+    if gcl is not None and len(gcl):
+        cside = data["sidecars"].get("gravity_cells", {})
+        paper = cside.get("paper_glass_beads", {})
+        for run, t in gcl.groupby("run", sort=False):
+            top = t[t["layer"] == "top"]
+            if not len(top):
+                continue
+            top = top.iloc[0]
+            cell = (f"annulus R = {_f(top['inner_radius'])} d" if top["geometry"] == "annular"
+                    else f"slab lx = {_f(top['lx'])} d")
+            base = (cside.get("runs", {}).get(run, {}).get("against_base_cell") or [{}])[0]
+            ref = (f"base cell ({base['reference_n_grains']} grains) "
+                   f"{_f(base['reference_friction'])}; " if base else "")
+            rows.append((f"frictional grains, {cell}, gap {_f(top['gap'])} d, filled "
+                         f"{_f(top['fill_height'])} d ({int(top['n_grains'])} grains, U = "
+                         f"{_f(top['U'])}): F_s/F_n; top layer delta (d), alpha",
+                         f"{_f(top['friction'])} ± {_f(top['friction_err_blocks'], '.1g')}; "
+                         f"{_f(top['delta'])} ± {_f(top['delta_err'], '.1g')}, "
+                         f"{_f(top['alpha'])} ± {_f(top['alpha_err'], '.1g')}",
+                         f"{ref}paper (glass beads) delta {_f(paper.get('delta'))}, alpha "
+                         f"{_f(paper.get('alpha'))}"))
     body = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td><td>{e(c)}</td></tr>"
                    for a, b, c in rows)
     return ("<p>Inelastic spheres sheared with LAMMPS (<code>granshear dem</code>), reduced "

@@ -19,7 +19,10 @@ table (with a JSON sidecar) plus the model columns computed here:
   :func:`granshear.dem.gravity_study.write_finite_size`) and ``gravity_stick_slip.csv``
   (the spring-driven runs beside ``granshear.dynamics``' phase diagram with the friction
   fitted to the flow curve, :func:`granshear.dem.gravity_slider.write_stick_slip_study`);
-  :func:`granshear.dem.gravity_study.split_gravity_runs` sorts the runs.
+  ``gravity_cells*.csv`` (the issue's large cells, the ~7000-grain slab and the annulus:
+  bands of the top layer, the mid-height bulk and slabs at depth, the wall friction against
+  the base cell's, :func:`granshear.dem.gravity_cells.write_cells_study`; their dumps are
+  read); :func:`granshear.dem.gravity_study.split_gravity_runs` sorts the runs.
 * ``model_body_force.csv``, ``model_annular.csv`` (:func:`compare_with_model`): the
   body-force and annular runs beside the model solved in the same configuration
   (pressure varying across the gap; annular curvature), for both choices of walls.
@@ -166,6 +169,11 @@ def build_tables(root: str | Path, outdir: str | Path) -> dict:
             base = [d.name for d in runs["finite_size"] if d in runs["flow_curve"]]
             written.update(write_finite_size(runs["finite_size"], out,
                                              base_run=base[0] if base else None))
+        if runs["cells"]:  # the issue's slab and annulus, against the base cell's runs
+            from .gravity_cells import write_cells_study
+
+            refs = list(dict.fromkeys(runs["flow_curve"] + runs["finite_size"]))
+            written.update(write_cells_study(runs["cells"], out, reference_dirs=refs))
         if runs["stick_slip"] and (out / "gravity_flow_curve.csv").exists():
             written.update(write_stick_slip_study(runs["stick_slip"],
                                                   out / "gravity_flow_curve.csv", out))
