@@ -249,7 +249,9 @@ def _friction_against(row: dict, refs: list[dict], fs_rel: float | None) -> list
     with the cell's statistical error."""
     out = []
     for r in refs:
-        if not math.isclose(r["U"], row["U"], rel_tol=1e-6):
+        # the imposed speeds: the annulus' measured wall speed is that of its wall grains'
+        # centres, a little off U at the radius R
+        if not math.isclose(r["speed"], row["speed"], rel_tol=1e-6):
             continue
         d = row["friction"] - r["friction"]
         stat = math.hypot(_err(row), _err(r))
@@ -288,7 +290,11 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
     out.mkdir(parents=True, exist_ok=True)
     bands, profs = zip(*(cell_rows(d, slab=slab) for d in dirs))
     bands, profs = pd.concat(bands, ignore_index=True), pd.concat(profs, ignore_index=True)
-    refs = [gravity_run_row(d) for d in reference_dirs]
+    def with_speed(d):
+        side = read_sidecar(Path(d) / PROFILES, required=True, what="the run's sidecar")
+        return {**gravity_run_row(d), "speed": float(side["parameters"]["speed"])}
+
+    refs = [with_speed(d) for d in reference_dirs]
     fs_rel = None
     fs_side = read_sidecar(out / "gravity_finite_size.csv")
     if fs_side:
@@ -297,7 +303,7 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
                      default=None)
     runs = {}
     for d in dirs:
-        row = gravity_run_row(d)
+        row = with_speed(d)
         th = theory_columns(pd.DataFrame([row])).iloc[0]
         runs[row["run"]] = {
             "friction": row["friction"], "friction_err_blocks": row["friction_err_blocks"],
