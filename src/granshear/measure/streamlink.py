@@ -63,6 +63,7 @@ from .progress import progress_bar
 
 __all__ = [
     "ChunkFileSource",
+    "FeatureSource",
     "StreamLinkResult",
     "TableSource",
     "link_stream",
@@ -182,8 +183,12 @@ def _select(values, k, lo, hi, cap, bins):
 _LINK_OPTIONAL = ("mass", "size")
 
 
-class _Source:
-    """Features in windows of whole consecutive frames, rows sorted by frame."""
+class FeatureSource:
+    """Features in windows of whole consecutive frames, rows sorted by frame.
+
+    The base of :class:`TableSource` (a table in memory) and :class:`ChunkFileSource`
+    (the chunk files of a checkpoint); :func:`link_stream` reads either.
+    """
 
     columns: tuple
     frames: np.ndarray   # frames that have features, ascending
@@ -208,7 +213,7 @@ class _Source:
         raise NotImplementedError
 
 
-class TableSource(_Source):
+class TableSource(FeatureSource):
     """An in-memory feature table (``frame``, ``x``, ``y``, ...), in windows of
     ``window_frames`` frames; rows stably sorted by frame, as linking orders them."""
 
@@ -238,7 +243,7 @@ class TableSource(_Source):
         return self._pos[self._starts[k]:self._starts[k + 1]]
 
 
-class ChunkFileSource(_Source):
+class ChunkFileSource(FeatureSource):
     """The chunk files of :func:`granshear.measure.chunked.locate_chunked`, one per window.
 
     Each window holds the link columns (``x, y`` and, if present, ``mass, size``),
@@ -316,7 +321,7 @@ class ChunkFileSource(_Source):
 class FrameGroups(Mapping):
     """Positions per frame (frame -> (n, 2) px), read from the source on demand."""
 
-    def __init__(self, source: _Source):
+    def __init__(self, source: FeatureSource):
         self.source = source
 
     def __getitem__(self, t):
@@ -706,7 +711,7 @@ def _prediction_change(source, spacing, old, new):
     return change, p99
 
 
-def link_stream(source: _Source, *, grain_diameter: float, spacing: float | None = None,
+def link_stream(source: FeatureSource, *, grain_diameter: float, spacing: float | None = None,
                 center=None, inner_radius=None, search_range: float | None = None,
                 iterations: int = 3, tol: float = 0.02, strip: float = 0.25,
                 progress: bool = False, outlier_threshold=OUTLIER_THRESHOLD,
@@ -811,7 +816,7 @@ def link_stream(source: _Source, *, grain_diameter: float, spacing: float | None
                             diagnostics=diag, success=success, message=msg, steps=store)
 
 
-def steps_center(result: StreamLinkResult, source: _Source, *, grain_diameter: float):
+def steps_center(result: StreamLinkResult, source: FeatureSource, *, grain_diameter: float):
     """Centre the final linked steps turn about (as :func:`granshear.measure.quality.
     assess_tracks` estimates it from the tracks), or None."""
     spacing = result.diagnostics["spacing_px"]
