@@ -34,7 +34,7 @@ import numpy as np
 from .errors import InputDataError, InvalidParameterError, OutputExistsError
 
 __all__ = [
-    "atomic_output", "check_output", "file_fingerprint", "find_sidecar", "read_sidecar", "read_toml",
+    "atomic_output", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_sidecar", "read_toml",
     "sidecar_path", "to_jsonable", "versions", "write_json", "write_sidecar", "SIDECAR_SUFFIX",
 ]
 
@@ -115,18 +115,53 @@ def atomic_output(path: str | os.PathLike, *, force: bool = False, mode: str = "
             raise OutputExistsError(msg)
         os.replace(tmp_path, p)
     except OSError as exc:
-        if exc.filename is not None and exc.errno is not None:
-            raise
-        # a writer's error without the path (a full disk: "No space left on device", or
-        # numpy's "81920 requested and 7936 written" without even an errno): name the output
-        code = exc.errno
-        if code is None and _nearly_full(p.parent):
-            code = errno.ENOSPC
-        cause = exc.strerror or str(exc) or type(exc).__name__
-        raise OSError(code, f"{name} could not be written ({cause})", str(p)) from exc
+        raise named_os_error(exc, p, name) from exc
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def named_os_error(exc: OSError, path, name: str) -> OSError:
+    """``exc`` itself if it names a file, else an OSError naming ``path`` (as ``name``).
+
+    A writer's error often lacks the path (a full disk: pyarrow's "Error writing bytes
+    to file ... No space left on device", numpy's "81920 requested and 7936 written"
+    without even an errno); the user must learn which file could not be written.
+    """
+    if exc.filename is not None and exc.errno is not None:
+        return exc
+    p = Path(path)
+    code = exc.errno
+    if code is None and _nearly_full(p.parent):
+        code = errno.ENOSPC
+    if code is None and "No space left on device" in str(exc):
+        code = errno.ENOSPC
+    cause = exc.strerror or str(exc) or type(exc).__name__
+    return OSError(code, f"{name} could not be written ({cause})", str(p))
+
+
+def create_checkpoint(folder, manifest: Mapping[str, Any], *, name: str = "manifest.json") -> Path:
+    """Create the checkpoint folder ``folder`` holding ``manifest`` as JSON ``name``.
+
+    All or nothing: when the manifest cannot be written (a full disk), the folder is
+    removed again and the OSError names the checkpoint, so no empty checkpoint is left
+    to be mistaken for a resumable run.
+    """
+    import shutil
+
+    folder = Path(folder)
+    folder.mkdir(parents=False)
+    tmp = folder / f".{name}.part"
+    try:
+        tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
+        os.replace(tmp, folder / name)
+    except OSError as exc:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise named_os_error(exc, folder / name, "checkpoint") from exc
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return folder
 
 
 def _nearly_full(folder: Path) -> bool:

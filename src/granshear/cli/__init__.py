@@ -262,6 +262,15 @@ def _numeric_warnings(prog: str, verbose: bool):
         warnings.showwarning = previous
 
 
+def _left(args) -> str:
+    """What an interrupted command left: nothing, or (``args.kept``, set by the command)
+    the checkpoint it keeps for ``--resume``."""
+    kept = getattr(args, "kept", None)
+    if kept:
+        return f"the outputs were not written; {kept}"
+    return "nothing was left at the output paths"
+
+
 def _run(args, prog: str) -> int:
     """``args.func(args)`` with every failure turned into one line and an exit code."""
     try:
@@ -275,18 +284,20 @@ def _run(args, prog: str) -> int:
         return 2
     except KeyboardInterrupt:
         acknowledge_signal()
-        print(f"{prog}: interrupted; nothing was left at the output paths", file=sys.stderr)
+        print(f"{prog}: interrupted; {_left(args)}", file=sys.stderr)
         return 130
     except _Terminated:
         acknowledge_signal()
-        print(f"{prog}: terminated; nothing was left at the output paths", file=sys.stderr)
+        print(f"{prog}: terminated; {_left(args)}", file=sys.stderr)
         return 143
     except BrokenPipeError:
         with contextlib.suppress(OSError):
             sys.stderr.close()
         return 1
     except OSError as exc:
-        print(f"{prog}: error: {_describe_os_error(exc)}", file=sys.stderr)
+        kept = getattr(args, "kept", None)
+        print(f"{prog}: error: {_describe_os_error(exc)}" + (f"; {kept}" if kept else ""),
+              file=sys.stderr)
         return 2
     except MemoryError:
         print(f"{prog}: error: out of memory; use a smaller input or chunked processing",
@@ -296,8 +307,7 @@ def _run(args, prog: str) -> int:
         signal_cause = _signal_in_chain(exc)
         if signal_cause is not None:  # e.g. Ctrl-C while an extension module initialised
             acknowledge_signal()
-            print(f"{prog}: {signal_cause[0]}; nothing was left at the output paths",
-                  file=sys.stderr)
+            print(f"{prog}: {signal_cause[0]}; {_left(args)}", file=sys.stderr)
             return signal_cause[1]
         if args.verbose:
             raise

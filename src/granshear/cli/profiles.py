@@ -164,9 +164,11 @@ def _streamed(args, out, kw):
             shutil.rmtree(ckpt, ignore_errors=True)
         raise
     except BaseException:
-        if ckpt.is_dir():
-            print(f"granshear profiles: the sums so far are kept in {str(ckpt)!r}; rerun the "
-                  "same command with --resume to continue", file=sys.stderr)
+        from ..measure.batch import settle_checkpoint
+        from ..measure.profiles_stream import STATE
+
+        args.kept = settle_checkpoint(ckpt, existed=existed, work=STATE,
+                                      what="the sums of the windows done are")
         raise
     res.metadata["input"] = {"read": "in windows of frames", "window_rows": args.window_rows}
     return res, ckpt

@@ -153,18 +153,21 @@ def _cmd_track(args) -> int:
     kw = _track_kwargs(args)
     kw.update(workers=args.workers or args.processes, scheduler=args.scheduler,
               chunk_frames=args.chunk_frames)
+    from ..measure.batch import settle_checkpoint
+
+    ckpt = checkpoint_path(args.output)
+    existed = ckpt.exists()
     try:
         summary = track_to_file(args.movie, args.output, diameter=args.diameter,
                                 force=args.force, resume=args.resume, **kw)
     except BaseException as exc:
         from ..errors import GranshearError
 
-        ckpt = checkpoint_path(args.output)
-        # granshear's own errors say what to do; Ctrl-C, SIGTERM and OSError do not
-        if (not isinstance(exc, GranshearError) and ckpt.is_dir()
-                and any(ckpt.glob("chunk-*.parquet"))):
-            print(f"granshear track: the located chunks are kept in {str(ckpt)!r}; rerun "
-                  "the same command with --resume to continue", file=sys.stderr)
+        # granshear's own errors say what to do; Ctrl-C, SIGTERM and OSError say, in
+        # main's one line, what is kept and how to resume (an empty checkpoint is removed)
+        if not isinstance(exc, GranshearError):
+            args.kept = settle_checkpoint(ckpt, existed=existed, work="chunk-*.parquet",
+                                          what="the located chunks are")
         raise
     for w in summary["warnings"]:
         print(f"granshear track: warning: {w}", file=sys.stderr)

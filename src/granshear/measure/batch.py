@@ -25,13 +25,34 @@ from pathlib import Path
 from ..errors import GranshearError, InvalidParameterError, ResumableError
 from ..io import check_output, sidecar_path, write_sidecar
 
-__all__ = ["track_to_file", "checkpoint_path", "outputs_for", "track_many"]
+__all__ = ["track_to_file", "checkpoint_path", "settle_checkpoint", "outputs_for", "track_many"]
 
 
 def checkpoint_path(output) -> Path:
     """The checkpoint folder of an output: ``<output>.checkpoint`` beside it."""
     p = Path(output)
     return p.with_name(p.name + ".checkpoint")
+
+
+def settle_checkpoint(ckpt, *, existed: bool, work: str, what: str) -> str | None:
+    """After an interrupted or failed run: what is kept in the checkpoint ``ckpt``.
+
+    A folder this run created that holds no finished work (no file matching the
+    glob ``work``: only a manifest, or nothing) is removed, and ``None`` returned:
+    nothing is left behind.  Otherwise one clause for the user naming the folder,
+    ``what`` it keeps, and how to resume or discard it.
+    """
+    import shutil
+
+    ckpt = Path(ckpt)
+    if not ckpt.is_dir():
+        return None
+    if not any(ckpt.glob(work)):
+        if not existed:
+            shutil.rmtree(ckpt, ignore_errors=True)
+            return None
+    return (f"{what} kept in {str(ckpt)!r}: rerun the same command with --resume to "
+            "continue, or delete that folder to start again")
 
 
 def track_to_file(movie, output, *, diameter: float, force: bool = False,

@@ -91,9 +91,13 @@ def _worker_movie(path) -> Movie:
 
 def _write_atomic_parquet(df: pd.DataFrame, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    from ..io import named_os_error
+
     try:
         df.to_parquet(tmp, index=False)
         os.replace(tmp, path)
+    except OSError as exc:
+        raise named_os_error(exc, path, "checkpoint chunk") from exc
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -144,10 +148,9 @@ def _open_checkpoint(folder: Path, manifest: dict, resume: bool) -> set[str]:
                    "folder to start again")
             raise InvalidParameterError(msg)
         return {p.name for p in folder.glob("chunk-*.parquet")}
-    folder.mkdir(parents=False)
-    tmp = folder / f".{MANIFEST}.part"
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
-    os.replace(tmp, mpath)
+    from ..io import create_checkpoint
+
+    create_checkpoint(folder, manifest, name=MANIFEST)
     return set()
 
 

@@ -339,18 +339,25 @@ def _open_checkpoint(folder: Path, manifest: dict, resume: bool):
             with np.load(state, allow_pickle=False) as z:
                 return {k: z[k] for k in z.files}
         return None
-    folder.mkdir(parents=False)
-    tmp = folder / f".{MANIFEST}.part"
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
-    os.replace(tmp, mpath)
+    from ..io import create_checkpoint
+
+    create_checkpoint(folder, manifest, name=MANIFEST)
     return None
 
 
 def _save_state(folder: Path, **arrays):
+    from ..io import named_os_error
+
     tmp = folder / f".{STATE}.part"
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, folder / STATE)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, folder / STATE)
+    except OSError as exc:
+        raise named_os_error(exc, folder / STATE, "checkpoint") from exc
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 # ------------------------------------------------------------------ the profiles

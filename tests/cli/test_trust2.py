@@ -1,0 +1,94 @@
+"""The hostile user, round 2: track / profiles checkpoints, huge numbers, progress.
+
+Each test names the command line that misbehaved and what it printed before the fix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.cli import main
+
+NOSPACE = "Error writing bytes to file. Detail: [errno 28] No space left on device"
+
+
+@pytest.fixture(scope="module")
+def movie(tmp_path_factory):
+    from granshear.measure.synthetic import make_movie, write_tiff
+
+    m = make_movie(n_frames=12, v_wall=0.7, rng=np.random.default_rng(7))
+    return write_tiff(tmp_path_factory.mktemp("movie") / "m.tif", m.frames)
+
+
+@pytest.fixture(scope="module")
+def tracks(tmp_path_factory, movie):
+    out = tmp_path_factory.mktemp("tracks") / "t.csv"
+    assert main(["track", str(movie), "-o", str(out), "--diameter", "12",
+                 "--no-progress"]) == 0
+    return out
+
+
+def _failing_chunk_writer(monkeypatch, exc_type, fail_at):
+    """pandas' parquet writer raising (as pyarrow on a full disk: no path, no errno) or
+    Ctrl-C at the ``fail_at``-th checkpoint chunk."""
+    real = pd.DataFrame.to_parquet
+    calls = {"n": 0}
+
+    def writer(self, path, *a, **k):
+        calls["n"] += 1
+        if ".checkpoint" in str(path) and calls["n"] >= fail_at:
+            raise exc_type(NOSPACE) if exc_type is OSError else exc_type()
+        return real(self, path, *a, **k)
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", writer)
+
+
+@pytest.mark.parametrize("exc_type", [OSError, KeyboardInterrupt])
+def test_track_failing_first_chunk_leaves_nothing_and_says_where(
+        movie, tmp_path, capsys, monkeypatch, exc_type):
+    # `granshear track m.tif -o /full/t.csv` on a 64 KiB tmpfs: "error: Error writing bytes
+    # to file ... No space left on device" (no path) and t.csv.checkpoint/manifest.json
+    # left; Ctrl-C said "nothing was left at the output paths" beside that same folder
+    _failing_chunk_writer(monkeypatch, exc_type, 1)
+    out = tmp_path / "t.csv"
+    rc = main(["track", str(movie), "-o", str(out), "--diameter", "12", "--no-progress",
+               "--chunk-frames", "4"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1, err
+    if exc_type is OSError:
+        assert "t.csv.checkpoint" in err[0] and "free some space" in err[0]
+    else:
+        assert "nothing was left" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("exc_type", [OSError, KeyboardInterrupt])
+def test_track_interrupted_later_says_what_is_kept_and_how_to_resume(
+        movie, tmp_path, capsys, monkeypatch, exc_type):
+    _failing_chunk_writer(monkeypatch, exc_type, 2)
+    out = tmp_path / "t.csv"
+    argv = ["track", str(movie), "-o", str(out), "--diameter", "12", "--no-progress",
+            "--chunk-frames", "4"]
+    rc = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1, err
+    assert "nothing was left" not in err[0]
+    assert "t.csv.checkpoint" in err[0] and "--resume" in err[0] and "delete" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv.checkpoint"]
+    monkeypatch.undo()
+    assert main(argv + ["--resume"]) == 0  # the advice works
+    capsys.readouterr()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv", "t.csv.meta.json"]
+
+
+def test_checkpoint_manifest_on_full_disk_leaves_no_folder(tmp_path, monkeypatch):
+    from granshear.io import create_checkpoint
+
+    def full(self, *a, **k):
+        raise OSError(NOSPACE)
+    monkeypatch.setattr("pathlib.Path.write_text", full)
+    with pytest.raises(OSError, match="checkpoint could not be written") as e:
+        create_checkpoint(tmp_path / "x.checkpoint", {"a": 1})
+    assert "x.checkpoint" in e.value.filename
+    assert list(tmp_path.iterdir()) == []
