@@ -92,3 +92,61 @@ def test_checkpoint_manifest_on_full_disk_leaves_no_folder(tmp_path, monkeypatch
         create_checkpoint(tmp_path / "x.checkpoint", {"a": 1})
     assert "x.checkpoint" in e.value.filename
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, names", [
+    # "the tracks extend to y = 1e+300 d from the inner wall (1000000000000000052504760...
+    # (301 digits) bins)": the number of bins printed in full, blamed on the tracks
+    (["--y-max", "1e300"], ["y_max", "--y-max", "1e+300 bins"]),
+    (["--bin-width", "1e-300"], ["bin_width", "--bin-width", "1.56e+301 bins"]),
+    (["--y-max", "1e300", "--bin-width", "1e-300"], ["--y-max", "more than 1e308"]),
+    (["--center", "1e300", "0", "--inner-radius", "50"], ["--center", "1e+300 px"]),
+    (["--inner-radius", "1e300"], ["--inner-radius"]),
+])
+def test_profiles_huge_flags_give_a_short_line(tracks, tmp_path, capsys, argv, names):
+    out = tmp_path / "p.csv"
+    rc = main(["profiles", str(tracks), "-o", str(out), "--grain-diameter", "12",
+               "--no-progress", *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert len(err[0]) < 300, err[0]
+    assert all(n in err[0] for n in names), err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("sort", [True, False])  # streamed in windows / read whole
+def test_profiles_of_coordinates_1e300_are_refused(tracks, tmp_path, capsys, sort):
+    # x multiplied by 1e300: "the mean motion is not azimuthal ...: inf% of it is radial"
+    t = pd.read_csv(tracks)
+    t["x"] *= 1e300
+    if not sort:
+        t = t.sample(frac=1.0, random_state=0)
+    src = tmp_path / "big.csv"
+    t.to_csv(src, index=False)
+    out = tmp_path / "p.csv"
+    rc = main(["profiles", str(src), "-o", str(out), "--grain-diameter", "12",
+               "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "'x'" in err[0] and "px" in err[0] and "inf" not in err[0], err[0]
+    assert not out.exists()
+
+
+def test_demo_no_progress_reaches_every_stage(tmp_path, monkeypatch):
+    # `granshear demo --no-progress` printed "profiles: 172011/172011 rows": the profiles
+    # stage was called without --no-progress
+    import granshear.cli as cli
+    from granshear.cli import demo
+
+    calls = []
+    monkeypatch.setattr(cli, "main", lambda argv: calls.append(list(argv)) or 0)
+    demo._stages(tmp_path, frames=3, seed=0, force=False, progress=False, v_wall=0.5,
+                 fluct=0.12, shape=(128, 128))
+    by_cmd = {a[0]: a for a in calls}
+    for cmd in ("track", "profiles", "compare"):
+        assert "--no-progress" in by_cmd[cmd], by_cmd[cmd]
+    calls.clear()
+    (tmp_path / "x").mkdir()
+    demo._stages(tmp_path / "x", frames=3, seed=0, force=False, progress=True, v_wall=0.5,
+                 fluct=0.12, shape=(128, 128))
+    assert not any("--no-progress" in a for a in calls)

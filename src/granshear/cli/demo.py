@@ -118,9 +118,29 @@ class _Stages:
               file=sys.stdout, flush=True)
 
 
-def _run(argv):
+def _accepts(argv, flag: str) -> bool:
+    """Whether the (sub)command of ``argv`` has the option ``flag``."""
+    import argparse
+
+    from . import build_parser
+
+    parser = build_parser(argv[0])
+    for word in argv:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or word not in subs[0].choices:
+            break
+        parser = subs[0].choices[word]
+    return flag in parser._option_string_actions
+
+
+def _run(argv, *, progress: bool = True):
+    """One stage, ``granshear *argv``; without ``progress`` every stage that shows progress
+    gets ``--no-progress`` (the demo's profiles stage printed "profiles: 172011/172011
+    rows" under 'demo --no-progress', its flag forgotten in one call)."""
     from . import _Terminated, main
 
+    if not progress and "--no-progress" not in argv and _accepts(argv, "--no-progress"):
+        argv = [*argv, "--no-progress"]
     code = main(argv)
     if code == 130:
         raise KeyboardInterrupt
@@ -134,8 +154,10 @@ def _stages(out, *, frames, seed, force, progress, v_wall, fluct, shape):
     from ..measure.synthetic import CouetteCell, render_frames, simulate_grains, write_tiff
     from ..model import two_region
 
+    import functools
+
     fl = ["--force"] if force else []
-    quiet = [] if progress else ["--no-progress"]
+    run = functools.partial(_run, progress=progress)
     step = _Stages(8)
 
     # 1. synthetic experiment: rows sliding with the two-region V(y) and deltaV(y)
@@ -171,28 +193,28 @@ def _stages(out, *, frames, seed, force, progress, v_wall, fluct, shape):
     step("granshear track (bandpass + centroid, flow-predicted linking)")
     # locate on every core (the tracks do not depend on the number of workers)
     workers = ["--workers", str(min(4, os.cpu_count() or 1))]
-    _run(["track", str(movie), "--diameter", str(D), *geo, "-o", str(out / "tracks.csv"),
-          *workers, *fl, *quiet])
+    run(["track", str(movie), "--diameter", str(D), *geo, "-o", str(out / "tracks.csv"),
+          *workers, *fl])
     step("granshear profiles (block bootstrap, noise and shear-broadening corrections)")
-    _run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(H),
+    run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(H),
           "-o", str(out / "profiles.csv"), *fl])
     step("granshear fit (two-region model, and the deltaV ~ (dV/dy)^alpha scaling)")
-    _run(["fit", str(out / "profiles.csv"), "--height", str(H), "-o", str(out / "fit.json"), *fl])
+    run(["fit", str(out / "profiles.csv"), "--height", str(H), "-o", str(out / "fit.json"), *fl])
     step("granshear compare (every theory fitted to the same profiles, ranked)")
-    _run(["compare", str(out / "profiles.csv"), "--height", str(H), "--inner-radius",
+    run(["compare", str(out / "profiles.csv"), "--height", str(H), "--inner-radius",
           f"{cell.inner_radius / D:.6g}", "-o", str(out / "compare.json"), "--plot",
-          str(out / "compare.png"), *fl, *(["--no-progress"] if not progress else [])])
+          str(out / "compare.png"), *fl])
     step("granshear model flow-curve and model cell (exact continuum model)")
-    _run(["model", "flow-curve", "--beta", str(PAPER["beta"]), "--U-min", "1e-4",
+    run(["model", "flow-curve", "--beta", str(PAPER["beta"]), "--U-min", "1e-4",
           "--U-max", "1e4", "-o", str(out / "flow_curve.csv"), "--plot",
           str(out / "flow_curve.png"), *fl])
     # U = 0.25: rho0 T/P <= 0.49 across the whole annular gap, a physical state (at U = 0.5
     # it reaches 1.21 at the inner cylinder: packing fraction < 0, outside the model)
-    _run(["model", "cell", "--U", str(DEMO_CELL_U), "--height", str(H), "--inner-radius",
+    run(["model", "cell", "--U", str(DEMO_CELL_U), "--height", str(H), "--inner-radius",
           str(51 / 0.75),
           "-o", str(out / "cell_annular.csv"), "--plot", str(out / "cell_annular.png"), *fl])
     step("granshear report")
-    _run(["report", "--profiles", str(out / "profiles.csv"), "--fit", str(out / "fit.json"),
+    run(["report", "--profiles", str(out / "profiles.csv"), "--fit", str(out / "fit.json"),
           "--compare", str(out / "compare.json"), "-o", str(out / "report"), *fl])
     return step
 

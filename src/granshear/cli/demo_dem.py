@@ -55,20 +55,22 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
     geo = ["--center", *(str(c) for c in g["center_px"]), "--inner-radius",
            str(g["inner_radius_px"]), "--grain-diameter", str(k)]
     fl = ["--force"] if force else []
-    quiet = [] if progress else ["--no-progress"]
+    import functools
+
+    run = functools.partial(_run, progress=progress)
     gap = float(int(g["gap_d"]))
     step(f"the DEM clip: {g['n_frames']} frames of an annular run's top layer, "
          f"{k:g} px/d, frame interval {g['frame_interval_tau']:.3g} tau")
     step("granshear track (bandpass + centroid + touching-grain fit, flow-predicted linking)")
-    _run(["track", str(movie), "--diameter", str(k), *geo, "-o", str(out / "tracks.csv"),
-          *fl, *quiet])
+    run(["track", str(movie), "--diameter", str(k), *geo, "-o", str(out / "tracks.csv"),
+          *fl])
     step("granshear profiles (speeds in c, noise and shear-broadening corrections)")
-    _run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(gap), "--fps",
+    run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(gap), "--fps",
           str(g["fps_for_speeds_in_c"]), "-o", str(out / "profiles.csv"), *fl])
     step("granshear fit (two-region model, and the deltaV ~ (dV/dy)^alpha scaling)")
     fit = None
     try:
-        _run(["fit", str(out / "profiles.csv"), "--height", str(gap), "-o",
+        run(["fit", str(out / "profiles.csv"), "--height", str(gap), "-o",
               str(out / "fit.json"), *fl])
         fit = json.loads((out / "fit.json").read_text())
     except GranshearError as exc:  # the particles need not follow the model

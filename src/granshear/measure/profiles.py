@@ -86,6 +86,7 @@ from ..errors import InputDataError, InvalidParameterError
 from ..units import Calibration, require_positive
 from .geometry import estimate_center, estimate_inner_radius
 from .steps import (
+    check_coordinate_range,
     check_duplicates,
     frame_sorted_grid,
     frame_sorted_pairs,
@@ -392,6 +393,8 @@ def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
         if not (math.isfinite(cx) and math.isfinite(cy)):
             msg = f"center must be finite, got {center!r}"
             raise InvalidParameterError(msg)
+        for name, v in (("cx", cx), ("cy", cy)):
+            check_coordinate_range(name, abs(v), where="center (--center)")
         geometry["center_source"] = "given"
     geometry["center_px"] = [cx, cy]
     smx, smy = 0.5 * (xs0 + xs1) - cx, 0.5 * (ys0 + ys1) - cy
@@ -406,6 +409,7 @@ def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
             raise InputDataError(msg)
     else:
         R = require_positive(inner_radius, "inner_radius", "give it in px (--inner-radius)")
+        check_coordinate_range("inner_radius", R, where="radius (--inner-radius)")
         geometry["inner_radius_source"] = "given"
     geometry["inner_radius_px"] = R
 
@@ -589,16 +593,25 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
                f"({span * D:.4g} px at a grain diameter of {D:.4g} px): less than one "
                f"{w:g}-d bin; check --grain-diameter (the grain diameter in px)")
         raise InvalidParameterError(msg)
-    if y_max is None:
-        n_bins = max(1, int(np.ceil(sy.max() / w)))
-    else:
-        n_bins = max(1, int(np.ceil(require_positive(y_max, "y_max") / w)))
-    if n_bins > _MAX_BINS:
-        msg = (f"the tracks extend to y = {n_bins * w:.3g} d from the inner wall ({n_bins} bins): "
+    top = float(sy.max()) if y_max is None else require_positive(y_max, "y_max")
+    n_float = float(np.ceil(top / w))  # a float: 1e300 / 1 is no integer to print in full
+    if not n_float <= _MAX_BINS:
+        many = f"{n_float:.3g}" if math.isfinite(n_float) else "more than 1e308"
+        if y_max is not None:
+            msg = (f"y_max (--y-max) {top:.3g} d in bins of {w:.3g} d makes {many} bins "
+                   f"(at most {_MAX_BINS}): give the gap width in grain diameters as --y-max "
+                   "(e.g. 16), or a wider --bin-width")
+            raise InvalidParameterError(msg)
+        if top <= _MAX_BINS:  # a sane extent cut into too many bins
+            msg = (f"bin_width (--bin-width) {w:.3g} d over the {top:.3g} d the tracks span "
+                   f"makes {many} bins (at most {_MAX_BINS}): give a bin width of "
+                   "order 1 grain diameter")
+            raise InvalidParameterError(msg)
+        msg = (f"the tracks extend to y = {top:.3g} d from the inner wall ({many} bins): "
                f"the geometry (centre ({cx:.1f}, {cy:.1f}) px, inner radius {R:.1f} px) does not "
-               "match the tracks, or the bin width is too small. Check --center / "
-               "--inner-radius or give --y-max")
+               "match the tracks. Check --center / --inner-radius or give --y-max")
         raise InputDataError(msg)
+    n_bins = max(1, int(n_float))
     nb1 = n_bins + 3  # plus columns for steps inside the wall, beyond y_max and non-steps
 
     # ---- noise source

@@ -57,6 +57,7 @@ from .profiles import (
     _plan,
 )
 from .progress import progress_bar
+from .steps import check_coordinate_range
 
 __all__ = ["is_frame_sorted", "profiles_of_file"]
 
@@ -169,6 +170,7 @@ def _scan(path: Path, window_rows: int, *, check_only_order: bool = False) -> di
     n = 0
     nan_count = {c: 0 for c in _REQUIRED}
     nan_first = {}
+    absmax = {"x": 0.0, "y": 0.0}
     frame_sorted = particle_ordered = True
     f_min = f_max = p_min = p_max = None
     distinct = np.zeros(0, np.int64)
@@ -188,6 +190,8 @@ def _scan(path: Path, window_rows: int, *, check_only_order: bool = False) -> di
                     msg = f"tracks column {c!r} is not numeric"
                     raise InputDataError(msg) from None
                 bad = ~np.isfinite(raw)
+                if raw.size and not bad.any():
+                    absmax[c] = max(absmax[c], float(np.max(np.abs(raw))))
             else:
                 raw, bad = _int_column(raw, c)
             if bad is not None and bad.any():
@@ -240,6 +244,8 @@ def _scan(path: Path, window_rows: int, *, check_only_order: bool = False) -> di
     if n < 2:
         msg = f"tracks have {n} row(s); at least two frames of one particle are needed"
         raise InputDataError(msg)
+    for c, v in absmax.items():
+        check_coordinate_range(c, v)
     out = {"n_rows": n, "frame_sorted": frame_sorted, "particle_ordered": particle_ordered,
            "columns": cols, "names": names}
     if check_only_order or not frame_sorted:

@@ -17,12 +17,28 @@ import pandas as pd
 
 from ..errors import InputDataError
 
-__all__ = ["validate_tracks", "order_rows", "frame_sorted_pairs", "check_duplicates",
+__all__ = ["validate_tracks", "check_coordinate_range", "MAX_COORDINATE_PX", "order_rows", "frame_sorted_pairs", "check_duplicates",
            "stable_argsort_int"]
 
 
 def _column(tracks: pd.DataFrame, name: str) -> np.ndarray:
     return tracks[name].to_numpy()
+
+
+#: largest |x| or |y| of a track position, px: a thousand times any camera's width.  Beyond
+#: it the sub-pixel steps are lost to rounding and the products of the geometry (moments of
+#: the positions, the mean motion's radial part) overflow: x = 1e300 printed "inf% of it is
+#: radial".
+MAX_COORDINATE_PX = 1e7
+
+
+def check_coordinate_range(name: str, absmax: float, where: str = "tracks column") -> None:
+    """Refuse positions (or a given centre) beyond :data:`MAX_COORDINATE_PX` in magnitude."""
+    if not absmax <= MAX_COORDINATE_PX:
+        msg = (f"{where} {name!r} reaches {absmax:.3g} px, beyond any image "
+               f"(|value| <= {MAX_COORDINATE_PX:.0e} px accepted): the positions must be in "
+               "pixels of the movie; check the units or the column")
+        raise InputDataError(msg)
 
 
 def validate_tracks(tracks) -> dict[str, np.ndarray]:
@@ -57,6 +73,8 @@ def validate_tracks(tracks) -> dict[str, np.ndarray]:
             msg = (f"tracks column {name!r} has {int(bad.sum())} NaN/inf value(s) (first at row "
                    f"{int(np.flatnonzero(bad)[0])}); drop those rows (tracks.dropna()) first")
             raise InputDataError(msg)
+        if name in ("x", "y") and col.size:
+            check_coordinate_range(name, float(np.max(np.abs(col))))
         out[name] = col
     for name in ("frame", "particle"):
         col = out[name]
