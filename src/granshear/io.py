@@ -34,7 +34,7 @@ import numpy as np
 from .errors import InputDataError, InvalidParameterError, OutputExistsError
 
 __all__ = [
-    "atomic_output", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_sidecar", "read_toml",
+    "atomic_output", "check_csv_complete", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_sidecar", "read_toml",
     "sidecar_path", "to_jsonable", "versions", "write_json", "write_sidecar", "SIDECAR_SUFFIX",
 ]
 
@@ -162,6 +162,49 @@ def create_checkpoint(folder, manifest: Mapping[str, Any], *, name: str = "manif
         shutil.rmtree(folder, ignore_errors=True)
         raise
     return folder
+
+
+def check_csv_complete(path, *, name: str = "input") -> None:
+    """Refuse a CSV file whose last line has fewer fields than its header.
+
+    A copy or a write cut short ends mid-line; pandas fills the missing fields of that
+    row with NaN (an ``ep`` column with one NaN silently switched ``profiles`` to another
+    noise estimate).  Reads the first and last 64 KiB only.
+
+    Raises
+    ------
+    InputDataError
+        If the last line is incomplete.
+    """
+    import csv
+
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(1 << 16)
+            size = fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, size - (1 << 16)))
+            tail = fh.read()
+    except OSError:
+        return  # the reader says why
+    lines = head.splitlines()
+    if not lines:
+        return
+    end = tail.rstrip(b"\r\n").splitlines()
+    if not end:
+        return
+
+    def fields(raw: bytes) -> int:
+        row = next(csv.reader([raw.decode("utf-8", "replace")]), [])
+        return len(row)
+
+    n_head, n_last = fields(lines[0]), fields(end[-1])
+    if n_last < n_head:
+        cut = "" if tail.endswith((b"\n", b"\r")) else ", no newline at the end"
+        msg = (f"{name} {str(p)!r}: the last line has {n_last} of the header's {n_head} "
+               f"fields{cut}: the file was cut short (an interrupted copy or write?); copy "
+               "or write it again, or delete that line")
+        raise InputDataError(msg)
 
 
 def _nearly_full(folder: Path) -> bool:

@@ -150,3 +150,21 @@ def test_demo_no_progress_reaches_every_stage(tmp_path, monkeypatch):
     demo._stages(tmp_path / "x", frames=3, seed=0, force=False, progress=True, v_wall=0.5,
                  fluct=0.12, shape=(128, 128))
     assert not any("--no-progress" in a for a in calls)
+
+
+@pytest.mark.parametrize("sort", [True, False])
+def test_profiles_of_a_csv_cut_short_is_refused(tracks, tmp_path, capsys, sort):
+    # a track CSV cut 40 bytes before its end: the last row lost raw_mass and ep, pandas
+    # filled them with NaN, and profiles wrote its table with exit 0 (the NaN ep turned
+    # the ep noise estimate off without a word)
+    t = pd.read_csv(tracks)
+    src = tmp_path / "cut.csv"
+    (t if sort else t.sample(frac=1.0, random_state=0)).to_csv(src, index=False)
+    src.write_bytes(src.read_bytes()[:-40])
+    out = tmp_path / "p.csv"
+    rc = main(["profiles", str(src), "-o", str(out), "--grain-diameter", "12",
+               "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "cut.csv" in err[0] and "cut short" in err[0], err[0]
+    assert not out.exists()

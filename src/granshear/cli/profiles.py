@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError
-from ..io import atomic_output, check_output, sidecar_path, write_sidecar
+from ..io import atomic_output, check_csv_complete, check_output, sidecar_path, write_sidecar
 from ..measure.experiment import load_experiment
 from ..measure.profiles import compute_profiles
 
@@ -36,6 +36,8 @@ def _check_table_path(p: Path, name: str):
     if not p.is_file():
         msg = f"{name} {str(p)!r} does not exist"
         raise InputDataError(msg)
+    if reader is pd.read_csv:
+        check_csv_complete(p, name=name)
     return reader
 
 

@@ -417,6 +417,10 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction
     if window_rows < 1:
         msg = f"window_rows must be >= 1, got {window_rows}"
         raise InvalidParameterError(msg)
+    if path.suffix.lower() == ".csv":
+        from ..io import check_csv_complete
+
+        check_csv_complete(path, name="tracks")
     scan = _scan(path, window_rows)
     if not scan["frame_sorted"] or scan["particle_ordered"]:
         msg = (f"tracks {str(path)!r} are not sorted by frame; sort them "
