@@ -34,7 +34,7 @@ import numpy as np
 from .errors import InputDataError, InvalidParameterError, OutputExistsError
 
 __all__ = [
-    "atomic_output", "check_csv_complete", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_sidecar", "read_toml",
+    "atomic_output", "check_checkpoint", "check_csv_complete", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_sidecar", "read_toml",
     "sidecar_path", "to_jsonable", "versions", "write_json", "write_sidecar", "SIDECAR_SUFFIX",
 ]
 
@@ -205,6 +205,48 @@ def check_csv_complete(path, *, name: str = "input") -> None:
                f"fields{cut}: the file was cut short (an interrupted copy or write?); copy "
                "or write it again, or delete that line")
         raise InputDataError(msg)
+
+
+def check_checkpoint(folder, manifest: Mapping[str, Any], *, resume: bool,
+                     name: str = "manifest.json") -> bool:
+    """Whether the checkpoint ``folder`` exists and may be resumed with ``manifest``.
+
+    Raises
+    ------
+    InvalidParameterError
+        If it exists without ``resume``, or was made with other parameters or input
+        (the message names them: ``parameters.bin_width``, ``input``).
+    InputDataError
+        If its manifest cannot be read.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        return False
+    if not resume:
+        msg = (f"checkpoint folder {str(folder)!r} exists (an interrupted run?); pass "
+               "--resume to continue it, or delete the folder to start again")
+        raise InvalidParameterError(msg)
+    try:
+        old = json.loads((folder / name).read_text())
+    except (OSError, ValueError) as exc:
+        msg = (f"checkpoint folder {str(folder)!r} has no readable {name} ({exc}); "
+               "delete the folder to start again")
+        raise InputDataError(msg) from exc
+    if old != manifest:
+        diff = []
+        for k in sorted(set(old) | set(manifest)):
+            a, b = old.get(k), manifest.get(k)
+            if a == b:
+                continue
+            if isinstance(a, dict) and isinstance(b, dict) and k != "input":
+                diff += [f"{k}.{j}" for j in sorted(set(a) | set(b)) if a.get(j) != b.get(j)]
+            else:
+                diff.append("input file (changed since)" if k == "input" else k)
+        msg = (f"cannot resume from {str(folder)!r}: it was made with other "
+               f"{', '.join(diff)}; rerun the interrupted command unchanged, or delete the "
+               "folder to start again")
+        raise InvalidParameterError(msg)
+    return True
 
 
 def _nearly_full(folder: Path) -> bool:

@@ -102,8 +102,16 @@ def test_checkpoint_manifest_on_full_disk_leaves_no_folder(tmp_path, monkeypatch
     (["--y-max", "1e300", "--bin-width", "1e-300"], ["--y-max", "more than 1e308"]),
     (["--center", "1e300", "0", "--inner-radius", "50"], ["--center", "1e+300 px"]),
     (["--inner-radius", "1e300"], ["--inner-radius"]),
+    (["--window-rows", "0"], ["--window-rows"]),
+    (["--window-rows", "-1"], ["--window-rows"]),
 ])
-def test_profiles_huge_flags_give_a_short_line(tracks, tmp_path, capsys, argv, names):
+@pytest.mark.parametrize("sort", [True, False])  # streamed / read whole
+def test_profiles_huge_flags_give_a_short_line(tracks, tmp_path, capsys, argv, names, sort):
+    # (--window-rows 0 was accepted on a table that is not frame-sorted)
+    if not sort:
+        src = tmp_path.parent / f"{tmp_path.name}-unsorted.csv"
+        pd.read_csv(tracks).sample(frac=1.0, random_state=0).to_csv(src, index=False)
+        tracks = src
     out = tmp_path / "p.csv"
     rc = main(["profiles", str(tracks), "-o", str(out), "--grain-diameter", "12",
                "--no-progress", *argv])
@@ -135,7 +143,7 @@ def test_profiles_of_coordinates_1e300_are_refused(tracks, tmp_path, capsys, sor
 def test_demo_no_progress_reaches_every_stage(tmp_path, monkeypatch):
     # `granshear demo --no-progress` printed "profiles: 172011/172011 rows": the profiles
     # stage was called without --no-progress
-    import granshear.cli as cli
+    from granshear import cli
     from granshear.cli import demo
 
     calls = []
@@ -168,3 +176,50 @@ def test_profiles_of_a_csv_cut_short_is_refused(tracks, tmp_path, capsys, sort):
     assert rc == 2 and len(err) == 1, err
     assert "cut.csv" in err[0] and "cut short" in err[0], err[0]
     assert not out.exists()
+
+
+def test_profiles_interrupted_then_resumed_names_what_differs(tracks, tmp_path, capsys,
+                                                              monkeypatch):
+    # `profiles ... --resume --bin-width 2` after a Ctrl-C: "it was made with other
+    # parameters (parameters or input differ)", without saying which
+    import granshear.measure.profiles_stream as ps
+
+    base = ["profiles", str(tracks), "--grain-diameter", "12", "--no-progress",
+            "--window-rows", "300"]
+    ref = tmp_path / "ref.csv"
+    assert main([*base, "-o", str(ref)]) == 0
+    capsys.readouterr()
+    real, n = ps._save_state, {"k": 0}
+
+    def interrupted(folder, **arrays):
+        n["k"] += 1
+        if n["k"] == 3:
+            raise KeyboardInterrupt
+        return real(folder, **arrays)
+    monkeypatch.setattr(ps, "_save_state", interrupted)
+    out = tmp_path / "p.csv"
+    assert main([*base, "-o", str(out)]) == 130
+    err = [e for e in capsys.readouterr().err.strip().splitlines()
+           if not e.startswith("WARNING")]
+    assert len(err) == 1 and "p.csv.checkpoint" in err[0] and "--resume" in err[0], err
+    monkeypatch.undo()
+    assert main([*base, "-o", str(out), "--resume", "--bin-width", "2"]) == 2
+    err = [e for e in capsys.readouterr().err.strip().splitlines()
+           if not e.startswith("WARNING")]
+    assert len(err) == 1 and "parameters.bin_width" in err[0], err
+    assert main([*base, "-o", str(out), "--resume"]) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(out), pd.read_csv(ref))
+    assert not (tmp_path / "p.csv.checkpoint").exists()
+
+
+def test_profiles_no_nan_in_the_warnings(tracks, tmp_path, capsys):
+    # 12 frames, centre estimated: "the estimated centre is uncertain by ~nan px"
+    import json
+
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(tracks), "-o", str(out), "--grain-diameter", "12",
+                 "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    warnings = json.loads((tmp_path / "p.csv.meta.json").read_text())["warnings"]
+    assert warnings and not any("nan" in w.split() or "~nan" in w for w in warnings), warnings
+    assert "~nan" not in err

@@ -151,10 +151,10 @@ def _run(argv, *, progress: bool = True):
 
 
 def _stages(out, *, frames, seed, force, progress, v_wall, fluct, shape):
+    import functools
+
     from ..measure.synthetic import CouetteCell, render_frames, simulate_grains, write_tiff
     from ..model import two_region
-
-    import functools
 
     fl = ["--force"] if force else []
     run = functools.partial(_run, progress=progress)

@@ -104,6 +104,9 @@ def _run(args: argparse.Namespace) -> int:
           "bin_width": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
           "static_error": args.static_error, "noise_source": args.noise_source,
           "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max}
+    if args.window_rows < 1:  # refused whether or not the table turns out to be streamed
+        msg = f"--window-rows must be >= 1, got {args.window_rows}"
+        raise InvalidParameterError(msg)
     _check_table_path(Path(args.tracks), "tracks")
     from ..measure.profiles_stream import is_frame_sorted
 
@@ -152,9 +155,6 @@ def _streamed(args, out, kw):
     from ..measure.batch import checkpoint_path
     from ..measure.profiles_stream import profiles_of_file
 
-    if args.window_rows < 1:
-        msg = f"--window-rows must be >= 1, got {args.window_rows}"
-        raise InvalidParameterError(msg)
     ckpt = checkpoint_path(out)
     existed = ckpt.exists()
     try:

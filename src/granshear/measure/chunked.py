@@ -129,27 +129,10 @@ def _chunk_name(first: int, end: int) -> str:
 
 def _open_checkpoint(folder: Path, manifest: dict, resume: bool) -> set[str]:
     """Create or check the checkpoint folder; the names of the chunks already done."""
-    mpath = folder / MANIFEST
-    if folder.exists() and not resume:
-        msg = (f"checkpoint folder {str(folder)!r} exists (an interrupted run?); pass "
-               "--resume to continue it, or delete the folder to start again")
-        raise InvalidParameterError(msg)
-    if folder.exists():
-        try:
-            old = json.loads(mpath.read_text())
-        except (OSError, ValueError) as exc:
-            msg = (f"checkpoint folder {str(folder)!r} has no readable {MANIFEST} ({exc}); "
-                   "delete the folder to start again")
-            raise InputDataError(msg) from exc
-        if old != manifest:
-            diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != manifest.get(k))
-            msg = (f"cannot resume from {str(folder)!r}: it was made with other {', '.join(diff)} "
-                   "(parameters or input differ); rerun with the same command, or delete the "
-                   "folder to start again")
-            raise InvalidParameterError(msg)
-        return {p.name for p in folder.glob("chunk-*.parquet")}
-    from ..io import create_checkpoint
+    from ..io import check_checkpoint, create_checkpoint
 
+    if check_checkpoint(folder, manifest, resume=resume, name=MANIFEST):
+        return {p.name for p in folder.glob("chunk-*.parquet")}
     create_checkpoint(folder, manifest, name=MANIFEST)
     return set()
 

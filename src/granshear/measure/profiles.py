@@ -380,7 +380,12 @@ def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
             spread = float("nan")
         cdiag["uncertainty_px"] = spread  # conservative on short arcs (small parts: dilution)
         geometry["center_estimate"] = cdiag
-        if not spread <= 0.5 * D:
+        if not math.isfinite(spread):  # "uncertain by ~nan px" said nothing
+            warnings.append(f"the uncertainty of the estimated centre is unknown: only "
+                            f"{len(est)} of 8 parts of the record gave a centre of their own "
+                            "(a short record?): y and the profiles inherit its error; "
+                            "measure the centre and pass --center")
+        elif not spread <= 0.5 * D:
             warnings.append(f"the estimated centre is uncertain by ~{spread:.3g} px (scatter "
                             "over 8 parts of the record; small field of view?): y and the "
                             "profiles inherit it; measure the centre and pass --center")

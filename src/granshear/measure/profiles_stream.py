@@ -322,31 +322,14 @@ def _identity(path: Path) -> dict:
 
 
 def _open_checkpoint(folder: Path, manifest: dict, resume: bool):
-    mpath = folder / MANIFEST
-    if folder.exists() and not resume:
-        msg = (f"checkpoint folder {str(folder)!r} exists (an interrupted run?); pass "
-               "--resume to continue it, or delete the folder to start again")
-        raise InvalidParameterError(msg)
-    if folder.exists():
-        try:
-            old = json.loads(mpath.read_text())
-        except (OSError, ValueError) as exc:
-            msg = (f"checkpoint folder {str(folder)!r} has no readable {MANIFEST} ({exc}); "
-                   "delete the folder to start again")
-            raise InputDataError(msg) from exc
-        if old != manifest:
-            diff = sorted(k for k in set(old) | set(manifest) if old.get(k) != manifest.get(k))
-            msg = (f"cannot resume from {str(folder)!r}: it was made with other {', '.join(diff)} "
-                   "(parameters or input differ); rerun with the same command, or delete the "
-                   "folder to start again")
-            raise InvalidParameterError(msg)
+    from ..io import check_checkpoint, create_checkpoint
+
+    if check_checkpoint(folder, manifest, resume=resume, name=MANIFEST):
         state = folder / STATE
         if state.exists():
             with np.load(state, allow_pickle=False) as z:
                 return {k: z[k] for k in z.files}
         return None
-    from ..io import create_checkpoint
-
     create_checkpoint(folder, manifest, name=MANIFEST)
     return None
 
