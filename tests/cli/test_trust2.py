@@ -223,3 +223,40 @@ def test_profiles_no_nan_in_the_warnings(tracks, tmp_path, capsys):
     warnings = json.loads((tmp_path / "p.csv.meta.json").read_text())["warnings"]
     assert warnings and not any("nan" in w.split() or "~nan" in w for w in warnings), warnings
     assert "~nan" not in err
+
+
+def _odd_movies(folder, movie):
+    import tifffile
+
+    f = tifffile.imread(movie)
+    tifffile.imwrite(folder / "one.tif", f[:1])
+    nan = f[:6].astype(np.float32) / 255
+    nan[2, :, :5] = np.nan
+    tifffile.imwrite(folder / "nan.tif", nan)
+    tifffile.imwrite(folder / "four.tif", f[:4])  # one page of 4 samples, not 4 pages
+    (folder / "mixed").mkdir()
+    import imageio.v3 as iio
+
+    for i in range(5):
+        iio.imwrite(folder / "mixed" / f"f{i:03d}.png", f[i] if i != 3 else f[i][:200, :180])
+
+
+@pytest.mark.parametrize("name, words", [
+    ("one.tif", ["one.tif", "1 frame", "at least two"]),  # "need at least two successive..."
+    ("nan.tif", ["frame 2", "nan.tif", "NaN"]),  # "fewer than 10 bright features; --diameter"
+    ("mixed", ["frame 3", "180x200", "one size"]),  # tracked with exit 0
+    # "frames must be 2-D grayscale or RGB images, got shape (4, 256, 256)" (no path)
+    ("four.tif", ["four.tif", "one page", "photometric='minisblack'"]),
+])
+def test_track_odd_movies_are_refused_by_name(movie, tmp_path, capsys, name, words):
+    src = tmp_path / "in"
+    src.mkdir()
+    _odd_movies(src, movie)
+    out = tmp_path / "out"
+    out.mkdir()
+    rc = main(["track", str(src / name), "-o", str(out / "t.csv"), "--diameter", "12",
+               "--no-progress", "--chunk-frames", "2"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert all(w in err[0] for w in words), err[0]
+    assert list(out.iterdir()) == []

@@ -150,6 +150,12 @@ def _cmd_track(args) -> int:
 
     with open_movie(args.movie) as movie:  # reads one frame: cheap
         check_diameter(args.diameter, movie.frame_shape)
+        if len(movie) < 2:
+            from ..errors import InputDataError
+
+            msg = (f"movie {str(args.movie)!r} has {len(movie)} frame; tracking needs at "
+                   "least two (the grains' steps from frame to frame)")
+            raise InputDataError(msg)
     kw = _track_kwargs(args)
     kw.update(workers=args.workers or args.processes, scheduler=args.scheduler,
               chunk_frames=args.chunk_frames)

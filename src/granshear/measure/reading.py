@@ -75,12 +75,31 @@ class Movie:
             msg = f"frame index {i} out of range for a movie of {self._n} frames"
             raise IndexError(msg)
         try:
-            return _gray(self._reader(i))
+            frame = _gray(self._reader(i))
         except InputDataError:
             raise
         except Exception as exc:  # a corrupt page, a truncated file ...
             msg = f"cannot read frame {i} of {str(self.path)!r}: {exc}"
             raise InputDataError(msg) from exc
+        return self._checked(frame, i)
+
+    def _checked(self, frame: np.ndarray, i: int) -> np.ndarray:
+        """Every frame as the first: one size (a folder of 256x256 images with one
+        200x180 one was tracked with exit 0), and finite if floating (NaN pixels made
+        'fewer than 10 bright features; check --diameter')."""
+        shape = getattr(self, "frame_shape", None)
+        if shape is not None and frame.shape != shape:
+            msg = (f"frame {i} of movie {str(self.path)!r} is {frame.shape[1]}x"
+                   f"{frame.shape[0]} px, frame 0 {shape[1]}x{shape[0]} px: every frame of a "
+                   "movie must have one size (crop or remove the odd frames)")
+            raise InputDataError(msg)
+        if np.issubdtype(frame.dtype, np.floating) and not np.isfinite(frame.sum()):
+            bad = int(np.count_nonzero(~np.isfinite(frame)))
+            if bad:
+                msg = (f"frame {i} of movie {str(self.path)!r} has {bad} NaN/inf pixel(s); "
+                       "replace them (e.g. by 0) before tracking")
+                raise InputDataError(msg)
+        return frame
 
     def __iter__(self) -> Iterator[np.ndarray]:
         for i in range(self._n):
@@ -143,6 +162,13 @@ def _open_tiff(p: Path) -> Movie:
         msg = (f"movie {str(p)!r} is truncated: the file ends at {size} bytes but its "
                f"{'page chain' if broken else 'last page'} points beyond "
                f"({n} complete page(s) readable); copy or export the movie again")
+        raise InputDataError(msg)
+    shape = tuple(pages[0].shape) if n else ()
+    if n == 1 and len(shape) == 3 and shape[-1] not in (3, 4):
+        tf.close()
+        msg = (f"movie {str(p)!r} is one page of shape {shape}: {shape[0]} frames stored as "
+               "the samples of one image (tifffile writes a 3- or 4-frame stack so)? Save "
+               "one page per frame: tifffile.imwrite(path, frames, photometric='minisblack')")
         raise InputDataError(msg)
     return Movie(p, "tiff", n, lambda i: pages[i].asarray(), tf.close)
 
