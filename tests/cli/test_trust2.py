@@ -260,3 +260,28 @@ def test_track_odd_movies_are_refused_by_name(movie, tmp_path, capsys, name, wor
     assert rc == 2 and len(err) == 1, err
     assert all(w in err[0] for w in words), err[0]
     assert list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize("flag, value", [
+    ("--px-per-d", "1e300"),  # internal error: OverflowError: int too large to convert
+    ("--blur", "1e300"),  # internal error: ValueError: Maximum allowed size exceeded
+    ("--photons", "1e300"),  # internal error: ValueError: lam value too large
+    ("--read-noise", "1e300"),  # a movie of pure noise, exit 0
+    ("--thickness", "inf"),  # accepted
+    ("--stride", "0"),
+])
+def test_dem_render_absurd_camera_numbers_name_the_flag(tmp_path, capsys, flag, value):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from tests.dem.test_render import CFG, _atom, _run_folder
+
+    lz = CFG.box[1]
+    run, _ = _run_folder(tmp_path, [[_atom(1, 6.0, 0.0, lz - 0.2)]] * 2)
+    out = tmp_path / "m.tif"
+    rc = main(["dem", "render", str(run), "-o", str(out), "--quiet", flag, value])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert flag in err[0] and "internal error" not in err[0], err[0]
+    assert not list(tmp_path.glob("m*"))

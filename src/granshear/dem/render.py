@@ -171,11 +171,25 @@ class Camera:
 
     def __post_init__(self):
         def bad(name, why):
-            msg = f"{name} {why}, got {getattr(self, name)!r}"
+            flag = "--" + {"n_frames": "frames"}.get(name, name).replace("_", "-")
+            msg = f"{name} ({flag} of 'granshear dem render') {why}, got {getattr(self, name)!r}"
             raise InvalidParameterError(msg)
 
         if not (math.isfinite(self.px_per_d) and self.px_per_d >= 4):
             bad("px_per_d", "must be >= 4 px per grain diameter (sub-pixel centroids)")
+        # upper ends, beyond which a camera number is a typo: --px-per-d 1e300, --blur 1e300
+        # and --photons 1e300 ended in internal errors (int overflow, a kernel larger than
+        # memory, numpy's Poisson limit), --read-noise 1e300 wrote pure noise with exit 0
+        for name, top, why in (
+                ("px_per_d", 1e4, "px per grain diameter (the paper has ~20)"),
+                ("blur", 1e3, "px of Gaussian defocus"),
+                ("photons", 1e12, "photo-electrons at peak"),
+                ("read_noise", 1.0, "of the peak (noise above the signal films nothing)"),
+                ("exposure", 1e6, "tau"),
+                ("thickness", 1e6, "d"),
+                ("depth", 1e6, "d")):
+            if not getattr(self, name) <= top:
+                bad(name, f"must be at most {top:g} {why}")
         if int(self.stride) < 1:
             bad("stride", "must be a positive number of dump frames")
         if int(self.start) < 0:
