@@ -285,3 +285,62 @@ def test_dem_render_absurd_camera_numbers_name_the_flag(tmp_path, capsys, flag, 
     assert rc == 2 and len(err) == 1, err
     assert flag in err[0] and "internal error" not in err[0], err[0]
     assert not list(tmp_path.glob("m*"))
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", "{out}", "--speed", "1e300"], "--speed"),  # LAMMPS started
+    (["gravity", "{out}", "--speed", "1e300"], "--speed"),
+    (["run", "{out}", "--stiffness", "1e300"], "stiffness"),
+    (["gravity", "{out}", "--stiffness", "1e300"], "stiffness"),
+    (["run", "{out}", "--blocks", "0"], "--blocks"),  # the whole run, then the reduction
+    (["gravity", "{out}", "--blocks", "0"], "--blocks"),
+    (["gravity", "{out}", "--top-layer", "-1"], "--top-layer"),
+    (["gravity", "{out}", "--bin-width", "nan"], "--bin-width"),
+    (["gravity", "{out}", "--segments", "0"], "--segments"),  # "stopped after 0", exit 0
+    (["run", "{file}"], "is a file"),  # "'m.tif': File exists"
+    (["gravity", "{file}"], "is a file"),
+])
+def test_dem_run_and_gravity_arguments_checked_before_lammps(tmp_path, capsys, monkeypatch,
+                                                             argv, flag):
+    import granshear.cli.dem as cli_dem
+
+    def no_engine(args):
+        raise AssertionError("LAMMPS was looked for before the arguments were checked")
+    monkeypatch.setattr(cli_dem, "_engine", no_engine)
+    f = tmp_path / "m.tif"
+    f.write_bytes(b"x")
+    argv = [a.format(out=tmp_path / "o", file=f) for a in argv]
+    rc = main(["dem", *argv, "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert flag in err[0], err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.tif"]
+
+
+@pytest.mark.parametrize("started", [True, False])
+def test_dem_run_interrupted_says_what_is_left(tmp_path, capsys, monkeypatch, started):
+    # `timeout -s TERM 8 granshear dem run o1`: "terminated; nothing was left at the output
+    # paths" beside o1/lammps (the resumable run); a full disk before the first segment
+    # printed "No space left on device" without a path and left the folder
+    import granshear.cli.dem as cli_dem
+    import granshear.dem.run as dem_run
+
+    out = tmp_path / "o"
+
+    def fake_run(cfg, outdir, **kw):
+        (out / "lammps").mkdir(parents=True)
+        if started:
+            (out / "lammps" / "state.json").write_text("{}")
+            raise KeyboardInterrupt
+        raise OSError(NOSPACE)
+    monkeypatch.setattr(cli_dem, "_engine", lambda args: None)
+    monkeypatch.setattr(dem_run, "run_cell", fake_run)
+    rc = main(["dem", "run", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    if started:
+        assert rc == 130 and "kept in" in err[0] and "--resume" in err[0], err[0]
+        assert (out / "lammps" / "state.json").exists()
+    else:
+        assert rc == 2 and str(out) in err[0] and "free some space" in err[0], err[0]
+        assert not out.exists()

@@ -187,14 +187,45 @@ def _say_if_nothing_to_resume(args):
               file=sys.stderr)
 
 
+def _keeping_the_run(args, call):
+    """``call()``; when it is interrupted or fails on an OSError, main's one line says
+    what is left: the run so far (resumable) or nothing (a folder this call created
+    before any segment ran is removed; SIGTERM said "nothing was left" beside it), and
+    an OSError without a path (a full disk) names the run folder."""
+    import shutil
+    from pathlib import Path
+
+    from ..errors import GranshearError
+    from ..io import named_os_error
+
+    out = Path(args.outdir)
+    existed = out.exists()
+    try:
+        return call()
+    except GranshearError:
+        raise
+    except BaseException as exc:
+        if (out / "lammps" / "state.json").exists():
+            args.kept = (f"the run so far is kept in {str(out)!r}: rerun the same command "
+                         "with --resume to continue, or delete that folder")
+        elif not existed and out.is_dir():
+            shutil.rmtree(out, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise named_os_error(exc, out, "run folder") from exc
+        raise
+
+
 def _run(args):
-    from ..dem.run import run_cell
+    from ..dem.run import check_outdir, check_reduction, run_cell
 
     cfg = config_from_args(args)
+    check_reduction(bin_width=args.bin_width, n_blocks=args.blocks)  # before the engine
+    check_outdir(args.outdir)
     _say_if_nothing_to_resume(args)
-    res = run_cell(cfg, args.outdir, engine=_engine(args), force=args.force,
-                   resume=args.resume, bin_width=args.bin_width, n_blocks=args.blocks,
-                   progress=_progress(args), timeout=args.timeout)
+    res = _keeping_the_run(args, lambda: run_cell(
+        cfg, args.outdir, engine=_engine(args), force=args.force, resume=args.resume,
+        bin_width=args.bin_width, n_blocks=args.blocks, progress=_progress(args),
+        timeout=args.timeout))
     st = res.stresses
     print(f"sigma/P = {st['friction']:.4g} +- {st['friction_err']:.2g}, gap = {st['gap']:.4g} d, "
           f"steady = {res.steady}, {st['steps_total']} steps, {res.wallclock:.1f} s; "
@@ -352,12 +383,16 @@ def _gravity(args):
     if args.dump_stress:
         kw["dump_stress"] = True
     cfg = GravityCellConfig(**kw)
+    from ..dem.run import check_outdir, check_reduction
+
+    check_reduction(bin_width=args.bin_width, n_blocks=args.blocks, top_layer=args.top_layer,
+                    max_segments_run=args.segments)  # before the engine is looked for
+    check_outdir(args.outdir)
     _say_if_nothing_to_resume(args)
-    res = run_gravity_cell(cfg, args.outdir, engine=_engine(args), force=args.force,
-                           resume=args.resume, bin_width=args.bin_width,
-                           top_layer=args.top_layer, n_blocks=args.blocks,
-                           progress=_progress(args), timeout=args.timeout,
-                           max_segments_run=args.segments)
+    res = _keeping_the_run(args, lambda: run_gravity_cell(
+        cfg, args.outdir, engine=_engine(args), force=args.force, resume=args.resume,
+        bin_width=args.bin_width, top_layer=args.top_layer, n_blocks=args.blocks,
+        progress=_progress(args), timeout=args.timeout, max_segments_run=args.segments))
     if res.get("finished") is False:
         print(f"stopped after {len(res['segments'])} segments; continue with --resume",
               file=sys.stderr)

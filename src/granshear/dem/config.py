@@ -43,6 +43,24 @@ __all__ = ["CellConfig", "Packing", "build_packing", "MODES", "GEOMETRIES"]
 MODES = ("pressure", "volume")
 GEOMETRIES = ("planar", "annular")
 DENSITY = 6.0 / math.pi  # solid density giving m = 1 for d = 1
+
+#: largest overlap (d) a grain hitting a wall at the wall's speed may reach
+MAX_IMPACT_OVERLAP = 0.5
+
+
+def check_wall_speed(name: str, speed: float, speed_lammps: float, stiffness: float,
+                     unit: str) -> None:
+    """Refuse a wall speed at which a grain at rest hit by the wall would overlap it by
+    more than :data:`MAX_IMPACT_OVERLAP` d (``v (m/k_n)^0.5``, ``m = 1``): the grains pass
+    through each other and the run means nothing ('dem run --speed 1e300' started LAMMPS)."""
+    v_max = MAX_IMPACT_OVERLAP * math.sqrt(stiffness)
+    if not speed_lammps <= v_max:
+        top = v_max * speed / speed_lammps if speed_lammps > 0 else float("nan")
+        msg = (f"{name} {speed:.3g} {unit} is too fast for the contact stiffness "
+               f"{stiffness:.3g}: a grain hit by the wall would overlap it by "
+               f"{speed_lammps / math.sqrt(stiffness):.3g} d (at most {MAX_IMPACT_OVERLAP} "
+               f"d); lower --{name.replace('_', '-')} below {top:.3g} or raise --stiffness")
+        raise InvalidParameterError(msg)
 HEX_ROW = math.sqrt(3.0) / 2.0
 
 
@@ -135,6 +153,10 @@ class CellConfig:
             bad("lx" if self.lx < 4 else "lz", "must be >= 4 d (periodic images would interact)")
         if not math.isfinite(self.speed) or self.speed < 0:
             bad("speed", "must be finite and >= 0")
+        if not self.stiffness <= 1e12:
+            bad("stiffness", "must be at most 1e12 P d (the time step would vanish)")
+        check_wall_speed("speed", self.speed, self.speed * self.speed_unit, self.stiffness,
+                         "(P/(m rho0))^0.5")
         if self.mode not in MODES:
             bad("mode", f"must be one of {MODES}")
         if self.geometry not in GEOMETRIES:

@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 
 from ..errors import InvalidParameterError
-from .config import DENSITY, HEX_ROW, Packing
+from .config import DENSITY, HEX_ROW, Packing, check_wall_speed
 from .script import contact_lines, data_file
 
 __all__ = ["GravityCellConfig", "build_gravity_packing", "gravity_cell_script",
@@ -193,6 +193,8 @@ class GravityCellConfig:
         if self.stiffness is not None and not (math.isfinite(self.stiffness)
                                                and self.stiffness > 0):
             bad("stiffness", "must be finite and > 0 (or None for the default)")
+        if self.stiffness is not None and not self.stiffness <= 1e12:
+            bad("stiffness", "must be at most 1e12 m g/d (the time step would vanish)")
         if not (self.overlap_target < 0.05):
             bad("overlap_target", "must be < 0.05 d (grains must stay hard)")
         if self.steps_per_contact < 10:
@@ -212,6 +214,9 @@ class GravityCellConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 bad(name, "must be finite and >= 0")
+            k = self.stiffness_value
+            if math.isfinite(k) and k > 0:
+                check_wall_speed(name, v, v, k, "(g d)^0.5")
         if int(self.min_segments) < 1 or int(self.max_segments) < int(self.min_segments):
             bad("max_segments", "must be >= min_segments >= 1")
         if int(self.frames) < 4:

@@ -131,8 +131,11 @@ def run_gravity_cell(config: GravityCellConfig, outdir, *, engine: Engine | None
     ``max_segments_run`` stops after that many segments in this call (for
     measuring throughput, or for splitting a long run; ``resume=True`` continues).
     """
-    out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    from .run import check_reduction, make_outdir
+
+    check_reduction(bin_width=bin_width, n_blocks=n_blocks, top_layer=top_layer,
+                    max_segments_run=max_segments_run)
+    out = make_outdir(outdir)
     for name in (PROFILES, WALLS):
         check_output(out / name, force=force, name=name)
     work = out / WORK

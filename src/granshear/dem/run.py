@@ -186,6 +186,43 @@ def _plan(config: CellConfig, done: list, growth: float = 1.0) -> Segment | None
     return Segment(k, "equilibrate", seg_steps)
 
 
+def check_reduction(*, bin_width: float, n_blocks: int, top_layer: float | None = None,
+                    max_segments_run: int | None = None) -> None:
+    """The reduction arguments of ``dem run`` / ``dem gravity``, checked before LAMMPS
+    starts (``--blocks 0``, ``--top-layer -1`` and ``--bin-width nan`` ran the whole
+    simulation first; ``--segments 0`` ran nothing and said 'stopped', exit 0)."""
+    if not (0 < bin_width <= 5):
+        msg = f"bin_width (--bin-width) must be in (0, 5] d, got {bin_width!r}"
+        raise InvalidParameterError(msg)
+    if int(n_blocks) != n_blocks or not 2 <= n_blocks <= 1000:
+        msg = (f"n_blocks (--blocks) must be an integer in [2, 1000] (blocks for the "
+               f"uncertainties), got {n_blocks!r}")
+        raise InvalidParameterError(msg)
+    if top_layer is not None and not (0 < top_layer <= 10):
+        msg = f"top_layer (--top-layer) must be in (0, 10] d, got {top_layer!r}"
+        raise InvalidParameterError(msg)
+    if max_segments_run is not None and int(max_segments_run) < 1:
+        msg = f"max_segments_run (--segments) must be >= 1, got {max_segments_run!r}"
+        raise InvalidParameterError(msg)
+
+
+def make_outdir(outdir) -> Path:
+    """The output folder of a run, created (with its parents) unless it exists; a file
+    there is refused by name ('dem run m.tif' said "'m.tif': File exists")."""
+    out = check_outdir(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def check_outdir(outdir) -> Path:
+    """``outdir`` as a Path, refused if a file is there."""
+    out = Path(outdir)
+    if out.exists() and not out.is_dir():
+        msg = f"outdir {str(out)!r} is a file; give a folder (created if it does not exist)"
+        raise InvalidParameterError(msg)
+    return out
+
+
 def run_cell(config: CellConfig, outdir: str | Path, *, engine: Engine | None = None,
              force: bool = False, resume: bool = False, bin_width: float = 1.0,
              n_blocks: int = 8, progress: Callable[[str], None] | None = None,
@@ -212,11 +249,8 @@ def run_cell(config: CellConfig, outdir: str | Path, *, engine: Engine | None = 
     timeout : float, optional
         Wall-clock limit of each LAMMPS invocation (s).
     """
-    if not (0 < bin_width <= 5):
-        msg = f"bin_width must be in (0, 5] d, got {bin_width!r}"
-        raise InvalidParameterError(msg)
-    out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    check_reduction(bin_width=bin_width, n_blocks=n_blocks)
+    out = make_outdir(outdir)
     for name in (PROFILES, WALLS) + ((CAMERA,) if config.geometry == "annular" else ()):
         check_output(out / name, force=force, name=name)
     work = out / WORK
