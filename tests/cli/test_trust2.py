@@ -344,3 +344,21 @@ def test_dem_run_interrupted_says_what_is_left(tmp_path, capsys, monkeypatch, st
     else:
         assert rc == 2 and str(out) in err[0] and "free some space" in err[0], err[0]
         assert not out.exists()
+
+
+@pytest.mark.parametrize("state, words", [
+    ("{not json", ["state.json", "not a run state"]),  # internal error: JSONDecodeError
+    ("[1, 2]", ["state.json", "not a run state"]),  # internal error: AttributeError
+    ('{"config": {}, "segments": []}', ["no finished production", "--resume"]),
+    (None, ["does not exist"]),
+])
+def test_dem_render_of_a_broken_run_folder(tmp_path, capsys, state, words):
+    run = tmp_path / "run"
+    if state is not None:
+        (run / "lammps").mkdir(parents=True)
+        (run / "lammps" / "state.json").write_text(state)
+    rc = main(["dem", "render", str(run), "-o", str(tmp_path / "m.tif"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert all(w in err[0] for w in words) and "internal error" not in err[0], err[0]
+    assert not list(tmp_path.glob("m*"))

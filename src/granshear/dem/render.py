@@ -256,15 +256,27 @@ class _Run:
 def _run_files(run_dir: Path) -> _Run:
     work = run_dir / "lammps"
     sp = work / "state.json"
+    if not run_dir.is_dir():
+        what = "is a file" if run_dir.exists() else "does not exist"
+        msg = (f"run folder {str(run_dir)!r} {what}; give the folder of a finished "
+               "'granshear dem run' or 'granshear dem gravity' (it holds lammps/state.json)")
+        raise InputDataError(msg)
     if not sp.is_file():
         msg = (f"{str(run_dir)!r} is not a finished 'granshear dem run' or 'granshear dem "
                "gravity' folder (no lammps/state.json); run one of them into it first")
         raise InputDataError(msg)
-    state = json.loads(sp.read_text())
-    gravity = "fill_height" in state.get("config", {})
-    prod = [s for s in state.get("segments", []) if s.get("kind") == "production"]
+    try:
+        state = json.loads(sp.read_text())
+        gravity = "fill_height" in state.get("config", {})
+        prod = [s for s in state.get("segments", []) if s.get("kind") == "production"]
+    except (ValueError, AttributeError, TypeError) as exc:
+        msg = (f"{str(sp)!r} is not a run state written by granshear ({exc}); render "
+               "another run or rerun this one")
+        raise InputDataError(msg) from None
     if not prod:
-        msg = f"{str(run_dir)!r} has no finished production segment (no per-atom dumps)"
+        again = "gravity" if gravity else "run"
+        msg = (f"{str(run_dir)!r} has no finished production segment (no per-atom dumps "
+               f"yet); finish it with 'granshear dem {again} {run_dir} --resume' first")
         raise InputDataError(msg)
     p = prod[-1]
     dump = work / f"dump_{p['index']}.txt"
