@@ -305,7 +305,7 @@ def _pair_scales(features, geometry, profile, spacing) -> dict:
 def _track_scales(steps, geometry, profile, spacing) -> dict:
     """Least-squares ``a_t`` of the linked steps against ``profile`` (fast strips only)."""
     x0, y0, x1, y1, t0 = steps
-    vmax = float(np.max(np.abs(profile.v[profile.valid]))) if profile.valid.any() else 0.0
+    vmax = _vmax(profile)
     if vmax < 0.1 * spacing or t0.size == 0:
         return {}
     v = profile(geometry.wall_distance(x0, y0))

@@ -50,12 +50,12 @@ from ..units import require_positive
 from .flowfield import (
     FlowGeometry,
     FlowProfile,
-    _fast,
     _geometry_from,
     _pair_field,
     _pair_profile,
     _pair_scale,
     _scale_summary,
+    _track_scales,
     _vmax,
 )
 from .linking import OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs
@@ -453,22 +453,9 @@ def _track_profile_stream(store, geometry, spacing, *, strip, lut, min_count=10)
 def _track_scales_stream(store, geometry, profile, spacing) -> dict:
     """:func:`granshear.measure.flowfield._track_scales` part by part (a frame's steps are
     all in one part, so the per-frame medians and sums are those of the whole table)."""
-    vmax = _vmax(profile)
-    if vmax < 0.1 * spacing:
-        return {}
     out = {}
     for x0, y0, x1, y1, t0 in store:
-        if not t0.size:
-            continue
-        v = profile(geometry.wall_distance(x0, y0))
-        along, _ = geometry.decompose(x0, y0, x1, y1)
-        fast = _fast(v, vmax)
-        df = pd.DataFrame({"t": t0[fast], "v": v[fast], "a": along[fast]})
-        df["q"] = df["a"] / df["v"]
-        med = df.groupby("t")["q"].transform("median")
-        df = df[np.abs(df["a"] - med * df["v"]) < 0.4 * spacing]  # drop mislinks
-        sums = df.assign(va=df["v"] * df["a"], vv=df["v"] ** 2).groupby("t")[["va", "vv"]].sum()
-        out.update({int(t) + 1: float(r.va / r.vv) for t, r in sums.iterrows() if r.vv > 0})
+        out.update(_track_scales((x0, y0, x1, y1, t0), geometry, profile, spacing))
     return out
 
 
