@@ -431,6 +431,17 @@ def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
     return cx, cy, R, geometry, (smx, smy, sr)
 
 
+def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot):
+    """The calibration, bin width and bootstrap size of :func:`compute_profiles`, checked
+    (shared with :func:`granshear.measure.profiles_stream.profiles_of_file`)."""
+    cal = Calibration(grain_diameter_px=grain_diameter, fps=fps, px_per_mm=px_per_mm)
+    w = require_positive(bin_width, "bin_width", "give the radial bin width in grain diameters")
+    if int(n_boot) < 20:
+        msg = f"n_boot must be >= 20 for a usable bootstrap error, got {n_boot!r}"
+        raise InvalidParameterError(msg)
+    return cal, w, int(n_boot)
+
+
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
                      px_per_mm=None, static_error=None, noise_source="auto", n_boot=200, rng=None, y_max=None,
                      noise_correction=True, shear_correction=True) -> ProfilesResult:
@@ -502,13 +513,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         Non-positive grain diameter, bin width, fps or ``n_boot < 20``.
     """
     warnings: list[str] = []
-    cal = Calibration(grain_diameter_px=grain_diameter, fps=fps, px_per_mm=px_per_mm)
+    cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot)
     D = cal.grain_diameter_px
-    w = require_positive(bin_width, "bin_width", "give the radial bin width in grain diameters")
-    if int(n_boot) < 20:
-        msg = f"n_boot must be >= 20 for a usable bootstrap error, got {n_boot!r}"
-        raise InvalidParameterError(msg)
-    n_boot = int(n_boot)
     rng = np.random.default_rng(rng)
     cols = validate_tracks(tracks)
     frame, particle, x, y = cols["frame"], cols["particle"], cols["x"], cols["y"]

@@ -45,13 +45,13 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError
-from ..units import Calibration, require_positive
 from .profiles import (
     _CHUNK,
     _LAG_MAX,
     _SUBSAMPLE,
     ProfilesResult,
     _accumulate,
+    _check_arguments,
     _complete,
     _finish_sums,
     _plan,
@@ -387,13 +387,8 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction
     """
     path = Path(path)
     warnings: list[str] = []
-    cal = Calibration(grain_diameter_px=grain_diameter, fps=fps, px_per_mm=px_per_mm)
+    cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot)
     D = cal.grain_diameter_px
-    w = require_positive(bin_width, "bin_width", "give the radial bin width in grain diameters")
-    if int(n_boot) < 20:
-        msg = f"n_boot must be >= 20 for a usable bootstrap error, got {n_boot!r}"
-        raise InvalidParameterError(msg)
-    n_boot = int(n_boot)
     seed = rng
     rng = np.random.default_rng(rng)
     window_rows = int(window_rows)
