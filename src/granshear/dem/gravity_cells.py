@@ -41,7 +41,8 @@ from ..io import read_sidecar
 from .config import DENSITY
 from .gravity import GravityCellConfig, dump_columns
 from .gravity_run import PROFILES, WORK, free_surface, gap_coordinates, layer_profiles
-from .gravity_study import _write, decay_length, gravity_run_row, theory_columns
+from .gravity_study import (_slab_weight_summary, _write, decay_length, gravity_run_row,
+                            theory_columns)
 
 __all__ = ["depth_layer_profiles", "depth_profiles", "layer_bands", "cell_rows",
            "write_cells_study", "PAPER_GLASS_BEADS"]
@@ -281,7 +282,7 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
     evaluated at each cell's own ``P_mid`` (planar cell of width ``gap - 1``; the
     annulus' curvature is not in them).  Returns what was written (name -> rows).
     """
-    from .fluidity import lithostatic_gradient, run_fields, weight_check, zhang_kamrin_test
+    from .fluidity import run_fields, zhang_kamrin_test
 
     dirs = [Path(d) for d in dirs]
     if not dirs:
@@ -341,13 +342,7 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
         if par.get("geometry", "planar") == "planar":
             # the slabs' vertical stress against the weight above (the annulus' rings would
             # need area weights across the gap: not checked)
-            w = weight_check(run_fields(d), width=row["gap"] - 1.0, gravity=row["gravity"])
-            inner = w[(w["z"] > 1.0) & (w["z"] < row["surface_height"] - 1.0)]
-            weights[d.name] = {"slab_ratio_min": float(inner["ratio"].min()),
-                               "slab_ratio_max": float(inner["ratio"].max()),
-                               **lithostatic_gradient(w, z_min=1.0,
-                                                      z_max=row["surface_height"] - 1.0,
-                                                      gravity=row["gravity"])}
+            weights[d.name] = _slab_weight_summary(d, row)
         try:
             tests[d.name] = zhang_kamrin_test(t, mask=t["bulk"])
         except InputDataError as exc:

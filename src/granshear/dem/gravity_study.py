@@ -291,6 +291,24 @@ def _write(out: Path, name: str, table: pd.DataFrame, parameters: dict, diagnost
                   parameters=parameters, diagnostics=diagnostics, force=force)
 
 
+
+def _slab_weight_summary(run_dir, row) -> dict:
+    """The stress check of a planar run: 1 d slabs across the gap against the weight above.
+
+    The range of the slabs' vertical-stress-to-weight ratio between 1 d above the floor and
+    1 d below the surface, and :func:`~granshear.dem.fluidity.lithostatic_gradient` there;
+    ``row`` is the run's :func:`gravity_run_row`.
+    """
+    from .fluidity import lithostatic_gradient, run_fields, weight_check
+
+    w = weight_check(run_fields(run_dir), width=row["gap"] - 1.0, gravity=row["gravity"])
+    inner = w[(w["z"] > 1.0) & (w["z"] < row["surface_height"] - 1.0)]
+    return {"slab_ratio_min": float(inner["ratio"].min()),
+            "slab_ratio_max": float(inner["ratio"].max()),
+            **lithostatic_gradient(w, z_min=1.0, z_max=row["surface_height"] - 1.0,
+                                   gravity=row["gravity"])}
+
+
 def write_gravity_study(dirs, outdir, *, force: bool = True, fluidity_bin: float = 2.0) -> dict:
     """All reduced tables of a set of gravity runs (issue 11), for docs/validation.
 
@@ -305,7 +323,7 @@ def write_gravity_study(dirs, outdir, *, force: bool = True, fluidity_bin: float
 
     Returns what was written (name -> rows).
     """
-    from .fluidity import lithostatic_gradient, run_fields, weight_check, zhang_kamrin_test
+    from .fluidity import run_fields, zhang_kamrin_test
 
     dirs = [Path(d) for d in dirs]
     out = Path(outdir)
@@ -341,13 +359,7 @@ def write_gravity_study(dirs, outdir, *, force: bool = True, fluidity_bin: float
         t = run_fields(d, bin_width=fluidity_bin, bin_height=fluidity_bin).assign(U=speeds[d])
         # the stress test on the same run: 1 d slabs across the gap against the weight above
         row = gravity_run_row(d)
-        w = weight_check(run_fields(d), width=row["gap"] - 1.0, gravity=row["gravity"])
-        inner = w[(w["z"] > 1.0) & (w["z"] < row["surface_height"] - 1.0)]
-        weights[d.name] = {"slab_ratio_min": float(inner["ratio"].min()),
-                           "slab_ratio_max": float(inner["ratio"].max()),
-                           **lithostatic_gradient(w, z_min=1.0,
-                                                  z_max=row["surface_height"] - 1.0,
-                                                  gravity=row["gravity"])}
+        weights[d.name] = _slab_weight_summary(d, row)
         fields.append(t)
         try:
             tests[d.name] = zhang_kamrin_test(t, mask=t["bulk"])
