@@ -166,7 +166,10 @@ def register(sub):
             ("--read-noise", "read_noise", float, "read noise, fraction of peak"),
             ("--supersample", "supersample", int, "sub-pixels per pixel side"),
             ("--bits", "bits", int, "8 or 12"),
-            ("--seed", "seed", int, "seed of the camera noise")):
+            ("--seed", "seed", int, "seed of the camera noise"),
+            ("--light-azimuth", "light_azimuth", float, "turn the light by this many "
+             "degrees about the camera's axis (180: the opposite side, for the still pair "
+             "of 'granshear calibrate light-offset')")):
         v.add_argument(flag, dest=name, type=typ, default=getattr(cam, name),
                        help=f"{help_} (default {getattr(cam, name)!r})")
     v.add_argument("--shape", nargs=2, type=int, metavar=("NY", "NX"),
@@ -240,7 +243,7 @@ def _render(args):
 
     names = ("px_per_d", "stride", "start", "n_frames", "thickness", "min_visible", "depth",
              "exposure",
-             "blur", "photons", "read_noise", "supersample", "bits", "seed")
+             "blur", "photons", "read_noise", "supersample", "bits", "seed", "light_azimuth")
     cam = Camera(**{n: getattr(args, n) for n in names},
                  shape=None if args.shape is None else tuple(args.shape),
                  center=None if args.center is None else tuple(args.center))

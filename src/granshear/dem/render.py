@@ -117,6 +117,10 @@ class Camera:
     light : (float, float, float)
         Direction towards the light (normalised); tilted, so the highlight is
         off the grain's centre.
+    light_azimuth : float
+        Degrees by which ``light`` is turned about the camera's axis (from image
+        ``x`` towards image ``y``): 180 puts the lamp on the opposite side at the
+        same elevation, the still pair of ``granshear calibrate light-offset``.
     ambient, diffuse, specular, shininess : float
         Shading: ``ambient + diffuse max(0, n.l) + specular max(0, n.h)^shininess``.
     gradient, vignetting : float
@@ -153,6 +157,7 @@ class Camera:
     shadow: float = 0.4
     min_visible: float = 0.5
     light: tuple[float, float, float] = (-0.35, -0.25, 0.9)
+    light_azimuth: float = 0.0
     ambient: float = 0.12
     diffuse: float = 0.7
     specular: float = 0.5
@@ -222,6 +227,17 @@ class Camera:
         n = np.asarray(self.light, float)
         if n.shape != (3,) or not np.isfinite(n).all() or n[2] <= 0:
             bad("light", "must be a direction (lx, ly, lz) with lz > 0 (light from above)")
+        if not math.isfinite(self.light_azimuth):
+            bad("light_azimuth", "must be a finite angle in degrees")
+
+    def light_direction(self) -> np.ndarray:
+        """The unit vector towards the light: ``light`` turned by ``light_azimuth``
+        about the camera's axis (image coordinates; ``z`` towards the camera)."""
+        L = np.asarray(self.light, float)
+        a = math.radians(self.light_azimuth)
+        c, s = math.cos(a), math.sin(a)
+        L = np.array([c * L[0] - s * L[1], s * L[0] + c * L[1], L[2]])
+        return L / np.linalg.norm(L)
 
 
 @dataclass
@@ -456,8 +472,7 @@ def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, i
     ss = int(camera.supersample)
     ny, nx = g.shape
     zc0, h, drawn, in_layer = _layer(cols, g, camera)
-    L = np.asarray(camera.light, float)
-    L = L / np.linalg.norm(L)
+    L = camera.light_direction()
     Hv = L + np.array([0.0, 0.0, 1.0])
     Hv = Hv / np.linalg.norm(Hv)
     acc = np.zeros((ny, nx))
@@ -688,7 +703,9 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
                 "time_unit": run.time_name, "speed_unit": run.speed_name,
                 "speed_unit_lj": run.speed_unit,
                 "fps_for_speeds": 1.0 / (frame_dt * run.speed_unit),
-                "n_frames": n_written}
+                "n_frames": n_written,
+                "light_direction": [round(float(v), 12) for v in camera.light_direction()],
+                "light_azimuth_deg": float(camera.light_azimuth)}
     if run.kind == "two_wall":
         geometry.update({"fps_for_speeds_in_c": geometry["fps_for_speeds"],
                          "z_top_d": g.lz - camera.depth, "lz_d": g.lz})
