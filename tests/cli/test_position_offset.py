@@ -67,3 +67,39 @@ def test_offset_without_a_centre_is_refused(tracks, capsys):
     err = capsys.readouterr().err
     assert rc != 0 and "--position-offset needs the cell centre" in err
     assert "Traceback" not in err and not (tmp / "x.csv").exists()
+
+
+def test_calibration_file_is_the_offset_and_travels_with_the_profiles(tracks, capsys):
+    """``--calibration`` (from ``granshear calibrate light-offset``) applies the file's
+    offset exactly as ``--position-offset`` and records the file in the sidecar."""
+    from granshear.measure.calibrate import KIND
+
+    tmp, _ = tracks
+    dx, dy = 1.3, -2.1
+    cal = tmp / "light.json"
+    cal.write_text(json.dumps({"kind": KIND, "offset_px": [dx, dy],
+                               "offset_err_px": [0.02, 0.02], "n_pairs": 300}))
+    by_flag = _profiles(tmp / "t.csv", tmp / "a.csv", "--position-offset", str(dx), str(dy))
+    by_file = _profiles(tmp / "t.csv", tmp / "b.csv", "--calibration", str(cal))
+    np.testing.assert_array_equal(by_file["n"], by_flag["n"])
+    np.testing.assert_array_equal(by_file["v"], by_flag["v"])
+    side = json.loads((tmp / "b.csv.meta.json").read_text())["parameters"]
+    assert side["position_offset_px"] == [dx, dy]
+    assert side["position_offset_source"] == "--calibration"
+    assert side["calibration"]["path"] == str(cal)
+    assert side["calibration"]["offset_err_px"] == [0.02, 0.02]
+    plain = json.loads((tmp / "a.csv.meta.json").read_text())["parameters"]
+    assert plain["position_offset_source"] == "--position-offset"
+    assert plain["calibration"] is None
+    # both at once, a file that is not a calibration, a missing file: one line, no table
+    bad = tmp / "bad.json"
+    bad.write_text(json.dumps({"offset_px": [1, 2]}))
+    for extra, what in ((["--calibration", str(cal), "--position-offset", "1", "0"],
+                         "not both"),
+                        (["--calibration", str(bad)], "not a light-offset calibration"),
+                        (["--calibration", str(tmp / "none.json")], "cannot read")):
+        rc = main(["profiles", str(tmp / "t.csv"), *GEO, "--y-max", "8", "-o",
+                   str(tmp / "x.csv"), *extra])
+        err = capsys.readouterr().err
+        assert rc != 0 and what in err and "Traceback" not in err
+        assert not (tmp / "x.csv").exists()

@@ -221,3 +221,39 @@ def test_gravity_annulus_seen_down_the_axis(tmp_path):
     cx, cy = g["center_px"]
     t = truth[truth.frame == 0].set_index("particle")
     assert t.loc[1, "x"] == pytest.approx(cx + 48) and t.loc[2, "y"] == pytest.approx(cy - 48)
+
+
+def test_light_turned_by_180_degrees_turns_the_grain_image(tmp_path):
+    """--light-azimuth 180: a lone sphere's image is the first one turned by 180 degrees
+    about its centre (the symmetry a light-offset calibration rests on), so its
+    brightness centre moves from c + s to c - s; the sidecar records the light."""
+    lz = CFG.box[1]
+    run, _ = _run_folder(tmp_path, [[_atom(1, 6.0, 0.0, lz - 0.2)]])
+    cam = {"px_per_d": 10, "photons": 1e12, "read_noise": 0.0, "blur": 0.0,
+           "gradient": 0.0, "vignetting": 0.0, "bits": 12, "shape": (181, 181)}
+    import tifffile
+
+    imgs = []
+    for az in (0.0, 180.0):
+        out = tmp_path / f"m{az:.0f}.tif"
+        res = render_run(run, out, camera=Camera(light_azimuth=az, **cam))
+        imgs.append(tifffile.imread(out).astype(float))
+        g = res["geometry"]
+        side = json.loads((tmp_path / f"m{az:.0f}.tif.meta.json").read_text())
+        assert side["parameters"]["camera"]["light_azimuth"] == az
+    assert g["light_azimuth_deg"] == 180.0
+    L = np.array(Camera().light) / np.linalg.norm(Camera().light)
+    assert g["light_direction"] == pytest.approx([-L[0], -L[1], L[2]])
+    # the grain's centre is at pixel (150, 90); sub-pixels are symmetric about it
+    a, b = (im[90 - 7:90 + 8, 150 - 7:150 + 8] for im in imgs)
+    np.testing.assert_allclose(b, a[::-1, ::-1], atol=1.0)  # 12-bit counts
+    yy, xx = np.mgrid[-7:8, -7:8]
+
+    def centre(w):
+        w = np.clip(w - w.min(), 0, None)
+        return np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum()
+    ca, cb = centre(a), centre(b)
+    assert ca == pytest.approx(-cb, abs=0.01)
+    assert ca[0] < -0.3 and ca[1] < -0.2   # towards the light (-x, -y): the offset is real
+    with pytest.raises(InvalidParameterError, match="light_azimuth"):
+        Camera(light_azimuth=float("nan"))

@@ -31,7 +31,7 @@ from ..errors import ConvergenceError, GranshearError
 __all__ = ["main", "build_parser"]
 
 # command-group modules of this package, in the order of ``granshear --help``
-_STAGES = ("model", "track", "profiles", "fit", "fit_model", "compare", "force", "dynamics",
+_STAGES = ("model", "track", "calibrate", "profiles", "fit", "fit_model", "compare", "force", "dynamics",
            "demo", "dem")
 
 #: every command: its module and its one-line help, so that the parser lists the
@@ -41,6 +41,8 @@ _COMMANDS = {
     "model": ("model", "the continuum model: flow curve, profiles, finite cell"),
     "track": ("track", "locate and link the grains of a movie -> track table"),
     "track-batch": ("track", "track many movies at once (dask)"),
+    "calibrate": ("calibrate", "calibrations a user films: the fixed light's offset of "
+                  "the located grains"),
     "profiles": ("profiles", "velocity and fluctuation profiles from tracks"),
     "fit": ("fit", "fit the two-region model and the fluctuation/shear-rate scaling"),
     "report": ("fit", "HTML report with the figures of the fit and the model flow curve"),

@@ -96,7 +96,8 @@ def _run(args: argparse.Namespace) -> int:
                "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
         raise InvalidParameterError(msg)
     px_per_mm = _px_per_mm(args, exp, diameter)
-    center_used = _offset_center(args.position_offset, center)
+    offset, calibration = _position_offset(args)
+    center_used = _offset_center(offset, center)
     y_max = args.y_max
     if y_max is None and exp is not None and exp.gap_px is not None:
         y_max = exp.gap_px / diameter
@@ -126,8 +127,10 @@ def _run(args: argparse.Namespace) -> int:
               "bin_width_d": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
               "grain_diameter_mm": args.grain_diameter_mm, "static_error_px": args.static_error,
               "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
-              "position_offset_px": (list(args.position_offset)
-                                     if args.position_offset is not None else None),
+              "position_offset_px": list(offset) if offset is not None else None,
+              "position_offset_source": (None if offset is None else "--position-offset"
+                                         if calibration is None else "--calibration"),
+              "calibration": calibration,
               "center_px_used": list(center_used) if center_used is not None else None}
     meta = dict(res.metadata)
     warnings = meta.pop("warnings", [])
@@ -176,6 +179,25 @@ def _streamed(args, out, kw):
     return res, ckpt
 
 
+def _position_offset(args):
+    """The offset to add to every position (px) and, from ``--calibration``, the file's
+    summary for the sidecar (path, offset, its error, how it was measured)."""
+    if args.calibration is None:
+        return (None if args.position_offset is None else tuple(args.position_offset)), None
+    if args.position_offset is not None:
+        msg = ("give either --position-offset or --calibration, not both (the calibration "
+               "file holds the offset)")
+        raise InvalidParameterError(msg)
+    from ..measure.calibrate import read_light_offset
+
+    cal = read_light_offset(args.calibration)
+    summary = {"path": str(args.calibration), "kind": cal["kind"],
+               "offset_px": cal["offset_px"], "offset_err_px": cal.get("offset_err_px"),
+               "n_pairs": cal.get("n_pairs"), "method": cal.get("method"),
+               "stills": cal.get("parameters", {}).get("stills")}
+    return tuple(float(v) for v in cal["offset_px"]), summary
+
+
 def _offset_center(offset, center):
     """The centre that makes every position count as shifted by ``offset`` (px).
 
@@ -191,9 +213,9 @@ def _offset_center(offset, center):
         msg = f"--position-offset must be two finite numbers in px, got {list(offset)}"
         raise InvalidParameterError(msg)
     if center is None:
-        msg = ("--position-offset needs the cell centre: pass --center CX CY or give "
-               "[cell] center_px in --experiment (an estimated centre would follow the "
-               "features and absorb part of the offset)")
+        msg = ("--position-offset needs the cell centre (so does --calibration): pass "
+               "--center CX CY or give [cell] center_px in --experiment (an estimated "
+               "centre would follow the features and absorb part of the offset)")
         raise InvalidParameterError(msg)
     return (center[0] - offset[0], center[1] - offset[1])
 
@@ -254,6 +276,10 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="add DX, DY px to every position before binning: the measured offset "
                    "of the located spots from the grains' centres under a fixed light (the "
                    "highlight; docs/validation.md Sec. 10 (h)); needs the centre")
+    p.add_argument("--calibration", metavar="LIGHT.json",
+                   help="add the offset measured by 'granshear calibrate light-offset' "
+                   "(instead of --position-offset; the file is recorded in the sidecar); "
+                   "needs the centre")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
