@@ -78,7 +78,7 @@ def main(prefix, workdir, *specs):
         strides = tuple(int(v) for v in strides.split(","))
         g = read_camera_geometry(movie)
         D = float(g["px_per_d"])
-        n_dump = int(round(g["n_frames"] * _movie_camera(movie).stride))
+        n_dump = round(g["n_frames"] * _movie_camera(movie).stride)
         every = max(1, n_dump // N_STILLS)
         stills = []
         t0 = time.process_time()

@@ -25,6 +25,10 @@ streamlink
 profiles_stream
     The profiles of a long frame-sorted track file read in windows of frames,
     checkpointed (:func:`~granshear.measure.profiles_stream.profiles_of_file`).
+calibrate
+    The fixed light's offset of the located spots from the grains' centres, from
+    two stills under the light and the light turned by 180 degrees
+    (:func:`~granshear.measure.calibrate.measure_light_offset`).
 batch
     Many movies at once through dask (:func:`~granshear.measure.batch.track_many`).
 cli
