@@ -63,7 +63,7 @@ def _truth_offset(tmp):
         dist, j = cKDTree(t).query(a, distance_upper_bound=3.0)
         ok = np.isfinite(dist)
         d.append(t[j[ok]] - a[ok])
-    return np.concatenate(d).mean(axis=0)
+    return np.concatenate(d).mean(axis=0), f
 
 
 def test_calibration_recovers_the_truth_offset(stills, capsys):
@@ -74,7 +74,7 @@ def test_calibration_recovers_the_truth_offset(stills, capsys):
     assert "light offset" in capsys.readouterr().err
     c = json.loads(cal.read_text())
     off, err = np.array(c["offset_px"]), np.array(c["offset_err_px"])
-    true = _truth_offset(tmp)
+    true, features = _truth_offset(tmp)
     # the default light (-0.35, -0.25, 0.9) puts the spots about (-1.0, -0.7) px off the
     # centres at 10 px/d (Sec. 10 (h)); the calibration must give that within 10 % of its
     # length (on the rendered gravity movies it is within 1-6 %) and say it in d too
@@ -85,9 +85,8 @@ def test_calibration_recovers_the_truth_offset(stills, capsys):
     assert c["n_frames"] == 3 and c["matched_fraction"] > 0.8
     # the same still twice (the light not turned) gives a zero offset: the calibration
     # sees only what flips with the light
-    assert main(["calibrate", "light-offset", str(tmp / "a.tif"), str(tmp / "a.tif"),
-                 "--diameter", "10", "-o", str(tmp / "same.json")]) == 0
-    assert np.abs(json.loads((tmp / "same.json").read_text())["offset_px"]).max() < 1e-9
+    same = light_offset_from_features(features, features, grain_diameter=10.0)
+    assert np.abs(same.offset_px).max() < 1e-12 and same.n_pairs == len(features)
 
 
 def test_calibration_refuses_bad_input(stills, capsys):
