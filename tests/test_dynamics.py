@@ -149,6 +149,23 @@ def test_classify_velocity():
         classify_velocity(t[:3], v[:3], 1.0)
 
 
+def test_classify_velocity_wants_a_peak_at_zero_not_a_tail():
+    """A velocity that starts from rest and accelerates at once (a saw-tooth
+    v = 0.3 u^0.8 drive, u = t mod 1) spends more than stuck_fraction of its time below
+    0.02 drive, but less than in the next band: a tail through zero, not sticking.  The
+    fractions are the saw-tooth's velocity distribution, F(v) = (v/0.3)^1.25."""
+    t = np.linspace(0, 50, 20001)
+    v = 0.3 * np.mod(t, 1.0) ** 0.8
+    out = classify_velocity(t, v, 1.0)
+    F = lambda x: (x / 0.3) ** 1.25
+    assert out["zero_fraction"] == pytest.approx(F(0.02), rel=0.05)
+    assert out["next_band_fraction"] == pytest.approx(F(0.04) - F(0.02), rel=0.05)
+    assert out["zero_fraction"] > 0.02 and out["regime"] == "oscillating"
+    # the same time at rest between the teeth is a peak: stick-slip
+    stuck = np.where(np.mod(t, 2.0) < 1.0, 0.0, v)
+    assert classify_velocity(t, stuck, 1.0)["regime"] == "stick-slip"
+
+
 @pytest.fixture(scope="module")
 def gap():
     return TransientModel(C, 16.0, n=24)
