@@ -52,6 +52,23 @@ def test_stream_quantile_equals_numpy(rng, cap, bins):
             assert got == np.quantile(v, q), (n, q)
 
 
+def test_stream_quantile_takes_numpy_branch_at_gamma_one_half(rng):
+    """At a virtual index k + 1/2 numpy interpolates as ``b - (b - a)/2``, which differs
+    from ``a + (b - a)/2`` in the last bit when ``b - a`` rounds (values of unlike sign and
+    size); the replayed stream (cap below n) must take the same branch."""
+    found = 0
+    for _ in range(200):
+        a, b = np.sort(rng.normal(size=2) * 10.0 ** rng.integers(-3, 3, size=2))
+        if a + (b - a) * 0.5 == b - (b - a) * 0.5:
+            continue
+        found += 1
+        v = np.array([b, a, b + abs(b), a - abs(a)])  # median between a and b
+        for cap in (1, 3):
+            got = stream_quantile(lambda v=v: iter([v[:1], v[1:]]), 0.5, cap=cap, bins=2)
+            assert got == np.quantile(v, 0.5), (a, b, cap)
+    assert found >= 20  # the test probes the branch, not only exact midpoints
+
+
 def test_seq_add_is_one_bincount(rng):
     idx = rng.integers(0, 5, size=1000)
     w = rng.normal(size=1000) * 10.0 ** rng.integers(-8, 8, size=1000)
