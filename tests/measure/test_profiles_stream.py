@@ -169,3 +169,30 @@ def test_progress_lines(tables, tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     n = len(pd.read_parquet(p, columns=["frame"]))
     assert any(line.startswith(f"profiles: {n}/{n} rows (100%)") for line in err)
+
+
+@pytest.mark.parametrize("fault", [OSError, KeyboardInterrupt])
+def test_checkpoint_state_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch, fault):
+    """A save that dies mid-write (a full disk: numpy's "81920 requested and 7936
+    written"; or Ctrl-C) leaves the previous state, loadable, and no partial file: the
+    state is written to a temporary file and renamed.  Written in place, the file was
+    cut short and --resume failed on it."""
+    import granshear.measure.profiles_stream as ps
+
+    first = np.arange(12.0).reshape(4, 3)
+    ps._save_state(tmp_path, F=first, n_lag=np.array(3), done_rows=np.array(600))
+
+    def dies_mid_write(fh, **arrays):
+        fh.write(b"PK\x03\x04" + b"\0" * 100)  # the start of a zip, then the failure
+        raise fault("81920 requested and 7936 written") if fault is OSError else fault()
+    monkeypatch.setattr(np, "savez", dies_mid_write)
+    with pytest.raises(fault) as e:
+        ps._save_state(tmp_path, F=first + 1, n_lag=np.array(4), done_rows=np.array(1200))
+    monkeypatch.undo()
+    if fault is OSError:  # named, for the CLI's one line
+        assert "checkpoint could not be written" in str(e.value)
+        assert e.value.filename == str(tmp_path / ps.STATE)
+    assert [p.name for p in tmp_path.iterdir()] == [ps.STATE]
+    with np.load(tmp_path / ps.STATE) as z:
+        assert int(z["done_rows"]) == 600 and int(z["n_lag"]) == 3
+        assert np.array_equal(z["F"], first)
