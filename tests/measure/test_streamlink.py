@@ -83,10 +83,13 @@ def test_seq_add_is_one_bincount(rng):
 
 def test_link_is_the_same_for_any_window(rng):
     """Tracks, labels, flow estimates and every diagnostic are bit-identical whether
-    the features come in windows of 1, 4 or all frames."""
-    f = _features(60, rng)
+    the features come in windows of 1 to 13 or all frames.  Many window sizes: the
+    residual summed window by window with np.sum instead of seq_add differs from the
+    sequential sum by a few ulp, which sqrt(res2 / n) hides for some pairs of windows
+    (with windows of 1, 7 and all frames only, that fault passed)."""
+    f = _features(40, rng)
     runs = []
-    for w in (1, 7, 1000):
+    for w in (1, 2, 3, 4, 5, 7, 9, 13, 1000):
         sink = TableSink()
         r = link_stream(TableSource(f, window_frames=w), grain_diameter=D, sink=sink)
         runs.append((sink.tracks, r))
