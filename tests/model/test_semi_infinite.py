@@ -55,7 +55,7 @@ def test_table_and_newton_inversions_agree():
     b = flow_curve(c, U, method="newton")
     assert np.allclose(a.friction, b.friction, rtol=1e-11)
     assert np.allclose(a.wall_temperature, b.wall_temperature, rtol=1e-11)
-    assert a.info["tail"] < 1e-12
+    assert a.info["tail"] < 5e-14  # docs/model.md Sec. 3: "largest tail coefficient ~1e-14"
 
 
 def test_flow_curve_inverts_the_exact_map():
@@ -65,17 +65,37 @@ def test_flow_curve_inverts_the_exact_map():
     assert np.allclose(si.speed_from_wall_temperature(c, fc.wall_temperature), U, rtol=1e-11)
 
 
-@pytest.mark.parametrize("x0", [1e-4, 0.3, 50.0])
+@pytest.mark.parametrize("x0", [1e-6, 1e-4, 0.3, 50.0, 1e3, 1e5])
 def test_quadrature_converges_under_refinement(monkeypatch, x0):
     c = Closure()
     errs = []
-    monkeypatch.setattr(si, "_TS_LEVEL", 7)
+    production = si._TS_LEVEL  # read, not assumed: the test had levels (3, 4, 5) built in
+    monkeypatch.setattr(si, "_TS_LEVEL", 9)
     ref = si.speed_from_wall_temperature(c, x0)[0]
-    for level in (3, 4, 5):
+    for level in (production - 2, production - 1, production):
         monkeypatch.setattr(si, "_TS_LEVEL", level)
         errs.append(abs(si.speed_from_wall_temperature(c, x0)[0] / ref - 1))
     assert errs[0] > errs[1] > errs[2] or errs[2] < 1e-14
-    assert errs[2] < 1e-11   # the production level
+    # the production level, 102 nodes: docs/model.md Sec. 3 claims 1e-13 (measured
+    # <= 4.4e-16 for the default closure over these x0; the test had 1e-11)
+    assert errs[2] < 1e-13
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the 102-node tanh-sinh rule loses accuracy for steep crossovers at large x0: "
+    "relative error of U(x0) against ~1600 nodes (level 9) 2.6e-11 (beta 2.58, x0 1e3), 1.6e-9 "
+    "(beta 3, 1e3), 1.0e-8 (beta 4, 50), 6.3e-7 (beta 5, 50), 8.6e-6 (beta 5, 1e5); "
+    "docs/model.md Sec. 3 claims 1e-13 and the Psi closed form is documented for "
+    "1.1 <= beta <= 5"))
+@pytest.mark.parametrize("beta", [2.58, 3.0, 4.0, 5.0])
+def test_quadrature_at_1e_13_over_the_documented_beta_range(monkeypatch, beta):
+    c = Closure(beta=beta)
+    x0 = np.array([1e-6, 1e-2, 1.0, 10.0, 50.0, 1e3, 1e5])
+    monkeypatch.setattr(si, "_TS_LEVEL", 9)
+    ref = si.speed_from_wall_temperature(c, x0)
+    monkeypatch.undo()
+    err = np.abs(si.speed_from_wall_temperature(c, x0) / ref - 1)
+    assert err.max() < 1e-13, dict(zip(x0.tolist(), err.tolist()))
 
 
 def test_unphysical_wall_temperature_is_marked_not_dropped():
