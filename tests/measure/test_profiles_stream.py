@@ -17,7 +17,7 @@ from granshear.measure.batch import checkpoint_path
 from granshear.measure.profiles import compute_profiles, synthetic_tracks
 from granshear.measure.profiles_stream import _scan, is_frame_sorted, profiles_of_file
 
-RTOL = 1e-12  # sums accumulated window by window: rounding only
+RTOL = 1e-15  # the module docstring claims ~1e-15 (measured: 0, bit-identical); was 1e-12
 
 
 def _close(a, b, path=""):
