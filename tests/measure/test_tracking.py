@@ -237,3 +237,16 @@ def test_pixel_locking_raises_the_trackpy_diameter():
     assert lp.diameter == 9 and "pixel locking" in lp.diameter_method
     assert lp.subpixel_mid_fraction > 0.7
     assert default_locate_parameters(m.frames[:3], D).diameter_method.startswith("largest")
+
+
+@pytest.mark.parametrize("lean", [False, True])
+def test_grains_at_rest_fail_as_no_flow_not_as_noise(tmp_path, lean):
+    """The noise verdict after a failed flow link (tracking._raise_if_noise) must judge
+    whether the features are grains: grains at rest link frame to frame one to one, so
+    the flow link's own reason (no detectable flow) comes through, not 'no grain-like
+    features'.  (The movie-of-noise tests only check the verdict where it is due.)"""
+    m = make_movie(n_frames=8, v_wall=0.0, rng=np.random.default_rng(7))
+    kw = {"checkpoint": tmp_path / "ck", "lean": True} if lean else {}
+    with pytest.raises(InputDataError, match="no detectable flow") as e:
+        track_movie(m.frames, D, progress=False, **kw)
+    assert "grain-like" not in str(e.value)
