@@ -5,7 +5,9 @@ touched); the tests listed for it then run in a subprocess with ``PYTHONPATH`` p
 at the copy, and must fail.  Only those few tests run per fault, so the whole check
 costs about 40 s of CPU (a few minutes of wall-clock time on a loaded machine); the
 eight theories faults and the control add about a minute of wall-clock time, the eight
-of the test review (the paper's model's adapter, compare, dynamics) about 100 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
+of the test review (the paper's model's adapter, compare, dynamics) about 100 s, the
+eight of review 19 (ranges, streaming, checkpoint, quadrature, noise verdict) about
+100 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
 
 =====================  =========================================================  =============================================================================
 fault                  the one-line change                                        test that catches it
@@ -47,6 +49,18 @@ compare-bin-rms        ``compare.py``: the bin's fluctuation as the mean, not th
                        RMS, over the bin
 coupled-sim-inertia    ``dynamics.py``: ``M -> 2 M`` in ``simulate_coupled``'s     ``tests/test_dynamics.py::test_coupled_simulation_follows_the_eigenvalues``
                        equation of motion (the linear operator unchanged)
+range-upper-inclusive  ``units.py``: ``v > upper -> v >= upper`` in                 ``tests/test_units.py::test_both_bounds_are_accepted_and_one_rounding_step_beyond_is_refused``
+                       ``require_in_range``
+range-lower-loose      ``units.py``: the lower bound halved                         same
+classify-peak-not-tail ``dynamics.py``: ``classify_velocity`` without ``f0 > f1``   ``tests/test_dynamics.py::test_classify_velocity_wants_a_peak_at_zero_not_a_tail``
+quantile-gamma-half    ``measure/streamlink.py``: ``gamma >= 0.5 -> gamma > 0.5``   ``tests/measure/test_streamlink.py::test_stream_quantile_takes_numpy_branch_at_gamma_one_half``
+state-in-place         ``measure/profiles_stream.py``: the checkpoint state saved   ``tests/measure/test_profiles_stream.py::test_checkpoint_state_is_replaced_whole_or_not_at_all``
+                       straight into its file (no temporary file and rename)
+res2-plain-sum         ``measure/streamlink.py``: the link residual summed per     ``tests/measure/test_streamlink.py::test_link_is_the_same_for_any_window``
+                       window with ``np.sum`` instead of ``seq_add``
+quadrature-level       ``model/semi_infinite.py``: tanh-sinh level ``5 -> 4``       ``tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement``
+noise-verdict-radius   ``measure/tracking.py``: ``_raise_if_noise`` links with     ``tests/measure/test_tracking.py::test_grains_at_rest_fail_as_no_flow_not_as_noise``
+                       0.005 (not 0.5) of the neighbour distance
 =====================  =========================================================  =============================================================================
 
 Every fault also lists the other tests that catch it in ``FAULTS`` below; all listed
@@ -166,6 +180,38 @@ FAULTS = (
     Fault("coupled-sim-inertia", "dynamics.py",
           "[(K * phi - mu - G * U) / M, V - U]", "[(K * phi - mu - G * U) / (2 * M), V - U]",
           ("tests/test_dynamics.py::test_coupled_simulation_follows_the_eigenvalues",)),
+    # review 19: laboratory ranges, streamed link and quantile, checkpoint state, the
+    # quadrature level, stick-slip rule, noise verdict
+    Fault("range-upper-inclusive", "units.py", "    if v > upper:", "    if v >= upper:",
+          (("tests/test_units.py::"
+            "test_both_bounds_are_accepted_and_one_rounding_step_beyond_is_refused"),)),
+    Fault("range-lower-loose", "units.py", "    if v < lower and v != 0.0:",
+          "    if v < 0.5 * lower and v != 0.0:",
+          (("tests/test_units.py::"
+            "test_both_bounds_are_accepted_and_one_rounding_step_beyond_is_refused"),)),
+    Fault("classify-peak-not-tail", "dynamics.py", "if f0 > stuck_fraction and f0 > f1:",
+          "if f0 > stuck_fraction:",
+          ("tests/test_dynamics.py::test_classify_velocity_wants_a_peak_at_zero_not_a_tail",)),
+    Fault("quantile-gamma-half", "measure/streamlink.py", "if gamma >= 0.5 else",
+          "if gamma > 0.5 else",
+          (("tests/measure/test_streamlink.py::"
+            "test_stream_quantile_takes_numpy_branch_at_gamma_one_half"),)),
+    Fault("state-in-place", "measure/profiles_stream.py",
+          ('        with open(tmp, "wb") as fh:\n            np.savez(fh, **arrays)\n'
+           "        os.replace(tmp, folder / STATE)"),
+          '        with open(folder / STATE, "wb") as fh:\n            np.savez(fh, **arrays)',
+          (("tests/measure/test_profiles_stream.py::"
+            "test_checkpoint_state_is_replaced_whole_or_not_at_all"),)),
+    Fault("res2-plain-sum", "measure/streamlink.py",
+          "acc.res2 = _seq_total(acc.res2, _residual2(steps, geometry, profile, lut))",
+          "acc.res2 = acc.res2 + float(np.sum(_residual2(steps, geometry, profile, lut)))",
+          ("tests/measure/test_streamlink.py::test_link_is_the_same_for_any_window",)),
+    Fault("quadrature-level", "model/semi_infinite.py", "_TS_LEVEL = 5  #", "_TS_LEVEL = 4  #",
+          ("tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement",)),
+    Fault("noise-verdict-radius", "measure/tracking.py",
+          "tracks = link_plain(feats, 0.5 * float(np.median(np.concatenate(ds))))",
+          "tracks = link_plain(feats, 0.005 * float(np.median(np.concatenate(ds))))",
+          ("tests/measure/test_tracking.py::test_grains_at_rest_fail_as_no_flow_not_as_noise",)),
 )
 
 
