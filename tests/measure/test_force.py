@@ -84,6 +84,29 @@ def test_slip_statistics_match_generator(stick_slip):
     assert res.statistics["stress_drops_Pa"]["std"] is not None
 
 
+def test_velocity_is_the_true_one_within_the_reported_noise(stick_slip):
+    """The cylinder velocity from the sensor, against the velocity of the generator's
+    noise-free deflection through the same filter: the difference is the sensor noise
+    alone, and its RMS is the reported velocity_noise_over_motor (within 10 %; measured
+    0.0885 against 0.0909).  Catches a wrong lever arm or sign in 2 pi f - x'/r (slips
+    reach 46 times the motor speed) and a wrong noise gain of the filter."""
+    from scipy.signal import savgol_filter
+
+    sig, truth, res = stick_slip
+    w = res.statistics["window_samples"]
+    dt = res.statistics["sample_interval_s"]
+    omega_m = 2 * math.pi * truth["motor_hz"]
+    xdot = savgol_filter(truth["x_true_m"], w, 2, deriv=1, delta=dt, mode="interp")
+    u_true = (omega_m - xdot / truth["lever_arm_m"]) / omega_m
+    diff = (res.table["velocity_over_motor"].to_numpy() - u_true)[w:-w]
+    assert u_true.max() > 20  # the slips are resolved, so a 10 % scale error shows
+    rms = float(np.sqrt(np.mean(diff**2)))
+    assert rms == pytest.approx(res.statistics["velocity_noise_over_motor"], rel=0.1)
+    # at rest while stuck: the mean over the stuck samples is 0 within 0.02 motor speeds
+    stuck = res.table["stuck"].to_numpy()
+    assert abs(res.table["velocity_over_motor"].to_numpy()[stuck].mean()) < 0.02
+
+
 def test_noise_too_high_is_unresolved():
     sig, _ = synthetic_sensor_signal("steady", duration_s=2, sensor_noise_m=2e-4, rng=3)
     res = analyze_force(sig["time"], sig["displacement_mm"] * 1e-3, motor_hz=0.05,
