@@ -114,6 +114,8 @@ def atomic_output(path: str | os.PathLike, *, force: bool = False, mode: str = "
             msg = f"{name} {str(p)!r} appeared while writing; not overwritten (use --force)"
             raise OutputExistsError(msg)
         os.replace(tmp_path, p)
+    except OutputExistsError:  # a FileExistsError: not to be renamed "could not be written"
+        raise
     except OSError as exc:
         raise named_os_error(exc, p, name) from exc
     finally:
