@@ -196,3 +196,49 @@ def test_checkpoint_state_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch,
     with np.load(tmp_path / ps.STATE) as z:
         assert int(z["done_rows"]) == 600 and int(z["n_lag"]) == 3
         assert np.array_equal(z["F"], first)
+
+
+def test_resume_continues_after_the_saved_windows(tables, tmp_path, monkeypatch):
+    """Interrupted at the third save, the resumed run accumulates only the windows after
+    the two saved ones (the equality of the result alone would also hold for a resume
+    that ignored the state and started over), and gives the uninterrupted result."""
+    import granshear.measure.profiles_stream as ps
+
+    out, truth = tables
+    _, p = out["compact"]
+    kw = {"center": truth["center"], "inner_radius": truth["inner_radius"],
+          "grain_diameter": truth["grain_diameter"], "rng": 3, "window_rows": 2000}
+    real_acc, calls = ps._accumulate, {"n": 0}
+
+    def counting(*a, **k):
+        calls["n"] += 1
+        return real_acc(*a, **k)
+    monkeypatch.setattr(ps, "_accumulate", counting)
+    ref = profiles_of_file(p, **kw)
+    n_windows = calls["n"]
+    assert n_windows > 4
+    real_save, saves = ps._save_state, {"n": 0}
+
+    def interrupted(folder, **arrays):
+        saves["n"] += 1
+        if saves["n"] == 3:
+            raise KeyboardInterrupt
+        return real_save(folder, **arrays)
+    monkeypatch.setattr(ps, "_save_state", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        profiles_of_file(p, checkpoint=tmp_path / "ck", **kw)
+    monkeypatch.setattr(ps, "_save_state", real_save)
+    calls["n"] = 0
+    res = profiles_of_file(p, checkpoint=tmp_path / "ck", resume=True, **kw)
+    assert calls["n"] == n_windows - 2
+    _same(res, ref)
+
+
+def test_library_refuses_a_csv_cut_short(tables, tmp_path):
+    # the CLI checks this before calling profiles_of_file; the library must too
+    out, truth = tables
+    src = tmp_path / "cut.csv"
+    src.write_bytes(out["grid"][1].with_suffix(".csv").read_bytes()[:-40])
+    with pytest.raises(InputDataError, match="cut short"):
+        profiles_of_file(src, center=truth["center"], inner_radius=truth["inner_radius"],
+                         grain_diameter=truth["grain_diameter"])
