@@ -6,8 +6,8 @@ at the copy, and must fail.  Only those few tests run per fault, so the whole ch
 costs about 40 s of CPU (a few minutes of wall-clock time on a loaded machine); the
 eight theories faults and the control add about a minute of wall-clock time, the eight
 of the test review (the paper's model's adapter, compare, dynamics) about 100 s, the
-eight of review 19 (ranges, streaming, checkpoint, quadrature, noise verdict) about
-100 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
+twelve of review 19 (ranges, streaming, checkpoints, quadrature, noise verdict, force)
+about 150 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
 
 =====================  =========================================================  =============================================================================
 fault                  the one-line change                                        test that catches it
@@ -61,6 +61,11 @@ res2-plain-sum         ``measure/streamlink.py``: the link residual summed per  
 quadrature-level       ``model/semi_infinite.py``: tanh-sinh level ``5 -> 4``       ``tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement``
 noise-verdict-radius   ``measure/tracking.py``: ``_raise_if_noise`` links with     ``tests/measure/test_tracking.py::test_grains_at_rest_fail_as_no_flow_not_as_noise``
                        0.005 (not 0.5) of the neighbour distance
+force-lever            ``measure/force.py``: ``x'/r -> 0.9 x'/r`` in the velocity  ``tests/measure/test_force.py::test_velocity_is_the_true_one_within_the_reported_noise``
+appeared-unchecked     ``io.py``: ``atomic_output`` replaces an output that        ``tests/test_io.py::test_output_that_appears_while_writing_is_not_overwritten``
+                       appeared while writing
+checkpoint-ctrl-c      ``io.py``: ``create_checkpoint`` keeps its folder on Ctrl-C ``tests/test_io.py::test_checkpoint_interrupted_while_writing_its_manifest_leaves_no_folder``
+resume-from-scratch    ``measure/profiles_stream.py``: the saved state ignored     ``tests/measure/test_profiles_stream.py::test_resume_continues_after_the_saved_windows``
 =====================  =========================================================  =============================================================================
 
 Every fault also lists the other tests that catch it in ``FAULTS`` below; all listed
@@ -212,6 +217,23 @@ FAULTS = (
           "tracks = link_plain(feats, 0.5 * float(np.median(np.concatenate(ds))))",
           "tracks = link_plain(feats, 0.005 * float(np.median(np.concatenate(ds))))",
           ("tests/measure/test_tracking.py::test_grains_at_rest_fail_as_no_flow_not_as_noise",)),
+    Fault("force-lever", "measure/force.py",
+          "return 2 * math.pi * motor_hz - xdot / lever_arm_m",
+          "return 2 * math.pi * motor_hz - 0.9 * xdot / lever_arm_m",
+          ("tests/measure/test_force.py::test_velocity_is_the_true_one_within_the_reported_noise",)),
+    Fault("appeared-unchecked", "io.py", "        if p.exists() and not force:  # appeared meanwhile",
+          "        if False:  # appeared meanwhile",
+          ("tests/test_io.py::test_output_that_appears_while_writing_is_not_overwritten",)),
+    Fault("checkpoint-ctrl-c", "io.py",
+          "    except BaseException:\n        shutil.rmtree(folder, ignore_errors=True)\n        raise\n",
+          "",
+          (("tests/test_io.py::"
+            "test_checkpoint_interrupted_while_writing_its_manifest_leaves_no_folder"),)),
+    Fault("resume-from-scratch", "measure/profiles_stream.py",
+          "        if state is not None:\n            F, n_lag, done_rows",
+          "        if False:\n            F, n_lag, done_rows",
+          (("tests/measure/test_profiles_stream.py::"
+            "test_resume_continues_after_the_saved_windows"),)),
 )
 
 
