@@ -265,6 +265,11 @@ def test_body_force_cell_agrees_with_solve_bvp(G):
     # a force toward the wall at rest lowers the pressure at the moving wall, and so the
     # stress there in units of the rest-wall pressure
     assert (r.pressure_profile[0] < 1) == (G > 0)
+    # the numbers docs/model.md Sec. 10 quotes, to their printed digits (P_H units)
+    p0, stress = {0.01: (0.85, 0.0855), -0.01: (1.156, 0.1136)}[G]
+    assert round(float(r.pressure_profile[0]), 3 if G < 0 else 2) == p0
+    assert round(r.friction, 4) == stress
+    assert round(solve_cell(C, 0.5, 16.0).friction, 4) == 0.0998
 
 
 def test_body_force_vanishing_recovers_constant_pressure():
