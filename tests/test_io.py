@@ -59,3 +59,25 @@ def test_checkpoint_interrupted_while_writing_its_manifest_leaves_no_folder(
     with pytest.raises(fault):
         create_checkpoint(tmp_path / "x.checkpoint", {"a": 1})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_check_checkpoint_names_what_differs_and_refuses_without_resume(tmp_path):
+    from granshear.errors import InputDataError, InvalidParameterError
+    from granshear.io import check_checkpoint
+
+    man = {"format": 1, "input": {"path": "/a", "bytes": 10, "mtime_ns": 5},
+           "parameters": {"bin_width": 1.0, "n_boot": 200}}
+    assert check_checkpoint(tmp_path / "none", man, resume=True) is False
+    folder = create_checkpoint(tmp_path / "ck", man)
+    assert check_checkpoint(folder, man, resume=True) is True
+    with pytest.raises(InvalidParameterError, match="exists .*--resume"):
+        check_checkpoint(folder, man, resume=False)
+    other = {**man, "input": {**man["input"], "mtime_ns": 6},
+             "parameters": {"bin_width": 2.0, "n_boot": 200}}
+    with pytest.raises(InvalidParameterError) as e:
+        check_checkpoint(folder, other, resume=True)
+    assert "input file (changed since), parameters.bin_width;" in str(e.value)
+    assert "n_boot" not in str(e.value)
+    (folder / "manifest.json").write_text("{cut sh")
+    with pytest.raises(InputDataError, match="no readable manifest.json"):
+        check_checkpoint(folder, man, resume=True)

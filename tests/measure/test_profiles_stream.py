@@ -242,3 +242,30 @@ def test_library_refuses_a_csv_cut_short(tables, tmp_path):
     with pytest.raises(InputDataError, match="cut short"):
         profiles_of_file(src, center=truth["center"], inner_radius=truth["inner_radius"],
                          grain_diameter=truth["grain_diameter"])
+
+
+def test_resume_refuses_an_input_changed_since(tables, tmp_path, monkeypatch):
+    """The sums saved so far belong to the file as it was: touched (same bytes, new
+    mtime) or rewritten, the input is not the one the checkpoint was made from."""
+    import os
+
+    import granshear.measure.profiles_stream as ps
+    from granshear.errors import InvalidParameterError
+
+    out, truth = tables
+    src = tmp_path / "t.parquet"
+    src.write_bytes(out["grid"][1].read_bytes())
+    kw = {"center": truth["center"], "inner_radius": truth["inner_radius"],
+          "grain_diameter": truth["grain_diameter"], "rng": 3, "window_rows": 2000,
+          "checkpoint": tmp_path / "ck"}
+
+    def interrupted(folder, **arrays):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(ps, "_save_state", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        profiles_of_file(src, **kw)
+    monkeypatch.undo()
+    st = src.stat()
+    os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    with pytest.raises(InvalidParameterError, match=r"input file \(changed since\)"):
+        profiles_of_file(src, resume=True, **kw)
