@@ -6,7 +6,7 @@ at the copy, and must fail.  Only those few tests run per fault, so the whole ch
 costs about 40 s of CPU (a few minutes of wall-clock time on a loaded machine); the
 eight theories faults and the control add about a minute of wall-clock time, the eight
 of the test review (the paper's model's adapter, compare, dynamics) about 100 s, the
-twelve of review 19 (ranges, streaming, checkpoints, quadrature, noise verdict, force)
+thirteen of review 19 (ranges, streaming, checkpoints, quadrature, noise verdict, force)
 about 150 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
 
 =====================  =========================================================  =============================================================================
@@ -66,6 +66,8 @@ appeared-unchecked     ``io.py``: ``atomic_output`` replaces an output that     
                        appeared while writing
 checkpoint-ctrl-c      ``io.py``: ``create_checkpoint`` keeps its folder on Ctrl-C ``tests/test_io.py::test_checkpoint_interrupted_while_writing_its_manifest_leaves_no_folder``
 resume-from-scratch    ``measure/profiles_stream.py``: the saved state ignored     ``tests/measure/test_profiles_stream.py::test_resume_continues_after_the_saved_windows``
+input-identity         ``measure/profiles_stream.py``: the checkpoint's input     ``tests/measure/test_profiles_stream.py::test_resume_refuses_an_input_changed_since``
+                       identity without its mtime
 =====================  =========================================================  =============================================================================
 
 Every fault also lists the other tests that catch it in ``FAULTS`` below; all listed
@@ -234,6 +236,11 @@ FAULTS = (
           "        if False:\n            F, n_lag, done_rows",
           (("tests/measure/test_profiles_stream.py::"
             "test_resume_continues_after_the_saved_windows"),)),
+    Fault("input-identity", "measure/profiles_stream.py",
+          '"bytes": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}',
+          '"bytes": int(st.st_size)}',
+          (("tests/measure/test_profiles_stream.py::"
+            "test_resume_refuses_an_input_changed_since"),)),
 )
 
 
