@@ -21,7 +21,7 @@ import pandas as pd
 from ..errors import InputDataError, InvalidParameterError
 from ..io import atomic_output, check_csv_complete, check_output, sidecar_path, write_sidecar
 from ..measure.experiment import load_experiment
-from ..measure.profiles import compute_profiles
+from ..measure.profiles import NOISE_SOURCES, compute_profiles
 
 __all__ = ["register", "read_table", "write_table", "numeric_column"]
 
@@ -264,10 +264,11 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="image scale in px/mm (instead of --grain-diameter-mm)")
     p.add_argument("--experiment", metavar="EXP.toml", help="experiment file ([camera], [cell], "
                    "[grains])")
-    p.add_argument("--noise-source", choices=("auto", "lag", "pooled", "ep"), default="auto",
+    p.add_argument("--noise-source", choices=NOISE_SOURCES, default="auto",
                    help="localization noise: per-bin lag dependence of the displacement "
-                   "variance (lag), one lag estimate for all bins (pooled), trackpy's ep, or auto "
-                   "(lag where determined, else ep)")
+                   "variance (lag), one lag estimate for all bins (pooled), trackpy's ep, auto "
+                   "(lag where determined, else ep), or uncorrelated (as auto, and lag only "
+                   "where the steps two frames apart are uncorrelated)")
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")

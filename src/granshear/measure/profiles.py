@@ -113,6 +113,8 @@ _MAX_BLOCKS = 20_000      # bootstrap blocks (the replicate matrix is n_boot x b
 _CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
+#: the values of ``noise_source``
+NOISE_SOURCES = ("auto", "lag", "pooled", "ep", "uncorrelated")
 _LAG_MIN_SEGMENTS = 400   # fewer 4-frame segments in a bin: that bin uses the pooled noise
 
 
@@ -322,6 +324,15 @@ def _noise_per_bin(source, const, have_ep, lag, Stot, Sboot, W, starts, D, info,
         fb, fb_boot, fb_name = pooled, pooled_boot, "pooled lag"
     else:  # auto: a bin's own estimate where the data determine it (error < 25 %)
         use = enough & (c_err < 0.25 * c_bin)
+        if source == "uncorrelated":
+            # v1 - 2 v2 + v3 = 2 C2, free of white localization noise: where it is not
+            # consistent with 0 the steps are correlated and the extrapolation is biased
+            c2 = _lag_curvature(Ltot) / D**2
+            with np.errstate(invalid="ignore"):
+                c2_err = _nanstd(_lag_curvature(Lboot) / D**2)
+            info["step_covariance_lag2_px2"] = [float(v) for v in 0.5 * c2 * D**2]
+            info["step_covariance_lag2_err_px2"] = [float(v) for v in 0.5 * c2_err * D**2]
+            use &= np.abs(c2) <= 2 * c2_err
         fb, fb_boot, fb_name = ((ep_bin, ep_boot, "ep") if have_ep
                                 else (pooled, pooled_boot, "pooled lag"))
     noise2 = np.where(use, c_bin, fb)
@@ -335,6 +346,12 @@ def _noise_per_bin(source, const, have_ep, lag, Stot, Sboot, W, starts, D, info,
     info["sigma_px"] = float(np.sqrt(c0 / 2) * D)
     info["sigma_px_err"] = float(np.std(np.sqrt(c0b / 2), ddof=1) * D)
     return np.nan_to_num(noise2), np.nan_to_num(noise2_boot)
+
+
+def _lag_curvature(L):
+    """``v1 - 2 v2 + v3 = 2 C2`` (px^2) from lag sums ``L[..., 7]`` (no white noise in it)."""
+    v = _noise2_from_lags(L)[1]
+    return v[0] - 2 * v[1] + v[2]
 
 
 def _noise2_from_lags(L):
@@ -627,8 +644,9 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
 
     # ---- noise source
     noise_info: dict[str, Any] = {}
-    if noise_source not in ("auto", "lag", "pooled", "ep"):
-        msg = f"noise_source must be 'auto', 'lag', 'pooled' or 'ep', got {noise_source!r}"
+    if noise_source not in NOISE_SOURCES:
+        msg = (f"noise_source must be one of {', '.join(map(repr, NOISE_SOURCES))}, "
+               f"got {noise_source!r}")
         raise InvalidParameterError(msg)
     noise_const = None
     acc_ep = use_lags = False
@@ -644,8 +662,8 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
             warnings.append("noise_source='ep' but the tracks have no complete ep column; "
                             "localization noise estimated from the lag dependence of the "
                             "displacement variance instead")
-        acc_ep = have_ep and noise_source in ("auto", "ep")
-        use_lags = noise_source in ("auto", "lag", "pooled") or not have_ep
+        acc_ep = have_ep and noise_source in ("auto", "ep", "uncorrelated")
+        use_lags = noise_source in ("auto", "lag", "pooled", "uncorrelated") or not have_ep
     # coarsen frames so that the (frame, bin) arrays stay small
     coarse = max(1, int(np.ceil(n_frames * nb1 / 4e6)))
     n_fc = (n_frames + coarse - 1) // coarse
