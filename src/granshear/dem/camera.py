@@ -129,6 +129,71 @@ def _rel(a, b):
     return (a - b) / np.abs(b)
 
 
+def _along_steps(tracks, stride, center, R, D, w, n_bins):
+    """Frame, bin and along-flow chord (d per step) of every step at ``stride``, binned at
+    the step's midpoint as the profile code bins it."""
+    from ..measure.interval import subsample_tracks
+
+    t = subsample_tracks(tracks[["frame", "particle", "x", "y"]], stride)
+    t = t.sort_values(["particle", "frame"], kind="stable")
+    p, f = t["particle"].to_numpy(), t["frame"].to_numpy()
+    x, y = t["x"].to_numpy(float), t["y"].to_numpy(float)
+    ok = (p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1)
+    mx = 0.5 * (x[1:] + x[:-1]) - center[0]
+    my = 0.5 * (y[1:] + y[:-1]) - center[1]
+    r = np.hypot(mx, my)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = (-my * (x[1:] - x[:-1]) + mx * (y[1:] - y[:-1])) / r / D
+        b = np.floor((r - R) / (D * w))
+    ok &= (b >= 0) & (b < n_bins)
+    return f[:-1][ok], b[ok].astype(np.int64), along[ok]
+
+
+def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_radius,
+                          grain_diameter, bin_width, n_bins, block_frames, n_boot=200,
+                          rng=0):
+    """Standard error of camera / truth - 1 of the mean velocity per bin, paired over frames.
+
+    The camera and the truth film the same grains in the same frames, so the slow
+    fluctuations of the flow (the bulk of each profile's own bootstrap error) are
+    common to both and cancel in their ratio.  Blocks of ``block_frames`` frames are
+    resampled *jointly* for the two (the same multinomial weights), and the ratio of the
+    two bins' mean along-flow chord steps (the profile code's ``v``) is recomputed on
+    each replicate.
+
+    Returns
+    -------
+    rel : ndarray (n_bins,)
+        camera / truth - 1 (the profile code's ``v`` ratio, recomputed here).
+    err : ndarray (n_bins,)
+        Its standard deviation over the paired replicates.
+    """
+    D, w = float(grain_diameter), float(bin_width)
+    sums = []
+    for tr in (camera_tracks, truth_tracks):
+        f, b, a = _along_steps(tr, stride, center, inner_radius, D, w, n_bins)
+        sums.append((f, b, a))
+    f0 = min(int(s[0].min()) for s in sums)
+    n_frames = max(int(s[0].max()) for s in sums) - f0 + 1
+    L = max(1, int(block_frames))
+    n_blocks = -(-n_frames // L)
+    S = np.zeros((2, 2, n_blocks * n_bins))
+    for i, (f, b, a) in enumerate(sums):
+        key = ((f - f0) // L) * n_bins + b
+        S[i, 0] = np.bincount(key, minlength=n_blocks * n_bins)
+        S[i, 1] = np.bincount(key, a, minlength=n_blocks * n_bins)
+    S = S.reshape(2, 2, n_blocks, n_bins)
+    rng = np.random.default_rng(rng)
+    W = rng.multinomial(n_blocks, np.full(n_blocks, 1.0 / n_blocks), size=n_boot).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tot = S.sum(axis=2)
+        rel = (tot[0, 1] / tot[0, 0]) / (tot[1, 1] / tot[1, 0]) - 1
+        Sb = np.einsum("kb,ijbn->kijn", W, S)
+        relb = (Sb[:, 0, 1] / Sb[:, 0, 0]) / (Sb[:, 1, 1] / Sb[:, 1, 0]) - 1
+        err = np.nanstd(relb, axis=0, ddof=1)
+    return rel, err
+
+
 def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width: float = 1.0,
                    min_steps: int = 2000, tracks=None, n_boot: int = 100, rng=0,
                    noise_source: str = "auto", refine: str = "fit",
@@ -219,6 +284,19 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
                 row[f"{q}_rel"] = _rel(c.loc[y, q], t.loc[y, q])
                 row[f"{q}_rel_particle"] = _rel(c.loc[y, q], row[f"{q}_particle"])
             rows.append(row)
+        # the paired error of v's ratio: the flow's slow fluctuations are common to both
+        n_bins = len(t.index)
+        block = max(int(cam[s].metadata["bootstrap"]["block_length_frames"]),
+                    int(tru[s].metadata["bootstrap"]["block_length_frames"]))
+        rel, err = paired_velocity_error(
+            tracks, truth, stride=s, center=center, inner_radius=R, grain_diameter=k,
+            bin_width=bin_width, n_bins=n_bins, block_frames=block, n_boot=max(n_boot, 100),
+            rng=rng)
+        ys = (np.arange(n_bins) + 0.5) * bin_width
+        for row in rows:
+            if row["stride"] == s:
+                i = int(np.argmin(np.abs(ys - row["y"])))
+                row["v_rel_paired"], row["v_rel_err"] = rel[i], err[i]
     table = pd.DataFrame(rows)
     enough = (table["n_camera"] >= min_steps) & (table["n_truth"] >= min_steps)
     summary = {}

@@ -488,14 +488,19 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     static_error : float or None
         Localization error per coordinate in px; overrides ``noise_source``.
         ``0`` disables the noise correction.
-    noise_source : {"auto", "lag", "pooled", "ep"}
+    noise_source : {"auto", "lag", "pooled", "ep", "uncorrelated"}
         ``"lag"``: the noise variance of each bin from the lag dependence of the
         radial displacement variance of the segments in that bin (pooled over
         bins where a bin has fewer than 400 segments); ``"pooled"``: one lag
         estimate for all bins (most precise when the noise is uniform);
         ``"ep"``: trackpy's ``ep`` column; ``"auto"`` (default): the per-bin lag
         estimate where its bootstrap error is below 25 % of its value, ``ep``
-        (else the pooled estimate) elsewhere.  On synthetic movies trackpy's ``ep``
+        (else the pooled estimate) elsewhere; ``"uncorrelated"``: as ``"auto"``,
+        but a bin's lag estimate only where its steps two frames apart are
+        uncorrelated (``v1 - 2 v2 + v3 = 2 C2``, untouched by white noise, within
+        2 bootstrap errors of 0).  Over five rendered DEM movies and 2-4 frame
+        intervals each, ``"auto"`` had the smallest worst-bin and mean error of
+        the fluctuations (docs/validation.md Sec. 10 (d)).  On synthetic movies trackpy's ``ep``
         underestimates the step noise about tenfold (0.02 px against 0.1-0.3 px
         measured, growing towards the moving wall), which biases weak
         fluctuations high; the per-bin lag estimate recovers them to ~7 %.
