@@ -611,3 +611,37 @@ def test_lag_noise_estimate_is_biased_by_caging_as_documented(rho):
     else:
         assert c0 < 0.01 * info["s2"] * D**2 and abs(bias) < 0.01
         assert not warned
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.98])
+def test_uncorrelated_rule_uses_the_lag_estimate_only_where_steps_are_uncorrelated(rho):
+    """noise_source='uncorrelated' takes a bin's lag estimate only where the steps two
+    frames apart are uncorrelated (v1 - 2 v2 + v3 = 2 C2 within 2 errors of 0).  Caged
+    tracks (rho = 0.5: C2 = -s^2 rho (1 - rho)^2, measurable) plus 1 px of white noise:
+    the rule falls back on a correct ep, where 'auto' takes the lag estimate and loses
+    13 % of dv_perp (the caging bias above); at rho = 0.98 (C2 = 0 within its errors) it
+    keeps the lag estimate, right, against an ep three times too large."""
+    tracks, info = _caged_tracks(rho, rng=3)
+    noise = np.random.default_rng(4)
+    sigma = 1.0
+    tracks = tracks.assign(x=tracks["x"] + sigma * noise.standard_normal(len(tracks)),
+                           y=tracks["y"] + sigma * noise.standard_normal(len(tracks)),
+                           ep=sigma if rho < 0.9 else 3 * sigma)
+    kw = dict(center=info["center"], inner_radius=info["inner_radius"], grain_diameter=D,
+              y_max=5.0, rng=1)
+    unc = compute_profiles(tracks, noise_source="uncorrelated", **kw)
+    auto = compute_profiles(tracks, **kw)
+    true = np.sqrt(2 * info["s2"] * (1 - rho))
+    rows = unc.table["y"] > 1
+    err_unc = (unc.table["dv_perp"][rows] / true - 1).to_numpy()
+    err_auto = (auto.table["dv_perp"][rows] / true - 1).to_numpy()
+    src = np.array(unc.metadata["noise"]["source_per_bin"])[rows.to_numpy()]
+    c2 = np.array(unc.metadata["noise"]["step_covariance_lag2_px2"])[rows.to_numpy()]
+    c2_err = np.array(unc.metadata["noise"]["step_covariance_lag2_err_px2"])[rows.to_numpy()]
+    assert np.all(np.abs(err_unc) < 0.03), err_unc
+    if rho < 0.9:
+        assert (src == "ep").all() and np.all(np.abs(c2) > 2 * c2_err)
+        assert np.all(err_auto < -0.08), err_auto   # auto takes the biased lag estimate
+    else:
+        assert (src == "lag").all()
+        np.testing.assert_allclose(err_unc, err_auto)
