@@ -9,7 +9,12 @@ import pandas as pd
 import pytest
 
 from granshear.cli import main
-from granshear.dem.camera import compare_camera, particle_profiles, read_camera_geometry
+from granshear.dem.camera import (
+    compare_camera,
+    paired_velocity_error,
+    particle_profiles,
+    read_camera_geometry,
+)
 from granshear.errors import InputDataError
 
 CLIP = Path(str(resources.files("granshear") / "data" / "dem_clip.tif"))
@@ -89,6 +94,18 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
     s = res["summary"][1]
     assert s["v"]["bins_checked"] >= 6 and set(s) == {"v", "dv_par", "dv_perp"}
     assert (t["dv_perp_camera"] > 0).all()
+    # the paired error of v's ratio: the flow's common fluctuations cancel (on the clip's
+    # 60 frames 1.8-1.9 % in the three fast bins against 3.8-6.1 % combined)
+    comb = np.hypot(t["v_camera_err"], t["v_truth_err"]) / t["v_truth"]
+    assert ((t["v_rel_err"] > 0) & (t["v_rel_err"] < 0.6 * comb)).all()
+    g = read_camera_geometry(CLIP)
+    rel, _ = paired_velocity_error(
+        res["tracks"], res["truth_tracks"], stride=1, center=g["center_px"],
+        inner_radius=g["inner_radius_px"], grain_diameter=g["px_per_d"], bin_width=1.0,
+        n_bins=len(t), block_frames=5, n_boot=20)
+    np.testing.assert_allclose(rel, t["v_rel"], rtol=1e-9, atol=1e-12)
+    assert sum(len(s["v"][k]) for k in ("bins_within_decided", "bins_beyond_decided",
+                                        "bins_undecided")) == s["v"]["bins_checked"]
     with pytest.raises(InputDataError, match="camera geometry"):
         compare_camera(tmp_path / "none.tif")
 
@@ -127,3 +144,26 @@ def test_pipeline_on_a_gravity_free_surface_clip():
     assert np.abs(zc).max() < 2.5, zc.tolist()
     assert np.abs(t["v_rel"].iloc[:3]).max() < 0.06
     assert res["summary"][1]["v"]["bins_checked"] >= 8
+
+
+def test_paired_velocity_error_cancels_what_camera_and_truth_share():
+    """Identical tracks: ratio 0 with no error at all; the truth with its grains' steps
+    scaled by 0.97 (x about the centre): -3 % exactly, and a paired error far below each
+    profile's own, because the flow's fluctuations are the same in both."""
+    from granshear.measure.profiles import compute_profiles, synthetic_tracks
+
+    tracks, info = synthetic_tracks(n_frames=300, rng=np.random.default_rng(5))
+    kw = dict(stride=1, center=info["center"], inner_radius=info["inner_radius"],
+              grain_diameter=50.0, bin_width=1.0, n_bins=8, block_frames=10, n_boot=50)
+    rel, err = paired_velocity_error(tracks, tracks, **kw)
+    assert np.allclose(rel, 0, atol=1e-12) and np.allclose(err, 0, atol=1e-12)
+    cx, cy = info["center"]
+    r = np.hypot(tracks["x"] - cx, tracks["y"] - cy)
+    phi = np.arctan2(tracks["y"] - cy, tracks["x"] - cx) * 0.97
+    slow = tracks.assign(x=cx + r * np.cos(phi), y=cy + r * np.sin(phi))
+    rel, err = paired_velocity_error(slow, tracks, **kw)
+    ok = np.isfinite(rel)
+    np.testing.assert_allclose(rel[ok], -0.03, atol=2e-4)
+    own = compute_profiles(tracks, center=info["center"], inner_radius=info["inner_radius"],
+                           grain_diameter=50.0, y_max=8.0, n_boot=50, rng=0).table
+    assert np.all(err[ok] < 0.05 * (own["v_err"] / own["v"]).to_numpy()[ok])

@@ -267,8 +267,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise-source", choices=NOISE_SOURCES, default="auto",
                    help="localization noise: per-bin lag dependence of the displacement "
                    "variance (lag), one lag estimate for all bins (pooled), trackpy's ep, auto "
-                   "(lag where determined, else ep), or uncorrelated (as auto, and lag only "
-                   "where the steps two frames apart are uncorrelated)")
+                   "(the default: lag where determined, else ep; the smallest errors of the "
+                   "candidates on rendered DEM movies, docs/validation.md Sec. 10 (d)), or "
+                   "uncorrelated (as auto, and lag only where the steps two frames apart are "
+                   "uncorrelated)")
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")

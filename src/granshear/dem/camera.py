@@ -20,6 +20,8 @@ Public API
 ----------
 compare_camera
     Movie + truth + geometry -> per-bin comparison tables and a summary.
+paired_velocity_error
+    The standard error of camera / truth - 1 of the mean velocity, paired over frames.
 particle_profiles
     Per-particle (instantaneous-velocity) profiles from a truth table.
 read_camera_geometry
@@ -41,8 +43,8 @@ import pandas as pd
 from ..errors import InputDataError
 from ..io import find_sidecar, sidecar_path
 
-__all__ = ["compare_camera", "particle_profiles", "polar_geometry", "read_camera_geometry",
-           "TOLERANCES"]
+__all__ = ["compare_camera", "paired_velocity_error", "particle_profiles", "polar_geometry",
+           "read_camera_geometry", "TOLERANCES"]
 
 #: issue 10's tolerances: relative difference of the mean velocity and of the fluctuations
 TOLERANCES = {"v": 0.02, "dv_par": 0.05, "dv_perp": 0.05}
@@ -159,7 +161,28 @@ def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_
     common to both and cancel in their ratio.  Blocks of ``block_frames`` frames are
     resampled *jointly* for the two (the same multinomial weights), and the ratio of the
     two bins' mean along-flow chord steps (the profile code's ``v``) is recomputed on
-    each replicate.
+    each replicate.  (The two profiles' own errors, added in quadrature, count that
+    common part twice: on the 500-tau run of docs/validation.md Sec. 10 (g) they are
+    1.3-2.7 % in the inner bins, the paired error 0.3-0.6 %.)
+
+    Parameters
+    ----------
+    camera_tracks, truth_tracks : DataFrame
+        trackpy schema (px), the same movie frames.
+    stride : int
+        Frame interval of the steps, in frames of the tracks.
+    center : (float, float)
+        Cell centre, px (a planar movie: its polar equivalent).
+    inner_radius, grain_diameter : float
+        px.
+    bin_width : float
+        d; bins start at the inner wall, as in the profile code.
+    n_bins : int
+    block_frames : int
+        Bootstrap block length in frames of the strided tracks (the longer of the two
+        profiles' blocks: both are correlated over it).
+    n_boot : int
+    rng : numpy.random.Generator, int or None
 
     Returns
     -------
@@ -230,8 +253,14 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
     dict
         ``table`` (one row per stride and bin: camera, truth-through-profiles and
         per-particle values, relative differences, ``checked`` and ``ok`` per
-        quantity), ``summary`` (worst relative difference per stride and
-        quantity over the checked bins, pass/fail), ``tracks``, ``results``.
+        quantity; ``v_rel_err``, the standard error of ``v_rel`` from a bootstrap
+        of the camera and the truth *paired* over frames, see
+        :func:`paired_velocity_error`, well below the two profiles' errors combined),
+        ``summary`` (worst relative difference per stride and quantity over the
+        checked bins, pass/fail; for ``v`` also the bins within or beyond the
+        tolerance by more than two paired errors, and those undecided), ``tracks``
+        (the camera's), ``truth_tracks`` (the truth table), ``camera``, ``truth``
+        (``{stride: ProfilesResult}``), ``particle``, ``noise``.
     """
     from ..measure.interval import profiles_at_strides
     from ..measure.tracking import track_movie
@@ -288,7 +317,7 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         n_bins = len(t.index)
         block = max(int(cam[s].metadata["bootstrap"]["block_length_frames"]),
                     int(tru[s].metadata["bootstrap"]["block_length_frames"]))
-        rel, err = paired_velocity_error(
+        _, err = paired_velocity_error(
             tracks, truth, stride=s, center=center, inner_radius=R, grain_diameter=k,
             bin_width=bin_width, n_bins=n_bins, block_frames=block, n_boot=max(n_boot, 100),
             rng=rng)
@@ -296,7 +325,7 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         for row in rows:
             if row["stride"] == s:
                 i = int(np.argmin(np.abs(ys - row["y"])))
-                row["v_rel_paired"], row["v_rel_err"] = rel[i], err[i]
+                row["v_rel_err"] = err[i]
     table = pd.DataFrame(rows)
     enough = (table["n_camera"] >= min_steps) & (table["n_truth"] >= min_steps)
     summary = {}
@@ -315,10 +344,18 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
                       "bins_failed": [float(v) for v in table.loc[chk & (np.abs(
                           table[f"{q}_rel"]) > tol), "y"]],
                       "passed": bool(rel.size and np.all(np.abs(rel) <= tol))}
+            if q == "v":  # decided by the paired error: within or beyond by 2 of them
+                a_rel = np.abs(table.loc[chk, "v_rel"])
+                e2 = 2 * table.loc[chk, "v_rel_err"]
+                ys = table.loc[chk, "y"]
+                out[q]["bins_within_decided"] = [float(v) for v in ys[a_rel + e2 <= tol]]
+                out[q]["bins_beyond_decided"] = [float(v) for v in ys[a_rel - e2 > tol]]
+                out[q]["bins_undecided"] = [float(v) for v in ys[(a_rel + e2 > tol)
+                                                               & (a_rel - e2 <= tol)]]
         summary[int(s)] = out
     for q in TOLERANCES:
         table[f"{q}_checked"] = table[f"{q}_checked"].astype(bool)
         table[f"{q}_ok"] = table[f"{q}_ok"].astype(bool)
     return {"table": table, "summary": summary, "tracks": tracks, "camera": cam,
-            "truth": tru, "particle": part,
+            "truth": tru, "truth_tracks": truth, "particle": part,
             "noise": {int(s): cam[s].metadata.get("noise", {}) for s in cam}}
