@@ -214,9 +214,33 @@ def test_progress_lines_when_not_a_terminal():
     assert s.getvalue() == ""
 
 
+def _workers_of(pid):
+    """Child processes of ``pid`` that are pool workers (not a resource tracker)."""
+    path = f"/proc/{pid}/task/{pid}/children"
+    kids = open(path).read().split() if os.path.exists(path) else []
+    out = []
+    for k in kids:
+        try:
+            cmd = open(f"/proc/{k}/cmdline", "rb").read()
+        except OSError:
+            continue
+        if b"resource_tracker" not in cmd:
+            out.append(int(k))
+    return out
+
+
 def test_killed_worker_then_resume(movie_path, tmp_path):
     """SIGKILL one of two local worker processes: the run stops with one line
-    naming --resume, keeps its chunks, and --resume finishes it."""
+    naming --resume, keeps its chunks, and --resume finishes it.
+
+    Deterministic: the main process is stopped (SIGSTOP) as soon as its two workers
+    exist, so it submits no further chunk; it runs only in 20 ms pulses until the first
+    chunk file appears, which bounds the chunks in flight to its window of four, so the
+    30-chunk run cannot finish before the kill (the test used to let it run freely and
+    kill once two chunks were written, and under load it could finish first).  The
+    remaining worker, terminated by its broken pool, must die quietly: it inherited the
+    CLI's SIGTERM handler and printed a traceback under the one line (a race this test
+    caught under load)."""
     out = tmp_path / "t.parquet"
     ckpt = checkpoint_path(out)
     args = ["track", str(movie_path), "--diameter", "12", "--no-progress", "--workers", "2",
@@ -224,21 +248,34 @@ def test_killed_worker_then_resume(movie_path, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "granshear.cli", *args],
                             stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    children = []
+    stopped = False
     try:
-        while len(list(ckpt.glob("chunk-*.parquet"))) < 2 or not children:
-            assert proc.poll() is None, "the run ended before a worker could be killed"
+        while len(_workers_of(proc.pid)) < 2:
+            assert proc.poll() is None, "the run ended before its workers started"
             assert time.monotonic() - t0 < 120
-            path = f"/proc/{proc.pid}/task/{proc.pid}/children"
-            children = open(path).read().split() if os.path.exists(path) else []
-            time.sleep(0.005)
-        os.kill(int(children[0]), signal.SIGKILL)
+            time.sleep(0.002)
+        os.kill(proc.pid, signal.SIGSTOP)
+        stopped = True
+        while not any(ckpt.glob("chunk-*.parquet")):
+            assert time.monotonic() - t0 < 120
+            time.sleep(0.2)  # the workers locate what they were given
+            if not any(ckpt.glob("chunk-*.parquet")):  # nothing queued yet: a pulse
+                os.kill(proc.pid, signal.SIGCONT)
+                time.sleep(0.02)
+                os.kill(proc.pid, signal.SIGSTOP)
+        done = len(list(ckpt.glob("chunk-*.parquet")))
+        assert 1 <= done < 30
+        os.kill(_workers_of(proc.pid)[0], signal.SIGKILL)
+        os.kill(proc.pid, signal.SIGCONT)
+        stopped = False
         err = proc.communicate(timeout=120)[1]
     finally:
         if proc.poll() is None:
+            if stopped:
+                os.kill(proc.pid, signal.SIGCONT)
             proc.kill()
             proc.wait()
-    assert proc.returncode == 2 and "--resume" in err and len(err.strip().splitlines()) == 1
+    assert proc.returncode == 2 and "--resume" in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists() and any(ckpt.glob("chunk-*.parquet"))
     assert main([*args, "--resume"]) == 0
     assert not ckpt.exists()

@@ -40,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError, ResumableError
-from .locate import LocateParameters, _locate_one
+from .locate import LocateParameters, _locate_one, _quiet_worker_signals
 from .progress import progress_bar
 from .reading import Movie, open_movie
 
@@ -270,7 +270,7 @@ def _run_pool(workers, todo, source, kw, out_of, movie, in_memory, bar, refine):
     """Chunks on local processes; a dead worker stops the run (resume continues it)."""
     from concurrent.futures.process import BrokenProcessPool
 
-    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers, initializer=_quiet_worker_signals) as pool:
         futs = {}
         queue = list(todo)
         # at most two chunks per worker in flight: an in-memory movie's frames

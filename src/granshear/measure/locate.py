@@ -26,6 +26,7 @@ import concurrent.futures as cf
 import contextlib
 import logging
 import math
+import signal
 import warnings
 from dataclasses import dataclass
 
@@ -283,9 +284,21 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
 _WORKER_MOVIE: Movie | None = None
 
 
-def _init_worker(source):
+def _quiet_worker_signals():
+    """Initializer of a pool's worker process: SIGTERM back to the system's default.
+
+    A forked worker inherits the CLI's SIGTERM handler, which raises an exception; a
+    pool that terminates its remaining workers (after another one died) then printed
+    one traceback per worker under the CLI's one-line error.
+    """
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _init_worker(source=None):
     global _WORKER_MOVIE
-    _WORKER_MOVIE = open_movie(source)
+    _quiet_worker_signals()
+    if source is not None:
+        _WORKER_MOVIE = open_movie(source)
 
 
 def _locate_one(frame, t, kw, refine=None):
@@ -352,9 +365,8 @@ def locate_frames(movie, params: LocateParameters, *, frames=None, processes: in
             bar.update(1)
     else:
         in_memory = movie.path is None
-        init_args = () if in_memory else (movie.path,)
-        with cf.ProcessPoolExecutor(max_workers=processes,
-                                    initializer=None if in_memory else _init_worker,
+        init_args = (None,) if in_memory else (movie.path,)
+        with cf.ProcessPoolExecutor(max_workers=processes, initializer=_init_worker,
                                     initargs=init_args) as pool:
             futs = {}
             for c in chunks:
