@@ -62,7 +62,8 @@ def test_fluctuations_within_tolerance_at_one_tau():
     them 8-45 % high (docs/validation.md Sec. 10 (b)).  With the self-consistent spot
     template of Sec. 10 (a) the clip's 60 frames give 11 of the 14 values of bins 0.5-6.5 d
     within 5 % and all within 10 % (-8.1 % dv_par at 4.5 d, -5.4 % dv_perp at 3.5 d, +9.0 %
-    dv_perp at 6.5 d); the
+    dv_perp at 6.5 d; the -8 % is 3 points of this 30-tau run's grain sample and 5 of the
+    camera's short steps on partly hidden grains, Sec. 10 (e), not the noise correction); the
     same camera on the 500-tau run is within 1.7 % in 0.5-5.5 d (Sec. 10 (g)).  (With the
     previous template: within 3.4 % in 0.5-4.5 d, but up to 12 % in 4.5-5.5 d on the long
     run; the test then asserted 5 % in 0.5-4.5 d.)"""
