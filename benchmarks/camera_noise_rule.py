@@ -123,7 +123,7 @@ def summarize(tab, demo):
                      "worst": f"{w[1]} {w[2]:.3g} tau {w[4]} {w[3]:g} d",
                      "demo_targets_met": demo.get(ns, {}).get("targets_met")})
     s = pd.DataFrame(rows)
-    ok = s[s.noise.isin(CANDIDATES) & (s.demo_targets_met != False)]  # noqa: E712
+    ok = s[s.noise.isin(CANDIDATES) & (s.demo_targets_met != False)]
     best = ok.E.min()
     near = ok[ok.E <= best + TIE]
     s["chosen"] = s.noise == near.sort_values("mean").noise.iloc[0]

@@ -25,10 +25,10 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
-from camera_paired import _read, _resid_var, _truth, match_features, project, steps  # noqa: E402
+from camera_paired import _read, _resid_var, _truth, match_features, project, steps
 
-from granshear.dem.camera import polar_geometry, read_camera_geometry  # noqa: E402
-from granshear.measure.interval import subsample_tracks  # noqa: E402
+from granshear.dem.camera import polar_geometry, read_camera_geometry
+from granshear.measure.interval import subsample_tracks
 
 
 def split(movie, tracks, stride, label):

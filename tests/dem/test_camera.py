@@ -154,8 +154,9 @@ def test_paired_velocity_error_cancels_what_camera_and_truth_share():
     from granshear.measure.profiles import compute_profiles, synthetic_tracks
 
     tracks, info = synthetic_tracks(n_frames=300, rng=np.random.default_rng(5))
-    kw = dict(stride=1, center=info["center"], inner_radius=info["inner_radius"],
-              grain_diameter=50.0, bin_width=1.0, n_bins=8, block_frames=10, n_boot=50)
+    kw = {"stride": 1, "center": info["center"], "inner_radius": info["inner_radius"],
+          "grain_diameter": 50.0, "bin_width": 1.0, "n_bins": 8, "block_frames": 10,
+          "n_boot": 50}
     rel, err = paired_velocity_error(tracks, tracks, **kw)
     assert np.allclose(rel, 0, atol=1e-12) and np.allclose(err, 0, atol=1e-12)
     cx, cy = info["center"]

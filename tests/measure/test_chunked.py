@@ -216,12 +216,12 @@ def test_progress_lines_when_not_a_terminal():
 
 def _workers_of(pid):
     """Child processes of ``pid`` that are pool workers (not a resource tracker)."""
-    path = f"/proc/{pid}/task/{pid}/children"
-    kids = open(path).read().split() if os.path.exists(path) else []
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    kids = path.read_text().split() if path.exists() else []
     out = []
     for k in kids:
         try:
-            cmd = open(f"/proc/{k}/cmdline", "rb").read()
+            cmd = Path(f"/proc/{k}/cmdline").read_bytes()
         except OSError:
             continue
         if b"resource_tracker" not in cmd:

@@ -627,8 +627,8 @@ def test_uncorrelated_rule_uses_the_lag_estimate_only_where_steps_are_uncorrelat
     tracks = tracks.assign(x=tracks["x"] + sigma * noise.standard_normal(len(tracks)),
                            y=tracks["y"] + sigma * noise.standard_normal(len(tracks)),
                            ep=sigma if rho < 0.9 else 3 * sigma)
-    kw = dict(center=info["center"], inner_radius=info["inner_radius"], grain_diameter=D,
-              y_max=5.0, rng=1)
+    kw = {"center": info["center"], "inner_radius": info["inner_radius"],
+          "grain_diameter": D, "y_max": 5.0, "rng": 1}
     unc = compute_profiles(tracks, noise_source="uncorrelated", **kw)
     auto = compute_profiles(tracks, **kw)
     true = np.sqrt(2 * info["s2"] * (1 - rho))

@@ -43,8 +43,8 @@ import pandas as pd
 from ..errors import InputDataError
 from ..io import find_sidecar, sidecar_path
 
-__all__ = ["compare_camera", "paired_velocity_error", "particle_profiles", "polar_geometry",
-           "read_camera_geometry", "TOLERANCES"]
+__all__ = ["TOLERANCES", "compare_camera", "paired_velocity_error", "particle_profiles",
+           "polar_geometry", "read_camera_geometry"]
 
 #: issue 10's tolerances: relative difference of the mean velocity and of the fluctuations
 TOLERANCES = {"v": 0.02, "dv_par": 0.05, "dv_perp": 0.05}
