@@ -102,3 +102,42 @@ def test_compare_fit_does_not_stop_in_a_local_minimum(demo):
         res = compare_theories(prof, 16.0, R, ("ekt",), fluctuations=False, loo=False)
         chi[R] = res.fits["ekt"].chi2_dof
     assert abs(chi[6.67] / chi[6.66667] - 1) < 0.05, chi
+
+
+def test_demo_compare_is_what_the_readme_says(demo):
+    """README's `granshear compare` paragraph quotes the demo's ranking: "EKT describes the
+    mean velocity best (chi2/dof 8.8; NGF at delta AIC = 62, the paper's model 83, mu(I)
+    1085 with chi2/dof 99 ...), and the paper's model the velocity and fluctuation together
+    (chi2/dof 65, against about 320 for EKT and for NGF's fluidity).  Leave-one-bin-out
+    errors are 9.4-10.2 sigma for all four".  Each quoted number is the run's, to its
+    printed digits ("about 320": within 5 %)."""
+    out, _ = demo
+    cmp = json.loads((out / "compare.json").read_text())
+    readme = " ".join(README.read_text().split())
+    m = re.search(r"On the demo's profiles .*? EKT describes the mean velocity best \(chi2/dof "
+                  r"(?P<ekt>[\d.]+); NGF at delta AIC = (?P<ngf>[\d.]+), the paper's model "
+                  r"(?P<boc>[\d.]+), mu\(I\) (?P<mui>[\d.]+) with chi2/dof (?P<muichi>[\d.]+)"
+                  r".*?the paper's model the velocity and fluctuation together \(chi2/dof "
+                  r"(?P<fl>[\d.]+), against about (?P<flo>[\d.]+) for EKT and for NGF's "
+                  r"fluidity\)\.  ?Leave-one-bin-out errors are (?P<lo>[\d.]+)-(?P<hi>[\d.]+) "
+                  r"sigma for all four", readme)
+    assert m, "README no longer quotes the demo's compare numbers in the expected form"
+
+    def same(value, quoted):
+        nd = len(quoted.split(".")[1]) if "." in quoted else 0
+        return round(value, nd) == pytest.approx(float(quoted), abs=1e-12)
+
+    rank = {r["theory"]: r for r in cmp["ranking"]}
+    assert cmp["ranking"][0]["theory"] == "ekt"
+    assert same(rank["ekt"]["chi2_dof"], m["ekt"])
+    assert same(rank["ngf"]["delta_aic"], m["ngf"])
+    assert same(rank["bocquet"]["delta_aic"], m["boc"])
+    assert same(rank["mu_i"]["delta_aic"], m["mui"])
+    assert same(rank["mu_i"]["chi2_dof"], m["muichi"])
+    fl = {r["theory"]: r for r in cmp["fluctuation_ranking"]}
+    assert cmp["fluctuation_ranking"][0]["theory"] == "bocquet"
+    assert same(fl["bocquet"]["chi2_dof"], m["fl"])
+    for t in ("ekt", "ngf"):
+        assert fl[t]["chi2_dof"] == pytest.approx(float(m["flo"]), rel=0.05), t
+    loo = [r["loo_rms"] for r in cmp["ranking"]]
+    assert same(min(loo), m["lo"]) and same(max(loo), m["hi"])
