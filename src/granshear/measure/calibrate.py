@@ -135,6 +135,31 @@ def _frame_pairs(fa: pd.DataFrame, fb: pd.DataFrame):
     return [(ka[i % ka.size], kb[i % kb.size]) for i in range(n)]
 
 
+#: refuse when fewer of the first still's features than this are matched
+MIN_MATCHED = 0.5
+
+
+def _check_pairs(half, n_a, D, match_radius):
+    """Refuse pairs that are not the same grains under two lights.
+
+    A grain and its own image under the turned light differ by ``2 s`` plus the
+    locating noise, so ``(x_a - x_b)/2`` scatters by a few hundredths of ``d``.  Unrelated
+    grains that fall within the match radius ``r`` of each other (two different packings,
+    a packing that moved, a movie of a flow) give ``(x_a - x_b)/2`` spread uniformly over
+    a disc of radius ``r/2``: a scatter of ``r/4`` per coordinate.  More than half of that
+    (``r/8``), or fewer than half the grains matched, and the mean is not the light's.
+    """
+    frac = len(half) / max(n_a, 1)
+    scatter = half.std(axis=0, ddof=1) / D if len(half) > 1 else np.zeros(2)
+    limit = match_radius / 8
+    if frac < MIN_MATCHED or scatter.max() > limit:
+        msg = (f"the two stills are not the same packing under two lights: {frac:.0%} of the first still's "
+               f"grains matched (>= {MIN_MATCHED:.0%} needed), their offsets scatter by "
+               f"({scatter[0]:.3f}, {scatter[1]:.3f}) d (<= {limit:.3f} d needed); film both "
+               "stills of one packing that does not move, without touching the cell")
+        raise InputDataError(msg)
+
+
 def light_offset_from_features(fa: pd.DataFrame, fb: pd.DataFrame, *,
                                grain_diameter: float, image_shape=None, n_boot: int = 200,
                                rng=0, match_radius: float = MATCH_RADIUS) -> LightOffset:
@@ -163,8 +188,9 @@ def light_offset_from_features(fa: pd.DataFrame, fb: pd.DataFrame, *,
     Raises
     ------
     InputDataError
-        Empty stills, or fewer than 10 grains matched (not the same packing, or
-        the packing moved between the stills).
+        Empty stills, fewer than 10 grains matched, fewer than half matched, or
+        matched pairs whose offsets scatter like unrelated grains' (not the same
+        packing, or the packing moved between the stills or within them).
     """
     D = float(grain_diameter)
     if not (math.isfinite(D) and D > 0):
@@ -216,6 +242,7 @@ def light_offset_from_features(fa: pd.DataFrame, fb: pd.DataFrame, *,
         raise InputDataError(msg)
     pa, pb, gid = np.concatenate(pa_all), np.concatenate(pb_all), np.concatenate(gid_all)
     half = 0.5 * (pa - pb)   # = s for every matched grain
+    _check_pairs(half, n_a, D, match_radius)
     # grains not in the first frame's list get their own label for the bootstrap
     lone = gid < 0
     gid = gid.copy()
@@ -287,11 +314,24 @@ def measure_light_offset(still, still_turned, diameter: float, *,
     from .locate import default_locate_parameters, locate_frames
     from .reading import Movie, open_movie
 
+    movies, owned = [], []
     feats, params, shapes = [], [], []
-    for src in (still, still_turned):
-        owned = not isinstance(src, Movie)
-        movie = open_movie(src)
-        try:
+    try:
+        for src in (still, still_turned):
+            owned.append(not isinstance(src, Movie))
+            movies.append(open_movie(src))
+        shapes = [list(m.frame_shape) for m in movies]
+        if shapes[0] != shapes[1]:
+            msg = (f"the two stills have different frame sizes {shapes[0]} and {shapes[1]}; "
+                   "film both with the same camera settings")
+            raise InputDataError(msg)
+        if np.array_equal(movies[0][0], movies[1][0]):
+            # two exposures always differ by the camera's noise: this is one image twice,
+            # whose offset would be exactly zero whatever the light
+            msg = ("the two stills' first frames are the same image (the same file twice?); "
+                   "TURNED must be filmed with the lamp turned by 180 degrees")
+            raise InputDataError(msg)
+        for movie in movies:
             n = len(movie)
             sample = [movie[i] for i in sorted({0, n // 2, n - 1})]
             lp = default_locate_parameters(sample, diameter, separation=separation,
@@ -299,14 +339,10 @@ def measure_light_offset(still, still_turned, diameter: float, *,
                                            smoothing_size=smoothing_size, refine=refine)
             feats.append(locate_frames(movie, lp, progress=progress))
             params.append(asdict(lp))
-            shapes.append(list(movie.frame_shape))
-        finally:
-            if owned:
+    finally:
+        for movie, own in zip(movies, owned):
+            if own:
                 movie.close()
-    if shapes[0] != shapes[1]:
-        msg = (f"the two stills have different frame sizes {shapes[0]} and {shapes[1]}; "
-               "film both with the same camera settings")
-        raise InputDataError(msg)
     D = float(grain_diameter) if grain_diameter is not None else float(diameter)
     res = light_offset_from_features(feats[0], feats[1], grain_diameter=D,
                                      image_shape=shapes[0], n_boot=n_boot, rng=rng)

@@ -1,0 +1,112 @@
+"""The hostile user of the light-offset calibration and the light's azimuth.
+
+``granshear calibrate light-offset`` must refuse stills that cannot give the light's
+offset (one image twice, unrelated packings, a flowing movie) instead of printing a
+number with exit 0; ``granshear profiles --calibration`` must refuse a calibration that
+cannot belong to the movie; ``granshear dem render --light-azimuth`` an angle lost to
+rounding.  The stills are drawn here: Gaussian spots at ``x + s`` (the movie's light)
+and ``x - s`` (the lamp turned by 180 degrees), so the offset to find is ``-s``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from granshear.cli import main
+
+D = 10.0      # px per grain
+S = (0.8, -0.5)  # px: the spot's offset from the centre under the movie's light
+N = 160       # px: frame side
+
+
+def _lattice(rng, jitter=0.04):
+    """A dense, jittered triangular packing filling the frame (px)."""
+    pts = [((c + 0.5 * (r % 2)) * D + 6, r * 0.87 * D + 6)
+           for r in range(int((N - 12) / (0.87 * D)) + 1) for c in range(int((N - 12) / D))]
+    return np.array(pts) + rng.uniform(-jitter, jitter, (len(pts), 2)) * D
+
+
+def _disordered(rng):
+    """A dense random packing (random sequential adsorption, no order)."""
+    pts = []
+    for p in rng.uniform(6, N - 6, (20000, 2)):
+        if not pts or np.min(np.hypot(*(np.array(pts) - p).T)) > 0.95 * D:
+            pts.append(p)
+    return np.array(pts)
+
+
+def _image(pts, rng):
+    y, x = np.mgrid[:N, :N]
+    im = np.zeros((N, N))
+    for px, py in pts:
+        im += np.exp(-((x - px) ** 2 + (y - py) ** 2) / (2 * (0.22 * D) ** 2))
+    im = 200 * im + rng.normal(0, 2.0, im.shape)
+    return np.clip(im, 0, 255).astype(np.uint8)
+
+
+def _still(path, frames, rng):
+    import tifffile
+
+    tifffile.imwrite(path, np.stack([_image(f, rng) for f in frames]), photometric="minisblack")
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def stills(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stills")
+    rng = np.random.default_rng(12)
+    pack = _lattice(rng)
+    s = np.array(S)
+    out = {"tmp": tmp, "pack": pack,
+           "a": _still(tmp / "a.tif", [pack + s] * 2, rng),
+           "b": _still(tmp / "b.tif", [pack - s] * 2, rng),
+           "other": _still(tmp / "other.tif", [_disordered(rng) - s], rng)}
+    # a flowing layer filmed as if it were the still: rows slide by up to 0.4 d a frame
+    flow = [pack + s + np.c_[0.4 * D * k * pack[:, 1] / N, 0 * pack[:, 1]] for k in range(3)]
+    out["flow"] = _still(tmp / "flow.tif", flow, rng)
+    return out
+
+
+def _calibrate(a, b, out, *extra):
+    return main(["calibrate", "light-offset", a, b, "--diameter", str(D), "-o", str(out),
+                 "--n-boot", "20", *extra])
+
+
+def test_the_drawn_pair_gives_the_drawn_offset(stills, capsys):
+    """The reference for the refusals below: a true pair is accepted and right."""
+    out = stills["tmp"] / "good.json"
+    assert _calibrate(stills["a"], stills["b"], out) == 0
+    c = json.loads(out.read_text())
+    np.testing.assert_allclose(c["offset_px"], [-S[0], -S[1]], atol=0.05)
+    assert c["matched_fraction"] > 0.9
+
+
+@pytest.mark.parametrize("case", ["same file", "copy"])
+def test_one_image_twice_is_refused(stills, capsys, case):
+    """The same still twice gives exactly zero whatever the light: refused."""
+    tmp = stills["tmp"]
+    b = stills["a"]
+    if case == "copy":
+        b = str(tmp / "copy.tif")
+        with open(stills["a"], "rb") as src, open(b, "wb") as dst:
+            dst.write(src.read())
+    out = tmp / f"same_{case[0]}.json"
+    assert _calibrate(stills["a"], b, out) != 0
+    err = capsys.readouterr().err
+    assert "same image" in err and "Traceback" not in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("which", ["other", "flow"])
+def test_stills_that_are_not_one_packing_are_refused(stills, capsys, which):
+    """Another packing as TURNED, or a movie of a flow as STILL: some grains fall within
+    the match radius by chance, and their mean difference is no offset at all."""
+    a, b = (stills["a"], stills["other"]) if which == "other" else (stills["flow"], stills["b"])
+    out = stills["tmp"] / f"{which}.json"
+    assert _calibrate(a, b, out) != 0
+    err = capsys.readouterr().err
+    assert "not the same packing" in err and "Traceback" not in err
+    assert not out.exists()
