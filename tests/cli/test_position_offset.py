@@ -78,7 +78,8 @@ def test_calibration_file_is_the_offset_and_travels_with_the_profiles(tracks, ca
     dx, dy = 1.3, -2.1
     cal = tmp / "light.json"
     cal.write_text(json.dumps({"kind": KIND, "offset_px": [dx, dy],
-                               "offset_err_px": [0.02, 0.02], "n_pairs": 300}))
+                               "offset_err_px": [0.02, 0.02], "n_pairs": 300,
+                               "grain_diameter_px": CELL.grain_diameter}))
     by_flag = _profiles(tmp / "t.csv", tmp / "a.csv", "--position-offset", str(dx), str(dy))
     by_file = _profiles(tmp / "t.csv", tmp / "b.csv", "--calibration", str(cal))
     np.testing.assert_array_equal(by_file["n"], by_flag["n"])

@@ -110,3 +110,60 @@ def test_stills_that_are_not_one_packing_are_refused(stills, capsys, which):
     err = capsys.readouterr().err
     assert "not the same packing" in err and "Traceback" not in err
     assert not out.exists()
+
+
+# --- profiles --calibration: a calibration that cannot belong to the movie -------------
+
+@pytest.fixture(scope="module")
+def tracks(tmp_path_factory):
+    from granshear.measure.synthetic import CouetteCell, simulate_grains
+
+    tmp = tmp_path_factory.mktemp("tracks")
+    cell = CouetteCell()
+    truth, _ = simulate_grains(cell, n_frames=20, rng=np.random.default_rng(3))
+    truth[["frame", "particle", "x", "y"]].to_csv(tmp / "t.csv", index=False)
+    geo = ["--center", str(cell.center[0]), str(cell.center[1]), "--inner-radius",
+           str(cell.inner_radius), "--grain-diameter", str(cell.grain_diameter)]
+    return tmp, geo, cell.grain_diameter
+
+
+def _cal(path, **kw):
+    from granshear.measure.calibrate import KIND
+
+    d = {"kind": KIND, "offset_px": [0.9, 0.7], "offset_err_px": [0.02, 0.02],
+         "grain_diameter_px": 12.0, **kw}
+    d = {k: v for k, v in d.items() if v is not None}
+    path.write_text(json.dumps(d))
+    return str(path)
+
+
+@pytest.mark.parametrize("edit, what", [
+    ({"offset_px": [1e300, 0.0]}, "not shorter than a grain radius"),
+    ({"offset_px": [30.0, 0.0]}, "not shorter than a grain radius"),
+    ({"offset_px": [True, False]}, "finite offset_px"),
+    ({"grain_diameter_px": None}, "no positive grain_diameter_px"),
+    ({"grain_diameter_px": float("nan")}, "no positive grain_diameter_px"),
+    ({"grain_diameter_px": 20.0}, "another image scale"),
+])
+def test_a_calibration_that_cannot_be_the_movies_is_refused(tracks, capsys, edit, what):
+    """Hand-edited calibrations: an offset beyond the grain (it once surfaced as an error
+    about --center), true/false read as 1/0, no scale, another scale."""
+    tmp, geo, _ = tracks
+    cal = _cal(tmp / "cal.json", **edit)
+    out = tmp / "p.csv"
+    rc = main(["profiles", str(tmp / "t.csv"), *geo, "--y-max", "8", "--n-boot", "10",
+               "--calibration", cal, "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc != 0 and what in err, err
+    assert "Traceback" not in err and len(err.splitlines()) == 1
+    assert not out.exists() and not (tmp / "p.csv.meta.json").exists()
+
+
+def test_position_offset_beyond_the_grain_is_refused_too(tracks, capsys):
+    """The same check for the flag: one rule for both ways of giving the offset."""
+    tmp, geo, D = tracks
+    rc = main(["profiles", str(tmp / "t.csv"), *geo, "--position-offset", str(D), "0",
+               "-o", str(tmp / "q.csv")])
+    err = capsys.readouterr().err
+    assert rc != 0 and "--position-offset (12, 0) px is not shorter" in err
+    assert not (tmp / "q.csv").exists()

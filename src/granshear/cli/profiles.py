@@ -96,8 +96,10 @@ def _run(args: argparse.Namespace) -> int:
                "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
         raise InvalidParameterError(msg)
     px_per_mm = _px_per_mm(args, exp, diameter)
-    offset, calibration = _position_offset(args)
-    center_used = _offset_center(offset, center)
+    offset, calibration = _position_offset(args, diameter)
+    center_used = _offset_center(offset, center, diameter,
+                                 "--position-offset" if calibration is None else
+                                 f"offset_px of the calibration {calibration['path']!r}")
     y_max = args.y_max
     if y_max is None and exp is not None and exp.gap_px is not None:
         y_max = exp.gap_px / diameter
@@ -179,9 +181,15 @@ def _streamed(args, out, kw):
     return res, ckpt
 
 
-def _position_offset(args):
+#: a calibration filmed at a grain size in px further than this from the movie's is
+#: another camera setting (zoom, distance), whose offset in px does not apply
+SCALE_TOLERANCE = 0.10
+
+
+def _position_offset(args, diameter):
     """The offset to add to every position (px) and, from ``--calibration``, the file's
-    summary for the sidecar (path, offset, its error, how it was measured)."""
+    summary for the sidecar (path, offset, its error, how it was measured); the
+    calibration's grain diameter must be the movie's ``diameter`` (px)."""
     if args.calibration is None:
         return (None if args.position_offset is None else tuple(args.position_offset)), None
     if args.position_offset is not None:
@@ -191,6 +199,13 @@ def _position_offset(args):
     from ..measure.calibrate import read_light_offset
 
     cal = read_light_offset(args.calibration)
+    D_cal = float(cal["grain_diameter_px"])
+    if abs(D_cal / diameter - 1) > SCALE_TOLERANCE:
+        msg = (f"calibration {str(args.calibration)!r} was measured with grains of "
+               f"{D_cal:g} px, the profiles' --grain-diameter is {diameter:g} px: the offset "
+               "in px belongs to another image scale; film the stills with the movie's "
+               "camera settings (or pass calibrate --grain-diameter as for the movie)")
+        raise InvalidParameterError(msg)
     summary = {"path": str(args.calibration), "kind": cal["kind"],
                "offset_px": cal["offset_px"], "offset_err_px": cal.get("offset_err_px"),
                "n_pairs": cal.get("n_pairs"), "method": cal.get("method"),
@@ -198,19 +213,25 @@ def _position_offset(args):
     return tuple(float(v) for v in cal["offset_px"]), summary
 
 
-def _offset_center(offset, center):
+def _offset_center(offset, center, diameter, name="--position-offset"):
     """The centre that makes every position count as shifted by ``offset`` (px).
 
     The profiles use positions only relative to the centre (``y = |x - c| - R``; steps
     do not change under a common shift), so adding ``offset`` to every feature is
-    exactly subtracting it from the centre.
+    exactly subtracting it from the centre.  ``offset`` is the located spot's offset
+    from its grain's centre, so it is shorter than a grain radius (``diameter``/2 px).
     """
     if offset is None:
         return center
     import math
 
     if not all(math.isfinite(v) for v in offset):
-        msg = f"--position-offset must be two finite numbers in px, got {list(offset)}"
+        msg = f"{name} must be two finite numbers in px, got {list(offset)}"
+        raise InvalidParameterError(msg)
+    if math.hypot(*offset) >= 0.5 * diameter:
+        msg = (f"{name} ({offset[0]:g}, {offset[1]:g}) px is not shorter than a grain "
+               f"radius ({0.5 * diameter:g} px): a located spot lies inside its grain's "
+               "image; give the offset in px of the movie (a highlight's is ~0.1 d)")
         raise InvalidParameterError(msg)
     if center is None:
         msg = ("--position-offset needs the cell centre (so does --calibration): pass "

@@ -366,7 +366,8 @@ def write_light_offset(result: LightOffset, path, *, force: bool = False) -> Pat
 
 
 def read_light_offset(path) -> dict:
-    """Read a calibration file; returns its dict (``offset_px`` checked finite)."""
+    """Read a calibration file; returns its dict (``offset_px`` two finite numbers,
+    ``grain_diameter_px`` positive)."""
     p = Path(path)
     try:
         d = json.loads(p.read_text())
@@ -377,11 +378,20 @@ def read_light_offset(path) -> dict:
         msg = (f"calibration {str(p)!r} is not JSON ({exc}); write it with 'granshear "
                "calibrate light-offset'")
         raise InputDataError(msg) from None
-    off = d.get("offset_px") if isinstance(d, dict) else None
-    if (not isinstance(d, dict) or d.get("kind") != KIND or not isinstance(off, list)
-            or len(off) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v)
-                                        for v in off)):
+    def pair(v):  # two finite numbers, not JSON's true/false (which Python calls 1 and 0)
+        return (isinstance(v, list) and len(v) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v))
+
+    if not isinstance(d, dict) or d.get("kind") != KIND or not pair(d.get("offset_px")):
         msg = (f"calibration {str(p)!r} is not a light-offset calibration with a finite "
                "offset_px; write it with 'granshear calibrate light-offset'")
+        raise InputDataError(msg)
+    D = d.get("grain_diameter_px")
+    if (not isinstance(D, (int, float)) or isinstance(D, bool) or not math.isfinite(D)
+            or D <= 0):
+        msg = (f"calibration {str(p)!r} has no positive grain_diameter_px (got {D!r}), so "
+               "its scale cannot be checked against the movie's; write it again with "
+               "'granshear calibrate light-offset'")
         raise InputDataError(msg)
     return d
