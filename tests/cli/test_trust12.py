@@ -167,3 +167,26 @@ def test_position_offset_beyond_the_grain_is_refused_too(tracks, capsys):
     err = capsys.readouterr().err
     assert rc != 0 and "--position-offset (12, 0) px is not shorter" in err
     assert not (tmp / "q.csv").exists()
+
+
+# --- dem render --light-azimuth ----------------------------------------------------------
+
+@pytest.mark.parametrize("angle", ["nan", "inf", "1e300", "-720", "361"])
+def test_light_azimuth_outside_one_turn_is_refused(tmp_path, capsys, angle):
+    """1e300 degrees rendered a random direction and recorded 1e300 as the light;
+    refused with the range, before any reading or rendering."""
+    out = tmp_path / "m.tif"
+    rc = main(["dem", "render", str(tmp_path / "no-run"), "-o", str(out), "--quiet",
+               f"--light-azimuth={angle}"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "--light-azimuth" in err and "[-360, 360]" in err, err
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_light_azimuth_within_one_turn_is_the_turned_light():
+    from granshear.dem.render import Camera
+
+    np.testing.assert_allclose(Camera(light_azimuth=-360).light_direction(),
+                               Camera().light_direction(), atol=1e-12)
+    np.testing.assert_allclose(Camera(light_azimuth=180).light_direction()[:2],
+                               -Camera().light_direction()[:2], atol=1e-12)

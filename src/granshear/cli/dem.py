@@ -169,7 +169,7 @@ def register(sub):
             ("--seed", "seed", int, "seed of the camera noise"),
             ("--light-azimuth", "light_azimuth", float, "turn the light by this many "
              "degrees about the camera's axis (180: the opposite side, for the still pair "
-             "of 'granshear calibrate light-offset')")):
+             "of 'granshear calibrate light-offset'); in [-360, 360]")):
         v.add_argument(flag, dest=name, type=typ, default=getattr(cam, name),
                        help=f"{help_} (default {getattr(cam, name)!r})")
     v.add_argument("--shape", nargs=2, type=int, metavar=("NY", "NX"),

@@ -120,7 +120,8 @@ class Camera:
     light_azimuth : float
         Degrees by which ``light`` is turned about the camera's axis (from image
         ``x`` towards image ``y``): 180 puts the lamp on the opposite side at the
-        same elevation, the still pair of ``granshear calibrate light-offset``.
+        same elevation, the still pair of ``granshear calibrate light-offset``;
+        in [-360, 360].
     ambient, diffuse, specular, shininess : float
         Shading: ``ambient + diffuse max(0, n.l) + specular max(0, n.h)^shininess``.
     gradient, vignetting : float
@@ -227,8 +228,11 @@ class Camera:
         n = np.asarray(self.light, float)
         if n.shape != (3,) or not np.isfinite(n).all() or n[2] <= 0:
             bad("light", "must be a direction (lx, ly, lz) with lz > 0 (light from above)")
-        if not math.isfinite(self.light_azimuth):
-            bad("light_azimuth", "must be a finite angle in degrees")
+        if not (math.isfinite(self.light_azimuth) and abs(self.light_azimuth) <= 360):
+            # beyond a few turns a float angle keeps none of its degrees (1e300 is a
+            # random direction), and one turn says every direction
+            bad("light_azimuth", "must be an angle in degrees in [-360, 360] (the same "
+                "light as the angle modulo 360)")
 
     def light_direction(self) -> np.ndarray:
         """The unit vector towards the light: ``light`` turned by ``light_azimuth``
