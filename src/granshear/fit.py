@@ -159,7 +159,9 @@ def load_profiles(path: str | os.PathLike) -> pd.DataFrame:
 
 
 def profile_units(path) -> dict:
-    """The units of a profiles table, from its sidecar (``speed``, ``length``, ``conversion``).
+    """The units of a profiles table, from its sidecar (``speed``, ``length``, ``conversion``,
+    and ``position_offset``: the offset in px added to the positions before binning, by
+    ``profiles --position-offset`` or ``--calibration``, so that a fit says it).
 
     Without a sidecar the speeds are taken as d/frame and ``source`` says so.
     """
@@ -172,7 +174,19 @@ def profile_units(path) -> dict:
     if speed is None:
         return {"length": "d", "speed": "d/frame", "conversion": None,
                 "source": "assumed (the profiles have no sidecar recording their units)"}
-    return {"length": "d", "speed": speed, "conversion": conv, "source": "profiles sidecar"}
+    return {"length": "d", "speed": speed, "conversion": conv, "source": "profiles sidecar",
+            "position_offset": _position_offset_of(side)}
+
+
+def _position_offset_of(side: dict) -> dict | None:
+    """The offset added to the positions before binning (px), and from which file."""
+    par = side.get("parameters") if isinstance(side.get("parameters"), dict) else {}
+    off = par.get("position_offset_px")
+    if off is None:
+        return None
+    cal = par.get("calibration") if isinstance(par.get("calibration"), dict) else {}
+    return {"px": off, "source": par.get("position_offset_source"),
+            "calibration": cal.get("path"), "offset_err_px": cal.get("offset_err_px")}
 
 
 def _column(df: pd.DataFrame, name: str) -> np.ndarray:

@@ -190,3 +190,19 @@ def test_light_azimuth_within_one_turn_is_the_turned_light():
                                Camera().light_direction(), atol=1e-12)
     np.testing.assert_allclose(Camera(light_azimuth=180).light_direction()[:2],
                                -Camera().light_direction()[:2], atol=1e-12)
+
+
+def test_the_fit_says_which_calibration_its_profiles_carry(tracks, capsys):
+    """A fit of calibrated profiles records the offset and its file (it was lost after
+    the profiles' sidecar); one without says none."""
+    tmp, geo, _ = tracks
+    cal = _cal(tmp / "fitcal.json")
+    for name, extra in (("cal", ["--calibration", cal]), ("plain", [])):
+        assert main(["profiles", str(tmp / "t.csv"), *geo, "--n-boot", "20", *extra,
+                     "-o", str(tmp / f"{name}.csv")]) == 0
+        assert main(["fit", str(tmp / f"{name}.csv"), "--height", "16",
+                     "-o", str(tmp / f"{name}_fit.json")]) == 0
+    units = json.loads((tmp / "cal_fit.json").read_text())["units"]
+    assert units["position_offset"] == {"px": [0.9, 0.7], "source": "--calibration",
+                                        "calibration": cal, "offset_err_px": [0.02, 0.02]}
+    assert json.loads((tmp / "plain_fit.json").read_text())["units"]["position_offset"] is None
