@@ -206,3 +206,18 @@ def test_the_fit_says_which_calibration_its_profiles_carry(tracks, capsys):
     assert units["position_offset"] == {"px": [0.9, 0.7], "source": "--calibration",
                                         "calibration": cal, "offset_err_px": [0.02, 0.02]}
     assert json.loads((tmp / "plain_fit.json").read_text())["units"]["position_offset"] is None
+
+
+# --- the README's commands say their units -------------------------------------------
+
+@pytest.mark.parametrize("argv", [
+    ["model", "flow-curve", "--U-min", "1e-2", "--U-max", "1", "--n", "20"],
+    ["model", "profile", "--U", "0.1"],
+])
+def test_model_summaries_give_the_speed_unit(capsys, argv):
+    """'U = 0.5' alone is no speed: the summary says the model's unit."""
+    assert main(argv) == 0
+    out = capsys.readouterr()
+    line = next(ln for ln in (out.out + out.err).splitlines()
+                if ln.startswith(("flow curve:", "semi-infinite cell")))
+    assert line.count("(P/(m rho0))^0.5") == (2 if argv[1] == "flow-curve" else 1), line

@@ -259,9 +259,10 @@ def _run_flow_curve(args):
             "paper_limits": paper_limits(closure).as_dict(), "info": fc.info,
             "units": {"U": "(P/(m rho0))^0.5", "friction": "sigma/P",
                       "wall_temperature": "rho0 T0/P"}}
-    summary = (f"flow curve: {fc.U.size} speeds U = {fc.U.min():.3g} .. {fc.U.max():.3g}, "
+    summary = (f"flow curve: {fc.U.size} speeds U = {fc.U.min():.3g} .. {fc.U.max():.3g} "
+               "(P/(m rho0))^0.5, "
                f"friction sigma/P = {fc.friction.min():.3g} .. {fc.friction.max():.3g}; "
-               f"mu_d = {lim.mu_d:.3g} at large U; U_c = {lim.U_c:.3g}")
+               f"mu_d = {lim.mu_d:.3g} at large U; U_c = {lim.U_c:.3g} (P/(m rho0))^0.5")
     _write_table(args, {"U": fc.U, "friction": fc.friction,
                         "wall_temperature": fc.wall_temperature,
                         "outside_validity": fc.outside_validity.astype(int)}, meta,
@@ -332,7 +333,7 @@ def _run_profile(args):
             "friction": p.friction, "wall_temperature": p.wall_temperature,
             "energy": {"work": p.work, "heat_flux_in": p.heat_flux_in,
                        "dissipation": p.dissipation, "residual": p.energy_residual}}
-    summary = (f"semi-infinite cell at U = {args.U:g}: friction sigma/P = {p.friction:.4g}, "
+    summary = (f"semi-infinite cell at U = {args.U:g} (P/(m rho0))^0.5: friction sigma/P = {p.friction:.4g}, "
                f"wall rho0 T/P = {p.wall_temperature:.4g}")
     _write_table(args, cols, meta, "model profile", warnings=p.warnings, summary=summary)
     if args.plot:
