@@ -208,6 +208,13 @@ def _units_text(doc) -> str:
     else:
         text += ("; give the profiles the grain size in mm (--grain-diameter-mm or "
                  "--px-per-mm) and the frame rate (--fps) for mm/s")
+    off = u.get("position_offset")
+    if isinstance(off, dict) and off.get("px") is not None:
+        dx, dy = off["px"]
+        text += (f". Positions shifted by ({_fmt(dx, '.3g')}, {_fmt(dy, '.3g')}) px before "
+                 "binning (the light's offset of the located spots, "
+                 + (f"calibration {off['calibration']}" if off.get("calibration")
+                    else str(off.get("source") or "given")) + ")")
     return text + "."
 
 

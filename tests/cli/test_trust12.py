@@ -221,3 +221,19 @@ def test_model_summaries_give_the_speed_unit(capsys, argv):
     line = next(ln for ln in (out.out + out.err).splitlines()
                 if ln.startswith(("flow curve:", "semi-infinite cell")))
     assert line.count("(P/(m rho0))^0.5") == (2 if argv[1] == "flow-curve" else 1), line
+
+
+def test_the_report_says_the_profiles_were_shifted(tracks):
+    """The report's units paragraph of a fit of calibrated profiles names the offset and
+    the file (the full report takes a minute here, so its text function is called)."""
+    from granshear.report import _units_text
+
+    tmp, geo, _ = tracks
+    cal = _cal(tmp / "repcal.json")
+    assert main(["profiles", str(tmp / "t.csv"), *geo, "--n-boot", "20", "--calibration",
+                 cal, "-o", str(tmp / "rp.csv")]) == 0
+    assert main(["fit", str(tmp / "rp.csv"), "--height", "16", "-o", str(tmp / "rf.json")]) == 0
+    text = _units_text(json.loads((tmp / "rf.json").read_text()))
+    assert "Positions shifted by (0.9, 0.7) px" in text and "repcal.json" in text
+    assert "shifted" not in _units_text({"units": {"speed": "d/frame", "conversion": None,
+                                                   "position_offset": None}})
