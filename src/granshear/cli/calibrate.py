@@ -34,7 +34,10 @@ def register(sub):
         "s.  Writes -s as offset_px (px, with its bootstrap error over grains and the "
         "offset in a 3 x 3 grid of tiles) for 'granshear profiles --calibration'.  Frame "
         "i of TURNED must show the same packing as frame i of STILL (a still packing: "
-        "any frames).  Locate the stills as the movie is (same --diameter, --refine).",
+        "any frames).  Locate the stills as the movie is (same --diameter, --refine).  "
+        "Refused: one image twice, and stills that are not one packing under two lights "
+        "(fewer than half the grains matched, or their offsets scatter like unrelated "
+        "grains').",
         epilog="example: granshear calibrate light-offset still.tif still_turned.tif "
         "--diameter 10 -o light.json")
     c.add_argument("still", help="movie of the still packing under the movie's light "

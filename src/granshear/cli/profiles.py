@@ -299,11 +299,13 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--position-offset", nargs=2, type=float, metavar=("DX", "DY"),
                    help="add DX, DY px to every position before binning: the measured offset "
                    "of the located spots from the grains' centres under a fixed light (the "
-                   "highlight; docs/validation.md Sec. 10 (h)); needs the centre")
+                   "highlight; docs/validation.md Sec. 10 (h)), shorter than a grain radius; "
+                   "needs the centre")
     p.add_argument("--calibration", metavar="LIGHT.json",
                    help="add the offset measured by 'granshear calibrate light-offset' "
                    "(instead of --position-offset; the file is recorded in the sidecar); "
-                   "needs the centre")
+                   "needs the centre, and the calibration's grain diameter within 10 %% of "
+                   "--grain-diameter")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
