@@ -237,3 +237,11 @@ def test_the_report_says_the_profiles_were_shifted(tracks):
     assert "Positions shifted by (0.9, 0.7) px" in text and "repcal.json" in text
     assert "shifted" not in _units_text({"units": {"speed": "d/frame", "conversion": None,
                                                    "position_offset": None}})
+
+
+def test_dynamics_step_says_what_c_is(tmp_path, capsys):
+    """'5.3 d/c' named a speed c that no output defined."""
+    assert main(["dynamics", "step", "--U1", "0.05", "--U2", "0.1", "--height", "8",
+                 "--t-end", "20", "-o", str(tmp_path / "s.json")]) == 0
+    line = next(ln for ln in capsys.readouterr().err.splitlines() if "relaxation" in ln)
+    assert "d/c (c = (P/(m rho0))^0.5)" in line, line

@@ -317,7 +317,8 @@ def _run_step(args):
                            "closure": closure.as_dict()}, **r.summary()}
     _write(args, cols, meta, "dynamics step", warnings=r.warnings)
     th = r.relaxation.get("friction", {}).get("theta", math.nan)
-    print(f"relaxation time of the friction: {th:.4g} d/c", file=sys.stderr)
+    print(f"relaxation time of the friction: {th:.4g} d/c (c = (P/(m rho0))^0.5)",
+          file=sys.stderr)
     if args.plot:
         plt = _plt()
         fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
