@@ -245,3 +245,14 @@ def test_dynamics_step_says_what_c_is(tmp_path, capsys):
                  "--t-end", "20", "-o", str(tmp_path / "s.json")]) == 0
     line = next(ln for ln in capsys.readouterr().err.splitlines() if "relaxation" in ln)
     assert "d/c (c = (P/(m rho0))^0.5)" in line, line
+
+
+@pytest.mark.parametrize("extra, flag", [(["--grain-diameter", "-1"], "--grain-diameter"),
+                                         (["--grain-diameter", "nan"], "--grain-diameter"),
+                                         (["--n-boot", "1"], "--n-boot")])
+def test_calibrate_flags_are_checked_before_locating(tmp_path, capsys, extra, flag):
+    """Named by the flag, and before any still is read (the stills do not exist here)."""
+    rc = main(["calibrate", "light-offset", str(tmp_path / "no.tif"), str(tmp_path / "no2.tif"),
+               "--diameter", "10", *extra, "-o", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert rc != 0 and flag in err and "Traceback" not in err, err

@@ -72,6 +72,12 @@ def _light_offset(args) -> int:
         raise InvalidParameterError(msg)
     check_output(out, force=args.force, name="calibration")
     D = require_positive(args.diameter, "--diameter", "grain image diameter in px")
+    # checked before the stills are located (tens of seconds), by the flags' names
+    if args.grain_diameter is not None:
+        require_positive(args.grain_diameter, "--grain-diameter", "grain diameter in px")
+    if args.n_boot < 2:
+        msg = f"--n-boot must be >= 2 bootstrap replicates, got {args.n_boot}"
+        raise InvalidParameterError(msg)
     res = measure_light_offset(args.still, args.turned, D, grain_diameter=args.grain_diameter,
                                refine=args.refine, n_boot=args.n_boot, rng=args.seed)
     res.parameters["command_line"] = getattr(args, "command_line", None)
