@@ -256,3 +256,13 @@ def test_calibrate_flags_are_checked_before_locating(tmp_path, capsys, extra, fl
                "--diameter", "10", *extra, "-o", str(tmp_path / "c.json")])
     err = capsys.readouterr().err
     assert rc != 0 and flag in err and "Traceback" not in err, err
+
+
+def test_validation_compare_says_what_it_rewrote(capsys):
+    """It printed a bare Python dict ({'model_annular': True, ...}) for tables it had
+    rewritten in place."""
+    from granshear.dem.validation import _written_text
+
+    line = _written_text({"model_annular": True, "flow_curve.csv": True, "x": False}, "v/")
+    assert line == "wrote in v/, with their sidecars: model_annular, flow_curve.csv"
+    assert _written_text({}, "v/").startswith("nothing written in v/")

@@ -407,11 +407,20 @@ def main(argv=None):
                     help="only recompute the model comparisons from the tables in OUTDIR")
     args = ap.parse_args(argv)
     if args.compare:
-        print({**compare_with_model(args.outdir), **compare_restitution(args.outdir)})
+        written = {**compare_with_model(args.outdir), **compare_restitution(args.outdir)}
     elif args.root is None:
         ap.error("ROOT is required unless --compare is given")
     else:
-        print(build_tables(args.root, args.outdir))
+        written = build_tables(args.root, args.outdir)
+    print(_written_text(written, args.outdir))
+
+
+def _written_text(written: dict, outdir) -> str:
+    """One line saying which tables (with their sidecars) were written in ``outdir``."""
+    names = [n for n, ok in written.items() if ok]
+    if not names:
+        return f"nothing written in {outdir} (no finished tables to compare found there)"
+    return f"wrote in {outdir}, with their sidecars: " + ", ".join(names)
 
 
 if __name__ == "__main__":  # pragma: no cover
