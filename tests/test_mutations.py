@@ -58,7 +58,8 @@ state-in-place         ``measure/profiles_stream.py``: the checkpoint state save
                        straight into its file (no temporary file and rename)
 res2-plain-sum         ``measure/streamlink.py``: the link residual summed per     ``tests/measure/test_streamlink.py::test_link_is_the_same_for_any_window``
                        window with ``np.sum`` instead of ``seq_add``
-quadrature-level       ``model/semi_infinite.py``: tanh-sinh level ``5 -> 4``       ``tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement``
+quadrature-level       ``model/semi_infinite.py``: tanh-sinh level ``4 -> 3``       ``tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement``
+quadrature-no-split    ``model/semi_infinite.py``: no split at the crossover       ``tests/model/test_semi_infinite.py::test_quadrature_at_1e_13_over_the_documented_beta_range``
 noise-verdict-radius   ``measure/tracking.py``: ``_raise_if_noise`` links with     ``tests/measure/test_tracking.py::test_grains_at_rest_fail_as_no_flow_not_as_noise``
                        0.005 (not 0.5) of the neighbour distance
 force-lever            ``measure/force.py``: ``x'/r -> 0.9 x'/r`` in the velocity  ``tests/measure/test_force.py::test_velocity_is_the_true_one_within_the_reported_noise``
@@ -213,8 +214,12 @@ FAULTS = (
           "acc.res2 = _seq_total(acc.res2, _residual2(steps, geometry, profile, lut))",
           "acc.res2 = acc.res2 + float(np.sum(_residual2(steps, geometry, profile, lut)))",
           ("tests/measure/test_streamlink.py::test_link_is_the_same_for_any_window",)),
-    Fault("quadrature-level", "model/semi_infinite.py", "_TS_LEVEL = 5  #", "_TS_LEVEL = 4  #",
+    Fault("quadrature-level", "model/semi_infinite.py", "_TS_LEVEL_GENTLE = 4  #",
+          "_TS_LEVEL_GENTLE = 3  #",
           ("tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement",)),
+    Fault("quadrature-no-split", "model/semi_infinite.py",
+          "a = np.minimum(np.sqrt(xc / X), 1.0)[:, None]", "a = np.ones(X.shape)[:, None]",
+          ("tests/model/test_semi_infinite.py::test_quadrature_at_1e_13_over_the_documented_beta_range",)),
     Fault("noise-verdict-radius", "measure/tracking.py",
           "tracks = link_plain(feats, 0.5 * float(np.median(np.concatenate(ds))))",
           "tracks = link_plain(feats, 0.005 * float(np.median(np.concatenate(ds))))",

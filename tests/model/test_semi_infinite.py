@@ -69,33 +69,53 @@ def test_flow_curve_inverts_the_exact_map():
 def test_quadrature_converges_under_refinement(monkeypatch, x0):
     c = Closure()
     errs = []
-    production = si._TS_LEVEL  # read, not assumed: the test had levels (3, 4, 5) built in
-    monkeypatch.setattr(si, "_TS_LEVEL", 9)
+    production = si._ts_level(c)  # read, not assumed: the test had levels (3, 4, 5) built in
+    monkeypatch.setattr(si, "_ts_level", lambda closure: 9)
     ref = si.speed_from_wall_temperature(c, x0)[0]
     for level in (production - 2, production - 1, production):
-        monkeypatch.setattr(si, "_TS_LEVEL", level)
+        monkeypatch.setattr(si, "_ts_level", lambda closure, level=level: level)
         errs.append(abs(si.speed_from_wall_temperature(c, x0)[0] / ref - 1))
     assert errs[0] > errs[1] > errs[2] or errs[2] < 1e-14
-    # the production level, 102 nodes: docs/model.md Sec. 3 claims 1e-13 (measured
-    # <= 4.4e-16 for the default closure over these x0; the test had 1e-11)
+    # the production level, 2 x 51 nodes for the default closure: docs/model.md Sec. 3
+    # claims 1e-13 (measured <= 7e-15 over 1e-8 <= x0 <= 1e12)
     assert errs[2] < 1e-13
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the 102-node tanh-sinh rule loses accuracy for steep crossovers at large x0: "
-    "relative error of U(x0) against ~1600 nodes (level 9) 2.6e-11 (beta 2.58, x0 1e3), 1.6e-9 "
-    "(beta 3, 1e3), 1.0e-8 (beta 4, 50), 6.3e-7 (beta 5, 50), 8.6e-6 (beta 5, 1e5); "
-    "docs/model.md Sec. 3 claims 1e-13 and the Psi closed form is documented for "
-    "1.1 <= beta <= 5"))
-@pytest.mark.parametrize("beta", [2.58, 3.0, 4.0, 5.0])
+# the steepest crossovers of the accepted range, the paper's two values and its ends:
+# one tanh-sinh rule of 102 nodes on [0, 1] gave 2.6e-11 (beta 2.58, x0 1e3), 1.6e-9
+# (beta 3), 1.0e-8 (beta 4, x0 50), 6.3e-7 (beta 5, x0 50), 8.6e-6 (beta 5, x0 1e5)
+@pytest.mark.parametrize("beta", [1.01, 1.3, 1.75, 2.0, 2.58, 3.0, 4.0, 5.0, 8.0, 25.0])
 def test_quadrature_at_1e_13_over_the_documented_beta_range(monkeypatch, beta):
     c = Closure(beta=beta)
-    x0 = np.array([1e-6, 1e-2, 1.0, 10.0, 50.0, 1e3, 1e5])
-    monkeypatch.setattr(si, "_TS_LEVEL", 9)
+    x0 = np.array([1e-8, 1e-6, 1e-2, 0.3, 1.0, 1.8, 4.2, 10.0, 50.0, 1e3, 1e5, 1e8, 1e12])
+    monkeypatch.setattr(si, "_ts_level", lambda closure: 9)
     ref = si.speed_from_wall_temperature(c, x0)
     monkeypatch.undo()
     err = np.abs(si.speed_from_wall_temperature(c, x0) / ref - 1)
+    # docs/model.md Sec. 3: measured <= 5e-14 over 1.01 <= beta <= 25, 1e-8 <= x0 <= 1e12
     assert err.max() < 1e-13, dict(zip(x0.tolist(), err.tolist()))
+
+
+def test_split_quadrature_against_adaptive_quadrature():
+    # an independent reference: scipy's adaptive quad in ln t, told where the crossover is
+    from scipy.integrate import quad
+
+    for beta, x0 in [(5.0, 1e5), (4.0, 50.0), (1.75, 1e3), (25.0, 1.8)]:
+        c = Closure(beta=beta)
+        P0 = float(c.Psi(x0))
+        xc = (c.eta1 / c.eta0) ** (1 / (beta - 1))
+        uc = 0.5 * np.log(xc / x0)
+
+        def f(u, c=c, x0=x0, P0=P0):
+            t = np.exp(u)
+            g = float(c.Psi(x0 * t * t)) / (t * t * P0)
+            return float(c.psi(x0 * t * t)) / np.sqrt(1 - c.kappa * g) * t
+
+        lo = min(uc, 0.0) - 40 / (2 * beta - 1)
+        pts = [p for p in (uc - 1, uc - 0.3, uc, uc + 0.3, uc + 1) if lo < p < 0]
+        val, _ = quad(f, lo, 0.0, points=pts or None, epsabs=0, epsrel=2e-14, limit=1000)
+        ref = si.friction_from_wall_temperature(c, x0) * c.rho0d3 * c.delta * np.sqrt(x0) * val
+        assert si.speed_from_wall_temperature(c, x0)[0] == pytest.approx(ref, rel=1e-13)
 
 
 def test_unphysical_wall_temperature_is_marked_not_dropped():

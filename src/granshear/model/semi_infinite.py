@@ -43,13 +43,54 @@ from .validity import check_speeds, outside_validity, validity_warning
 __all__ = ["FlowCurve", "SemiInfiniteProfile", "flow_curve", "profile", "wall_state",
            "speed_from_wall_temperature"]
 
-_TS_LEVEL = 5  # tanh-sinh level: 102 nodes, relative error < 1e-12 (tests/model)
+# tanh-sinh level per piece of the split rule (:func:`_split_rule`), by steepness of the
+# crossover; relative error of U(x0) against level 9 <= 5e-14 over 1.01 <= beta <= 25,
+# 1e-8 <= x0 <= 1e12 (docs/model.md Sec. 3, tests/model/test_semi_infinite.py)
+_TS_LEVEL_GENTLE = 4  # 2 x 51 nodes: default crossover, beta <= 2 (the default closure)
+_TS_LEVEL = 5  # 2 x 102 nodes: 2 < beta <= 6, and user crossovers
+_TS_LEVEL_STEEP = 6  # 2 x 203 nodes: beta > 6
 
 
-def _kernel_ratio(closure: Closure, X, t, PsiX):
-    """``kappa * Psi(X t^2) / (t^2 Psi(X))`` on an (n, m) grid of X and nodes t."""
-    Xt = X[:, None] * t[None, :] ** 2
-    return closure.kappa * closure.Psi(Xt) / (t[None, :] ** 2 * PsiX[:, None])
+def _ts_level(closure: Closure) -> int:
+    """Tanh-sinh level per piece: the crossover of ``psi`` is narrower the larger ``beta``."""
+    if closure.viscosity is not None:
+        return _TS_LEVEL
+    if closure.beta <= 2.0:
+        return _TS_LEVEL_GENTLE
+    return _TS_LEVEL if closure.beta <= 6.0 else _TS_LEVEL_STEEP
+
+
+def _split_rule(closure: Closure, X, level: int):
+    """Nodes ``t`` and weights, both (n, m), for ``int_0^1 f(X t^2) dt`` at each ``X`` (n,).
+
+    ``psi(X t^2)`` turns from the power law ``(X t^2)^(beta-1)/eta1`` to ``1/eta0``
+    at ``t_c = (x_c/X)^(1/2)``, ``x_c = (eta1/eta0)^(1/(beta-1))``, over a width
+    ``~1/(beta-1)`` in ``ln t`` (its poles lie at ``ln t_c + i pi/(2 beta - 2)``);
+    one tanh-sinh rule on [0, 1] resolves that only with ~1600 nodes at
+    ``beta = 5``.  So the integral is split at ``a = min(t_c, 1)``: tanh-sinh in
+    ``t`` on [0, a] (the algebraic end ``t^(2 beta - 2)`` at 0, the crossover at
+    the other end) and tanh-sinh in ``ln t`` on [a, 1], where the tail
+    ``~x_c/(X t^2)`` of the crossover varies on a scale of order one as well.
+    """
+    v, w = tanh_sinh(level)
+    xc = (closure.eta1 / closure.eta0) ** (1.0 / (closure.beta - 1.0))
+    a = np.minimum(np.sqrt(xc / X), 1.0)[:, None]
+    if np.all(a == 1.0):  # no crossover inside [0, 1] (x_c >= X): one piece
+        return np.broadcast_to(v, (a.shape[0], v.size)), np.broadcast_to(w, (a.shape[0], v.size))
+    la = np.log(a)
+    t_hi = np.exp(la * (1.0 - v[None, :]))
+    t = np.concatenate([a * v[None, :], t_hi], axis=1)
+    W = np.concatenate([a * w[None, :], -la * t_hi * w[None, :]], axis=1)
+    return t, W
+
+
+def _kernel(closure: Closure, X, t, x0, Psi0):
+    """``psi(X t^2)`` and ``1 - kappa g`` with ``g = x0 Psi(X t^2) / (X t^2 Psi(x0))``, (n, m)."""
+    Xt = X[:, None] * t**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = closure.kappa * closure.Psi(Xt) * x0[:, None] / (Xt * Psi0[:, None])
+    # t = a v underflows to 0 only where v does (weight 0); g -> 0 there
+    return closure.psi(Xt), np.where(Xt > 0, 1.0 - g, 1.0)
 
 
 def friction_from_wall_temperature(closure: Closure, x0):
@@ -62,11 +103,9 @@ def speed_from_wall_temperature(closure: Closure, x0):
     """Exact wall speed ``U`` (units ``(P/(m rho0))**0.5``) for wall temperatures ``x0``."""
     x0 = np.atleast_1d(np.asarray(x0, dtype=float))
     mu = friction_from_wall_temperature(closure, x0)
-    t, w = tanh_sinh(_TS_LEVEL)
-    Psi0 = closure.Psi(x0)
-    k = _kernel_ratio(closure, x0, t, Psi0)
-    integrand = closure.psi(x0[:, None] * t[None, :] ** 2) / np.sqrt(1.0 - k)
-    I = closure.delta * np.sqrt(x0) * (integrand * w).sum(axis=1)
+    t, W = _split_rule(closure, x0, _ts_level(closure))
+    psi, one_minus_kg = _kernel(closure, x0, t, x0, closure.Psi(x0))
+    I = closure.delta * np.sqrt(x0) * (psi / np.sqrt(one_minus_kg) * W).sum(axis=1)
     return mu * closure.rho0d3 * I
 
 
@@ -354,15 +393,16 @@ def profile(closure: Closure, U: float, y=None, *, n: int = 201, depth: float | 
     s = np.exp(z)
     X = s**2
     # velocity: V(s) = mu rho0d3 delta s int_0^1 psi(s^2 t^2)/sqrt(1 - kappa g) dt
-    t, w = tanh_sinh(_TS_LEVEL)
-    Xt = X[:, None] * t[None, :] ** 2
-    g = closure.kappa * closure.Psi(Xt) * x0 / (Xt * Psi0)
-    V = mu * closure.rho0d3 * d * s * ((closure.psi(Xt) / np.sqrt(1.0 - g)) * w).sum(axis=1)
+    level = _ts_level(closure)
+    t, W = _split_rule(closure, X, level)
+    psi, one_minus_kg = _kernel(closure, X, t, np.full(X.shape, x0), np.full(X.shape, Psi0))
+    V = mu * closure.rho0d3 * d * s * (psi / np.sqrt(one_minus_kg) * W).sum(axis=1)
     V[yf == 0] = U
     gamma = -mu * closure.rho0d3 * s * closure.psi(X)
     # energy budget (units P c): int_0^inf s dy = delta s0 int_0^1 dt / sqrt(1 - kappa g)
-    g0 = _kernel_ratio(closure, np.array([x0]), t, np.array([Psi0]))[0]
-    int_s = d * s0 * (w / np.sqrt(1.0 - g0)).sum()
+    t0, W0 = _split_rule(closure, np.array([x0]), level)
+    _, one_minus_kg0 = _kernel(closure, np.array([x0]), t0, np.array([x0]), np.array([Psi0]))
+    int_s = d * s0 * (W0 / np.sqrt(one_minus_kg0)).sum()
     shape = y.shape
     return SemiInfiniteProfile(
         y=y, temperature=X.reshape(shape), fluctuation=s.reshape(shape),
