@@ -118,6 +118,25 @@ def test_split_quadrature_against_adaptive_quadrature():
         assert si.speed_from_wall_temperature(c, x0)[0] == pytest.approx(ref, rel=1e-13)
 
 
+@pytest.mark.parametrize("beta", [1.75, 5.0, 25.0])
+def test_profile_quadratures_at_1e_13(monkeypatch, beta):
+    # y(s) and V(s) against level 9 of both rules; the 64-node Gauss-Legendre depth rule
+    # was 6.7e-6 off at beta 5 and 7.5e-5 at beta 25 (temperature 2.6e-3 off at beta 5)
+    c = Closure(beta=beta)
+    y = np.r_[0.0, np.geomspace(1e-3, 100.0, 30)]
+    for U in (0.05, 3.0, 30.0):
+        p = profile(c, U, y=y)
+        with monkeypatch.context() as m:
+            m.setattr(si, "_ts_level", lambda closure: 9)
+            m.setattr(si, "_depth_level", lambda closure: 9)
+            ref = profile(c, U, y=y)
+        assert np.allclose(p.temperature, ref.temperature, rtol=2e-13, atol=0)
+        # V ~ s^(2 beta - 1) deep in the cell: an error e in s is (beta - 1/2) 2e in V
+        ok = ref.velocity > 1e-290
+        assert np.allclose(p.velocity[ok], ref.velocity[ok], rtol=2e-13 * (beta - 0.5), atol=0)
+        assert p.friction == pytest.approx(ref.friction, rel=1e-13)
+
+
 def test_unphysical_wall_temperature_is_marked_not_dropped():
     c = Closure()
     fc = flow_curve(c, np.logspace(-2, 2, 50))

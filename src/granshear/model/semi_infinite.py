@@ -336,17 +336,41 @@ class SemiInfiniteProfile:
         return [w] if w else []
 
 
-def _depth_of(closure: Closure, lns, s0, Psi0, n=64):
-    """Distance ``y(s)`` from the wall for ``ln s`` (array), and ``dy/d ln s``."""
-    t, w = gauss_legendre(n)
-    z0 = np.log(s0)
-    z = lns[:, None] + (z0 - lns)[:, None] * t[None, :]
-    X = np.exp(2 * z)
-    g = closure.kappa * closure.Psi(X) * s0**2 / (X * Psi0)
-    y = closure.delta * (z0 - lns) * (w / np.sqrt(1.0 - g)).sum(axis=1)
+def _depth_of(closure: Closure, lns, s0, Psi0, level: int):
+    """Distance ``y(s)`` from the wall for ``ln s`` (array), and ``dy/d ln s``.
+
+    ``y = delta int_{ln s}^{ln s0} dz / (1 - kappa g)^(1/2)`` is written as
+    ``delta [ln(s0/s) + int kappa g / (r (1 + r)) dz]``, ``r = (1 - kappa g)^(1/2)``:
+    the length is exact and the integrand decays like ``s^(2 beta - 2)`` deep in the
+    cell.  The integral is split at the crossover ``z_c = ln x_c / 2`` (where
+    ``psi`` turns, over ``~1/(2 beta - 2)`` in ``z``) and each piece integrated by
+    tanh-sinh; one 64-node Gauss-Legendre rule over the whole range was 6.7e-6 off
+    at ``beta = 5`` (docs/model.md Sec. 3).
+    """
+    v, w = tanh_sinh(level)
+    z0 = math.log(s0)
+    zc = 0.5 * math.log(closure.eta1 / closure.eta0) / (closure.beta - 1.0)
+    zm = np.clip(zc, lns, z0)
+
+    def piece(a, b):
+        z = a[:, None] + (b - a)[:, None] * v[None, :]
+        X = np.exp(2 * z)
+        kg = closure.kappa * closure.Psi(X) * s0**2 / (X * Psi0)
+        r = np.sqrt(1.0 - kg)
+        return (kg / (r * (1.0 + r)) * w).sum(axis=1) * (b - a)
+
+    y = closure.delta * ((z0 - lns) + piece(lns, zm) + piece(zm, np.full(lns.shape, z0)))
     Xs = np.exp(2 * lns)
     gs = closure.kappa * closure.Psi(Xs) * s0**2 / (Xs * Psi0)
     return y, -closure.delta / np.sqrt(1.0 - gs)
+
+
+_DEPTH_LEVEL_NEWTON = 4  # tanh-sinh level of the depth integral while Newton approaches
+
+
+def _depth_level(closure: Closure) -> int:
+    """Tanh-sinh level per piece of the depth integral at the root (5, or 6 for beta > 6)."""
+    return max(5, _ts_level(closure))
 
 
 def profile(closure: Closure, U: float, y=None, *, n: int = 201, depth: float | None = None
@@ -382,14 +406,17 @@ def profile(closure: Closure, U: float, y=None, *, n: int = 201, depth: float | 
     zhi = np.log(s0) - yf / ell
     zlo = np.log(s0) - yf / d
     z = 0.5 * (zlo + zhi)
-    for _ in range(60):
-        yy, dy = _depth_of(closure, z, s0, Psi0)
-        step = (yy - yf) / dy
-        z = np.clip(z - step, zlo, zhi)
-        if np.all(np.abs(step) < 1e-13 * np.maximum(1.0, np.abs(z))):
-            break
-    else:  # pragma: no cover
-        raise ConvergenceError("profile inversion y(s) did not converge")
+    # Newton on a coarse rule first, then on the full one: the derivative is exact, so
+    # from ~1e-10 (the coarse rule's error) one step of the full rule is enough
+    for level, tol, maxit in ((_DEPTH_LEVEL_NEWTON, 1e-9, 60), (_depth_level(closure), 1e-13, 8)):
+        for _ in range(maxit):
+            yy, dy = _depth_of(closure, z, s0, Psi0, level)
+            step = (yy - yf) / dy
+            z = np.clip(z - step, zlo, zhi)
+            if np.all(np.abs(step) < tol * np.maximum(1.0, np.abs(z))):
+                break
+        else:  # pragma: no cover
+            raise ConvergenceError("profile inversion y(s) did not converge")
     s = np.exp(z)
     X = s**2
     # velocity: V(s) = mu rho0d3 delta s int_0^1 psi(s^2 t^2)/sqrt(1 - kappa g) dt
