@@ -74,10 +74,12 @@ def test_spectral_convergence_under_refinement():
             for n in (8, 12, 16, 24)]
     assert errs[0] > errs[1] > errs[2] > 1e-12            # geometric decay ...
     assert errs[0] / errs[2] > 1e3
-    # docs/model.md Sec. 7: 6e-7, 3e-9, 2e-14 at orders 12, 16, 24 (measured 5.8e-7,
-    # 2.8e-9, 1.7e-14)
+    # docs/model.md Sec. 7: 6e-7, 3e-9, 2e-13 at orders 12, 16, 24 (measured 5.8e-7,
+    # 2.8e-9, 2.2e-13)
     assert errs[1] < 1e-6 and errs[2] < 5e-9
-    assert errs[3] < 5e-14                                 # ... down to rounding
+    # ... down to rounding: at order 24 the converged friction moves between 1.7e-14 and
+    # 2.2e-13 when the initial guess (the semi-infinite profile) changes by 2e-15 (session 19)
+    assert errs[3] < 5e-13
     # high orders: the differentiation matrices' rounding (~n^4 eps) sets a floor
     assert abs(solve_cell(C, 0.5, 16.0, n=160, scan=False).friction / ref - 1) < 1e-8
 

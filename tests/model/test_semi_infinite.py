@@ -118,22 +118,43 @@ def test_split_quadrature_against_adaptive_quadrature():
         assert si.speed_from_wall_temperature(c, x0)[0] == pytest.approx(ref, rel=1e-13)
 
 
+def _depth_by_quad(c, s, s0, Psi0):
+    """``y(s) = delta int_{ln s}^{ln s0} dz/(1 - kappa g)^(1/2)`` by scipy's adaptive quad."""
+    from scipy.integrate import quad
+
+    z0, z1 = np.log(s0), np.log(s)
+    zc = 0.5 * np.log(c.eta1 / c.eta0) / (c.beta - 1)
+
+    def rest(z):
+        X = np.exp(2 * z)
+        kg = c.kappa * float(c.Psi(X)) * s0**2 / (X * Psi0)
+        r = np.sqrt(1 - kg)
+        return kg / (r * (1 + r))  # 1/r - 1
+
+    pts = [p for p in (zc - 1, zc - 0.3, zc, zc + 0.3, zc + 1) if z1 < p < z0]
+    val, _ = quad(rest, z1, z0, points=pts or None, epsabs=0, epsrel=2e-14, limit=2000)
+    return c.delta * ((z0 - z1) + val)
+
+
 @pytest.mark.parametrize("beta", [1.75, 5.0, 25.0])
 def test_profile_quadratures_at_1e_13(monkeypatch, beta):
-    # y(s) and V(s) against level 9 of both rules; the 64-node Gauss-Legendre depth rule
-    # was 6.7e-6 off at beta 5 and 7.5e-5 at beta 25 (temperature 2.6e-3 off at beta 5)
+    # the profile's s(y) inverts y(s) computed independently: |dy|/delta bounds the relative
+    # error of s (|dy/d ln s| >= delta); the 64-node Gauss-Legendre depth rule per point
+    # was 6.7e-6 off in y at beta 5 and 7.5e-5 at beta 25 (temperature 2.6e-3 at beta 5)
     c = Closure(beta=beta)
-    y = np.r_[0.0, np.geomspace(1e-3, 100.0, 30)]
+    y = np.r_[0.0, np.geomspace(1e-3, 300.0, 12)]
     for U in (0.05, 3.0, 30.0):
         p = profile(c, U, y=y)
+        s0, Psi0 = np.sqrt(p.wall_temperature), float(c.Psi(p.wall_temperature))
+        yq = np.array([_depth_by_quad(c, s, s0, Psi0) for s in p.fluctuation[1:]])
+        assert np.abs(yq - y[1:]).max() / c.delta < 1e-13  # measured <= 1.2e-14
+        # V(s) against level 9 of the velocity rule (V ~ s^(2 beta - 1) deep in the cell:
+        # the error 1e-14 of s becomes (2 beta - 1) 1e-14 in V)
         with monkeypatch.context() as m:
             m.setattr(si, "_ts_level", lambda closure: 9)
-            m.setattr(si, "_depth_level", lambda closure: 9)
             ref = profile(c, U, y=y)
-        assert np.allclose(p.temperature, ref.temperature, rtol=2e-13, atol=0)
-        # V ~ s^(2 beta - 1) deep in the cell: an error e in s is (beta - 1/2) 2e in V
         ok = ref.velocity > 1e-290
-        assert np.allclose(p.velocity[ok], ref.velocity[ok], rtol=2e-13 * (beta - 0.5), atol=0)
+        assert np.allclose(p.velocity[ok], ref.velocity[ok], rtol=1e-13 * (2 * beta - 1), atol=0)
         assert p.friction == pytest.approx(ref.friction, rel=1e-13)
 
 

@@ -29,6 +29,7 @@ quadrature plus safeguarded Newton steps), and :func:`profile` inverts
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -36,7 +37,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from ..errors import ConvergenceError, InvalidParameterError
-from ._quad import gauss_legendre, segment_coefficients, segment_eval, segment_nodes, tanh_sinh
+from ._quad import segment_coefficients, segment_eval, segment_nodes, tanh_sinh
 from .closure import Closure
 from .validity import check_speeds, outside_validity, validity_warning
 
@@ -336,41 +337,60 @@ class SemiInfiniteProfile:
         return [w] if w else []
 
 
-def _depth_of(closure: Closure, lns, s0, Psi0, level: int):
-    """Distance ``y(s)`` from the wall for ``ln s`` (array), and ``dy/d ln s``.
+_DEPTH_DEGREE = 24  # Chebyshev degree per segment of the depth table
 
-    ``y = delta int_{ln s}^{ln s0} dz / (1 - kappa g)^(1/2)`` is written as
-    ``delta [ln(s0/s) + int kappa g / (r (1 + r)) dz]``, ``r = (1 - kappa g)^(1/2)``:
-    the length is exact and the integrand decays like ``s^(2 beta - 2)`` deep in the
-    cell.  The integral is split at the crossover ``z_c = ln x_c / 2`` (where
-    ``psi`` turns, over ``~1/(2 beta - 2)`` in ``z``) and each piece integrated by
-    tanh-sinh; one 64-node Gauss-Legendre rule over the whole range was 6.7e-6 off
-    at ``beta = 5`` (docs/model.md Sec. 3).
+
+def _depth_table(closure: Closure, s0: float, Psi0: float, zmin: float):
+    r"""Piecewise Chebyshev table of ``H(z) = int_z^{ln s0} kappa g / (r (1 + r)) dz'``.
+
+    ``y(s) = delta [ln(s0/s) + H(ln s)]`` with ``r = (1 - kappa g)^(1/2)`` is
+    ``delta int_{ln s}^{ln s0} dz / r``: the length is exact and ``H`` holds the
+    rest.  Its integrand depends on ``z`` only, so one table serves every depth:
+    Chebyshev interpolation of degree 24 on segments of width
+    ``min(1, pi/(2 beta - 2))`` in ``z`` (the poles of ``psi`` lie ``pi/(2 beta - 2)``
+    off the real axis at the crossover ``z_c = ln x_c / 2``, an edge of the table),
+    integrated term by term.  Below ``z_cut`` the remainder is < 1e-17: since
+    ``psi(x) <= x^(beta-1)/eta1``, ``kappa g/(r (1 + r)) <= C e^(2 (beta-1) z)``.
+    (One 64-node Gauss-Legendre rule per depth was 6.7e-6 off at ``beta = 5``.)
+    Returns ``(edges, F, I, above)``: antiderivative coefficients per segment
+    (zero at its lower edge), segment integrals and the integral above each one.
     """
-    v, w = tanh_sinh(level)
+    b = closure.beta - 1.0
     z0 = math.log(s0)
-    zc = 0.5 * math.log(closure.eta1 / closure.eta0) / (closure.beta - 1.0)
-    zm = np.clip(zc, lns, z0)
+    lo = min(zmin, z0 - 1e-6)
+    if closure.viscosity is None:
+        width = min(1.0, 0.5 * math.pi / b)
+        sk = math.sqrt(1.0 - closure.kappa)
+        C = closure.kappa * s0**2 / (closure.beta * closure.eta1 * Psi0 * sk * (1.0 + sk))
+        z_cut = math.log(1e-17 * 2.0 * b / C) / (2.0 * b)
+        lo = max(lo, min(z_cut, z0 - 1e-6))
+    else:
+        width = 0.25
+    zc = 0.5 * math.log(closure.eta1 / closure.eta0) / b
+    cuts = [lo, zc, z0] if lo < zc < z0 else [lo, z0]
+    edges = np.concatenate([np.linspace(p, q, max(1, math.ceil((q - p) / width)) + 1)[:-1]
+                            for p, q in itertools.pairwise(cuts)] + [[z0]])
+    z = segment_nodes(edges, _DEPTH_DEGREE)
+    X = np.exp(2 * z)
+    kg = closure.kappa * closure.Psi(X) * s0**2 / (X * Psi0)
+    r = np.sqrt(1.0 - kg)
+    coef = segment_coefficients(kg / (r * (1.0 + r)))
+    F = np.polynomial.chebyshev.chebint(coef, lbnd=-1, axis=1) * (0.5 * np.diff(edges))[:, None]
+    I = F.sum(axis=1)  # T_k(1) = 1
+    above = np.concatenate([np.cumsum(I[::-1])[::-1][1:], [0.0]])
+    return edges, F, I, above
 
-    def piece(a, b):
-        z = a[:, None] + (b - a)[:, None] * v[None, :]
-        X = np.exp(2 * z)
-        kg = closure.kappa * closure.Psi(X) * s0**2 / (X * Psi0)
-        r = np.sqrt(1.0 - kg)
-        return (kg / (r * (1.0 + r)) * w).sum(axis=1) * (b - a)
 
-    y = closure.delta * ((z0 - lns) + piece(lns, zm) + piece(zm, np.full(lns.shape, z0)))
+def _depth_of(closure: Closure, table, lns, s0, Psi0):
+    """Distance ``y(s)`` from the wall for ``ln s`` (array), and ``dy/d ln s``."""
+    edges, F, I, above = table
+    z = np.maximum(lns, edges[0])
+    seg = np.clip(np.searchsorted(edges, z) - 1, 0, len(edges) - 2)
+    H = above[seg] + I[seg] - segment_eval(edges, F, z)
+    y = closure.delta * ((math.log(s0) - lns) + H)
     Xs = np.exp(2 * lns)
     gs = closure.kappa * closure.Psi(Xs) * s0**2 / (Xs * Psi0)
     return y, -closure.delta / np.sqrt(1.0 - gs)
-
-
-_DEPTH_LEVEL_NEWTON = 4  # tanh-sinh level of the depth integral while Newton approaches
-
-
-def _depth_level(closure: Closure) -> int:
-    """Tanh-sinh level per piece of the depth integral at the root (5, or 6 for beta > 6)."""
-    return max(5, _ts_level(closure))
 
 
 def profile(closure: Closure, U: float, y=None, *, n: int = 201, depth: float | None = None
@@ -406,17 +426,15 @@ def profile(closure: Closure, U: float, y=None, *, n: int = 201, depth: float | 
     zhi = np.log(s0) - yf / ell
     zlo = np.log(s0) - yf / d
     z = 0.5 * (zlo + zhi)
-    # Newton on a coarse rule first, then on the full one: the derivative is exact, so
-    # from ~1e-10 (the coarse rule's error) one step of the full rule is enough
-    for level, tol, maxit in ((_DEPTH_LEVEL_NEWTON, 1e-9, 60), (_depth_level(closure), 1e-13, 8)):
-        for _ in range(maxit):
-            yy, dy = _depth_of(closure, z, s0, Psi0, level)
-            step = (yy - yf) / dy
-            z = np.clip(z - step, zlo, zhi)
-            if np.all(np.abs(step) < tol * np.maximum(1.0, np.abs(z))):
-                break
-        else:  # pragma: no cover
-            raise ConvergenceError("profile inversion y(s) did not converge")
+    table = _depth_table(closure, s0, Psi0, float(zlo.min()) if zlo.size else math.log(s0))
+    for _ in range(60):
+        yy, dy = _depth_of(closure, table, z, s0, Psi0)
+        step = (yy - yf) / dy
+        z = np.clip(z - step, zlo, zhi)
+        if np.all(np.abs(step) < 1e-13 * np.maximum(1.0, np.abs(z))):
+            break
+    else:  # pragma: no cover
+        raise ConvergenceError("profile inversion y(s) did not converge")
     s = np.exp(z)
     X = s**2
     # velocity: V(s) = mu rho0d3 delta s int_0^1 psi(s^2 t^2)/sqrt(1 - kappa g) dt
