@@ -60,6 +60,7 @@ res2-plain-sum         ``measure/streamlink.py``: the link residual summed per  
                        window with ``np.sum`` instead of ``seq_add``
 quadrature-level       ``model/semi_infinite.py``: tanh-sinh level ``4 -> 3``       ``tests/model/test_semi_infinite.py::test_quadrature_converges_under_refinement``
 quadrature-no-split    ``model/semi_infinite.py``: no split at the crossover       ``tests/model/test_semi_infinite.py::test_quadrature_at_1e_13_over_the_documented_beta_range``
+depth-table-coarse     ``model/semi_infinite.py``: depth-table segments 4 wide    ``tests/model/test_semi_infinite.py::test_profile_quadratures_at_1e_13``
 noise-verdict-radius   ``measure/tracking.py``: ``_raise_if_noise`` links with     ``tests/measure/test_tracking.py::test_grains_at_rest_fail_as_no_flow_not_as_noise``
                        0.005 (not 0.5) of the neighbour distance
 force-lever            ``measure/force.py``: ``x'/r -> 0.9 x'/r`` in the velocity  ``tests/measure/test_force.py::test_velocity_is_the_true_one_within_the_reported_noise``
@@ -220,6 +221,9 @@ FAULTS = (
     Fault("quadrature-no-split", "model/semi_infinite.py",
           "a = np.minimum(np.sqrt(xc / X), 1.0)[:, None]", "a = np.ones(X.shape)[:, None]",
           ("tests/model/test_semi_infinite.py::test_quadrature_at_1e_13_over_the_documented_beta_range",)),
+    Fault("depth-table-coarse", "model/semi_infinite.py", "width = min(1.0, 0.5 * math.pi / b)",
+          "width = 4.0",
+          ("tests/model/test_semi_infinite.py::test_profile_quadratures_at_1e_13",)),
     Fault("noise-verdict-radius", "measure/tracking.py",
           "tracks = link_plain(feats, 0.5 * float(np.median(np.concatenate(ds))))",
           "tracks = link_plain(feats, 0.005 * float(np.median(np.concatenate(ds))))",
