@@ -201,3 +201,46 @@ def test_report_row_per_cell(tmp_path, rng):
     text = validation_html(load_validation(tmp_path / "val"))
     assert "annulus R = 6 d, gap 8 d" in text and "0.45 ± 0.004" in text
     assert "base cell (" in text and "0.38" in text and "delta 4.7" in text
+
+
+def test_cells_against_each_other_the_theories_and_their_cost(tmp_path, rng):
+    from granshear.cli import main
+
+    slab_cfg = GravityCellConfig(lx=6, gap=10, fill_height=8, speed=0.2)
+    ann_cfg = GravityCellConfig(geometry="annular", inner_radius=6, gap=10, fill_height=8,
+                                speed=0.2)
+    slab = fake_run(tmp_path / "slab", U=0.2, friction=0.36, err=0.004, cfg=slab_cfg)
+    ann = fake_run(tmp_path / "ann", U=0.2, friction=0.45, err=0.003, cfg=ann_cfg)
+    for d, cfg in ((slab, slab_cfg), (ann, ann_cfg)):
+        _profiles(d, 2.0, 3.0)
+        _write_run_dump(d, cfg, _bed(rng, cfg, frames=8, n=2000))
+    # the cost: give the annulus' segments their steps (fake_run writes wall-clock only)
+    meta = ann / "gravity_profiles.csv.meta.json"
+    side = json.loads(meta.read_text())
+    for s, n in zip(side["diagnostics"]["segments"], (100, 200, 200, 300)):
+        s["steps"] = n
+    meta.write_text(json.dumps(side))
+    write_cells_study([slab, ann], tmp_path / "out")
+    runs = json.loads((tmp_path / "out" / "gravity_cells.csv.meta.json").read_text()
+                      )["diagnostics"]["runs"]
+    a = runs["ann"]["against_cells"]
+    assert [x["reference"] for x in a] == ["slab"]
+    assert a[0]["difference"] == pytest.approx(0.09)
+    assert a[0]["sigma"] == pytest.approx(0.09 / math.hypot(0.003, 0.004))
+    assert "within_quoted_error" not in a[0]  # no size error quoted between cells
+    assert runs["slab"]["against_cells"][0]["difference"] == pytest.approx(-0.09)
+    th = runs["ann"]["against_theories"]["mu_i_friction"]
+    assert th["theory"] == pytest.approx(runs["ann"]["theories_at_P_mid"]["mu_i_friction"])
+    assert th["sigma"] == pytest.approx((0.45 - th["theory"]) / 0.003)
+    cost = runs["ann"]["throughput"]
+    n = ann_cfg.n_grains
+    assert cost["atom_steps"] == 800 * n and cost["wallclock_s"] == pytest.approx(80.0)
+    assert cost["atom_steps_per_s"] == pytest.approx(800 * n / 80.0)
+    # the top layer as `granshear fit` reads it: the CLI gives the table's top-row fit
+    top = tmp_path / "out" / "gravity_cells_top_ann.csv"
+    assert main(["fit", str(top), "--height", "10", "-o", str(tmp_path / "fit.json")]) == 0
+    fit = json.loads((tmp_path / "fit.json").read_text())
+    row = pd.read_csv(tmp_path / "out" / "gravity_cells.csv").query(
+        "run == 'ann' and layer == 'top'").iloc[0]
+    assert fit["delta"] == pytest.approx(row["delta"], rel=1e-4)
+    assert fit["alpha"] == pytest.approx(row["alpha"], rel=1e-4)

@@ -268,19 +268,51 @@ def _friction_against(row: dict, refs: list[dict], fs_rel: float | None) -> list
     return out
 
 
+def _throughput(outdir) -> dict:
+    """A run's cost from its segments: atom-steps, wall-clock, the rate of each segment."""
+    diag = read_sidecar(Path(outdir) / PROFILES, required=True,
+                        what="the run's sidecar")["diagnostics"]
+    segs, n = diag["segments"], int(diag["n_grains"])
+    steps = sum(int(s.get("steps", 0)) for s in segs)
+    wall = sum(float(s["wallclock_s"]) for s in segs)
+    return {"n_grains": n, "steps": steps, "atom_steps": steps * n, "wallclock_s": wall,
+            "atom_steps_per_s": steps * n / wall if wall > 0 else math.nan,
+            "segments": [{"kind": s["kind"], "steps": int(s.get("steps", 0)),
+                          "wallclock_s": float(s["wallclock_s"]),
+                          "atom_steps_per_s": float(s.get("atom_steps_per_s", math.nan))}
+                         for s in segs]}
+
+
+def _against_theories(row: dict, th) -> dict:
+    """The cell's wall friction minus each theory's at its ``P_mid``, in block errors."""
+    err = _err(row)
+    out = {}
+    for k in ("mu_i_friction", "mu_i_depth_friction", "ngf_friction", "model_friction"):
+        d = row["friction"] - float(th[k])
+        out[k] = {"theory": float(th[k]), "difference": d,
+                  "sigma": d / err if err > 0 else math.nan}
+    return out
+
+
 def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, slab: float = 2.0,
                       fluidity_bin: float = 2.0) -> dict:
-    """``gravity_cells.csv``, ``gravity_cells_profiles.csv`` (and ``gravity_cells_fluidity.csv``:
-    the fluidity fields of the runs with stress dumps in 2 d x 2 d bins, the Zhang-Kamrin
-    test of their bulk bins per run in the sidecar).
+    """``gravity_cells.csv``, ``gravity_cells_profiles.csv``, ``gravity_cells_top_<run>.csv``
+    (and ``gravity_cells_fluidity.csv``: the fluidity fields of the runs with stress dumps
+    in 2 d x 2 d bins, the Zhang-Kamrin test of their bulk bins per run in the sidecar).
 
     ``dirs``: the finished large-cell runs (their dumps are read).  ``reference_dirs``: the
     base cell's runs (sidecars only); each cell's wall friction is compared with those at
     its wall speed and, if ``outdir`` holds ``gravity_finite_size.csv``, with the base
     cell's quoted finite-size error (its sidecar's ``finite_size_error_relative`` of the
-    friction).  The theories (:func:`granshear.dem.gravity_study.theory_columns`) are
-    evaluated at each cell's own ``P_mid`` (planar cell of width ``gap - 1``; the
-    annulus' curvature is not in them).  Returns what was written (name -> rows).
+    friction); and with the other cells of ``dirs`` at its wall speed (``against_cells``:
+    the annulus against the slab).  The theories
+    (:func:`granshear.dem.gravity_study.theory_columns`) are evaluated at each cell's own
+    ``P_mid`` (planar cell of width ``gap - 1``; the annulus' curvature is not in them),
+    the friction's difference from each in its block errors in ``against_theories``; the
+    run's cost (atom-steps, wall-clock, each segment's rate) in ``throughput``.
+    ``gravity_cells_top_<run>.csv`` is the cell's top layer in the table ``granshear fit``
+    reads (``granshear fit FILE --height GAP`` reproduces the top row's fit).  Returns
+    what was written (name -> rows).
     """
     from .fluidity import run_fields, zhang_kamrin_test
 
@@ -303,15 +335,19 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
         fs_rel = max((v["friction"]["finite_size_error_relative"] for v in summ.values()),
                      default=None)
     runs = {}
-    for d in dirs:
-        row = with_speed(d)
+    cells = [with_speed(d) for d in dirs]
+    for d, row in zip(dirs, cells):
         th = theory_columns(pd.DataFrame([row])).iloc[0]
+        others = [c for c in cells if c["run"] != row["run"]]
         runs[row["run"]] = {
             "friction": row["friction"], "friction_err_blocks": row["friction_err_blocks"],
             "against_base_cell": _friction_against(row, refs, fs_rel),
+            "against_cells": _friction_against(row, others, None),
             "theories_at_P_mid": {k: float(th[k]) for k in ("mu_i_friction",
                                                             "mu_i_depth_friction",
-                                                            "ngf_friction", "model_friction")}}
+                                                            "ngf_friction", "model_friction")},
+            "against_theories": _against_theories(row, th),
+            "throughput": _throughput(d)}
     written = {}
     _write(out, "gravity_cells.csv", bands, {"runs": [str(d) for d in dirs], "slab": slab,
                                              "reference_runs": [str(d) for d in reference_dirs]},
@@ -330,6 +366,15 @@ def write_cells_study(dirs, outdir, *, reference_dirs=(), force: bool = True, sl
            {"units": {"y": "d from the moving wall's grain centres (annulus: r - R)",
                       "V": "(g d)^1/2", "P_litho": "m g/d^2"}}, force)
     written["gravity_cells_profiles.csv"] = len(profs)
+    for run, q in profs[profs["layer"] == "top"].groupby("run", sort=False):
+        name = f"gravity_cells_top_{run}.csv"  # the camera's view, for `granshear fit`
+        gap = float(q["gap"].iloc[0])
+        _write(out, name, _fit_table(q.sort_values("y")),
+               {"run": run, "height_for_fit": gap},
+               {"layer": "top", "command": f"granshear fit {name} --height {gap:g}",
+                "units": {"y": "d from the moving wall's grain centres (annulus: r - R)",
+                          "v": "(g d)^1/2"}}, force)
+        written[name] = len(q)
     fields, tests, weights = [], {}, {}
     for d in dirs:
         side = read_sidecar(d / PROFILES, required=True, what="the run's sidecar")
