@@ -188,16 +188,24 @@ def test_report_section_draws_the_stick_slip_diagram_and_lists_the_finite_size(t
     pd.DataFrame(rows).to_csv(tmp_path / "gravity_stick_slip.csv", index=False)
     pd.DataFrame({"U": [0.2, 0.2], "n_grains": [635, 1270], "layer": ["bulk", "bulk"]}).to_csv(
         tmp_path / "gravity_finite_size.csv", index=False)
-    summ = {q: {"finite_size_error_relative": r} for q, r in
-            (("friction", 0.05), ("lambda_V", 0.12), ("lambda_T", 0.2))}
-    (tmp_path / "gravity_finite_size.csv.meta.json").write_text(
-        json.dumps({"diagnostics": {"summary": {"bulk": summ}}}))
+    summ = {q: {"finite_size_error_relative": r, "excluded": ["fs_soft"] if q == "friction" else []}
+            for q, r in (("friction", 0.05), ("lambda_V", 0.12), ("lambda_T", 0.2))}
+    pair = {"differ_in": ["seed"], "n_grains": 2539, "admitted": True,
+            **{q: {"relative": r, "sigma": 1.5} for q, r in
+               (("friction", 0.02), ("lambda_V", -0.3), ("lambda_T", 0.1))}}
+    stiff = {**pair, "differ_in": ["k_n"]}
+    (tmp_path / "gravity_finite_size.csv.meta.json").write_text(json.dumps(
+        {"diagnostics": {"summary": {"bulk": summ},
+                         "same_cell": {"bulk": {"a vs b": pair, "a vs c": stiff}}}}))
     data = load_validation(tmp_path)
     figs, _ = validation_figures(data)
     assert "dem_gravity_stick_slip" in figs
     text = validation_html(data)
     assert "runs in stick-slip of 4" in text and "agrees in 2 of 4" in text
     assert "lambda_V 12%" in text and "635-1270 grains" in text
+    assert "left out (unsteady or overlap over the bound): fs_soft" in text
+    assert "packing spread at 2539 grains (two seeds, bulk; a vs b)" in text
+    assert "lambda_V -30% (+1.5 sigma)" in text and "a vs c" not in text  # k_n: not packing
 
 
 @pytest.mark.skipif(not (VALIDATION / "gravity_stick_slip_series.csv").exists(),

@@ -288,3 +288,64 @@ def test_committed_finite_size_lengths_regenerate_from_the_committed_profiles():
                         + (q["dv_perp"] * q["dv_perp_err"]) ** 2) / (2 * s)
         lt, _ = decay_length(q["y"], s, s_err, y_max=r.gap - 1.5)
         assert lt == pytest.approx(r.lambda_T, rel=1e-4)
+
+
+def _fs_row(run, *, friction, lam=2.0, lx=8, h=8, seed=20011307, k_n=1.5e5, overlap=5e-4,
+            steady=True, n=635):
+    return {"run": run, "n_grains": n, "lx": lx, "fill_height": h, "gap": 10, "seed": seed,
+            "U": 0.2, "k_n": k_n, "friction": friction, "friction_err_blocks": 0.01,
+            "steady": steady, "max_overlap": overlap, "layer": "bulk", "lambda_V": lam,
+            "lambda_V_err": 0.1, "lambda_T": 2 * lam, "lambda_T_err": 0.2}
+
+
+def test_finite_size_error_leaves_out_soft_and_unsteady_runs():
+    from granshear.dem.gravity_study import finite_size_summary
+
+    t = pd.DataFrame([_fs_row("base", friction=0.40),
+                      _fs_row("ok", friction=0.388, lx=16, n=1269),  # -3%
+                      _fs_row("soft", friction=0.368, h=16, n=1269, overlap=2.7e-3),  # -8%
+                      _fs_row("unsteady", friction=0.44, h=16, lx=16, n=2539, steady=False)])
+    f = finite_size_summary(t, "base")["bulk"]["friction"]
+    assert f["finite_size_error_relative"] == pytest.approx(0.03)
+    assert f["finite_size_error_relative_all"] == pytest.approx(0.10)
+    assert f["excluded"] == ["soft", "unsteady"]
+    assert f["others"]["ok"]["admitted"] and not f["others"]["soft"]["admitted"]
+
+
+def test_same_cell_pairs_give_the_packing_spread_and_the_stiffness_effect():
+    from granshear.dem.gravity_study import same_cell_differences
+
+    t = pd.DataFrame([_fs_row("base", friction=0.40),
+                      _fs_row("big", friction=0.34, lx=16, h=16, n=2539, k_n=1.5e5, overlap=2.7e-3),
+                      _fs_row("big_stiff", friction=0.35, lx=16, h=16, n=2539, k_n=3.8e5),
+                      _fs_row("big_stiff_seed", friction=0.36, lx=16, h=16, n=2539, k_n=3.8e5,
+                              seed=7, lam=3.0)])
+    p = same_cell_differences(t)["bulk"]
+    assert set(p) == {"big vs big_stiff", "big vs big_stiff_seed", "big_stiff vs big_stiff_seed"}
+    stiff, seed = p["big vs big_stiff"], p["big_stiff vs big_stiff_seed"]
+    assert stiff["differ_in"] == ["k_n"] and not stiff["admitted"]
+    assert seed["differ_in"] == ["seed"] and seed["admitted"] and seed["n_grains"] == 2539
+    assert seed["friction"]["difference"] == pytest.approx(0.01)
+    assert seed["friction"]["sigma"] == pytest.approx(0.01 / math.hypot(0.01, 0.01))
+    assert seed["lambda_V"]["relative"] == pytest.approx(0.5)
+
+
+@pytest.mark.skipif(not (_VAL / "gravity_finite_size.csv").exists(),
+                    reason="the finite-size table is not committed")
+def test_committed_finite_size_error_regenerates_from_the_committed_table():
+    """The quoted size errors of docs/validation.md Sec. 9 (e), from the committed rows."""
+    from granshear.dem.gravity_study import finite_size_summary, same_cell_differences
+
+    t = pd.read_csv(_VAL / "gravity_finite_size.csv")
+    side = json.loads((_VAL / "gravity_finite_size.csv.meta.json").read_text())["diagnostics"]
+    for layer, want in side["summary"].items():
+        again = finite_size_summary(t, want["friction"]["base_run"])[layer]
+        for q in ("friction", "lambda_V", "lambda_T"):
+            assert again[q]["finite_size_error_relative"] == pytest.approx(
+                want[q]["finite_size_error_relative"], rel=1e-4), (layer, q)
+            assert again[q]["excluded"] == want[q]["excluded"]
+    pairs = same_cell_differences(t)
+    for layer, want in side["same_cell"].items():
+        for key, w in want.items():
+            assert pairs[layer][key]["friction"]["difference"] == pytest.approx(
+                w["friction"]["difference"], rel=1e-4, abs=1e-6)

@@ -44,11 +44,13 @@ from .parse import read_dump
 from .profiles import block_mean
 
 __all__ = ["run_gravity_cell", "reduce_gravity_run", "gravity_processor_grid", "layer_profiles", "read_gravity_series",
-           "max_overlap", "gap_coordinates", "free_surface"]
+           "max_overlap", "gap_coordinates", "free_surface", "OVERLAP_BOUND"]
 
 log = logging.getLogger(__name__)
 
 WORK = "lammps"
+#: the issue's bound on the largest overlap between grains (d): stiffer grains above it
+OVERLAP_BOUND = 1e-3
 PROFILES = "gravity_profiles.csv"
 WALLS = "gravity_walls.csv"
 SETTLED_KE = 1e-4
@@ -336,8 +338,9 @@ def reduce_gravity_run(config: GravityCellConfig, outdir, *, engine: dict | None
     warnings = []
     if not steady:
         warnings.append(f"steady state not reached after {len(shears)} shear segments")
-    if ov > 1e-3:
-        warnings.append(f"largest overlap {ov:.2g} d exceeds 1e-3 d: raise the stiffness")
+    if ov > OVERLAP_BOUND:
+        warnings.append(f"largest overlap {ov:.2g} d exceeds {OVERLAP_BOUND:g} d: raise the "
+                        "stiffness")
     summary = {
         "friction": fr, "friction_err": fr_err, "f_shear": fsh, "f_shear_err": fsh_err,
         "f_normal": fno, "f_normal_err": fno_err,

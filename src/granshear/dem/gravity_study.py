@@ -34,13 +34,14 @@ from ..errors import InputDataError, InvalidParameterError
 from ..io import atomic_output, read_sidecar, write_sidecar
 from .config import DENSITY
 from .gravity import GravityCellConfig
-from .gravity_run import PROFILES, WALLS
+from .gravity_run import OVERLAP_BOUND, PROFILES, WALLS
 from .study import fit_power_law
 
 __all__ = ["friction_block_error", "gravity_run_row", "gravity_flow_curve", "theory_columns", "mu_i_depth_averaged",
            "flow_curve_trend", "write_gravity_tables", "fit_profiles", "fit_layers",
            "FIT_COLUMNS", "write_gravity_study", "stick_slip_signal", "decay_length",
-           "finite_size_rows", "finite_size_summary", "write_finite_size", "split_gravity_runs"]
+           "finite_size_rows", "finite_size_summary", "same_cell_differences",
+           "write_finite_size", "split_gravity_runs"]
 
 
 def _sidecar(outdir) -> dict:
@@ -477,11 +478,21 @@ def finite_size_rows(outdir) -> list[dict]:
     return out
 
 
+def _admitted(r) -> bool:
+    """A run that may set a quoted error: steady, its largest overlap within the bound."""
+    return bool(r["steady"]) and float(r["max_overlap"]) <= OVERLAP_BOUND
+
+
 def finite_size_summary(table: pd.DataFrame, base_run: str | None = None) -> dict:
     """Finite-size errors: per quantity, the base run's value and each other run's
     difference from it, also in units of their combined errors.
 
-    ``base_run`` defaults to the smallest cell, at the default seed if it was run.
+    ``finite_size_error_relative`` is the largest relative difference among the runs that
+    are steady and whose largest overlap stays within ``OVERLAP_BOUND`` (``admitted``; a
+    run outside the bound measures softer grains, not only another size);
+    ``finite_size_error_relative_all`` the largest over every run, and ``excluded`` the
+    runs left out.  ``base_run`` defaults to the smallest cell, at the default seed if it
+    was run.
     """
     out = {}
     if base_run is None:
@@ -503,12 +514,51 @@ def finite_size_summary(table: pd.DataFrame, base_run: str | None = None) -> dic
                 d = float(r[q] - base[q])
                 comb = float(math.hypot(r[e], base[e]))
                 diffs[r["run"]] = {"difference": d, "relative": d / float(base[q]),
-                                   "sigma": d / comb if comb > 0 else math.nan}
-            rel = [abs(v["relative"]) for v in diffs.values() if math.isfinite(v["relative"])]
+                                   "sigma": d / comb if comb > 0 else math.nan,
+                                   "admitted": _admitted(r)}
+            def largest(admitted_only):
+                rel = [abs(v["relative"]) for v in diffs.values()
+                       if math.isfinite(v["relative"]) and (v["admitted"] or not admitted_only)]
+                return max(rel) if rel else math.nan
+
             rows[q] = {"base_run": base["run"], "base": float(base[q]),
                        "base_err": float(base[e]), "others": diffs,
-                       "finite_size_error_relative": max(rel) if rel else math.nan}
+                       "finite_size_error_relative": largest(True),
+                       "finite_size_error_relative_all": largest(False),
+                       "excluded": sorted(k for k, v in diffs.items() if not v["admitted"])}
         out[layer] = rows
+    return out
+
+
+def same_cell_differences(table: pd.DataFrame) -> dict:
+    """Runs of one cell (``lx``, filled height, gap) that differ in packing or stiffness.
+
+    Per layer, every pair of such runs: which of ``seed`` and ``k_n`` differ, and the
+    second run's difference from the first in ``friction``, ``lambda_V`` and ``lambda_T``
+    with its combined standard errors (two seeds at one stiffness: the packing spread at
+    that size; two stiffnesses at one seed: the stiffness's effect).  Keys
+    ``"<run_a> vs <run_b>"``.
+    """
+    out: dict = {}
+    for layer, t in table.groupby("layer", sort=False):
+        pairs = {}
+        for _, g in t.groupby(["lx", "fill_height", "gap"], sort=False):
+            g = g.reset_index(drop=True)
+            for i in range(len(g)):
+                for j in range(i + 1, len(g)):
+                    a, b = g.iloc[i], g.iloc[j]
+                    entry = {"differ_in": [c for c in ("seed", "k_n") if a[c] != b[c]],
+                             "n_grains": int(a["n_grains"]),
+                             "admitted": _admitted(a) and _admitted(b)}
+                    for q in ("friction", "lambda_V", "lambda_T"):
+                        e = "friction_err_blocks" if q == "friction" else f"{q}_err"
+                        d = float(b[q] - a[q])
+                        comb = float(math.hypot(a[e], b[e]))
+                        entry[q] = {"a": float(a[q]), "b": float(b[q]), "difference": d,
+                                    "relative": d / float(a[q]),
+                                    "sigma": d / comb if comb > 0 else math.nan}
+                    pairs[f"{a['run']} vs {b['run']}"] = entry
+        out[layer] = pairs
     return out
 
 
@@ -526,6 +576,7 @@ def write_finite_size(dirs, outdir, *, force: bool = True, base_run: str | None 
     Path(outdir).mkdir(parents=True, exist_ok=True)
     _write(Path(outdir), name, t, {"runs": [str(d) for d in dirs]},
            {"summary": finite_size_summary(t, base_run),
+            "same_cell": same_cell_differences(t), "overlap_bound": OVERLAP_BOUND,
             "estimators": {"lambda_V": "decay_length of V from its maximum to gap - 1.5 d",
                            "lambda_T": "decay_length of ((dv_par^2 + dv_perp^2)/2)^1/2, same bins",
                            "friction_err_blocks": "ratio of block means, 8 blocks"},

@@ -373,9 +373,22 @@ def validation_html(data: dict) -> str:
         bulk = summ.get("bulk") or next(iter(summ.values()), {})
         parts = [f"{q} {_f(100 * bulk[q]['finite_size_error_relative'], '.2g')}%"
                  for q in ("friction", "lambda_V", "lambda_T") if q in bulk]
+        left_out = sorted({r for q in bulk.values() for r in q.get("excluded", [])})
         rows.append((f"frictional grains: finite-size spread at U = {_f(gfs['U'].iloc[0])} "
                      f"({int(gfs['n_grains'].min())}-{int(gfs['n_grains'].max())} grains, bulk)",
-                     ", ".join(parts), ""))
+                     ", ".join(parts),
+                     "left out (unsteady or overlap over the bound): " + ", ".join(left_out)
+                     if left_out else ""))
+        pairs = (data["sidecars"].get("gravity_finite_size", {}).get("same_cell") or {}
+                 ).get("bulk", {})
+        for key, p in pairs.items():  # the packing spread at one size: two seeds, one stiffness
+            if p.get("differ_in") != ["seed"] or not p.get("admitted", True):
+                continue
+            rows.append((f"frictional grains: packing spread at {p['n_grains']} grains "
+                         f"(two seeds, bulk; {key})",
+                         ", ".join(f"{q} {_f(100 * p[q]['relative'], '+.2g')}% "
+                                   f"({_f(p[q]['sigma'], '+.2g')} sigma)"
+                                   for q in ("friction", "lambda_V", "lambda_T")), ""))
     gcl = data.get("gravity_cells")
     if gcl is not None and len(gcl):
         cside = data["sidecars"].get("gravity_cells", {})
