@@ -318,7 +318,7 @@ def test_same_cell_pairs_give_the_packing_spread_and_the_stiffness_effect():
     t = pd.DataFrame([_fs_row("base", friction=0.40),
                       _fs_row("big", friction=0.34, lx=16, h=16, n=2539, k_n=1.5e5, overlap=2.7e-3),
                       _fs_row("big_stiff", friction=0.35, lx=16, h=16, n=2539, k_n=3.8e5),
-                      _fs_row("big_stiff_seed", friction=0.36, lx=16, h=16, n=2539, k_n=3.8e5,
+                      _fs_row("big_stiff_seed", friction=0.36, lx=16, h=16, n=2539, k_n=3.8e5 + 1e-6,
                               seed=7, lam=3.0)])
     p = same_cell_differences(t)["bulk"]
     assert set(p) == {"big vs big_stiff", "big vs big_stiff_seed", "big_stiff vs big_stiff_seed"}

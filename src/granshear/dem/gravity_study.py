@@ -547,7 +547,10 @@ def same_cell_differences(table: pd.DataFrame) -> dict:
             for i in range(len(g)):
                 for j in range(i + 1, len(g)):
                     a, b = g.iloc[i], g.iloc[j]
-                    entry = {"differ_in": [c for c in ("seed", "k_n") if a[c] != b[c]],
+                    # the stiffness as a number: the default one is recomputed per run
+                    differ = ([] if a["seed"] == b["seed"] else ["seed"]) + (
+                        [] if math.isclose(a["k_n"], b["k_n"], rel_tol=1e-3) else ["k_n"])
+                    entry = {"differ_in": differ,
                              "n_grains": int(a["n_grains"]),
                              "admitted": _admitted(a) and _admitted(b)}
                     for q in ("friction", "lambda_V", "lambda_T"):
