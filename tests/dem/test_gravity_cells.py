@@ -244,3 +244,7 @@ def test_cells_against_each_other_the_theories_and_their_cost(tmp_path, rng):
         "run == 'ann' and layer == 'top'").iloc[0]
     assert fit["delta"] == pytest.approx(row["delta"], rel=1e-4)
     assert fit["alpha"] == pytest.approx(row["alpha"], rel=1e-4)
+    from granshear.dem.report import load_validation, validation_html
+
+    text = validation_html(load_validation(tmp_path / "out"))
+    assert f"slab ({slab_cfg.n_grains} grains) 0.36 (+" in text  # the annulus' row

@@ -403,6 +403,9 @@ def validation_html(data: dict) -> str:
             base = (cside.get("runs", {}).get(run, {}).get("against_base_cell") or [{}])[0]
             ref = (f"base cell ({base['reference_n_grains']} grains) "
                    f"{_f(base['reference_friction'])}; " if base else "")
+            for o in cside.get("runs", {}).get(run, {}).get("against_cells") or []:
+                ref += (f"{o['reference']} ({o['reference_n_grains']} grains) "
+                        f"{_f(o['reference_friction'])} ({_f(o['sigma'], '+.2g')} sigma); ")
             rows.append((f"frictional grains, {cell}, gap {_f(top['gap'])} d, filled "
                          f"{_f(top['fill_height'])} d ({int(top['n_grains'])} grains, U = "
                          f"{_f(top['U'])}): F_s/F_n; top layer delta (d), alpha",
