@@ -15,13 +15,15 @@ table (with a JSON sidecar) plus the model columns computed here:
   ``ROOT/gravity/*`` through :func:`granshear.dem.gravity_study.write_gravity_study`
   (flow curve with the theories, profiles, two-region fits, measured fluidity) for the
   speed-driven runs of the base cell; ``gravity_finite_size.csv`` (the band and the wall
-  friction at one speed in cells of other sizes or seeds,
+  friction at one speed in cells of other sizes, seeds or stiffnesses, the quoted size errors
+  from the steady runs within the overlap bound,
   :func:`granshear.dem.gravity_study.write_finite_size`) and ``gravity_stick_slip.csv``
   (the spring-driven runs beside ``granshear.dynamics``' phase diagram with the friction
   fitted to the flow curve, :func:`granshear.dem.gravity_slider.write_stick_slip_study`);
   ``gravity_cells*.csv`` (the issue's large cells, the ~7000-grain slab and the annulus:
   bands of the top layer, the mid-height bulk and slabs at depth, the wall friction against
-  the base cell's, :func:`granshear.dem.gravity_cells.write_cells_study`; their dumps are
+  the base cell's, the other cells' and local mu(I), each cell's cost and its top layer for
+  ``granshear fit``, :func:`granshear.dem.gravity_cells.write_cells_study`; their dumps are
   read); :func:`granshear.dem.gravity_study.split_gravity_runs` sorts the runs.
 * ``model_body_force.csv``, ``model_annular.csv`` (:func:`compare_with_model`): the
   body-force and annular runs beside the model solved in the same configuration
