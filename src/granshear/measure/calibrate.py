@@ -311,7 +311,7 @@ def measure_light_offset(still, still_turned, diameter: float, *,
     LightOffset
         With the locate parameters of both stills in ``parameters``.
     """
-    from .locate import default_locate_parameters, locate_frames
+    from .locate import default_locate_parameters, locate_frames, sample_frames
     from .reading import Movie, open_movie
 
     movies, owned = [], []
@@ -332,10 +332,9 @@ def measure_light_offset(still, still_turned, diameter: float, *,
                    "TURNED must be filmed with the lamp turned by 180 degrees")
             raise InputDataError(msg)
         for movie in movies:
-            n = len(movie)
-            sample = [movie[i] for i in sorted({0, n // 2, n - 1})]
-            lp = default_locate_parameters(sample, diameter, separation=separation,
-                                           minmass=minmass, noise_size=noise_size,
+            lp = default_locate_parameters(sample_frames(movie), diameter,
+                                           separation=separation, minmass=minmass,
+                                           noise_size=noise_size,
                                            smoothing_size=smoothing_size, refine=refine)
             feats.append(locate_frames(movie, lp, progress=progress))
             params.append(asdict(lp))

@@ -180,6 +180,13 @@ def _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold, minma
     return mm, method, _mid_fraction(g["x"], g["y"])
 
 
+def sample_frames(movie) -> list:
+    """The frames ``default_locate_parameters`` derives a movie's parameters from: its
+    first, middle and last (``granshear track`` and ``granshear calibrate`` alike)."""
+    n = len(movie)
+    return [movie[i] for i in sorted({0, n // 2, n - 1})]
+
+
 def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
                               minmass=None, noise_size=None, smoothing_size=None,
                               threshold=None, percentile: float = 64.0,

@@ -79,7 +79,7 @@ from .flowfield import (
 )
 from .locate import (
     LocateParameters, _quiet_trackpy, default_locate_parameters, locate_diagnostics,
-    locate_frames,
+    locate_frames, sample_frames,
 )
 from .linking import (
     OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs, spot_appearance,
@@ -373,7 +373,7 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     n = len(movie)
     timing["open"] = time.perf_counter() - t_start
     t0 = time.perf_counter()
-    sample = [movie[i] for i in sorted({0, n // 2, n - 1})]
+    sample = sample_frames(movie)
     lp = default_locate_parameters(sample, diameter, separation=separation, minmass=minmass,
                                    noise_size=noise_size, smoothing_size=smoothing_size,
                                    refine=refine)
