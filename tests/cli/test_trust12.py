@@ -100,6 +100,18 @@ def test_one_image_twice_is_refused(stills, capsys, case):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("diameter", ["1e300", "0.5"])
+def test_a_diameter_no_grain_image_can_have_is_refused(stills, capsys, diameter):
+    """--diameter 1e300 was an internal OverflowError (exit 1) in the locate parameters;
+    now the check granshear track makes (``measure.quality.check_diameter``)."""
+    out = stills["tmp"] / f"diam_{diameter}.json"
+    assert main(["calibrate", "light-offset", stills["a"], stills["b"], "--diameter",
+                 diameter, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "diameter" in err and "internal error" not in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("which", ["other", "flow"])
 def test_stills_that_are_not_one_packing_are_refused(stills, capsys, which):
     """Another packing as TURNED, or a movie of a flow as STILL: some grains fall within

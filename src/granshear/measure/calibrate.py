@@ -312,6 +312,7 @@ def measure_light_offset(still, still_turned, diameter: float, *,
         With the locate parameters of both stills in ``parameters``.
     """
     from .locate import default_locate_parameters, locate_frames, sample_frames
+    from .quality import check_diameter
     from .reading import Movie, open_movie
 
     movies, owned = [], []
@@ -325,6 +326,7 @@ def measure_light_offset(still, still_turned, diameter: float, *,
             msg = (f"the two stills have different frame sizes {shapes[0]} and {shapes[1]}; "
                    "film both with the same camera settings")
             raise InputDataError(msg)
+        check_diameter(diameter, shapes[0], name="diameter")  # as granshear track does
         if np.array_equal(movies[0][0], movies[1][0]):
             # two exposures always differ by the camera's noise: this is one image twice,
             # whose offset would be exactly zero whatever the light
