@@ -107,6 +107,68 @@ def test_velocity_is_the_true_one_within_the_reported_noise(stick_slip):
     assert abs(res.table["velocity_over_motor"].to_numpy()[stuck].mean()) < 0.02
 
 
+def _designed_record(bumps, *, window=31, noise_m=2e-6, seed=3):
+    """A 6 s, 1 kHz sensor record whose cylinder velocity is 0 except for sin^2 bumps.
+
+    ``bumps``: (start_s, width_s, peak) in motor speeds.  The deflection is the motor's
+    travel minus the cylinder's, plus white sensor noise of ``noise_m``."""
+    hz, fm, r = 1000.0, 0.05, 4.2e-3
+    t = np.arange(6000) / hz
+    u = np.zeros_like(t)
+    for t0, width, peak in bumps:
+        m = (t > t0) & (t < t0 + width)
+        u[m] += peak * np.sin(np.pi * (t[m] - t0) / width) ** 2
+    x = np.cumsum(1 - u) / hz * 2 * math.pi * fm * r
+    x += noise_m * np.random.default_rng(seed).standard_normal(t.size)
+    return analyze_force(t, x - x.mean(), motor_hz=fm, filled_height_m=0.03, window=window)
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_a_pause_shorter_than_the_window_does_not_split_a_slip(seed):
+    """Two 80 ms slips (peaks 20 and 10 motor speeds) 30 ms apart: the velocity filter
+    (31 samples) sees a stuck stretch of 17-19 samples between them (measured), shorter
+    than its window: flicker, one slip (two without the min_stick rule of slip_runs).
+    100 ms apart the stuck stretch is 85-87 samples: two slips."""
+    res = _designed_record([(2.0, 0.08, 20.0), (2.11, 0.08, 10.0)], seed=seed)
+    assert len(res.events) == 1
+    assert res.events["start_s"][0] == pytest.approx(2.0, abs=0.031)
+    res = _designed_record([(2.0, 0.08, 20.0), (2.18, 0.08, 10.0)], seed=seed)
+    assert len(res.events) == 2
+    assert res.events["start_s"][1] == pytest.approx(2.18, abs=0.031)
+
+
+@pytest.mark.parametrize("seed", [3, 4, 6])
+def test_creep_inside_the_noise_band_is_not_a_slip(seed):
+    """A 100 ms creep bump to 1.1 times the stuck band (band 0.091-0.093 motor speeds at
+    31 samples, 2 um noise) is no slip; a bump to 5 bands is.  The noise lifts the creep
+    above the band, so without the min_peak = 2 band rule of slip_runs it is a slip: over
+    seeds 3-22, 18 of 20 records (measured; 1 of 20 with the rule)."""
+    band = 3 * _designed_record([], seed=seed).statistics["velocity_noise_over_motor"]
+    assert 0.08 < band < 0.1
+    res = _designed_record([(2.0, 0.1, 1.1 * band)], seed=seed)
+    assert len(res.events) == 0
+    res = _designed_record([(2.0, 0.1, 5 * band)], seed=seed)
+    assert len(res.events) == 1
+
+
+def test_slip_runs_rules():
+    """slip_runs on exact samples: flicker sticks merge, slow stretches and stretches at
+    the record's ends are left out, a short stick at the record's start is kept."""
+    from granshear.measure.force import slip_runs
+
+    v = np.zeros(40)
+    v[5:15] = 2.0
+    v[9:11] = 0.0  # a 2-sample stick inside the first slip
+    v[20:25] = 0.5  # creep below min_peak
+    v[30:33] = 3.0
+    stuck = v < 0.1
+    assert slip_runs(v, stuck, min_stick=3, min_peak=1.0) == [(5, 14), (30, 32)]
+    assert slip_runs(v, stuck, min_stick=2, min_peak=1.0) == [(5, 8), (11, 14), (30, 32)]
+    assert slip_runs(v, stuck, min_stick=3, min_peak=0.4) == [(5, 14), (20, 24), (30, 32)]
+    w = np.r_[0.0, 0.0, 2.0, 2.0, np.zeros(10), 2.0, 2.0]  # 2-sample stick at the start
+    assert slip_runs(-w, w < 0.1, min_stick=3, min_peak=1.0) == [(2, 3)]  # the end is open
+
+
 def test_noise_too_high_is_unresolved():
     sig, _ = synthetic_sensor_signal("steady", duration_s=2, sensor_noise_m=2e-4, rng=3)
     res = analyze_force(sig["time"], sig["displacement_mm"] * 1e-3, motor_hz=0.05,

@@ -45,6 +45,7 @@ import pandas as pd
 from ..dynamics import QuasiSteadyFriction, SpringSlider
 from ..errors import InputDataError, InvalidParameterError
 from ..io import read_sidecar
+from ..measure.force import slip_runs
 from .config import DENSITY
 from .gravity import GravityCellConfig, build_gravity_packing
 
@@ -214,13 +215,6 @@ def run_peak_friction(outdir) -> float:
     return peak_friction(t, s["f_spring"], s["f_normal"], s["v_wall"], cfg.drive_speed)
 
 
-def _runs(mask):
-    """(first, last) index pairs of the True runs of a boolean array."""
-    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    d = np.diff(m)
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
-
-
 def _stick_length(stuck, i):
     """Length of the stuck stretch ending at sample ``i``."""
     n = 0
@@ -235,10 +229,11 @@ def signal_slips(t, v, stress, drive: float, *, zero_band: float = 0.02,
     :func:`granshear.dynamics.classify_velocity`.
 
     The wall is stuck where ``|v| < zero_band * drive``; stuck stretches shorter than
-    ``min_stick`` samples are flicker and count as moving.  A slip is a moving stretch
-    between two stuck ones (stretches touching the record's ends are incomplete) whose
-    peak speed exceeds ``drive`` (a slip catches up with the drive; a slower stretch is
-    creep, not counted).  Per slip: its duration (stuck sample to stuck sample), the drop
+    ``min_stick`` samples between moving ones are flicker and count as moving.  A slip is
+    a moving stretch between two stuck ones (stretches touching the record's ends are
+    incomplete) whose peak speed reaches ``drive`` (a slip catches up with the drive; a
+    slower stretch is creep, not counted): :func:`granshear.measure.force.slip_runs`,
+    the force channel's rule.  Per slip: its duration (stuck sample to stuck sample), the drop
     of ``stress`` over it, the time from its start to the next slip's, and the release
     stress (the largest ``stress`` from the previous slip's end to this slip's peak speed:
     the static threshold, reached while the wall creeps below the drive).  Returns
@@ -252,14 +247,9 @@ def signal_slips(t, v, stress, drive: float, *, zero_band: float = 0.02,
     if not (math.isfinite(drive) and drive > 0):
         raise InvalidParameterError(f"drive must be > 0, got {drive!r}")
     stuck = np.abs(v) < zero_band * drive
-    for a, b in _runs(stuck):
-        if b - a + 1 < min_stick:
-            stuck[a:b + 1] = False
     dur, drop, t0, rel = [], [], [], []
     prev_end = None
-    for a, b in _runs(~stuck):
-        if a == 0 or b == t.size - 1 or np.abs(v[a:b + 1]).max() < drive:
-            continue
+    for a, b in slip_runs(v, stuck, min_stick=min_stick, min_peak=drive):
         dur.append(t[b + 1] - t[a - 1])
         drop.append(s[a - 1] - s[b + 1])
         t0.append(t[a - 1])

@@ -37,9 +37,17 @@ classified as **stick-slip** when the sticking fraction (a peak at
 when the noise band :math:`k_\sigma \sigma_\omega` exceeds half the motor
 speed (v = 0 cannot be told from the motor speed; smooth more).
 
+A slip event (:func:`slip_runs`) is a moving stretch between two sticks; a stick
+shorter than the filter window between moving samples is flicker (it does not split
+a slip: on the spring runs of ``granshear dem gravity`` it did in 5 of 6 stick-slip
+runs, 13 events instead of 10 in one), and a moving stretch whose peak stays below
+twice the band is noise or creep (3 sigma lifts it above the band).  The event
+reported is the stretch above the band around its peak speed, so of a slip split
+by flicker only its faster part is timed.
+
 Public API
 ----------
-stress_from_displacement, cylinder_velocity, sensor_noise, analyze_force -> ForceResult,
+stress_from_displacement, cylinder_velocity, sensor_noise, slip_runs, analyze_force -> ForceResult,
 synthetic_sensor_signal -> (DataFrame, truth)
 """
 
@@ -56,7 +64,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from ..errors import InputDataError, InvalidParameterError
 from ..units import GLASS_BEADS, LABORATORY_RANGES, require_in_range, require_positive
 
-__all__ = ["ForceResult", "analyze_force", "cylinder_velocity", "sensor_noise",
+__all__ = ["ForceResult", "analyze_force", "cylinder_velocity", "sensor_noise", "slip_runs",
            "stress_from_displacement", "synthetic_sensor_signal"]
 
 _POLYORDER = 2
@@ -171,6 +179,43 @@ def _runs(mask):
     return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
 
 
+def slip_runs(speed, stuck, *, min_stick, min_peak):
+    """The slips of a sampled velocity: its moving stretches between two sticks, without flicker.
+
+    One rule for the force channel (:func:`analyze_force`) and the simulated wall
+    (:func:`granshear.dem.gravity_slider.signal_slips`).
+
+    Parameters
+    ----------
+    speed : array_like, shape (n,)
+        Velocity samples (any unit: only ``|speed|`` is compared with ``min_peak``).
+    stuck : array_like of bool, shape (n,)
+        Where the velocity is inside the stuck band.
+    min_stick : int
+        Stuck stretches shorter than this (samples) with moving samples on both sides are
+        flicker (a dip the velocity filter cannot resolve) and count as moving, so that
+        they do not split a slip in two; a stuck stretch touching either end of the
+        record is kept (its length is not known).
+    min_peak : float
+        Moving stretches whose peak ``|speed|`` stays below it are noise or creep, not
+        slips.
+
+    Returns
+    -------
+    list of (int, int)
+        First and last sample of each slip, in order.  Stretches touching either end of
+        the record are incomplete and left out.
+    """
+    v = np.abs(np.asarray(speed, dtype=float))
+    moving = ~np.asarray(stuck, dtype=bool)
+    n = moving.size
+    for a, b in zip(*_runs(~moving)):
+        if b - a + 1 < min_stick and a > 0 and b < n - 1:
+            moving[a:b + 1] = True
+    return [(int(a), int(b)) for a, b in zip(*_runs(moving))
+            if a > 0 and b < n - 1 and v[a:b + 1].max() >= min_peak]
+
+
 def _summary(values):
     v = np.asarray(values, dtype=float)
     return {"count": int(v.size), "mean": float(v.mean()) if v.size else None,
@@ -272,30 +317,18 @@ def analyze_force(time_s, displacement_m, *, motor_hz, filled_height_m,
     else:
         cls = "steady sliding"
 
-    # slip events: moving runs between sticks; sticks shorter than the window are noise flicker,
-    moving = ~stuck
-    s_idx, e_idx = _runs(stuck)
-    for a, b in zip(s_idx, e_idx):
-        if b - a + 1 < window and a > 0 and b < stuck.size - 1:
-            moving[a:b + 1] = True
-    # and moving runs that never clearly exceed the noise band are flicker too
-    ms, me = _runs(moving)
-    for a, b in zip(ms, me):
-        if np.abs(u[a:b + 1]).max() < 2 * band:
-            moving[a:b + 1] = False
-    ms, me = _runs(moving)
+    # slip events: moving runs between sticks, without the filter's flicker
+    slips = slip_runs(u, stuck, min_stick=window, min_peak=2 * band)
     smooth = savgol_filter(stress, window, _POLYORDER, mode="interp")
     rows = []
-    for a, b in zip(ms, me):
-        if a == 0 or b == moving.size - 1:
-            continue  # incomplete at the record's edges
+    for a, b in slips:
         # the slip proper: the contiguous stretch above the noise band around the peak
         p = a + int(np.argmax(np.abs(u[a:b + 1])))
         run_back = np.flatnonzero(stuck[a:p + 1][::-1])
         a = p - int(run_back[0]) + 1 if run_back.size else a
         run_fwd = np.flatnonzero(stuck[p:b + 1])
         b = p + int(run_fwd[0]) - 1 if run_fwd.size else b
-        lo, hi = max(0, a - window), min(moving.size, b + window + 1)
+        lo, hi = max(0, a - window), min(stuck.size, b + window + 1)
         rows.append({"start_s": t[a], "end_s": t[b], "duration_s": t[b] - t[a] + dt,
                      "stress_drop_Pa": float(smooth[lo:a + 1].max() - smooth[b:hi].min()),
                      "peak_velocity_over_motor": float(u[a:b + 1].max())})
