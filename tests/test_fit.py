@@ -167,6 +167,48 @@ def test_missing_error_columns_fall_back_to_estimated_noise(rng):
     assert fit.beta == pytest.approx(1.75, rel=0.1)
 
 
+def _leverage_of_v(fit, y):
+    """tr H_vv of the fit's weighted five-parameter problem, from a central-difference
+    Jacobian of the closed forms (bin_averaged of TwoRegion), outside the fit's code."""
+    from granshear.fit import bin_averaged
+    from granshear.model import TwoRegion
+
+    sv, sd = fit.residuals["sigma_v"], fit.residuals["sigma_dv"]
+
+    def model(th):
+        f, g = bin_averaged(TwoRegion(th[0], th[1], fit.height, th[2]), y, fit.bin_width)
+        return np.concatenate([th[3] * f / sv, th[4] * g / sd])
+
+    th = np.array([fit.delta, fit.y_w, fit.beta, fit.U, fit.A])
+    J = np.column_stack([(model(th + e) - model(th - e)) / (2 * e[k])
+                         for k, e in enumerate(np.diag(1e-6 * np.abs(th)))])
+    H = J @ np.linalg.solve(J.T @ J, J.T)
+    return float(np.trace(H[: y.size, : y.size]))
+
+
+@pytest.mark.parametrize("sv, sd, lev", [(0.01, 0.003, 2.52), (0.001, 0.01, 3.57),
+                                         (0.03, 0.001, 2.01)])
+def test_estimated_noise_is_unbiased_per_block(sv, sd, lev):
+    """With both sigmas estimated, each block's standardized chi2 is n - tr H_bb (its
+    bins less its leverage, E[sum r^2] for linearized least squares), and chi2 = dof.
+    The leverage of v, from 2.0 to 3.5 of the 5 parameters with the noise ratio (U is
+    v's, A is dv's, delta, y_w, beta go to the better-measured block), is measured here
+    apart from the fit's code (seed 7: 2.52, 3.57, 2.01; 0.1 allowed).  Catches the
+    half-and-half n - 2.5 of each block (off by 1.07 at sv/sd = 0.1) and n - 2 or n - 3
+    (chi2 = dof +- 1); tolerance 0.05 (measured: 0.008 at most), the self-consistency
+    left after the fit's 4 iterations."""
+    rng = np.random.default_rng(7)
+    df = synthetic_profiles(**PAPER, sigma_v=sv, sigma_dv=sd, rng=rng, errors=False)
+    fit = fit_two_region(df, height=16)
+    y = df["y"].to_numpy()
+    n = y.size
+    h_v = _leverage_of_v(fit, y)
+    assert h_v == pytest.approx(lev, abs=0.1)
+    assert float(np.sum(fit.residuals["v"] ** 2)) == pytest.approx(n - h_v, abs=0.05)
+    assert float(np.sum(fit.residuals["dv"] ** 2)) == pytest.approx(n - (5 - h_v), abs=0.05)
+    assert fit.chi2 == pytest.approx(fit.dof, abs=0.05)
+
+
 def test_parallel_fluctuation_uses_its_column(rng):
     df = synthetic_profiles(**PAPER, sigma_v=SIGMA_V, sigma_dv=SIGMA_DV, rng=rng,
                             fluctuation="par")

@@ -67,6 +67,19 @@ has no error column (or the column is empty), that quantity's noise is taken
 as *constant in y* (one absolute sigma per quantity) and estimated from the
 residual scatter of the fit, iterated to self-consistency; the reported
 covariance then includes the ``chi2/dof`` scale and a warning says so.
+
+The estimate is the unbiased one of each block ``b`` (``v`` or ``dv``, ``n`` bins):
+linearized at the optimum, the standardized residuals are ``r = (I - H) e`` with
+``H = J (J^T J)^{-1} J^T`` the hat matrix of the five parameters and ``e`` unit
+white noise, so ``E[sum_b r_i^2] = tr[P_b (I - H)] = n - tr H_bb`` (``P_b`` picks
+the block; ``I - H`` is a symmetric projector), and
+``sigma_b^2 = sum_b (residual_i^2) / (n - tr H_bb)``.  The two leverages add up to
+5 (one per free parameter), so with both blocks estimated ``chi2 = 2 n - 5 = dof``
+at self-consistency; but their split depends on the noise levels: ``U`` is all
+the velocity's and ``A`` all the fluctuation's, and the shared ``delta``, ``y_w``,
+``beta`` go to the better-measured block (on the paper's profiles, 32 bins each:
+``tr H_vv`` = 2.52 at ``sigma_v/sigma_dv`` = 3.3, 2.01 at 30, 3.57 at 0.1), so
+the half-and-half ``n - 2.5`` was up to one parameter off.
 """
 
 from __future__ import annotations
@@ -696,6 +709,23 @@ def _jacobian(fun, x, lo, hi, rel=1e-6):
     return J
 
 
+def _block_leverage(prob: _Problem, x3, bounds, y_w_max: float) -> tuple[float, float]:
+    """``tr H_vv``, ``tr H_dd``: the leverage of the v and dv blocks, ``H = J J^+`` of the
+    weighted five-parameter problem at ``x3`` (parameters on a bound are held)."""
+    (dlo, blo), (dhi, bhi) = bounds
+    f, g = prob.shapes(*x3)
+    theta = np.array([*x3, *prob.linear(f, g)])
+    lo = np.array([dlo, 0.0, blo, -np.inf, -np.inf])
+    hi = np.array([dhi, y_w_max, bhi, np.inf, np.inf])
+    free = [not (np.isfinite(a) and (math.isclose(t, a, rel_tol=1e-6, abs_tol=1e-9)
+                                     or math.isclose(t, b, rel_tol=1e-6, abs_tol=1e-9)))
+            for t, a, b in zip(theta, lo, hi)]
+    J = _jacobian(prob.full, theta, lo, hi)[:, free]
+    h = np.einsum("ij,ji->i", J, np.linalg.pinv(J))
+    n = prob.p.n
+    return float(h[:n].sum()), float(h[n:].sum())
+
+
 def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
                    fluctuation: str = "perp", y_w_max: float | None = None,
                    bin_width: float | str | None = "auto", max_iter: int = 4,
@@ -775,19 +805,22 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
                                          bounds=([dlo, 0.0, _BETA_MIN], [dhi, y_w_max, _BETA_MAX]),
                                          x_scale="jac", method="trf")
             x3 = res.x
-        nfev += prob.nfev
         if not (est_v or est_d):
+            nfev += prob.nfev
             break
         r = prob.projected(*x3)
         rv, rd = r[: p.n] / prob.wv, r[p.n:] / prob.wd
-        # each block carries about half of the five parameters; the floor (1e-9 of the
-        # range) only matters for noise-free tables, where it keeps the weights finite
+        # unbiased per block: E[sum r_b^2] = sigma_b^2 (n - tr H_bb) (module docstring);
+        # the floor (1e-9 of the range) only matters for noise-free tables, where it keeps
+        # the weights finite
+        h_v, h_d = _block_leverage(prob, x3, bounds, y_w_max)
         if est_v:
-            sv = np.full(p.n, max(math.sqrt(np.sum(rv**2) / max(p.n - 2.5, 1)),
+            sv = np.full(p.n, max(math.sqrt(np.sum(rv**2) / max(p.n - h_v, 1)),
                                   1e-9 * np.ptp(p.v)))
         if est_d:
-            sd = np.full(p.n, max(math.sqrt(np.sum(rd**2) / max(p.n - 2.5, 1)),
+            sd = np.full(p.n, max(math.sqrt(np.sum(rd**2) / max(p.n - h_d, 1)),
                                   1e-9 * np.ptp(p.dv)))
+        nfev += prob.nfev
     prob = _Problem(p, height, sv, sd, width)
     f, g = prob.shapes(*x3)
     U, A = prob.linear(f, g)
