@@ -234,6 +234,33 @@ def test_frame_grid_pairs_and_particle_order_agree_with_missing_rows(rng):
     assert gaps == [w for w in c.warnings if "across gaps" in w]
 
 
+def test_frame_step_sums_are_the_profiles_steps(rng):
+    """frame_step_sums walks the profile code's steps: over all frames, its counts are the
+    table's n and along/count its v (1e-12), whatever the row order, with 15% of the rows
+    missing; and per frame the counts are the steps that start there."""
+    from granshear.measure.profiles import frame_step_sums
+
+    tracks, truth = synthetic_tracks(n_frames=60, grains_per_row=10, sigma=0.5, rng=rng)
+    tracks = tracks[rng.random(len(tracks)) > 0.15]
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D)
+    tab = compute_profiles(tracks, **kw, y_max=10, rng=5).table
+    sense = 1.0 if tab["v"].sum() > 0 else -1.0
+    for t in (tracks, tracks.sample(frac=1.0, random_state=3),
+              tracks.sort_values(["particle", "frame"])):
+        frames, n, a = frame_step_sums(t, **kw, bin_width=1.0, n_bins=10)
+        np.testing.assert_array_equal(n.sum(axis=0), tab["n"].to_numpy())
+        np.testing.assert_allclose(sense * a.sum(axis=0) / n.sum(axis=0), tab["v"],
+                                   rtol=1e-12)
+    s = tracks.sort_values(["particle", "frame"])
+    ok = np.array((s["particle"].diff() == 0) & (s["frame"].diff() == 1))[1:]
+    x, y = s["x"].to_numpy(), s["y"].to_numpy()
+    r_mid = np.hypot(0.5 * (x[1:] + x[:-1]) - truth["center"][0],
+                     0.5 * (y[1:] + y[:-1]) - truth["center"][1])
+    ok &= (r_mid >= truth["inner_radius"]) & (r_mid < truth["inner_radius"] + 10 * D)
+    want = np.bincount(s["frame"].to_numpy()[:-1][ok] - frames[0], minlength=frames.size)
+    np.testing.assert_array_equal(n.sum(axis=1), want)
+
+
 def test_radix_argsort_is_stable():
     a = np.array([70000, 3, 3, 2**40 + 1, 0, 70000, 5])
     assert np.array_equal(stable_argsort_int(a), np.argsort(a, kind="stable"))

@@ -131,24 +131,14 @@ def _rel(a, b):
     return (a - b) / np.abs(b)
 
 
-def _along_steps(tracks, stride, center, R, D, w, n_bins):
-    """Frame, bin and along-flow chord (d per step) of every step at ``stride``, binned at
-    the step's midpoint as the profile code bins it."""
+def _step_sums(tracks, stride, center, R, D, w, n_bins):
+    """Per-frame step counts and along-flow sums of the profile code, at ``stride``."""
     from ..measure.interval import subsample_tracks
+    from ..measure.profiles import frame_step_sums
 
     t = subsample_tracks(tracks[["frame", "particle", "x", "y"]], stride)
-    t = t.sort_values(["particle", "frame"], kind="stable")
-    p, f = t["particle"].to_numpy(), t["frame"].to_numpy()
-    x, y = t["x"].to_numpy(float), t["y"].to_numpy(float)
-    ok = (p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1)
-    mx = 0.5 * (x[1:] + x[:-1]) - center[0]
-    my = 0.5 * (y[1:] + y[:-1]) - center[1]
-    r = np.hypot(mx, my)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        along = (-my * (x[1:] - x[:-1]) + mx * (y[1:] - y[:-1])) / r / D
-        b = np.floor((r - R) / (D * w))
-    ok &= (b >= 0) & (b < n_bins)
-    return f[:-1][ok], b[ok].astype(np.int64), along[ok]
+    return frame_step_sums(t, center=center, inner_radius=R, grain_diameter=D, bin_width=w,
+                           n_bins=n_bins)
 
 
 def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_radius,
@@ -192,20 +182,20 @@ def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_
         Its standard deviation over the paired replicates.
     """
     D, w = float(grain_diameter), float(bin_width)
-    sums = []
-    for tr in (camera_tracks, truth_tracks):
-        f, b, a = _along_steps(tr, stride, center, inner_radius, D, w, n_bins)
-        sums.append((f, b, a))
-    f0 = min(int(s[0].min()) for s in sums)
-    n_frames = max(int(s[0].max()) for s in sums) - f0 + 1
+    sums = [_step_sums(tr, stride, center, inner_radius, D, w, n_bins)
+            for tr in (camera_tracks, truth_tracks)]
+    # blocks from the first to the last frame with a step in a bin, in either table
+    used = [f[n.sum(axis=1) > 0] for f, n, _ in sums]
+    f0 = min(int(u.min()) for u in used)
+    n_frames = max(int(u.max()) for u in used) - f0 + 1
     L = max(1, int(block_frames))
     n_blocks = -(-n_frames // L)
-    S = np.zeros((2, 2, n_blocks * n_bins))
-    for i, (f, b, a) in enumerate(sums):
-        key = ((f - f0) // L) * n_bins + b
-        S[i, 0] = np.bincount(key, minlength=n_blocks * n_bins)
-        S[i, 1] = np.bincount(key, a, minlength=n_blocks * n_bins)
-    S = S.reshape(2, 2, n_blocks, n_bins)
+    S = np.zeros((2, 2, n_blocks, n_bins))
+    for i, (f, n, a) in enumerate(sums):
+        blk = (f - f0) // L
+        keep = (blk >= 0) & (blk < n_blocks)
+        np.add.at(S[i, 0], blk[keep], n[keep])
+        np.add.at(S[i, 1], blk[keep], a[keep])
     rng = np.random.default_rng(rng)
     W = rng.multinomial(n_blocks, np.full(n_blocks, 1.0 / n_blocks), size=n_boot).astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):

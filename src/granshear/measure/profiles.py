@@ -94,7 +94,8 @@ from .steps import (
     validate_tracks,
 )
 
-__all__ = ["ProfilesResult", "compute_profiles", "synthetic_tracks", "TABLE_COLUMNS"]
+__all__ = ["ProfilesResult", "compute_profiles", "frame_step_sums", "synthetic_tracks",
+           "TABLE_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -538,32 +539,11 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot)
     D = cal.grain_diameter_px
     rng = np.random.default_rng(rng)
-    cols = validate_tracks(tracks)
-    frame, particle, x, y = cols["frame"], cols["particle"], cols["x"], cols["y"]
-    ep = cols.get("ep")
-    n_rows = frame.size
-    mode, order, is_sorted_strict_unit = order_rows(frame, particle)
-    if mode == "permute":
-        frame, particle, x, y = frame[order], particle[order], x[order], y[order]
-        ep = None if ep is None else ep[order]
-        check_duplicates(frame, particle)  # (excluded by construction in the other modes)
-    pairs = None
-    n_gap_pairs = 0
-    step = 1  # row offset of a step: 1 in particle order, n_ids on the frame grid
-    if mode == "frame":
-        grid = frame_sorted_grid(frame, particle, x, y, ep)
-        if grid is not None:
-            frame, particle, x, y, ep, step, n_gap_pairs = grid
-        else:
-            pairs = frame_sorted_pairs(frame, particle)
-            n_gap_pairs = pairs[2]
-    no_step_msg = ("tracks contain no step between consecutive frames of the same particle; "
-                   "check that 'particle' links grains across frames (run the linker)")
+    frame, particle, x, y, ep, pairs, step, n_gap_pairs, is_sorted_strict_unit, n_rows = \
+        _step_rows(tracks)
+    n_cand = frame.size - step if pairs is None else pairs[0].size
 
     # ---- a strided subsample of the steps fixes the geometry and the bin range cheaply
-    n_cand = frame.size - step if pairs is None else pairs[0].size
-    if n_cand == 0:
-        raise InputDataError(no_step_msg)
     stride = max(1, n_cand // _SUBSAMPLE)
     sub = slice(0, n_cand, stride)
     if pairs is None:
@@ -572,7 +552,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         if not ok_s.any():
             if stride == 1 or not ((particle[step:] == particle[:-step])
                                    & (frame[step:] - frame[:-step] == 1)).any():
-                raise InputDataError(no_step_msg)
+                raise InputDataError(_NO_STEP)
         r0s = np.arange(n_cand)[sub][ok_s]
         r1s = r0s + step
     else:
@@ -593,6 +573,87 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                      n_frames=n_frames, cal=cal, w=w, n_boot=n_boot, rng=rng,
                      noise_source=noise_source, noise_correction=noise_correction,
                      shear_correction=shear_correction, warnings=warnings)
+
+
+_NO_STEP = ("tracks contain no step between consecutive frames of the same particle; "
+            "check that 'particle' links grains across frames (run the linker)")
+
+
+def _step_rows(tracks):
+    """The validated track columns in an order :func:`_accumulate` walks the steps of.
+
+    Returns ``frame, particle, x, y, ep, pairs, step, n_gap_pairs, strict, n_rows``:
+    ``pairs`` (frame-sorted rows without a grid) or the row offset ``step`` of a step
+    (1 in particle order, ``n_ids`` on the frame grid), the steps across frame gaps
+    already dropped, whether the rows were strictly particle-sorted with unit frame
+    steps, and the number of input rows.  Raises InputDataError when no step exists.
+    """
+    cols = validate_tracks(tracks)
+    frame, particle, x, y = cols["frame"], cols["particle"], cols["x"], cols["y"]
+    ep = cols.get("ep")
+    n_rows = frame.size
+    mode, order, strict = order_rows(frame, particle)
+    if mode == "permute":
+        frame, particle, x, y = frame[order], particle[order], x[order], y[order]
+        ep = None if ep is None else ep[order]
+        check_duplicates(frame, particle)  # (excluded by construction in the other modes)
+    pairs = None
+    n_gap_pairs = 0
+    step = 1
+    if mode == "frame":
+        grid = frame_sorted_grid(frame, particle, x, y, ep)
+        if grid is not None:
+            frame, particle, x, y, ep, step, n_gap_pairs = grid
+        else:
+            pairs = frame_sorted_pairs(frame, particle)
+            n_gap_pairs = pairs[2]
+    n_cand = frame.size - step if pairs is None else pairs[0].size
+    if n_cand == 0:
+        raise InputDataError(_NO_STEP)
+    return frame, particle, x, y, ep, pairs, step, n_gap_pairs, strict, n_rows
+
+
+def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, n_bins):
+    """Per frame and bin, the steps of :func:`compute_profiles` and their along-flow sum.
+
+    The same pass over the same steps as the profiles (one-frame steps of a particle,
+    binned by the radius of their midpoint, the along-flow chord of each), without the
+    geometry estimate, the corrections and the bootstrap: for estimates that resample
+    the steps themselves (:func:`granshear.dem.camera.paired_velocity_error`).
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        trackpy schema (px).
+    center : (float, float)
+        Cell centre, px.
+    inner_radius, grain_diameter : float
+        px.
+    bin_width : float
+        d; bins start at ``inner_radius``.
+    n_bins : int
+
+    Returns
+    -------
+    frames : ndarray of int, shape (n_frames,)
+        Every frame from the first to the last of the table (the step's first frame).
+    count : ndarray, shape (n_frames, n_bins)
+        Steps starting in each frame, per bin.
+    along : ndarray, shape (n_frames, n_bins)
+        Sum of their along-flow chords, d, counter-clockwise positive (the profiles
+        report the flow's sense as positive): summed over the frames, ``along / count``
+        is the profile's ``v`` in d/frame up to that sign.
+    """
+    frame, particle, x, y, _, pairs, step, _, _, _ = _step_rows(tracks)
+    n_cand = frame.size - step if pairs is None else pairs[0].size
+    f_min = int(frame.min())
+    n_frames = int(frame.max()) - f_min + 1
+    F, _, _, _, _ = _accumulate(
+        frame, particle, x, y, None, pairs, n_cand=n_cand, center=tuple(map(float, center)),
+        R=float(inner_radius), D=float(grain_diameter), w=float(bin_width), n_bins=int(n_bins),
+        f_min=f_min, coarse=1, n_fc=n_frames, noise_from_ep=False, use_lags=False,
+        n_gap_possible=False, step=step)
+    return f_min + np.arange(n_frames), F[:, :, 0], F[:, :, 3]
 
 
 def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, noise_source,
