@@ -81,3 +81,53 @@ def test_check_checkpoint_names_what_differs_and_refuses_without_resume(tmp_path
     (folder / "manifest.json").write_text("{cut sh")
     with pytest.raises(InputDataError, match="no readable manifest.json"):
         check_checkpoint(folder, man, resume=True)
+
+
+@pytest.mark.parametrize("content, words", [
+    (None, ["--fit: cannot read file", "not found (it does not exist"]),
+    ("dir", ["--fit:", "is a folder; give a JSON file"]),
+    (b"\xff\xfe\x00", ["--fit:", "is not a text (UTF-8) file; give a JSON file"]),
+    ("{not json", ["--fit:", "is not valid JSON: Expecting", "; write it again"]),
+])
+def test_read_json_failures_are_one_line_naming_the_file(tmp_path, content, words):
+    """One reader for the JSON inputs (--fit, --compare, a light-offset calibration): each
+    failure is one InputDataError line naming the flag and the path."""
+    from granshear.errors import InputDataError
+    from granshear.io import read_json
+
+    p = tmp_path / "f.json"
+    if content == "dir":
+        p.mkdir()
+    elif isinstance(content, bytes):
+        p.write_bytes(content)
+    elif content is not None:
+        p.write_text(content)
+    with pytest.raises(InputDataError) as err:
+        read_json(p, what="--fit", fix="write it again")
+    msg = str(err.value)
+    assert "\n" not in msg and repr(str(p)) in msg
+    assert all(w in msg for w in words), msg
+    p2 = tmp_path / "g.json"
+    p2.write_text('{"a": [1, 2.5]}')
+    assert read_json(p2, what="--fit") == {"a": [1, 2.5]}
+
+
+def test_the_calibration_and_the_fit_read_json_alike(tmp_path, capsys):
+    """A light-offset calibration and `granshear report --fit` share the reader: the same
+    wording for a folder and for bad JSON (the calibration once said 'Is a directory')."""
+    from granshear.cli import main
+    from granshear.errors import InputDataError
+    from granshear.measure.calibrate import read_light_offset
+
+    (tmp_path / "d.json").mkdir()
+    (tmp_path / "b.json").write_text("[1,")
+    for name, tail in (("d.json", "is a folder; give a JSON file"),
+                       ("b.json", "is not valid JSON")):
+        with pytest.raises(InputDataError, match=tail):
+            read_light_offset(tmp_path / name)
+        rc = main(["report", "--profiles", str(tmp_path / "p.csv"), "--fit",
+                   str(tmp_path / name), "-o", str(tmp_path / "r")])
+        err = capsys.readouterr().err
+        assert rc == 2 and tail in err, err
+    with pytest.raises(InputDataError, match="; write it with 'granshear calibrate"):
+        read_light_offset(tmp_path / "b.json")

@@ -34,7 +34,7 @@ import numpy as np
 from .errors import InputDataError, InvalidParameterError, OutputExistsError
 
 __all__ = [
-    "atomic_output", "check_checkpoint", "check_csv_complete", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_sidecar", "read_toml",
+    "atomic_output", "check_checkpoint", "check_csv_complete", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_json", "read_sidecar", "read_toml",
     "sidecar_path", "to_jsonable", "versions", "write_json", "write_sidecar", "SIDECAR_SUFFIX",
 ]
 
@@ -267,32 +267,59 @@ def _umask() -> int:
     return mask
 
 
+def _read_document(path, what: str, kind: str, parse, errors, fix: str | None):
+    """Parse the text file ``path`` with ``parse``; every failure is one InputDataError line
+    that names ``what`` (the flag or the file's role) and the path."""
+    p = Path(path)
+    if p.is_dir():
+        msg = f"{what}: {str(p)!r} is a folder; give a {kind} file"
+        raise InputDataError(msg)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        msg = (f"{what}: cannot read file {str(p)!r}: not found (it does not exist; check "
+               "the path)")
+        raise InputDataError(msg) from None
+    except OSError as exc:
+        msg = f"{what}: cannot read file {str(p)!r}: {exc.strerror or exc}"
+        raise InputDataError(msg) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        msg = f"{what}: {str(p)!r} is not a text (UTF-8) file; give a {kind} file"
+        raise InputDataError(msg) from None
+    try:
+        return parse(text)
+    except errors as exc:
+        msg = f"{what}: {str(p)!r} is not valid {kind}: {exc}" + (f"; {fix}" if fix else "")
+        raise InputDataError(msg) from None
+
+
 def read_toml(path: str | os.PathLike, *, what: str) -> dict[str, Any]:
     """The parsed TOML file ``path``; ``what`` names it in the message (``"--closure"``).
 
     Raises
     ------
     InputDataError
-        If the path does not exist, is a folder, is not UTF-8 text or not valid TOML.
+        If the path does not exist, is a folder, cannot be read, is not UTF-8 text or
+        not valid TOML.
     """
     import tomllib
 
-    p = Path(path)
-    if p.is_dir():
-        msg = f"{what}: {str(p)!r} is a folder; give a TOML file"
-        raise InputDataError(msg)
-    if not p.exists():
-        msg = f"{what}: file {str(p)!r} not found (it does not exist; check the path)"
-        raise InputDataError(msg)
-    try:
-        with open(p, "rb") as fh:
-            return tomllib.load(fh)
-    except UnicodeDecodeError:
-        msg = f"{what}: {str(p)!r} is not a text (UTF-8) file; give a TOML file"
-        raise InputDataError(msg) from None
-    except tomllib.TOMLDecodeError as exc:
-        msg = f"{what}: {str(p)!r} is not valid TOML: {exc}"
-        raise InputDataError(msg) from None
+    return _read_document(path, what, "TOML", tomllib.loads, tomllib.TOMLDecodeError, None)
+
+
+def read_json(path: str | os.PathLike, *, what: str, fix: str | None = None) -> Any:
+    """The parsed JSON file ``path``; ``what`` names it in the message (``"--fit"``), and
+    ``fix``, if given, ends the message of a file that is not JSON (how to write a good one).
+
+    Raises
+    ------
+    InputDataError
+        If the path does not exist, is a folder, cannot be read, is not UTF-8 text or
+        not valid JSON.
+    """
+    return _read_document(path, what, "JSON", json.loads, ValueError, fix)
 
 
 def file_fingerprint(path: str | os.PathLike) -> dict[str, Any]:

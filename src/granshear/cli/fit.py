@@ -14,14 +14,13 @@ self-contained ``OUTDIR/report.html`` (figures embedded) and the figures as PNG.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
 
 from ..errors import InputDataError, InvalidParameterError
-from ..io import (check_output, file_fingerprint, sidecar_path, versions, write_json,
-                  write_sidecar)
+from ..io import (check_output, file_fingerprint, read_json, sidecar_path, versions,
+                  write_json, write_sidecar)
 
 __all__ = ["register"]
 
@@ -177,17 +176,6 @@ def _read_closure(path):
     return Closure(**closure_file_params(path))
 
 
-def _read_json(path, flag):
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        msg = f"{flag}: file {str(path)!r} does not exist"
-        raise InputDataError(msg) from None
-    except json.JSONDecodeError as exc:
-        msg = f"{flag}: {str(path)!r} is not valid JSON: {exc}"
-        raise InputDataError(msg) from None
-
-
 def _check_same_profiles(path, doc, fit_path) -> None:
     """Refuse a profiles table other than the one ``fit.json`` fitted (content hash)."""
     rec = doc.get("profiles_fingerprint") if isinstance(doc, dict) else None
@@ -209,7 +197,7 @@ def _run_report(args) -> int:
     from ..fit import load_profiles
     from ..report import make_report
 
-    doc = _read_json(args.fit, "--fit")
+    doc = read_json(args.fit, what="--fit")
     from ..report import REQUIRED_FIT_KEYS
 
     missing = ([k for k in REQUIRED_FIT_KEYS if k not in doc] if isinstance(doc, dict)
@@ -218,7 +206,7 @@ def _run_report(args) -> int:
         msg = (f"--fit {str(args.fit)!r} is not a granshear fit result (lacks {missing[:4]}"
                f"{' ...' if len(missing) > 4 else ''}); give the fit.json of granshear fit")
         raise InputDataError(msg)
-    compare = _read_json(args.compare, "--compare") if args.compare else None
+    compare = read_json(args.compare, what="--compare") if args.compare else None
     closure = _read_closure(args.closure) if args.closure else None
     table = load_profiles(args.profiles)
     _check_same_profiles(args.profiles, doc, args.fit)

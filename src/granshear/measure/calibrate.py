@@ -55,6 +55,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 from ..errors import InputDataError, InvalidParameterError
+from ..io import read_json
 
 __all__ = [
     "KIND",
@@ -370,15 +371,9 @@ def read_light_offset(path) -> dict:
     """Read a calibration file; returns its dict (``offset_px`` two finite numbers,
     ``grain_diameter_px`` positive)."""
     p = Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except OSError as exc:
-        msg = f"cannot read the calibration {str(p)!r}: {exc.strerror or exc}"
-        raise InputDataError(msg) from None
-    except ValueError as exc:
-        msg = (f"calibration {str(p)!r} is not JSON ({exc}); write it with 'granshear "
-               "calibrate light-offset'")
-        raise InputDataError(msg) from None
+    d = read_json(p, what="light-offset calibration",
+                  fix="write it with 'granshear calibrate light-offset'")
+
     def pair(v):  # two finite numbers, not JSON's true/false (which Python calls 1 and 0)
         return (isinstance(v, list) and len(v) == 2 and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
