@@ -76,15 +76,20 @@ def check_output(path: str | os.PathLike, *, force: bool = False, name: str = "o
     return p
 
 
-def _probe_writable(p: Path, name: str) -> None:
-    """Fail now, not after the work, if ``p``'s folder cannot take a new file."""
+def _temp_beside(p: Path, name: str, suffix: str) -> Path:
+    """A new empty hidden file in ``p``'s folder; an OSError naming ``name`` if it cannot be."""
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=suffix, dir=p.parent)
     except OSError as exc:
         raise OSError(exc.errno, f"{name} cannot be written there ({exc.strerror})",
                       str(p)) from None
     os.close(fd)
-    os.unlink(tmp)
+    return Path(tmp)
+
+
+def _probe_writable(p: Path, name: str) -> None:
+    """Fail now, not after the work, if ``p``'s folder cannot take a new file."""
+    os.unlink(_temp_beside(p, name, ".probe"))
 
 
 @contextlib.contextmanager
@@ -96,13 +101,7 @@ def atomic_output(path: str | os.PathLike, *, force: bool = False, mode: str = "
     ``mode=None``, the temporary path itself for writers that want a filename.
     """
     p = check_output(path, force=force, name=name)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
-    except OSError as exc:
-        raise OSError(exc.errno, f"{name} cannot be written there ({exc.strerror})",
-                      str(p)) from None
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = _temp_beside(p, name, ".part")
     os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; honour the user's umask
     try:
         if mode is None:

@@ -160,13 +160,19 @@ def segment_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed:
     else:
         if not load_top:
             out.append("fix hold top move linear 0.0 0.0 0.0")
-        if seg.kind == "production":
-            out += [f"dump frames flow custom {seg.dump_every} dump_{seg.index}.txt "
-                    + " ".join(DUMP_COLUMNS),
-                    "dump_modify frames sort id format float %.7g"]
-        out.append(f"run {seg.steps}")
+        out += _run_block(seg)
     out.append(f"write_restart seg_{seg.index}.restart")
     return "\n".join(out) + "\n"
+
+
+def _run_block(seg: Segment) -> list[str]:
+    """Run a shear segment; a production one dumps the grains (``DUMP_COLUMNS``)."""
+    out = []
+    if seg.kind == "production":
+        out += [f"dump frames flow custom {seg.dump_every} dump_{seg.index}.txt "
+                + " ".join(DUMP_COLUMNS),
+                "dump_modify frames sort id format float %.7g"]
+    return [*out, f"run {seg.steps}"]
 
 
 def _annular_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed: int,
@@ -232,10 +238,6 @@ def _annular_script(config: CellConfig, seg: Segment, *, start: str, lammps_seed
         out += [f"run {grow_steps}", "unfix grow", "neighbor 0.3 bin",
                 f"run {seg.steps - grow_steps}"]
     else:
-        if seg.kind == "production":
-            out += [f"dump frames flow custom {seg.dump_every} dump_{seg.index}.txt "
-                    + " ".join(DUMP_COLUMNS),
-                    "dump_modify frames sort id format float %.7g"]
-        out.append(f"run {seg.steps}")
+        out += _run_block(seg)
     out.append(f"write_restart seg_{seg.index}.restart")
     return "\n".join(out) + "\n"

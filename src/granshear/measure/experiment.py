@@ -122,12 +122,14 @@ def load_experiment(path) -> Experiment:
                                                                 p))
 
     sec_of = {"cell": cell, "grains": grains}
-    if "grain_diameter_px" in cam:
-        d_px = _num("camera", "grain_diameter_px", cam["grain_diameter_px"], p)
-    elif "diameter_mm" in grains:
-        d_px = mm_to_px("grains", "diameter_mm")
-    else:
-        d_px = None
+
+    def length_px(px_section, px_key, mm_section, mm_key):
+        # a length given in px, else in mm through the scale, else None
+        if px_key in data.get(px_section, {}):
+            return _num(px_section, px_key, data[px_section][px_key], p)
+        return mm_to_px(mm_section, mm_key) if mm_key in sec_of[mm_section] else None
+
+    d_px = length_px("camera", "grain_diameter_px", "grains", "diameter_mm")
     center = None
     if "center_px" in cell:
         c = cell["center_px"]
@@ -138,12 +140,7 @@ def load_experiment(path) -> Experiment:
         if not all(math.isfinite(v) for v in center):
             msg = f"[cell] center_px in {str(p)!r} must be finite"
             raise InputDataError(msg)
-    if "inner_radius_px" in cell:
-        r_px = _num("cell", "inner_radius_px", cell["inner_radius_px"], p)
-    elif "inner_radius_mm" in cell:
-        r_px = mm_to_px("cell", "inner_radius_mm")
-    else:
-        r_px = None
+    r_px = length_px("cell", "inner_radius_px", "cell", "inner_radius_mm")
     if "gap_px" in cell:
         gap_px = _num("cell", "gap_px", cell["gap_px"], p)
     elif "gap_mm" in cell or "gap" in cell:  # a bare "gap" is in mm, like the paper's 12 mm

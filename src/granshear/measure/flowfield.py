@@ -203,6 +203,13 @@ def _peak(values, lo, hi, binw, smooth, *, prior=None, odds=1.5):
     return (float(win.mean()) if win.size else c), int(win.size)
 
 
+def _strips(n0, strip):
+    """Strip index of each wall distance ``n0`` and the strips' centres (strips of width
+    ``strip`` on a grid through 0, from the nearest to the farthest point)."""
+    edges = np.arange(math.floor(n0.min() / strip) * strip, n0.max() + strip, strip)
+    return np.digitize(n0, edges) - 1, 0.5 * (edges[1:] + edges[:-1])
+
+
 def _pair_profile(features, geometry: FlowGeometry, spacing: float, *, strip: float,
                   min_count: int = 20, groups=None) -> FlowProfile:
     rmax = 1.6 * spacing
@@ -211,9 +218,7 @@ def _pair_profile(features, geometry: FlowGeometry, spacing: float, *, strip: fl
     n0 = geometry.wall_distance(p0[:, 0], p0[:, 1])
     keep = np.abs(across) < 0.4 * spacing
     along, n0 = along[keep], n0[keep]
-    edges = np.arange(math.floor(n0.min() / strip) * strip, n0.max() + strip, strip)
-    k = np.digitize(n0, edges) - 1
-    nc = 0.5 * (edges[1:] + edges[:-1])
+    k, nc = _strips(n0, strip)
     v = np.zeros(nc.size)
     cnt = np.zeros(nc.size)
     for i in range(nc.size):
@@ -327,9 +332,7 @@ def _track_profile(steps, geometry: FlowGeometry, spacing: float, *, strip: floa
     n0 = geometry.wall_distance(x0, y0)
     if along.size == 0:
         return FlowProfile(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1, bool), "tracks")
-    edges = np.arange(math.floor(n0.min() / strip) * strip, n0.max() + strip, strip)
-    k = np.digitize(n0, edges) - 1
-    nc = 0.5 * (edges[1:] + edges[:-1])
+    k, nc = _strips(n0, strip)
     v = np.zeros(nc.size)
     cnt = np.zeros(nc.size)
     for i in range(nc.size):
