@@ -638,7 +638,8 @@ def linear_stability_coupled(slider: SpringSlider, model) -> dict:
 
 def one_time_critical_stiffness(slider: SpringSlider, theta: float, Z0: float,
                                 Z_inf: float) -> float:
-    """``K_c = -(Gamma + Z_0)/theta (1 + M/(theta (Gamma + Z_inf)))`` (0 if ``Gamma + Z_0 > 0``)."""
+    """``K_c = -(Gamma + Z_0)/theta (1 + M/(theta (Gamma + Z_inf)))`` (0 if
+    ``Gamma + Z_0 > 0``)."""
     G = slider.damping
     if G + Z0 >= 0:
         return 0.0

@@ -101,7 +101,8 @@ from .model.two_region import TwoRegion
 __all__ = [
     "FLUCTUATIONS", "Profiles", "TwoRegionFit", "ScalingFit", "load_profiles",
     "prepare_profiles", "fit_two_region", "fit_scaling", "synthetic_profiles",
-    "shear_rate", "bin_averaged", "profile_units", "resolve_bin_width", "fit_document", "birge_factor",
+    "shear_rate", "bin_averaged", "profile_units", "resolve_bin_width", "fit_document",
+    "birge_factor",
 ]
 
 logger = logging.getLogger(__name__)

@@ -34,7 +34,9 @@ import numpy as np
 from .errors import InputDataError, InvalidParameterError, OutputExistsError
 
 __all__ = [
-    "atomic_output", "check_checkpoint", "check_csv_complete", "check_output", "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_json", "read_sidecar", "read_toml",
+    "atomic_output", "check_checkpoint", "check_csv_complete", "check_output",
+    "create_checkpoint", "file_fingerprint", "named_os_error", "find_sidecar", "read_json",
+    "read_sidecar", "read_toml",
     "sidecar_path", "to_jsonable", "versions", "write_json", "write_sidecar", "SIDECAR_SUFFIX",
 ]
 
@@ -322,7 +324,8 @@ def read_json(path: str | os.PathLike, *, what: str, fix: str | None = None) -> 
 
 
 def file_fingerprint(path: str | os.PathLike) -> dict[str, Any]:
-    """Identity of an input file: its path, size (bytes), mtime (ISO) and SHA-256 of the content."""
+    """Identity of an input file: its path, size (bytes), mtime (ISO) and SHA-256 of the
+    content."""
     import hashlib
 
     p = Path(path)

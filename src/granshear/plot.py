@@ -198,7 +198,8 @@ def operating_bars(ax, operating, y_bottom) -> None:
     """Draw the experiment's operating point on a flow-curve axis (x = ``U/U_c``, log y).
 
     One bar per pressure of ``operating``
-    (:func:`granshear.operating_point.experiment_operating_point`) spanning its range of ``U/U_c``, just above
+    (:func:`granshear.operating_point.experiment_operating_point`) spanning its range of
+    ``U/U_c``, just above
     ``y_bottom``, and a marker per rotation rate at the central value, hollow where
     that value is outside the model's validity.
     """

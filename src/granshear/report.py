@@ -37,7 +37,8 @@ from .fit import prepare_profiles
 from .io import atomic_output, check_output, sidecar_path, to_jsonable, versions, write_sidecar
 from .plot import fmt as _fmt
 
-__all__ = ["Report", "make_report", "FIGURES", "COMPARE_FIGURES", "REQUIRED_FIT_KEYS", "speed_text"]
+__all__ = ["Report", "make_report", "FIGURES", "COMPARE_FIGURES", "REQUIRED_FIT_KEYS",
+           "speed_text"]
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +47,8 @@ FIGURES = {
                      "model (cf. the paper's Fig. 2). The dotted line marks y_w; hollow "
                      "points were left out of the fit (e.g. grains glued to the wall).",
     "fig3_fluctuation": "RMS velocity fluctuation normalized by the fitted value at y = 3d "
-                        "(cf. Fig. 3), log scale; negative (noise-dominated) values omitted; hollow "
+                        "(cf. Fig. 3), log scale; negative (noise-dominated) values "
+                        "omitted; hollow "
                         "points were left out of the fit.",
     "fig9_scaling": "Fluctuation against local shear rate on log-log axes with the fitted "
                     "power law deltaV ~ |dV/dy|^alpha (cf. Fig. 9); hollow points were not "

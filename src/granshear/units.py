@@ -306,7 +306,8 @@ def slider_in_grain_units(apparatus: Apparatus, train: DriveTrain, rotation_hz: 
     ``speed_unit_m_s`` (``c``), ``time_unit_s`` (``d/c``), ``area_m2``.
     """
     f = require_in_range(rotation_hz, "rotation_hz", "Hz",
-                         "the motor rate in Hz, 0.001-1 Hz in the paper (--drive-hz, --hz-min, --hz-max)")
+                         "the motor rate in Hz, 0.001-1 Hz in the paper (--drive-hz, "
+                         "--hz-min, --hz-max)")
     P = model_pressure_Pa(apparatus) if pressure_Pa is None else require_in_range(
         pressure_Pa, "pressure_Pa", "Pa", "set --pressure (Pa)")
     rho0d3 = require_positive(rho0d3, "rho0d3")

@@ -31,7 +31,8 @@ from ..errors import ConvergenceError, GranshearError
 __all__ = ["main", "build_parser"]
 
 # command-group modules of this package, in the order of ``granshear --help``
-_STAGES = ("model", "track", "calibrate", "profiles", "fit", "fit_model", "compare", "force", "dynamics",
+_STAGES = ("model", "track", "calibrate", "profiles", "fit", "fit_model", "compare", "force",
+           "dynamics",
            "demo", "dem")
 
 #: every command: its module and its one-line help, so that the parser lists the

@@ -1,4 +1,5 @@
-"""Module docstrings as plain ``--help`` text: no reStructuredText markup, no notes to developers."""
+"""Module docstrings as plain ``--help`` text: no reStructuredText markup, no notes to
+developers."""
 
 from __future__ import annotations
 

@@ -41,7 +41,8 @@ DEMO_CELL_U = 0.25
 def register(sub):
     p = sub.add_parser("demo", help="the whole pipeline on a synthetic experiment with the "
                        "paper's numbers: movie -> tracks -> profiles -> fit -> report")
-    p.add_argument("--out", default="granshear-demo", help="output folder (default ./granshear-demo)")
+    p.add_argument("--out", default="granshear-demo",
+                   help="output folder (default ./granshear-demo)")
     p.add_argument("--frames", type=int, default=400, help="frames of the synthetic movie")
     p.add_argument("--seed", type=int, default=2001,
                    help="random seed of the synthetic movie (default 2001)")

@@ -87,7 +87,8 @@ def register(sub):
         description="Classify the spring-slider's motion on a grid of motor rates and air "
         "flows (quasi-steady friction).  The defaults (1e-3..1 Hz, q/q_max up to 0.95, "
         "bearing damping 0.0102 N m s; 176 of 400 cells steady) put the linear "
-        "stick-slip/steady boundary across the diagram; without bearing damping steady sliding is unstable at every rate on the "
+        "stick-slip/steady boundary across the diagram; without bearing damping steady "
+        "sliding is unstable at every rate on the "
         "model's velocity-weakening flow curve.")
     pd.add_argument("--hz-min", type=float, default=1e-3,
                     help="lowest motor rate, Hz (default 1e-3)")

@@ -90,7 +90,8 @@ def closure_from_args(args) -> Closure:
 
 def _common_output(p):
     p.add_argument("-o", "--output", metavar="FILE",
-                   help="output table: FILE.csv (with a FILE.csv.meta.json sidecar), FILE.json, or "
+                   help="output table: FILE.csv (with a FILE.csv.meta.json sidecar), "
+                   "FILE.json, or "
                    "'-' for the CSV on standard output (default: a short summary only)")
     p.add_argument("--plot", metavar="FILE.png", help="draw the result into a PNG")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -98,7 +99,8 @@ def _common_output(p):
 
 def register(sub):
     model = sub.add_parser("model", help="the continuum model: flow curve, profiles, finite cell",
-                           description=plain(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
+                           description=plain(__doc__),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     msub = model.add_subparsers(dest="model_command", metavar="MODEL_COMMAND")
 
     fc = msub.add_parser("flow-curve", help="exact friction sigma/P and wall temperature vs U")
@@ -108,14 +110,16 @@ def register(sub):
                     help="lowest wall speed, units (P/(m rho0))^0.5 (default 1e-3)")
     fc.add_argument("--U-max", type=float, default=1e2,
                     help="highest wall speed, units (P/(m rho0))^0.5 (default 100)")
-    fc.add_argument("--n", type=int, default=200, help="log-spaced speeds between --U-min and --U-max")
+    fc.add_argument("--n", type=int, default=200,
+                    help="log-spaced speeds between --U-min and --U-max")
     _common_output(fc)
     fc.set_defaults(func=_run_flow_curve)
 
     pr = msub.add_parser("profile", help="exact profiles across the semi-infinite cell")
     add_closure_flags(pr)
     pr.add_argument("--U", type=float, required=True, help="wall speed, units (P/(m rho0))^0.5")
-    pr.add_argument("--depth", type=float, default=None, help="profile depth in d (default 8 delta)")
+    pr.add_argument("--depth", type=float, default=None,
+                    help="profile depth in d (default 8 delta)")
     pr.add_argument("--n", type=int, default=201, help="points of the sampled profile")
     _common_output(pr)
     pr.set_defaults(func=_run_profile)
@@ -125,9 +129,12 @@ def register(sub):
     ce.add_argument("--U", type=float, required=True,
                     help="moving-wall speed, units (P/(m rho0))^0.5")
     ce.add_argument("--height", type=float, required=True, help="gap in grain diameters")
-    ce.add_argument("--inner-radius", type=float, default=None, help="annular cell: inner radius (d)")
-    ce.add_argument("--moving-wall", default="kapitza", help="kapitza[:ELL] | adiabatic | temperature:X")
-    ce.add_argument("--rest-wall", default="adiabatic", help="kapitza[:ELL] | adiabatic | temperature:X")
+    ce.add_argument("--inner-radius", type=float, default=None,
+                    help="annular cell: inner radius (d)")
+    ce.add_argument("--moving-wall", default="kapitza",
+                    help="kapitza[:ELL] | adiabatic | temperature:X")
+    ce.add_argument("--rest-wall", default="adiabatic",
+                    help="kapitza[:ELL] | adiabatic | temperature:X")
     ce.add_argument("--grains-per-area", type=float, default=None,
                     help="constant volume: grains per d^2 of wall (finds the pressure)")
     ce.add_argument("--state", type=int, default=0, help="which state when several exist")
@@ -205,9 +212,11 @@ def _shade_outside(ax, x, bad, label=True):
         lo, hi = x[i], x[j]
         # extend to midway to the neighbouring valid point
         if i > 0:
-            lo = 0.5 * (x[i - 1] + x[i]) if ax.get_xscale() == "linear" else np.sqrt(x[i - 1] * x[i])
+            lo = (0.5 * (x[i - 1] + x[i]) if ax.get_xscale() == "linear"
+                  else np.sqrt(x[i - 1] * x[i]))
         if j < len(x) - 1:
-            hi = 0.5 * (x[j] + x[j + 1]) if ax.get_xscale() == "linear" else np.sqrt(x[j] * x[j + 1])
+            hi = (0.5 * (x[j] + x[j + 1]) if ax.get_xscale() == "linear"
+                  else np.sqrt(x[j] * x[j + 1]))
         ax.axvspan(lo, hi, facecolor="0.85", edgecolor="0.5", hatch="//", lw=0, zorder=0,
                    label=(r"outside validity ($\rho_0T/P\geq1$, $\phi\leq0$)"
                           if label and k == 0 else None))
@@ -275,7 +284,8 @@ def _run_flow_curve(args):
         x = fc.U / lim.U_c
         a1.loglog(x, fc.friction, "k-", label="exact")
         a1.axhline(lim.mu_d, ls="--", c="C0", label=r"$\mu_d$ (large U)")
-        a1.loglog(x, lim.mu_W * fc.U**lim.exponent, ":", c="C1", label=r"$\mu_W U^{(1-\beta)/\beta}$")
+        a1.loglog(x, lim.mu_W * fc.U**lim.exponent, ":", c="C1",
+                  label=r"$\mu_W U^{(1-\beta)/\beta}$")
         _shade_outside(a1, x, fc.outside_validity)
         _shade_outside(a2, x, fc.outside_validity, label=False)
         from ..plot import operating_bars
@@ -288,7 +298,8 @@ def _run_flow_curve(args):
         a1.legend(fontsize=6.5)
         a2.loglog(x, fc.wall_temperature, "k-")
         a2.loglog(x, lim.zeta_d * fc.U**2, "--", c="C0", label=r"$\zeta_d U^2$")
-        a2.loglog(x, lim.zeta_W * fc.U**lim.T_exponent, ":", c="C1", label=r"$\zeta_W U^{2/\beta}$")
+        a2.loglog(x, lim.zeta_W * fc.U**lim.T_exponent, ":", c="C1",
+                  label=r"$\zeta_W U^{2/\beta}$")
         a2.set_ylim(fc.wall_temperature.min() / 2, fc.wall_temperature.max() * 2)
         a2.set_xlabel(r"$U/U_c$")
         a2.set_ylabel(r"$\rho_0 T_0/P$")
@@ -333,7 +344,8 @@ def _run_profile(args):
             "friction": p.friction, "wall_temperature": p.wall_temperature,
             "energy": {"work": p.work, "heat_flux_in": p.heat_flux_in,
                        "dissipation": p.dissipation, "residual": p.energy_residual}}
-    summary = (f"semi-infinite cell at U = {args.U:g} (P/(m rho0))^0.5: friction sigma/P = {p.friction:.4g}, "
+    summary = (f"semi-infinite cell at U = {args.U:g} (P/(m rho0))^0.5: friction sigma/P = "
+               f"{p.friction:.4g}, "
                f"wall rho0 T/P = {p.wall_temperature:.4g}")
     _write_table(args, cols, meta, "model profile", warnings=p.warnings, summary=summary)
     if args.plot:

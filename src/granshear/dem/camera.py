@@ -51,7 +51,8 @@ TOLERANCES = {"v": 0.02, "dv_par": 0.05, "dv_perp": 0.05}
 
 
 def read_camera_geometry(movie) -> dict:
-    """``camera_geometry`` of the sidecar ``<movie>.meta.json`` (centre, inner radius, px per d, interval)."""
+    """``camera_geometry`` of the sidecar ``<movie>.meta.json`` (centre, inner radius, px per
+    d, interval)."""
     p = sidecar_path(movie)
     try:
         p = find_sidecar(movie) or p

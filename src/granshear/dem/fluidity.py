@@ -44,7 +44,8 @@ from .config import DENSITY
 from .gravity import STRESS_DUMP_COLUMNS
 from .study import fit_power_law
 
-__all__ = ["stress_fields", "cylindrical_frames", "weight_check", "lithostatic_gradient", "zhang_kamrin_test",
+__all__ = ["stress_fields", "cylindrical_frames", "weight_check", "lithostatic_gradient",
+           "zhang_kamrin_test",
            "run_fields", "FIELD_COLUMNS"]
 
 #: per-bin quantities of :func:`stress_fields` that carry a block error ``<name>_err``

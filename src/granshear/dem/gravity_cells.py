@@ -17,7 +17,8 @@ and at depth:
   function of the table (so the committed table regenerates its numbers);
 * :func:`write_cells_study` -- ``gravity_cells.csv`` (one row per run and layer),
   ``gravity_cells_profiles.csv`` (the profiles those rows are fitted to) and, for the
-  runs with stress dumps, ``gravity_cells_fluidity.csv`` (:func:`granshear.dem.fluidity.run_fields`,
+  runs with stress dumps, ``gravity_cells_fluidity.csv``
+  (:func:`granshear.dem.fluidity.run_fields`,
   ring bins and the cylindrical shear rate in the annulus); the sidecar holds the
   wall friction of every cell against the base cell's runs at the same wall speed,
   against the finite-size error quoted for the base cell, and the theories at the

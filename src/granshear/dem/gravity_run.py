@@ -43,7 +43,8 @@ from .gravity import (
 from .parse import read_dump
 from .profiles import block_mean
 
-__all__ = ["run_gravity_cell", "reduce_gravity_run", "gravity_processor_grid", "layer_profiles", "read_gravity_series",
+__all__ = ["run_gravity_cell", "reduce_gravity_run", "gravity_processor_grid", "layer_profiles",
+           "read_gravity_series",
            "max_overlap", "gap_coordinates", "free_surface", "OVERLAP_BOUND"]
 
 log = logging.getLogger(__name__)
@@ -67,7 +68,8 @@ def read_gravity_series(path) -> dict[str, np.ndarray]:
         return {c: np.empty(0) for c in GRAVITY_SERIES_COLUMNS}
     if a.shape[1] != len(GRAVITY_SERIES_COLUMNS):
         raise InputDataError(f"{str(p)!r} has {a.shape[1]} columns, expected "
-                             f"{len(GRAVITY_SERIES_COLUMNS)} ({', '.join(GRAVITY_SERIES_COLUMNS)})")
+                             f"{len(GRAVITY_SERIES_COLUMNS)} "
+                             f"({', '.join(GRAVITY_SERIES_COLUMNS)})")
     return {c: a[:, i] for i, c in enumerate(GRAVITY_SERIES_COLUMNS)}
 
 

@@ -339,7 +339,8 @@ def stick_slip_row(outdir) -> dict:
     return {"run": out.name, "drive_speed": cfg.drive_speed, "gravity": cfg.gravity,
             "spring_stiffness": cfg.spring_stiffness, "n_grains": cfg.n_grains,
             "lx": cfg.lx_lattice, "gap": cfg.gap, "fill_height": cfg.fill_height,
-            "wall_mass": units["wall_mass"], "duration": sig["duration"], "drive_travel": cfg.drive_speed * sig["duration"],
+            "wall_mass": units["wall_mass"], "duration": sig["duration"],
+            "drive_travel": cfg.drive_speed * sig["duration"],
             "regime": sig["regime"], "zero_fraction": sig["zero_fraction"],
             "next_band_fraction": sig["next_band_fraction"],
             "relative_std": sig["relative_std"], "v_mean": sig["v_mean"], "v_rms": sig["v_rms"],
@@ -375,7 +376,8 @@ def predict_stick_slip(table: pd.DataFrame, flow_curve: pd.DataFrame, *,
     mean of the runs' ``normal_stress_over_gravity``; the friction :func:`fitted_friction`
     of the flow-curve table (``U``, ``friction``, ``friction_err_blocks``) with the static
     threshold ``static_friction`` (default: the mean ``release_friction_mean`` of the runs
-    that slipped, the spring friction at the slips' onsets; ``peak_friction`` if none did).  Returns
+    that slipped, the spring friction at the slips' onsets; ``peak_friction`` if none did).
+    Returns
     ``(PhaseDiagram, info)``; the diagram's axes are the table's drive speeds (or
     ``drives``, in ``(g d)^{1/2}``), converted to ``c``, and air flows ``1 - g_eff``.
     """

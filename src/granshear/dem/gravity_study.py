@@ -37,7 +37,8 @@ from .gravity import GravityCellConfig
 from .gravity_run import OVERLAP_BOUND, PROFILES, WALLS
 from .study import fit_power_law
 
-__all__ = ["friction_block_error", "gravity_run_row", "gravity_flow_curve", "theory_columns", "mu_i_depth_averaged",
+__all__ = ["friction_block_error", "gravity_run_row", "gravity_flow_curve", "theory_columns",
+           "mu_i_depth_averaged",
            "flow_curve_trend", "write_gravity_tables", "fit_profiles", "fit_layers",
            "FIT_COLUMNS", "write_gravity_study", "stick_slip_signal", "decay_length",
            "finite_size_rows", "finite_size_summary", "same_cell_differences",

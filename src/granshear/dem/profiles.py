@@ -64,7 +64,8 @@ def block_mean(values, n_blocks: int):
 
 @dataclass
 class DemProfiles:
-    """Binned profiles; ``table`` has :data:`~granshear.dem.profiles.PROFILE_COLUMNS` (one row per bin)."""
+    """Binned profiles; ``table`` has :data:`~granshear.dem.profiles.PROFILE_COLUMNS` (one row
+    per bin)."""
 
     table: pd.DataFrame
     edges: np.ndarray
@@ -107,7 +108,8 @@ def bin_profiles(y, velocity, radius, *, edges, area, n_blocks: int = 8,
     y = np.asarray(y, dtype=float)
     vel = np.asarray(velocity, dtype=float)
     if y.ndim != 2 or vel.shape != y.shape + (3,):
-        msg = f"y must be (frames, grains) and velocity (frames, grains, 3); got {y.shape}, {vel.shape}"
+        msg = (f"y must be (frames, grains) and velocity (frames, grains, 3); got {y.shape}, "
+               f"{vel.shape}")
         raise InputDataError(msg)
     F, N = y.shape
     a = np.broadcast_to(np.asarray(radius, dtype=float), (F, N))

@@ -42,7 +42,8 @@ VALIDATION_FIGURES = {
     "dem_flow_curve": "LAMMPS (inelastic frictionless spheres, e = 0.9, constant pressure) "
                       "against the model with its default closure: friction sigma/P against "
                       "the wall speed U in (P/(m rho0))^0.5. The DEM's friction rises with "
-                      "U; the model's falls (velocity weakening). The dotted line takes the viscosity "
+                      "U; the model's falls (velocity weakening). The dotted line takes "
+                      "the viscosity "
                       "measured in the same runs, the other coefficients at their defaults.",
     "dem_viscosity": "Viscosity eta/(m^0.5 T^0.5/d^2) measured in the bulk of each DEM run "
                      "against x = rho0 T/P, with power laws x^-beta for Enskog (1), the "
@@ -418,7 +419,8 @@ def validation_html(data: dict) -> str:
                    for a, b, c in rows)
     return ("<p>Inelastic spheres sheared with LAMMPS (<code>granshear dem</code>), reduced "
             "to the model's quantities; reduced tables read from "
-            f"<code>{e(_short_folder(data['folder']))}</code>. docs/validation.md has the full account; "
+            f"<code>{e(_short_folder(data['folder']))}</code>. docs/validation.md has the "
+            "full account; "
             "in short, the model localises the flow qualitatively but misses the flow "
             "curve's trend, the temperature scale and the wall friction.</p>"
             "<table><tr><th>quantity</th><th>DEM</th><th>model (default closure)</th></tr>"

@@ -328,7 +328,8 @@ def reduce_production(config: CellConfig, outdir: str | Path, *, engine: dict | 
         stresses[key], stresses[key + "_err"] = block_mean(series[key], n_blocks)
     if config.geometry == "annular":  # stresses differ between the walls: the moving one's
         for q in ("sigma", "p"):
-            stresses[q], stresses[q + "_err"] = stresses[q + "_bottom"], stresses[q + "_bottom_err"]
+            stresses[q] = stresses[q + "_bottom"]
+            stresses[q + "_err"] = stresses[q + "_bottom_err"]
         rb, rt = float(np.mean(series["y_bottom"])), float(np.mean(series["y_top"]))
         stresses["torque_balance"] = (stresses["sigma_top"] * rt**2
                                       / (stresses["sigma_bottom"] * rb**2))

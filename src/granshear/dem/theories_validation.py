@@ -165,7 +165,8 @@ def load_inputs(folder: str | Path) -> dict:
         prof = _read(f, f"profiles_{name}.csv")
         diag = _sidecar(f, f"profiles_{name}.csv")
         if "stresses" not in diag or "config" not in diag:
-            raise InputDataError(f"the sidecar of profiles_{name}.csv lacks the run's stresses/config")
+            raise InputDataError(f"the sidecar of profiles_{name}.csv lacks the run's "
+                                 "stresses/config")
         out[name] = {"profiles": prof, "stresses": diag["stresses"], "config": diag["config"]}
     for name in ("restitution", "restitution_body_force"):
         out[name] = {"table": _read(f, f"{name}.csv"),

@@ -154,7 +154,8 @@ def _check_pairs(half, n_a, D, match_radius):
     scatter = half.std(axis=0, ddof=1) / D if len(half) > 1 else np.zeros(2)
     limit = match_radius / 8
     if frac < MIN_MATCHED or scatter.max() > limit:
-        msg = (f"the two stills are not the same packing under two lights: {frac:.0%} of the first still's "
+        msg = (f"the two stills are not the same packing under two lights: {frac:.0%} of the "
+               "first still's "
                f"grains matched (>= {MIN_MATCHED:.0%} needed), their offsets scatter by "
                f"({scatter[0]:.3f}, {scatter[1]:.3f}) d (<= {limit:.3f} d needed); film both "
                "stills of one packing that does not move, without touching the cell")

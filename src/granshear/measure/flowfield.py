@@ -269,7 +269,8 @@ def _vmax(profile) -> float:
 
 
 def _pair_scale(a, b, geometry, profile, spacing, vmax):
-    """``a_t`` of one frame pair (positions of frames t and t + 1), or None (too few fast grains)."""
+    """``a_t`` of one frame pair (positions of frames t and t + 1), or None (too few fast
+    grains)."""
     rmax = 1.6 * spacing
     va = profile(geometry.wall_distance(a[:, 0], a[:, 1]))
     fast = _fast(va, vmax)

@@ -461,7 +461,8 @@ def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot):
 
 
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
-                     px_per_mm=None, static_error=None, noise_source="auto", n_boot=200, rng=None, y_max=None,
+                     px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
+                     rng=None, y_max=None,
                      noise_correction=True, shear_correction=True) -> ProfilesResult:
     """Mean velocity and RMS fluctuation profiles from a track table.
 

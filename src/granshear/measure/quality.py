@@ -57,7 +57,8 @@ def check_diameter(diameter, frame_shape, *, name: str = "--diameter") -> float:
     smallest = min(int(s) for s in frame_shape)
     if d >= smallest / 2:
         msg = (f"{name} {d:g} px is not smaller than half the frame ({frame_shape[1]} x "
-               f"{frame_shape[0]} px): no grain fits; give the diameter of one grain's image in px")
+               f"{frame_shape[0]} px): no grain fits; give the diameter of one grain's "
+               "image in px")
         raise InvalidParameterError(msg)
     return d
 
@@ -99,7 +100,8 @@ def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: di
         msg = (f"no grain-like features in the movie: only {linked:.0%} of the "
                f"{n_rows} features link to the next frame and tracks last {length:.2g} "
                f"frames on average (grains persist: > {MIN_FRACTION_LINKED:.0%}, > "
-               f"{MIN_MEAN_TRACK_LENGTH:g} frames); check --diameter ({parameters.get('diameter')} "
+               f"{MIN_MEAN_TRACK_LENGTH:g} frames); check --diameter "
+               f"({parameters.get('diameter')} "
                "px) and that the movie shows the grains")
         raise InputDataError(msg)
     center = parameters.get("center")

@@ -25,7 +25,8 @@ def _column(tracks: pd.DataFrame, name: str) -> np.ndarray:
     return tracks[name].to_numpy()
 
 
-#: largest ``abs(x)`` or ``abs(y)`` of a track position, px: a thousand times any camera's width.  Beyond
+#: largest ``abs(x)`` or ``abs(y)`` of a track position, px: a thousand times any camera's
+#: width.  Beyond
 #: it the sub-pixel steps are lost to rounding and the products of the geometry (moments of
 #: the positions, the mean motion's radial part) overflow: x = 1e300 printed "inf% of it is
 #: radial".

@@ -587,7 +587,8 @@ class ChunkTrackSink:
         fr = window["frame"].to_numpy()
         order = np.lexsort((labels, fr))
         rows = window["_row"].to_numpy(np.int64)
-        np.save(self.path(window.attrs["chunk_first"]), np.stack([np.asarray(labels)[order], rows[order]]))
+        np.save(self.path(window.attrs["chunk_first"]),
+                np.stack([np.asarray(labels)[order], rows[order]]))
 
 @dataclass
 class StreamLinkResult:

@@ -72,7 +72,8 @@ def clenshaw_curtis(n: int) -> np.ndarray:
 
 
 def segment_nodes(edges: np.ndarray, degree: int) -> np.ndarray:
-    """First-kind Chebyshev points of every segment ``[edges[i], edges[i+1]]``: (nseg, degree+1)."""
+    """First-kind Chebyshev points of every segment ``[edges[i], edges[i+1]]``: (nseg,
+    degree+1)."""
     k = np.arange(degree + 1)
     cn = np.cos(np.pi * (k + 0.5) / (degree + 1))
     a, b = edges[:-1, None], edges[1:, None]

@@ -533,7 +533,8 @@ def _check_inputs(U, height, walls, inner_radius, n):
         inner_radius = float(inner_radius)
         if not math.isfinite(inner_radius) or inner_radius <= 0:
             raise InvalidParameterError(
-                f"inner_radius must be finite and > 0 (cylinder radius in d), got {inner_radius!r}")
+                f"inner_radius must be finite and > 0 (cylinder radius in d), got "
+                f"{inner_radius!r}")
     if n < 8:
         raise InvalidParameterError(f"n (collocation order) must be >= 8, got {n}")
     return U, height, inner_radius
@@ -551,7 +552,8 @@ MAX_HEIGHT_OVER_DELTA = 25.0
 def _check_height(closure, height):
     hmax = MAX_HEIGHT_OVER_DELTA * closure.delta
     if height > hmax:
-        msg = (f"height {height:g} d is wider than {MAX_HEIGHT_OVER_DELTA:g} delta = {hmax:.4g} d, "
+        msg = (f"height {height:g} d is wider than {MAX_HEIGHT_OVER_DELTA:g} delta = "
+               f"{hmax:.4g} d, "
                "where the finite cell equals the semi-infinite one to 1e-22; use a smaller "
                "height or the semi-infinite profile (granshear model profile)")
         raise InvalidParameterError(msg)
@@ -593,7 +595,8 @@ def _finish(closure, col, s, mu, U, height, walls, inner_radius, it, res, extra)
             "outside_validity": validity_summary(X, col.y), **extra}
     warn = validity_warning(X, col.y, what="cell state")
     return CellResult(
-        warnings=[warn] if warn else [], success=True, status=0, message="converged", U=U, height=height, friction=mu,
+        warnings=[warn] if warn else [], success=True, status=0, message="converged", U=U,
+        height=height, friction=mu,
         wall_temperature=float(X[0]), rest_temperature=float(X[-1]), y=col.y,
         temperature=X, fluctuation=s, velocity=V, density=c.rho_c_d3 * (1 - X),
         packing_fraction=c.phi_c * (1 - X), shear_rate=gamma_loc, energy=energy,

@@ -176,7 +176,8 @@ class Closure:
 
     @property
     def mu_d(self) -> float:
-        """Exact large-U friction ``sigma/P = (eta0 eps0 kappa / rho0 d^3)**0.5`` (Eq. solid_friction)."""
+        """Exact large-U friction ``sigma/P = (eta0 eps0 kappa / rho0 d^3)**0.5`` (Eq.
+        solid_friction)."""
         return math.sqrt(self.eta0 * self.eps0 * self.kappa / self.rho0d3)
 
     @property
@@ -253,7 +254,8 @@ class Closure:
         x = np.asarray(x, dtype=float)
         if self.viscosity is not None:
             h = 1e-6 * np.maximum(x, 1e-300)
-            return (self.psi(x + h) - self.psi(np.maximum(x - h, 0.0))) / (x + h - np.maximum(x - h, 0.0))
+            lo = np.maximum(x - h, 0.0)
+            return (self.psi(x + h) - self.psi(lo)) / (x + h - lo)
         b = self.beta - 1.0
         xb = x**b
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -103,13 +103,15 @@ class TransientModel:
                  compression: bool = False, inner_radius: float | None = None):
         height = float(height)
         if not (math.isfinite(height) and height > 0):
-            raise InvalidParameterError(f"height must be finite and > 0 (gap in d), got {height!r}")
+            raise InvalidParameterError(f"height must be finite and > 0 (gap in d), got "
+                                        f"{height!r}")
         walls = tuple(walls)
         if len(walls) != 2 or not all(isinstance(w, Wall) for w in walls):
             raise InvalidParameterError("walls must be a pair (moving, rest) of Wall objects")
         cv = float(heat_capacity)
         if not (math.isfinite(cv) and cv > 0):
-            raise InvalidParameterError(f"heat_capacity must be finite and > 0, got {heat_capacity!r}")
+            raise InvalidParameterError(f"heat_capacity must be finite and > 0, got "
+                                        f"{heat_capacity!r}")
         if n is None:
             n = int(min(160, max(48, 8 * math.ceil(3 * height / closure.delta))))
         n = int(n)

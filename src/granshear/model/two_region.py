@@ -64,7 +64,8 @@ class TwoRegion:
     def fluctuation(self, y):
         """``deltaV/deltaV0 = (T/T0)**0.5``: 1 for ``y < y_w``, cosh ratio beyond."""
         y = self._y(y)
-        c = np.cosh((self.height - y) / self.delta) / np.cosh((self.height - self.y_w) / self.delta)
+        c = (np.cosh((self.height - y) / self.delta)
+             / np.cosh((self.height - self.y_w) / self.delta))
         return np.where(y < self.y_w, 1.0, c)
 
     def temperature(self, y):

@@ -178,7 +178,8 @@ def stress_field(height, inner_radius, body_force, phi) -> StressField:
     if sf.p0 <= 0.0:
         raise InvalidParameterError(
             f"body_force={body_force!r} with phi={phi!r} over height={height!r} leaves no "
-            f"pressure at the moving wall (needs phi*G*H < 1, got {phi * body_force * height:.4g})")
+            f"pressure at the moving wall (needs phi*G*H < 1, got "
+            f"{phi * body_force * height:.4g})")
     return sf
 
 

@@ -551,7 +551,8 @@ class EKT(Theory):
 
     Notes
     -----
-    The equations are in the module docstring and docs/theories.md (section "Extended kinetic theory").  At given
+    The equations are in the module docstring and docs/theories.md (section "Extended
+    kinetic theory").  At given
     pressure the theory has no yield stress: ``mu -> 0`` as ``phi -> phi_c``.
     """
 

@@ -261,7 +261,8 @@ class MuI(Theory):
                 "pressure": None if sf.body_force == 0.0 else P}
 
     def _profile(self, sf, Imax, y, a, b):
-        """``V(y_i)``: Gauss quadrature per grid interval clipped to the flowing zone ``[a, b]``."""
+        """``V(y_i)``: Gauss quadrature per grid interval clipped to the flowing zone
+        ``[a, b]``."""
         x, w = gauss(_GAUSS)
         lo = np.clip(y[:-1], a, b)
         hi = np.clip(y[1:], a, b)

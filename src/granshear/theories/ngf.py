@@ -173,7 +173,8 @@ class NGF(Theory):
         return np.asarray(edges)
 
     def _fluidity(self, sf, mu_w, p):
-        """Fluidity at every element node for wall stress ratio ``mu_w``: (edges, y (K, p+1), g)."""
+        """Fluidity at every element node for wall stress ratio ``mu_w``: (edges, y (K, p+1),
+        g)."""
         edges = self._layout(sf, mu_w, p)
         if edges is None:
             return None, None, None
@@ -349,7 +350,8 @@ class NGF(Theory):
 
     def flow_curve(self, U, height: float, *, inner_radius: float | None = None,
                    body_force: float = 0.0, n: int | None = None) -> TheoryFlowCurve:
-        """Wall friction at every speed of ``U`` (1-D array); each root starts from its neighbour's."""
+        """Wall friction at every speed of ``U`` (1-D array); each root starts from its
+        neighbour's."""
         U = check_speeds(U)
         fr = np.full(U.shape, np.nan)
         st = np.zeros(U.shape, dtype=int)
