@@ -39,16 +39,16 @@ speed (v = 0 cannot be told from the motor speed; smooth more).
 
 A slip event (:func:`slip_runs`) is a moving stretch between two sticks; a stick
 shorter than the filter window between moving samples is flicker (it does not split
-a slip: on the spring runs of ``granshear dem gravity`` it did in 5 of 6 stick-slip
-runs, 13 events instead of 10 in one), and a moving stretch whose peak stays below
-twice the band is noise or creep (3 sigma lifts it above the band).  The event
-reported is the stretch above the band around its peak speed, so of a slip split
-by flicker only its faster part is timed.
+a slip: without the rule each of the 5 stored ``granshear dem gravity`` spring runs
+with slips counts more, 13 events instead of 10 in one), and a moving stretch whose
+peak stays below twice the band is noise or creep (3 sigma lifts it above the band).
+The event reported is the stretch above the band around its peak speed, so of a slip
+split by flicker only its faster part is timed.
 
 Public API
 ----------
-stress_from_displacement, cylinder_velocity, sensor_noise, slip_runs, analyze_force -> ForceResult,
-synthetic_sensor_signal -> (DataFrame, truth)
+stress_from_displacement, cylinder_velocity, sensor_noise, slip_runs,
+analyze_force -> ForceResult, synthetic_sensor_signal -> (DataFrame, truth)
 """
 
 from __future__ import annotations
