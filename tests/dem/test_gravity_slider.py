@@ -178,6 +178,20 @@ def test_signal_slips_counts_the_moving_runs_between_sticks():
         signal_slips(t, v, stress, 0.0)
 
 
+def test_signal_slips_keeps_a_short_stick_at_the_record_start():
+    """The force channel's rule (measure.force.slip_runs): a stuck stretch touching the
+    record's start is kept whatever its length (the stick began before the record), so
+    the slip after it is complete; the old copy made 2 stuck samples moving and lost it."""
+    from granshear.dem.gravity_slider import signal_slips
+
+    t = np.arange(0, 10, 0.1)
+    v = np.zeros(t.size)
+    v[2:8] = 0.8  # a slip right after a 2-sample stick at the start
+    v[50:56] = 0.8
+    stress = 0.3 + 0.001 * np.arange(t.size)
+    assert signal_slips(t, v, stress, 0.1)["count"] == 2
+
+
 def test_report_section_draws_the_stick_slip_diagram_and_lists_the_finite_size(tmp_path):
     from granshear.dem.report import load_validation, validation_figures, validation_html
 
