@@ -100,6 +100,85 @@ def _arrays(profiles: pd.DataFrame, fluctuation: str, height: float):
     return y, v, dv, ve, de, warnings, p.v_err is None or p.dv_err is None
 
 
+
+class _Problem:
+    """The weighted residuals of one fit as a function of the transformed parameters."""
+
+    def __init__(self, y, v, dv, ve, de, *, friction, start, inner_radius, height,
+                 free_amplitude):
+        self.y, self.v, self.dv, self.ve, self.de = y, v, dv, ve, de
+        self.friction, self.c0 = friction, start
+        self.inner_radius, self.height = inner_radius, height
+        self.names = list(_NAMES) + (["eps0"] if friction is not None else []) + (
+            ["amplitude"] if free_amplitude else [])
+        self.cache: dict = {}
+        self.failures: list[str] = []
+
+    def unpack(self, p):
+        d = dict(zip(self.names, p))
+        delta = math.exp(d["delta"])
+        vals = {"delta": delta, "ell": delta * (1 + math.exp(d["ell_over_delta"])),
+                "beta": 1 + math.exp(d["beta"]), "eta1": math.exp(d["eta1"]),
+                "U_over_c": math.exp(d["U_over_c"]), "c": math.exp(d["c"])}
+        vals["eps0"] = math.exp(d["eps0"]) if "eps0" in d else self.c0.eps0
+        vals["amplitude"] = math.exp(d["amplitude"]) if "amplitude" in d else 1.0
+        return vals
+
+    def closure_of(self, vals):
+        c0 = self.c0
+        lambda0 = vals["delta"] ** 2 * vals["eps0"] * c0.rho0d3 / 2
+        return c0.with_(eta0=1.0, eta1=vals["eta1"], beta=vals["beta"], lambda0=lambda0,
+                        eps0=vals["eps0"], ell=vals["ell"])
+
+    def model(self, p, n=None):
+        key = (tuple(np.round(p, 14)), n)
+        if key in self.cache:
+            return self.cache[key]
+        try:
+            vals = self.unpack(p)
+            cl = self.closure_of(vals)
+            r = solve_cell(cl, vals["U_over_c"], self.height, inner_radius=self.inner_radius,
+                           scan=False, n=n)
+        except (ConvergenceError, InvalidParameterError, OverflowError, FloatingPointError) as exc:
+            # one trial point the inner solver cannot do (an optimizer excursion to an
+            # extreme closure) is a bad point, not the end of the fit
+            self.failures.append(f"{type(exc).__name__}: {exc}")
+            r = None
+        if r is None or not r.success:
+            if r is not None:
+                self.failures.append(r.message)
+            self.cache[key] = None
+            return None
+        y = self.y
+        self.cache[key] = (r.sample(y, "velocity"), r.sample(y, "fluctuation"), r.friction)
+        return self.cache[key]
+
+    def resid(self, p, n=None):
+        out = self.model(p, n)
+        n_extra = 1 if self.friction is not None else 0
+        if out is None:
+            return np.full(2 * len(self.y) + n_extra, 1e3)
+        V, s, mu = out
+        vals = self.unpack(p)
+        rv = (vals["c"] * V - self.v) / self.ve
+        rd = (vals["c"] * vals["amplitude"] * s - self.dv) / self.de
+        res = [rv, rd]
+        if self.friction is not None:
+            res.append(np.array([(mu - self.friction[0]) / self.friction[1]]))
+        return np.concatenate(res)
+
+    def start_point(self, U_over_c):
+        c0 = self.c0
+        c_guess = max(abs(self.v).max(), 1e-12) / U_over_c
+        p0 = [math.log(c0.delta), math.log(c0.ell / c0.delta - 1), math.log(c0.beta - 1),
+              math.log(c0.eta1 / c0.eta0), math.log(U_over_c), math.log(c_guess)]
+        if self.friction is not None:
+            p0.append(math.log(c0.eps0))
+        if "amplitude" in self.names:
+            p0.append(0.0)
+        return p0
+
+
 def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "perp",
                 friction: tuple[float, float] | None = None, inner_radius: float | None = None,
                 free_amplitude: bool = False, start: Closure | None = None,
@@ -141,71 +220,12 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
                 f"error > 0, both finite, got {friction!r}")
         friction = (mu, mu_err)
     y, v, dv, ve, de, warnings, no_errors = _arrays(profiles, fluctuation, height)
-    c0 = start or Closure()
-    names = list(_NAMES) + (["eps0"] if friction is not None else []) + (
-        ["amplitude"] if free_amplitude else [])
-    c_guess = max(abs(v).max(), 1e-12) / U_over_c
-
-    def unpack(p):
-        d = dict(zip(names, p))
-        delta = math.exp(d["delta"])
-        vals = {"delta": delta, "ell": delta * (1 + math.exp(d["ell_over_delta"])),
-                "beta": 1 + math.exp(d["beta"]), "eta1": math.exp(d["eta1"]),
-                "U_over_c": math.exp(d["U_over_c"]), "c": math.exp(d["c"])}
-        vals["eps0"] = math.exp(d["eps0"]) if "eps0" in d else c0.eps0
-        vals["amplitude"] = math.exp(d["amplitude"]) if "amplitude" in d else 1.0
-        return vals
-
-    def closure_of(vals):
-        rho0d3 = c0.rho0d3
-        lambda0 = vals["delta"] ** 2 * vals["eps0"] * rho0d3 / 2
-        return c0.with_(eta0=1.0, eta1=vals["eta1"], beta=vals["beta"], lambda0=lambda0,
-                        eps0=vals["eps0"], ell=vals["ell"])
-
-    cache = {}
-    failures: list[str] = []
-
-    def model(p):
-        key = tuple(np.round(p, 14))
-        if key in cache:
-            return cache[key]
-        try:
-            vals = unpack(p)
-            cl = closure_of(vals)
-            r = solve_cell(cl, vals["U_over_c"], height, inner_radius=inner_radius, scan=False)
-        except (ConvergenceError, InvalidParameterError, OverflowError, FloatingPointError) as exc:
-            # one trial point the inner solver cannot do (an optimizer excursion to an
-            # extreme closure) is a bad point, not the end of the fit
-            failures.append(f"{type(exc).__name__}: {exc}")
-            r = None
-        if r is None or not r.success:
-            if r is not None:
-                failures.append(r.message)
-            cache[key] = None
-            return None
-        cache[key] = (r.sample(y, "velocity"), r.sample(y, "fluctuation"), r.friction)
-        return cache[key]
-
-    def resid(p):
-        out = model(p)
-        n_extra = 1 if friction is not None else 0
-        if out is None:
-            return np.full(2 * len(y) + n_extra, 1e3)
-        V, s, mu = out
-        vals = unpack(p)
-        rv = (vals["c"] * V - v) / ve
-        rd = (vals["c"] * vals["amplitude"] * s - dv) / de
-        res = [rv, rd]
-        if friction is not None:
-            res.append(np.array([(mu - friction[0]) / friction[1]]))
-        return np.concatenate(res)
-
-    p0 = [math.log(c0.delta), math.log(c0.ell / c0.delta - 1), math.log(c0.beta - 1),
-          math.log(c0.eta1 / c0.eta0), math.log(U_over_c), math.log(c_guess)]
-    if friction is not None:
-        p0.append(math.log(c0.eps0))
-    if free_amplitude:
-        p0.append(0.0)
+    prob = _Problem(y, v, dv, ve, de, friction=friction, start=start or Closure(),
+                    inner_radius=inner_radius, height=height, free_amplitude=free_amplitude)
+    names, unpack, closure_of, model, resid = (prob.names, prob.unpack, prob.closure_of,
+                                               prob.model, prob.resid)
+    failures, cache = prob.failures, prob.cache
+    p0 = prob.start_point(U_over_c)
     sol = least_squares(resid, np.array(p0), method="trf", x_scale="jac", diff_step=1e-5,
                         max_nfev=400)
     if model(sol.x) is None:
