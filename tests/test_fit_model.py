@@ -1,18 +1,22 @@
 """Full-model fit: recovery on synthetic exact profiles, identifiability, errors, CLI."""
 
 import json
+import math
 
 import numpy as np
 import pandas as pd
 import pytest
 
+import granshear.fit_model as fm
 from granshear.cli import main
 from granshear.errors import InputDataError
 from granshear.fit_model import fit_closure
 from granshear.model import Closure, solve_cell
+from granshear.model.cell import _default_order
 
 TRUE = Closure(beta=1.75, eta1=1.0, ell=6.0)
 H, U, C = 16.0, 0.5, 0.8   # C: speed unit c in "d/frame"
+START = Closure(beta=1.5, ell=7.0, eta1=0.5)
 
 
 def synthetic(rng, noise=1.0):
@@ -27,44 +31,108 @@ def synthetic(rng, noise=1.0):
                          "v_err": ve, "dv_perp_err": de}), r
 
 
-def test_recovers_the_constrained_parameters_and_flags_the_degenerate_ones(rng):
-    table, r = synthetic(rng)
-    f = fit_closure(table, height=H, start=Closure(beta=1.5, ell=7.0, eta1=0.5), U_over_c=0.3)
+@pytest.fixture(scope="module")
+def noisy_fit():
+    """The noisy synthetic cell fitted from a start away from the truth (shared: ~2 s)."""
+    table, _ = synthetic(np.random.default_rng(20011307))
+    return table, fit_closure(table, height=H, start=START, U_over_c=0.3)
+
+
+
+def test_recovers_the_constrained_parameters_and_flags_the_degenerate_ones(noisy_fit):
+    _, f = noisy_fit
     assert f.success and 0.3 < f.chi2_dof < 3
-    # delta and ell are recovered within 3 standard errors (whether those errors are
-    # small, and the two flagged constrained, depends on the end point: the xfail below)
-    for k, truth in (("delta", TRUE.delta), ("ell", TRUE.ell)):
+    # delta, ell and beta are recovered within 3 standard errors
+    for k, truth in (("delta", TRUE.delta), ("ell", TRUE.ell), ("beta", TRUE.beta)):
+        assert f.constrained[k]
         assert abs(f.values[k] - truth) < 3 * f.stderr[k]
-    # beta is only loosely constrained by 2 % noise (its excess beta - 1 enters through
-    # the thin band near the wall; sigma ~ 0.4 here, so a 3-sigma check would accept
-    # 0.55-2.95): its recovery is tested on exact profiles below
-    # eta1, U/c and c trade off along one direction (the near-scale-invariance of the
-    # x^(beta-1)/eta1 regime): the fit must say these are not constrained
+    # eta1, U/c and c trade off along one direction (the exact scale invariance below):
+    # the fit must say these are not constrained, with no finite error
     for k in ("eta1", "U_over_c", "c"):
-        assert not f.constrained[k]
+        assert not f.constrained[k] and f.stderr[k] == np.inf
     w = f.weakest
     assert abs(w["eta1"]) + abs(w["U_over_c"]) + abs(w["c"]) > 0.99 * sum(map(abs, w.values()))
     assert f.singular_values[-1] < 1e-3 * f.singular_values[0]
-    # the product U = (U/c) c is measured, though
+    # the product U = (U/c) c is measured, though, and its error is finite
+    u = f.extra["combinations"]["U"]
     assert f.values["U_over_c"] * f.values["c"] == pytest.approx(U * C, rel=0.05)
+    assert u["value"] == pytest.approx(U * C, rel=0.05) and abs(u["value"] - U * C) < 3 * u["stderr"]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "the standard errors of delta and ell carry the noise of the weakest direction of the "
-    "finite-difference Jacobian (S_min/S_max 2.5e-9 .. 3e-8, the degenerate eta1-U/c-c "
-    "valley): starts 1e-9 apart (U_over_c = 0.3, 0.3 (1 + 1e-9), 0.3 (1 +- 1e-7)) end at "
-    "eta1 = 1.44, 7.81, 82.4, 2.9e-4 with the same chi2/dof 1.16183066 and stderr(delta) "
-    "0.175, 0.117, 0.088, 0.085 (ell 1.28, 0.53, 0.43, 0.43; ell not flagged constrained "
-    "at the first); the bounds 3 % / 10 % held "
-    "at the end point before session 19's quadrature change moved solve_cell's initial "
-    "guess by 1e-15"))
-def test_constrained_parameters_have_small_errors(rng):
-    table, _ = synthetic(rng)
-    f = fit_closure(table, height=H, start=Closure(beta=1.5, ell=7.0, eta1=0.5), U_over_c=0.3)
-    # delta 1.8 %, ell 7 % at the end point the fit reached before (eta1 = 1.2e-4)
-    for k, truth, rel in (("delta", TRUE.delta, 0.03), ("ell", TRUE.ell, 0.10)):
+def test_the_degenerate_direction_is_an_exact_symmetry_and_is_reported(noisy_fit):
+    """With eta0 = 1, eta1 -> k^(2 (beta - 1)) eta1 and U -> k U scale the velocity and
+    fluctuation profiles by k and leave the friction alone (x -> k^2 x leaves
+    psi = x^(beta-1)/(eta1 + x^(beta-1)) unchanged): measured 1e-12.  So the fit's
+    unresolved direction is (2 (beta-1), 1, -1) in (ln eta1, ln U/c, ln c), exactly."""
+    r0 = solve_cell(TRUE, U, H)
+    y = np.linspace(0.0, H, 9)
+    for k in (0.1, 3.0):
+        r = solve_cell(TRUE.with_(eta1=TRUE.eta1 * k ** (2 * (TRUE.beta - 1))), k * U, H)
+        assert np.abs(r.sample(y, "velocity") / k - r0.sample(y, "velocity")).max() < 1e-9
+        assert np.abs(r.sample(y, "fluctuation") / k - r0.sample(y, "fluctuation")).max() < 1e-9
+        assert r.friction == pytest.approx(r0.friction, rel=1e-9)
+    _, f = noisy_fit
+    (d,) = f.extra["unconstrained_directions"]
+    b2 = 2 * (f.values["beta"] - 1)
+    assert d["eta1"] / d["U_over_c"] == pytest.approx(b2, rel=1e-3)
+    assert d["c"] / d["U_over_c"] == pytest.approx(-1, rel=1e-3)
+    assert max(abs(d[k]) for k in ("delta", "ell_over_delta", "beta")) < 1e-4
+    assert "exact scale invariance" in f.extra["unconstrained_note"][0]
+    assert f.extra["rank"] == 5 and "Richardson" in f.extra["error_method"]
+
+
+def test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped(noisy_fit):
+    """Session 19: starts 1e-9 apart ended at eta1 = 1.44 and 7.81 (and 82, 3e-4) with the
+    same chi2 and stderr(delta) 0.175 / 0.117 (0.088, 0.085), beta 0.07 / 0.36: the
+    forward-difference Jacobian's error (3e-3) swamped the unresolved direction.  Now the
+    errors agree to 1e-4 (measured 1e-5), and along the valley too."""
+    table, f = noisy_fit
+    g = fit_closure(table, height=H, start=START, U_over_c=0.3 * (1 + 1e-9))
+    assert abs(math.log(g.values["eta1"] / f.values["eta1"])) > 0.1  # another end point
+    assert g.chi2_dof == pytest.approx(f.chi2_dof, rel=1e-6)
+    for k in ("delta", "ell", "beta"):
+        assert g.stderr[k] == pytest.approx(f.stderr[k], rel=1e-2), k
+    # translate the optimum along the exact symmetry by eta1 x e^(+-4.6) and recompute
+    prob, x = f._problem, f._x
+    null = np.zeros(len(x))
+    b2 = 2 * (f.values["beta"] - 1)
+    for name, c in (("eta1", b2), ("U_over_c", 1.0), ("c", -1.0)):
+        null[prob.names.index(name)] = c
+    n = _default_order(f.closure, H)
+    ref = None
+    for t in (-3.0, 0.0, 3.0):
+        xt = x + t * null
+        assert prob.resid(xt, n) == pytest.approx(prob.resid(x, n), abs=1e-7)
+        lin = fm._linearized(lambda p: prob.resid(p, n), xt)
+        sd = np.sqrt(np.diag(lin["cov"]))[:3]
+        assert lin["rank"] == 5
+        ref = sd if ref is None else ref
+        np.testing.assert_allclose(sd, ref, rtol=1e-2)
+
+
+def test_constrained_parameters_have_small_errors(noisy_fit):
+    """Was an xfail (the errors carried the Jacobian's noise): delta 1.3 %, ell 6.7 %,
+    beta 3.6 % of beta - 1 now, wherever the fit stops."""
+    _, f = noisy_fit
+    for k, truth, rel in (("delta", TRUE.delta, 0.03), ("ell", TRUE.ell, 0.10),
+                          ("beta", TRUE.beta, 0.06)):
         assert f.constrained[k]
         assert f.stderr[k] < rel * truth, (k, f.stderr[k])
+
+
+def test_linearized_errors_agree_with_the_profile_likelihood(noisy_fit):
+    """The profile likelihood (all other parameters refitted, delta chi2 = 1) is the
+    reference.  At this fit (5-point grids over +-2 sigma, 2026-12-16): delta +-0.062
+    against 0.061 linearized, ell -0.32/+0.37 against 0.40 (the ell profile is skewed:
+    ell - delta is 1.3 d), beta -0.057/+0.085 against 0.064."""
+    _, f = noisy_fit
+    for k, tol in (("delta", 0.10), ("ell", 0.25)):
+        sd = f.stderr[k]
+        p = f.profile(k, values=f.values[k] + sd * np.array([-1.5, 1.5]))
+        lo, hi = p["interval"]
+        assert lo < f.values[k] < hi
+        assert p["stderr_profile"] == pytest.approx(sd, rel=tol), k
+        assert np.all(p["delta_chi2"] > -1e-6)
 
 
 def test_exact_profiles_are_recovered_exactly(rng):

@@ -31,6 +31,7 @@ from scipy.optimize import least_squares
 
 from .errors import ConvergenceError, InvalidParameterError
 from .model import Closure, solve_cell
+from .model.cell import _default_order
 
 __all__ = ["ClosureFit", "fit_closure"]
 
@@ -74,6 +75,77 @@ class ClosureFit:
     success: bool
     message: str
     extra: dict = field(default_factory=dict)
+    _problem: object = field(default=None, repr=False, compare=False)
+    _x: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _chi2_scale: float = field(default=1.0, repr=False, compare=False)
+
+    def profile(self, name: str, values=None, *, span: float = 2.0, n: int = 5) -> dict:
+        """Profile likelihood of one parameter: all the others refitted at each value.
+
+        The reference for the linearized ``stderr``: the interval where
+        ``chi2 - chi2_min`` stays below ``chi2_dof`` when the profiles had no errors
+        (the covariance was rescaled), else below 1.
+
+        Parameters
+        ----------
+        name : {"delta", "ell", "beta", "eps0", "amplitude"}
+            The parameter (natural units: ``delta``, ``ell`` in d).
+        values : array_like, optional
+            Where to refit; default ``n`` values spread over ``value +- span stderr``.
+        span : float
+            Half-width of the default grid in linearized standard errors.
+        n : int
+            Points of the default grid.
+
+        Returns
+        -------
+        dict
+            ``values``, ``delta_chi2`` (arrays), ``threshold``, ``interval`` (``lo``, ``hi``:
+            the crossings of ``threshold`` by linear interpolation of
+            ``sign * sqrt(delta_chi2)``, None where the grid does not reach it),
+            ``stderr_profile`` (half the interval's width), ``stderr_linearized``.
+        """
+        if self._problem is None:
+            raise InvalidParameterError("profile needs the fit object itself (not one read "
+                                        "back from JSON)")
+        if name not in _PROFILED or name not in self.values:
+            msg = (f"profile: name must be one of {sorted(k for k in _PROFILED if k in self.values)}"
+                   f" (the degenerate eta1, U_over_c and c have no profile), got {name!r}")
+            raise InvalidParameterError(msg)
+        best, sd = self.values[name], self.stderr[name]
+        if values is None:
+            if not math.isfinite(sd):
+                msg = f"profile: {name} has no finite stderr; pass values=[...] to scan it"
+                raise InvalidParameterError(msg)
+            values = best + sd * np.linspace(-span, span, int(n))
+        values = np.asarray(values, dtype=float)
+        if values.ndim != 1 or values.size < 1 or not np.all(np.isfinite(values)):
+            raise InvalidParameterError("profile: values must be a 1-d array of finite numbers")
+        # chi2 is flat along the unresolved directions: hold the largest coordinate of each
+        # (the refits then cannot wander along the valley; same minimum, fewer steps)
+        names = self._problem.names
+        hold = [names.index(max(d, key=lambda k: abs(d[k])))
+                for d in self.extra.get("unconstrained_directions", [])]
+        chi2 = _profile_chi2(self._problem, self._x, name, values, hold)
+        chi2_min = min(float(self.residuals @ self.residuals), float(np.nanmin(chi2)))
+        dchi2 = chi2 - chi2_min
+        thr = self._chi2_scale
+        z = np.sign(values - best) * np.sqrt(np.clip(dchi2, 0, None) / thr)
+        lo = hi = None
+        # the optimum itself is the grid's zero (no refit needed)
+        xs, zs = np.append(values, best), np.append(z, 0.0)
+        order = np.argsort(xs, kind="stable")
+        xs, zs = xs[order], zs[order]
+        for i in range(len(xs) - 1):
+            if np.isfinite(zs[i]) and np.isfinite(zs[i + 1]):
+                if zs[i] <= -1 < zs[i + 1]:
+                    lo = float(xs[i] + (-1 - zs[i]) * (xs[i + 1] - xs[i]) / (zs[i + 1] - zs[i]))
+                if zs[i] < 1 <= zs[i + 1]:
+                    hi = float(xs[i] + (1 - zs[i]) * (xs[i + 1] - xs[i]) / (zs[i + 1] - zs[i]))
+        return {"parameter": name, "best": best, "values": values, "delta_chi2": dchi2,
+                "threshold": thr, "interval": (lo, hi),
+                "stderr_profile": None if lo is None or hi is None else (hi - lo) / 2,
+                "stderr_linearized": sd}
 
     def as_dict(self) -> dict:
         return {"values": self.values, "stderr": self.stderr, "constrained": self.constrained,
@@ -179,6 +251,161 @@ class _Problem:
         return p0
 
 
+
+#: central-difference steps of the covariance's Jacobian in the (log) fit coordinates:
+#: J(h) and J(h/2) give the Richardson value (error O(h^4)) and an error estimate
+#: |J(h/2) - J(h)|/3 of J(h/2), an upper bound for the extrapolated one (measured on the
+#: synthetic cell at the optimum: 1.7e-4 at h = 2.5e-3, while the model's own rounding
+#: noise, 1e-10 in the residuals, adds only 1e-7)
+_JAC_STEP = 2.5e-3
+#: a singular value is resolved when it exceeds this multiple of the Jacobian's error
+#: (Weyl: the error moves each singular value by at most that spectral norm)
+_RESOLVED = 10.0
+#: error of scipy's forward-difference Jacobian (diff_step 1e-5) relative to its norm,
+#: measured against the Richardson one at four optima of the synthetic cell: 0.8-1.4e-5
+_FORWARD_ERROR = 1e-4
+
+
+def _central_jacobian(f, x, h):
+    cols = []
+    for i in range(len(x)):
+        e = np.zeros_like(x)
+        e[i] = h
+        lo, hi = f(x - e), f(x + e)
+        if lo is None or hi is None:
+            return None
+        cols.append((hi - lo) / (2 * h))
+    return np.array(cols).T
+
+
+def _linearized(resid, x):
+    """Covariance of the transformed parameters from an accurate Jacobian, truncated to the
+    directions the Jacobian resolves (see the module docstring)."""
+    x = np.asarray(x, float)
+    for h in (_JAC_STEP, _JAC_STEP / 8):  # smaller when a stencil point has no steady state
+        jh = _central_jacobian(resid, x, h)
+        jh2 = None if jh is None else _central_jacobian(resid, x, h / 2)
+        if jh2 is not None:
+            break
+    else:
+        return None
+    out = _linearized_from((4 * jh2 - jh) / 3, float(np.linalg.norm(jh2 - jh, 2) / 3))
+    out["step"] = h
+    return out
+
+
+def _linearized_from(J, err):
+    """Truncated covariance of a Jacobian ``J`` whose error has spectral norm ``err``."""
+    _, S, Vt = np.linalg.svd(J, full_matrices=False)
+    keep = S > _RESOLVED * err
+    r = int(keep.sum())
+    cov = Vt[:r].T @ np.diag(1.0 / S[:r] ** 2) @ Vt[:r]
+    null = Vt[r:]
+    weight = np.sqrt((null ** 2).sum(axis=0))
+    # Wedin: the unresolved subspace itself is known only to an angle ~ err / S_r, so a
+    # parameter's share of it below (a multiple of) that is noise, above it is real
+    noise = _RESOLVED * err / S[r - 1] if r else 1.0
+    return {"J": J, "S": S, "Vt": Vt, "cov": cov, "rank": r, "jacobian_error": err, "step": None,
+            "null": null, "in_null": weight > noise, "null_weight": weight,
+            "null_noise": noise}
+
+
+
+_ERROR_METHOD = (
+    "linearized: Jacobian by central differences with Richardson extrapolation (steps "
+    f"{_JAC_STEP:g}, {_JAC_STEP / 2:g} in the log coordinates) at fixed collocation order; "
+    f"covariance truncated to the singular values above {_RESOLVED:g} x the Jacobian's "
+    "estimated error; a parameter with a share of a truncated direction has stderr inf "
+    "(JSON null); checked against the profile likelihood (ClosureFit.profile)")
+
+
+def _combinations(x, names, cov, null):
+    """Invariant combinations of the degenerate parameters, with their linearized errors:
+    the wall speed ``U = (U/c) c`` in the profiles' unit and ``eta1 / (U/c)**(2 (beta - 1))``
+    (``eta1`` with temperatures in units of ``m U^2``)."""
+    d = dict(zip(names, x))
+    b = math.exp(d["beta"])
+    out = {}
+    for key, value, grad in (
+            ("U", math.exp(d["U_over_c"] + d["c"]), {"U_over_c": 1.0, "c": 1.0}),
+            ("eta1/(U/c)^(2(beta-1))", math.exp(d["eta1"] - 2 * b * d["U_over_c"]),
+             {"eta1": 1.0, "U_over_c": -2 * b, "beta": -2 * b * d["U_over_c"]})):
+        g = np.array([grad.get(n, 0.0) for n in names])
+        g_null = float(np.abs(null @ g).max()) if len(null) else 0.0
+        sd = math.sqrt(float(g @ cov @ g)) if g_null < 1e-3 * np.linalg.norm(g) else math.inf
+        out[key] = {"value": value, "stderr": value * sd}
+    return out
+
+
+def _describe(unresolved, vals):
+    """One sentence per unconstrained direction, naming the exact symmetry when it is it."""
+    out = []
+    b2 = 2 * (vals["beta"] - 1)
+    for v in unresolved:
+        big = {k: c for k, c in v.items() if abs(c) > 1e-3}
+        ref = v.get("U_over_c") or max(big.values(), key=abs)
+        text = " : ".join(f"ln {k}" for k in big) + " = " + " : ".join(
+            f"{c / ref:.3g}" for c in big.values())
+        if (set(big) == {"eta1", "U_over_c", "c"} and abs(v["c"] + v["U_over_c"]) < 1e-3
+                and abs(v["eta1"] / v["U_over_c"] - b2) < 1e-2 * b2):
+            text = ("ln eta1 : ln U_over_c : ln c = 2 (beta - 1) : 1 : -1 "
+                    f"(2 (beta - 1) = {b2:.3g}), the model's exact scale invariance "
+                    "eta1 -> k^(2 (beta - 1)) eta1, U/c -> k U/c, c -> c/k with eta0 = 1: "
+                    "only U = (U/c) c and eta1/(U/c)^(2 (beta - 1)) are measured")
+        out.append(text)
+    return out
+
+
+
+#: parameters with a profile likelihood, and how a value of each sets the fit coordinate
+_PROFILED = ("delta", "ell", "beta", "eps0", "amplitude")
+
+
+def _profile_chi2(prob, x, name, values, hold=()):
+    """chi2 with ``name`` held at each of ``values`` and the other coordinates (but those
+    in ``hold``, kept at ``x``) refitted."""
+    names = prob.names
+    i = names.index("ell_over_delta" if name == "ell" else name)
+    free = [j for j in range(len(names)) if j != i and j not in hold]
+    out = np.full(len(values), np.nan)
+    best = prob.unpack(x)[name]
+    above = [k for k in np.argsort(values) if values[k] >= best]
+    below = [k for k in np.argsort(values)[::-1] if values[k] < best]
+    for side in (above, below):  # outward from the optimum, each refit starting at the last
+        start = np.asarray(x, float)[free]
+        for k in side:
+            start = _refit_at(prob, x, free, i, name, values[k], start, out, k)
+    return out
+
+
+def _refit_at(prob, x, free, i, name, value, start, out, k):
+    """One point of the profile: ``out[k]`` = the minimum chi2; returns the refit."""
+    names = prob.names
+
+    def full(q):
+        p = np.array(x, dtype=float)
+        p[free] = q
+        if name == "ell":  # ell held, delta free: ell/delta - 1 follows delta
+            excess = value / math.exp(p[names.index("delta")]) - 1
+            p[i] = math.log(excess) if excess > 0 else math.nan
+        elif name == "beta":
+            p[i] = math.log(value - 1) if value > 1 else math.nan
+        else:
+            p[i] = math.log(value) if value > 0 else math.nan
+        return p
+
+    def r(q):
+        p = full(q)
+        if not np.all(np.isfinite(p)):
+            return np.full(2 * len(prob.y) + (prob.friction is not None), 1e3)
+        return prob.resid(p)
+
+    sol = least_squares(r, start, method="trf", x_scale="jac", diff_step=1e-5,
+                        max_nfev=200)
+    out[k] = float(sol.fun @ sol.fun)
+    return sol.x
+
+
 def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "perp",
                 friction: tuple[float, float] | None = None, inner_radius: float | None = None,
                 free_amplitude: bool = False, start: Closure | None = None,
@@ -230,14 +457,26 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
                         max_nfev=400)
     if model(sol.x) is None:
         raise ConvergenceError("fit_closure: the model has no steady state at the optimum")
-    J = sol.jac
     dof = max(1, len(sol.fun) - len(names))
     chi2_dof = float(sol.fun @ sol.fun / dof)
-    U_, S, Vt = np.linalg.svd(J, full_matrices=False)
-    cov = Vt.T @ np.diag(1.0 / np.maximum(S, S[0] * 1e-14) ** 2) @ Vt
+    n_order = _default_order(closure_of(unpack(sol.x)), height)
+    lin = _linearized(lambda p: None if model(p, n_order) is None else resid(p, n_order),
+                      sol.x)
+    if lin is None:  # fall back on the optimizer's forward differences, and say so
+        lin = _linearized_from(sol.jac, _FORWARD_ERROR * np.linalg.norm(sol.jac, 2))
+        lin["method"] = ("linearized: the optimizer's forward-difference Jacobian (the "
+                         "Richardson stencil met a closure without a steady state); covariance "
+                         f"truncated to the singular values above {_RESOLVED:g} x "
+                         f"{_FORWARD_ERROR:g} of its norm")
+        warnings.append("the model had no steady state at a point of the covariance's "
+                        "difference stencil: the errors come from the optimizer's forward-"
+                        "difference Jacobian (step 1e-5, error ~1e-5 of its norm) and are "
+                        "less reliable")
+    S, Vt, cov = lin["S"], lin["Vt"], lin["cov"]
     if no_errors:  # the assumed 2 % errors set no scale: the scatter does
         cov = cov * chi2_dof
     sd_t = np.sqrt(np.diag(cov))
+    sd_t[lin["in_null"]] = math.inf  # moves along an unresolved direction: no finite error
     vals = unpack(sol.x)
     # back to natural units (delta method on the transforms)
     d = dict(zip(names, sol.x))
@@ -257,17 +496,25 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
         ("U_over_c", "U_over_c"), ("c", "c"), ("eps0", "eps0"), ("amplitude", "amplitude"))
         if t in sd}
     weakest = dict(zip(names, Vt[-1].tolist()))
+    unresolved = [dict(zip(names, np.round(v, 6).tolist())) for v in lin["null"]]
+    combos = _combinations(sol.x, names, cov, lin["null"])
     cl = closure_of(vals)
     msg = sol.message
     extra = {"warnings": warnings, "pressure_note":
              "P = m rho0 c^2 with c in the profiles' speed unit (per grain mass and d^3)",
-             "n_bins": int(len(y)), "nfev": int(sol.nfev),
+             "n_bins": len(y), "nfev": int(sol.nfev),
              "failed_inner_solves": len(failures),
-             "first_failure": failures[0] if failures else None}
+             "first_failure": failures[0] if failures else None,
+             "error_method": lin.get("method", _ERROR_METHOD),
+             "jacobian_error": lin["jacobian_error"], "jacobian_step": lin["step"],
+             "rank": lin["rank"], "unconstrained_directions": unresolved,
+             "unconstrained_note": _describe(unresolved, vals),
+             "combinations": combos}
     if failures:
         warnings.append(f"{len(failures)} of {len(cache)} trial closures had no steady state or "
                         f"the inner solve failed (treated as bad points); first: {failures[0]}")
     return ClosureFit(values=values, stderr=stderr, constrained=constrained, covariance=cov,
                       names=names, singular_values=S, weakest=weakest, chi2_dof=chi2_dof,
                       closure=cl, residuals=sol.fun, success=bool(sol.success), message=msg,
-                      extra=extra)
+                      extra=extra, _problem=prob, _x=np.array(sol.x),
+                      _chi2_scale=chi2_dof if no_errors else 1.0)
