@@ -332,7 +332,7 @@ def _combinations(x, names, cov, null):
              {"eta1": 1.0, "U_over_c": -2 * b, "beta": -2 * b * d["U_over_c"]})):
         g = np.array([grad.get(n, 0.0) for n in names])
         g_null = float(np.abs(null @ g).max()) if len(null) else 0.0
-        sd = math.sqrt(float(g @ cov @ g)) if g_null < 1e-3 * np.linalg.norm(g) else math.inf
+        sd = math.sqrt(max(0.0, float(g @ cov @ g))) if g_null < 1e-3 * np.linalg.norm(g) else math.inf
         out[key] = {"value": value, "stderr": value * sd}
     return out
 
