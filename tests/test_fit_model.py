@@ -56,7 +56,8 @@ def test_recovers_the_constrained_parameters_and_flags_the_degenerate_ones(noisy
     # the product U = (U/c) c is measured, though, and its error is finite
     u = f.extra["combinations"]["U"]
     assert f.values["U_over_c"] * f.values["c"] == pytest.approx(U * C, rel=0.05)
-    assert u["value"] == pytest.approx(U * C, rel=0.05) and abs(u["value"] - U * C) < 3 * u["stderr"]
+    assert u["value"] == pytest.approx(U * C, rel=0.05)
+    assert abs(u["value"] - U * C) < 3 * u["stderr"]
 
 
 def test_the_degenerate_direction_is_an_exact_symmetry_and_is_reported(noisy_fit):

@@ -109,7 +109,8 @@ class ClosureFit:
             raise InvalidParameterError("profile needs the fit object itself (not one read "
                                         "back from JSON)")
         if name not in _PROFILED or name not in self.values:
-            msg = (f"profile: name must be one of {sorted(k for k in _PROFILED if k in self.values)}"
+            ok = sorted(k for k in _PROFILED if k in self.values)
+            msg = (f"profile: name must be one of {ok}"
                    f" (the degenerate eta1, U_over_c and c have no profile), got {name!r}")
             raise InvalidParameterError(msg)
         best, sd = self.values[name], self.stderr[name]
@@ -332,7 +333,8 @@ def _combinations(x, names, cov, null):
              {"eta1": 1.0, "U_over_c": -2 * b, "beta": -2 * b * d["U_over_c"]})):
         g = np.array([grad.get(n, 0.0) for n in names])
         g_null = float(np.abs(null @ g).max()) if len(null) else 0.0
-        sd = math.sqrt(max(0.0, float(g @ cov @ g))) if g_null < 1e-3 * np.linalg.norm(g) else math.inf
+        invariant = g_null < 1e-3 * np.linalg.norm(g)
+        sd = math.sqrt(max(0.0, float(g @ cov @ g))) if invariant else math.inf
         out[key] = {"value": value, "stderr": value * sd}
     return out
 
