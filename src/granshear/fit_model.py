@@ -6,20 +6,49 @@ through ``U/c`` with ``c = (P/(m rho0))**0.5``: the loss coefficient ``eps0``
 cancels from ``tau = rho0 d^3 mu^2/eps0 = kappa x0/Psi(x0)``.  Because the model's
 temperature is ``T = m deltaV^2``, the measured fluctuations and the measured
 mean velocity share one unknown speed unit ``c`` (in the measurement's units, e.g.
-d/frame): fitting both with one scale ``c`` measures it, and with it the
-pressure ``P = m rho0 c^2``.  A measured friction ``sigma/P`` adds the product
+d/frame), fitted as one scale.  A measured friction ``sigma/P`` adds the product
 ``eps0 eta0`` (``eta0`` is fixed to 1; only ``eps0 eta0`` is identifiable).
+
+One direction is not identifiable at all.  With ``eta0 = 1`` the viscosity enters
+through ``psi(x) = x^(beta-1)/(eta1 + x^(beta-1))``, unchanged by ``x -> k^2 x``,
+``eta1 -> k^(2 (beta-1)) eta1``; the heat balance is homogeneous in ``T``, so the
+cell at ``(k^(2 (beta-1)) eta1, k U/c)`` has ``k`` times the velocity and fluctuation
+profiles (in units of ``c``) and the same friction (measured: 1e-12).  Profiles in
+measured units are therefore invariant under ``eta1 -> k^(2 (beta-1)) eta1``,
+``U/c -> k U/c``, ``c -> c/k``: an exact symmetry, with or without a measured
+friction or a free amplitude.  ``eta1``, ``U/c`` and ``c`` (hence the pressure
+``P = m rho0 c^2``) are not measured; ``U = (U/c) c`` and
+``eta1/(U/c)^(2 (beta-1))`` (``eta1`` with temperatures in units of ``m U^2``) are,
+and are reported in ``extra["combinations"]``.  The optimizer ends anywhere along
+this valley (starts ``1e-9`` apart: ``eta1`` from 3e-4 to 82, same chi2).
 
 Parameters are fitted in transformed coordinates (``ln delta``,
 ``ln(ell/delta - 1)``, ``ln(beta - 1)``, ``ln(eta1/eta0)``, ``ln(U/c)``,
 ``ln c``, optionally ``ln eps0`` and a free fluctuation amplitude ``ln A``) by
-weighted least squares on :func:`granshear.model.solve_cell`; the covariance
-comes from the Jacobian at the optimum.  Which parameters the data constrain is
-read from the singular values of the weighted Jacobian: a parameter is
-*constrained* when its relative standard error is below ``0.5``; the
-singular-value spectrum and the weakest direction are reported too.
-"""
+weighted least squares on :func:`granshear.model.solve_cell`.
 
+Errors.  The covariance is the inverse of ``J^T J`` with ``J`` the weighted Jacobian
+at the optimum, computed anew (not the optimizer's forward differences, step 1e-5,
+whose error, 3-7e-3 in spectral norm, is a thousand times the singular value of the
+symmetry direction and leaked into every error: ``stderr(delta)`` 0.085-0.175 from
+one start, now 0.0612 at each end point): central differences at steps 2.5e-3 and
+1.25e-3 in the log coordinates, at the optimum's collocation order, combined by
+Richardson extrapolation; ``|J(h/2) - J(h)|/3`` estimates the error (1.7e-4 at the
+test cell; the model's rounding noise adds 1e-7).  Singular values below 10 times
+that error are not resolved (the symmetry's is 1e-9, the next 1.4-3): the
+covariance is the pseudo-inverse on the resolved directions, the unresolved ones are
+reported (``extra["unconstrained_directions"]``, with a sentence each), and a
+parameter with a share of them above the noise of the subspace (Wedin: 10 x error /
+smallest kept singular value) gets ``stderr = inf`` (JSON null) and is not
+*constrained*.  For the others (``delta``, ``ell``, ``beta``, ``eps0``, ``A``) the
+truncation is exactly the profile over the symmetry; :meth:`ClosureFit.profile`
+gives the profile likelihood of one of them (all others refitted, ``delta chi2 =
+1``), the reference the linearized errors are checked against (test cell: delta
++-0.062 against 0.061, ell -0.32/+0.37 against 0.40, beta -0.057/+0.085 against
+0.064).  A parameter is *constrained* when its relative standard error (of the
+excess ``ell/delta - 1``, ``beta - 1``) is below ``0.5`` and it does not move along
+an unresolved direction.
+"""
 from __future__ import annotations
 
 import math
@@ -46,15 +75,26 @@ class ClosureFit:
     ----------
     values, stderr : dict
         Best-fit value and standard error of each parameter (natural units:
-        ``delta``, ``ell`` in d; ``c`` in the profiles' speed unit).
+        ``delta``, ``ell`` in d; ``c`` in the profiles' speed unit).  ``stderr`` is
+        ``inf`` for a parameter that moves along an unresolved direction (``eta1``,
+        ``U_over_c``, ``c``: the exact symmetry of the module docstring).
     constrained : dict of bool
-        ``stderr/value < 0.5`` (for ``ell`` the excess ``ell/delta - 1``).
+        ``stderr/value < 0.5`` (for ``ell`` the excess ``ell/delta - 1``) and a finite
+        ``stderr``.
     covariance : ndarray
-        Of the transformed parameters (order ``names``).
+        Of the transformed parameters (order ``names``): the pseudo-inverse of
+        ``J^T J`` on the resolved directions.
     names : list of str
     singular_values : ndarray
-        Of the weighted Jacobian, largest first; ``weakest`` is the right
-        singular vector of the smallest.
+        Of the weighted (Richardson) Jacobian, largest first; ``weakest`` is the
+        right singular vector of the smallest.
+    extra : dict
+        Diagnostics, written to the JSON with the rest: ``error_method``,
+        ``jacobian_error`` (spectral norm), ``jacobian_step``, ``rank`` (resolved
+        directions), ``unconstrained_directions`` (unit vectors in the coordinates
+        ``names``), ``unconstrained_note`` (one sentence each), ``combinations``
+        (``U`` and ``eta1/(U/c)^(2(beta-1))``, each ``value`` and ``stderr``),
+        ``warnings``, ``n_bins``, ``nfev``, ``failed_inner_solves``.
     chi2_dof : float
     closure : Closure
         The best-fit closure (``eta0 = 1``).
@@ -433,6 +473,22 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
         Starting coefficients (default ``Closure()``).
     U_over_c : float
         Starting wall speed in model units.
+
+    Returns
+    -------
+    ClosureFit
+        Values, linearized errors from the Richardson Jacobian truncated to its resolved
+        directions, the unresolved directions named; ``fit.profile(name)`` for the
+        profile likelihood of ``delta``, ``ell``, ``beta`` (``eps0``, ``amplitude``).
+
+    Raises
+    ------
+    InvalidParameterError
+        Bad ``height`` or ``friction``.
+    InputDataError
+        Too few usable bins or missing columns.
+    ConvergenceError
+        No steady state at the optimum.
     """
     height = float(height)
     if not height > 0:
