@@ -171,13 +171,26 @@ def test_too_few_bins_and_missing_columns():
         fit_closure(pd.DataFrame({"y": [1.0]}), height=16.0)
 
 
-def test_cli_writes_json_with_constraints(tmp_path, rng):
+def test_cli_writes_json_with_constraints(tmp_path, rng, capsys):
     table, _ = synthetic(rng)
     prof = tmp_path / "profiles.csv"
     table.to_csv(prof, index=False)
     out = tmp_path / "closure_fit.json"
-    assert main(["fit-model", str(prof), "--height", "16", "-o", str(out)]) == 0
+    assert main(["fit-model", str(prof), "--height", "16", "--profile", "eta1",
+                 "-o", str(out)]) == 2
+    assert "--profile" in capsys.readouterr().err and not out.exists()
+    assert main(["fit-model", str(prof), "--height", "16", "--profile", "delta",
+                 "-o", str(out)]) == 0
+    err = capsys.readouterr().err
     data = json.loads(out.read_text())
     assert set(data["constrained"]) >= {"delta", "ell", "beta", "eta1", "U_over_c", "c"}
     assert "versions" in data
+    # the degenerate parameters have no number for an error, and the output says why
+    assert data["stderr"]["eta1"] is None and data["stderr"]["delta"] > 0
+    assert "exact scale invariance" in data["unconstrained_note"][0]
+    assert "Richardson" in data["error_method"] and data["rank"] == 5
+    assert data["combinations"]["U"]["stderr"] > 0
+    lo, hi = data["profile"]["delta"]["interval"]
+    assert lo < data["values"]["delta"] < hi
+    assert "unconstrained direction" in err and "profile likelihood [" in err
     assert main(["fit-model", str(prof), "--height", "16", "-o", str(out)]) == 2

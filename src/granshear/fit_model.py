@@ -62,7 +62,7 @@ from .errors import ConvergenceError, InvalidParameterError
 from .model import Closure, solve_cell
 from .model.cell import _default_order
 
-__all__ = ["ClosureFit", "fit_closure"]
+__all__ = ["PROFILED", "ClosureFit", "fit_closure"]
 
 _NAMES = ("delta", "ell_over_delta", "beta", "eta1", "U_over_c", "c")
 
@@ -148,8 +148,8 @@ class ClosureFit:
         if self._problem is None:
             raise InvalidParameterError("profile needs the fit object itself (not one read "
                                         "back from JSON)")
-        if name not in _PROFILED or name not in self.values:
-            ok = sorted(k for k in _PROFILED if k in self.values)
+        if name not in PROFILED or name not in self.values:
+            ok = sorted(k for k in PROFILED if k in self.values)
             msg = (f"profile: name must be one of {ok}"
                    f" (the degenerate eta1, U_over_c and c have no profile), got {name!r}")
             raise InvalidParameterError(msg)
@@ -399,8 +399,8 @@ def _describe(unresolved, vals):
 
 
 
-#: parameters with a profile likelihood, and how a value of each sets the fit coordinate
-_PROFILED = ("delta", "ell", "beta", "eps0", "amplitude")
+#: parameters with a profile likelihood (:meth:`ClosureFit.profile`)
+PROFILED = ("delta", "ell", "beta", "eps0", "amplitude")
 
 
 def _profile_chi2(prob, x, name, values, hold=()):

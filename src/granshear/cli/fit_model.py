@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 import pandas as pd
 
-from ..errors import InputDataError
-from ..fit_model import fit_closure
+from ..errors import InputDataError, InvalidParameterError
+from ..fit_model import PROFILED, fit_closure
 from ..io import check_output, file_fingerprint, sidecar_path, versions, write_json, write_sidecar
 
 __all__ = ["register"]
@@ -25,12 +26,22 @@ def register(sub):
     p.add_argument("--inner-radius", type=float, default=None, help="annular cell radius (d)")
     p.add_argument("--free-amplitude", action="store_true",
                    help="fit the fluctuation scale separately (anisotropic deltaV)")
+    p.add_argument("--profile", default="", metavar="NAMES",
+                   help="comma-separated parameters (delta,ell,beta; eps0, amplitude when "
+                   "fitted) whose profile-likelihood interval (others refitted, "
+                   "delta chi2 = 1, 5 points over +-2 stderr) is added to the JSON under "
+                   "'profile'; each costs about 4 refits")
     p.add_argument("-o", "--output", required=True, help="output JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=_run)
 
 
 def _run(args):
+    names = [n.strip() for n in args.profile.split(",") if n.strip()]
+    bad = [n for n in names if n not in PROFILED]
+    if bad:
+        raise InvalidParameterError(f"--profile: unknown parameter(s) {bad}; choose from "
+                                    f"{', '.join(PROFILED)}")
     check_output(args.output, force=args.force, name="--output")
     check_output(sidecar_path(args.output), force=args.force, name="sidecar")
     from .profiles import read_table
@@ -43,13 +54,26 @@ def _run(args):
     fit = fit_closure(table, height=args.height, fluctuation=args.fluctuation,
                       friction=tuple(args.friction) if args.friction else None,
                       inner_radius=args.inner_radius, free_amplitude=args.free_amplitude)
+    profiles = {}
+    for n in names:
+        if not math.isfinite(fit.stderr.get(n, math.nan)):
+            raise InvalidParameterError(f"--profile {n}: not a fitted parameter with a finite "
+                                        "standard error here (eps0 needs --friction, "
+                                        "amplitude --free-amplitude)")
+        print(f"granshear fit-model: profile likelihood of {n} ...", file=sys.stderr)
+        pr = fit.profile(n)
+        profiles[n] = {k: pr[k] for k in ("best", "values", "delta_chi2", "threshold",
+                                          "interval", "stderr_profile", "stderr_linearized")}
+    doc_profile = {"profile": profiles} if profiles else {}
     write_json(args.output, {"command": "fit-model", "input": path,
                              "parameters": {"height": args.height,
                                             "fluctuation": args.fluctuation,
                                             "friction": args.friction,
                                             "inner_radius": args.inner_radius,
-                                            "free_amplitude": args.free_amplitude},
-                             **fit.as_dict(), "versions": versions()}, force=args.force,
+                                            "free_amplitude": args.free_amplitude,
+                                            "profile": names},
+                             **fit.as_dict(), **doc_profile, "versions": versions()},
+               force=args.force,
                name="--output")
     write_sidecar(args.output, command="granshear fit-model",
                   parameters={"profiles": file_fingerprint(path), "height": args.height,
@@ -62,6 +86,20 @@ def _run(args):
     unc = [k for k, ok in fit.constrained.items() if not ok]
     print(f"chi2/dof = {fit.chi2_dof:.3g}; not constrained by these data: "
           f"{', '.join(unc) or 'none'}", file=sys.stderr)
+    for k, v in fit.values.items():
+        s = fit.stderr[k]
+        err = f"+- {s:.2g}" if math.isfinite(s) else "(no finite error: unresolved direction)"
+        pr = profiles.get(k)
+        if pr and None not in pr["interval"]:
+            lo, hi = pr["interval"]
+            err += f"; profile likelihood [{lo:.4g}, {hi:.4g}]"
+        print(f"  {k} = {v:.4g} {err}", file=sys.stderr)
+    for k, c in fit.extra.get("combinations", {}).items():
+        print(f"  {k} = {c['value']:.4g} +- {c['stderr']:.2g} (measured combination)",
+              file=sys.stderr)
+    for note in fit.extra.get("unconstrained_note", []):
+        print(f"  unconstrained direction: {note}", file=sys.stderr)
+    print(f"  errors: {fit.extra.get('error_method')}", file=sys.stderr)
     for w in fit.extra.get("warnings", []):
         print(f"granshear fit-model: warning: {w}", file=sys.stderr)
     print(f"wrote {args.output} and its sidecar {sidecar_path(args.output).name}",
