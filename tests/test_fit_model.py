@@ -136,6 +136,29 @@ def test_linearized_errors_agree_with_the_profile_likelihood(noisy_fit):
         assert np.all(p["delta_chi2"] > -1e-6)
 
 
+@pytest.mark.slow
+def test_coverage_of_the_linearized_errors():
+    """50 noisy realizations of the synthetic cell (about 4 min): the fraction of fits whose
+    1-sigma interval holds the truth is 0.683 within 3 binomial sd (0.066 each), and the
+    mean squared pull is 1 within 3 sd (0.2 each), for delta, ell and beta.  The errors
+    before session 20 (forward-difference Jacobian, full inverse) fail the beta check
+    (pulls too small: errors up to 0.4 against a scatter of 0.07); the 100-fit study is
+    benchmarks/bench_fit_model_errors.py."""
+    rng = np.random.default_rng(11)
+    n = 50
+    pulls = {k: [] for k in ("delta", "ell", "beta")}
+    for _ in range(n):
+        table, _ = synthetic(rng)
+        f = fit_closure(table, height=H, start=START, U_over_c=0.3)
+        for k, p in pulls.items():
+            p.append((f.values[k] - getattr(TRUE, k)) / f.stderr[k])
+    bsd, psd = math.sqrt(0.683 * 0.317 / n), math.sqrt(2 / n)
+    for k, p in pulls.items():
+        p = np.asarray(p)
+        assert abs(np.mean(np.abs(p) < 1) - 0.683) < 3 * bsd, (k, np.mean(np.abs(p) < 1))
+        assert abs(np.mean(p**2) - 1) < 3 * psd, (k, np.mean(p**2))
+
+
 def test_exact_profiles_are_recovered_exactly(rng):
     """Noise-free profiles of the exact cell (errors still stated): delta, ell and beta
     come back to 1e-4 (measured 1e-6), chi2 ~ 0.  A wrong exponent, Kapitza length or

@@ -213,7 +213,6 @@ def _arrays(profiles: pd.DataFrame, fluctuation: str, height: float):
     return y, v, dv, ve, de, warnings, p.v_err is None or p.dv_err is None
 
 
-
 class _Problem:
     """The weighted residuals of one fit as a function of the transformed parameters."""
 
@@ -292,7 +291,6 @@ class _Problem:
         return p0
 
 
-
 #: central-difference steps of the covariance's Jacobian in the (log) fit coordinates:
 #: J(h) and J(h/2) give the Richardson value (error O(h^4)) and an error estimate
 #: |J(h/2) - J(h)|/3 of J(h/2), an upper bound for the extrapolated one (measured on the
@@ -351,7 +349,6 @@ def _linearized_from(J, err):
             "null_noise": noise}
 
 
-
 _ERROR_METHOD = (
     "linearized: Jacobian by central differences with Richardson extrapolation (steps "
     f"{_JAC_STEP:g}, {_JAC_STEP / 2:g} in the log coordinates) at fixed collocation order; "
@@ -396,7 +393,6 @@ def _describe(unresolved, vals):
                     "only U = (U/c) c and eta1/(U/c)^(2 (beta - 1)) are measured")
         out.append(text)
     return out
-
 
 
 #: parameters with a profile likelihood (:meth:`ClosureFit.profile`)
