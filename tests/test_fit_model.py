@@ -89,10 +89,17 @@ def test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped(noisy_fit):
     errors agree to 1e-4 (measured 1e-5), and along the valley too."""
     table, f = noisy_fit
     g = fit_closure(table, height=H, start=START, U_over_c=0.3 * (1 + 1e-9))
-    assert abs(math.log(g.values["eta1"] / f.values["eta1"])) > 0.1  # another end point
+    ends = [h.extra["optimizer_end"]["eta1"] for h in (f, g)]
+    assert abs(math.log(ends[0] / ends[1])) > 0.1  # the optimizer stopped elsewhere
     assert g.chi2_dof == pytest.approx(f.chi2_dof, rel=1e-6)
     for k in ("delta", "ell", "beta"):
         assert g.stderr[k] == pytest.approx(f.stderr[k], rel=1e-2), k
+    # and the reported point of the valley is the same: moved along the symmetry to the
+    # start's U/c (the degenerate values are then reproducible, not the optimizer's)
+    assert f.extra["moved_along_symmetry"] and g.extra["moved_along_symmetry"]
+    for k in ("eta1", "U_over_c", "c"):
+        assert g.values[k] == pytest.approx(f.values[k], rel=1e-3), k
+    assert f.values["U_over_c"] == pytest.approx(0.3, rel=1e-12)
     # translate the optimum along the exact symmetry by eta1 x e^(+-4.6) and recompute
     prob, x = f._problem, f._x
     null = np.zeros(len(x))

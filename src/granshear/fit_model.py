@@ -49,6 +49,7 @@ gives the profile likelihood of one of them (all others refitted, ``delta chi2 =
 excess ``ell/delta - 1``, ``beta - 1``) is below ``0.5`` and it does not move along
 an unresolved direction.
 """
+
 from __future__ import annotations
 
 import math
@@ -61,6 +62,7 @@ from scipy.optimize import least_squares
 from .errors import ConvergenceError, InvalidParameterError
 from .model import Closure, solve_cell
 from .model.cell import _default_order
+from .model.closure import COEFFICIENT_RANGES
 
 __all__ = ["PROFILED", "ClosureFit", "fit_closure"]
 
@@ -444,6 +446,33 @@ def _refit_at(prob, x, free, i, name, value, start, out, k):
     return sol.x
 
 
+
+def _symmetry(x, names):
+    """The exact symmetry's direction (module docstring) in the fit coordinates."""
+    v = np.zeros(len(names))
+    v[names.index("eta1")] = 2 * math.exp(x[names.index("beta")])
+    v[names.index("U_over_c")], v[names.index("c")] = 1.0, -1.0
+    return v
+
+
+def _to_canonical(prob, x, fun, U_over_c):
+    """Move the optimum along the exact symmetry to ``U/c = U_over_c`` (the start), so that
+    the reported ``eta1``, ``U_over_c``, ``c`` do not depend on where the optimizer
+    stopped in the valley.  Kept where it is when the move leaves the closure's range or
+    changes chi2 by more than 1e-9 (relative): then the symmetry is not exact here."""
+    names = prob.names
+    t = math.log(U_over_c) - x[names.index("U_over_c")]
+    xc = np.asarray(x, float) + t * _symmetry(x, names)
+    lo, hi = COEFFICIENT_RANGES["eta1"]
+    if not lo <= math.exp(xc[names.index("eta1")]) <= hi or prob.model(xc) is None:
+        return x, fun, False
+    fc = prob.resid(xc)
+    chi2, chi2c = float(fun @ fun), float(fc @ fc)
+    if abs(chi2c - chi2) > 1e-9 * max(chi2, 1.0):
+        return x, fun, False
+    return xc, fc, True
+
+
 def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "perp",
                 friction: tuple[float, float] | None = None, inner_radius: float | None = None,
                 free_amplitude: bool = False, start: Closure | None = None,
@@ -511,11 +540,12 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
                         max_nfev=400)
     if model(sol.x) is None:
         raise ConvergenceError("fit_closure: the model has no steady state at the optimum")
-    dof = max(1, len(sol.fun) - len(names))
-    chi2_dof = float(sol.fun @ sol.fun / dof)
-    n_order = _default_order(closure_of(unpack(sol.x)), height)
-    lin = _linearized(lambda p: None if model(p, n_order) is None else resid(p, n_order),
-                      sol.x)
+    end = {k: v for k, v in unpack(sol.x).items() if k in ("eta1", "U_over_c", "c")}
+    x, fun, moved = _to_canonical(prob, sol.x, sol.fun, U_over_c)
+    dof = max(1, len(fun) - len(names))
+    chi2_dof = float(fun @ fun / dof)
+    n_order = _default_order(closure_of(unpack(x)), height)
+    lin = _linearized(lambda p: None if model(p, n_order) is None else resid(p, n_order), x)
     if lin is None:  # fall back on the optimizer's forward differences, and say so
         lin = _linearized_from(sol.jac, _FORWARD_ERROR * np.linalg.norm(sol.jac, 2))
         lin["method"] = ("linearized: the optimizer's forward-difference Jacobian (the "
@@ -531,9 +561,9 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
         cov = cov * chi2_dof
     sd_t = np.sqrt(np.diag(cov))
     sd_t[lin["in_null"]] = math.inf  # moves along an unresolved direction: no finite error
-    vals = unpack(sol.x)
+    vals = unpack(x)
     # back to natural units (delta method on the transforms)
-    d = dict(zip(names, sol.x))
+    d = dict(zip(names, x))
     sd = dict(zip(names, sd_t))
     stderr = {"delta": vals["delta"] * sd["delta"],
               "ell": vals["delta"] * math.exp(d["ell_over_delta"]) * sd["ell_over_delta"],
@@ -551,7 +581,7 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
         if t in sd}
     weakest = dict(zip(names, Vt[-1].tolist()))
     unresolved = [dict(zip(names, np.round(v, 6).tolist())) for v in lin["null"]]
-    combos = _combinations(sol.x, names, cov, lin["null"])
+    combos = _combinations(x, names, cov, lin["null"])
     cl = closure_of(vals)
     msg = sol.message
     extra = {"warnings": warnings, "pressure_note":
@@ -563,12 +593,13 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
              "jacobian_error": lin["jacobian_error"], "jacobian_step": lin["step"],
              "rank": lin["rank"], "unconstrained_directions": unresolved,
              "unconstrained_note": _describe(unresolved, vals),
-             "combinations": combos}
+             "combinations": combos, "optimizer_end": end,
+             "moved_along_symmetry": moved}
     if failures:
         warnings.append(f"{len(failures)} of {len(cache)} trial closures had no steady state or "
                         f"the inner solve failed (treated as bad points); first: {failures[0]}")
     return ClosureFit(values=values, stderr=stderr, constrained=constrained, covariance=cov,
                       names=names, singular_values=S, weakest=weakest, chi2_dof=chi2_dof,
-                      closure=cl, residuals=sol.fun, success=bool(sol.success), message=msg,
-                      extra=extra, _problem=prob, _x=np.array(sol.x),
+                      closure=cl, residuals=fun, success=bool(sol.success), message=msg,
+                      extra=extra, _problem=prob, _x=np.array(x),
                       _chi2_scale=chi2_dof if no_errors else 1.0)
