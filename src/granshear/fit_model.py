@@ -20,7 +20,11 @@ friction or a free amplitude.  ``eta1``, ``U/c`` and ``c`` (hence the pressure
 ``P = m rho0 c^2``) are not measured; ``U = (U/c) c`` and
 ``eta1/(U/c)^(2 (beta-1))`` (``eta1`` with temperatures in units of ``m U^2``) are,
 and are reported in ``extra["combinations"]``.  The optimizer ends anywhere along
-this valley (starts ``1e-9`` apart: ``eta1`` from 3e-4 to 82, same chi2).
+this valley (starts ``1e-9`` apart: ``eta1`` from 3e-4 to 82, same chi2; from
+``Closure()`` it can run to the range limit 1e6); the fit then moves its end point
+along the symmetry to ``U/c`` = the start's ``U_over_c`` (chi2 checked unchanged), so
+the reported ``eta1``, ``U_over_c`` and ``c`` are one reproducible point of the valley
+(the optimizer's is kept in ``extra["optimizer_end"]``).
 
 Parameters are fitted in transformed coordinates (``ln delta``,
 ``ln(ell/delta - 1)``, ``ln(beta - 1)``, ``ln(eta1/eta0)``, ``ln(U/c)``,
@@ -79,7 +83,8 @@ class ClosureFit:
         Best-fit value and standard error of each parameter (natural units:
         ``delta``, ``ell`` in d; ``c`` in the profiles' speed unit).  ``stderr`` is
         ``inf`` for a parameter that moves along an unresolved direction (``eta1``,
-        ``U_over_c``, ``c``: the exact symmetry of the module docstring).
+        ``U_over_c``, ``c``: the exact symmetry of the module docstring; their values
+        are the point of the valley at ``U/c`` = the start's ``U_over_c``).
     constrained : dict of bool
         ``stderr/value < 0.5`` (for ``ell`` the excess ``ell/delta - 1``) and a finite
         ``stderr``.
@@ -96,6 +101,8 @@ class ClosureFit:
         directions), ``unconstrained_directions`` (unit vectors in the coordinates
         ``names``), ``unconstrained_note`` (one sentence each), ``combinations``
         (``U`` and ``eta1/(U/c)^(2(beta-1))``, each ``value`` and ``stderr``),
+        ``optimizer_end`` (``eta1``, ``U_over_c``, ``c`` where the optimizer stopped),
+        ``moved_along_symmetry``,
         ``warnings``, ``n_bins``, ``nfev``, ``failed_inner_solves``.
     chi2_dof : float
     closure : Closure

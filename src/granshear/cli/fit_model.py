@@ -88,7 +88,8 @@ def _run(args):
           f"{', '.join(unc) or 'none'}", file=sys.stderr)
     for k, v in fit.values.items():
         s = fit.stderr[k]
-        err = f"+- {s:.2g}" if math.isfinite(s) else "(no finite error: unresolved direction)"
+        err = (f"+- {s:.2g}" if math.isfinite(s) else
+               "(not measured: unresolved direction; the point of it at the start's U/c)")
         pr = profiles.get(k)
         if pr and None not in pr["interval"]:
             lo, hi = pr["interval"]
