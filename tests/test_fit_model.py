@@ -38,7 +38,6 @@ def noisy_fit():
     return table, fit_closure(table, height=H, start=START, U_over_c=0.3)
 
 
-
 def test_recovers_the_constrained_parameters_and_flags_the_degenerate_ones(noisy_fit):
     _, f = noisy_fit
     assert f.success and 0.3 < f.chi2_dof < 3
@@ -58,6 +57,10 @@ def test_recovers_the_constrained_parameters_and_flags_the_degenerate_ones(noisy
     assert f.values["U_over_c"] * f.values["c"] == pytest.approx(U * C, rel=0.05)
     assert u["value"] == pytest.approx(U * C, rel=0.05)
     assert abs(u["value"] - U * C) < 3 * u["stderr"]
+    # and so is eta1 with temperatures in units of m U^2 (truth 1/0.5^1.5 = 2.83; 2.89 +- 0.93)
+    e = f.extra["combinations"]["eta1/(U/c)^(2(beta-1))"]
+    assert abs(e["value"] - TRUE.eta1 / U ** (2 * (TRUE.beta - 1))) < 3 * e["stderr"]
+    assert e["stderr"] < 0.5 * e["value"]
 
 
 def test_the_degenerate_direction_is_an_exact_symmetry_and_is_reported(noisy_fit):
@@ -120,7 +123,7 @@ def test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped(noisy_fit):
 
 def test_constrained_parameters_have_small_errors(noisy_fit):
     """Was an xfail (the errors carried the Jacobian's noise): delta 1.3 %, ell 6.7 %,
-    beta 3.6 % of beta - 1 now, wherever the fit stops."""
+    beta 3.7 % (8 % of beta - 1) now, wherever the fit stops."""
     _, f = noisy_fit
     for k, truth, rel in (("delta", TRUE.delta, 0.03), ("ell", TRUE.ell, 0.10),
                           ("beta", TRUE.beta, 0.06)):
