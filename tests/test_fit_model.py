@@ -212,6 +212,9 @@ def test_cli_writes_json_with_constraints(tmp_path, rng, capsys):
     assert main(["fit-model", str(prof), "--height", "16", "--profile", "eta1",
                  "-o", str(out)]) == 2
     assert "--profile" in capsys.readouterr().err and not out.exists()
+    assert main(["fit-model", str(prof), "--height", "16", "--profile", "eps0",
+                 "-o", str(out)]) == 2  # before the fit: eps0 needs --friction
+    assert "needs --friction" in capsys.readouterr().err and not out.exists()
     assert main(["fit-model", str(prof), "--height", "16", "--profile", "delta",
                  "-o", str(out)]) == 0
     err = capsys.readouterr().err

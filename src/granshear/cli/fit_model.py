@@ -42,6 +42,10 @@ def _run(args):
     if bad:
         raise InvalidParameterError(f"--profile: unknown parameter(s) {bad}; choose from "
                                     f"{', '.join(PROFILED)}")
+    for n, flag, on in (("eps0", "--friction", args.friction), ("amplitude", "--free-amplitude",
+                                                                 args.free_amplitude)):
+        if n in names and not on:
+            raise InvalidParameterError(f"--profile {n} needs {flag} ({n} is fitted only then)")
     check_output(args.output, force=args.force, name="--output")
     check_output(sidecar_path(args.output), force=args.force, name="sidecar")
     from .profiles import read_table
