@@ -48,7 +48,7 @@ def register(sub):
                    help="grain image diameter in px, as given to 'granshear track'")
     c.add_argument("--grain-diameter", type=float, metavar="D",
                    help="grain diameter in px for matching (default --diameter)")
-    c.add_argument("--refine", choices=("fit", "subtract", "none"), default="fit",
+    c.add_argument("--refine", choices=("fit", "occlusion", "subtract", "none"), default="fit",
                    help="the locator's refinement, as given to 'granshear track' "
                    "(default fit)")
     c.add_argument("--n-boot", type=int, default=200,

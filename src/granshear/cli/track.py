@@ -34,7 +34,7 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--separation", type=float, help="minimum distance between grains, px")
     g.add_argument("--noise-size", type=float, help="bandpass short cutoff, px")
     g.add_argument("--smoothing-size", type=int, help="bandpass long cutoff, px (odd)")
-    g.add_argument("--refine", choices=("fit", "subtract", "none"), default="fit",
+    g.add_argument("--refine", choices=("fit", "occlusion", "subtract", "none"), default="fit",
                    help="touching grains: fit every spot with its neighbours' measured spots "
                         "subtracted (default), centroid of the neighbour-subtracted image, "
                         "or trackpy's centroids alone")

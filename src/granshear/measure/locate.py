@@ -81,6 +81,9 @@ class LocateParameters:
     refine_template: tuple[float, ...] | None = None
     refine_step: float = 0.5
     refine_fit_radius: float | None = None
+    #: ``refine="occlusion"``: the occluding disc (px) measured from the sample frames
+    refine_occluder_radius: float | None = None
+    refine_edge_width: float | None = None
 
     def trackpy_kwargs(self) -> dict:
         return {"diameter": self.diameter, "separation": self.separation,
@@ -94,9 +97,13 @@ class LocateParameters:
             return None
         from .refine import SpotTemplate
 
-        return {"template": SpotTemplate(self.refine_step, tuple(self.refine_template)),
-                "noise_size": 0.0, "smoothing_size": self.smoothing_size,
-                "fit_radius": self.refine_fit_radius, "method": self.refine}
+        kw = {"template": SpotTemplate(self.refine_step, tuple(self.refine_template)),
+              "noise_size": 0.0, "smoothing_size": self.smoothing_size,
+              "fit_radius": self.refine_fit_radius, "method": self.refine}
+        if self.refine == "occlusion":
+            kw.update(occluder_radius=self.refine_occluder_radius,
+                      edge_width=self.refine_edge_width)
+        return kw
 
 
 def fastest_engine() -> str:
@@ -284,6 +291,15 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
     # unblurred (noise_size 0): white pixel noise, so the fit's covariance is its error
     tm = estimate_template(frames, pos, noise_size=0.0, smoothing_size=ss, radius=1.5 * D,
                            fit_radius=0.5 * tp_d)
+    if refine == "occlusion":
+        from .occlusion import estimate_occlusion_model
+
+        raw, R, w, _ = estimate_occlusion_model(frames, pos, diameter=D, noise_size=0.0,
+                                                smoothing_size=ss, fit_radius=0.5 * tp_d,
+                                                start=tm)
+        return {"refine": refine, "refine_template": raw.values, "refine_step": raw.step,
+                "refine_fit_radius": 0.5 * tp_d, "refine_occluder_radius": float(R),
+                "refine_edge_width": float(w)}
     return {"refine": refine, "refine_template": tm.values, "refine_step": tm.step,
             "refine_fit_radius": 0.5 * tp_d}
 

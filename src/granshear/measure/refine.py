@@ -55,7 +55,7 @@ from ..errors import InputDataError, InvalidParameterError
 __all__ = ["SpotTemplate", "estimate_template", "refine_positions", "linear_bandpass",
            "METHODS"]
 
-METHODS = ("fit", "subtract")
+METHODS = ("fit", "subtract", "occlusion")
 ENGINES = ("auto", "numba", "numpy")
 
 
@@ -351,7 +351,8 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
 def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
                      smoothing_size: int, fit_radius: float, method: str = "fit",
                      n_iter: int = 3, max_shift: float = 1.0, extra_spots: bool = True,
-                     engine: str = "auto"):
+                     engine: str = "auto", occluder_radius: float | None = None,
+                     edge_width: float | None = None):
     """Refined centres of one frame's grains.
 
     Parameters
@@ -365,9 +366,11 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
         The bandpass the template was measured with.
     fit_radius : float
         Radius of the disc about each centre that its fit uses (px).
-    method : {"fit", "subtract"}
+    method : {"fit", "subtract", "occlusion"}
         Gauss-Newton fit of the spot (centre and amplitude), or centroid, of the
-        neighbour-subtracted image.
+        neighbour-subtracted image; ``"occlusion"``: :func:`.occlusion.
+        refine_occluded` (``template`` is then the raw spot, and ``occluder_radius``,
+        ``edge_width`` are required; ``n_iter`` and ``extra_spots`` are its own).
     n_iter : int
         Sweeps: the model image of all spots, then every grain's step with its
         neighbours' spots held fixed (a Jacobi iteration of the joint fit).
@@ -393,6 +396,17 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
     if engine not in ENGINES:
         msg = f"engine must be one of {ENGINES}, got {engine!r}"
         raise InvalidParameterError(msg)
+    if method == "occlusion":
+        from .occlusion import refine_occluded
+
+        if occluder_radius is None or edge_width is None:
+            msg = "method='occlusion' needs occluder_radius and edge_width (px): " \
+                  "measure them with occlusion.estimate_occlusion_model"
+            raise InvalidParameterError(msg)
+        return refine_occluded(frame, x, y, template, noise_size=noise_size,
+                               smoothing_size=smoothing_size, fit_radius=fit_radius,
+                               occluder_radius=occluder_radius, edge_width=edge_width,
+                               max_shift=max_shift)
     B = linear_bandpass(frame, noise_size, smoothing_size)
     x = np.asarray(x, dtype=float).copy()
     y = np.asarray(y, dtype=float).copy()

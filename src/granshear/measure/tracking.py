@@ -331,9 +331,10 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         Folder for per-chunk checkpoints; ``resume`` continues from it.  The
         caller removes it once the result is safely written.
     resume : bool
-    refine : {"fit", "subtract", "none"}
+    refine : {"fit", "occlusion", "subtract", "none"}
         Refinement of trackpy's centroids for touching grains
-        (:mod:`granshear.measure.refine`); ``"none"``: trackpy alone.
+        (:mod:`granshear.measure.refine`; ``"occlusion"``: grains that hide each
+        other, :mod:`granshear.measure.occlusion`); ``"none"``: trackpy alone.
     outlier_threshold : (float, float), float or None
         ``link="flow"``: refuse links whose step is an outlier among its
         neighbours' (see :func:`link_flow`); ``None`` keeps them all.

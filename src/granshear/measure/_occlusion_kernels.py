@@ -1,0 +1,224 @@
+"""Inner loops of :mod:`granshear.measure.occlusion` (compiled by numba when it imports).
+
+The model image is ``sum_i a_i T(|x - x_i|) prod_{j in front of i} (1 - d(|x - x_j|))``
+with ``T`` the raw spot profile (piecewise linear on knots ``k * step``) and ``d`` the
+soft disc of an occluding grain (1 inside ``R - w/2``, 0 beyond ``R + w/2``, linear in
+between).  The grains in front of spot ``i`` are ``idx[ptr[i]:ptr[i + 1]]``.  Without
+numba the same functions run as plain Python (slow, same numbers).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import numba
+
+    _jit = numba.njit(cache=True)
+except ImportError:  # pragma: no cover - numba is part of the measure extra
+    def _jit(f):
+        return f
+
+__all__ = ["render", "normal_equations", "residual_ss", "pair_ss", "transparency"]
+
+
+@_jit
+def _interp(r, step, vals):
+    """Piecewise-linear profile at ``r >= 0`` (``vals[-1] = 0``: zero beyond)."""
+    K = vals.size - 1
+    u = r / step
+    j = int(u)
+    if j >= K:
+        return 0.0
+    f = u - j
+    return vals[j] * (1.0 - f) + vals[j + 1] * f
+
+
+@_jit
+def _slope(r, step, vals):
+    """d profile / d r (piecewise constant)."""
+    K = vals.size - 1
+    j = int(r / step)
+    if j >= K:
+        return 0.0
+    return (vals[j + 1] - vals[j]) / step
+
+
+@_jit
+def _disc(r, R, w):
+    """Opacity of an occluding grain at distance ``r`` from its centre."""
+    if w <= 0.0:
+        return 1.0 if r < R else 0.0
+    u = (R + 0.5 * w - r) / w
+    if u <= 0.0:
+        return 0.0
+    if u >= 1.0:
+        return 1.0
+    return u
+
+
+@_jit
+def transparency(px, py, i, x, y, ptr, idx, R, w, skip):
+    """prod over the grains in front of ``i`` (but ``skip``) of ``1 - d`` at pixel (px, py)."""
+    m = 1.0
+    for q in range(ptr[i], ptr[i + 1]):
+        j = idx[q]
+        if j == skip:
+            continue
+        m *= 1.0 - _disc(np.hypot(px - x[j], py - y[j]), R, w)
+        if m == 0.0:
+            break
+    return m
+
+
+@_jit
+def render(x, y, a, step, vals, ny, nx, ptr, idx, R, w):
+    """The raw model image (flat, ny * nx)."""
+    out = np.zeros(ny * nx)
+    support = step * (vals.size - 1)
+    h = int(np.ceil(support))
+    for i in range(x.size):
+        ix = int(np.rint(x[i]))
+        iy = int(np.rint(y[i]))
+        for py in range(max(iy - h, 0), min(iy + h, ny - 1) + 1):
+            for px in range(max(ix - h, 0), min(ix + h, nx - 1) + 1):
+                r = np.hypot(px - x[i], py - y[i])
+                if r >= support:
+                    continue
+                v = a[i] * _interp(r, step, vals)
+                if v == 0.0:
+                    continue
+                out[py * nx + px] += v * transparency(px, py, i, x, y, ptr, idx, R, w, -1)
+    return out
+
+
+@_jit
+def normal_equations(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m):
+    """Per spot ``J^T J`` (n, 3, 3) and ``J^T e`` (n, 3) over the pixels of its fit disc
+    whose transparency is at least ``min_m``, ``J`` the derivatives of ``a p(|x - x_i|)``
+    (``p``: the filtered spot, ``pvals``) in (x_i, y_i, a_i) times the transparency;
+    and the number of those pixels."""
+    n = x.size
+    JtJ = np.zeros((n, 3, 3))
+    Jte = np.zeros((n, 3))
+    count = 0
+    h = int(np.ceil(radius))
+    for i in range(n):
+        ix = int(np.rint(x[i]))
+        iy = int(np.rint(y[i]))
+        for py in range(max(iy - h, 0), min(iy + h, ny - 1) + 1):
+            for px in range(max(ix - h, 0), min(ix + h, nx - 1) + 1):
+                dx = px - x[i]
+                dy = py - y[i]
+                r = np.hypot(dx, dy)
+                if r > radius:
+                    continue
+                m = transparency(px, py, i, x, y, ptr, idx, R, w, -1)
+                if m < min_m:
+                    continue
+                count += 1
+                p = _interp(r, step, pvals)
+                dp = _slope(r, step, pvals)
+                rs = r if r > 1e-9 else 1.0
+                j0 = -a[i] * dp * dx / rs * m
+                j1 = -a[i] * dp * dy / rs * m
+                j2 = p * m
+                ee = e[py * nx + px]
+                Jte[i, 0] += j0 * ee
+                Jte[i, 1] += j1 * ee
+                Jte[i, 2] += j2 * ee
+                JtJ[i, 0, 0] += j0 * j0
+                JtJ[i, 0, 1] += j0 * j1
+                JtJ[i, 0, 2] += j0 * j2
+                JtJ[i, 1, 1] += j1 * j1
+                JtJ[i, 1, 2] += j1 * j2
+                JtJ[i, 2, 2] += j2 * j2
+        JtJ[i, 1, 0] = JtJ[i, 0, 1]
+        JtJ[i, 2, 0] = JtJ[i, 0, 2]
+        JtJ[i, 2, 1] = JtJ[i, 1, 2]
+    return JtJ, Jte, count
+
+
+@_jit
+def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m, st):
+    """Sum over all fit discs of ``(e - J step)^2``: the residual after the last step."""
+    total = 0.0
+    h = int(np.ceil(radius))
+    for i in range(x.size):
+        ix = int(np.rint(x[i]))
+        iy = int(np.rint(y[i]))
+        for py in range(max(iy - h, 0), min(iy + h, ny - 1) + 1):
+            for px in range(max(ix - h, 0), min(ix + h, nx - 1) + 1):
+                dx = px - x[i]
+                dy = py - y[i]
+                r = np.hypot(dx, dy)
+                if r > radius:
+                    continue
+                m = transparency(px, py, i, x, y, ptr, idx, R, w, -1)
+                if m < min_m:
+                    continue
+                p = _interp(r, step, pvals)
+                dp = _slope(r, step, pvals)
+                rs = r if r > 1e-9 else 1.0
+                v = e[py * nx + px] - m * (-a[i] * dp * dx / rs * st[i, 0]
+                                           - a[i] * dp * dy / rs * st[i, 1] + p * st[i, 2])
+                total += v * v
+    return total
+
+
+@_jit
+def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj):
+    """Residual sum of squares of each pair (pi[k], pj[k]) under its three orders.
+
+    Column 0: neither hides the other; 1: ``pi`` in front of ``pj``; 2: ``pj`` in
+    front of ``pi``.  Everything else is held as modelled: ``e`` is the residual of
+    the current model, and the pair's own light is swapped for each order's on the
+    pixels where an order changes it (within ``R + w/2`` of either centre).
+    """
+    out = np.zeros((pi.size, 3))
+    reach = R + 0.5 * w
+    support = step * (vals.size - 1)
+    for k in range(pi.size):
+        i = pi[k]
+        j = pj[k]
+        cur_ij = False  # is j currently in front of i, or i of j?
+        cur_ji = False
+        for q in range(ptr[i], ptr[i + 1]):
+            if idx[q] == j:
+                cur_ij = True
+        for q in range(ptr[j], ptr[j + 1]):
+            if idx[q] == i:
+                cur_ji = True
+        x0 = min(x[i], x[j]) - reach
+        x1 = max(x[i], x[j]) + reach
+        y0 = min(y[i], y[j]) - reach
+        y1 = max(y[i], y[j]) + reach
+        s0 = s1 = s2 = 0.0
+        for py in range(max(int(np.floor(y0)), 0), min(int(np.ceil(y1)), ny - 1) + 1):
+            for px in range(max(int(np.floor(x0)), 0), min(int(np.ceil(x1)), nx - 1) + 1):
+                ri = np.hypot(px - x[i], py - y[i])
+                rj = np.hypot(px - x[j], py - y[j])
+                if ri > reach and rj > reach:
+                    continue
+                di = _disc(ri, R, w)
+                dj = _disc(rj, R, w)
+                ti = 0.0
+                tj = 0.0
+                if ri < support:
+                    ti = a[i] * _interp(ri, step, vals) * transparency(
+                        px, py, i, x, y, ptr, idx, R, w, j)
+                if rj < support:
+                    tj = a[j] * _interp(rj, step, vals) * transparency(
+                        px, py, j, x, y, ptr, idx, R, w, i)
+                cur = ti * (1.0 - dj if cur_ij else 1.0) + tj * (1.0 - di if cur_ji else 1.0)
+                base = e[py * nx + px] + cur
+                v0 = base - ti - tj
+                v1 = base - ti - tj * (1.0 - di)
+                v2 = base - ti * (1.0 - dj) - tj
+                s0 += v0 * v0
+                s1 += v1 * v1
+                s2 += v2 * v2
+        out[k, 0] = s0
+        out[k, 1] = s1
+        out[k, 2] = s2
+    return out

@@ -1,0 +1,352 @@
+r"""Positions of partly hidden grains: spots that hide each other instead of adding.
+
+:mod:`.refine` models a frame as a sum of spots.  A grain of the layer that slides
+under a higher neighbour shows only a crescent, and a sum of whole spots then puts
+it where the light of the crescent is, which moves less than the grain: on the
+rendered DEM movies the along-flow step of such grains came out 0.91-0.94 of the
+true one (docs/validation.md Sec. 10 (e)).  Here the *raw* image is modelled as
+
+.. math:: I(\mathbf{x}) \approx \sum_i a_i\, T(|\mathbf{x} - \mathbf{x}_i|)
+          \prod_{j \in F(i)} \bigl(1 - d(|\mathbf{x} - \mathbf{x}_j|)\bigr),
+
+with ``T`` the movie's raw spot profile (measured, :func:`estimate_occlusion_model`),
+``F(i)`` the grains in front of grain ``i`` and ``d`` the soft disc of an occluding
+grain (opacity 1 inside ``R - w/2``, 0 beyond ``R + w/2``, linear in between).  The
+model is compared with the frame through the same linear bandpass as the frame
+(:func:`.refine.linear_bandpass`, applied to the model image), so a smooth
+background drops out as before.  Two grains whose projected centres are closer than
+``2 R`` cannot both be whole; for each such pair the order (neither hidden, one or
+the other in front) is the one with the lowest residual on the pixels where the
+orders differ.  Then each grain's centre and amplitude take a Gauss-Newton step on
+its fit disc, with the Jacobian of the filtered spot times the grain's transparency
+(the model is exact; the Jacobian only steers the iteration).
+
+Public API
+----------
+refine_occluded
+    Refined ``x, y`` (and amplitudes, errors) of one frame's features.
+estimate_occlusion_model
+    The raw spot profile and the occluding disc (``R``, ``w``) of a movie, by least
+    squares on a few frames.
+filtered_profile
+    The radial profile of a raw spot after the bandpass.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from ..errors import InputDataError, InvalidParameterError
+from . import _occlusion_kernels as _k
+from .refine import SpotTemplate, _unmodelled_peaks, linear_bandpass
+
+__all__ = ["refine_occluded", "estimate_occlusion_model", "filtered_profile"]
+
+#: the occluder's radius, as a fraction of half the grain image diameter, and its
+#: edge width, as a fraction of the diameter, among which the sample frames' least
+#: squares choose (a grain's image edge is its radius blurred by the camera)
+RADIUS_GRID = (0.9, 1.0, 1.1, 1.2, 1.3)
+EDGE_GRID = (0.05, 0.1, 0.2, 0.3)
+
+
+def _filter(img, noise_size, smoothing_size):
+    return linear_bandpass(img, noise_size, smoothing_size)
+
+
+@lru_cache(maxsize=16)
+def _filtered_profile(step, values, noise_size, smoothing_size, upsample=4):
+    tmpl = SpotTemplate(step, values)
+    reach = tmpl.radius + 1.5 * smoothing_size + 2 * noise_size + 2
+    h = int(math.ceil(reach * upsample))
+    g = np.arange(-h, h + 1) / upsample
+    r = np.hypot(g[:, None], g[None, :])
+    img = tmpl(r)
+    from scipy import ndimage
+
+    low = ndimage.gaussian_filter(img, noise_size * upsample, truncate=4.0, mode="constant") \
+        if noise_size > 0 else img
+    bp = low - ndimage.gaussian_filter(img, 0.5 * smoothing_size * upsample, truncate=3.0,
+                                       mode="constant")
+    k = np.arange(len(values))
+    return tuple(float(v) for v in bp[h, h + np.rint(k * step * upsample).astype(int)])
+
+
+def filtered_profile(template: SpotTemplate, *, noise_size: float,
+                     smoothing_size: int) -> SpotTemplate:
+    """The raw spot ``template`` after :func:`.refine.linear_bandpass` (radial, same knots,
+    not normalized: ``values[0]`` is the filtered peak of a unit raw spot)."""
+    return SpotTemplate(template.step, _filtered_profile(
+        float(template.step), tuple(float(v) for v in template.values), float(noise_size),
+        int(smoothing_size)))
+
+
+def _csr(n, front, back):
+    """Grains in front of each grain: ``idx[ptr[i]:ptr[i + 1]]``."""
+    order = np.argsort(back, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(ptr, np.asarray(back, dtype=np.int64) + 1, 1)
+    return np.cumsum(ptr), np.asarray(front, dtype=np.int64)[order]
+
+
+def _check(occluder_radius, edge_width, fit_radius):
+    for name, v in (("occluder_radius", occluder_radius), ("fit_radius", fit_radius)):
+        if not (np.isfinite(v) and v > 0):
+            msg = f"{name} must be a positive number of px, got {v!r}"
+            raise InvalidParameterError(msg)
+    if not (np.isfinite(edge_width) and edge_width >= 0):
+        msg = f"edge_width must be >= 0 px, got {edge_width!r}"
+        raise InvalidParameterError(msg)
+
+
+def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
+                    smoothing_size: int, fit_radius: float, occluder_radius: float,
+                    edge_width: float, n_iter: int = 4, max_shift: float = 1.0,
+                    extra_spots: bool = False, full: bool = False, relax: float = 1.0,
+                    relax_amp: float = 1.0):
+    """Refined centres of one frame's grains, with the grains hiding each other.
+
+    Parameters
+    ----------
+    frame : 2-D array
+        The raw frame.
+    x, y : ndarray
+        Starting centres (trackpy's), px.
+    template : SpotTemplate
+        The *raw* spot profile (:func:`estimate_occlusion_model`), px.
+    noise_size, smoothing_size : float, int
+        The bandpass applied to frame and model alike.
+    fit_radius : float
+        Radius of each grain's fit disc (px).
+    occluder_radius, edge_width : float
+        The soft disc by which a grain hides the grains behind it (px).
+    n_iter : int
+        Sweeps (the first without occlusion; orders decided from the second on).
+    max_shift : float
+        Largest move of a centre per sweep (px).
+    extra_spots : bool
+        After the first sweep, model the residual's unexplained peaks as extra spots
+        (grains the locator missed), fitted and ordered but not returned.
+    full : bool
+        Also return a dict with every spot (extra ones included), the pairs, their
+        residuals under the three orders, the orders chosen and the residual sum of
+        squares of the frame.
+
+    Returns
+    -------
+    x, y, amplitude, error : ndarray
+        Amplitude in units of the raw spot's peak; ``error`` the static error of each
+        centre per coordinate (px) from the fit's covariance (as :func:`.refine.
+        refine_positions`).  With ``full``, a fifth item (dict).
+    """
+    _check(occluder_radius, edge_width, fit_radius)
+    if int(n_iter) < 1:
+        msg = f"n_iter must be >= 1, got {n_iter!r}"
+        raise InvalidParameterError(msg)
+    frame = np.asarray(frame, dtype=float)
+    if frame.ndim != 2:
+        msg = f"frame must be a 2-D image, got shape {frame.shape}"
+        raise InvalidParameterError(msg)
+    R, w = float(occluder_radius), float(edge_width)
+    B = _filter(frame, noise_size, smoothing_size)
+    flat = B.ravel()
+    ny, nx = B.shape
+    x = np.asarray(x, dtype=float).copy()
+    y = np.asarray(y, dtype=float).copy()
+    vals = np.append(np.asarray(template.values, dtype=float), 0.0)
+    pvals_t = _filtered_profile(float(template.step), tuple(float(v) for v in template.values),
+                                float(noise_size), int(smoothing_size))
+    pvals = np.append(np.asarray(pvals_t), 0.0)
+    p0 = pvals[0]
+    if not p0 > 0:
+        msg = "the raw spot template is not bright at its centre after the bandpass"
+        raise InvalidParameterError(msg)
+    n = n_located = x.size
+    info = {"pairs": np.empty((0, 2), dtype=np.int64), "pair_ss": np.empty((0, 3)),
+            "order": np.empty(0, dtype=np.int64)}
+    if n == 0:
+        out = (x, y, np.empty(0), np.empty(0))
+        return (*out, {**info, "x": x, "y": y, "a": np.empty(0), "ss": 0.0}) if full else out
+    step_px = float(template.step)
+    a = flat[np.clip(np.rint(y), 0, ny - 1).astype(np.int64) * nx
+             + np.clip(np.rint(x), 0, nx - 1).astype(np.int64)] / p0
+    ptr, idx = np.zeros(n + 1, dtype=np.int64), np.empty(0, dtype=np.int64)
+
+    def residual():
+        model = _k.render(x, y, a, step_px, vals, ny, nx, ptr, idx, R, w)
+        return flat - _filter(model.reshape(ny, nx), noise_size, smoothing_size).ravel()
+
+    from scipy.spatial import cKDTree
+
+    for it in range(int(n_iter)):
+        e = residual()
+        if it == 1 and extra_spots:
+            ex, ey, ea = _unmodelled_peaks(e.reshape(ny, nx), x[:n_located], y[:n_located],
+                                           float(np.median(a[:n_located])) * p0,
+                                           0.5 * fit_radius)
+            if ex.size:
+                x, y, a = np.r_[x, ex], np.r_[y, ey], np.r_[a, ea / p0]
+                n = x.size
+                ptr = np.r_[ptr, np.full(ex.size, ptr[-1])]
+                e = residual()
+        if it >= 1:
+            pairs = cKDTree(np.c_[x, y]).query_pairs(2 * R, output_type="ndarray")
+            pairs = pairs.astype(np.int64).reshape(-1, 2)
+            ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
+                            pairs[:, 0].copy(), pairs[:, 1].copy())
+            # a spot the locator did not find (light only the residual shows) may be
+            # hidden but hides nothing: it is not known to be a grain
+            ss[pairs[:, 0] >= n_located, 2] = np.inf
+            ss[pairs[:, 1] >= n_located, 1] = np.inf
+            order = np.argmin(ss, axis=1)
+            f1, f2 = order == 1, order == 2
+            front = np.r_[pairs[f1, 0], pairs[f2, 1]]
+            back = np.r_[pairs[f1, 1], pairs[f2, 0]]
+            ptr, idx = _csr(n, front, back)
+            info.update(pairs=pairs, pair_ss=ss, order=order)
+            e = residual()
+        JtJ, Jte, n_pix = _k.normal_equations(e, x, y, a, float(fit_radius), ny, nx, step_px,
+                                              pvals, ptr, idx, R, w, 1.0)
+        det = np.linalg.det(JtJ)
+        good = np.abs(det) > 1e-9 * np.prod(np.diagonal(JtJ, axis1=1, axis2=2), axis=1)
+        JtJ[~good] = np.eye(3)
+        st = np.linalg.solve(JtJ, Jte[:, :, None])[:, :, 0]
+        st[~good] = 0.0
+        # an extra spot stays where the residual's peak was: free, it wanders into the
+        # light of a located grain and takes it over (measured: the centres' errors grow
+        # with every sweep)
+        st[n_located:, :2] = 0.0
+        x0, y0, a0, e0 = x.copy(), y.copy(), a.copy(), e
+        shift = np.hypot(st[:, 0], st[:, 1])
+        scale = np.where(shift > max_shift, max_shift / np.maximum(shift, 1e-300), 1.0)
+        x = x + relax * st[:, 0] * scale
+        y = y + relax * st[:, 1] * scale
+        a = np.maximum(a + relax_amp * st[:, 2], 0.0)  # light is not negative
+    ss_fit = _k.residual_ss(e0, x0, y0, a0, float(fit_radius), ny, nx, step_px, pvals, ptr,
+                            idx, R, w, 1.0, st)
+    s2 = float(ss_fit / max(n_pix - 3 * n, 1))
+    cov = np.linalg.inv(JtJ)
+    err = np.where(good, np.sqrt(s2 * 0.5 * np.clip(cov[:, 0, 0] + cov[:, 1, 1], 0, None)),
+                   np.nan)
+    m = slice(0, n_located)
+    out = (x[m], y[m], a[m], err[m])
+    if not full:
+        return out
+    e = residual()
+    info.update(x=x, y=y, a=a, ptr=ptr, idx=idx, residual=e.reshape(ny, nx))
+    return (*out, info)
+
+
+def _inner_ss(e, margin):
+    ny, nx = e.shape
+    mg = int(math.ceil(margin))
+    return float((e[mg:ny - mg, mg:nx - mg] ** 2).sum())
+
+
+def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size, R, w):
+    """Least-squares raw profile (knots ``k * step``, k < K) given the spots' positions,
+    amplitudes and orders: the filtered image of each knot's hat function summed over
+    the spots is one column."""
+    AtA = np.zeros((K, K))
+    Atb = np.zeros(K)
+    margin = step * K + 1.5 * smoothing_size
+    for f, s in zip(frames, states):
+        B = _filter(np.asarray(f, dtype=float), noise_size, smoothing_size)
+        ny, nx = B.shape
+        mg = int(math.ceil(min(margin, 0.25 * min(ny, nx))))
+        inner = (slice(mg, ny - mg), slice(mg, nx - mg))
+        cols = []
+        for k in range(K):
+            hat = np.zeros(K + 1)
+            hat[k] = 1.0
+            img = _k.render(s["x"], s["y"], s["a"], step, hat, ny, nx, s["ptr"], s["idx"], R, w)
+            cols.append(_filter(img.reshape(ny, nx), noise_size, smoothing_size)[inner].ravel())
+        A = np.stack(cols, axis=1)
+        AtA += A.T @ A
+        Atb += A.T @ B[inner].ravel()
+    c = np.linalg.lstsq(AtA, Atb, rcond=None)[0]
+    if not c[0] > 0:
+        msg = "the measured raw spot profile is not bright at its centre: grains must be " \
+              "bright on a dark background"
+        raise InputDataError(msg)
+    return SpotTemplate(step, tuple(float(v) for v in c / c[0]))
+
+
+def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: float,
+                             smoothing_size: int, fit_radius: float, start: SpotTemplate,
+                             step: float = 0.5, n_iter: int = 2):
+    """Measure a movie's raw spot profile and its grains' occluding disc.
+
+    Parameters
+    ----------
+    frames : sequence of 2-D arrays
+        A few raw frames.
+    positions : sequence of (x, y) array pairs
+        Starting positions in each (trackpy's, or :mod:`.refine`'s), px.
+    diameter : float
+        The grain image diameter given by the user (px): the occluder's radius is
+        searched about ``diameter / 2`` and the raw profile's support is ``0.75
+        diameter`` (the grain's radius and up to a quarter diameter of blur; the least
+        squares give the profile beyond the grain's edge, zero if it ends there).
+    noise_size, smoothing_size, fit_radius : float, int, float
+        The bandpass and fit disc of :func:`refine_occluded`.
+    start : SpotTemplate
+        The filtered spot of :func:`.refine.estimate_template`; its positive part is
+        the first guess of the raw profile.
+    step : float
+        Knot spacing of the raw profile (px).
+    n_iter : int
+        Alternations of positions/orders and profile at the chosen disc.
+
+    Returns
+    -------
+    template : SpotTemplate
+        The raw profile (``values[0] = 1``).
+    occluder_radius, edge_width : float
+        px: the pair of :data:`RADIUS_GRID` x :data:`EDGE_GRID` (times ``diameter / 2``
+        and ``diameter``) with the smallest residual of the sample frames.
+    info : dict
+        The residual of every pair of the grid, and whether the choice is on its edge.
+    """
+    D = float(diameter)
+    if not (np.isfinite(D) and D > 0):
+        msg = f"diameter must be a positive number of px, got {diameter!r}"
+        raise InvalidParameterError(msg)
+    frames = [np.asarray(f, dtype=float) for f in frames]
+    pos = [(np.asarray(px, float), np.asarray(py, float)) for px, py in positions]
+    K = int(math.floor(0.75 * D / step)) + 1
+    r = step * np.arange(K)
+    t0 = np.clip(start(r), 0, None)
+    if not t0[0] > 0:
+        msg = "the start template is not bright at its centre"
+        raise InputDataError(msg)
+    tmpl = SpotTemplate(step, tuple(float(v) for v in t0 / t0[0]))
+    kw = {"noise_size": noise_size, "smoothing_size": smoothing_size, "fit_radius": fit_radius}
+
+    def states(t, R, w, n_iter=4):
+        return [refine_occluded(f, px, py, t, occluder_radius=R, edge_width=w, full=True,
+                                n_iter=n_iter, **kw)[4] for f, (px, py) in zip(frames, pos)]
+
+    R0, w0 = 0.5 * D, 0.1 * D
+    for n_sweeps in (1, 4):  # first the spots alone (one sweep: no order), then hidden
+        tmpl = _measure_raw_profile(frames, states(tmpl, R0, w0, n_sweeps), step=step, K=K,
+                                    R=R0, w=w0, noise_size=noise_size,
+                                    smoothing_size=smoothing_size)
+    grid = {}
+    margin = 0.75 * D + 1.5 * smoothing_size
+    for fr in RADIUS_GRID:
+        for fw in EDGE_GRID:
+            st = states(tmpl, fr * R0, fw * D)
+            grid[(fr, fw)] = sum(_inner_ss(s["residual"], min(margin, 0.25 * min(s[
+                "residual"].shape))) for s in st)
+    fr, fw = min(grid, key=grid.get)
+    R, w = fr * R0, fw * D
+    for _ in range(int(n_iter)):
+        tmpl = _measure_raw_profile(frames, states(tmpl, R, w), step=step, K=K, R=R, w=w,
+                                    noise_size=noise_size, smoothing_size=smoothing_size)
+    on_edge = fr in (RADIUS_GRID[0], RADIUS_GRID[-1]) or fw in (EDGE_GRID[0], EDGE_GRID[-1])
+    info = {"grid_ss": {f"{a:g},{b:g}": v for (a, b), v in grid.items()},
+            "radius_fraction": fr, "edge_fraction": fw, "on_grid_edge": bool(on_edge)}
+    return tmpl, R, w, info
