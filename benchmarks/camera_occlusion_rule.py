@@ -36,6 +36,10 @@ is read here for the comparison only.
 present).  Writes ``OUT_DIR/occlusion_rule.csv`` (candidate, movie, bin: the
 fluctuations' ``rel``), ``occlusion_gain.csv``, ``occlusion_bias.csv`` and prints the
 decision of (i)-(iii); (iv) is ``granshear demo`` run separately.
+
+    python benchmarks/camera_occlusion_rule.py --combine OUT_DIR DIR [DIR ...]
+
+decides over the tables of several earlier runs (e.g. the long run L measured apart).
 """
 
 from __future__ import annotations
@@ -122,7 +126,23 @@ def decide(fl, gain, bias):
     return out
 
 
+def combine(out_dir, *dirs):
+    import json
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = {k: pd.concat([pd.read_csv(Path(d) / f"occlusion_{k}.csv") for d in dirs],
+                      ignore_index=True) for k in ("rule", "gain", "bias")}
+    for k, v in t.items():
+        v.to_csv(out_dir / f"occlusion_{k}.csv", index=False, float_format="%.5g")
+    d = decide(t["rule"], t["gain"], t["bias"])
+    print(json.dumps(d, indent=1))
+    (out_dir / "occlusion_decision.json").write_text(json.dumps(d, indent=1) + "\n")
+
+
 def main(out_dir, *specs):
+    if out_dir == "--combine":
+        return combine(*specs)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     fl, gains, biases = [], [], []

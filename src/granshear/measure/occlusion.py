@@ -104,8 +104,8 @@ def _check(occluder_radius, edge_width, fit_radius):
 def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                     smoothing_size: int, fit_radius: float, occluder_radius: float,
                     edge_width: float, n_iter: int = 4, max_shift: float = 1.0,
-                    extra_spots: bool = False, full: bool = False, relax: float = 1.0,
-                    relax_amp: float = 1.0):
+                    extra_spots: bool = False, full: bool = False,
+                    pair_distance: float | None = None, order_margin: float = 0.0):
     """Refined centres of one frame's grains, with the grains hiding each other.
 
     Parameters
@@ -128,11 +128,27 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         Largest move of a centre per sweep (px).
     extra_spots : bool
         After the first sweep, model the residual's unexplained peaks as extra spots
-        (grains the locator missed), fitted and ordered but not returned.
+        (grains the locator missed), fitted in amplitude, possibly hidden, never in
+        front, not returned.  Off by default: measured on movie A, they share the light
+        of the located grains next to them and the centres' RMS error grows from 0.19
+        to 0.23-0.29 px with the sweeps (0.19 px without them, converged).
     full : bool
         Also return a dict with every spot (extra ones included), the pairs, their
         residuals under the three orders, the orders chosen and the residual sum of
         squares of the frame.
+    pair_distance : float, optional
+        Pairs whose centres are closer than this (px; default ``2 occluder_radius``)
+        get an order.
+    order_margin : float
+        Leave a pair unordered unless its two orders' residuals differ by more than
+        this many times the frame's robust pixel variance (default 0: the lower wins).
+
+    Notes
+    -----
+    The pixels that steer a grain's step are those of its fit disc that it shows
+    whole (transparency 1): on the partly transparent edge of an occluder the model
+    is least certain (the occluder's true radius varies from grain to grain), and on
+    a synthetic pair a radius 0.5 px too large then costs 0.002 px instead of 0.7 px.
 
     Returns
     -------
@@ -192,7 +208,8 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                 ptr = np.r_[ptr, np.full(ex.size, ptr[-1])]
                 e = residual()
         if it >= 1:
-            pairs = cKDTree(np.c_[x, y]).query_pairs(2 * R, output_type="ndarray")
+            pairs = cKDTree(np.c_[x, y]).query_pairs(
+                2 * R if pair_distance is None else float(pair_distance), output_type="ndarray")
             pairs = pairs.astype(np.int64).reshape(-1, 2)
             ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
                             pairs[:, 0].copy(), pairs[:, 1].copy())
@@ -201,6 +218,10 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
             ss[pairs[:, 0] >= n_located, 2] = np.inf
             ss[pairs[:, 1] >= n_located, 1] = np.inf
             order = np.argmin(ss, axis=1)
+            if order_margin > 0:
+                s2 = (1.4826 * np.median(np.abs(e - np.median(e)))) ** 2
+                amb = np.abs(ss[:, 1] - ss[:, 2]) < order_margin * s2
+                order[amb] = 0
             f1, f2 = order == 1, order == 2
             front = np.r_[pairs[f1, 0], pairs[f2, 1]]
             back = np.r_[pairs[f1, 1], pairs[f2, 0]]
@@ -221,9 +242,9 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         x0, y0, a0, e0 = x.copy(), y.copy(), a.copy(), e
         shift = np.hypot(st[:, 0], st[:, 1])
         scale = np.where(shift > max_shift, max_shift / np.maximum(shift, 1e-300), 1.0)
-        x = x + relax * st[:, 0] * scale
-        y = y + relax * st[:, 1] * scale
-        a = np.maximum(a + relax_amp * st[:, 2], 0.0)  # light is not negative
+        x = x + st[:, 0] * scale
+        y = y + st[:, 1] * scale
+        a = np.maximum(a + st[:, 2], 0.0)  # light is not negative
     ss_fit = _k.residual_ss(e0, x0, y0, a0, float(fit_radius), ny, nx, step_px, pvals, ptr,
                             idx, R, w, 1.0, st)
     s2 = float(ss_fit / max(n_pix - 3 * n, 1))
