@@ -16,6 +16,8 @@ import argparse
 import logging
 import time
 
+import numpy as np
+
 from granshear.dem.camera import read_camera_geometry
 from granshear.measure.locate import default_locate_parameters, locate_frames, sample_frames
 from granshear.measure.reading import open_movie
@@ -41,7 +43,7 @@ def main():
     for _ in range(a.repeat):
         for m, lp in params.items():
             c0, w0 = time.process_time(), time.perf_counter()
-            locate_frames(frames, lp, progress=False)
+            locate_frames(np.stack(frames), lp, progress=False)
             c, w = time.process_time() - c0, time.perf_counter() - w0
             best[m] = (min(best[m][0], c), min(best[m][1], w))
     lp = params["occlusion"]

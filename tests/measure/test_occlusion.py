@@ -134,3 +134,36 @@ def test_no_grains_and_bad_frame():
     assert x.size == y.size == a.size == e.size == 0
     with pytest.raises(InvalidParameterError, match="frame"):
         new_fit(np.zeros(10), np.array([1.0]), np.array([1.0]))
+
+
+def _packed_frames(rng, n_frames=3, shape=(96, 96)):
+    """Rows of grains 0.95 D apart (touching), every third one half a diameter lower
+    and overlapped by the next one (drawn first, so it is hidden)."""
+    out, truths = [], []
+    for _ in range(n_frames):
+        grains = []
+        for row in range(7):
+            for col in range(7):
+                x = 8 + col * 0.95 * D + (row % 2) * 0.45 * D + rng.uniform(-0.3, 0.3)
+                y = 8 + row * 0.85 * D + rng.uniform(-0.3, 0.3)
+                grains.append((x, y, rng.uniform(0.8, 1.0)))
+        order = rng.permutation(len(grains))  # random depths: later is higher
+        grains = [grains[i] for i in order]
+        out.append(frame(grains, shape=shape, noise=0.01, rng=rng))
+        truths.append(np.array([g[:2] for g in grains]))
+    return out, truths
+
+
+def test_locate_parameters_measure_the_occluding_disc(rng):
+    from granshear.measure.locate import default_locate_parameters, locate_frames
+
+    frames, truths = _packed_frames(rng)
+    lp = default_locate_parameters(frames, D, refine="occlusion")
+    # the least squares pick the drawn radius (6 px) from the grid 0.9-1.3 x D/2
+    assert lp.refine == "occlusion"
+    assert lp.refine_occluder_radius == pytest.approx(R, abs=0.1 * R + 1e-9)
+    assert 0 <= lp.refine_edge_width <= 0.3 * D
+    kw = lp.refine_kwargs()
+    assert kw["method"] == "occlusion" and kw["occluder_radius"] == lp.refine_occluder_radius
+    f = locate_frames(np.stack(frames), lp, progress=False)
+    assert set(f.frame) == {0, 1, 2} and np.isfinite(f.ep).all()
