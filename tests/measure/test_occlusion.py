@@ -167,3 +167,24 @@ def test_locate_parameters_measure_the_occluding_disc(rng):
     assert kw["method"] == "occlusion" and kw["occluder_radius"] == lp.refine_occluder_radius
     f = locate_frames(np.stack(frames), lp, progress=False)
     assert set(f.frame) == {0, 1, 2} and np.isfinite(f.ep).all()
+
+
+def test_track_cli_refine_occlusion(tmp_path, rng):
+    import json
+
+    import pandas as pd
+
+    from granshear.cli import main
+    from granshear.io import sidecar_path
+    from granshear.measure.synthetic import write_tiff
+
+    frames, _ = _packed_frames(rng, n_frames=4)
+    movie = write_tiff(tmp_path / "m.tif", [np.clip(f * 200, 0, 255).astype(np.uint8)
+                                             for f in frames])
+    out = tmp_path / "t.csv"
+    assert main(["track", str(movie), "-o", str(out), "--diameter", str(D),
+                 "--refine", "occlusion", "--no-progress"]) == 0
+    t = pd.read_csv(out)
+    assert t.frame.nunique() == 4 and len(t) > 100
+    loc = json.loads(sidecar_path(out).read_text())["parameters"]["locate"]
+    assert loc["refine"] == "occlusion" and loc["refine_occluder_radius"] > 0
