@@ -7,7 +7,8 @@ centres closer than two occluder radii) whose two ends are matched to two differ
 layer grains, the truth says which is in front: their true discs (radius from the
 truth's ``radius``) overlap in projection and the one with the smaller ``depth`` (the
 higher) hides the other; or they do not overlap.  The table counts the decisions
-(``none``, the truth's front, the other) against that.
+(``none``, the truth's front, the other) against that; ``OUT.csv``: the counts per
+truth class, distance bin and decision.
 
     python benchmarks/camera_occlusion_orders.py MOVIE [N_FRAMES] [OUT.csv]
 """
@@ -93,8 +94,10 @@ def main(movie, n_frames="10", out=None):
         if len(s):
             print(f"  distance {lo}-{hi} d: {len(s)} pairs, ordered {len(sd) / len(s):.3f}, "
                   f"right {np.mean(sd.decision == 'true front') if len(sd) else np.nan:.3f}")
-    if out:
-        r.to_csv(out, index=False, float_format="%.4g")
+    if out:  # counts per truth class, distance bin and decision
+        r["distance_d"] = pd.cut(r.dist_d, [0, 0.7, 0.8, 0.9, 1.0, 1.1, 2.0])
+        r.groupby(["truth", "distance_d", "decision"], observed=True).size().rename(
+            "pairs").reset_index().to_csv(out, index=False)
 
 
 if __name__ == "__main__":
