@@ -61,11 +61,16 @@ def _disc(r, R, w):
 def transparency(px, py, i, x, y, ptr, idx, R, w, skip):
     """prod over the grains in front of ``i`` (but ``skip``) of ``1 - d`` at pixel (px, py)."""
     m = 1.0
+    reach2 = (R + 0.5 * w) ** 2
     for q in range(ptr[i], ptr[i + 1]):
         j = idx[q]
         if j == skip:
             continue
-        m *= 1.0 - _disc(np.hypot(px - x[j], py - y[j]), R, w)
+        dx = px - x[j]
+        dy = py - y[j]
+        if dx * dx + dy * dy >= reach2:  # beyond the occluder's edge: no sqrt needed
+            continue
+        m *= 1.0 - _disc(np.hypot(dx, dy), R, w)
         if m == 0.0:
             break
     return m
@@ -80,9 +85,14 @@ def render(x, y, a, step, vals, ny, nx, ptr, idx, R, w):
     for i in range(x.size):
         ix = int(np.rint(x[i]))
         iy = int(np.rint(y[i]))
+        s2 = support * support
         for py in range(max(iy - h, 0), min(iy + h, ny - 1) + 1):
             for px in range(max(ix - h, 0), min(ix + h, nx - 1) + 1):
-                r = np.hypot(px - x[i], py - y[i])
+                dx = px - x[i]
+                dy = py - y[i]
+                if dx * dx + dy * dy >= s2:
+                    continue
+                r = np.hypot(dx, dy)
                 if r >= support:
                     continue
                 v = a[i] * _interp(r, step, vals)
