@@ -52,10 +52,10 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
-from camera_paired import paired  # noqa: E402
-from camera_step_gain import split  # noqa: E402
+from camera_paired import paired
+from camera_step_gain import split
 
-from granshear.dem.camera import compare_camera, read_camera_geometry  # noqa: E402
+from granshear.dem.camera import compare_camera, read_camera_geometry
 
 MIN_STEPS = 1000
 HIDDEN = "visible < 0.95"

@@ -30,7 +30,7 @@ def frame(grains, shape=(64, 72), sub=4, noise=0.0, rng=None):
     img = np.full(Y.shape, 0.05)
     for x, y, a in grains:  # back to front
         r = np.hypot(X - x, Y - y)
-        img = np.where(r < R, a * raw_spot(r) + 0.05 * 0, img)
+        img = np.where(r < R, a * raw_spot(r), img)
     img = img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
     if noise:
         img = img + noise * rng.standard_normal(img.shape)
@@ -104,9 +104,9 @@ def test_noise_does_not_bias_the_hidden_grain(rng):
     errs = []
     for _ in range(6):
         img = frame([BACK, FRONT, LONE], noise=0.02, rng=rng)
-        xn, yn = new_fit(img, np.array([BACK[0], FRONT[0], LONE[0]]),
-                         np.array([BACK[1], FRONT[1], LONE[1]]))[:2]
-        errs.append((xn[0] - BACK[0]) * 1.0)
+        xn = new_fit(img, np.array([BACK[0], FRONT[0], LONE[0]]),
+                     np.array([BACK[1], FRONT[1], LONE[1]]))[0]
+        errs.append(xn[0] - BACK[0])
     # along the pair's axis (x): mean error within 0.1 px over six noise draws
     assert abs(np.mean(errs)) < 0.1
 
@@ -157,7 +157,7 @@ def _packed_frames(rng, n_frames=3, shape=(96, 96)):
 def test_locate_parameters_measure_the_occluding_disc(rng):
     from granshear.measure.locate import default_locate_parameters, locate_frames
 
-    frames, truths = _packed_frames(rng)
+    frames, _ = _packed_frames(rng)
     lp = default_locate_parameters(frames, D, refine="occlusion")
     # the least squares pick the drawn radius (6 px) from the grid 0.9-1.3 x D/2
     assert lp.refine == "occlusion"

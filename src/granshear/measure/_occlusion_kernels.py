@@ -19,7 +19,7 @@ except ImportError:  # pragma: no cover - numba is part of the measure extra
     def _jit(f):
         return f
 
-__all__ = ["render", "normal_equations", "residual_ss", "pair_ss", "transparency"]
+__all__ = ["normal_equations", "pair_ss", "render", "residual_ss", "transparency"]
 
 
 @_jit

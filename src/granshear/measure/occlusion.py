@@ -43,7 +43,7 @@ from ..errors import InputDataError, InvalidParameterError
 from . import _occlusion_kernels as _k
 from .refine import SpotTemplate, _unmodelled_peaks, linear_bandpass
 
-__all__ = ["refine_occluded", "estimate_occlusion_model", "filtered_profile"]
+__all__ = ["estimate_occlusion_model", "filtered_profile", "refine_occluded"]
 
 #: the occluder's radius, as a fraction of half the grain image diameter, and its
 #: edge width, as a fraction of the diameter, among which the sample frames' least
