@@ -672,3 +672,96 @@ def test_uncorrelated_rule_uses_the_lag_estimate_only_where_steps_are_uncorrelat
     else:
         assert (src == "lag").all()
         np.testing.assert_allclose(err_unc, err_auto)
+
+
+def test_features_with_huge_ep_left_out_not_ruining_the_ep_correction(rng):
+    """A handful of features whose ep is tens to hundreds of px (a dim spot whose fitted
+    amplitude is near zero: 0.05 % of a 16 px/d DEM movie's features) made the ep noise
+    correction, a mean of ep^2, remove everything.  With max_ep (default 0.1 d) their steps
+    are left out, counted and warned about, and the fluctuations are the clean table's."""
+    tracks, truth = synthetic_tracks(n_frames=300, grains_per_row=60, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=1, noise_source="ep")
+    clean = compute_profiles(tracks, **kw)
+    bad = tracks.copy()
+    hit = rng.choice(len(bad), 20, replace=False)
+    bad.loc[bad.index[hit], "ep"] = 200.0           # px: 4 d, undetermined positions
+    res = compute_profiles(bad, **kw)
+    n_ep = res.metadata["counts"]["steps_ep_above_max"]
+    assert 20 <= n_ep <= 40                          # each such row ends at most two steps
+    assert res.metadata["counts"]["steps"] == clean.metadata["counts"]["steps"] - n_ep
+    assert res.metadata["max_ep_d"] == 0.1
+    assert any("max_ep" in w for w in res.metadata["warnings"])
+    for col in ("dv_par", "dv_perp", "v"):
+        np.testing.assert_allclose(res.table[col], clean.table[col], rtol=2e-3)
+    # without the bound the same table's fluctuations are destroyed (unresolved or far off)
+    raw = compute_profiles(bad, **kw, max_ep=None)
+    assert raw.metadata["counts"]["steps_ep_above_max"] == 0
+    for col in ("dv_par", "dv_perp"):
+        rel = (raw.table[col] / clean.table[col] - 1).abs()
+        # (the bins that hold one of the 20 features: 8 of the 10 with this seed)
+        assert (raw.table[col].isna() | (rel > 0.2)).sum() >= 6, col
+    # a bound just above the real ep (0.5 px = 0.01 d here) keeps every clean step
+    same = compute_profiles(tracks, **kw, max_ep=0.02)
+    assert same.metadata["counts"]["steps_ep_above_max"] == 0
+    np.testing.assert_array_equal(same.table.to_numpy(float), clean.table.to_numpy(float))
+
+
+@pytest.mark.parametrize("value", [0, -0.1, float("nan"), "x"])
+def test_max_ep_must_be_positive(value, rng):
+    tracks, truth = synthetic_tracks(n_frames=20, grains_per_row=10, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, with_ep=True, rng=rng)
+    with pytest.raises(InvalidParameterError, match="max_ep"):
+        compute_profiles(tracks, center=truth["center"], inner_radius=truth["inner_radius"],
+                         grain_diameter=D, max_ep=value)
+
+
+def test_cli_max_ep(tmp_path, rng):
+    """granshear profiles --max-ep: the bound reaches the profiles and the sidecar; a
+    non-positive or NaN value is one line and exit 2."""
+    import json
+
+    from granshear.cli import main
+
+    tracks, truth = synthetic_tracks(n_frames=60, grains_per_row=20, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
+    tracks.loc[tracks.index[::301], "ep"] = 500.0
+    src = tmp_path / "t.csv"
+    tracks.sample(frac=1, random_state=1).to_csv(src, index=False)   # not frame-sorted
+    cx, cy = truth["center"]
+    base = ["profiles", str(src), "--center", str(cx), str(cy), "--inner-radius",
+            str(truth["inner_radius"]), "--grain-diameter", str(D), "--y-max", "10",
+            "--noise-source", "ep", "--n-boot", "20"]
+    assert main(base + ["-o", str(tmp_path / "a.csv")]) == 0
+    meta = json.loads(sidecar_path(tmp_path / "a.csv").read_text())
+    assert meta["parameters"]["max_ep_d"] == 0.1
+    assert main(base + ["--max-ep", "inf", "-o", str(tmp_path / "b.csv")]) == 0
+    meta_b = json.loads(sidecar_path(tmp_path / "b.csv").read_text())
+    assert meta_b["parameters"]["max_ep_d"] is None
+    a, b = pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv")
+    assert a["dv_perp"].notna().sum() > b["dv_perp"].notna().sum()
+    for bad in ("0", "-1", "nan"):
+        assert main(base + ["--max-ep", bad, "-o", str(tmp_path / f"c{bad}.csv")]) == 2
+        assert not (tmp_path / f"c{bad}.csv").exists()
+
+
+def test_nan_ep_rows_left_out_and_the_rest_used(rng):
+    """A feature whose ep is NaN (the occlusion refinement gives a few) is an undetermined
+    position: with max_ep its steps are left out and every other feature's ep still makes
+    the noise correction; without a bound one NaN disables the ep column (the lags)."""
+    tracks, truth = synthetic_tracks(n_frames=300, grains_per_row=60, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=1, noise_source="ep")
+    clean = compute_profiles(tracks, **kw)
+    bad = tracks.copy()
+    bad.loc[bad.index[rng.choice(len(bad), 15, replace=False)], "ep"] = np.nan
+    res = compute_profiles(bad, **kw)
+    assert res.metadata["noise"]["method"] == "trackpy ep column"
+    assert 15 <= res.metadata["counts"]["steps_ep_above_max"] <= 30
+    for col in ("dv_par", "dv_perp"):
+        np.testing.assert_allclose(res.table[col], clean.table[col], rtol=2e-3)
+    old = compute_profiles(bad, **kw, max_ep=None)
+    assert "ep" not in old.metadata["noise"]["method"].split(":")[1]
+    assert old.metadata["counts"]["steps"] == clean.metadata["counts"]["steps"]

@@ -269,3 +269,24 @@ def test_resume_refuses_an_input_changed_since(tables, tmp_path, monkeypatch):
     os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     with pytest.raises(InvalidParameterError, match=r"input file \(changed since\)"):
         profiles_of_file(src, resume=True, **kw)
+
+
+def test_streamed_ep_bound_is_compute_profiles(tables, tmp_path):
+    """Steps with an end beyond max_ep are left out window by window exactly as in one
+    pass, and their count survives a checkpoint."""
+    out, truth = tables
+    t, _ = out["compact"]
+    t = t.copy()
+    t.loc[t.index[::997], "ep"] = 300.0
+    t.loc[t.index[5::1013], "ep"] = np.nan   # undetermined too: left out, the rest's ep used
+    p = tmp_path / "bad.parquet"
+    t.to_parquet(p, index=False)
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"],
+              grain_diameter=truth["grain_diameter"], y_max=10, rng=3, noise_source="ep")
+    ref = compute_profiles(t, **kw)
+    assert ref.metadata["counts"]["steps_ep_above_max"] > 0
+    assert ref.metadata["noise"]["method"] == "trackpy ep column"
+    _same(profiles_of_file(p, window_rows=3000, **kw), ref)
+    _same(profiles_of_file(p, window_rows=3000, checkpoint=tmp_path / "ck", **kw), ref)
+    _same(profiles_of_file(p, window_rows=3000, checkpoint=tmp_path / "ck", resume=True, **kw),
+          ref)

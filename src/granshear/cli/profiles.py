@@ -13,6 +13,7 @@ memory bounded by the window, checkpointed in ``<output>.checkpoint/`` so that
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -106,7 +107,12 @@ def _run(args: argparse.Namespace) -> int:
     kw = {"center": center_used, "inner_radius": inner, "grain_diameter": diameter,
           "bin_width": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
           "static_error": args.static_error, "noise_source": args.noise_source,
-          "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max}
+          "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max,
+          "max_ep": None if args.max_ep == math.inf else args.max_ep}
+    if not args.max_ep > 0:
+        msg = (f"--max-ep must be a positive number of grain diameters (inf keeps every "
+               f"step), got {args.max_ep}")
+        raise InvalidParameterError(msg)
     if args.window_rows < 1:  # refused whether or not the table turns out to be streamed
         msg = f"--window-rows must be >= 1, got {args.window_rows}"
         raise InvalidParameterError(msg)
@@ -129,6 +135,7 @@ def _run(args: argparse.Namespace) -> int:
               "bin_width_d": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
               "grain_diameter_mm": args.grain_diameter_mm, "static_error_px": args.static_error,
               "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
+              "max_ep_d": kw["max_ep"],
               "position_offset_px": list(offset) if offset is not None else None,
               "position_offset_source": (None if offset is None else "--position-offset"
                                          if calibration is None else "--calibration"),
@@ -295,6 +302,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")
+    p.add_argument("--max-ep", type=float, default=0.1, metavar="D",
+                   help="leave out the steps with an end whose ep (the locator's own error) "
+                   "exceeds D grain diameters: such positions are not determined, and a few "
+                   "would ruin the ep noise correction (default 0.1; inf keeps every step)")
     p.add_argument("--y-max", type=float, metavar="Y", help="outer edge of the last bin (d)")
     p.add_argument("--position-offset", nargs=2, type=float, metavar=("DX", "DY"),
                    help="add DX, DY px to every position before binning: the measured offset "

@@ -116,6 +116,8 @@ _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
 #: the values of ``noise_source``
 NOISE_SOURCES = ("auto", "lag", "pooled", "ep", "uncorrelated")
+#: Largest ``ep`` (grain diameters) of a position the profiles use (``max_ep``).
+MAX_EP = 0.1
 _LAG_MIN_SEGMENTS = 400   # fewer 4-frame segments in a bin: that bin uses the pooled noise
 
 
@@ -463,7 +465,8 @@ def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot):
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
                      px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
                      rng=None, y_max=None,
-                     noise_correction=True, shear_correction=True) -> ProfilesResult:
+                     noise_correction=True, shear_correction=True,
+                     max_ep=MAX_EP) -> ProfilesResult:
     """Mean velocity and RMS fluctuation profiles from a track table.
 
     Parameters
@@ -523,6 +526,18 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         subsample of at most 1e6 steps (steps beyond are counted in the metadata).
     noise_correction, shear_correction : bool
         Switch the two variance corrections (for diagnosis; keep both on).
+    max_ep : float or None
+        d (default ``MAX_EP`` = 0.1).  With an ``ep`` column, a step with an end whose
+        ``ep`` exceeds ``max_ep`` grain diameters, or is NaN or infinite, is left out of
+        every sum, and the others' ``ep`` is used (counted in
+        the metadata, ``counts["steps_ep_above_max"]``, and warned about): a position
+        that uncertain is not a position, and the ``ep`` noise correction is a *mean*
+        of ``ep^2``, which a handful of such features (a dim spot whose fitted
+        amplitude is near zero has ``ep`` of tens to hundreds of px) would ruin: on a
+        16 px/d rendered DEM movie 0.05 % of the features had ``ep`` > 1 px, up to
+        229 px, and left three bins' fluctuations unresolved and a fourth 15 % low
+        (docs/validation.md Sec. 10 (g)).  ``None`` keeps every step (and a single
+        non-finite ``ep`` then disables the ``ep`` column: the noise from the lags).
 
     Returns
     -------
@@ -558,7 +573,12 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         r1s = r0s + step
     else:
         r0s, r1s = pairs[0][sub], pairs[1][sub]
-    have_ep = ep is not None and bool(np.all(np.isfinite(ep)))
+    finite = None if ep is None else np.isfinite(ep)
+    # with a bound, a non-finite ep is an undetermined position (its steps left out);
+    # without one, a single non-finite ep disables the ep column (as before max_ep)
+    ep_bound = _ep_bound(max_ep, D, finite is not None and bool(finite.any()))
+    have_ep = ep_bound is not None or (finite is not None and bool(finite.all()))
+    n_ep = [0]
     f_min = int(frame.min())
     n_frames = int(frame.max()) - f_min + 1
     pl = _plan(D, w, (x[r0s], y[r0s], x[r1s], y[r1s]), frame[r0s],
@@ -569,11 +589,28 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(pl.cx, pl.cy), R=pl.R, D=D,
         w=w, n_bins=pl.n_bins, f_min=f_min, coarse=pl.coarse, n_fc=pl.n_fc,
         noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
-        n_gap_possible=not is_sorted_strict_unit and pairs is None and step == 1, step=step)
+        n_gap_possible=not is_sorted_strict_unit and pairs is None and step == 1, step=step,
+        ep_bound=ep_bound, n_ep_out=n_ep)
     return _complete(pl, F, lag, n_lag, n_gap + n_gap_pairs, counts, n_rows=n_rows,
                      n_frames=n_frames, cal=cal, w=w, n_boot=n_boot, rng=rng,
                      noise_source=noise_source, noise_correction=noise_correction,
-                     shear_correction=shear_correction, warnings=warnings)
+                     shear_correction=shear_correction, warnings=warnings,
+                     n_ep=n_ep[0], max_ep=None if ep_bound is None else max_ep)
+
+
+
+def _ep_bound(max_ep, D, have_ep):
+    """``max_ep`` (d) checked, as px, or None (no bound, or no usable ``ep``)."""
+    if max_ep is None:
+        return None
+    try:
+        m = float(max_ep)
+    except (TypeError, ValueError):
+        m = math.nan
+    if not m > 0 or math.isnan(m):
+        msg = f"max_ep must be a positive number of grain diameters or None, got {max_ep!r}"
+        raise InvalidParameterError(msg)
+    return m * D if have_ep else None
 
 
 _NO_STEP = ("tracks contain no step between consecutive frames of the same particle; "
@@ -742,7 +779,8 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
 
 
 def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_boot, rng,
-              noise_source, noise_correction, shear_correction, warnings) -> ProfilesResult:
+              noise_source, noise_correction, shear_correction, warnings, n_ep=0,
+              max_ep=None) -> ProfilesResult:
     """Everything after the accumulation: the checks on the counts, the noise, the block
     bootstrap and the table (from the per-(frame, bin) sums ``F`` and lag sums ``lag``)."""
     n_inside, n_beyond, n_valid = counts
@@ -758,6 +796,10 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
         raise inside_error(n_inside, n_valid)
     if n_gap:
         warnings.append(f"{n_gap} step(s) across gaps in the frame numbers were dropped")
+    if n_ep:
+        warnings.append(f"{n_ep} step(s) with an end whose ep exceeds max_ep = {max_ep:g} d "
+                        "or is not finite were left out (positions that uncertain would ruin "
+                        "the ep noise correction; max_ep=None keeps them)")
     if n_inside:
         warnings.append(f"{n_inside} step(s) ({n_inside / n_valid:.2%}) inside the inner radius "
                         "were dropped")
@@ -884,7 +926,9 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
         "bin_width_d": w,
         "counts": {"rows": n_rows, "steps": n_valid, "steps_binned": n_binned,
                    "steps_dropped_gap": n_gap, "steps_inside_inner_radius": n_inside,
-                   "steps_beyond_last_bin": n_beyond, "frames": n_frames},
+                   "steps_beyond_last_bin": n_beyond, "steps_ep_above_max": int(n_ep),
+                   "frames": n_frames},
+        "max_ep_d": max_ep,
         "noise": noise_info,
         "bootstrap": {"n_boot": n_boot, "block_length_frames": int(L * coarse),
                       "n_blocks": int(n_blocks), "correlated_lags": int(mlag),
@@ -903,7 +947,7 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
 
 def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_bins, f_min,
                 coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1, out=None,
-                lag_select=None):
+                lag_select=None, ep_bound=None, n_ep_out=None):
     """The full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments.
 
     ``pairs`` None: a step joins rows ``i`` and ``i + step`` (particle-sorted rows,
@@ -918,6 +962,11 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
     of lag segments and gap steps are returned (:func:`_finish_sums` completes
     them); ``lag_select`` (pairs only, bool per step) then says which steps start
     a lag segment, instead of every ``ceil(n_cand / 1e6)``-th chunk.
+
+
+    ``ep_bound`` (px, with ``ep``): a step with an end whose ``ep`` exceeds it or is not
+    finite is left out of every sum (as a non-step); their number is added to
+    ``n_ep_out[0]``.
     """
     cx, cy = center
     n_rows = frame.size
@@ -967,6 +1016,13 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
             f0 = np.take(frame, ra, out=i2)
             xa, xb = np.take(x, ra, out=f7), np.take(x, rb, out=f8)
             ya, yb = np.take(y, ra, out=f5), np.take(y, rb, out=f6)
+        if ep_bound is not None:
+            ea, eb = (ep[s0:e0], ep[s1:e1]) if ra is None else (ep[ra], ep[rb])
+            bad = valid & ~((ea <= ep_bound) & (eb <= ep_bound))  # NaN ep: bad too
+            if bad.any():
+                valid &= ~bad
+                if n_ep_out is not None:
+                    n_ep_out[0] += int(np.count_nonzero(bad))
         dx = np.subtract(xb, xa, out=f1)
         dy = np.subtract(yb, ya, out=f2)
         mx = np.add(xa, xb, out=f3)

@@ -49,10 +49,12 @@ from .profiles import (
     _CHUNK,
     _LAG_MAX,
     _SUBSAMPLE,
+    MAX_EP,
     ProfilesResult,
     _accumulate,
     _check_arguments,
     _complete,
+    _ep_bound,
     _finish_sums,
     _plan,
 )
@@ -176,6 +178,7 @@ def _scan(path: Path, window_rows: int, *, check_only_order: bool = False) -> di
     distinct = np.zeros(0, np.int64)
     n_steps = 0
     have_ep = "ep" in names
+    ep_any = False
     dup_keys = []
     last = None  # (frame, particle) of the previous row, and the previous window's last frame
     prev_frame_rows = None
@@ -202,8 +205,10 @@ def _scan(path: Path, window_rows: int, *, check_only_order: bool = False) -> di
         if any(nan_count.values()):
             continue
         f, p = arrs["frame"], arrs["particle"]
-        if have_ep:
-            have_ep = bool(np.all(np.isfinite(w["ep"].to_numpy(dtype=float))))
+        if "ep" in names:
+            fin = np.isfinite(w["ep"].to_numpy(dtype=float))
+            have_ep = have_ep and bool(fin.all())
+            ep_any = ep_any or bool(fin.any())
         ff = f if last is None else np.concatenate([[last[0]], f])
         pp = p if last is None else np.concatenate([[last[1]], p])
         df_, dp_ = np.diff(ff), np.diff(pp)
@@ -263,7 +268,7 @@ def _scan(path: Path, window_rows: int, *, check_only_order: bool = False) -> di
     grid = n_ids <= limit and n_frames * n_ids <= limit and n_frames >= 2
     compact = (not grid) and n_ids > limit and n_frames * distinct.size <= limit
     out.update(f_min=f_min, n_frames=n_frames, p_min=p_min, n_ids=n_ids, n_steps=n_steps,
-               n_distinct=int(distinct.size), have_ep=have_ep,
+               n_distinct=int(distinct.size), have_ep=have_ep, ep_any=ep_any,
                mode="grid" if grid else ("compact" if compact else "walk"),
                n_cand=(n_frames - 1) * n_ids if grid else n_steps,
                n_gap=n - int(distinct.size) - n_steps)
@@ -354,7 +359,7 @@ def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.
                      px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
                      rng=None, y_max=None, noise_correction=True, shear_correction=True,
                      window_rows: int = 1 << 18, checkpoint=None, resume: bool = False,
-                     progress: bool = False) -> ProfilesResult:
+                     progress: bool = False, max_ep=MAX_EP) -> ProfilesResult:
     """:func:`~granshear.measure.profiles.compute_profiles` of a frame-sorted track file,
     read in windows of about ``window_rows`` rows (whole frames).
 
@@ -363,7 +368,7 @@ def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.
     path : path
         Track table, ``.csv`` or ``.parquet``, rows sorted by frame.
     center, inner_radius, grain_diameter, bin_width, fps, px_per_mm, static_error, \
-noise_source, n_boot, rng, y_max, noise_correction, shear_correction
+noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep
         As for :func:`~granshear.measure.profiles.compute_profiles` (px, d).
     window_rows : int
         Rows per window (memory: a window, three more frames, and the
@@ -424,9 +429,12 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction
         pid = c["p"][a] - scan["p_min"] if grid else c["p"][a]
         sub["g"].append((pid % 2).astype(bool))
     s = {k: np.concatenate(v) for k, v in sub.items()}
+    ep_bound = _ep_bound(max_ep, D, scan["ep_any"])  # as in compute_profiles
+    have_ep = ep_bound is not None or scan["have_ep"]
+    n_ep = [0]
     pl = _plan(D, w, (s["x0"], s["y0"], s["x1"], s["y1"]), s["f"], s["g"], center=center,
                inner_radius=inner_radius, y_max=y_max, noise_source=noise_source,
-               static_error=static_error, have_ep=scan["have_ep"], n_frames=scan["n_frames"],
+               static_error=static_error, have_ep=have_ep, n_frames=scan["n_frames"],
                warnings=warnings)
     del s, sub
 
@@ -446,10 +454,12 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction
                         "n_boot": n_boot, "rng": seed if isinstance(seed, (int, type(None)))
                         else repr(seed), "y_max": y_max,
                         "noise_correction": bool(noise_correction),
-                        "shear_correction": bool(shear_correction)}, default=float))}
+                        "shear_correction": bool(shear_correction),
+                        "max_ep": max_ep}, default=float))}
         state = _open_checkpoint(folder, manifest, resume)
         if state is not None:
             F, n_lag, done_rows = state["F"], int(state["n_lag"]), int(state["done_rows"])
+            n_ep[0] = int(state["n_ep"]) if "n_ep" in state else 0
             if lag is not None:
                 lag = state["lag"]
     lag_every = max(1, math.ceil(n_cand / _LAG_MAX))
@@ -465,14 +475,17 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction
                 c["f"], c["p"], c["x"], c["y"], c["ep"], pairs, n_cand=o0.size,
                 center=(pl.cx, pl.cy), R=pl.R, D=D, w=w, n_bins=n_bins, f_min=scan["f_min"],
                 coarse=pl.coarse, n_fc=pl.n_fc, noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
-                n_gap_possible=False, out=(F, lag), lag_select=sel)[0]
+                n_gap_possible=False, out=(F, lag), lag_select=sel, ep_bound=ep_bound,
+                n_ep_out=n_ep)[0]
             done_rows = c["offset"] + c["n_window"]
             if folder is not None:
                 _save_state(folder, F=F, n_lag=np.array(n_lag), done_rows=np.array(done_rows),
+                            n_ep=np.array(n_ep[0]),
                             **({} if lag is None else {"lag": lag}))
             bar.update(c["n_window"])
     Ff, lagf, counts = _finish_sums(F, lag, pl.n_fc, n_bins, D)
     return _complete(pl, Ff, lagf, n_lag, scan["n_gap"], counts, n_rows=scan["n_rows"],
                      n_frames=scan["n_frames"], cal=cal, w=w, n_boot=n_boot, rng=rng,
                      noise_source=noise_source, noise_correction=noise_correction,
-                     shear_correction=shear_correction, warnings=warnings)
+                     shear_correction=shear_correction, warnings=warnings,
+                     n_ep=n_ep[0], max_ep=None if ep_bound is None else max_ep)
