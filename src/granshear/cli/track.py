@@ -37,8 +37,9 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--refine", choices=("fit", "occlusion", "subtract", "none"), default="fit",
                    help="touching grains: fit every spot with its neighbours' measured spots "
                         "subtracted (default); 'occlusion': also let grains hide each "
-                        "other (partly hidden grains' steps not short, but noisier at "
-                        "8-10 px per grain: docs/validation.md Sec. 10 (i)); centroid of "
+                        "other (partly hidden grains' steps not short; better on the long "
+                        "DEM movies at 10-16 px per grain, worse on a blurred 8 px one: "
+                        "docs/validation.md Sec. 10 (i)); centroid of "
                         "the neighbour-subtracted image; or trackpy's centroids alone")
     k = p.add_argument_group("linking")
     k.add_argument("--link", choices=("flow", "plain"), default="flow",
