@@ -154,8 +154,9 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     -------
     x, y, amplitude, error : ndarray
         Amplitude in units of the raw spot's peak; ``error`` the static error of each
-        centre per coordinate (px) from the fit's covariance (as :func:`.refine.
-        refine_positions`).  With ``full``, a fifth item (dict).
+        centre per coordinate (px) from the fit's covariance (as
+        :func:`.refine.refine_positions`; NaN where its normal equations are singular).  With
+        ``full``, a fifth item (dict).
     """
     _check(occluder_radius, edge_width, fit_radius)
     if int(n_iter) < 1:
@@ -326,7 +327,7 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
     template : SpotTemplate
         The raw profile (``values[0] = 1``).
     occluder_radius, edge_width : float
-        px: the pair of :data:`RADIUS_GRID` x :data:`EDGE_GRID` (times ``diameter / 2``
+        px: the pair of ``RADIUS_GRID`` x ``EDGE_GRID`` (times ``diameter / 2``
         and ``diameter``) with the smallest residual of the sample frames.
     info : dict
         The residual of every pair of the grid, and whether the choice is on its edge.
