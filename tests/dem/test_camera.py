@@ -169,3 +169,50 @@ def test_paired_velocity_error_cancels_what_camera_and_truth_share():
     own = compute_profiles(tracks, center=info["center"], inner_radius=info["inner_radius"],
                            grain_diameter=50.0, y_max=8.0, n_boot=50, rng=0).table
     assert np.all(err[ok] < 0.05 * (own["v_err"] / own["v"]).to_numpy()[ok])
+
+
+def _block_sums(tracks, *, center, inner_radius, grain_diameter, n_bins, block_frames, f0):
+    """Steps and along-flow chord sums per block of frames and bin, computed here (the
+    midpoint's radius bins a step, chords counter-clockwise positive, in d)."""
+    s = tracks.sort_values(["particle", "frame"])
+    p, fr = s["particle"].to_numpy(), s["frame"].to_numpy()
+    x, y = s["x"].to_numpy(), s["y"].to_numpy()
+    mx, my = 0.5 * (x[1:] + x[:-1]) - center[0], 0.5 * (y[1:] + y[:-1]) - center[1]
+    r = np.hypot(mx, my)
+    chord = (mx * np.diff(y) - my * np.diff(x)) / r / grain_diameter
+    b = np.floor((r - inner_radius) / grain_diameter).astype(int)
+    ok = (p[1:] == p[:-1]) & (fr[1:] == fr[:-1] + 1) & (b >= 0) & (b < n_bins)
+    blk = (fr[:-1][ok] - f0) // block_frames
+    n, a = np.zeros((blk.max() + 1, n_bins)), np.zeros((blk.max() + 1, n_bins))
+    np.add.at(n, (blk, b[ok]), 1.0)
+    np.add.at(a, (blk, b[ok]), chord[ok])
+    return n, a
+
+
+def test_paired_velocity_error_is_the_delta_method_on_block_sums():
+    """A camera that wobbles slowly (rotation 0.004 sin(2 pi f/60) about the centre) and
+    localizes with 0.5 px noise: the paired bootstrap's error of camera/truth - 1 is the
+    delta method on the 10-frame block sums, sqrt(sum_b z_b^2) (1 + rel) with
+    z_b = A_cb/A_c - N_cb/N_c - A_tb/A_t + N_tb/N_t (multinomial weights: covariance
+    delta_bb' - 1/B, sum_b z_b = 0), within 3 % (measured 0.2 % at 4000 replicates, 1e-2
+    to 9e-2 across the bins); the ratio itself exactly.  The wobble is correlated over
+    the blocks, so blocks that are not contiguous frames give another error."""
+    from granshear.measure.profiles import synthetic_tracks
+
+    tracks, info = synthetic_tracks(n_frames=300, rng=np.random.default_rng(5))
+    (cx, cy), R, D = info["center"], info["inner_radius"], 50.0
+    f = tracks["frame"].to_numpy()
+    th = 0.004 * np.sin(2 * np.pi * f / 60.0)
+    dx, dy = tracks["x"] - cx, tracks["y"] - cy
+    noise = 0.5 * np.random.default_rng(9).standard_normal((2, f.size))
+    cam = tracks.assign(x=cx + dx * np.cos(th) - dy * np.sin(th) + noise[0],
+                        y=cy + dx * np.sin(th) + dy * np.cos(th) + noise[1])
+    kw = {"center": (cx, cy), "inner_radius": R, "grain_diameter": D, "n_bins": 8}
+    rel, err = paired_velocity_error(cam, tracks, stride=1, bin_width=1.0, block_frames=10,
+                                     n_boot=2000, rng=1, **kw)
+    f0 = int(f.min())
+    (nc, ac), (nt, at) = (_block_sums(t, block_frames=10, f0=f0, **kw) for t in (cam, tracks))
+    want = (ac.sum(0) / nc.sum(0)) / (at.sum(0) / nt.sum(0)) - 1
+    np.testing.assert_allclose(rel, want, rtol=1e-10, atol=1e-13)
+    z = ac / ac.sum(0) - nc / nc.sum(0) - at / at.sum(0) + nt / nt.sum(0)
+    np.testing.assert_allclose(err, (1 + want) * np.sqrt((z ** 2).sum(0)), rtol=0.03)

@@ -259,6 +259,20 @@ def test_frame_step_sums_are_the_profiles_steps(rng):
     ok &= (r_mid >= truth["inner_radius"]) & (r_mid < truth["inner_radius"] + 10 * D)
     want = np.bincount(s["frame"].to_numpy()[:-1][ok] - frames[0], minlength=frames.size)
     np.testing.assert_array_equal(n.sum(axis=1), want)
+    # per frame and bin, at another bin width, against the chords computed here: the
+    # midpoint's radius bins the step, the along-flow chord is counter-clockwise positive
+    frames, n, a = frame_step_sums(tracks, **kw, bin_width=2.0, n_bins=5)
+    mx = 0.5 * (x[1:] + x[:-1]) - truth["center"][0]
+    my = 0.5 * (y[1:] + y[:-1]) - truth["center"][1]
+    chord = (mx * np.diff(y) - my * np.diff(x)) / r_mid / D
+    b = np.floor((r_mid - truth["inner_radius"]) / (2.0 * D)).astype(int)
+    key = (s["frame"].to_numpy()[:-1] - frames[0]) * 5 + b
+    np.testing.assert_array_equal(
+        n.ravel(), np.bincount(key[ok], minlength=n.size))
+    np.testing.assert_allclose(a.ravel(), np.bincount(key[ok], chord[ok], minlength=n.size),
+                               rtol=1e-12, atol=1e-12)
+    tab2 = compute_profiles(tracks, **kw, bin_width=2.0, y_max=10, rng=5).table
+    np.testing.assert_array_equal(n.sum(axis=0), tab2["n"].to_numpy())
 
 
 def test_radix_argsort_is_stable():
