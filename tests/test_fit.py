@@ -193,9 +193,9 @@ def test_estimated_noise_is_unbiased_per_block(sv, sd, lev):
     bins less its leverage, E[sum r^2] for linearized least squares), and chi2 = dof.
     The leverage of v, from 2.0 to 3.5 of the 5 parameters with the noise ratio (U is
     v's, A is dv's, delta, y_w, beta go to the better-measured block), is measured here
-    apart from the fit's code (seed 7: 2.52, 3.57, 2.01; 0.1 allowed).  Catches the
+    apart from the fit's code (seed 7: 2.52, 3.57, 2.01; 0.01 allowed).  Catches the
     half-and-half n - 2.5 of each block (off by 1.07 at sv/sd = 0.1) and n - 2 or n - 3
-    (chi2 = dof +- 1); tolerance 0.05 (measured: 0.008 at most), the self-consistency
+    (chi2 = dof +- 1); tolerance 0.02 (measured: 0.008 at most), the self-consistency
     left after the fit's 4 iterations."""
     rng = np.random.default_rng(7)
     df = synthetic_profiles(**PAPER, sigma_v=sv, sigma_dv=sd, rng=rng, errors=False)
@@ -203,10 +203,11 @@ def test_estimated_noise_is_unbiased_per_block(sv, sd, lev):
     y = df["y"].to_numpy()
     n = y.size
     h_v = _leverage_of_v(fit, y)
-    assert h_v == pytest.approx(lev, abs=0.1)
-    assert float(np.sum(fit.residuals["v"] ** 2)) == pytest.approx(n - h_v, abs=0.05)
-    assert float(np.sum(fit.residuals["dv"] ** 2)) == pytest.approx(n - (5 - h_v), abs=0.05)
-    assert fit.chi2 == pytest.approx(fit.dof, abs=0.05)
+    assert h_v == pytest.approx(lev, abs=0.01)  # measured 2.524, 3.568, 2.014
+    assert float(np.sum(fit.residuals["v"] ** 2)) == pytest.approx(n - h_v, abs=0.02)
+    assert float(np.sum(fit.residuals["dv"] ** 2)) == pytest.approx(n - (5 - h_v), abs=0.02)
+    # the two leverages add up to 5 exactly, so the total is dof to rounding (2e-13)
+    assert fit.chi2 == pytest.approx(fit.dof, abs=1e-6)
 
 
 def test_parallel_fluctuation_uses_its_column(rng):

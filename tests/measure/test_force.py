@@ -167,6 +167,12 @@ def test_slip_runs_rules():
     assert slip_runs(v, stuck, min_stick=3, min_peak=0.4) == [(5, 14), (20, 24), (30, 32)]
     w = np.r_[0.0, 0.0, 2.0, 2.0, np.zeros(10), 2.0, 2.0]  # 2-sample stick at the start
     assert slip_runs(-w, w < 0.1, min_stick=3, min_peak=1.0) == [(2, 3)]  # the end is open
+    # a peak equal to min_peak counts (signal_slips: a slip "reaches" the drive)
+    assert slip_runs(v, stuck, min_stick=3, min_peak=2.0) == [(5, 14), (30, 32)]
+    # a record that starts moving: that stretch is incomplete; a 1-sample stick at the
+    # record's end is kept (not flicker), so the slip before it is complete
+    u = np.r_[2.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0, 2.0, 0.0]
+    assert slip_runs(u, u < 0.1, min_stick=3, min_peak=1.0) == [(6, 7)]
 
 
 def test_noise_too_high_is_unresolved():
