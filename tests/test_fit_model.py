@@ -57,6 +57,7 @@ def test_recovers_the_constrained_parameters_and_flags_the_degenerate_ones(noisy
     assert f.values["U_over_c"] * f.values["c"] == pytest.approx(U * C, rel=0.05)
     assert u["value"] == pytest.approx(U * C, rel=0.05)
     assert abs(u["value"] - U * C) < 3 * u["stderr"]
+    assert math.isfinite(u["stderr"]) and u["stderr"] < 0.05 * u["value"]  # 2.4 %
     # and so is eta1 with temperatures in units of m U^2 (truth 1/0.5^1.5 = 2.83; 2.89 +- 0.93)
     e = f.extra["combinations"]["eta1/(U/c)^(2(beta-1))"]
     assert abs(e["value"] - TRUE.eta1 / U ** (2 * (TRUE.beta - 1))) < 3 * e["stderr"]
@@ -72,9 +73,10 @@ def test_the_degenerate_direction_is_an_exact_symmetry_and_is_reported(noisy_fit
     y = np.linspace(0.0, H, 9)
     for k in (0.1, 3.0):
         r = solve_cell(TRUE.with_(eta1=TRUE.eta1 * k ** (2 * (TRUE.beta - 1))), k * U, H)
-        assert np.abs(r.sample(y, "velocity") / k - r0.sample(y, "velocity")).max() < 1e-9
-        assert np.abs(r.sample(y, "fluctuation") / k - r0.sample(y, "fluctuation")).max() < 1e-9
-        assert r.friction == pytest.approx(r0.friction, rel=1e-9)
+        # measured 2.5e-14, 9.4e-13, 1.4e-12 (the docs' 1e-12); 1e-11 allowed
+        assert np.abs(r.sample(y, "velocity") / k - r0.sample(y, "velocity")).max() < 1e-11
+        assert np.abs(r.sample(y, "fluctuation") / k - r0.sample(y, "fluctuation")).max() < 1e-11
+        assert r.friction == pytest.approx(r0.friction, rel=1e-11)
     _, f = noisy_fit
     (d,) = f.extra["unconstrained_directions"]
     b2 = 2 * (f.values["beta"] - 1)
@@ -83,6 +85,11 @@ def test_the_degenerate_direction_is_an_exact_symmetry_and_is_reported(noisy_fit
     assert max(abs(d[k]) for k in ("delta", "ell_over_delta", "beta")) < 1e-4
     assert "exact scale invariance" in f.extra["unconstrained_note"][0]
     assert f.extra["rank"] == 5 and "Richardson" in f.extra["error_method"]
+    # the docs' numbers: Jacobian error 1.7e-4 (docs: 2e-4), spectrum 373 ... 2.4, then the
+    # symmetry's 8e-9 (docs: 400 ... 1.4, then 1e-9)
+    assert 1e-4 < f.extra["jacobian_error"] < 3e-4
+    S = f.singular_values
+    assert 300 < S[0] < 500 and 1.0 < S[-2] < 3.0 and S[-1] < 1e-7
 
 
 def test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped(noisy_fit):
@@ -96,12 +103,12 @@ def test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped(noisy_fit):
     assert abs(math.log(ends[0] / ends[1])) > 0.1  # the optimizer stopped elsewhere
     assert g.chi2_dof == pytest.approx(f.chi2_dof, rel=1e-6)
     for k in ("delta", "ell", "beta"):
-        assert g.stderr[k] == pytest.approx(f.stderr[k], rel=1e-2), k
+        assert g.stderr[k] == pytest.approx(f.stderr[k], rel=1e-4), k  # measured 2e-6
     # and the reported point of the valley is the same: moved along the symmetry to the
     # start's U/c (the degenerate values are then reproducible, not the optimizer's)
     assert f.extra["moved_along_symmetry"] and g.extra["moved_along_symmetry"]
     for k in ("eta1", "U_over_c", "c"):
-        assert g.values[k] == pytest.approx(f.values[k], rel=1e-3), k
+        assert g.values[k] == pytest.approx(f.values[k], rel=1e-4), k  # measured 2e-6
     assert f.values["U_over_c"] == pytest.approx(0.3, rel=1e-12)
     # translate the optimum along the exact symmetry by eta1 x e^(+-4.6) and recompute
     prob, x = f._problem, f._x
@@ -118,7 +125,75 @@ def test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped(noisy_fit):
         sd = np.sqrt(np.diag(lin["cov"]))[:3]
         assert lin["rank"] == 5
         ref = sd if ref is None else ref
-        np.testing.assert_allclose(sd, ref, rtol=1e-2)
+        np.testing.assert_allclose(sd, ref, rtol=1e-5)  # measured 1e-8
+
+
+def _smooth_residuals(p, tiny=0.0):
+    """Four residuals of three coordinates with a known Jacobian (``_smooth_jacobian``);
+    with ``tiny`` = 0 the first four depend on ``a + b`` only: an exact null direction
+    (1, -1, 0)/sqrt(2); ``tiny`` > 0 adds a fifth residual that resolves it weakly."""
+    a, b, c = p
+    s = a + b
+    r = [np.sin(s), np.exp(0.5 * s) * c, np.cos(c) + s ** 2, np.tanh(c - s)]
+    return np.array(r + ([tiny * np.sin(a - b)] if tiny else []))
+
+
+def test_richardson_jacobian_and_its_error_estimate_on_a_known_function():
+    """_linearized on residuals with an analytic Jacobian: the Richardson combination
+    (4 J(h/2) - J(h))/3 is exact to 1e-10 (measured 6e-13; one central difference at h/2
+    is off by 5.9e-7), the estimated error |J(h/2) - J(h)|/3 is that of J(h/2) within 1 %
+    (measured 1e-6), so an upper bound of the extrapolated one; a singular value 1.2e-4,
+    270 times the estimated error, is kept (rank 3), an exact null direction is dropped
+    (rank 2) and reported as (1, -1, 0)/sqrt(2), the parameters on it flagged, and the
+    covariance is the pseudo-inverse on the rest.  Catches the plain central difference,
+    wrong Richardson weights, an error estimate off by 3 and a threshold above 1e3."""
+    x = np.array([0.4, -0.2, 0.7])
+    a, b, c = x
+    s = a + b
+    ds = np.array([np.cos(s), 0.5 * np.exp(0.5 * s) * c, 2 * s,
+                   -(1 - np.tanh(c - s) ** 2)])
+    dc = np.array([0.0, np.exp(0.5 * s), -np.sin(c), 1 - np.tanh(c - s) ** 2])
+    J = np.column_stack([ds, ds, dc])
+    lin = fm._linearized(_smooth_residuals, x)
+    assert lin["rank"] == 2 and lin["step"] == fm._JAC_STEP
+    assert np.linalg.norm(lin["J"] - J, 2) < 1e-10
+    central = fm._central_jacobian(_smooth_residuals, x, fm._JAC_STEP / 2)
+    assert lin["jacobian_error"] == pytest.approx(np.linalg.norm(central - J, 2), rel=1e-2)
+    (null,) = lin["null"]
+    np.testing.assert_allclose(np.abs(null), [2 ** -0.5, 2 ** -0.5, 0.0], atol=1e-9)
+    assert lin["in_null"].tolist() == [True, True, False]
+    np.testing.assert_allclose(lin["cov"], np.linalg.pinv(J.T @ J), rtol=1e-8, atol=1e-12)
+    weak = fm._linearized(lambda p: _smooth_residuals(p, tiny=1e-4), x)
+    assert weak["rank"] == 3 and len(weak["null"]) == 0 and not weak["in_null"].any()
+    assert weak["S"][-1] == pytest.approx(np.sqrt(2) * 1e-4 * np.cos(a - b), rel=1e-6)
+    assert weak["S"][-1] > 100 * weak["jacobian_error"]
+
+
+def test_measured_combinations_and_their_errors(noisy_fit):
+    """U = (U/c) c and eta1/(U/c)^(2(beta-1)) do not move along the exact symmetry
+    (1e-9 over eta1 x e^(+-4.6)), and their errors are the delta method on the fit's
+    covariance with the gradient taken here by central differences (1e-6)."""
+    _, f = noisy_fit
+    prob, x, names = f._problem, f._x, f._problem.names
+
+    def combos(p):
+        v = prob.unpack(p)
+        return np.array([v["U_over_c"] * v["c"],
+                         v["eta1"] / v["U_over_c"] ** (2 * (v["beta"] - 1))])
+
+    sym = np.zeros(len(x))  # (2 (beta - 1), 1, -1) in (ln eta1, ln U/c, ln c)
+    for k, c in (("eta1", 2 * (f.values["beta"] - 1)), ("U_over_c", 1.0), ("c", -1.0)):
+        sym[names.index(k)] = c
+    for t in (-3.0, 3.0):
+        np.testing.assert_allclose(combos(x + t * sym), combos(x), rtol=1e-9)
+    h = 1e-6
+    grad = np.column_stack([(combos(x + h * e) - combos(x - h * e)) / (2 * h)
+                            for e in np.eye(len(x))])
+    want = np.sqrt(np.einsum("ki,ij,kj->k", grad, f.covariance, grad))
+    got = [f.extra["combinations"][k] for k in ("U", "eta1/(U/c)^(2(beta-1))")]
+    for g, w, v in zip(got, want, combos(x)):
+        assert g["value"] == pytest.approx(v, rel=1e-12)
+        assert math.isfinite(g["stderr"]) and g["stderr"] == pytest.approx(w, rel=1e-6)
 
 
 def test_constrained_parameters_have_small_errors(noisy_fit):
@@ -137,7 +212,8 @@ def test_linearized_errors_agree_with_the_profile_likelihood(noisy_fit):
     against 0.061 linearized, ell -0.32/+0.37 against 0.40 (the ell profile is skewed:
     ell - delta is 1.3 d), beta -0.057/+0.085 against 0.064."""
     _, f = noisy_fit
-    for k, tol in (("delta", 0.10), ("ell", 0.25)):
+    # measured with this +-1.5 sigma grid: delta +2.0 %, ell -17 %, beta +9.5 %
+    for k, tol in (("delta", 0.05), ("ell", 0.20), ("beta", 0.15)):
         sd = f.stderr[k]
         p = f.profile(k, values=f.values[k] + sd * np.array([-1.5, 1.5]))
         lo, hi = p["interval"]
