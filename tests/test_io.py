@@ -131,3 +131,15 @@ def test_the_calibration_and_the_fit_read_json_alike(tmp_path, capsys):
         assert rc == 2 and tail in err, err
     with pytest.raises(InputDataError, match="; write it with 'granshear calibrate"):
         read_light_offset(tmp_path / "b.json")
+
+
+def test_the_temporary_output_is_hidden_beside_the_output(tmp_path):
+    """io._temp_beside: the partial file is a hidden one in the output's own folder (so
+    the final rename stays on one file system and a listing of the folder skips it)."""
+    out = tmp_path / "sub" / "profiles.csv"
+    out.parent.mkdir()
+    with atomic_output(out, mode=None) as tmp:
+        assert tmp.parent == out.parent and tmp.name.startswith(".profiles.csv.")
+        assert tmp.name.endswith(".part") and tmp.exists()
+        tmp.write_text("x\n")
+    assert out.read_text() == "x\n" and sorted(os.listdir(out.parent)) == ["profiles.csv"]

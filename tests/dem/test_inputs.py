@@ -165,3 +165,21 @@ def test_processor_grid_avoids_splitting_the_gap():
     assert processor_grid(2, 10.0, 20.0, 10.0)[1] == 1
     assert processor_grid(4, 10.0, 20.0, 10.0) == (2, 1, 2)
     assert processor_grid(4, 4.0, 40.0, 4.0) == (1, 4, 1)  # only possible with a y split
+
+
+def test_production_segments_dump_sorted_frames_then_run():
+    """dem.script._run_block, shared by the planar and annular scripts: a production
+    segment defines its dump, sorted by id with 7 significant digits, before its run
+    (a dump defined after the run writes no frame); other segments do not dump."""
+    planar = CellConfig(n_grains=100, lx=5, lz=5, mode="volume", gap=8.0)
+    annular = CellConfig(geometry="annular", mode="volume", inner_radius=5, gap=6, lz=5,
+                         n_grains=1300, speed=0.5)
+    for c in (planar, annular):
+        lines = segment_script(c, Segment(4, "production", 700, dump_every=20),
+                               start="seg_3.restart", lammps_seed=1).splitlines()
+        i = lines.index("dump frames flow custom 20 dump_4.txt id type radius x y z vx vy vz")
+        assert lines[i + 1] == "dump_modify frames sort id format float %.7g"
+        assert lines[i + 2] == "run 700" and lines[i + 3] == "write_restart seg_4.restart"
+        other = segment_script(c, Segment(4, "equilibrate", 700), start="seg_3.restart",
+                               lammps_seed=1).splitlines()
+        assert not any(x.startswith("dump") for x in other) and "run 700" in other

@@ -569,6 +569,15 @@ def test_experiment_file_units(tmp_path):
         load_experiment(p)
     with pytest.raises(InputDataError, match="does not exist"):
         load_experiment(tmp_path / "missing.toml")
+    # lengths in px are taken as they are, without a scale, and win over the same length
+    # in mm (length_px): grain diameter and inner radius alike
+    p.write_text("[camera]\ngrain_diameter_px = 14.5\n[cell]\ninner_radius_px = 1001\n")
+    e = load_experiment(p)
+    assert (e.grain_diameter_px, e.inner_radius_px) == (14.5, 1001.0)
+    p.write_text("[camera]\npx_per_mm = 20\ngrain_diameter_px = 14.5\n[cell]\n"
+                 "inner_radius_px = 1001\ninner_radius_mm = 51\n[grains]\ndiameter_mm = 0.75\n")
+    e = load_experiment(p)
+    assert (e.grain_diameter_px, e.inner_radius_px) == (14.5, 1001.0)
 
 
 def test_noise_that_varies_across_the_gap_needs_the_per_bin_estimate(rng):
