@@ -7,7 +7,8 @@ costs about 40 s of CPU (a few minutes of wall-clock time on a loaded machine); 
 eight theories faults and the control add about a minute of wall-clock time, the eight
 of the test review (the paper's model's adapter, compare, dynamics) about 100 s, the
 thirteen of review 19 (ranges, streaming, checkpoints, quadrature, noise verdict, force)
-about 150 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
+about 150 s, the twelve of review 20 (fit_closure's errors, the block leverage, the slip
+rule, the step sums, the paired error, read_json, the dump block) about 100 s.  Run one fault with ``pytest tests/test_mutations.py -k inertia``.
 
 =====================  =========================================================  =============================================================================
 fault                  the one-line change                                        test that catches it
@@ -70,6 +71,27 @@ checkpoint-ctrl-c      ``io.py``: ``create_checkpoint`` keeps its folder on Ctrl
 resume-from-scratch    ``measure/profiles_stream.py``: the saved state ignored     ``tests/measure/test_profiles_stream.py::test_resume_continues_after_the_saved_windows``
 input-identity         ``measure/profiles_stream.py``: the checkpoint's input     ``tests/measure/test_profiles_stream.py::test_resume_refuses_an_input_changed_since``
                        identity without its mtime
+closure-richardson     ``fit_model.py``: the covariance's Jacobian one central    ``tests/test_fit_model.py::test_richardson_jacobian_and_its_error_estimate_on_a_known_function``
+                       difference at h/2, not the Richardson (4 J(h/2) - J(h))/3
+closure-symmetry       ``fit_model.py``: the symmetry's ``ln eta1`` component     ``tests/test_fit_model.py::test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped``
+                       ``beta - 1``, not ``2 (beta - 1)``
+closure-combination    ``fit_model.py``: the sign of the beta term of the gradient ``tests/test_fit_model.py::test_measured_combinations_and_their_errors``
+                       of ``eta1/(U/c)^(2(beta-1))``
+closure-profile-level  ``fit_model.py``: the profile's threshold ``chi2/dof``     ``tests/test_fit_model.py::test_linearized_errors_agree_with_the_profile_likelihood``
+                       even where the table gives errors
+fit-block-leverage     ``fit.py``: each block's noise divisor ``n - 2.5``, not    ``tests/test_fit.py::test_estimated_noise_is_unbiased_per_block[...]``
+                       its leverage ``n - tr H_bb``
+slip-edge-flicker      ``measure/force.py``: a short stick at the record's ends   ``tests/measure/test_force.py::test_slip_runs_rules``,
+                       made flicker (moving)                                      ``tests/dem/test_gravity_slider.py::test_signal_slips_keeps_a_short_stick_at_the_record_start``
+slip-peak-exclusive    ``measure/force.py``: ``max >= min_peak -> max > min_peak`` ``tests/measure/test_force.py::test_slip_runs_rules``
+force-creep-band       ``measure/force.py``: slips' ``min_peak`` 1 band, not 2    ``tests/measure/test_force.py::test_creep_inside_the_noise_band_is_not_a_slip``
+step-sums-bin-width    ``measure/profiles.py``: ``frame_step_sums`` bins at 1 d   ``tests/measure/test_profiles.py::test_frame_step_sums_are_the_profiles_steps``
+                       whatever ``bin_width``
+paired-blocks          ``dem/camera.py``: the paired error's blocks interleaved   ``tests/dem/test_camera.py::test_paired_velocity_error_is_the_delta_method_on_block_sums``
+                       frames (``% n_blocks``), not contiguous ones
+json-fix-dropped       ``io.py``: ``read_json``'s message without its ``fix``     ``tests/test_io.py::test_read_json_failures_are_one_line_naming_the_file[...]``
+run-block-order        ``dem/script.py``: a production segment's run before its   ``tests/dem/test_inputs.py::test_production_segments_dump_sorted_frames_then_run``
+                       dump
 =====================  =========================================================  =============================================================================
 
 Every fault also lists the other tests that catch it in ``FAULTS`` below; all listed
@@ -250,6 +272,46 @@ FAULTS = (
           '"bytes": int(st.st_size)}',
           (("tests/measure/test_profiles_stream.py::"
             "test_resume_refuses_an_input_changed_since"),)),
+    Fault("closure-richardson", "fit_model.py",
+          "_linearized_from((4 * jh2 - jh) / 3,", "_linearized_from(jh2,",
+          (("tests/test_fit_model.py::"
+            "test_richardson_jacobian_and_its_error_estimate_on_a_known_function"),)),
+    Fault("closure-symmetry", "fit_model.py",
+          'v[names.index("eta1")] = 2 * math.exp(', 'v[names.index("eta1")] = 1 * math.exp(',
+          (("tests/test_fit_model.py::"
+            "test_errors_do_not_depend_on_where_in_the_valley_the_fit_stopped"),)),
+    Fault("closure-combination", "fit_model.py",
+          '"beta": -2 * b * d["U_over_c"]', '"beta": 2 * b * d["U_over_c"]',
+          ("tests/test_fit_model.py::test_measured_combinations_and_their_errors",)),
+    Fault("closure-profile-level", "fit_model.py",
+          "_chi2_scale=chi2_dof if no_errors else 1.0)", "_chi2_scale=chi2_dof)",
+          ("tests/test_fit_model.py::test_linearized_errors_agree_with_the_profile_likelihood",)),
+    Fault("fit-block-leverage", "fit.py",
+          "math.sqrt(np.sum(rv**2) / max(p.n - h_v, 1))",
+          "math.sqrt(np.sum(rv**2) / max(p.n - 2.5, 1))",
+          ("tests/test_fit.py::test_estimated_noise_is_unbiased_per_block",)),
+    Fault("slip-edge-flicker", "measure/force.py",
+          "if b - a + 1 < min_stick and a > 0 and b < n - 1:", "if b - a + 1 < min_stick:",
+          ("tests/measure/test_force.py::test_slip_runs_rules",
+           ("tests/dem/test_gravity_slider.py::"
+            "test_signal_slips_keeps_a_short_stick_at_the_record_start"))),
+    Fault("slip-peak-exclusive", "measure/force.py",
+          "v[a:b + 1].max() >= min_peak]", "v[a:b + 1].max() > min_peak]",
+          ("tests/measure/test_force.py::test_slip_runs_rules",)),
+    Fault("force-creep-band", "measure/force.py", "min_peak=2 * band)", "min_peak=band)",
+          ("tests/measure/test_force.py::test_creep_inside_the_noise_band_is_not_a_slip",)),
+    Fault("step-sums-bin-width", "measure/profiles.py",
+          "w=float(bin_width), n_bins=int(n_bins),\n        f_min=f_min",
+          "w=1.0, n_bins=int(n_bins),\n        f_min=f_min",
+          ("tests/measure/test_profiles.py::test_frame_step_sums_are_the_profiles_steps",)),
+    Fault("paired-blocks", "dem/camera.py", "blk = (f - f0) // L", "blk = (f - f0) % n_blocks",
+          (("tests/dem/test_camera.py::"
+            "test_paired_velocity_error_is_the_delta_method_on_block_sums"),)),
+    Fault("json-fix-dropped", "io.py", '+ (f"; {fix}" if fix else "")', "",
+          ("tests/test_io.py::test_read_json_failures_are_one_line_naming_the_file",)),
+    Fault("run-block-order", "dem/script.py", 'return [*out, f"run {seg.steps}"]',
+          'return [f"run {seg.steps}", *out]',
+          ("tests/dem/test_inputs.py::test_production_segments_dump_sorted_frames_then_run",)),
 )
 
 
