@@ -169,6 +169,22 @@ def test_richardson_jacobian_and_its_error_estimate_on_a_known_function():
     assert weak["S"][-1] > 100 * weak["jacobian_error"]
 
 
+def test_jacobian_retries_a_smaller_step_where_the_stencil_has_no_steady_state():
+    """A stencil point without a solution (None, as the model returns it) at the full
+    step: _linearized retries at h/8 and is still exact to 1e-9 there; with no step
+    left it returns None (fit_closure then falls back on the optimizer's Jacobian)."""
+    x = np.array([0.4, -0.2, 0.7])
+
+    def fragile(p, reach):
+        return None if np.abs(p - x).max() > reach else _smooth_residuals(p, tiny=1e-4)
+
+    lin = fm._linearized(lambda p: fragile(p, 1e-3), x)
+    assert lin["step"] == fm._JAC_STEP / 8 and lin["rank"] == 3
+    ref = fm._linearized(lambda p: _smooth_residuals(p, tiny=1e-4), x)
+    assert np.linalg.norm(lin["J"] - ref["J"], 2) < 1e-9
+    assert fm._linearized(lambda p: fragile(p, 1e-5), x) is None
+
+
 def test_measured_combinations_and_their_errors(noisy_fit):
     """U = (U/c) c and eta1/(U/c)^(2(beta-1)) do not move along the exact symmetry
     (1e-9 over eta1 x e^(+-4.6)), and their errors are the delta method on the fit's
