@@ -93,6 +93,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+#: a static friction sigma/P above this is a typing or unit error, not a grain packing's
+_MAX_STATIC_FRICTION = 10.0
+
+
 def _pos(value, name, *, allow_zero=False):
     try:
         v = float(value)
@@ -222,8 +226,17 @@ class QuasiSteadyFriction:
         """
         stick_speed = _pos(stick_speed, "stick_speed")
         U_max = _pos(U_max, "U_max")
+        if not stick_speed < U_max:  # the spline would extrapolate (1e300 gave mu_s = 0)
+            raise InvalidParameterError(
+                f"stick_speed (--stick-speed) must be below the flow curve's upper end U_max "
+                f"= {U_max:g} (units c; default 1e-3), got {stick_speed!r}")
         if static_friction is not None:
             static_friction = _pos(static_friction, "static_friction")
+            if static_friction > _MAX_STATIC_FRICTION:  # 1e300: the slip's ODE failed
+                raise InvalidParameterError(
+                    f"static_friction (--static-friction) is a friction coefficient sigma/P "
+                    f"<= {_MAX_STATIC_FRICTION:g} (the paper's flow curve: 0.06-3), got "
+                    f"{static_friction!r}")
         lo = math.log(min(stick_speed, 1e-3)) - 2.0
         if height is None:
             from .model.semi_infinite import flow_curve

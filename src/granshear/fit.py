@@ -161,6 +161,9 @@ MAX_HEIGHT_OVER_EXTENT = 10.0
 
 def load_profiles(path: str | os.PathLike) -> pd.DataFrame:
     """Read a profiles CSV; raise :class:`InputDataError` if it is unreadable."""
+    if os.path.isdir(path):
+        msg = f"profiles file {str(path)!r} is a folder; give the profiles CSV file"
+        raise InputDataError(msg)
     try:
         df = pd.read_csv(path)
     except FileNotFoundError:

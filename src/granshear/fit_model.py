@@ -71,6 +71,11 @@ from .model.closure import COEFFICIENT_RANGES
 __all__ = ["PROFILED", "ClosureFit", "fit_closure"]
 
 _NAMES = ("delta", "ell_over_delta", "beta", "eta1", "U_over_c", "c")
+#: a measured wall friction sigma/P above this is a unit or typing error (1e300 ran the
+#: whole fit on an overflowing chi2 and ended unconverged at its start); its standard error
+#: below this share of it would make its residual overflow the same way
+_MAX_FRICTION = 10.0
+_MIN_FRICTION_ERROR = 1e-6
 
 
 @dataclass
@@ -525,6 +530,14 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
     height = float(height)
     if not height > 0:
         raise InvalidParameterError(f"height must be > 0 (gap in d), got {height!r}")
+    if inner_radius is not None:
+        inner_radius = float(inner_radius)
+        # checked here, not by the cell solver: there every trial point failed and the fit
+        # ended after minutes in 'no steady state at the optimum'
+        if not (math.isfinite(inner_radius) and inner_radius > 0):
+            raise InvalidParameterError(
+                f"inner_radius (--inner-radius) must be finite and > 0 (the inner cylinder's "
+                f"radius in d; omit it for a planar cell), got {inner_radius!r}")
     if friction is not None:
         try:
             mu, mu_err = (float(f) for f in friction)
@@ -535,6 +548,11 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
             raise InvalidParameterError(
                 f"friction (--friction MU ERR) must be a measured sigma/P > 0 and its standard "
                 f"error > 0, both finite, got {friction!r}")
+        if mu > _MAX_FRICTION or mu_err > _MAX_FRICTION or mu_err < _MIN_FRICTION_ERROR * mu:
+            raise InvalidParameterError(
+                f"friction (--friction MU ERR) must be a wall friction sigma/P <= "
+                f"{_MAX_FRICTION:g} (granular walls: 0.1-1) with a standard error between "
+                f"{_MIN_FRICTION_ERROR:g} x MU and {_MAX_FRICTION:g}, got {friction!r}")
         friction = (mu, mu_err)
     y, v, dv, ve, de, warnings, no_errors = _arrays(profiles, fluctuation, height)
     prob = _Problem(y, v, dv, ve, de, friction=friction, start=start or Closure(),
@@ -551,6 +569,9 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
     x, fun, moved = _to_canonical(prob, sol.x, sol.fun, U_over_c)
     dof = max(1, len(fun) - len(names))
     chi2_dof = float(fun @ fun / dof)
+    if not math.isfinite(chi2_dof):
+        raise ConvergenceError(f"fit_closure: chi2 is not finite at the optimizer's end "
+                               f"({sol.message}); check the profiles' errors and the friction")
     n_order = _default_order(closure_of(unpack(x)), height)
     lin = _linearized(lambda p: None if model(p, n_order) is None else resid(p, n_order), x)
     if lin is None:  # fall back on the optimizer's forward differences, and say so

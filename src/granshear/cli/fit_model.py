@@ -7,7 +7,7 @@ import sys
 
 import pandas as pd
 
-from ..errors import InputDataError, InvalidParameterError
+from ..errors import ConvergenceError, InputDataError, InvalidParameterError
 from ..fit_model import PROFILED, fit_closure
 from ..io import check_output, file_fingerprint, sidecar_path, versions, write_json, write_sidecar
 
@@ -58,6 +58,11 @@ def _run(args):
     fit = fit_closure(table, height=args.height, fluctuation=args.fluctuation,
                       friction=tuple(args.friction) if args.friction else None,
                       inner_radius=args.inner_radius, free_amplitude=args.free_amplitude)
+    if not fit.success:  # the optimizer's last point is no best fit: no numbers, exit 1
+        raise ConvergenceError(
+            f"the fit did not converge ({fit.message}; {fit.extra.get('nfev')} evaluations, "
+            f"chi2/dof = {fit.chi2_dof:.3g} at its last point); nothing written: check "
+            "--height, --friction and the profiles' errors")
     profiles = {}
     for n in names:
         if not math.isfinite(fit.stderr.get(n, math.nan)):

@@ -9,6 +9,7 @@ sidecar with the classification and the slip statistics.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from ..errors import InputDataError, InvalidParameterError
@@ -100,6 +101,14 @@ def _run(args: argparse.Namespace) -> int:
     write_sidecar(out, command="force", command_line=getattr(args, "command_line", None),
                   parameters=params, diagnostics=stats,
                   warnings=warnings, force=args.force)
+    for w in warnings:
+        print(f"granshear force: warning: {w}", file=sys.stderr)
+    drops = stats["stress_drops_Pa"]
+    print(f"{res.classification}: stuck {stats['sticking_fraction']:.1%} of the time, "
+          f"{len(res.events)} slip(s)"
+          + (f", mean stress drop {drops['mean']:.4g} Pa" if drops["mean"] is not None else "")
+          + f", mean stress {stats['mean_stress_Pa']:.4g} Pa", file=sys.stderr)
+    print(f"wrote {out} and its sidecar {sidecar_path(out).name}", file=sys.stderr)
     return 0
 
 

@@ -30,6 +30,9 @@ _READERS = {".csv": pd.read_csv, ".parquet": pd.read_parquet, ".pq": pd.read_par
 
 
 def _check_table_path(p: Path, name: str):
+    if p.is_dir():  # before the suffix: a folder 'x.csv' is not missing, '.' has no format
+        msg = f"{name} {str(p)!r} is a folder; give a CSV or Parquet table file"
+        raise InputDataError(msg)
     reader = _READERS.get(p.suffix.lower())
     if reader is None:
         msg = f"{name} {str(p)!r}: unknown format {p.suffix!r}; use .csv or .parquet"

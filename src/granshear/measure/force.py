@@ -97,6 +97,9 @@ def stress_from_displacement(x_m, *, filled_height_m, spring_constant_N_m=GLASS_
 #: largest accepted displacement (m): the longest laboratory length of
 #: :data:`granshear.units.LABORATORY_RANGES`, as for every apparatus number here
 _MAX_LENGTH_M = LABORATORY_RANGES["m"][1]
+#: relative resolution of a deflection record (of its largest |x|): a noise estimate below
+#: it is rounding, not sensor noise (a 24-bit converter resolves 6e-8 of its range)
+_RESOLUTION = 1e-10
 #: smallest stress per metre of deflection (Pa/m) kept: below it the stresses are
 #: subnormal floats that have lost their digits
 _MIN_FACTOR = 1e-200
@@ -295,6 +298,15 @@ def analyze_force(time_s, displacement_m, *, motor_hz, filled_height_m,
                                       inner_radius_m=inner_radius_m)
     omega_m = 2 * math.pi * f_m
     sig_x = sensor_noise(x)
+    floor = _RESOLUTION * float(np.max(np.abs(x)))
+    if sig_x < floor:
+        # a noise-free record (simulated, or smoothed upstream): the estimate is the
+        # arithmetic's rounding, and a stuck band that narrow splits every stick into
+        # flicker (a clean 13-slip record gave 156 slips and a sticking fraction 0.32)
+        warnings.append(f"the record's noise ({sig_x:.3g} m) is below {_RESOLUTION:g} of its "
+                        f"largest deflection: taken as {floor:.3g} m (the resolution floor) "
+                        "for the stuck band")
+        sig_x = floor
     if window is None:
         window = 2 * _POLYORDER + 1
         limit = max(window, (t.size // 20) | 1)

@@ -1,0 +1,124 @@
+"""The hostile user, session 20: fit-model, force, dynamics, report, calibrate.
+
+Each test names the command line that misbehaved and what it did before the fix.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granshear.cli import main
+
+DEMO_PROFILES = Path(__file__).resolve().parents[1] / "data" / "demo_profiles.csv"
+
+
+def _one_error_line(capsys):
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln]
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+@pytest.mark.parametrize("flags, named", [
+    # ran the whole fit (minutes) on an overflowing chi2, ended unconverged at its start
+    # and printed the start's numbers with exit 0
+    (["--friction", "1e300", "1"], "--friction"),
+    (["--friction", "0.3", "1e-300"], "--friction"),
+    # every trial cell failed; after minutes: 'failed: no steady state at the optimum'
+    (["--inner-radius", "-0"], "--inner-radius"),
+    (["--inner-radius", "nan"], "--inner-radius"),
+])
+def test_fit_model_refuses_absurd_flags_before_fitting(tmp_path, capsys, flags, named):
+    out = tmp_path / "fm.json"
+    rc = main(["fit-model", str(DEMO_PROFILES), "--height", "16", "-o", str(out), *flags])
+    line = _one_error_line(capsys)
+    assert rc == 2 and named in line, line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_fit_model_unconverged_fit_prints_no_numbers_and_fails(tmp_path, capsys, monkeypatch):
+    # an optimizer stopped by its evaluation limit (success False) was written and its
+    # values printed with exit 0
+    import granshear.fit_model as fm
+
+    real = fm.least_squares
+
+    def stopped_early(*a, **k):
+        k["max_nfev"] = 1
+        return real(*a, **k)
+
+    monkeypatch.setattr(fm, "least_squares", stopped_early)
+    out = tmp_path / "fm.json"
+    rc = main(["fit-model", str(DEMO_PROFILES), "--height", "16", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert "did not converge" in err and "nothing written" in err
+    assert "delta =" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["fit", "fit-model"])
+def test_a_folder_given_as_profiles_is_called_a_folder(tmp_path, capsys, command):
+    # fit: "'x.csv': Is a directory"; fit-model: "'x.csv' does not exist" ('.': "unknown
+    # format ''")
+    folder = tmp_path / "x.csv"
+    folder.mkdir()
+    rc = main([command, str(folder), "--height", "16", "-o", str(tmp_path / "o.json")])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "is a folder" in line and "x.csv" in line, line
+
+
+def test_force_noise_free_record_counts_the_true_slips(tmp_path, capsys):
+    # a simulated record without sensor noise: the noise estimate was rounding (5e-19 m),
+    # the stuck band 4e-13 of the motor speed: 156 slips and a sticking fraction 0.32
+    # (truth: 13 slips, stuck 96 % of the time), exit 0
+    from granshear.measure.force import synthetic_sensor_signal
+
+    sig, truth = synthetic_sensor_signal(duration_s=20, sensor_noise_m=0.0, rng=1)
+    n_true = len(truth["events"])
+    stuck_true = 1 - truth["events"]["duration_s"].sum() / 20.0
+    src = tmp_path / "sensor.csv"
+    sig.to_csv(src, index=False)
+    out = tmp_path / "f.csv"
+    assert main(["force", str(src), "--filled-height", "30", "--motor-hz", "0.05",
+                 "-o", str(out)]) == 0
+    side = json.loads((tmp_path / "f.csv.meta.json").read_text())
+    d = side["diagnostics"]
+    assert d["slip_durations_s"]["count"] == n_true == 13
+    assert abs(d["sticking_fraction"] - stuck_true) < 0.01  # stick edges: a window each
+    assert any("resolution floor" in w for w in side["warnings"])
+    assert "resolution floor" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, named", [
+    # the flow-curve spline extrapolated to log(1e300): "static_friction 0 is below the
+    # whole flow curve" (a flag the user did not pass)
+    (["--stick-speed", "1e300"], "--stick-speed"),
+    # "failed: slip integration failed: Required step size is less than spacing ..."
+    (["--static-friction", "1e300"], "--static-friction"),
+])
+def test_dynamics_simulate_names_the_absurd_flag(tmp_path, capsys, flags, named):
+    rc = main(["dynamics", "simulate", "--drive-hz", "0.01", "-o", str(tmp_path / "d.json"),
+               *flags])
+    line = _one_error_line(capsys)
+    assert rc == 2 and named in line, line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_force_prints_what_it_found(tmp_path, capsys):
+    # granshear force wrote its table and sidecar and printed nothing at all (not even its
+    # warnings: they were only in the sidecar)
+    from granshear.measure.force import synthetic_sensor_signal
+
+    sig, truth = synthetic_sensor_signal(duration_s=10, rng=np.random.default_rng(3))
+    src = tmp_path / "sensor.csv"
+    sig.to_csv(src, index=False)
+    assert main(["force", str(src), "--filled-height", "30", "--motor-hz", "0.05",
+                 "-o", str(tmp_path / "f.csv")]) == 0
+    err = capsys.readouterr().err
+    assert "stick-slip" in err and f"{len(truth['events'])} slip" in err
+    assert "wrote" in err and "f.csv" in err
