@@ -461,9 +461,19 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         raise InvalidParameterError(msg)
     vdata = None
     names = list(FIGURES)
+    compare_fig = None
     if compare is not None:
         _check_compare(compare)
         names += list(COMPARE_FIGURES)
+        # drawn and rendered once before any output: a compare.json whose entries have the
+        # wrong types ("fits": "x") was an internal AttributeError
+        try:
+            _compare_html(compare, {}, {})
+            compare_fig = plot.compare_figure(compare)
+        except (TypeError, KeyError, AttributeError, ValueError, IndexError) as exc:
+            msg = (f"--compare: not a compare.json of granshear compare ({type(exc).__name__}: "
+                   f"{exc}); give the compare.json that granshear compare wrote")
+            raise InputDataError(msg) from None
     if validation is not None:
         from .dem.report import VALIDATION_FIGURES, load_validation
         vdata = load_validation(validation)
@@ -496,8 +506,8 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         figs["flow_curve"] = fig
     else:
         skipped["flow_curve"] = reason
-    if compare is not None:
-        figs["compare"] = plot.compare_figure(compare)
+    if compare_fig is not None:
+        figs["compare"] = compare_fig
     if vdata is not None:
         from .dem.report import validation_figures
         vfigs, vskipped = validation_figures(vdata)

@@ -122,3 +122,58 @@ def test_force_prints_what_it_found(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "stick-slip" in err and f"{len(truth['events'])} slip" in err
     assert "wrote" in err and "f.csv" in err
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fit")
+    assert main(["fit", str(DEMO_PROFILES), "--height", "16", "-o", str(tmp / "fit.json")]) == 0
+    return tmp / "fit.json"
+
+
+@pytest.mark.parametrize("doc", [
+    {"fits": "x", "ranking": [], "data": {}},          # AttributeError: 'str' ... 'items'
+    {"fits": {}, "ranking": [1], "data": {}},          # TypeError: 'int' ... subscriptable
+    {"fits": {}, "ranking": [], "data": []},           # AttributeError: 'list' ... 'get'
+])
+def test_report_compare_with_wrong_types_is_one_error_line(tmp_path, capsys, fitted, doc):
+    # granshear report --compare bad.json: "internal error: AttributeError: 'str' object
+    # has no attribute 'items' (a granshear bug ...)", exit 1
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    before = bad.read_bytes()
+    rc = main(["report", "--profiles", str(DEMO_PROFILES), "--fit", str(fitted),
+               "--compare", str(bad), "-o", str(tmp_path / "rep")])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "--compare" in line and "internal error" not in line, line
+    assert not (tmp_path / "rep").exists() and bad.read_bytes() == before
+
+
+@pytest.fixture(scope="module")
+def two_stills(tmp_path_factory):
+    from granshear.measure.synthetic import write_tiff
+
+    tmp = tmp_path_factory.mktemp("stills")
+    rng = np.random.default_rng(2)
+    paths = []
+    for name in ("a", "b"):
+        frame = rng.integers(0, 255, size=(64, 64)).astype(np.uint8)
+        paths.append(write_tiff(tmp / f"{name}.tif", [frame]))
+    return paths
+
+
+@pytest.mark.parametrize("flags, named", [
+    # 'out of memory' (exit 1) after both stills were located
+    (["--n-boot", "1000000000000"], "--n-boot"),
+    # accepted: every grain matched with every other within 1e300 px
+    (["--grain-diameter", "1e300"], "--grain-diameter"),
+    (["--grain-diameter", "40"], "--grain-diameter"),
+])
+def test_calibrate_light_offset_refuses_absurd_sizes(tmp_path, capsys, two_stills, flags,
+                                                     named):
+    a, b = two_stills
+    rc = main(["calibrate", "light-offset", str(a), str(b), "--diameter", "9",
+               "-o", str(tmp_path / "light.json"), *flags])
+    line = _one_error_line(capsys)
+    assert rc == 2 and named in line, line
+    assert list(tmp_path.iterdir()) == []

@@ -75,8 +75,11 @@ def _light_offset(args) -> int:
     # checked before the stills are located (tens of seconds), by the flags' names
     if args.grain_diameter is not None:
         require_positive(args.grain_diameter, "--grain-diameter", "grain diameter in px")
-    if args.n_boot < 2:
-        msg = f"--n-boot must be >= 2 bootstrap replicates, got {args.n_boot}"
+    from ..measure.calibrate import MAX_BOOT
+
+    if not 2 <= args.n_boot <= MAX_BOOT:  # 1e12 was 'out of memory' after the locating
+        msg = (f"--n-boot must be 2 to {MAX_BOOT} bootstrap replicates (more do not change a "
+               f"standard error), got {args.n_boot}")
         raise InvalidParameterError(msg)
     res = measure_light_offset(args.still, args.turned, D, grain_diameter=args.grain_diameter,
                                refine=args.refine, n_boot=args.n_boot, rng=args.seed)

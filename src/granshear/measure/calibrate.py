@@ -66,6 +66,9 @@ __all__ = [
     "write_light_offset",
 ]
 
+#: the most bootstrap replicates over grains (their index array is n_boot x n_grains)
+MAX_BOOT = 100_000
+
 #: the ``kind`` of the calibration file
 KIND = "granshear light-offset calibration"
 #: a feature of the second still is the same grain when it lies within this many grain
@@ -201,8 +204,9 @@ def light_offset_from_features(fa: pd.DataFrame, fb: pd.DataFrame, *,
     if not (0 < match_radius <= FIRST_PASS):
         msg = f"match_radius must be in (0, {FIRST_PASS}] grain diameters, got {match_radius!r}"
         raise InvalidParameterError(msg)
-    if int(n_boot) < 2:
-        msg = f"n_boot must be >= 2 bootstrap replicates, got {n_boot!r}"
+    if not 2 <= int(n_boot) <= MAX_BOOT:
+        msg = (f"n_boot (--n-boot) must be 2 to {MAX_BOOT} bootstrap replicates (more do not "
+               f"change a standard error), got {n_boot!r}")
         raise InvalidParameterError(msg)
     for f, name in ((fa, "first still"), (fb, "turned still")):
         if len(f) == 0:
@@ -329,6 +333,8 @@ def measure_light_offset(still, still_turned, diameter: float, *,
                    "film both with the same camera settings")
             raise InputDataError(msg)
         check_diameter(diameter, shapes[0], name="diameter")  # as granshear track does
+        if grain_diameter is not None:  # 1e300 matched every grain with every other
+            check_diameter(grain_diameter, shapes[0], name="grain_diameter (--grain-diameter)")
         if np.array_equal(movies[0][0], movies[1][0]):
             # two exposures always differ by the camera's noise: this is one image twice,
             # whose offset would be exactly zero whatever the light
