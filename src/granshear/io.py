@@ -47,11 +47,13 @@ SIDECAR_SUFFIX = ".meta.json"
 
 
 def check_output(path: str | os.PathLike, *, force: bool = False, name: str = "output",
-                 suffixes: tuple[str, ...] | None = None) -> Path:
+                 suffixes: tuple[str, ...] | None = None, inputs=()) -> Path:
     """Return ``path`` as a Path after checking it may be written.
 
     ``suffixes``, when given, are the file name endings the writer produces
-    (``(".png",)`` for a figure); any other is refused.
+    (``(".png",)`` for a figure); any other is refused.  ``inputs`` are the command's
+    input files (None entries ignored): an output that is one of them (the same file,
+    by any path or link) is refused even with ``force``.
 
     Raises
     ------
@@ -64,6 +66,16 @@ def check_output(path: str | os.PathLike, *, force: bool = False, name: str = "o
     if p.is_dir():
         msg = f"{name} {str(p)!r} is a folder; give a file name"
         raise InvalidParameterError(msg)
+    for src in inputs:  # --force would overwrite the input it is reading
+        if src is not None and p.exists() and Path(src).exists():
+            try:
+                same = os.path.samefile(p, src)
+            except OSError:
+                same = False
+            if same:
+                msg = (f"{name} {str(p)!r} is the input {str(src)!r}; write the output to "
+                       "another file (inputs are never overwritten, even with --force)")
+                raise InvalidParameterError(msg)
     if suffixes and p.suffix.lower() not in suffixes:
         msg = (f"{name} {str(p)!r} must end in {' or '.join(suffixes)} (the format written), "
                f"got {p.suffix or 'no suffix'!r}")

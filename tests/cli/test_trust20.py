@@ -177,3 +177,50 @@ def test_calibrate_light_offset_refuses_absurd_sizes(tmp_path, capsys, two_still
     line = _one_error_line(capsys)
     assert rc == 2 and named in line, line
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("err", ["zz", [1.0], [-0.1, 0.1], [True, False]])
+def test_read_light_offset_refuses_a_bad_offset_error(tmp_path, err):
+    # profiles --calibration accepted offset_err_px "zz" and wrote it into the profiles'
+    # and the fit's sidecars as the offset's error
+    from granshear.errors import InputDataError
+    from granshear.measure.calibrate import KIND, read_light_offset
+
+    p = tmp_path / "light.json"
+    p.write_text(json.dumps({"kind": KIND, "offset_px": [0.1, -0.05], "offset_err_px": err,
+                             "grain_diameter_px": 12.0}))
+    with pytest.raises(InputDataError, match="offset_err_px"):
+        read_light_offset(p)
+    p.write_text(json.dumps({"kind": KIND, "offset_px": [0.1, -0.05],
+                             "offset_err_px": [0.01, 0.0], "grain_diameter_px": 12.0}))
+    assert read_light_offset(p)["offset_err_px"] == [0.01, 0.0]
+
+
+def test_force_never_overwrites_its_input(tmp_path, capsys):
+    # granshear force s.csv -o s.csv --force replaced the sensor record by its own output
+    from granshear.measure.force import synthetic_sensor_signal
+
+    sig, _ = synthetic_sensor_signal(duration_s=5, rng=1)
+    src = tmp_path / "s.csv"
+    sig.to_csv(src, index=False)
+    link = tmp_path / "link.csv"
+    link.symlink_to(src)
+    before = src.read_bytes()
+    for out in (src, link):
+        rc = main(["force", str(src), "--filled-height", "30", "--motor-hz", "0.05",
+                   "-o", str(out), "--force"])
+        line = _one_error_line(capsys)
+        assert rc == 2 and "is the input" in line, line
+    assert src.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.csv", "s.csv"]
+
+
+@pytest.mark.parametrize("command", [["fit"], ["fit-model"], ["compare"]])
+def test_profiles_stages_never_overwrite_their_input(tmp_path, capsys, command):
+    src = tmp_path / "p.json"  # a .json name, so that the output suffix check passes
+    src.write_bytes(DEMO_PROFILES.read_bytes())
+    before = src.read_bytes()
+    rc = main([*command, str(src), "--height", "16", "-o", str(src), "--force"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "is the input" in line, line
+    assert src.read_bytes() == before

@@ -70,7 +70,7 @@ def _light_offset(args) -> int:
     if out.suffix.lower() != ".json":
         msg = f"output {str(out)!r} must be a .json file"
         raise InvalidParameterError(msg)
-    check_output(out, force=args.force, name="calibration")
+    check_output(out, force=args.force, name="calibration", inputs=(args.still, args.turned))
     D = require_positive(args.diameter, "--diameter", "grain image diameter in px")
     # checked before the stills are located (tens of seconds), by the flags' names
     if args.grain_diameter is not None:

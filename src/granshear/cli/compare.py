@@ -68,7 +68,7 @@ def _run(args) -> int:
             raise InvalidParameterError(f"--plot must end in .png, got {args.plot!r}")
         targets += [(Path(args.plot), "--plot"), (sidecar_path(args.plot), "sidecar")]
     for path, name in targets:  # before any work
-        check_output(path, force=args.force, name=name)
+        check_output(path, force=args.force, name=name, inputs=(args.profiles,))
     theories = [t.strip() for t in args.theories.split(",") if t.strip()]
     if not theories:
         raise InvalidParameterError("--theories must name at least one theory, e.g. bocquet")

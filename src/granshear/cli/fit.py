@@ -101,8 +101,9 @@ def _run_fit(args) -> int:
     if out.suffix != ".json":
         msg = f"--output must end in .json, got {str(out)!r}"
         raise InvalidParameterError(msg)
-    check_output(out, force=args.force, name="--output")  # before any work
-    check_output(sidecar_path(out), force=args.force, name="sidecar")
+    ins = (args.profiles,)
+    check_output(out, force=args.force, name="--output", inputs=ins)  # before any work
+    check_output(sidecar_path(out), force=args.force, name="sidecar", inputs=ins)
     table = load_profiles(args.profiles)
     prof = prepare_profiles(table, height=args.height, fluctuation=args.fluctuation,
                             y_min=args.y_min, y_max=args.y_max)

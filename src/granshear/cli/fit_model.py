@@ -46,8 +46,9 @@ def _run(args):
                                                                  args.free_amplitude)):
         if n in names and not on:
             raise InvalidParameterError(f"--profile {n} needs {flag} ({n} is fitted only then)")
-    check_output(args.output, force=args.force, name="--output")
-    check_output(sidecar_path(args.output), force=args.force, name="sidecar")
+    ins = (args.profiles,)
+    check_output(args.output, force=args.force, name="--output", inputs=ins)
+    check_output(sidecar_path(args.output), force=args.force, name="sidecar", inputs=ins)
     from .profiles import read_table
 
     path = str(args.profiles)

@@ -56,8 +56,9 @@ def _pick_columns(df, time_col, disp_col, units):
 
 def _run(args: argparse.Namespace) -> int:
     out = Path(args.output)
-    check_output(out, force=args.force)
-    check_output(sidecar_path(out), force=args.force, name="sidecar")
+    ins = (args.sensor, args.experiment)
+    check_output(out, force=args.force, inputs=ins)
+    check_output(sidecar_path(out), force=args.force, name="sidecar", inputs=ins)
     fexp = load_experiment(args.experiment).force if args.experiment else {}
 
     def pick(flag, key, scale=1.0, default=None):

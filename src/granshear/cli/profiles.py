@@ -83,8 +83,9 @@ def write_table(df: pd.DataFrame, path, *, force: bool = False) -> Path:
 
 def _run(args: argparse.Namespace) -> int:
     out = Path(args.output)
-    check_output(out, force=args.force)
-    check_output(sidecar_path(out), force=args.force, name="sidecar")
+    ins = (args.tracks, args.calibration, args.experiment)
+    check_output(out, force=args.force, inputs=ins)
+    check_output(sidecar_path(out), force=args.force, name="sidecar", inputs=ins)
     if out.suffix.lower() not in _READERS:
         msg = f"output {str(out)!r}: unknown format {out.suffix!r}; use .csv or .parquet"
         raise InvalidParameterError(msg)

@@ -397,4 +397,11 @@ def read_light_offset(path) -> dict:
                "its scale cannot be checked against the movie's; write it again with "
                "'granshear calibrate light-offset'")
         raise InputDataError(msg)
+    err = d.get("offset_err_px")
+    # recorded by profiles and fit as the offset's error: "zz" went into both sidecars
+    if err is not None and not (pair(err) and min(err) >= 0):
+        msg = (f"calibration {str(p)!r}: offset_err_px must be two finite errors >= 0 in px "
+               f"(or absent), got {err!r}; write it again with 'granshear calibrate "
+               "light-offset'")
+        raise InputDataError(msg)
     return d
