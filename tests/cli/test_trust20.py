@@ -224,3 +224,20 @@ def test_profiles_stages_never_overwrite_their_input(tmp_path, capsys, command):
     line = _one_error_line(capsys)
     assert rc == 2 and "is the input" in line, line
     assert src.read_bytes() == before
+
+
+@pytest.mark.parametrize("kw", [{"zero_band": float("nan")}, {"zero_band": -1.0},
+                                {"zero_band": 0.0}, {"zero_band": 1e300},
+                                {"min_stick": 0}, {"min_stick": 2.5}])
+def test_signal_slips_refuses_a_meaningless_band(kw):
+    # the DEM spring run's slip counter: these counted 0 slips in silence (no sample
+    # stuck, or every one) on a record with two
+    from granshear.dem.gravity_slider import signal_slips
+    from granshear.errors import InvalidParameterError
+
+    t = np.arange(100.0)
+    v = np.zeros(100)
+    v[20:30] = v[50:60] = 2.0
+    assert signal_slips(t, v, t.copy(), 1.0)["count"] == 2
+    with pytest.raises(InvalidParameterError, match=next(iter(kw))):
+        signal_slips(t, v, t.copy(), 1.0, **kw)

@@ -246,6 +246,13 @@ def signal_slips(t, v, stress, drive: float, *, zero_band: float = 0.02,
                                     "8 samples")
     if not (math.isfinite(drive) and drive > 0):
         raise InvalidParameterError(f"drive must be > 0, got {drive!r}")
+    # nan, <= 0 or >= 1 counted 0 slips in silence (no sample stuck, or every one)
+    if not (isinstance(zero_band, (int, float)) and 0 < zero_band < 1):
+        raise InvalidParameterError(f"zero_band must be a fraction of the drive speed in "
+                                    f"(0, 1), e.g. 0.02, got {zero_band!r}")
+    if not (isinstance(min_stick, (int, np.integer)) and min_stick >= 1):
+        raise InvalidParameterError(f"min_stick must be a whole number of samples >= 1, "
+                                    f"got {min_stick!r}")
     stuck = np.abs(v) < zero_band * drive
     dur, drop, t0, rel = [], [], [], []
     prev_end = None
