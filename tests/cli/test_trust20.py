@@ -241,3 +241,24 @@ def test_signal_slips_refuses_a_meaningless_band(kw):
     assert signal_slips(t, v, t.copy(), 1.0)["count"] == 2
     with pytest.raises(InvalidParameterError, match=next(iter(kw))):
         signal_slips(t, v, t.copy(), 1.0, **kw)
+
+
+def test_fit_model_profiles_each_name_once(tmp_path, capsys, monkeypatch):
+    # '--profile delta,delta' ran the profile likelihood of delta twice (4 refits each)
+    from granshear.fit_model import ClosureFit
+
+    calls = []
+
+    def fake_profile(self, name):
+        calls.append(name)
+        v = self.values[name]
+        return {"best": v, "values": [v], "delta_chi2": [0.0], "threshold": 1.0,
+                "interval": [None, None], "stderr_profile": None,
+                "stderr_linearized": self.stderr[name]}
+
+    monkeypatch.setattr(ClosureFit, "profile", fake_profile)
+    out = tmp_path / "fm.json"
+    assert main(["fit-model", str(DEMO_PROFILES), "--height", "16", "-o", str(out),
+                 "--profile", "delta,beta,delta"]) == 0
+    assert calls == ["delta", "beta"]
+    assert json.loads(out.read_text())["parameters"]["profile"] == ["delta", "beta"]

@@ -37,7 +37,8 @@ def register(sub):
 
 
 def _run(args):
-    names = [n.strip() for n in args.profile.split(",") if n.strip()]
+    # once each: '--profile delta,delta' ran the same profile likelihood twice
+    names = list(dict.fromkeys(n.strip() for n in args.profile.split(",") if n.strip()))
     bad = [n for n in names if n not in PROFILED]
     if bad:
         raise InvalidParameterError(f"--profile: unknown parameter(s) {bad}; choose from "
