@@ -46,6 +46,32 @@ logger = logging.getLogger(__name__)
 SIDECAR_SUFFIX = ".meta.json"
 
 
+def _identity(p: Path):
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
+@contextlib.contextmanager
+def written_together(*paths: str | os.PathLike):
+    """Files written as one result (an output and its sidecar): if the block does not
+    complete (an error, Ctrl-C, SIGTERM), the ones it wrote are removed, so that no output
+    is left without its sidecar.  A file the block did not touch is left alone."""
+    ps = [Path(p) for p in paths]
+    before = [_identity(p) for p in ps]
+    try:
+        yield
+    except BaseException:
+        for p, ident in zip(ps, before):
+            now = _identity(p)
+            if now is not None and now != ident:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+        raise
+
+
 def check_output(path: str | os.PathLike, *, force: bool = False, name: str = "output",
                  suffixes: tuple[str, ...] | None = None, inputs=()) -> Path:
     """Return ``path`` as a Path after checking it may be written.

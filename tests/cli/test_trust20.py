@@ -262,3 +262,38 @@ def test_fit_model_profiles_each_name_once(tmp_path, capsys, monkeypatch):
                  "--profile", "delta,beta,delta"]) == 0
     assert calls == ["delta", "beta"]
     assert json.loads(out.read_text())["parameters"]["profile"] == ["delta", "beta"]
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt, OSError])
+def test_interrupted_before_the_sidecar_leaves_no_output(tmp_path, capsys, monkeypatch, exc):
+    # Ctrl-C (or a full disk) between the table and its sidecar left force's f.csv without
+    # its sidecar, while the error line said "nothing was left at the output paths"
+    import granshear.cli.force as cli_force
+    from granshear.measure.force import synthetic_sensor_signal
+
+    sig, _ = synthetic_sensor_signal(duration_s=5, rng=1)
+    src = tmp_path / "s.csv"
+    sig.to_csv(src, index=False)
+
+    def fails(*a, **k):
+        raise exc(28, "No space left on device") if exc is OSError else exc()
+
+    monkeypatch.setattr(cli_force, "write_sidecar", fails)
+    out = tmp_path / "out" / "f.csv"
+    out.parent.mkdir()
+    rc = main(["force", str(src), "--filled-height", "30", "--motor-hz", "0.05",
+               "-o", str(out)])
+    assert rc in (2, 130), rc
+    _one_error_line(capsys)
+    assert list(out.parent.iterdir()) == []
+
+
+def test_written_together_keeps_files_it_did_not_touch(tmp_path):
+    from granshear.io import written_together
+
+    old, new = tmp_path / "old.txt", tmp_path / "new.txt"
+    old.write_text("keep")
+    with pytest.raises(KeyboardInterrupt), written_together(old, new):
+        new.write_text("half")
+        raise KeyboardInterrupt
+    assert old.read_text() == "keep" and not new.exists()

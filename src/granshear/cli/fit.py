@@ -20,7 +20,7 @@ from pathlib import Path
 
 from ..errors import InputDataError, InvalidParameterError
 from ..io import (check_output, file_fingerprint, read_json, sidecar_path, versions,
-                  write_json, write_sidecar)
+                  write_json, write_sidecar, written_together)
 
 __all__ = ["register"]
 
@@ -124,16 +124,17 @@ def _run_fit(args) -> int:
     doc["profiles_fingerprint"] = file_fingerprint(args.profiles)
     doc["units"] = profile_units(args.profiles)
     doc["metadata"] = {"command": _command(args), "versions": versions()}
-    write_json(out, doc, force=args.force, name="--output")
-    write_sidecar(out, command="fit", command_line=_command(args),
-                  parameters={"profiles": str(args.profiles), "height": args.height,
-                              "fluctuation": args.fluctuation, "min_snr": args.min_snr,
-                              "bin_width": fit.bin_width, "y_min": args.y_min,
-                              "y_max": args.y_max},
-                  diagnostics={"status": fit.status, "message": fit.message,
-                               "chi2_dof": fit.chi2_dof, "nfev": fit.nfev,
-                               "noise_model": fit.noise_model},
-                  warnings=doc["warnings"], force=args.force)
+    with written_together(out, sidecar_path(out)):
+        write_json(out, doc, force=args.force, name="--output")
+        write_sidecar(out, command="fit", command_line=_command(args),
+                      parameters={"profiles": str(args.profiles), "height": args.height,
+                                  "fluctuation": args.fluctuation, "min_snr": args.min_snr,
+                                  "bin_width": fit.bin_width, "y_min": args.y_min,
+                                  "y_max": args.y_max},
+                      diagnostics={"status": fit.status, "message": fit.message,
+                                   "chi2_dof": fit.chi2_dof, "nfev": fit.nfev,
+                                   "noise_model": fit.noise_model},
+                      warnings=doc["warnings"], force=args.force)
     s = fit.stderr
     print(f"delta = {fit.delta:.4g} +- {s['delta']:.2g} d, y_w = {fit.y_w:.4g} +- "
           f"{s['y_w']:.2g} d, beta = {fit.beta:.4g} +- {s['beta']:.2g} "

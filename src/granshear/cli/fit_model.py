@@ -9,7 +9,8 @@ import pandas as pd
 
 from ..errors import ConvergenceError, InputDataError, InvalidParameterError
 from ..fit_model import PROFILED, fit_closure
-from ..io import check_output, file_fingerprint, sidecar_path, versions, write_json, write_sidecar
+from ..io import (check_output, file_fingerprint, sidecar_path, versions, write_json,
+                  write_sidecar, written_together)
 
 __all__ = ["register"]
 
@@ -75,25 +76,26 @@ def _run(args):
         pr = fit.profile(n)
         profiles[n] = {k: pr[k] for k in ("best", "values", "delta_chi2", "threshold",
                                           "interval", "stderr_profile", "stderr_linearized")}
-    doc_profile = {"profile": profiles} if profiles else {}
-    write_json(args.output, {"command": "fit-model", "input": path,
-                             "parameters": {"height": args.height,
-                                            "fluctuation": args.fluctuation,
-                                            "friction": args.friction,
-                                            "inner_radius": args.inner_radius,
-                                            "free_amplitude": args.free_amplitude,
-                                            "profile": names},
-                             **fit.as_dict(), **doc_profile, "versions": versions()},
-               force=args.force,
-               name="--output")
-    write_sidecar(args.output, command="granshear fit-model",
-                  parameters={"profiles": file_fingerprint(path), "height": args.height,
-                              "fluctuation": args.fluctuation, "friction": args.friction,
-                              "inner_radius": args.inner_radius,
-                              "free_amplitude": args.free_amplitude},
-                  diagnostics={"chi2_dof": fit.chi2_dof, "n_bins": fit.extra.get("n_bins")},
-                  warnings=fit.extra.get("warnings", []), force=args.force,
-                  command_line=getattr(args, "command_line", None))
+    with written_together(args.output, sidecar_path(args.output)):
+        doc_profile = {"profile": profiles} if profiles else {}
+        write_json(args.output, {"command": "fit-model", "input": path,
+                                 "parameters": {"height": args.height,
+                                                "fluctuation": args.fluctuation,
+                                                "friction": args.friction,
+                                                "inner_radius": args.inner_radius,
+                                                "free_amplitude": args.free_amplitude,
+                                                "profile": names},
+                                 **fit.as_dict(), **doc_profile, "versions": versions()},
+                   force=args.force,
+                   name="--output")
+        write_sidecar(args.output, command="granshear fit-model",
+                      parameters={"profiles": file_fingerprint(path), "height": args.height,
+                                  "fluctuation": args.fluctuation, "friction": args.friction,
+                                  "inner_radius": args.inner_radius,
+                                  "free_amplitude": args.free_amplitude},
+                      diagnostics={"chi2_dof": fit.chi2_dof, "n_bins": fit.extra.get("n_bins")},
+                      warnings=fit.extra.get("warnings", []), force=args.force,
+                      command_line=getattr(args, "command_line", None))
     unc = [k for k, ok in fit.constrained.items() if not ok]
     print(f"chi2/dof = {fit.chi2_dof:.3g}; not constrained by these data: "
           f"{', '.join(unc) or 'none'}", file=sys.stderr)

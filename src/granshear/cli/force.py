@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputDataError, InvalidParameterError
-from ..io import check_output, sidecar_path, write_sidecar
+from ..io import check_output, sidecar_path, write_sidecar, written_together
 from ..measure.experiment import load_experiment
 from ..measure.force import analyze_force
 from ..units import GLASS_BEADS, LENGTH_UNITS_M, length_to_m
@@ -89,19 +89,20 @@ def _run(args: argparse.Namespace) -> int:
                         spring_constant_N_m=k, lever_arm_m=r_s, inner_radius_m=R,
                         window=args.window, k_sigma=args.k_sigma,
                         stick_threshold=args.stick_threshold)
-    write_table(res.table, out, force=args.force)
-    stats = dict(res.statistics)
-    warnings = stats.pop("warnings", [])
-    stats["events"] = res.events.to_dict(orient="list")
-    params = {"sensor": str(args.sensor), "experiment": args.experiment, "time_column": tcol,
-              "displacement_column": dcol, "units": units, "filled_height_m": h,
-              "motor_hz": f_m, "spring_constant_N_m": k, "sensor_radius_m": r_s,
-              "inner_radius_m": R, "window": args.window, "k_sigma": args.k_sigma,
-              "stick_threshold": args.stick_threshold,
-              "lever_arm_assumption": "spring force acts at the sensor radius"}
-    write_sidecar(out, command="force", command_line=getattr(args, "command_line", None),
-                  parameters=params, diagnostics=stats,
-                  warnings=warnings, force=args.force)
+    with written_together(out, sidecar_path(out)):
+        write_table(res.table, out, force=args.force)
+        stats = dict(res.statistics)
+        warnings = stats.pop("warnings", [])
+        stats["events"] = res.events.to_dict(orient="list")
+        params = {"sensor": str(args.sensor), "experiment": args.experiment, "time_column": tcol,
+                  "displacement_column": dcol, "units": units, "filled_height_m": h,
+                  "motor_hz": f_m, "spring_constant_N_m": k, "sensor_radius_m": r_s,
+                  "inner_radius_m": R, "window": args.window, "k_sigma": args.k_sigma,
+                  "stick_threshold": args.stick_threshold,
+                  "lever_arm_assumption": "spring force acts at the sensor radius"}
+        write_sidecar(out, command="force", command_line=getattr(args, "command_line", None),
+                      parameters=params, diagnostics=stats,
+                      warnings=warnings, force=args.force)
     for w in warnings:
         print(f"granshear force: warning: {w}", file=sys.stderr)
     drops = stats["stress_drops_Pa"]

@@ -20,7 +20,8 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError
-from ..io import atomic_output, check_csv_complete, check_output, sidecar_path, write_sidecar
+from ..io import (atomic_output, check_csv_complete, check_output, sidecar_path, write_sidecar,
+                  written_together)
 from ..measure.experiment import load_experiment
 from ..measure.profiles import NOISE_SOURCES, compute_profiles
 
@@ -132,23 +133,25 @@ def _run(args: argparse.Namespace) -> int:
                   "whole and there is nothing to resume", file=sys.stderr)
         tracks = read_table(args.tracks, name="tracks")
         res = compute_profiles(tracks, **kw)
-    write_table(res.table, out, force=args.force)
-    params = {"tracks": str(args.tracks), "experiment": args.experiment,
-              "center_px": list(center) if center is not None else None,
-              "inner_radius_px": inner, "grain_diameter_px": diameter,
-              "bin_width_d": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
-              "grain_diameter_mm": args.grain_diameter_mm, "static_error_px": args.static_error,
-              "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
-              "max_ep_d": kw["max_ep"],
-              "position_offset_px": list(offset) if offset is not None else None,
-              "position_offset_source": (None if offset is None else "--position-offset"
-                                         if calibration is None else "--calibration"),
-              "calibration": calibration,
-              "center_px_used": list(center_used) if center_used is not None else None}
-    meta = dict(res.metadata)
-    warnings = meta.pop("warnings", [])
-    write_sidecar(out, command="profiles", command_line=getattr(args, "command_line", None),
-                  parameters=params, diagnostics=meta, warnings=warnings, force=args.force)
+    with written_together(out, sidecar_path(out)):
+        write_table(res.table, out, force=args.force)
+        params = {"tracks": str(args.tracks), "experiment": args.experiment,
+                  "center_px": list(center) if center is not None else None,
+                  "inner_radius_px": inner, "grain_diameter_px": diameter,
+                  "bin_width_d": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
+                  "grain_diameter_mm": args.grain_diameter_mm,
+                  "static_error_px": args.static_error,
+                  "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
+                  "max_ep_d": kw["max_ep"],
+                  "position_offset_px": list(offset) if offset is not None else None,
+                  "position_offset_source": (None if offset is None else "--position-offset"
+                                             if calibration is None else "--calibration"),
+                  "calibration": calibration,
+                  "center_px_used": list(center_used) if center_used is not None else None}
+        meta = dict(res.metadata)
+        warnings = meta.pop("warnings", [])
+        write_sidecar(out, command="profiles", command_line=getattr(args, "command_line", None),
+                      parameters=params, diagnostics=meta, warnings=warnings, force=args.force)
     conv = meta["conversion"]
     units = f"y in d, speeds in {conv['speed_unit']}"
     if conv["mm_per_d"] is not None:
