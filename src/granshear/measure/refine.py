@@ -369,8 +369,9 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
     method : {"fit", "subtract", "occlusion"}
         Gauss-Newton fit of the spot (centre and amplitude), or centroid, of the
         neighbour-subtracted image; ``"occlusion"``:
-        :func:`.occlusion.refine_occluded` (``template`` is then the raw spot, and ``occluder_radius``,
-        ``edge_width`` are required; ``n_iter`` and ``extra_spots`` are its own).
+        :func:`.occlusion.refine_occluded` (``template`` is then the raw spot, and
+        ``occluder_radius``, ``edge_width`` are required; ``n_iter`` and ``extra_spots``
+        are its own).
     n_iter : int
         Sweeps: the model image of all spots, then every grain's step with its
         neighbours' spots held fixed (a Jacobi iteration of the joint fit).
