@@ -217,3 +217,23 @@ def test_report_cli_finds_the_source_tree_validation(tmp_path, inputs):
     meta = json.loads(sidecar_path(out / "report.html").read_text())
     assert (out / "dem_flow_curve.png").exists() == (found is not None)
     assert ("dem_annular" in meta["diagnostics"]["figures"]) == (found is not None)
+
+
+@pytest.mark.parametrize("key, value", [("delta", 1e300), ("delta", -4.7), ("y_w", 17.0),
+                                        ("y_w", -0.1), ("beta", 0.2), ("beta", 1e6),
+                                        ("height", 0.0)])
+def test_report_refuses_a_fit_outside_the_fits_own_range(tmp_path, inputs, capsys, key, value):
+    """A fit.json edited to a value granshear fit cannot return (delta 1e300 drew a report
+    with exit 0) is one --fit line and exit 2, nothing written; the fit's own numbers pass."""
+    df, doc, p, f = inputs
+    bad = tmp_path / "edited.json"
+    bad.write_text(json.dumps({**doc, key: value}))
+    out = tmp_path / "r"
+    assert main(["report", "--profiles", str(p), "--fit", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    # (a warning that the edited copy has no sidecar may come first)
+    assert key in err.strip().splitlines()[-1] and "Traceback" not in err
+    assert not out.exists()
+    with pytest.raises(InputDataError, match=key):
+        make_report(df, {**doc, key: value}, tmp_path / "r2")
+    assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(tmp_path / "ok")]) == 0

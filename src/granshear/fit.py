@@ -102,7 +102,7 @@ __all__ = [
     "FLUCTUATIONS", "Profiles", "TwoRegionFit", "ScalingFit", "load_profiles",
     "prepare_profiles", "fit_two_region", "fit_scaling", "synthetic_profiles",
     "shear_rate", "bin_averaged", "profile_units", "resolve_bin_width", "fit_document",
-    "birge_factor",
+    "birge_factor", "parameter_bounds",
 ]
 
 logger = logging.getLogger(__name__)
@@ -692,6 +692,17 @@ def _profile_interval(prob: _Problem, x3, chi2_min: float, y_w_max: float, bound
     return float(ends[0]), float(ends[1])
 
 
+def parameter_bounds(height: float) -> dict:
+    """The ranges :func:`fit_two_region` searches, per parameter (d; ``beta`` none).
+
+    ``delta`` in ``[max(0.05, H/600), 50 H]`` (the lower end keeps ``cosh((H - y)/delta)``
+    finite), ``y_w`` in ``[0, H]``, ``beta`` in ``[0.501, 25]``: a fit document outside
+    them was not written by the fit (``granshear report`` refuses it).
+    """
+    return {"delta": (max(0.05, height / 600.0), 50.0 * height), "y_w": (0.0, float(height)),
+            "beta": (_BETA_MIN, _BETA_MAX)}
+
+
 def birge_factor(chi2: float, dof: int, alpha: float = 0.05) -> float:
     """Covariance scale for a fit weighted by the table's errors: ``chi2/dof`` (the
     squared Birge ratio) when the chi2 p-value is below ``alpha``, else 1."""
@@ -791,8 +802,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
     if y_w_max < 0:
         msg = f"y_w_max must be >= 0, got {y_w_max!r}"
         raise InvalidParameterError(msg)
-    dlo = max(0.05, height / 600.0)  # keeps cosh((H - y)/delta) finite
-    dhi = 50.0 * height
+    dlo, dhi = parameter_bounds(height)["delta"]
     bounds = ((dlo, _BETA_MIN), (dhi, _BETA_MAX))
     est_v, est_d = p.v_err is None, p.dv_err is None
     # starting noise levels for estimated blocks: 2% of the range

@@ -33,7 +33,7 @@ import pandas as pd
 
 from . import plot
 from .errors import InputDataError, InvalidParameterError
-from .fit import prepare_profiles
+from .fit import parameter_bounds, prepare_profiles
 from .io import atomic_output, check_output, sidecar_path, to_jsonable, versions, write_sidecar
 from .plot import fmt as _fmt
 
@@ -99,6 +99,16 @@ def _check_doc(doc: Mapping[str, Any]) -> None:
         v = doc[k]
         if not isinstance(v, (int, float)) or not np.isfinite(v):
             msg = f"fit.json: {k!r} must be a finite number, got {v!r}"
+            raise InputDataError(msg)
+    if not doc["height"] > 0:
+        msg = f"fit.json: 'height' must be > 0, got {doc['height']!r}"
+        raise InputDataError(msg)
+    for k, (lo, hi) in parameter_bounds(doc["height"]).items():
+        v = doc[k]
+        if not lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9):
+            msg = (f"fit.json: {k!r} = {v!r} is outside the range granshear fit searches "
+                   f"({lo:g} to {hi:g} for height {doc['height']:g}); was the file edited? "
+                   "Fit the profiles again")
             raise InputDataError(msg)
     missing = [k for k in ("delta", "y_w", "beta", "alpha") if k not in doc["stderr"]]
     if missing:
