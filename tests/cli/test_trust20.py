@@ -297,3 +297,19 @@ def test_written_together_keeps_files_it_did_not_touch(tmp_path):
         new.write_text("half")
         raise KeyboardInterrupt
     assert old.read_text() == "keep" and not new.exists()
+
+
+def test_symlink_loop_or_dangling_link_as_movie_is_named(tmp_path, capsys):
+    """A movie path that is a symbolic link loop (or points nowhere) was reported as 'does
+    not exist'; now the message says it is a link that cannot be followed (exit 2)."""
+    from granshear.cli import main
+
+    a, b, d = tmp_path / "a.tif", tmp_path / "b.tif", tmp_path / "d.tif"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    d.symlink_to(tmp_path / "missing.tif")
+    for m in (a, d):
+        assert main(["track", str(m), "--diameter", "10", "-o", str(tmp_path / "t.csv")]) == 2
+        err = capsys.readouterr().err
+        assert "symbolic link that cannot be followed" in err and "Traceback" not in err
+    assert not (tmp_path / "t.csv").exists()

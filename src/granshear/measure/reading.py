@@ -223,6 +223,10 @@ def open_movie(source: str | os.PathLike | np.ndarray | Movie) -> Movie:
         return Movie(None, "array", source.shape[0], lambda i: source[i])
     p = Path(source)
     if not p.exists():
+        if p.is_symlink():  # a dangling link or a loop: exists() follows it and fails
+            msg = (f"movie {str(p)!r} is a symbolic link that cannot be followed (a loop or a "
+                   "missing target); give the movie's real path")
+            raise InputDataError(msg)
         msg = f"movie {str(p)!r} does not exist; expected {ACCEPTED}"
         raise InputDataError(msg)
     try:
