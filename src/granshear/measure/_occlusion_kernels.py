@@ -151,7 +151,12 @@ def normal_equations(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, mi
 
 @_jit
 def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m, st):
-    """Sum over all fit discs of ``(e - J step)^2``: the residual after the last step."""
+    """Sum over all fit discs of ``(e - J step)^2``: the residual after the last step.
+
+    ``J`` is :func:`normal_equations`' Jacobian, written out again on purpose: one shared
+    per-pixel helper (numba, inlined or not) made a frame 13 % slower (108-110 against
+    95-96 ms on the shipped clip, ``benchmarks/bench_occlusion.py``).  Change both together.
+    """
     total = 0.0
     h = int(np.ceil(radius))
     for i in range(x.size):
