@@ -697,16 +697,22 @@ def test_uncorrelated_rule_uses_the_lag_estimate_only_where_steps_are_uncorrelat
         np.testing.assert_allclose(err_unc, err_auto)
 
 
+def _ep_case(rng):
+    """A track table with a trustworthy ep (0.5 px), the options of the ep tests and its
+    profiles with the ep noise correction."""
+    tracks, truth = synthetic_tracks(n_frames=300, grains_per_row=60, V=V, dv_par=dv_par,
+                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
+    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+              y_max=10, rng=1, noise_source="ep")
+    return tracks, kw, compute_profiles(tracks, **kw)
+
+
 def test_features_with_huge_ep_left_out_not_ruining_the_ep_correction(rng):
     """A handful of features whose ep is tens to hundreds of px (a dim spot whose fitted
     amplitude is near zero: 0.05 % of a 16 px/d DEM movie's features) made the ep noise
     correction, a mean of ep^2, remove everything.  With max_ep (default 0.1 d) their steps
     are left out, counted and warned about, and the fluctuations are the clean table's."""
-    tracks, truth = synthetic_tracks(n_frames=300, grains_per_row=60, V=V, dv_par=dv_par,
-                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
-    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
-              y_max=10, rng=1, noise_source="ep")
-    clean = compute_profiles(tracks, **kw)
+    tracks, kw, clean = _ep_case(rng)
     bad = tracks.copy()
     hit = rng.choice(len(bad), 20, replace=False)
     bad.loc[bad.index[hit], "ep"] = 200.0           # px: 4 d, undetermined positions
@@ -773,11 +779,7 @@ def test_nan_ep_rows_left_out_and_the_rest_used(rng):
     """A feature whose ep is NaN (the occlusion refinement gives a few) is an undetermined
     position: with max_ep its steps are left out and every other feature's ep still makes
     the noise correction; without a bound one NaN disables the ep column (the lags)."""
-    tracks, truth = synthetic_tracks(n_frames=300, grains_per_row=60, V=V, dv_par=dv_par,
-                                     dv_perp=dv_perp, sigma=0.5, with_ep=True, rng=rng)
-    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
-              y_max=10, rng=1, noise_source="ep")
-    clean = compute_profiles(tracks, **kw)
+    tracks, kw, clean = _ep_case(rng)
     bad = tracks.copy()
     bad.loc[bad.index[rng.choice(len(bad), 15, replace=False)], "ep"] = np.nan
     res = compute_profiles(bad, **kw)
