@@ -1016,8 +1016,9 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
             f0 = np.take(frame, ra, out=i2)
             xa, xb = np.take(x, ra, out=f7), np.take(x, rb, out=f8)
             ya, yb = np.take(y, ra, out=f5), np.take(y, rb, out=f6)
+        if ep_bound is not None or noise_from_ep:  # each step's two ep, taken once
+            ea, eb = (ep[s0:e0], ep[s0 + step:e0 + step]) if ra is None else (ep[ra], ep[rb])
         if ep_bound is not None:
-            ea, eb = (ep[s0:e0], ep[s1:e1]) if ra is None else (ep[ra], ep[rb])
             bad = valid & ~((ea <= ep_bound) & (eb <= ep_bound))  # NaN ep: bad too
             if bad.any():
                 valid &= ~bad
@@ -1073,11 +1074,7 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
         F[:, 6] += np.bincount(key, vr, m)
         F[:, 7] += np.bincount(key, np.multiply(vr, vr, out=f1), m)
         if noise_from_ep:
-            if ra is None:
-                e2 = ep[s0:e0] ** 2 + ep[s0 + step:e0 + step] ** 2
-            else:
-                e2 = ep[ra] ** 2 + ep[rb] ** 2
-            F[:, 8] += np.bincount(key, e2, m)
+            F[:, 8] += np.bincount(key, ea ** 2 + eb ** 2, m)
         if use_lags and (lag_select is not None or c % lag_every == 0):
             if ra is None:
                 e3 = min(e0, n_rows - 3 * step)
