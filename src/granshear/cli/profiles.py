@@ -23,7 +23,7 @@ from ..errors import InputDataError, InvalidParameterError
 from ..io import (atomic_output, check_csv_complete, check_output, sidecar_path, write_sidecar,
                   written_together)
 from ..measure.experiment import load_experiment
-from ..measure.profiles import NOISE_SOURCES, compute_profiles
+from ..measure.profiles import MAX_EP, NOISE_SOURCES, compute_profiles
 
 __all__ = ["register", "read_table", "write_table", "numeric_column"]
 
@@ -237,8 +237,6 @@ def _offset_center(offset, center, diameter, name="--position-offset"):
     """
     if offset is None:
         return center
-    import math
-
     if not all(math.isfinite(v) for v in offset):
         msg = f"{name} must be two finite numbers in px, got {list(offset)}"
         raise InvalidParameterError(msg)
@@ -309,10 +307,11 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")
-    p.add_argument("--max-ep", type=float, default=0.1, metavar="D",
+    p.add_argument("--max-ep", type=float, default=MAX_EP, metavar="D",
                    help="leave out the steps with an end whose ep (the locator's own error) "
                    "exceeds D grain diameters: such positions are not determined, and a few "
-                   "would ruin the ep noise correction (default 0.1; inf keeps every step)")
+                   f"would ruin the ep noise correction (default {MAX_EP:g}; inf keeps every "
+                   "step)")
     p.add_argument("--y-max", type=float, metavar="Y", help="outer edge of the last bin (d)")
     p.add_argument("--position-offset", nargs=2, type=float, metavar=("DX", "DY"),
                    help="add DX, DY px to every position before binning: the measured offset "
