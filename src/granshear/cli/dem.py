@@ -172,6 +172,14 @@ def register(sub):
              "of 'granshear calibrate light-offset'); in [-360, 360]")):
         v.add_argument(flag, dest=name, type=typ, default=getattr(cam, name),
                        help=f"{help_} (default {getattr(cam, name)!r})")
+    v.add_argument("--walls", choices=("draw", "none"), default=cam.walls,
+                   help="draw: the side walls' glued grains are in the picture (the moving "
+                   "inner cylinder's at its speed, the outer wall's at rest; planar: the "
+                   "moving wall's and the other's), where the run's own wall motion (its "
+                   "LAMMPS inputs and wall series) puts them at each frame, shaded and "
+                   "z-buffered with the grains, never rows of the truth table; none: only "
+                   f"the flowing grains (default {cam.walls!r}: every committed table was "
+                   "made so)")
     v.add_argument("--shape", nargs=2, type=int, metavar=("NY", "NX"),
                    help="image size, px (default: the whole annulus or gap)")
     v.add_argument("--center", nargs=2, type=float, metavar=("CX", "CY"),
@@ -243,7 +251,8 @@ def _render(args):
 
     names = ("px_per_d", "stride", "start", "n_frames", "thickness", "min_visible", "depth",
              "exposure",
-             "blur", "photons", "read_noise", "supersample", "bits", "seed", "light_azimuth")
+             "blur", "photons", "read_noise", "supersample", "bits", "seed", "light_azimuth",
+             "walls")
     cam = Camera(**{n: getattr(args, n) for n in names},
                  shape=None if args.shape is None else tuple(args.shape),
                  center=None if args.center is None else tuple(args.center))

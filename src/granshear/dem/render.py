@@ -84,6 +84,8 @@ SURFACE_RADIUS = 1.0
 #: the planar cell's flow is profiled by the polar code about a centre this far (px)
 #: beyond the moving wall: the planar limit, curvature errors below 1e-3 px
 PLANAR_RADIUS_PX = 1.0e7
+#: what ``Camera.walls`` may be
+WALLS_OPTIONS = ("none", "draw")
 
 
 @dataclass(frozen=True)
@@ -144,6 +146,11 @@ class Camera:
         8-bit (uint8) or 12-bit in a uint16 file.
     seed : int
         Seed of the camera noise.
+    walls : {"none", "draw"}
+        ``"draw"``: the side walls' glued grains are in the picture, lit, shaded and
+        z-buffered like the flowing grains, at the positions the run's own wall
+        motion gives them at each dumped step (:mod:`granshear.dem.walls`); they are
+        never rows of the truth table.  ``"none"``: only the flowing grains.
     """
 
     px_per_d: float = 10.0
@@ -174,6 +181,7 @@ class Camera:
     read_noise: float = 0.01
     bits: int = 8
     seed: int = 10
+    walls: str = "none"
 
     def __post_init__(self):
         def bad(name, why):
@@ -220,6 +228,8 @@ class Camera:
                 "must be >= 1")
         if self.bits not in (8, 12):
             bad("bits", "must be 8 or 12")
+        if self.walls not in WALLS_OPTIONS:
+            bad("walls", f"must be one of {', '.join(WALLS_OPTIONS)}")
         if self.shape is not None and (len(self.shape) != 2 or min(self.shape) < 16):
             bad("shape", "must be (ny, nx) with both >= 16 px")
         if self.center is not None and (len(self.center) != 2 or not all(
@@ -271,6 +281,7 @@ class _Run:
     speed_unit: float    # the output speed unit in LAMMPS units
     speed_name: str
     time_name: str
+    segments: list = field(default_factory=list)  # state.json's, up to the production
 
 
 def _run_files(run_dir: Path) -> _Run:
@@ -299,6 +310,7 @@ def _run_files(run_dir: Path) -> _Run:
                f"yet); finish it with 'granshear dem {again} {run_dir} --resume' first")
         raise InputDataError(msg)
     p = prod[-1]
+    segments = state["segments"][:state["segments"].index(p) + 1]
     dump = work / f"dump_{p['index']}.txt"
     if not dump.is_file():
         again = ("'granshear dem gravity --resume'" if gravity
@@ -312,9 +324,23 @@ def _run_files(run_dir: Path) -> _Run:
         from .gravity import GravityCellConfig
 
         config = GravityCellConfig.from_dict(state["config"])
-        return _Run("gravity", config, dump, walls, p, 1.0, "(g d)^1/2", "(d/g)^1/2")
+        return _Run("gravity", config, dump, walls, p, 1.0, "(g d)^1/2", "(d/g)^1/2",
+                    segments)
     config = CellConfig.from_dict(state["config"])
-    return _Run("two_wall", config, dump, walls, p, config.speed_unit, "c", "tau")
+    return _Run("two_wall", config, dump, walls, p, config.speed_unit, "c", "tau", segments)
+
+
+def _wall_grains(run: _Run, g: _Geometry):
+    """The run's side walls' grains and their motion (``Camera.walls == "draw"``)."""
+    from .walls import read_wall_grains
+
+    if run.kind == "gravity":
+        from .gravity_run import read_gravity_series as reader
+    else:
+        from .parse import read_series as reader
+    series = reader(run.walls) if run.walls.is_file() else None
+    return read_wall_grains(run.dump.parent, run.segments, geometry=g.geometry,
+                            kind=run.kind, lx=g.lx, series=series)
 
 
 def iter_production(run_dir) -> Iterator[tuple[int, np.ndarray, dict[str, np.ndarray]]]:
@@ -416,12 +442,13 @@ def _illumination(shape, camera: Camera):
     return (1.0 + camera.gradient * (u + 0.5 * v)) * fall
 
 
-def _local_surface(x, y, top, g: _Geometry, radius: float = SURFACE_RADIUS):
+def _local_surface(x, y, top, g: _Geometry, radius: float = SURFACE_RADIUS, query=None):
     """The highest grain top within ``radius`` (horizontally) of each grain, d.
 
     On a grid of 0.25 d cells: each cell holds the highest top of the grains whose
     centres fall in it, a disc-shaped maximum filter spreads it over ``radius``
-    (periodic along the planar cell's flow).
+    (periodic along the planar cell's flow).  ``query``: ``(x, y)`` of other points
+    at which to give it instead (``-inf`` where no grain is within ``radius``).
     """
     from scipy import ndimage
 
@@ -448,10 +475,21 @@ def _local_surface(x, y, top, g: _Geometry, radius: float = SURFACE_RADIUS):
     if wrap:  # periodic along x: pad with the other end of the period
         grid = np.concatenate([grid[:, -m:], grid, grid[:, :m]], axis=1)
     surf = ndimage.maximum_filter(grid, footprint=foot, mode="constant", cval=-np.inf)
+    if query is not None:
+        qx, qy = (np.asarray(q, float) for q in query)
+        iy = np.floor((qy - y0) / cell).astype(np.int64)
+        if wrap:
+            ix = np.floor(np.mod(qx, g.lx) / (g.lx / ncx)).astype(np.int64) % ncx
+        else:
+            ix = np.floor((qx - x0) / cell).astype(np.int64)
+        out = np.full(qx.shape, -np.inf)
+        ok = (iy >= 0) & (iy < ncy) & (ix >= 0) & (ix < ncx)
+        out[ok] = surf[iy[ok], ix[ok] + (m if wrap else 0)]
+        return out
     return surf[iy, ix + m] if wrap else surf[iy, ix]
 
 
-def _layer(cols, g: _Geometry, camera: Camera):
+def _layer(cols, g: _Geometry, camera: Camera, wall=None):
     """Per grain: centre height for the z-buffer (d, any origin), depth ``h`` (d), the
     grains drawn, and the layer (``None``: chosen by visibility, at a free surface).
 
@@ -459,23 +497,40 @@ def _layer(cols, g: _Geometry, camera: Camera):
     (the axial period cut there); the layer is ``h < thickness``.  Free surface: ``h``
     is the depth of the grain's top below the local surface (the highest top within
     ``SURFACE_RADIUS``); the layer is decided from the z-buffer (``min_visible``).
+    ``wall`` marks the walls' grains: the free surface is that of the flowing grains
+    (a wall standing above it is not the surface), and a wall grain with no flowing
+    grain within ``SURFACE_RADIUS`` counts as at the surface (lit).
     """
     if not g.free_surface:
         z_top = g.lz - camera.depth
         h = np.mod(z_top - cols["z"], g.lz)
         return -h, h, h < camera.thickness + camera.below, h < camera.thickness
     top = cols["z"] + cols["radius"]
-    h = _local_surface(cols["x"], cols["y"], top, g) - top
+    if wall is None or not wall.any():
+        h = _local_surface(cols["x"], cols["y"], top, g) - top
+    else:
+        f = ~wall
+        h = _local_surface(cols["x"][f], cols["y"][f], top[f], g,
+                           query=(cols["x"], cols["y"])) - top
+        h[wall & ~np.isfinite(h)] = 0.0
     return cols["z"], h, h < camera.thickness + camera.below, None
 
 
 def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, inner_mask,
-                rng, velocity_scale):
-    """One frame (float image, 0-1 scale) and the truth of the layer's grains."""
+                rng, velocity_scale, wall_cols=None):
+    """One frame (float image, 0-1 scale) and the truth of the layer's grains.
+
+    ``wall_cols``: the walls' grains at this step (dump columns), drawn with the
+    flowing grains and left out of the truth."""
     k = camera.px_per_d
     ss = int(camera.supersample)
     ny, nx = g.shape
-    zc0, h, drawn, in_layer = _layer(cols, g, camera)
+    wall = np.zeros(cols["id"].size, bool)
+    if wall_cols is not None:
+        names = ("id", "radius", "x", "y", "z", "vx", "vy", "vz")
+        cols = {c: np.concatenate([cols[c], wall_cols[c]]) for c in names}
+        wall = np.concatenate([wall, np.ones(wall_cols["id"].size, bool)])
+    zc0, h, drawn, in_layer = _layer(cols, g, camera, wall)
     L = camera.light_direction()
     Hv = L + np.array([0.0, 0.0, 1.0])
     Hv = Hv / np.linalg.norm(Hv)
@@ -552,7 +607,7 @@ def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, i
         visible = vis_count / disc_count
     if in_layer is None:  # at a free surface the camera's layer is what it sees
         in_layer = (disc_count > 0) & (visible >= camera.min_visible)
-    sel = in_layer & (disc_count > 0)
+    sel = in_layer & (disc_count > 0) & ~wall
     X, Y = _to_image(cols["x"][sel], cols["y"][sel], g, k)
     inside = (X >= 0) & (X <= nx - 1) & (Y >= 0) & (Y <= ny - 1)
     truth = {"particle": cols["id"][sel][inside].astype(np.int64), "x": X[inside],
@@ -565,7 +620,8 @@ def _render_one(cols, g: _Geometry, camera: Camera, dt_sub: np.ndarray, illum, i
 
 def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
                   truth_out: list | None = None,
-                  velocity_scale: float = 1.0) -> Iterator[np.ndarray]:
+                  velocity_scale: float = 1.0, walls=None,
+                  steps_out: list | None = None) -> Iterator[np.ndarray]:
     """Render dump frames (an iterable of ``(step, box, columns)``) one at a time.
 
     Yields the images (uint8 or uint16); the truth of each frame is appended to
@@ -573,7 +629,9 @@ def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
     velocities times ``velocity_scale`` (px per frame per LAMMPS velocity unit).
     Planar cells: ``particle`` labels one grain's stretch between crossings of the
     periodic end of the frame (its dump id is ``atom``), so that no true step
-    jumps across the frame.
+    jumps across the frame.  ``walls`` (a :class:`granshear.dem.walls.WallGrains`):
+    the walls' grains, drawn where the run's wall motion puts them at each dump
+    frame's step.  ``steps_out``: receives each movie frame's time step.
     """
     rng = np.random.default_rng(camera.seed)
     top = 255.0 if camera.bits == 8 else 4095.0
@@ -590,13 +648,14 @@ def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
     dt_sub = (camera.exposure * ((np.arange(ne) + 0.5) / ne - 0.5)) if ne > 1 else np.zeros(1)
     frame = 0
     prev = None
-    for i, (_, _, cols) in enumerate(dump_frames):
+    for i, (step, _, cols) in enumerate(dump_frames):
         if i < camera.start or (i - camera.start) % int(camera.stride):
             continue
         if camera.n_frames is not None and frame >= int(camera.n_frames):
             return
         img, truth = _render_one(cols, g, camera, dt_sub, illum, inner_mask, rng,
-                                 velocity_scale)
+                                 velocity_scale,
+                                 None if walls is None else walls.at(step))
         if g.geometry == "planar":
             # a grain that crosses the periodic end of the frame starts a new track
             x_now = np.mod(cols["x"], g.lx)
@@ -611,6 +670,8 @@ def render_frames(dump_frames, g: _Geometry, camera: Camera, *,
                      "particle": truth["particle"] + base * crossings[at]}
         if truth_out is not None:
             truth_out.append(pd.DataFrame({"frame": frame, **truth}))
+        if steps_out is not None:
+            steps_out.append(int(step))
         yield np.clip(np.rint(0.8 * top * img), 0, top).astype(dtype)
         frame += 1
 
@@ -667,13 +728,15 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
         msg = (f"start={camera.start} and stride={camera.stride} leave no frame of the "
                f"{n_dump} dumped; lower them")
         raise InvalidParameterError(msg)
+    walls = _wall_grains(run, g) if camera.walls == "draw" else None
     truth_parts: list[pd.DataFrame] = []
+    steps: list[int] = []
 
     def frames():
         for n, f in enumerate(render_frames(iter_production(run_dir), g, camera,
                                             truth_out=truth_parts,
                                             velocity_scale=camera.px_per_d * camera.stride
-                                            * dump_dt)):
+                                            * dump_dt, walls=walls, steps_out=steps)):
             if progress is not None:
                 progress(n + 1, total)
             yield f
@@ -709,7 +772,8 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
                 "fps_for_speeds": 1.0 / (frame_dt * run.speed_unit),
                 "n_frames": n_written,
                 "light_direction": [round(float(v), 12) for v in camera.light_direction()],
-                "light_azimuth_deg": float(camera.light_azimuth)}
+                "light_azimuth_deg": float(camera.light_azimuth),
+                "walls": camera.walls}
     if run.kind == "two_wall":
         geometry.update({"fps_for_speeds_in_c": geometry["fps_for_speeds"],
                          "z_top_d": g.lz - camera.depth, "lz_d": g.lz})
@@ -735,7 +799,12 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
                               "in the run's profiles)" if annular else
                               "inner_radius_d: the moving wall's grain-centre plane (y = 0 "
                               "of the run's profiles), at image row wall_row_px"),
-             "speeds": f"profiles with --fps fps_for_speeds give speeds in {run.speed_name}"}
+             "speeds": f"profiles with --fps fps_for_speeds give speeds in {run.speed_name}",
+             "walls": ("the side walls' glued grains are drawn (lit, z-buffered with the "
+                       "flowing grains) where the run's wall motion puts them; they are not "
+                       "rows of the truth table" if walls is not None else
+                       "only the flowing grains are drawn (--walls none): no wall grain is "
+                       "in the picture")}
     if not annular:
         notes["planar"] = ("the flow is along +x (image columns), periodic over the image "
                            "width; 'granshear profiles' (polar) measures it with "
@@ -746,6 +815,11 @@ def render_run(run_dir, output, *, camera: Camera | None = None, force: bool = F
                               "config": config.as_dict()},
                   diagnostics={"camera_geometry": geometry, "notes": notes,
                                "source_dump": dump.name,
+                               **({} if walls is None else {"walls": {
+                                   **walls.source,
+                                   "first_frame": walls.summary(steps[0]),
+                                   "speed_note": "speed: along the flow, d per "
+                                                 f"{run.time_name} (LAMMPS units)"}}),
                                "truth_rows": len(truth)}, force=force)
     return {"movie": out, "truth": truth_path, "sidecar": sidecar_path(out),
             "n_frames": n_written, "geometry": geometry}
