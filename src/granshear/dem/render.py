@@ -338,7 +338,12 @@ def _wall_grains(run: _Run, g: _Geometry):
         from .gravity_run import read_gravity_series as reader
     else:
         from .parse import read_series as reader
-    series = reader(run.walls) if run.walls.is_file() else None
+    # the whole run's series, so that a frame before the production's first averaging
+    # window is interpolated, not clamped
+    parts = [reader(f) for f in (run.dump.parent / f"walls_{seg['index']}.dat"
+                                 for seg in run.segments) if f.is_file()]
+    series = ({c: np.concatenate([p[c] for p in parts]) for c in parts[0]} if parts
+              else None)
     return read_wall_grains(run.dump.parent, run.segments, geometry=g.geometry,
                             kind=run.kind, lx=g.lx, series=series)
 

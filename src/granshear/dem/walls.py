@@ -369,5 +369,5 @@ def _window_centres(series: dict | None, col: str):
         msg = f"the wall series has no {col!r} samples; render with --walls none"
         raise InputDataError(msg)
     steps = np.asarray(series["step"], float)
-    n = np.diff(steps).min() if steps.size > 1 else 1.0
+    n = float(np.median(np.diff(steps))) if steps.size > 1 else 1.0
     return steps - 0.5 * (n - 1), np.asarray(series[col], float)

@@ -1,0 +1,213 @@
+"""The walls' glued grains in the camera's picture (``granshear dem render --walls draw``).
+
+Hand-made run folders whose LAMMPS inputs are written by granshear's own script
+generators (so the wall motion read back is the one a run is given), a data file
+with a few wall grains placed by hand, and a dump.  A wall grain must be drawn
+exactly as a flowing grain at the position the cell's geometry and the wall's
+motion give it (checked against a second folder holding such a grain and no
+walls), move with its wall, and never be a row of the truth.
+"""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+import tifffile
+
+from granshear.cli import main
+from granshear.dem.config import DENSITY, CellConfig
+from granshear.dem.render import Camera, render_run
+from granshear.dem.script import DUMP_COLUMNS, SERIES_COLUMNS, Segment, segment_script
+from granshear.errors import InputDataError, InvalidParameterError
+
+ANNULAR = CellConfig(geometry="annular", mode="volume", inner_radius=4.0, gap=4.0, lz=6.0,
+                     n_grains=10, speed=0.5)
+#: steps before the production (the walls have already turned by then) and per dump
+EQ_STEPS, DUMP_EVERY, N_FRAMES = 300, 400, 3
+CAM = dict(px_per_d=10, photons=1e6, read_noise=0.0, blur=0.0, supersample=2)
+
+
+def _folder(root, config, flow, walls, *, series=None, write_inputs=True):
+    """A run folder: ``flow`` (frame -> list of (id, x, y, z)) in the dump, ``walls``
+    (list of (id, type, x, y, z)) in cell.data, inputs from ``segment_script``."""
+    work = root / "lammps"
+    work.mkdir(parents=True)
+    n_prod = DUMP_EVERY * len(flow)
+    segs = [{"index": 0, "kind": "equilibrate", "steps": EQ_STEPS, "dump_every": 0},
+            {"index": 1, "kind": "production", "steps": n_prod, "dump_every": DUMP_EVERY}]
+    (work / "state.json").write_text(json.dumps({"config": config.as_dict(), "segments": segs}))
+    if write_inputs:
+        for s in segs:
+            seg = Segment(s["index"], s["kind"], s["steps"], dump_every=s["dump_every"])
+            start = "cell.data" if s["index"] == 0 else "seg_0.restart"
+            (work / f"in.seg_{s['index']}").write_text(
+                segment_script(config, seg, start=start, lammps_seed=1))
+    lines = ["hand-made", "", f"{len(walls)} atoms", "3 atom types", "",
+             "-9 9 xlo xhi", "-9 9 ylo yhi", f"0 {config.box[1]} zlo zhi", "",
+             "Atoms # sphere", ""]
+    lines += [f"{i} {t} 1.0 {DENSITY:.12f} {x:.8f} {y:.8f} {z:.8f}" for i, t, x, y, z in walls]
+    (work / "cell.data").write_text("\n".join(lines) + "\n")
+    if series is None:
+        series = np.zeros((5, len(SERIES_COLUMNS)))
+        series[:, 0] = np.arange(1, 6) * (EQ_STEPS + n_prod) // 5
+        series[:, SERIES_COLUMNS.index("y_bottom")] = (
+            config.inner_radius if config.geometry == "annular" else 0.0)
+        series[:, SERIES_COLUMNS.index("y_top")] = (
+            config.outer_radius if config.geometry == "annular" else config.gap)
+    np.savetxt(work / "walls_1.dat", series[series[:, 0] > EQ_STEPS])
+    np.savetxt(work / "walls_0.dat", series[series[:, 0] <= EQ_STEPS])
+    out = []
+    for k, atoms in enumerate(flow):
+        out += ["ITEM: TIMESTEP", str(EQ_STEPS + k * DUMP_EVERY), "ITEM: NUMBER OF ATOMS",
+                str(len(atoms)), "ITEM: BOX BOUNDS pp pp pp", "-9 9", "-9 9",
+                f"0 {config.box[1]}", "ITEM: ATOMS " + " ".join(DUMP_COLUMNS)]
+        out += [f"{i} 1 0.5 {x:.9g} {y:.9g} {z:.9g} 0 0 0" for i, x, y, z in atoms]
+    (work / "dump_1.txt").write_text("\n".join(out) + "\n")
+    return root
+
+
+def _movie(path):
+    return tifffile.imread(path).astype(int)
+
+
+def test_annular_wall_grains_drawn_where_the_geometry_puts_them(tmp_path):
+    """The inner cylinder's grain turns at U about the axis, the outer one stays: each is
+    drawn pixel for pixel as a flowing grain would be at the position computed here from
+    the configuration (speed, radius, time step), and neither is in the truth."""
+    c = ANNULAR
+    lz = c.box[1]
+    R, Ro = c.inner_radius, c.outer_radius
+    z = lz - 0.3
+    th0 = 0.4
+    walls = [(101, 2, R * math.cos(th0), R * math.sin(th0), z), (102, 3, -Ro, 0.0, z),
+             (103, 2, -R, 0.0, lz - 4.0)]  # 103: far below the layer, not drawn at all
+    grain = (1, 0.0, 6.0, lz - 0.2)
+    flow = [[grain]] * N_FRAMES
+    run = _folder(tmp_path / "walls", c, flow, walls)
+    cam = Camera(**CAM, walls="draw")
+    res = render_run(run, tmp_path / "w.tif", camera=cam)
+    # the same frames with the wall grains as flowing grains at the expected positions
+    omega = c.speed * c.speed_unit / R
+    mimic = []
+    for k in range(N_FRAMES):
+        th = th0 + omega * c.timestep * (EQ_STEPS + k * DUMP_EVERY)
+        mimic.append([grain, (101, R * math.cos(th), R * math.sin(th), z), (102, -Ro, 0.0, z)])
+    run2 = _folder(tmp_path / "mimic", c, mimic, [])
+    res2 = render_run(run2, tmp_path / "m.tif", camera=Camera(**CAM))
+    a, b = _movie(res["movie"]), _movie(res2["movie"])
+    assert np.abs(a - b).max() <= 2          # noise: 1e6 photons, one grey level
+    # the inner grain moved: U over one dump interval is 2.9 px at 10 px/d
+    step_px = c.speed * c.speed_unit * c.timestep * DUMP_EVERY * 10
+    assert step_px > 2.5
+    d01 = np.abs(a[1] - a[0])
+    assert d01.max() > 50                    # something moved between the frames ...
+    none = _movie(render_run(run, tmp_path / "n.tif", camera=Camera(**CAM))["movie"])
+    assert (np.abs(a - none) > 10).sum() > 100   # ... the walls are in the picture
+    # the outer grain at rest: its patch is the same in every frame
+    cx, cy = res["geometry"]["center_px"]
+    ox = int(round(cx - Ro * 10))
+    patch = a[:, int(cy) - 4:int(cy) + 5, ox - 4:ox + 5]
+    assert patch.max() > 100 and np.abs(patch - patch[0]).max() <= 2
+    # the truth holds the flowing grain only, with the same rows as without walls
+    t = pd.read_csv(res["truth"])
+    assert set(t.particle) == {1}
+    t2 = pd.read_csv(res2["truth"])
+    pd.testing.assert_frame_equal(t.reset_index(drop=True),
+                                  t2[t2.particle == 1].reset_index(drop=True))
+    side = json.loads((tmp_path / "w.tif.meta.json").read_text())
+    assert side["parameters"]["camera"]["walls"] == "draw"
+    assert side["diagnostics"]["camera_geometry"]["walls"] == "draw"
+    w = side["diagnostics"]["walls"]
+    assert w["moves"]["2"][0]["kind"] == "rotate" and w["inputs"] == ["in.seg_0", "in.seg_1"]
+    assert w["first_frame"]["2"]["speed"] == pytest.approx(c.speed * c.speed_unit, rel=1e-9)
+    assert w["first_frame"]["3"]["speed"] == 0.0
+
+
+def test_planar_walls_moving_wall_at_u_and_the_loaded_wall_from_the_series(tmp_path):
+    """Planar cell under a load: the bottom wall's grain moves at U along x (wrapping
+    the period), the top wall's follows the series' wall height (a rigid body free
+    along y), read at the centres of the series' averaging windows."""
+    c = CellConfig(geometry="planar", mode="pressure", lx=6.0, lz=6.0, n_grains=10,
+                   speed=0.5)
+    lz, lx = c.box[1], c.box[0]
+    z = lz - 0.3
+    y_top0 = 5.0
+    walls = [(101, 2, 5.5, 0.1, z), (102, 3, 2.0, y_top0, z)]
+    grain = (1, 3.0, 2.5, lz - 0.2)
+    n_prod = DUMP_EVERY * N_FRAMES
+    # the top wall rises at b d per step; a sample at step S is the mean over S-k+1..S
+    k, b = 100, 2e-4
+    S = k * np.arange(1, (EQ_STEPS + n_prod) // k + 1)
+    series = np.zeros((S.size, len(SERIES_COLUMNS)))
+    series[:, 0] = S
+    series[:, SERIES_COLUMNS.index("y_top")] = y_top0 + b * (S - 0.5 * (k - 1))
+    series[:, SERIES_COLUMNS.index("y_bottom")] = 0.1   # the mean y of the wall's grains
+    run = _folder(tmp_path / "walls", c, [[grain]] * N_FRAMES, walls, series=series)
+    res = render_run(run, tmp_path / "w.tif", camera=Camera(**CAM, walls="draw"))
+    U = c.speed * c.speed_unit
+    mimic = []
+    for f in range(N_FRAMES):
+        s = EQ_STEPS + f * DUMP_EVERY
+        mimic.append([grain, (101, (5.5 + U * c.timestep * s) % lx, 0.1, z),
+                      (102, 2.0, y_top0 + b * s, z)])
+    run2 = _folder(tmp_path / "mimic", c, mimic, [], series=series)
+    res2 = render_run(run2, tmp_path / "m.tif", camera=Camera(**CAM))
+    a, m = _movie(res["movie"]), _movie(res2["movie"])
+    assert np.abs(a - m).max() <= 2
+    assert b * DUMP_EVERY * 10 > 0.5                     # the top wall rises 0.8 px/frame
+    assert U * c.timestep * DUMP_EVERY * 10 > 2.5        # the bottom one moves 2.9 px/frame
+    assert set(pd.read_csv(res["truth"]).particle) == {1}
+    w = json.loads((tmp_path / "w.tif.meta.json").read_text())["diagnostics"]["walls"]
+    assert w["rigid_from_series"] == {"2": "y", "3": "y"}
+
+
+def test_walls_bad_input(tmp_path, capsys):
+    c = ANNULAR
+    flow = [[(1, 0.0, 6.0, c.box[1] - 0.2)]] * 2
+    wall = [(101, 2, c.inner_radius, 0.0, c.box[1] - 0.3)]
+    with pytest.raises(InvalidParameterError, match="walls.*draw"):
+        Camera(walls="yes")
+    # no inputs: the motion cannot be read, and nothing is written
+    run = _folder(tmp_path / "a", c, flow, wall, write_inputs=False)
+    with pytest.raises(InputDataError, match="in.seg_0.*--walls none"):
+        render_run(run, tmp_path / "x.tif", camera=Camera(walls="draw"))
+    assert not list(tmp_path.glob("x*"))
+    # --walls none does not need them
+    render_run(run, tmp_path / "x.tif", camera=Camera(walls="none"))
+    # no data file
+    run = _folder(tmp_path / "b", c, flow, wall)
+    (run / "lammps" / "cell.data").unlink()
+    with pytest.raises(InputDataError, match="cell.data"):
+        render_run(run, tmp_path / "y.tif", camera=Camera(walls="draw"))
+    # a motion the renderer cannot follow
+    run = _folder(tmp_path / "c", c, flow, wall)
+    p = run / "lammps" / "in.seg_1"
+    p.write_text(p.read_text().replace("move rotate", "move wiggle"))
+    with pytest.raises(InputDataError, match="wiggle"):
+        render_run(run, tmp_path / "y.tif", camera=Camera(walls="draw"))
+    # a drive whose period changes between segments (restart continuation is ambiguous)
+    run = _folder(tmp_path / "d", c, flow, wall)
+    p = run / "lammps" / "in.seg_1"
+    t = p.read_text()
+    p.write_text(t.replace("1.0 " + t.split("0.0 0.0 1.0 ")[1].split()[0], "1.0 77"))
+    with pytest.raises(InputDataError, match="differently"):
+        render_run(run, tmp_path / "y.tif", camera=Camera(walls="draw"))
+    # inputs that run fewer steps than state.json says
+    run = _folder(tmp_path / "e", c, flow, wall)
+    p = run / "lammps" / "in.seg_0"
+    p.write_text(p.read_text().replace(f"run {EQ_STEPS}", f"run {EQ_STEPS - 1}"))
+    with pytest.raises(InputDataError, match="steps"):
+        render_run(run, tmp_path / "y.tif", camera=Camera(walls="draw"))
+    assert not list(tmp_path.glob("y*"))
+    # the CLI: one line, no traceback, and an unknown choice refused
+    run = _folder(tmp_path / "f", c, flow, wall, write_inputs=False)
+    assert main(["dem", "render", str(run), "-o", str(tmp_path / "z.tif"), "--walls",
+                 "draw", "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert "in.seg_0" in err and "--walls none" in err and "Traceback" not in err
+    assert main(["dem", "render", str(run), "-o", str(tmp_path / "z.tif"), "--walls",
+                 "all"]) != 0
+    assert "invalid choice" in capsys.readouterr().err
+    assert not list(tmp_path.glob("z*"))
