@@ -211,3 +211,75 @@ def test_walls_bad_input(tmp_path, capsys):
                  "all"]) != 0
     assert "invalid choice" in capsys.readouterr().err
     assert not list(tmp_path.glob("z*"))
+
+
+def _restart_positions(engine, work, index):
+    """Atom id -> (x, y, z) of the run's restart ``seg_<index>.restart`` (LAMMPS' own)."""
+    import subprocess
+
+    subprocess.run([engine.executable, "-restart2data", f"seg_{index}.restart", "end.data",
+                    "-nocite", "-log", "none"], cwd=work, capture_output=True, check=True)
+    lines = (work / "end.data").read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("Atoms"))
+    rows = []
+    for ln in lines[i + 2:]:
+        if not ln.strip():
+            break
+        rows.append(ln.split()[:7])
+    a = np.array(rows, float)
+    return {int(r[0]): r[4:7] for r in a}
+
+
+@pytest.mark.parametrize("geometry", ["annular", "planar"])
+def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
+    """A short LAMMPS run: the walls' grains placed by the renderer's reading of the run at
+    its last step are where LAMMPS' final restart has them (to 1e-6 d; the planar top
+    wall's height, from the series printed to 6 digits, to 1e-4 d)."""
+    from granshear.dem import LammpsNotFoundError, find_engine, run_cell
+    from granshear.dem.parse import read_series
+    from granshear.dem.walls import read_wall_grains
+
+    try:
+        engine = find_engine()
+    except LammpsNotFoundError as exc:  # pragma: no cover - depends on the installation
+        pytest.skip(f"LAMMPS not available ({exc})")
+    if geometry == "annular":
+        cfg = CellConfig(geometry="annular", mode="volume", inner_radius=4, gap=5, lz=4,
+                         n_grains=500, speed=0.5, segment_time=4, production_time=4,
+                         frames=8, min_segments=1, max_segments=1)
+    else:
+        # constant volume: compacted under the load, the top wall brought to the gap by a
+        # move given through a variable, then held
+        cfg = CellConfig(n_grains=150, lx=5, lz=5, mode="volume", gap=6.5, speed=0.5,
+                         segment_time=4, production_time=4, frames=8, min_segments=1,
+                         max_segments=1)
+    res = run_cell(cfg, tmp_path / "r", engine=engine, n_blocks=4)
+    work = tmp_path / "r" / "lammps"
+    segs = json.loads((work / "state.json").read_text())["segments"]
+    series = {c: np.concatenate([read_series(work / f"walls_{s['index']}.dat")[c]
+                                 for s in segs]) for c in SERIES_COLUMNS}
+    w = read_wall_grains(work, segs, geometry=geometry, kind="two_wall", lx=cfg.box[0],
+                         series=series)
+    end = sum(s["steps"] for s in segs)
+    at = w.at(end)
+    ref = _restart_positions(engine, work, segs[-1]["index"])
+    got = np.column_stack([at["x"], at["y"], at["z"]])
+    want = np.array([ref[int(i)] for i in at["id"]])
+    if geometry == "planar":
+        want[:, 0] = np.mod(want[:, 0], cfg.box[0])
+    err = np.abs(got - want)
+    err[:, 0] = np.minimum(err[:, 0], cfg.box[0] - err[:, 0]) if geometry == "planar" \
+        else err[:, 0]
+    moving = at["type"] == 2
+    assert err[moving].max() < 1e-6
+    if geometry == "annular":
+        assert err[~moving].max() < 1e-6
+        assert w.angle(2, end) > 0.5                       # it did turn
+        assert [s["kind"] for s in segs] == ["grow", "equilibrate", "production"]
+    else:
+        assert err[~moving][:, [0, 2]].max() < 1e-6
+        assert err[~moving][:, 1].max() < 1e-4           # its height, from the series
+        assert w.shift(2, end)[0] > 1.0                   # it did move
+        assert [s["kind"] for s in segs] == ["compact", "approach", "equilibrate",
+                                             "production"]
+    assert res.segments[-1]["kind"] == "production"

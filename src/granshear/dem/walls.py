@@ -17,7 +17,8 @@ predecessors ended on, as the restart files carry the step on):
   (``walls_<k>.dat``: the wall grains' mean ``y`` for a two-wall cell, the
   moving wall's ``xcm`` for a gravity cell), each sample the mean over the
   ``Nrepeat`` steps ending at it (``fix ave/time 1 N N``) and so placed at the
-  window's centre, linearly interpolated;
+  window's centre, linearly interpolated (and extrapolated over the half window
+  at either end);
 * a displacement LAMMPS was given through a variable (``${...}``, the top wall's
   approach) is allowed only across the flow of a planar two-wall cell, where the
   series gives the wall's position anyway.
@@ -112,7 +113,7 @@ class WallGrains:
         if wall_type in self.rigid:
             axis, steps, values = self.rigid[wall_type]
             m = self.xyz0[self.types == wall_type, axis].mean()
-            s[axis] = float(np.interp(step, steps, values)) - m
+            s[axis] = _interp(step, steps, values) - m
         return s
 
     def velocity(self, wall_type: int, step: float, xyz: np.ndarray) -> np.ndarray:
@@ -172,6 +173,17 @@ class WallGrains:
             out[str(int(t))] = {"grains": int(sel.sum()), "position_d": pos,
                                 "speed": speed}
         return out
+
+
+def _interp(step: float, steps: np.ndarray, values: np.ndarray) -> float:
+    """Linear interpolation, and extrapolation from the two end samples up to one sample
+    interval beyond them (a frame between the last window's centre and the run's end)."""
+    if steps.size < 2 or steps[0] <= step <= steps[-1]:
+        return float(np.interp(step, steps, values))
+    i = (0, 1) if step < steps[0] else (-2, -1)
+    gap = steps[i[1]] - steps[i[0]]
+    t = float(np.clip(step, steps[0] - gap, steps[-1] + gap))
+    return float(values[i[0]] + (values[i[1]] - values[i[0]]) * (t - steps[i[0]]) / gap)
 
 
 def _overlap(p: _Piece, step: float) -> float:
