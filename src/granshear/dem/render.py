@@ -29,6 +29,14 @@ Image formation, per frame (one dump frame every ``stride``):
   tilted light; grains below the layer are in the shadow of the layer above,
   their brightness falling as ``exp(-(h - thickness)/shadow)`` with the depth
   ``h`` of their centre below ``z_top``;
+* with ``Camera(walls="draw")`` (``--walls draw``) the side walls' glued grains
+  too, drawn, lit and z-buffered as the flowing grains are, at the positions the
+  run's own wall motion gives them at each dumped step (:mod:`granshear.dem.walls`:
+  the data file's wall grains moved as the run's LAMMPS inputs and wall series
+  moved them; the annular inner cylinder's at ``U``, the outer wall's at rest); at
+  a free surface they do not count as the surface.  They are never rows of the
+  truth.  The default ``"none"`` draws the flowing grains only (every committed
+  table of docs/validation.md Sec. 10 was made so);
 * uneven lighting (a linear gradient and a radial fall-off about the image
   centre), a background, the inner cylinder's top as a dark disc;
 * finite exposure (optional): the average of ``exposure_samples`` renders at
