@@ -283,3 +283,62 @@ def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
         assert [s["kind"] for s in segs] == ["compact", "approach", "equilibrate",
                                              "production"]
     assert res.segments[-1]["kind"] == "production"
+
+
+def test_gravity_walls_stand_above_the_free_surface_and_move_with_the_drive(tmp_path):
+    """A planar 'granshear dem gravity' cell: the moving wall's grain (held while the
+    grains settle, then driven at U) and the resting wall's, standing above the free
+    surface, are drawn as grains at those positions would be, fully lit; they are not
+    the surface of the flowing grains (a grain's depth is unchanged) nor in the truth."""
+    from granshear.dem.gravity import GravityCellConfig, dump_columns, gravity_cell_script
+
+    cfg = GravityCellConfig(geometry="planar", lx=8.0, gap=6.0, fill_height=4.0,
+                            speed=0.2, dump_stress=False)
+    cols = dump_columns(cfg)
+    settle, every = 500, 2000
+    grain = (1, 4.0, 3.0, 3.5)
+
+    def folder(root, flow, walls):
+        work = root / "lammps"
+        work.mkdir(parents=True)
+        segs = [{"index": 0, "kind": "settle", "steps": settle, "dump_every": 0},
+                {"index": 1, "kind": "production", "steps": every * len(flow),
+                 "dump_every": every}]
+        (work / "state.json").write_text(json.dumps({"config": cfg.as_dict(),
+                                                     "segments": segs}))
+        for s, start in zip(segs, ("cell.data", "seg_0.restart")):
+            (work / f"in.seg_{s['index']}").write_text(gravity_cell_script(
+                cfg, index=s["index"], kind=s["kind"], steps=s["steps"], start=start,
+                lammps_seed=1, dump_every=s["dump_every"]))
+        lines = ["hand-made", "", f"{len(walls)} atoms", "4 atom types", "",
+                 "0 8 xlo xhi", "-1.5 7.5 ylo yhi", "-1.5 12 zlo zhi", "", "Atoms # sphere", ""]
+        lines += [f"{i} {t} 1.0 {DENSITY:.12f} {x} {y} {z}" for i, t, x, y, z in walls]
+        (work / "cell.data").write_text("\n".join(lines) + "\n")
+        out = []
+        for k, atoms in enumerate(flow):
+            out += ["ITEM: TIMESTEP", str(settle + k * every), "ITEM: NUMBER OF ATOMS",
+                    str(len(atoms)), "ITEM: BOX BOUNDS pp ff mm", "0 8", "-1.5 7.5",
+                    "-1.5 12", "ITEM: ATOMS " + " ".join(cols)]
+            out += [" ".join(f"{v:.9g}" for v in (i, 1, 0.5, x, y, z, 0, 0, 0))
+                    for i, x, y, z in atoms]
+        (work / "dump_1.txt").write_text("\n".join(out) + "\n")
+        return root
+
+    run = folder(tmp_path / "w", [[grain]] * N_FRAMES, [(101, 2, 2.0, 0.0, 5.5),
+                                                        (102, 3, 5.0, 6.0, 5.5),
+                                                        (103, 3, 7.0, 6.0, 0.5)])
+    res = render_run(run, tmp_path / "w.tif", camera=Camera(**CAM, walls="draw"))
+    U, dt = cfg.speed, cfg.timestep
+    mimic = [[grain, (101, 2.0 + U * dt * k * every, 0.0, 5.5), (102, 5.0, 6.0, 5.5)]
+             for k in range(N_FRAMES)]
+    res2 = render_run(folder(tmp_path / "m", mimic, []), tmp_path / "m.tif",
+                      camera=Camera(**CAM))
+    a, b = _movie(res["movie"]), _movie(res2["movie"])
+    assert np.abs(a - b).max() <= 2
+    assert U * dt * every * 10 > 1.0             # the wall moves over a px per frame
+    t = pd.read_csv(res["truth"])
+    assert set(t.particle) == {1}
+    t2 = pd.read_csv(res2["truth"])
+    pd.testing.assert_frame_equal(t.reset_index(drop=True),
+                                  t2[t2.particle == 1].reset_index(drop=True))
+    assert t["depth"].to_numpy() == pytest.approx(0.0)   # its own top is its surface

@@ -511,8 +511,8 @@ def _layer(cols, g: _Geometry, camera: Camera, wall=None):
     is the depth of the grain's top below the local surface (the highest top within
     ``SURFACE_RADIUS``); the layer is decided from the z-buffer (``min_visible``).
     ``wall`` marks the walls' grains: the free surface is that of the flowing grains
-    (a wall standing above it is not the surface), and a wall grain with no flowing
-    grain within ``SURFACE_RADIUS`` counts as at the surface (lit).
+    (a wall standing above it is not the surface); a wall grain with no flowing grain
+    within ``SURFACE_RADIUS`` takes the highest flowing grain's top as its surface.
     """
     if not g.free_surface:
         z_top = g.lz - camera.depth
@@ -525,7 +525,8 @@ def _layer(cols, g: _Geometry, camera: Camera, wall=None):
         f = ~wall
         h = _local_surface(cols["x"][f], cols["y"][f], top[f], g,
                            query=(cols["x"], cols["y"])) - top
-        h[wall & ~np.isfinite(h)] = 0.0
+        lost = wall & ~np.isfinite(h)
+        h[lost] = float(top[f].max()) - top[lost] if f.any() else 0.0
     return cols["z"], h, h < camera.thickness + camera.below, None
 
 
