@@ -211,7 +211,8 @@ def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_
 def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width: float = 1.0,
                    min_steps: int = 2000, tracks=None, n_boot: int = 100, rng=0,
                    noise_source: str = "auto", refine: str = "fit",
-                   outlier_threshold="default", progress: bool = False) -> dict:
+                   outlier_threshold="default", progress: bool = False,
+                   wall_margin=None) -> dict:
     """Track and profile a rendered movie and compare it with its truth.
 
     Parameters
@@ -238,6 +239,12 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
     outlier_threshold : (float, float), float, None or "default"
         The linker's rule against links joining two grains
         (:func:`granshear.measure.tracking.link_flow`; ``None`` disables it).
+    wall_margin : float, "auto" or None
+        d: leave out, in the camera's tracks and in the truth alike, the positions
+        within this distance of either wall's line (the walls' glued grains of a movie
+        rendered with ``walls="draw"``; :func:`granshear.measure.walls.near_walls`
+        with the gap ``gap_d``); ``"auto"``: the margin measured from the camera's
+        features (:func:`granshear.measure.walls.wall_margins`).  ``None`` keeps them.
 
     Returns
     -------
@@ -251,7 +258,8 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         checked bins, pass/fail; for ``v`` also the bins within or beyond the
         tolerance by more than two paired errors, and those undecided), ``tracks``
         (the camera's), ``truth_tracks`` (the truth table), ``camera``, ``truth``
-        (``{stride: ProfilesResult}``), ``particle``, ``noise``.
+        (``{stride: ProfilesResult}``), ``particle``, ``noise``, ``walls`` (the margin
+        used and the rows it dropped, or None).
     """
     from ..measure.interval import profiles_at_strides
     from ..measure.tracking import track_movie
@@ -279,6 +287,26 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         tr = track_movie(movie, k, grain_diameter=k, center=center, inner_radius=R,
                          progress=progress, refine=refine, **extra)
         tracks = tr.tracks
+    walls = None
+    if wall_margin is not None:
+        from ..measure.walls import near_walls, wall_margins
+
+        gap = float(geometry["gap_d"]) if geometry.get("gap_d") else None
+        walls = {"requested": wall_margin}
+        if isinstance(wall_margin, str) and wall_margin == "auto":
+            found = wall_margins(tracks["x"], tracks["y"], center=center, inner_radius=R,
+                                 grain_diameter=k, gap=gap)
+            wall_margin = found["margin_d"]
+            walls["measured"] = {w: {q: v for q, v in found[w].items() if q != "profile"}
+                                 for w in found if w != "margin_d"}
+        keep = []
+        for t in (tracks, truth):
+            keep.append(~near_walls(t["x"], t["y"], center=center, inner_radius=R,
+                                    grain_diameter=k, margin=wall_margin, gap=gap))
+        walls.update({"margin_d": float(wall_margin), "gap_d": gap,
+                      "camera_rows_dropped": int((~keep[0]).sum()),
+                      "truth_rows_dropped": int((~keep[1]).sum())})
+        tracks, truth = tracks[keep[0]], truth[keep[1]]
     opts = {"center": center, "inner_radius": R, "grain_diameter": k,
             "bin_width": bin_width, "n_boot": n_boot, "y_max": y_max}
     cam = profiles_at_strides(tracks, strides, fps=fps, rng=rng, noise_source=noise_source,
@@ -348,5 +376,5 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         table[f"{q}_checked"] = table[f"{q}_checked"].astype(bool)
         table[f"{q}_ok"] = table[f"{q}_ok"].astype(bool)
     return {"table": table, "summary": summary, "tracks": tracks, "camera": cam,
-            "truth": tru, "truth_tracks": truth, "particle": part,
+            "truth": tru, "truth_tracks": truth, "particle": part, "walls": walls,
             "noise": {int(s): cam[s].metadata.get("noise", {}) for s in cam}}

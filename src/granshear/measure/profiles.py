@@ -466,7 +466,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                      px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
                      rng=None, y_max=None,
                      noise_correction=True, shear_correction=True,
-                     max_ep=MAX_EP) -> ProfilesResult:
+                     max_ep=MAX_EP, wall_margin=None) -> ProfilesResult:
     """Mean velocity and RMS fluctuation profiles from a track table.
 
     Parameters
@@ -538,6 +538,19 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         229 px, and left three bins' fluctuations unresolved and a fourth 15 % low
         (docs/validation.md Sec. 10 (g)).  ``None`` keeps every step (and a single
         non-finite ``ep`` then disables the ``ep`` column: the noise from the lags).
+    wall_margin : float or None
+        d.  A step with an end closer than ``wall_margin`` to the inner wall
+        (``y < wall_margin``, ``y`` from ``inner_radius``) or, with ``y_max`` (then
+        the outer wall's line: the gap between the walls' grain centres), to the
+        outer wall (``y > y_max - wall_margin``) is left out of every sum (counted,
+        ``counts["steps_near_wall"]``): a camera that sees the rough walls' glued
+        grains locates them as features, which move with their wall (docs/validation.md
+        Sec. 10 (g): 36 % of the first bin's features and 52 % of the last's on a
+        rendered DEM movie, +47 % on the first bin's mean velocity).  Measure it
+        from the movie: the features' density across the gap is empty between the
+        band of the wall's grains and the first flowing layer
+        (:func:`granshear.measure.walls.wall_margins`).  ``None`` (default) keeps
+        every step.
 
     Returns
     -------
@@ -579,23 +592,52 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     ep_bound = _ep_bound(max_ep, D, finite is not None and bool(finite.any()))
     have_ep = ep_bound is not None or (finite is not None and bool(finite.all()))
     n_ep = [0]
+    n_wall = [0]
     f_min = int(frame.min())
     n_frames = int(frame.max()) - f_min + 1
     pl = _plan(D, w, (x[r0s], y[r0s], x[r1s], y[r1s]), frame[r0s],
                (particle[r0s] % 2).astype(bool), center=center, inner_radius=inner_radius,
                y_max=y_max, noise_source=noise_source, static_error=static_error,
                have_ep=have_ep, n_frames=n_frames, warnings=warnings)
+    band = _wall_band(wall_margin, y_max, pl.R, D, warnings)
     F, lag, counts, n_lag, n_gap = _accumulate(
         frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(pl.cx, pl.cy), R=pl.R, D=D,
         w=w, n_bins=pl.n_bins, f_min=f_min, coarse=pl.coarse, n_fc=pl.n_fc,
         noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
         n_gap_possible=not is_sorted_strict_unit and pairs is None and step == 1, step=step,
-        ep_bound=ep_bound, n_ep_out=n_ep)
+        ep_bound=ep_bound, n_ep_out=n_ep, wall_band=band, n_wall_out=n_wall)
     return _complete(pl, F, lag, n_lag, n_gap + n_gap_pairs, counts, n_rows=n_rows,
                      n_frames=n_frames, cal=cal, w=w, n_boot=n_boot, rng=rng,
                      noise_source=noise_source, noise_correction=noise_correction,
                      shear_correction=shear_correction, warnings=warnings,
-                     n_ep=n_ep[0], max_ep=None if ep_bound is None else max_ep)
+                     n_ep=n_ep[0], max_ep=None if ep_bound is None else max_ep,
+                     n_wall=n_wall[0], wall_margin=wall_margin)
+
+
+def _wall_band(wall_margin, y_max, R, D, warnings):
+    """``wall_margin`` (d) checked, as the squared radii (px^2) between which a step's
+    ends must lie, or None (no margin)."""
+    if wall_margin is None:
+        return None
+    try:
+        m = float(wall_margin)
+    except (TypeError, ValueError):
+        m = math.nan
+    if not (math.isfinite(m) and m >= 0):
+        msg = (f"wall_margin (--wall-margin) must be a finite distance >= 0 in grain "
+               f"diameters or None, got {wall_margin!r}")
+        raise InvalidParameterError(msg)
+    if y_max is not None and not 2 * m < float(y_max):
+        msg = (f"wall_margin (--wall-margin) {m:g} d leaves nothing of the {float(y_max):g}-d "
+               "gap (y_max) between the two walls' margins; give a margin below half the gap")
+        raise InvalidParameterError(msg)
+    lo = max(R + m * D, 0.0)
+    if y_max is None:
+        warnings.append(f"wall_margin = {m:g} d applied at the inner wall only: give y_max "
+                        "(the gap between the walls' grain centres) for the outer wall's")
+        return lo * lo, math.inf
+    hi = R + (float(y_max) - m) * D
+    return lo * lo, hi * hi
 
 
 
@@ -780,7 +822,7 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
 
 def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_boot, rng,
               noise_source, noise_correction, shear_correction, warnings, n_ep=0,
-              max_ep=None) -> ProfilesResult:
+              max_ep=None, n_wall=0, wall_margin=None) -> ProfilesResult:
     """Everything after the accumulation: the checks on the counts, the noise, the block
     bootstrap and the table (from the per-(frame, bin) sums ``F`` and lag sums ``lag``)."""
     n_inside, n_beyond, n_valid = counts
@@ -927,8 +969,9 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
         "counts": {"rows": n_rows, "steps": n_valid, "steps_binned": n_binned,
                    "steps_dropped_gap": n_gap, "steps_inside_inner_radius": n_inside,
                    "steps_beyond_last_bin": n_beyond, "steps_ep_above_max": int(n_ep),
-                   "frames": n_frames},
+                   "steps_near_wall": int(n_wall), "frames": n_frames},
         "max_ep_d": max_ep,
+        "wall_margin_d": None if wall_margin is None else float(wall_margin),
         "noise": noise_info,
         "bootstrap": {"n_boot": n_boot, "block_length_frames": int(L * coarse),
                       "n_blocks": int(n_blocks), "correlated_lags": int(mlag),
@@ -947,7 +990,8 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
 
 def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_bins, f_min,
                 coarse, n_fc, noise_from_ep, use_lags, n_gap_possible, step=1, out=None,
-                lag_select=None, ep_bound=None, n_ep_out=None):
+                lag_select=None, ep_bound=None, n_ep_out=None, wall_band=None,
+                n_wall_out=None):
     """The full pass, in cache-sized chunks: per-(frame, bin) sums of the step moments.
 
     ``pairs`` None: a step joins rows ``i`` and ``i + step`` (particle-sorted rows,
@@ -966,7 +1010,8 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
 
     ``ep_bound`` (px, with ``ep``): a step with an end whose ``ep`` exceeds it or is not
     finite is left out of every sum (as a non-step); their number is added to
-    ``n_ep_out[0]``.
+    ``n_ep_out[0]``.  ``wall_band`` (squared radii, px^2, from :func:`_wall_band`): a step
+    with an end outside it is left out likewise, counted in ``n_wall_out[0]``.
     """
     cx, cy = center
     n_rows = frame.size
@@ -1024,6 +1069,15 @@ def _accumulate(frame, particle, x, y, ep, pairs, *, n_cand, center, R, D, w, n_
                 valid &= ~bad
                 if n_ep_out is not None:
                     n_ep_out[0] += int(np.count_nonzero(bad))
+        if wall_band is not None:  # an end on (or beside) a wall's grains: not a flow step
+            lo2, hi2 = wall_band
+            ra2 = (xa - cx) ** 2 + (ya - cy) ** 2
+            rb2 = (xb - cx) ** 2 + (yb - cy) ** 2
+            near = valid & ~((ra2 >= lo2) & (ra2 <= hi2) & (rb2 >= lo2) & (rb2 <= hi2))
+            if near.any():
+                valid &= ~near
+                if n_wall_out is not None:
+                    n_wall_out[0] += int(np.count_nonzero(near))
         dx = np.subtract(xb, xa, out=f1)
         dy = np.subtract(yb, ya, out=f2)
         mx = np.add(xa, xb, out=f3)

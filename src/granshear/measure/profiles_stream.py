@@ -57,6 +57,7 @@ from .profiles import (
     _ep_bound,
     _finish_sums,
     _plan,
+    _wall_band,
 )
 from .progress import progress_bar
 from .steps import check_coordinate_range
@@ -359,7 +360,8 @@ def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.
                      px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
                      rng=None, y_max=None, noise_correction=True, shear_correction=True,
                      window_rows: int = 1 << 18, checkpoint=None, resume: bool = False,
-                     progress: bool = False, max_ep=MAX_EP) -> ProfilesResult:
+                     progress: bool = False, max_ep=MAX_EP,
+                     wall_margin=None) -> ProfilesResult:
     """:func:`~granshear.measure.profiles.compute_profiles` of a frame-sorted track file,
     read in windows of about ``window_rows`` rows (whole frames).
 
@@ -368,7 +370,8 @@ def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.
     path : path
         Track table, ``.csv`` or ``.parquet``, rows sorted by frame.
     center, inner_radius, grain_diameter, bin_width, fps, px_per_mm, static_error, \
-noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep
+noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep, \
+wall_margin
         As for :func:`~granshear.measure.profiles.compute_profiles` (px, d).
     window_rows : int
         Rows per window (memory: a window, three more frames, and the
@@ -432,11 +435,13 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep
     ep_bound = _ep_bound(max_ep, D, scan["ep_any"])  # as in compute_profiles
     have_ep = ep_bound is not None or scan["have_ep"]
     n_ep = [0]
+    n_wall = [0]
     pl = _plan(D, w, (s["x0"], s["y0"], s["x1"], s["y1"]), s["f"], s["g"], center=center,
                inner_radius=inner_radius, y_max=y_max, noise_source=noise_source,
                static_error=static_error, have_ep=have_ep, n_frames=scan["n_frames"],
                warnings=warnings)
     del s, sub
+    band = _wall_band(wall_margin, y_max, pl.R, D, warnings)
 
     # ---- pass 3: the sums, window by window (checkpointed)
     n_bins, nb1 = pl.n_bins, pl.n_bins + 3
@@ -455,11 +460,12 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep
                         else repr(seed), "y_max": y_max,
                         "noise_correction": bool(noise_correction),
                         "shear_correction": bool(shear_correction),
-                        "max_ep": max_ep}, default=float))}
+                        "max_ep": max_ep, "wall_margin": wall_margin}, default=float))}
         state = _open_checkpoint(folder, manifest, resume)
         if state is not None:
             F, n_lag, done_rows = state["F"], int(state["n_lag"]), int(state["done_rows"])
             n_ep[0] = int(state["n_ep"]) if "n_ep" in state else 0
+            n_wall[0] = int(state["n_wall"]) if "n_wall" in state else 0
             if lag is not None:
                 lag = state["lag"]
     lag_every = max(1, math.ceil(n_cand / _LAG_MAX))
@@ -476,11 +482,11 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep
                 center=(pl.cx, pl.cy), R=pl.R, D=D, w=w, n_bins=n_bins, f_min=scan["f_min"],
                 coarse=pl.coarse, n_fc=pl.n_fc, noise_from_ep=pl.acc_ep, use_lags=pl.use_lags,
                 n_gap_possible=False, out=(F, lag), lag_select=sel, ep_bound=ep_bound,
-                n_ep_out=n_ep)[0]
+                n_ep_out=n_ep, wall_band=band, n_wall_out=n_wall)[0]
             done_rows = c["offset"] + c["n_window"]
             if folder is not None:
                 _save_state(folder, F=F, n_lag=np.array(n_lag), done_rows=np.array(done_rows),
-                            n_ep=np.array(n_ep[0]),
+                            n_ep=np.array(n_ep[0]), n_wall=np.array(n_wall[0]),
                             **({} if lag is None else {"lag": lag}))
             bar.update(c["n_window"])
     Ff, lagf, counts = _finish_sums(F, lag, pl.n_fc, n_bins, D)
@@ -488,4 +494,5 @@ noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep
                      n_frames=scan["n_frames"], cal=cal, w=w, n_boot=n_boot, rng=rng,
                      noise_source=noise_source, noise_correction=noise_correction,
                      shear_correction=shear_correction, warnings=warnings,
-                     n_ep=n_ep[0], max_ep=None if ep_bound is None else max_ep)
+                     n_ep=n_ep[0], max_ep=None if ep_bound is None else max_ep,
+                     n_wall=n_wall[0], wall_margin=wall_margin)
