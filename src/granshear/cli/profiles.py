@@ -109,11 +109,13 @@ def _run(args: argparse.Namespace) -> int:
     y_max = args.y_max
     if y_max is None and exp is not None and exp.gap_px is not None:
         y_max = exp.gap_px / diameter
+    margin, margin_info = _wall_margin(args, center_used, inner, diameter, y_max)
     kw = {"center": center_used, "inner_radius": inner, "grain_diameter": diameter,
           "bin_width": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
           "static_error": args.static_error, "noise_source": args.noise_source,
           "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max,
-          "max_ep": None if args.max_ep == math.inf else args.max_ep}
+          "max_ep": None if args.max_ep == math.inf else args.max_ep,
+          "wall_margin": margin}
     if not args.max_ep > 0:
         msg = (f"--max-ep must be a positive number of grain diameters (inf keeps every "
                f"step), got {args.max_ep}")
@@ -143,6 +145,8 @@ def _run(args: argparse.Namespace) -> int:
                   "static_error_px": args.static_error,
                   "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
                   "max_ep_d": kw["max_ep"],
+                  "wall_margin": args.wall_margin, "wall_margin_d": margin,
+                  "wall_margin_measured": margin_info,
                   "position_offset_px": list(offset) if offset is not None else None,
                   "position_offset_source": (None if offset is None else "--position-offset"
                                              if calibration is None else "--calibration"),
@@ -164,6 +168,41 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {out} ({len(res.table)} bins; {units}) and its sidecar "
           f"{sidecar_path(out).name}", file=sys.stderr)
     return 0
+
+
+def _wall_margin(args, center, inner, diameter, y_max):
+    """``--wall-margin`` as a number of d (measured from the tracks for ``auto``), and
+    what was measured (or None)."""
+    text = args.wall_margin
+    if text is None:
+        return None, None
+    if text.strip().lower() != "auto":
+        try:
+            return float(text), None
+        except ValueError:
+            msg = (f"--wall-margin must be a distance in grain diameters or 'auto', got "
+                   f"{text!r}")
+            raise InvalidParameterError(msg) from None
+    if center is None or inner is None:
+        msg = ("--wall-margin auto measures the walls' band from the tracks about the "
+               "cell's centre and inner radius: give --center and --inner-radius (px) or "
+               "--experiment")
+        raise InvalidParameterError(msg)
+    from ..measure.walls import wall_margins
+
+    xy = read_table(args.tracks, name="tracks")
+    for c in ("x", "y"):
+        if c not in xy.columns:
+            msg = f"tracks {str(args.tracks)!r} have no column {c!r}"
+            raise InputDataError(msg)
+    found = wall_margins(numeric_column(xy, "x", args.tracks, name="tracks"),
+                         numeric_column(xy, "y", args.tracks, name="tracks"),
+                         center=center, inner_radius=inner, grain_diameter=diameter,
+                         gap=y_max)
+    del xy
+    info = {w: {q: v for q, v in found[w].items() if q != "profile"}
+            for w in found if w != "margin_d"}
+    return float(found["margin_d"]), info
 
 
 def _streamed(args, out, kw):
@@ -313,6 +352,15 @@ def register(subparsers) -> argparse.ArgumentParser:
                    f"would ruin the ep noise correction (default {MAX_EP:g}; inf keeps every "
                    "step)")
     p.add_argument("--y-max", type=float, metavar="Y", help="outer edge of the last bin (d)")
+    p.add_argument("--wall-margin", metavar="M|auto",
+                   help="leave out the steps with an end within M grain diameters of a "
+                   "wall's line (y < M, and y > Y - M with --y-max Y, the gap between the "
+                   "walls' grain centres): the walls' glued grains, which a camera that "
+                   "sees the rough walls locates as features moving with their wall; "
+                   "auto: M measured from the tracks, where the features' density across "
+                   "the gap is emptiest between a wall's grains and the first flowing layer "
+                   "(needs --center and --inner-radius; docs/validation.md Sec. 10 (g)). "
+                   "Default: keep every step")
     p.add_argument("--position-offset", nargs=2, type=float, metavar=("DX", "DY"),
                    help="add DX, DY px to every position before binning: the measured offset "
                    "of the located spots from the grains' centres under a fixed light (the "

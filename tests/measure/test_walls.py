@@ -1,0 +1,149 @@
+"""Features of the walls' glued grains, found from the movie and left out of the profiles
+(granshear.measure.walls, compute_profiles(wall_margin=), granshear profiles --wall-margin).
+
+Synthetic flow tracks (known rows, speeds and fluctuations) plus features that move
+rigidly with a wall on the wall's line, as a camera that sees the rough walls' grains
+locates them: the margin measured from the features' density lies in the empty band
+between them and the first flowing layer, and the profiles with that margin are the
+profiles of the flow tracks alone, to the last digit.
+"""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.cli import main
+from granshear.errors import InvalidParameterError
+from granshear.measure.profiles import compute_profiles, synthetic_tracks
+from granshear.measure.profiles_stream import profiles_of_file
+from granshear.measure.walls import near_walls, wall_margins
+
+C, R, D, GAP = (-4000.0, 300.0), 3400.0, 50.0, 8.0
+N_FRAMES = 200
+
+
+def _flow(rng):
+    rows = np.arange(0.8, 7.3, 0.9)
+    tracks, _ = synthetic_tracks(n_frames=N_FRAMES, rows=rows, grains_per_row=20,
+                                 dv_perp=lambda y: 0.01 + 0.0 * y, center=C,
+                                 inner_radius=R, grain_diameter=D, rng=rng)
+    return tracks
+
+
+def _wall_features(rng, *, n=20, first_id=10**6):
+    """Features on the inner wall's line (+-0.1 d) turning at 1 d/frame and on the outer
+    wall's at rest, spread over the flow's arc."""
+    out = []
+    for k in range(2 * n):
+        inner = k < n
+        r = R + D * ((0.0 if inner else GAP) + rng.uniform(-0.1, 0.1))
+        th0 = rng.uniform(-0.125, 0.125)
+        om = (1.0 * D / r) if inner else 0.0
+        f = np.arange(N_FRAMES)
+        e = rng.normal(0, 0.05, (2, f.size))   # locating noise, px
+        out.append(pd.DataFrame({"frame": f, "particle": first_id + k,
+                                 "x": C[0] + r * np.cos(th0 + om * f) + e[0],
+                                 "y": C[1] + r * np.sin(th0 + om * f) + e[1]}))
+    return pd.concat(out, ignore_index=True)
+
+
+@pytest.fixture
+def movie(rng):
+    flow = _flow(rng)
+    walls = _wall_features(rng)
+    both = pd.concat([flow, walls], ignore_index=True).sort_values(["frame", "particle"])
+    return flow, walls, both.reset_index(drop=True)
+
+
+OPTS = dict(center=C, inner_radius=R, grain_diameter=D, y_max=GAP, n_boot=40)
+
+
+def test_margin_measured_in_the_empty_band_and_profiles_of_the_flow_alone(movie):
+    flow, walls, both = movie
+    found = wall_margins(both.x, both.y, center=C, inner_radius=R, grain_diameter=D,
+                         gap=GAP)
+    # the wall features lie within 0.1 d (+ 0.05 px noise) of the lines; the first row's
+    # grains (0.8 d, radial SD 0.01/sqrt(1 - 0.98^2) = 0.05 d) begin near 0.6 d
+    for w in ("inner", "outer"):
+        assert 0.1 < found[w]["margin_d"] < 0.6
+        assert found[w]["density_at_margin"] == 0.0
+        assert found[w]["wall_band_features"] == len(walls) // 2
+    m = found["margin_d"]
+    clean = compute_profiles(flow, rng=1, **OPTS)
+    dirty = compute_profiles(both, rng=1, **OPTS)
+    cut = compute_profiles(both, rng=1, wall_margin=m, **OPTS)
+    # the wall features pull the first bin towards the wall's speed, the last to rest
+    assert dirty.table["v"].iloc[0] > 1.1 * clean.table["v"].iloc[0]
+    for q in ("v", "dv_par", "dv_perp"):
+        np.testing.assert_allclose(cut.table[q], clean.table[q], rtol=1e-12, equal_nan=True)
+    # the bootstrap errors: the same frames resampled, the lag subsample chosen among
+    # more candidate steps (the wall features'), so equal to 1 %
+    np.testing.assert_allclose(cut.table["v_err"], clean.table["v_err"], rtol=0.01)
+    n_wall_steps = len(walls) - walls.particle.nunique()
+    assert cut.metadata["counts"]["steps_near_wall"] == n_wall_steps
+    assert cut.metadata["wall_margin_d"] == m
+    assert not near_walls(flow.x, flow.y, center=C, inner_radius=R, grain_diameter=D,
+                          margin=m, gap=GAP).any()
+
+
+def test_without_wall_grains_the_margin_drops_nothing(movie):
+    flow, _, _ = movie
+    found = wall_margins(flow.x, flow.y, center=C, inner_radius=R, grain_diameter=D,
+                         gap=GAP)
+    assert found["margin_d"] == pytest.approx(0.025)     # the bin at the line
+    assert found["inner"]["wall_band_features"] == 0
+    a = compute_profiles(flow, rng=1, wall_margin=found["margin_d"], **OPTS)
+    assert a.metadata["counts"]["steps_near_wall"] == 0
+
+
+def test_streamed_profiles_leave_out_the_same_steps(movie, tmp_path):
+    _, _, both = movie
+    p = tmp_path / "t.parquet"
+    both.to_parquet(p)
+    whole = compute_profiles(both, rng=1, wall_margin=0.3, **OPTS)
+    streamed = profiles_of_file(p, rng=1, wall_margin=0.3, window_rows=5000, **OPTS)
+    np.testing.assert_allclose(streamed.table["v"], whole.table["v"], rtol=1e-10)
+    assert (streamed.metadata["counts"]["steps_near_wall"]
+            == whole.metadata["counts"]["steps_near_wall"] > 0)
+
+
+def test_wall_margin_bad_input(movie):
+    flow, _, _ = movie
+    for bad in (-0.1, math.nan, "x"):
+        with pytest.raises(InvalidParameterError, match="wall_margin"):
+            compute_profiles(flow, wall_margin=bad, **OPTS)
+    with pytest.raises(InvalidParameterError, match="half the gap"):
+        compute_profiles(flow, wall_margin=4.0, **OPTS)
+    with pytest.raises(InvalidParameterError, match="gap"):
+        wall_margins(flow.x, flow.y, center=C, inner_radius=R, grain_diameter=D, gap=1.0)
+    with pytest.raises(InvalidParameterError, match="non-empty"):
+        wall_margins([], [], center=C, inner_radius=R, grain_diameter=D)
+    # without y_max the outer wall is not known: the inner margin only, and a warning
+    one = compute_profiles(flow, wall_margin=0.3, **{**OPTS, "y_max": None})
+    assert any("inner wall only" in w for w in one.warnings)
+
+
+def test_cli_wall_margin_auto(movie, tmp_path, capsys):
+    _, walls, both = movie
+    t = tmp_path / "tracks.csv"
+    both.to_csv(t, index=False)
+    out = tmp_path / "p.csv"
+    base = ["profiles", str(t), "-o", str(out), "--grain-diameter", str(D), "--y-max",
+            str(GAP), "--n-boot", "40"]
+    geo = ["--center", str(C[0]), str(C[1]), "--inner-radius", str(R)]
+    assert main([*base, *geo, "--wall-margin", "auto"]) == 0
+    side = json.loads((tmp_path / "p.csv.meta.json").read_text())
+    m = side["parameters"]["wall_margin_d"]
+    assert 0.1 < m < 0.6 and side["parameters"]["wall_margin"] == "auto"
+    assert side["parameters"]["wall_margin_measured"]["outer"]["density_at_margin"] == 0.0
+    assert side["diagnostics"]["counts"]["steps_near_wall"] == (
+        len(walls) - walls.particle.nunique())
+    capsys.readouterr()
+    assert main([*base, "--wall-margin", "auto", "--force"]) != 0        # no geometry
+    assert "--center" in capsys.readouterr().err
+    assert main([*base, *geo, "--wall-margin", "near", "--force"]) != 0
+    err = capsys.readouterr().err
+    assert "--wall-margin" in err and "Traceback" not in err
