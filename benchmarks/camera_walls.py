@@ -96,9 +96,9 @@ def main(out, run_dir, none, draw, stride="5"):
     feat.to_csv(Path(out).with_name(Path(out).stem + "_features.csv"), float_format="%.5g")
     print(feat.round(4).to_string())
     nw = tr[tr.wall == 0]
-    print("flowing features' y: min %.3f, max %.3f d; wall features' y: inner max %.3f, "
-          "outer min %.3f d" % (nw.yd.min(), nw.yd.max(), tr.yd[tr.wall == 2].max(),
-                                tr.yd[tr.wall == 3].min()))
+    print(f"flowing features' y: min {nw.yd.min():.3f}, max {nw.yd.max():.3f} d; wall "
+          f"features' y: inner max {tr.yd[tr.wall == 2].max():.3f}, outer min "
+          f"{tr.yd[tr.wall == 3].min():.3f} d")
 
 
 if __name__ == "__main__":

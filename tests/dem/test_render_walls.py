@@ -26,7 +26,7 @@ ANNULAR = CellConfig(geometry="annular", mode="volume", inner_radius=4.0, gap=4.
                      n_grains=10, speed=0.5)
 #: steps before the production (the walls have already turned by then) and per dump
 EQ_STEPS, DUMP_EVERY, N_FRAMES = 300, 400, 3
-CAM = dict(px_per_d=10, photons=1e6, read_noise=0.0, blur=0.0, supersample=2)
+CAM = {"px_per_d": 10, "photons": 1e6, "read_noise": 0.0, "blur": 0.0, "supersample": 2}
 
 
 def _folder(root, config, flow, walls, *, series=None, write_inputs=True):
@@ -107,7 +107,7 @@ def test_annular_wall_grains_drawn_where_the_geometry_puts_them(tmp_path):
     assert (np.abs(a - none) > 10).sum() > 100   # ... the walls are in the picture
     # the outer grain at rest: its patch is the same in every frame
     cx, cy = res["geometry"]["center_px"]
-    ox = int(round(cx - Ro * 10))
+    ox = round(cx - Ro * 10)
     patch = a[:, int(cy) - 4:int(cy) + 5, ox - 4:ox + 5]
     assert patch.max() > 100 and np.abs(patch - patch[0]).max() <= 2
     # the truth holds the flowing grain only, with the same rows as without walls

@@ -58,7 +58,7 @@ def movie(rng):
     return flow, walls, both.reset_index(drop=True)
 
 
-OPTS = dict(center=C, inner_radius=R, grain_diameter=D, y_max=GAP, n_boot=40)
+OPTS = {"center": C, "inner_radius": R, "grain_diameter": D, "y_max": GAP, "n_boot": 40}
 
 
 def test_margin_measured_in_the_empty_band_and_profiles_of_the_flow_alone(movie):

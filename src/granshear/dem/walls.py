@@ -41,7 +41,7 @@ import numpy as np
 
 from ..errors import InputDataError
 
-__all__ = ["WallGrains", "read_wall_grains", "WALL_TYPES"]
+__all__ = ["WALL_TYPES", "WallGrains", "read_wall_grains"]
 
 #: atom types of the side walls (moving, at rest) in both cell families
 WALL_TYPES = (2, 3)

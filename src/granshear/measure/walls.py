@@ -100,7 +100,7 @@ def _one(s, res, search):
     centres = 0.5 * (edges[:-1] + edges[1:])
     inside = np.flatnonzero((centres > 0) & (centres < search))
     k = int(inside[np.argmin(counts[inside])])
-    beyond = counts[k + 1:k + 1 + int(round(1.0 / res))]
+    beyond = counts[k + 1:k + 1 + round(1.0 / res)]
     ref = float(beyond.mean()) if beyond.size else math.nan
     m = float(centres[k])
     return {"margin_d": m,
