@@ -147,3 +147,29 @@ def test_cli_wall_margin_auto(movie, tmp_path, capsys):
     assert main([*base, *geo, "--wall-margin", "near", "--force"]) != 0
     err = capsys.readouterr().err
     assert "--wall-margin" in err and "Traceback" not in err
+
+
+def test_compare_camera_with_the_margin_compares_flowing_grains(movie):
+    """compare_camera(wall_margin="auto") on camera tracks holding wall features and a
+    truth without them: the mean velocity is the truth's in every bin (the same steps),
+    and without the margin the first bin is pulled towards the wall's speed."""
+    from granshear.dem.camera import compare_camera
+
+    flow, walls, both = movie
+    truth = flow.sort_values(["particle", "frame"]).copy()
+    g = truth.groupby("particle")
+    truth["vx"] = g["x"].shift(-1) - truth["x"]
+    truth["vy"] = g["y"].shift(-1) - truth["y"]
+    truth = truth.dropna().sort_values(["frame", "particle"])
+    truth = truth[truth.frame < N_FRAMES - 1]
+    cam = both[both.frame < N_FRAMES - 1]
+    geo = {"geometry": "annular", "center_px": list(C), "inner_radius_px": R,
+           "px_per_d": D, "fps_for_speeds": 1.0, "gap_d": GAP}
+    kw = {"truth": truth, "geometry": geo, "tracks": cam, "strides": (1,),
+          "min_steps": 100, "n_boot": 20}
+    cut = compare_camera("unused.tif", wall_margin="auto", **kw)
+    np.testing.assert_allclose(cut["table"]["v_rel"], 0.0, atol=1e-12)
+    assert cut["walls"]["camera_rows_dropped"] == len(walls[walls.frame < N_FRAMES - 1])
+    assert cut["walls"]["truth_rows_dropped"] == 0
+    raw = compare_camera("unused.tif", **kw)
+    assert raw["table"]["v_rel"].iloc[0] > 0.1 and raw["walls"] is None
