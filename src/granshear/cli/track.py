@@ -34,13 +34,17 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--separation", type=float, help="minimum distance between grains, px")
     g.add_argument("--noise-size", type=float, help="bandpass short cutoff, px")
     g.add_argument("--smoothing-size", type=int, help="bandpass long cutoff, px (odd)")
-    g.add_argument("--refine", choices=("fit", "occlusion", "subtract", "none"), default="fit",
+    g.add_argument("--refine", choices=("fit", "occlusion", "auto", "subtract", "none"),
+                   default="fit",
                    help="touching grains: fit every spot with its neighbours' measured spots "
                         "subtracted (default); 'occlusion': also let grains hide each "
-                        "other (partly hidden grains' steps not short; better on the long "
-                        "DEM movies at 10-16 px per grain, worse on a blurred 8 px one: "
-                        "docs/validation.md Sec. 10 (i)); centroid of "
-                        "the neighbour-subtracted image; or trackpy's centroids alone")
+                        "other (partly hidden grains' steps not short; better on sharp "
+                        "DEM movies, worse on a blurred 8 px one); 'auto': track a block "
+                        "of about 40 frames both ways and keep occlusion unless it leaves "
+                        "more step noise than its error says or changes nothing "
+                        "(statistic and decision printed and in the sidecar; "
+                        "docs/validation.md Sec. 10 (i), (j)); centroid of the "
+                        "neighbour-subtracted image; or trackpy's centroids alone")
     k = p.add_argument_group("linking")
     k.add_argument("--link", choices=("flow", "plain"), default="flow",
                    help="flow: predict each grain's step from the estimated mean flow and "
@@ -178,6 +182,9 @@ def _cmd_track(args) -> int:
             args.kept = settle_checkpoint(ckpt, existed=existed, work="chunk-*.parquet",
                                           what="the located chunks are")
         raise
+    choice = summary.get("refine_choice")
+    if choice is not None:
+        print(f"granshear track: {_choice_line(choice)}", file=sys.stderr)
     for w in summary["warnings"]:
         print(f"granshear track: warning: {w}", file=sys.stderr)
     linked = summary.get("fraction_linked")
@@ -185,6 +192,15 @@ def _cmd_track(args) -> int:
     print(f"wrote {args.output} ({summary['n_rows']} rows{linked}) and its sidecar",
           file=sys.stderr)
     return 0
+
+
+def _choice_line(d: dict) -> str:
+    """One line from the sidecar's ``refine_choice`` (as ``RefineChoice.summary``)."""
+    S, err = d.get("statistic"), d.get("statistic_err")
+    s = "n/a" if S is None else f"{S:+.3f}" + ("" if err is None else f" +- {err:.3f}")
+    a, b = d.get("block", [0, 0])
+    return (f"refine auto -> {d['choice']}: S = {s} (threshold {d['threshold']:+.2f}; "
+            f"{len(d.get('bins', []))} bins, frames {a}-{b - 1}); {d.get('reason', '')}")
 
 
 def _cmd_track_batch(args) -> int:

@@ -118,6 +118,7 @@ def track_to_file(movie, output, *, diameter: float, force: bool = False,
             "n_rows": int(res.diagnostics["n_features"] if res.tracks is None
                           else len(res.tracks)),
             "fraction_linked": res.diagnostics.get("fraction_linked"),
+            "refine_choice": res.diagnostics.get("refine_choice"),
             "warnings": warnings}
 
 

@@ -55,7 +55,11 @@ link_flow -> LinkResult, link_plain
 link_diagnostics, locate_diagnostics
     Link quality and pixel-locking checks.
 track_movie -> TrackResult
-    The convenience wrapper: movie -> tracks (trackpy schema, px).
+    The convenience wrapper: movie -> tracks (trackpy schema, px); ``refine="auto"``
+    chooses ``fit`` or ``occlusion`` from the movie (:func:`choose_refine_for_movie`).
+choose_refine_for_movie -> AutoRefine
+    That choice alone: a block of frames tracked both ways, and
+    :func:`granshear.measure.choice.choose_refinement` on the two.
 table_format, write_tracks, write_tracks_chunked, read_tracks
     CSV / Parquet track tables chosen by extension, written atomically (whole, or
     chunk by chunk from the located chunks' files).
@@ -90,7 +94,8 @@ __all__ = [
     "LocateParameters", "default_locate_parameters", "locate_frames",
     "FlowGeometry", "FlowProfile", "estimate_geometry",
     "LinkResult", "link_flow", "link_plain", "link_diagnostics", "locate_diagnostics",
-    "TrackResult", "track_movie", "table_format", "write_tracks", "write_tracks_chunked",
+    "TrackResult", "track_movie", "AutoRefine", "choose_refine_for_movie", "auto_block",
+    "REFINE_CHOICES", "table_format", "write_tracks", "write_tracks_chunked",
     "read_tracks",
 ]
 
@@ -100,6 +105,8 @@ log = logging.getLogger(__name__)
 LINK_COLUMNS = ("x", "y", "mass", "size")
 FEATURE_COLUMNS = ["frame", "particle", "x", "y", "mass", "size", "ecc", "signal",
                    "raw_mass", "ep"]
+#: what ``track_movie(refine=...)`` accepts
+REFINE_CHOICES = ("fit", "occlusion", "auto", "subtract", "none")
 
 
 # ----------------------------------------------------------------------------- link
@@ -275,6 +282,107 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
                       message=res.message)
 
 
+# ----------------------------------------------------------------------------- auto
+def auto_block(n_frames: int) -> tuple[int, int]:
+    """The consecutive frames ``[first, end)`` on which ``refine="auto"`` decides: ``N =
+    min(n, max(20, min(40, n // 5)))`` from the middle of the movie (at most a fifth of a
+    movie longer than 100 frames, so that the two extra locates stay below ~20 % of
+    tracking with ``occlusion``; docs/validation.md Sec. 10 (j))."""
+    n = int(n_frames)
+    N = min(n, max(20, min(40, n // 5)))
+    a = (n - N) // 2
+    return a, a + N
+
+
+@dataclass
+class AutoRefine:
+    """Outcome of :func:`choose_refine_for_movie`.
+
+    Attributes
+    ----------
+    choice_result : RefineChoice
+        The statistic and the decision (:func:`granshear.measure.choice.choose_refinement`).
+    locate : dict
+        ``"fit"`` and ``"occlusion"``: the movie's :class:`LocateParameters` for each.
+    block : (int, int)
+        The frames ``[first, end)`` tracked both ways.
+    timing_s : dict
+        Wall time of the locate parameters and of the block (s).
+    """
+
+    choice_result: object
+    locate: dict
+    block: tuple
+    timing_s: dict
+
+    @property
+    def choice(self) -> str:
+        return self.choice_result.choice
+
+    def as_dict(self) -> dict:
+        """The sidecar's ``diagnostics.refine_choice``."""
+        return self.choice_result.as_dict() | {"block": list(self.block),
+                                               "timing_s": dict(self.timing_s)}
+
+
+def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | None = None,
+                            center=None, inner_radius=None, minmass=None, separation=None,
+                            noise_size=None, smoothing_size=None, search_range=None,
+                            iterations: int = 3, outlier_threshold=OUTLIER_THRESHOLD,
+                            block=None, sample=None) -> AutoRefine:
+    """``fit`` or ``occlusion`` for this movie, from the movie alone.
+
+    The block of consecutive frames :func:`auto_block` (or ``block``) is located with
+    both refinements and linked with the flow linker (geometry as given, else
+    estimated from the ``fit`` block's flow); then
+    :func:`granshear.measure.choice.choose_refinement` compares the two.  Parameters
+    as :func:`track_movie`; ``sample``: the frames the locate parameters come from
+    (default :func:`~granshear.measure.locate.sample_frames`).
+
+    Returns
+    -------
+    AutoRefine
+    """
+    import time
+
+    from .choice import choose_refinement
+
+    owned = not isinstance(source, Movie)
+    movie = open_movie(source)
+    try:
+        n = len(movie)
+        if n < 2:
+            msg = f"refine='auto' needs a movie of at least 2 frames, got {n}"
+            raise InputDataError(msg)
+        a, b = auto_block(n) if block is None else (int(block[0]), int(block[1]))
+        if not (0 <= a < b <= n and b - a >= 2):
+            msg = f"block must be two frame indices 0 <= first < end <= {n}, got {block!r}"
+            raise InvalidParameterError(msg)
+        t0 = time.perf_counter()
+        sample = sample_frames(movie) if sample is None else sample
+        lps = {r: default_locate_parameters(sample, diameter, separation=separation,
+                                            minmass=minmass, noise_size=noise_size,
+                                            smoothing_size=smoothing_size, refine=r)
+               for r in ("fit", "occlusion")}
+        t1 = time.perf_counter()
+        D = float(grain_diameter) if grain_diameter is not None else \
+            lps["fit"].grain_image_diameter
+        links = {}
+        for r, lp in lps.items():
+            feats = locate_frames(movie, lp, frames=range(a, b), progress=False)
+            links[r] = link_flow(feats, grain_diameter=D, center=center,
+                                 inner_radius=inner_radius, search_range=search_range,
+                                 iterations=iterations, outlier_threshold=outlier_threshold)
+        t2 = time.perf_counter()
+    finally:
+        if owned:
+            movie.close()
+    res = choose_refinement(links["fit"].tracks, links["occlusion"].tracks,
+                            links["fit"].geometry, grain_diameter=D)
+    return AutoRefine(res, lps, (a, b), {"locate_parameters": t1 - t0, "block": t2 - t1,
+                                         "statistic": time.perf_counter() - t2})
+
+
 # ----------------------------------------------------------------------------- wrapper
 @dataclass
 class TrackResult:
@@ -331,10 +439,12 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         Folder for per-chunk checkpoints; ``resume`` continues from it.  The
         caller removes it once the result is safely written.
     resume : bool
-    refine : {"fit", "occlusion", "subtract", "none"}
+    refine : {"fit", "occlusion", "auto", "subtract", "none"}
         Refinement of trackpy's centroids for touching grains
         (:mod:`granshear.measure.refine`; ``"occlusion"``: grains that hide each
-        other, :mod:`granshear.measure.occlusion`); ``"none"``: trackpy alone.
+        other, :mod:`granshear.measure.occlusion`; ``"auto"``: ``fit`` or
+        ``occlusion`` chosen from a block of the movie, :func:`choose_refine_for_movie`,
+        recorded in ``diagnostics["refine_choice"]``); ``"none"``: trackpy alone.
     outlier_threshold : (float, float), float or None
         ``link="flow"``: refuse links whose step is an outlier among its
         neighbours' (see :func:`link_flow`); ``None`` keeps them all.
@@ -373,11 +483,24 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     movie = open_movie(source)
     n = len(movie)
     timing["open"] = time.perf_counter() - t_start
+    if refine not in REFINE_CHOICES:
+        msg = f"refine must be one of {REFINE_CHOICES}, got {refine!r}"
+        raise InvalidParameterError(msg)
     t0 = time.perf_counter()
     sample = sample_frames(movie)
-    lp = default_locate_parameters(sample, diameter, separation=separation, minmass=minmass,
-                                   noise_size=noise_size, smoothing_size=smoothing_size,
-                                   refine=refine)
+    auto = None
+    if refine == "auto":
+        auto = choose_refine_for_movie(
+            movie, diameter, grain_diameter=grain_diameter, center=center,
+            inner_radius=inner_radius, minmass=minmass, separation=separation,
+            noise_size=noise_size, smoothing_size=smoothing_size, search_range=search_range,
+            iterations=iterations, outlier_threshold=outlier_threshold, sample=sample)
+        lp = auto.locate[auto.choice]
+        log.info("%s", auto.choice_result.summary())
+    else:
+        lp = default_locate_parameters(sample, diameter, separation=separation,
+                                       minmass=minmass, noise_size=noise_size,
+                                       smoothing_size=smoothing_size, refine=refine)
     del sample
     timing["locate_parameters"] = time.perf_counter() - t0
     D = float(grain_diameter) if grain_diameter is not None else lp.grain_image_diameter
@@ -387,7 +510,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
               "center": None if center is None else [float(c) for c in center],
               "inner_radius": inner_radius, "search_range": search_range,
               "iterations": iterations, "outlier_threshold": None if outlier_threshold is None
-              else np.atleast_1d(outlier_threshold).astype(float).tolist()}
+              else np.atleast_1d(outlier_threshold).astype(float).tolist(),
+              "refine": refine, "refine_used": lp.refine}
     t0 = time.perf_counter()
     stream = lean and link == "flow"
     features, chunk_info = locate_chunked(
@@ -409,6 +533,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
             raise
         res.parameters.update(params)
         res.diagnostics["timing_s"] = timing | {"link": time.perf_counter() - t0}
+        if auto is not None:
+            res.diagnostics["refine_choice"] = auto.as_dict()
         if owned:
             movie.close()
         return res
@@ -433,6 +559,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     diag["locate"] = locate_diagnostics(features)
     diag["chunks"] = chunk_info
     diag["timing_s"] = timing
+    if auto is not None:
+        diag["refine_choice"] = auto.as_dict()
     cols = [c for c in FEATURE_COLUMNS if c in tracks.columns]
     tracks = tracks[cols + [c for c in tracks.columns if c not in cols]]
     tracks = tracks.sort_values(["frame", "particle"], ignore_index=True)
