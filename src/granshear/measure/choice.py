@@ -182,7 +182,8 @@ def choose_refinement(tracks_fit: pd.DataFrame, tracks_occlusion: pd.DataFrame, 
         px; the bins are one grain diameter wide.
     max_ep : float
         Steps with an end whose ``ep`` exceeds this (grain diameters) or is not finite
-        are left out (:data:`granshear.measure.profiles.MAX_EP`).
+        are left out (:data:`granshear.measure.profiles.MAX_EP`); ``inf`` keeps those
+        with a finite ``ep``.
     threshold, min_shift : float
         ``S`` above ``threshold`` -> ``fit``; a median feature shift between the two
         below ``min_shift`` grain diameters -> ``fit`` (nothing hides).
@@ -200,8 +201,9 @@ def choose_refinement(tracks_fit: pd.DataFrame, tracks_occlusion: pd.DataFrame, 
     if not (math.isfinite(D) and D > 0):
         raise InvalidParameterError(f"grain_diameter must be a positive number of px, "
                                     f"got {grain_diameter!r}")
-    if not (math.isfinite(max_ep) and max_ep > 0):
-        raise InvalidParameterError(f"max_ep must be > 0 grain diameters, got {max_ep!r}")
+    if not max_ep > 0:  # inf keeps every step, as in compute_profiles
+        raise InvalidParameterError(f"max_ep must be > 0 grain diameters (inf: keep "
+                                    f"every step), got {max_ep!r}")
     if int(n_boot) < 2 or int(n_blocks) < 2:
         raise InvalidParameterError(f"n_boot and n_blocks must be >= 2, got {n_boot!r} "
                                     f"and {n_blocks!r}")

@@ -1,0 +1,265 @@
+"""``refine="auto"``: fit or occlusion chosen from the movie (granshear.measure.choice)."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.cli import main
+from granshear.errors import InputDataError, InvalidParameterError
+from granshear.io import sidecar_path
+from granshear.measure.choice import MIN_SHIFT, THRESHOLD, choose_refinement
+from granshear.measure.flowfield import FlowGeometry
+from granshear.measure.synthetic import CouetteCell, make_movie, simulate_grains, write_tiff
+from granshear.measure.tracking import auto_block, choose_refine_for_movie, track_movie
+
+D = 10.0   # px per grain diameter in the table tests
+GEO = FlowGeometry(kind="circular", center=(0.0, 0.0), inner_radius=200.0)
+TRUE_SD = 0.5   # px, RMS true step per component per frame
+
+
+def _truth(rng, n_frames=60, n_grains=600):
+    """Grains in 0-6 d from the wall, a linear shear plus independent true steps."""
+    y = rng.uniform(0.0, 6.0, n_grains)
+    r = GEO.inner_radius + D * y
+    th = rng.uniform(0.0, 2 * np.pi, n_grains)
+    rows = []
+    for t in range(n_frames):
+        rows.append(pd.DataFrame({"frame": t, "particle": np.arange(n_grains),
+                                  "x": r * np.cos(th), "y": r * np.sin(th)}))
+        v = D * (0.3 - 0.04 * (r - GEO.inner_radius) / D)  # px per frame along the flow
+        th = th + (v + TRUE_SD * rng.standard_normal(n_grains)) / r
+        r = r + TRUE_SD * rng.standard_normal(n_grains)
+    return pd.concat(rows, ignore_index=True)
+
+
+def _measured(truth, rng, sd, ep):
+    """The truth with independent errors of RMS ``sd`` px per coordinate, reported as
+    ``ep``."""
+    n = len(truth)
+    return truth.assign(x=truth["x"] + sd * rng.standard_normal(n),
+                        y=truth["y"] + sd * rng.standard_normal(n), ep=ep)
+
+
+def _expected_S(sd_fit, ep_fit, sd_occ, ep_occ):
+    """What S should be: the two noises beyond ep, over fit's raw step variance."""
+    return 2 * ((sd_occ**2 - ep_occ**2) - (sd_fit**2 - ep_fit**2)) / (TRUE_SD**2 +
+                                                                       2 * sd_fit**2)
+
+
+def test_occlusion_noisier_than_its_ep_gives_fit(rng):
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    occ = _measured(truth, rng, 0.35, 0.1)  # noise its ep does not say
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
+    assert r.choice == "fit"
+    want = _expected_S(0.1, 0.1, 0.35, 0.1)
+    assert want > THRESHOLD
+    # the measured statistic is the expected one (within 4 bootstrap errors + 5 %)
+    assert abs(r.statistic - want) < 4 * r.statistic_err + 0.05 * want, (r.statistic, want)
+    assert len(r.bins) >= 6 and r.median_shift_px / D > MIN_SHIFT  # grains diffuse past 6 d
+
+
+def test_fit_noisier_than_its_ep_gives_occlusion(rng):
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.35, 0.1)  # fit's crescents: noise beyond its ep
+    occ = _measured(truth, rng, 0.1, 0.1)
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
+    assert r.choice == "occlusion"
+    want = _expected_S(0.35, 0.1, 0.1, 0.1)
+    assert want < 0
+    assert abs(r.statistic - want) < 4 * r.statistic_err + 0.05 * abs(want)
+    assert "no more step noise" in r.reason
+
+
+def test_refinements_that_agree_keep_fit(rng):
+    truth = _truth(rng, n_frames=30)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    r = choose_refinement(fit, fit.copy(), GEO, grain_diameter=D, n_boot=20)
+    assert r.choice == "fit" and r.median_shift_px == 0.0
+    assert abs(r.statistic) < 1e-12 and "nothing hides" in r.reason
+
+
+def test_too_few_steps_keep_fit_and_say_so(rng):
+    truth = _truth(rng, n_frames=3, n_grains=50)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    occ = _measured(truth, rng, 0.3, 0.1)
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    assert r.choice == "fit" and np.isnan(r.statistic) and r.bins == []
+    assert "no bin with 200 steps" in r.reason
+    d = r.as_dict()
+    assert d["statistic"] is None and json.dumps(d)
+
+
+def test_steps_with_a_huge_ep_are_left_out(rng):
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    occ = _measured(truth, rng, 0.1, 0.1)
+    bad = rng.random(len(occ)) < 0.01
+    occ.loc[bad, "x"] += 50.0  # a few features far off, flagged by their ep
+    occ.loc[bad, "ep"] = np.where(rng.random(bad.sum()) < 0.5, np.nan, 5.0 * D)
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    assert abs(r.statistic) < 0.05, r.statistic
+    r_all = choose_refinement(fit, occ.fillna({"ep": 0.1}), GEO, grain_diameter=D, n_boot=20,
+                              max_ep=np.inf)
+    assert r_all.statistic > 1.0  # kept, they dominate
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"grain_diameter": 0.0}, "grain_diameter"),
+    ({"grain_diameter": D, "max_ep": -1.0}, "max_ep"),
+    ({"grain_diameter": D, "n_boot": 1}, "n_boot"),
+])
+def test_bad_parameters_name_the_argument(rng, kw, match):
+    t = _measured(_truth(rng, n_frames=3, n_grains=20), rng, 0.1, 0.1)
+    with pytest.raises(InvalidParameterError, match=match):
+        choose_refinement(t, t, GEO, **kw)
+
+
+def test_a_table_without_positions_is_refused(rng):
+    t = _measured(_truth(rng, n_frames=3, n_grains=20), rng, 0.1, 0.1)
+    with pytest.raises(InputDataError, match="tracks_occlusion lacks the columns"):
+        choose_refinement(t, t.drop(columns=["x"]), GEO, grain_diameter=D)
+
+
+def test_auto_block_is_a_fifth_of_long_movies_and_all_of_short_ones():
+    assert auto_block(12) == (0, 12)
+    assert auto_block(60) == (20, 40)
+    assert auto_block(150) == (60, 90)
+    assert auto_block(2550) == (1255, 1295)
+
+
+# ------------------------------------------------------------------ on images
+def test_gaussian_spots_that_add_keep_fit():
+    """Spots that never hide (the demo's Gaussian grains): the two refinements agree."""
+    cell = CouetteCell()
+    m = make_movie(cell, n_frames=20, rng=np.random.default_rng(3))
+    r = choose_refine_for_movie(m.frames, cell.grain_diameter, center=cell.center,
+                                inner_radius=cell.inner_radius)
+    assert r.choice == "fit", r.choice_result.summary()
+    assert r.choice_result.median_shift_px / cell.grain_diameter < MIN_SHIFT
+    assert r.block == (0, 20) and set(r.locate) == {"fit", "occlusion"}
+    assert r.locate["occlusion"].refine_occluder_radius is not None
+
+
+def _lit_discs(truth, cell, size, rng, sub=2):
+    """Hard-edged lit spheres of ``size`` grain diameters drawn back to front in a fixed
+    random order of height per grain (each hides the ones drawn before)."""
+    ny, nx = cell.shape
+    R = 0.5 * size * cell.grain_diameter
+    g = (np.arange(sub) + 0.5) / sub - 0.5
+    yy = (np.arange(ny)[:, None] + g[None, :]).ravel()
+    xx = (np.arange(nx)[:, None] + g[None, :]).ravel()
+    height = dict(zip(truth["particle"].unique(), rng.uniform(size=truth["particle"].nunique())))
+    frames = []
+    for _, grp in truth.groupby("frame"):
+        img = np.full((ny * sub, nx * sub), 0.05)
+        grp = grp.assign(h=grp["particle"].map(height)).sort_values("h")
+        for x, y in zip(grp["x"], grp["y"]):
+            i0, i1 = max(int((y - R - 1) * sub), 0), min(int((y + R + 1) * sub) + 1, ny * sub)
+            j0, j1 = max(int((x - R - 1) * sub), 0), min(int((x + R + 1) * sub) + 1, nx * sub)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            Y, X = np.meshgrid(yy[i0:i1], xx[j0:j1], indexing="ij")
+            r = np.hypot(X - x, Y - y)
+            spot = 0.25 + 0.75 * np.sqrt(np.clip(1 - (r / R) ** 2, 0, None))
+            img[i0:i1, j0:j1] = np.where(r < R, spot, img[i0:i1, j0:j1])
+        img = img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
+        img = img + 0.01 * rng.standard_normal(img.shape)
+        frames.append(np.clip(np.rint(200 * img), 0, 255).astype(np.uint8))
+    return np.stack(frames)
+
+
+def _step_noise_beyond_ep(frames, lp, truth):
+    """Truth check: var(step error) - 2 <ep^2> of one refinement, px^2 per coordinate."""
+    from granshear.measure.locate import locate_frames
+    from track_helpers import match_truth
+
+    f = locate_frames(frames, lp, progress=False)
+    m = match_truth(f, truth, 3.0)
+    m = m[m["tid"] >= 0].drop_duplicates(["frame", "tid"], keep=False)
+    m = m.sort_values(["tid", "frame"])
+    nxt = m.groupby("tid")[["frame", "ex", "ey", "ep"]].shift(-1)
+    ok = (nxt["frame"] == m["frame"] + 1).to_numpy()
+    de = np.r_[(nxt["ex"] - m["ex"]).to_numpy()[ok], (nxt["ey"] - m["ey"]).to_numpy()[ok]]
+    ep2 = (m["ep"] ** 2 + nxt["ep"] ** 2).to_numpy()[ok]
+    return float(np.var(de) - ep2.mean())
+
+
+@pytest.mark.slow
+def test_hard_discs_the_choice_follows_the_truths_step_noise():
+    """Hard discs 1.3 d wide drawn back to front, slowly sheared: the occlusion model's
+    centres are nearer the truth, but its steps carry more noise beyond its ep than
+    fit's (whose errors are static and cancel in a step) -- checked against the truth
+    here -- so auto keeps fit."""
+    cell = CouetteCell()
+    rng = np.random.default_rng(1)
+    truth, _ = simulate_grains(cell, n_frames=20, rng=rng, fluct=0.08)
+    frames = _lit_discs(truth, cell, 1.3, rng)
+    r = choose_refine_for_movie(frames, 1.3 * cell.grain_diameter,
+                                grain_diameter=cell.grain_diameter, center=cell.center,
+                                inner_radius=cell.inner_radius)
+    excess = {k: _step_noise_beyond_ep(frames[:8], lp, truth) for k, lp in r.locate.items()}
+    assert excess["occlusion"] > excess["fit"] + 0.005, excess
+    assert r.choice == "fit" and r.choice_result.statistic > THRESHOLD
+
+
+@pytest.mark.slow
+def test_the_shipped_dem_clip_gets_occlusion():
+    """The clip (8 px per grain, 60 frames of movie A): training, occlusion the better
+    refinement there (E 6.9 % against 9.0 %, docs/validation.md Sec. 10 (i))."""
+    from importlib.resources import files
+
+    clip = files("granshear") / "data" / "dem_clip.tif"
+    meta = json.loads((files("granshear") / "data" / "dem_clip.tif.meta.json").read_text())
+    g = meta["diagnostics"]["camera_geometry"]
+    r = choose_refine_for_movie(clip, g["px_per_d"], center=tuple(g["center_px"]),
+                                inner_radius=g["inner_radius_px"])
+    assert r.choice == "occlusion", r.choice_result.summary()
+    assert r.block == (20, 40)
+
+
+# ------------------------------------------------------------------ wrapper and CLI
+@pytest.fixture(scope="module")
+def movie_path(tmp_path_factory):
+    m = make_movie(n_frames=12, v_wall=0.7, rng=np.random.default_rng(7))
+    return write_tiff(tmp_path_factory.mktemp("movie") / "m.tif", m.frames)
+
+
+def test_track_auto_records_the_choice(movie_path, tmp_path, capsys):
+    out = tmp_path / "tracks.parquet"
+    rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--refine",
+               "auto", "--no-progress"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "refine auto ->" in ln]
+    assert len(lines) == 1 and "refine auto -> fit: S = " in lines[0], err
+    side = json.loads(sidecar_path(out).read_text())
+    p, d = side["parameters"], side["diagnostics"]
+    assert p["refine"] == "auto" and p["refine_used"] == "fit"
+    assert p["locate"]["refine"] == "fit"
+    rc_ = d["refine_choice"]
+    assert rc_["choice"] == "fit" and rc_["block"] == [0, 12] and rc_["threshold"] == THRESHOLD
+    assert rc_["bins"] and "nothing hides" in rc_["reason"]
+    # the tracks are those of a plain fit run: the same features
+    ref = track_movie(movie_path, 12, refine="fit", progress=False).tracks
+    t = pd.read_parquet(out)
+    assert len(t) == len(ref)
+    np.testing.assert_allclose(np.sort(t["x"].to_numpy()), np.sort(ref["x"].to_numpy()))
+
+
+def test_bad_refine_is_refused(movie_path):
+    with pytest.raises(InvalidParameterError, match="refine must be one of"):
+        track_movie(movie_path, 12, refine="automatic", progress=False)
+    with pytest.raises(InvalidParameterError, match="block"):
+        choose_refine_for_movie(movie_path, 12, block=(5, 5))
+
+
+def test_cli_refuses_an_unknown_refine(movie_path, tmp_path, capsys):
+    rc = main(["track", str(movie_path), "-o", str(tmp_path / "t.csv"), "--diameter", "12",
+               "--refine", "automatic"])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert "invalid choice: 'automatic'" in err and "'auto'" in err
+    assert not (tmp_path / "t.csv").exists()
