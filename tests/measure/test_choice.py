@@ -50,11 +50,11 @@ def _expected_S(sd_fit, ep_fit, sd_occ, ep_occ):
 
 def test_occlusion_noisier_than_its_ep_gives_fit(rng):
     truth = _truth(rng)
-    fit = _measured(truth, rng, 0.1, 0.1)
+    fit = _measured(truth, rng, 0.2, 0.2)   # its ep says its noise
     occ = _measured(truth, rng, 0.35, 0.1)  # noise its ep does not say
     r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
     assert r.choice == "fit"
-    want = _expected_S(0.1, 0.1, 0.35, 0.1)
+    want = _expected_S(0.2, 0.2, 0.35, 0.1)
     assert want > THRESHOLD
     # the measured statistic is the expected one (within 4 bootstrap errors + 5 %)
     assert abs(r.statistic - want) < 4 * r.statistic_err + 0.05 * want, (r.statistic, want)
@@ -64,10 +64,10 @@ def test_occlusion_noisier_than_its_ep_gives_fit(rng):
 def test_fit_noisier_than_its_ep_gives_occlusion(rng):
     truth = _truth(rng)
     fit = _measured(truth, rng, 0.35, 0.1)  # fit's crescents: noise beyond its ep
-    occ = _measured(truth, rng, 0.1, 0.1)
+    occ = _measured(truth, rng, 0.2, 0.2)
     r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
     assert r.choice == "occlusion"
-    want = _expected_S(0.35, 0.1, 0.1, 0.1)
+    want = _expected_S(0.35, 0.1, 0.2, 0.2)
     assert want < 0
     assert abs(r.statistic - want) < 4 * r.statistic_err + 0.05 * abs(want)
     assert "no more step noise" in r.reason
