@@ -110,7 +110,80 @@ def better(e_fit, e_occ):
     return "fit" if e_fit < e_occ else "occlusion"
 
 
+def class_rows(tracks, stride, geometry, D, gap, *, ep=True, threshold=0.9):
+    """The class-consistency test (Sec. 10 (j), measured and rejected): per bin, the
+    noise-corrected step variance of the features whose nearest neighbour in the frame
+    is closer than ``threshold`` D (either end; "O") and of the others ("I")."""
+    from scipy.spatial import cKDTree
+
+    from granshear.measure.interval import subsample_tracks
+
+    t = tracks.reset_index(drop=True)
+    nn = np.full(len(t), np.inf)
+    xy = t[["x", "y"]].to_numpy(float)
+    for _, idx in t.groupby("frame").indices.items():
+        if len(idx) > 1:
+            nn[idx] = cKDTree(xy[idx]).query(xy[idx], k=2)[0][:, 1] / D
+    cam = subsample_tracks(t.assign(nn=nn), stride).sort_values(["particle", "frame"])
+    p, f = cam["particle"].to_numpy(), cam["frame"].to_numpy()
+    ok = np.flatnonzero((p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1))
+    i0, i1 = ok, ok + 1
+    x, y = cam["x"].to_numpy(float), cam["y"].to_numpy(float)
+    a, r = geometry.decompose(x[i0], y[i0], x[i1], y[i1])
+    a, r = a / D, r / D
+    ym = geometry.wall_distance(0.5 * (x[i0] + x[i1]), 0.5 * (y[i0] + y[i1])) / D
+    close = np.minimum(cam["nn"].to_numpy()[i0], cam["nn"].to_numpy()[i1]) < threshold
+    if ep:
+        e0, e1 = cam["ep"].to_numpy()[i0] / D, cam["ep"].to_numpy()[i1] / D
+        good = np.isfinite(e0) & np.isfinite(e1) & (e0 <= 0.1) & (e1 <= 0.1)
+        s2 = e0**2 + e1**2
+    else:
+        good, s2 = np.ones(ym.size, bool), np.zeros(ym.size)
+    rows = []
+    for b in range(int(np.floor(gap))):
+        m = (ym >= b) & (ym < b + 1) & good
+        row = {"y": b + 0.5, "stride": stride, "n": int(m.sum()),
+               "fraction_O": float(close[m].mean()) if m.any() else np.nan}
+        for name, sel in (("O", m & close), ("I", m & ~close)):
+            if sel.sum() < 50:
+                row[f"par_{name}"] = row[f"perp_{name}"] = np.nan
+                continue
+            A = np.c_[np.ones(sel.sum()), ym[sel] - ym[sel].mean()]
+            res = a[sel] - A @ np.linalg.lstsq(A, a[sel], rcond=None)[0]
+            row[f"par_{name}"] = float(res @ res / (sel.sum() - 2)) - s2[sel].mean()
+            row[f"perp_{name}"] = float(np.var(r[sel], ddof=1)) - s2[sel].mean()
+        row["ratio_par"] = row["par_O"] / row["par_I"]
+        row["ratio_perp"] = row["perp_O"] / row["perp_I"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def classes(out, *specs):
+    """``--classes OUT.csv LABEL:MOVIE:FIT:OCCL:STRIDE ...``: the class test on the truth
+    and on both refinements at stride 1 and ``STRIDE``."""
+    parts = []
+    for spec in specs:
+        label, movie, fit, occ, stride = spec.split(":")
+        g = read_camera_geometry(movie)
+        D = float(g["px_per_d"])
+        geo = FlowGeometry(kind="circular", center=tuple(g["center_px"]),
+                           inner_radius=float(g["inner_radius_px"]))
+        for s in sorted({1, int(stride)}):
+            parts.append(class_rows(_truth(movie), s, geo, D, float(g["gap_d"]), ep=False)
+                         .assign(movie=label, source="truth"))
+            for ref, path in (("fit", fit), ("occlusion", occ)):
+                parts.append(class_rows(_read(path), s, geo, D, float(g["gap_d"]))
+                             .assign(movie=label, source=ref))
+    t = pd.concat(parts, ignore_index=True)
+    t.to_csv(out, index=False, float_format="%.5g")
+    for (m, s, src), h in t[t.y < 7].groupby(["movie", "stride", "source"], sort=False):
+        r = np.r_[h.ratio_par, h.ratio_perp]
+        print(f"{m} stride {s} {src}: median ratio O/I {np.nanmedian(r):.2f}")
+
+
 def main(out_dir, *specs):
+    if out_dir == "--classes":
+        return classes(*specs)
     from granshear.measure.tracking import choose_refine_for_movie
 
     out_dir = Path(out_dir)
