@@ -18,6 +18,9 @@ tracking
     Flow-predicted linking and the movie -> tracks wrapper
     (:func:`~granshear.measure.tracking.track_movie`,
     :func:`~granshear.measure.tracking.link_flow`).
+choice
+    ``--refine auto``: ``fit`` or ``occlusion`` chosen from the two refinements' steps
+    (:func:`~granshear.measure.choice.choose_refinement`).
 streamlink
     The flow-predicted link over a stream of frame windows (an in-memory table or
     the chunk files of a checkpointed run), memory bounded by a window
