@@ -46,8 +46,8 @@ def main():
           f"(S = {ch['statistic']:+.3f})")
     print("| refine | CPU (s) | CPU / occlusion |")
     print("|---|---|---|")
-    for m in cpu:
-        print(f"| {m} | {cpu[m]:.1f} | {cpu[m] / cpu['occlusion']:.2f} |")
+    for m, c in cpu.items():
+        print(f"| {m} | {c:.1f} | {c / cpu['occlusion']:.2f} |")
     t = ch["timing_s"]
     print(f"auto, wall: locate parameters (both) {t['locate_parameters']:.1f} s, block "
           f"{t['block']:.1f} s, statistic {t['statistic']:.2f} s")

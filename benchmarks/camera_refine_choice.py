@@ -121,7 +121,7 @@ def class_rows(tracks, stride, geometry, D, gap, *, ep=True, threshold=0.9):
     t = tracks.reset_index(drop=True)
     nn = np.full(len(t), np.inf)
     xy = t[["x", "y"]].to_numpy(float)
-    for _, idx in t.groupby("frame").indices.items():
+    for idx in t.groupby("frame").indices.values():
         if len(idx) > 1:
             nn[idx] = cKDTree(xy[idx]).query(xy[idx], k=2)[0][:, 1] / D
     cam = subsample_tracks(t.assign(nn=nn), stride).sort_values(["particle", "frame"])

@@ -173,8 +173,9 @@ def _lit_discs(truth, cell, size, rng, sub=2):
 
 def _step_noise_beyond_ep(frames, lp, truth):
     """Truth check: var(step error) - 2 <ep^2> of one refinement, px^2 per coordinate."""
-    from granshear.measure.locate import locate_frames
     from track_helpers import match_truth
+
+    from granshear.measure.locate import locate_frames
 
     f = locate_frames(frames, lp, progress=False)
     m = match_truth(f, truth, 3.0)

@@ -26,8 +26,12 @@ with a block-bootstrap error over frames (both tables resampled with the same bl
 ``S`` > ``threshold``: the occlusion model adds noise its ``ep`` does not say, so ``fit``;
 ``S`` below it: ``occlusion``, unless the two refinements do not differ at all (the
 features' median displacement between the two below ``min_shift`` grain diameters:
-spots that never hide), where the simpler ``fit`` is kept.  The threshold and ``min_shift`` were fixed on
-the training movies before the held-out test (``benchmarks/camera_refine_choice.py``).
+spots that never hide), where the simpler ``fit`` is kept.  The threshold and
+``min_shift`` were fixed on the training movies before the held-out test
+(``benchmarks/camera_refine_choice.py``), where the rule chose the better refinement on
+one of three movies: ``auto`` is an option, not the default (docs/validation.md Sec. 10
+(j): ``S`` measures the noise beyond ``ep``, while the profiles' default correction of the
+slowest bins is the lag estimate).
 
 Public API
 ----------
@@ -48,7 +52,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputDataError, InvalidParameterError
 
-__all__ = ["RefineChoice", "choose_refinement", "THRESHOLD", "MIN_SHIFT", "MIN_STEPS"]
+__all__ = ["MIN_SHIFT", "MIN_STEPS", "THRESHOLD", "RefineChoice", "choose_refinement"]
 
 #: ``S`` above this: ``fit`` (fixed on the training movies, Sec. 10 (j))
 THRESHOLD = 0.10
