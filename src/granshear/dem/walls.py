@@ -295,7 +295,7 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
 
     Parameters
     ----------
-    work : Path
+    work : str or os.PathLike
         The run's LAMMPS folder (``cell.data``, ``in.seg_<k>``).
     segments : list of dict
         ``state.json``'s segments, in order (``index``, ``steps``).

@@ -186,7 +186,7 @@ def choose_refinement(tracks_fit: pd.DataFrame, tracks_occlusion: pd.DataFrame, 
         px; the bins are one grain diameter wide.
     max_ep : float
         Steps with an end whose ``ep`` exceeds this (grain diameters) or is not finite
-        are left out (:data:`granshear.measure.profiles.MAX_EP`); ``inf`` keeps those
+        are left out (``granshear.measure.profiles.MAX_EP``); ``inf`` keeps those
         with a finite ``ep``.
     threshold, min_shift : float
         ``S`` above ``threshold`` -> ``fit``; a median feature shift between the two

@@ -337,7 +337,7 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
     estimated from the ``fit`` block's flow); then
     :func:`granshear.measure.choice.choose_refinement` compares the two.  Parameters
     as :func:`track_movie`; ``sample``: the frames the locate parameters come from
-    (default :func:`~granshear.measure.locate.sample_frames`).
+    (default ``granshear.measure.locate.sample_frames``).
 
     Returns
     -------
