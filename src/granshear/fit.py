@@ -102,7 +102,7 @@ __all__ = [
     "FLUCTUATIONS", "Profiles", "TwoRegionFit", "ScalingFit", "load_profiles",
     "prepare_profiles", "fit_two_region", "fit_scaling", "synthetic_profiles",
     "shear_rate", "bin_averaged", "profile_units", "resolve_bin_width", "fit_document",
-    "birge_factor", "parameter_bounds",
+    "birge_factor", "parameter_bounds", "standardized_residuals",
 ]
 
 logger = logging.getLogger(__name__)
@@ -701,6 +701,34 @@ def parameter_bounds(height: float) -> dict:
     """
     return {"delta": (max(0.05, height / 600.0), 50.0 * height), "y_w": (0.0, float(height)),
             "beta": (_BETA_MIN, _BETA_MAX)}
+
+
+def standardized_residuals(profiles: Profiles, *, delta: float, y_w: float, beta: float,
+                           U: float, A: float, height: float, bin_width: float,
+                           sigma_v, sigma_dv) -> np.ndarray:
+    """The joint fit's residuals ``(data - model)/sigma`` at given parameters.
+
+    Parameters
+    ----------
+    profiles : Profiles
+        The prepared bins (:func:`prepare_profiles`), ``n`` of them.
+    delta, y_w, beta, U, A : float
+        Two-region parameters (d, d, -) and the amplitudes ``U``, ``A`` (the
+        table's speed unit).
+    height, bin_width : float
+        Gap and model bin width (d; 0 for point values), as the fit used them.
+    sigma_v, sigma_dv : array_like, shape (n,)
+        The standard errors the fit weighted with (``fit.json``'s
+        ``residuals["sigma_v"]``, ``["sigma_dv"]``).
+
+    Returns
+    -------
+    ndarray, shape (2 n,)
+        The ``v`` block then the ``dv`` block; ``r @ r`` is the fit's ``chi2``.
+    """
+    prob = _Problem(profiles, float(height), np.asarray(sigma_v, dtype=float),
+                    np.asarray(sigma_dv, dtype=float), float(bin_width))
+    return prob.full(np.array([delta, y_w, beta, U, A], dtype=float))
 
 
 def birge_factor(chi2: float, dof: int, alpha: float = 0.05) -> float:

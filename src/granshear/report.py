@@ -21,6 +21,7 @@ from __future__ import annotations
 import base64
 import html
 import logging
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ import pandas as pd
 
 from . import plot
 from .errors import InputDataError, InvalidParameterError
-from .fit import parameter_bounds, prepare_profiles
+from .fit import parameter_bounds, prepare_profiles, standardized_residuals
 from .io import atomic_output, check_output, sidecar_path, to_jsonable, versions, write_sidecar
 from .plot import fmt as _fmt
 
@@ -113,6 +114,68 @@ def _check_doc(doc: Mapping[str, Any]) -> None:
     missing = [k for k in ("delta", "y_w", "beta", "alpha") if k not in doc["stderr"]]
     if missing:
         msg = f"fit.json: 'stderr' lacks key(s) {missing}"
+        raise InputDataError(msg)
+
+
+#: a fit.json belongs to its profiles when its standardized residuals and chi2, recomputed
+#: at its parameters, agree to this many standard errors (what JSON's 17 digits and another
+#: machine's rounding leave is below 1e-9; a parameter moved by a tenth of its error moves
+#: some residual by more than this)
+RESIDUAL_TOLERANCE = 0.01
+
+
+def _numbers(x, n):
+    """``x`` as a float array of length ``n``, or None when it is not one."""
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return a if a.shape == (n,) else None
+
+
+def _check_belongs(doc: Mapping[str, Any], prof) -> None:
+    """Refuse a fit document whose numbers are not a fit of ``prof``: the residuals and
+    chi2 at its parameters, recomputed on these bins, must be the ones it records."""
+    res = doc["residuals"] if isinstance(doc["residuals"], Mapping) else {}
+    if "sigma_v" not in res or "sigma_dv" not in res:
+        msg = ("fit.json: 'residuals' lacks the fit's standard errors (sigma_v, sigma_dv), so "
+               "its numbers cannot be checked against the profiles; fit the profiles again")
+        raise InputDataError(msg)
+    n = prof.n
+    arrays = {k: _numbers(res.get(k), n) for k in ("y", "v", "dv", "sigma_v", "sigma_dv")}
+    bad = [k for k, a in arrays.items() if a is None]
+    if bad or not np.allclose(arrays["y"], prof.y, rtol=0, atol=1e-9 * doc["height"]):
+        msg = (f"fit.json was not fitted to these profiles: its residuals "
+               f"{'lack ' + str(bad) if bad else 'are for other bins'} (the profiles give "
+               f"{n} bins in the fit's range); give the profiles it fitted, or fit them again")
+        raise InputDataError(msg)
+    sv, sd = arrays["sigma_v"], arrays["sigma_dv"]
+    for name, sig, err in (("sigma_v", sv, prof.v_err), ("sigma_dv", sd, prof.dv_err)):
+        ok = (np.isfinite(sig).all() and (sig > 0).all()
+              and (np.allclose(sig, err, rtol=1e-9, atol=0) if err is not None
+                   else np.allclose(sig, sig[0], rtol=1e-9, atol=0)))
+        if not ok:
+            msg = (f"fit.json: residuals {name!r} are not the standard errors a fit of these "
+                   "profiles weights with (the table's error column, or one estimated "
+                   "constant); was the file edited? Fit the profiles again")
+            raise InputDataError(msg)
+    r = standardized_residuals(prof, delta=doc["delta"], y_w=doc["y_w"], beta=doc["beta"],
+                               U=doc["U"], A=doc["A"], height=doc["height"],
+                               bin_width=float(doc.get("bin_width") or 0.0),
+                               sigma_v=sv, sigma_dv=sd)
+    stored = np.concatenate([arrays["v"], arrays["dv"]])
+    chi2 = float(r @ r)
+    worst = int(np.nanargmax(np.abs(r - stored))) if np.isfinite(r).all() else 0
+    off = abs(r[worst] - stored[worst]) if np.isfinite(r).all() else np.inf
+    said = doc.get("chi2")
+    said_ok = isinstance(said, (int, float)) and np.isfinite(said)
+    if not (off <= RESIDUAL_TOLERANCE and said_ok and abs(chi2 - said) <= RESIDUAL_TOLERANCE
+            * (1 + math.sqrt(max(said, 0.0)))):
+        which = f"{'v' if worst < n else 'dv'} at y = {prof.y[worst % n]:g} d"
+        msg = (f"fit.json does not belong to these profiles: at its delta, y_w, beta, U, A they "
+               f"give chi2 = {chi2:.6g}, fit.json says {said!r} (residual of {which}: "
+               f"{r[worst]:+.4g}, fit.json {stored[worst]:+.4g}); was it edited or fitted to "
+               "other profiles? Fit the profiles again")
         raise InputDataError(msg)
 
 
@@ -496,6 +559,7 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
     rng = fit.get("y_range") or {}
     prof = prepare_profiles(profiles, height=fit["height"], fluctuation=fit["fluctuation"],
                             y_min=rng.get("y_min"), y_max=rng.get("y_max"))
+    _check_belongs(fit, prof)  # before anything is drawn or written
     warnings = list(fit.get("warnings", []))
     skipped: dict[str, str] = {}
     # the bins the fit left out (glued layer, range), drawn hollow beside the fitted ones

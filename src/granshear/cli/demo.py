@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GranshearError, InvalidParameterError, OutputExistsError
+from ..io import check_output
 
 __all__ = ["register", "run_demo", "PAPER"]
 
@@ -93,6 +94,9 @@ def _demo_folder(out: Path, force: bool):
         top = top.parent
     out.mkdir(parents=True, exist_ok=True)
     try:
+        # an existing folder the user cannot write failed at the first stage's output,
+        # after the movie was rendered (seconds to minutes of work for nothing)
+        check_output(out / "movie.tif", force=True, name="--out")
         yield
     except BaseException:
         from . import acknowledge_signal

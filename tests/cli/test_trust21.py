@@ -1,0 +1,236 @@
+"""Session 21: a report drawn only with the profiles its fit belongs to; read-only output
+folders, tested as an unprivileged user; the hostile user's findings.
+
+Each test names the command line that misbehaved and what it did before the fix.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granshear.cli import main
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+DEMO_PROFILES = DATA / "demo_profiles.csv"
+
+
+def _one_error_line(capsys):
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln]
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+# ------------------------------------------------------------------ 1 (a): report --fit
+@pytest.fixture(scope="module")
+def demo_fit(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fit")
+    fit = d / "fit.json"
+    assert main(["fit", str(DEMO_PROFILES), "--height", "16", "-o", str(fit)]) == 0
+    return fit
+
+
+def _edited(tmp_path, fit, change):
+    doc = json.loads(fit.read_text())
+    change(doc)
+    out = tmp_path / "edited.json"
+    out.write_text(json.dumps(doc))
+    return out
+
+
+def test_report_draws_a_genuine_fit(tmp_path, demo_fit, capsys):
+    rep = tmp_path / "rep"
+    assert main(["report", "--profiles", str(DEMO_PROFILES), "--fit", str(demo_fit),
+                 "-o", str(rep)]) == 0
+    assert (rep / "report.html").exists()
+
+
+def _shift(key, by):
+    def change(doc):
+        doc[key] = doc[key] + by * doc["stderr"][key]
+    return change
+
+
+def _residual(doc):
+    doc["residuals"]["v"][3] += 0.5
+
+
+def _sigma(doc):
+    doc["residuals"]["sigma_v"] = [2 * s for s in doc["residuals"]["sigma_v"]]
+
+
+def _chi2(doc):
+    doc["chi2"] = doc["chi2"] / 2
+
+
+@pytest.mark.parametrize("change", [
+    # delta 5 sigma off, inside fit.parameter_bounds: a report of another flow with exit 0
+    _shift("delta", 5.0), _shift("y_w", -3.0), _shift("beta", 2.0), _shift("U", 0.5),
+    _shift("A", 0.5), _residual, _sigma, _chi2,
+], ids=["delta", "y_w", "beta", "U", "A", "residual", "sigma", "chi2"])
+def test_report_refuses_a_fit_that_is_not_of_these_profiles(tmp_path, demo_fit, capsys,
+                                                             change):
+    fit = _edited(tmp_path, demo_fit, change)
+    rep = tmp_path / "rep"
+    rc = main(["report", "--profiles", str(DEMO_PROFILES), "--fit", str(fit), "-o", str(rep)])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "fit.json" in line and "again" in line, line
+    assert not rep.exists()
+
+
+def test_report_refuses_a_fit_json_without_its_weights(tmp_path, demo_fit, capsys):
+    fit = _edited(tmp_path, demo_fit, lambda d: d["residuals"].pop("sigma_dv"))
+    rc = main(["report", "--profiles", str(DEMO_PROFILES), "--fit", str(fit),
+               "-o", str(tmp_path / "rep")])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "sigma_dv" in line, line
+
+
+# ------------------------------------------------------------------ 1 (b): read-only folders
+NOBODY = 65534
+
+
+def _unprivileged_prefix():
+    """The command prefix that runs a program as a user who cannot write a folder of
+    ours, and a reason when there is none (root, and no setpriv, or nobody cannot read
+    this interpreter or the source tree)."""
+    if os.geteuid() != 0:  # chmod 0555 is enough for us
+        return [], None
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        return None, "running as root, and setpriv (util-linux) is not installed"
+    prefix = [setpriv, f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups"]
+    probe = subprocess.run([*prefix, sys.executable, "-c", "import granshear.cli"],
+                           capture_output=True, text=True, cwd="/", env=_env("/tmp"))
+    if probe.returncode != 0:
+        return None, (f"running as root, and user {NOBODY} cannot import granshear here: "
+                      f"{probe.stderr.strip().splitlines()[-1:]}")
+    return prefix, None
+
+
+def _env(home):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST", "COV"))}
+    env.update(HOME=str(home), MPLCONFIGDIR=str(home), NUMBA_CACHE_DIR=str(home),
+               PYTHONDONTWRITEBYTECODE="1", MPLBACKEND="Agg")
+    return env
+
+
+def _digest(folder):
+    return {str(p): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(Path(folder).rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def readonly_case():
+    """Inputs of every writing command, readable by all, and an output folder that the
+    user running the commands cannot write."""
+    prefix, why = _unprivileged_prefix()
+    if prefix is None:
+        pytest.skip(why)
+    from granshear.dem.config import CellConfig
+    from granshear.dem.script import DUMP_COLUMNS, SERIES_COLUMNS
+    from granshear.measure.force import synthetic_sensor_signal
+    from granshear.measure.synthetic import make_movie, write_tiff
+
+    top = Path(tempfile.mkdtemp(prefix="granshear-ro-"))  # pytest's basetemp is 0700
+    try:
+        src = top / "in"
+        src.mkdir()
+        m = make_movie(n_frames=10, v_wall=0.7, rng=np.random.default_rng(7))
+        write_tiff(src / "m.tif", m.frames)
+        write_tiff(src / "m2.tif", m.frames[::-1].copy())
+        sig, _ = synthetic_sensor_signal(duration_s=10, rng=np.random.default_rng(3))
+        sig.to_csv(src / "sensor.csv", index=False)
+        shutil.copy(DEMO_PROFILES, src / "profiles.csv")
+        cfg = CellConfig(geometry="annular", mode="volume", inner_radius=4.0, gap=4.0,
+                         lz=6.0, n_grains=10)
+        work = src / "run" / "lammps"
+        work.mkdir(parents=True)
+        (work / "state.json").write_text(json.dumps({"config": cfg.as_dict(), "segments": [
+            {"index": 0, "kind": "production", "steps": 40, "dump_every": 10}]}))
+        s = np.zeros((4, len(SERIES_COLUMNS)))
+        s[:, SERIES_COLUMNS.index("y_bottom")] = 4.0
+        s[:, SERIES_COLUMNS.index("y_top")] = 8.0
+        np.savetxt(work / "walls_0.dat", s)
+        lz = cfg.box[1]
+        lines = []
+        for k in range(4):
+            atoms = [(1, 1, 0.5, 6.0 + 0.1 * k, 0.0, lz - 0.2, 0, 0, 0),
+                     (2, 1, 0.5, 0.0, 6.0, lz - 0.5, 0, 0, 0)]
+            lines += ["ITEM: TIMESTEP", str(10 * k), "ITEM: NUMBER OF ATOMS", "2",
+                      "ITEM: BOX BOUNDS pp pp pp", "-9 9", "-9 9", f"0 {lz}",
+                      "ITEM: ATOMS " + " ".join(DUMP_COLUMNS)]
+            lines += [" ".join(f"{v:.7g}" for v in a) for a in atoms]
+        (work / "dump_0.txt").write_text("\n".join(lines) + "\n")
+        assert main(["track", str(src / "m.tif"), "--diameter", "12",
+                     "-o", str(src / "tracks.csv")]) == 0
+        assert main(["fit", str(src / "profiles.csv"), "--height", "16",
+                     "-o", str(src / "fit.json")]) == 0
+        home = top / "home"
+        home.mkdir()
+        out = top / "out"
+        out.mkdir()
+        for p in [top, *top.rglob("*")]:
+            p.chmod(p.stat().st_mode | stat.S_IROTH | stat.S_IRGRP
+                    | (stat.S_IXOTH | stat.S_IXGRP if p.is_dir() else 0))
+        home.chmod(0o777)
+        out.chmod(0o555)  # root-owned 0755 is as good when the commands run as nobody
+        yield {"prefix": prefix, "in": src, "out": out, "home": home}
+    finally:
+        for p in [top, *top.rglob("*")]:
+            if p.is_dir():
+                p.chmod(0o755)
+        shutil.rmtree(top, ignore_errors=True)
+
+
+WRITERS = {
+    "track": lambda i, o: ["track", f"{i}/m.tif", "--diameter", "12", "-o", f"{o}/t.csv"],
+    "profiles": lambda i, o: ["profiles", f"{i}/tracks.csv", "--center", "160", "-24",
+                              "--inner-radius", "80", "--grain-diameter", "12",
+                              "--y-max", "16", "-o", f"{o}/p.csv"],
+    "fit": lambda i, o: ["fit", f"{i}/profiles.csv", "--height", "16", "-o", f"{o}/f.json"],
+    "fit-model": lambda i, o: ["fit-model", f"{i}/profiles.csv", "--height", "16",
+                               "-o", f"{o}/fm.json"],
+    "report": lambda i, o: ["report", "--profiles", f"{i}/profiles.csv", "--fit",
+                            f"{i}/fit.json", "-o", f"{o}/rep"],
+    "report-into": lambda i, o: ["report", "--profiles", f"{i}/profiles.csv", "--fit",
+                                 f"{i}/fit.json", "-o", f"{o}"],
+    "demo": lambda i, o: ["demo", "--out", f"{o}/demo", "--frames", "20"],
+    # an existing empty folder: the movie was rendered before the first write failed
+    "demo-into": lambda i, o: ["demo", "--out", f"{o}", "--frames", "20"],
+    "dem-render": lambda i, o: ["dem", "render", f"{i}/run", "-o", f"{o}/movie.tif",
+                                "--quiet"],
+    "calibrate": lambda i, o: ["calibrate", "light-offset", f"{i}/m.tif", f"{i}/m2.tif",
+                               "--diameter", "12", "-o", f"{o}/light.json"],
+    "force": lambda i, o: ["force", f"{i}/sensor.csv", "--filled-height", "30",
+                           "--motor-hz", "0.05", "-o", f"{o}/f.csv"],
+}
+
+
+@pytest.mark.parametrize("command", list(WRITERS))
+def test_every_writer_refuses_a_read_only_folder_in_one_line(readonly_case, command):
+    c = readonly_case
+    before = _digest(c["in"])
+    argv = WRITERS[command](c["in"], c["out"])
+    r = subprocess.run([*c["prefix"], sys.executable, "-m", "granshear.cli", *argv],
+                       capture_output=True, text=True, cwd=c["home"], env=_env(c["home"]),
+                       timeout=300)
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert len(err) == 1 and "Traceback" not in r.stderr, err
+    assert str(c["out"]) in err[0] and "Permission denied" in err[0], err[0]
+    assert "choose a folder you can write" in err[0], err[0]
+    assert "[1/" not in r.stdout, r.stdout  # refused before any work
+    assert list(c["out"].iterdir()) == []
+    assert _digest(c["in"]) == before
