@@ -218,19 +218,30 @@ WRITERS = {
 }
 
 
+def _run_cli(case, argv, capsys):
+    """``granshear *argv`` as the unprivileged user: in this process when we are not root
+    (the folder is 0555), else in a child under setpriv; (exit code, stdout, stderr)."""
+    if not case["prefix"]:
+        capsys.readouterr()
+        rc = main(argv)
+        out, err = capsys.readouterr()
+        return rc, out, err
+    r = subprocess.run([*case["prefix"], sys.executable, "-m", "granshear.cli", *argv],
+                       capture_output=True, text=True, cwd=case["home"],
+                       env=_env(case["home"]), timeout=300)
+    return r.returncode, r.stdout, r.stderr
+
+
 @pytest.mark.parametrize("command", list(WRITERS))
-def test_every_writer_refuses_a_read_only_folder_in_one_line(readonly_case, command):
+def test_every_writer_refuses_a_read_only_folder_in_one_line(readonly_case, command, capsys):
     c = readonly_case
     before = _digest(c["in"])
-    argv = WRITERS[command](c["in"], c["out"])
-    r = subprocess.run([*c["prefix"], sys.executable, "-m", "granshear.cli", *argv],
-                       capture_output=True, text=True, cwd=c["home"], env=_env(c["home"]),
-                       timeout=300)
-    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert len(err) == 1 and "Traceback" not in r.stderr, err
+    rc, out, err_text = _run_cli(c, WRITERS[command](c["in"], c["out"]), capsys)
+    err = [ln for ln in err_text.splitlines() if ln.strip()]
+    assert rc == 2, (rc, err_text)
+    assert len(err) == 1 and "Traceback" not in err_text, err
     assert str(c["out"]) in err[0] and "Permission denied" in err[0], err[0]
     assert "choose a folder you can write" in err[0], err[0]
-    assert "[1/" not in r.stdout, r.stdout  # refused before any work
+    assert "[1/" not in out, out  # refused before any work
     assert list(c["out"].iterdir()) == []
     assert _digest(c["in"]) == before
