@@ -160,17 +160,26 @@ MAX_HEIGHT_OVER_EXTENT = 10.0
 
 
 def load_profiles(path: str | os.PathLike) -> pd.DataFrame:
-    """Read a profiles CSV; raise :class:`InputDataError` if it is unreadable."""
+    """Read a profiles table, CSV or (``.parquet``, ``.pq``) Parquet as ``granshear
+    profiles`` writes them; raise :class:`InputDataError` if it is unreadable."""
     if os.path.isdir(path):
         msg = f"profiles file {str(path)!r} is a folder; give the profiles CSV file"
         raise InputDataError(msg)
+    # 'profiles -o p.parquet' wrote a table that fit, compare and report read as CSV
+    # ("not a readable CSV table: 'utf-8' codec can't decode byte 0x80")
+    parquet = os.path.splitext(os.fspath(path))[1].lower() in (".parquet", ".pq")
     try:
-        df = pd.read_csv(path)
+        df = pd.read_parquet(path) if parquet else pd.read_csv(path)
     except FileNotFoundError:
         msg = f"profiles file {str(path)!r} does not exist"
         raise InputDataError(msg) from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         msg = f"profiles file {str(path)!r} is not a readable CSV table: {exc}"
+        raise InputDataError(msg) from None
+    except (ValueError, OSError) as exc:
+        if not parquet or getattr(exc, "errno", None) is not None:
+            raise  # a file-system error: the CLI names the path and the cause
+        msg = f"profiles file {str(path)!r} is not a readable Parquet table: {exc}"
         raise InputDataError(msg) from None
     return df
 

@@ -92,6 +92,12 @@ def check_output(path: str | os.PathLike, *, force: bool = False, name: str = "o
     if p.is_dir():
         msg = f"{name} {str(p)!r} is a folder; give a file name"
         raise InvalidParameterError(msg)
+    if p.is_symlink() and not p.exists():
+        # exists() is False for a link loop or a dangling link: the atomic rename replaced
+        # the link itself, without --force (fit -o loop.json wrote with exit 0)
+        msg = (f"{name} {str(p)!r} is a symbolic link that loops or whose target is missing; "
+               "remove the link or choose another name")
+        raise InvalidParameterError(msg)
     for src in inputs:  # --force would overwrite the input it is reading
         if src is not None and p.exists() and Path(src).exists():
             try:

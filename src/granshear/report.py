@@ -19,6 +19,7 @@ and written atomically; existing files are refused unless ``force=True``.
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import logging
 import math
@@ -35,7 +36,8 @@ import pandas as pd
 from . import plot
 from .errors import InputDataError, InvalidParameterError
 from .fit import parameter_bounds, prepare_profiles, standardized_residuals
-from .io import atomic_output, check_output, sidecar_path, to_jsonable, versions, write_sidecar
+from .io import (atomic_output, check_output, sidecar_path, to_jsonable, versions,
+                 write_sidecar, written_together)
 from .plot import fmt as _fmt
 
 __all__ = ["Report", "make_report", "FIGURES", "COMPARE_FIGURES", "REQUIRED_FIT_KEYS",
@@ -589,31 +591,39 @@ def make_report(profiles: pd.DataFrame, fit: Mapping[str, Any], outdir: str | os
         skipped.update(vskipped)
     for name, why in skipped.items():
         warnings.append(f"figure {name} not drawn: {why}")
-    out.mkdir(exist_ok=True)
     params = {"sources": dict(sources or {}), "fit": {k: fit[k] for k in
               ("delta", "y_w", "beta", "alpha", "height", "fluctuation")}}
-    b64, paths = {}, {}
-    for name in names:
-        if name not in figs:
-            continue
-        data = plot.png_bytes(figs[name])
-        path = out / f"{name}.png"
-        with atomic_output(path, force=force, mode="wb", name="figure") as fh:
-            fh.write(data)
-        diag = {"caption": _caption(name)}
-        if name == "flow_curve":
-            diag["flow_curve"] = to_jsonable(flow_info)
-        write_sidecar(path, command="granshear report", parameters=params,
-                      diagnostics=diag, force=force)
-        b64[name] = base64.b64encode(data).decode("ascii")
-        paths[name] = path
+    # every figure rendered before the first file is written, and the files written as one
+    # result: Ctrl-C between two figures left a report folder of two PNGs and no report.html
+    # while the CLI said nothing was left
+    data = {name: plot.png_bytes(figs[name]) for name in names if name in figs}
+    b64 = {name: base64.b64encode(d).decode("ascii") for name, d in data.items()}
+    paths = {name: out / f"{name}.png" for name in data}
     page = _html(fit, b64, skipped, warnings, dict(sources or {}), flow_info, vdata, compare)
     html_path = out / "report.html"
-    with atomic_output(html_path, force=force, name="report") as fh:
-        fh.write(page)
-    write_sidecar(html_path, command="granshear report", parameters=params,
-                  diagnostics={"figures": list(paths), "skipped": skipped,
-                               "flow_curve": to_jsonable(flow_info)},
-                  warnings=warnings, force=force)
+    files = [html_path, *paths.values()]
+    created = not out.exists()
+    try:
+        out.mkdir(exist_ok=True)
+        with written_together(*files, *(sidecar_path(f) for f in files)):
+            for name, path in paths.items():
+                with atomic_output(path, force=force, mode="wb", name="figure") as fh:
+                    fh.write(data[name])
+                diag = {"caption": _caption(name)}
+                if name == "flow_curve":
+                    diag["flow_curve"] = to_jsonable(flow_info)
+                write_sidecar(path, command="granshear report", parameters=params,
+                              diagnostics=diag, force=force)
+            with atomic_output(html_path, force=force, name="report") as fh:
+                fh.write(page)
+            write_sidecar(html_path, command="granshear report", parameters=params,
+                          diagnostics={"figures": list(paths), "skipped": skipped,
+                                       "flow_curve": to_jsonable(flow_info)},
+                          warnings=warnings, force=force)
+    except BaseException:
+        if created:  # the folder this call made goes too (it is empty again)
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
     logger.info("report: %s with %d figures", html_path, len(paths))
     return Report(html=html_path, figures=paths, skipped=skipped, warnings=warnings)

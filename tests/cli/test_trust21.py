@@ -245,3 +245,126 @@ def test_every_writer_refuses_a_read_only_folder_in_one_line(readonly_case, comm
     assert "[1/" not in out, out  # refused before any work
     assert list(c["out"].iterdir()) == []
     assert _digest(c["in"]) == before
+
+
+# ------------------------------------------------------------------ 3: the hostile user
+@pytest.fixture(scope="module")
+def small_tracks(tmp_path_factory):
+    from granshear.measure.synthetic import make_movie, write_tiff
+
+    d = tmp_path_factory.mktemp("tracks")
+    m = make_movie(n_frames=10, v_wall=0.7, rng=np.random.default_rng(7))
+    movie = write_tiff(d / "m.tif", m.frames)
+    assert main(["track", str(movie), "--diameter", "12", "-o", str(d / "t.csv")]) == 0
+    return d / "t.csv"
+
+
+def test_profiles_max_ep_that_leaves_every_step_out_says_so(tmp_path, capsys, small_tracks):
+    # 'tracks contain no step between consecutive frames of the same particle; check that
+    # particle links grains across frames (run the linker)': the tracks were linked
+    out = tmp_path / "p.csv"
+    rc = main(["profiles", str(small_tracks), "--center", "160", "-24", "--inner-radius", "80",
+               "--grain-diameter", "12", "--y-max", "16", "-o", str(out), "--max-ep", "1e-300",
+               "--no-progress"])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "--max-ep" in line and "raise max_ep" in line, line
+    assert "linker" not in line
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("names", ["", ",", " , "])
+def test_fit_model_profile_naming_nothing_is_refused(tmp_path, capsys, names):
+    # ran the whole fit and wrote it with exit 0, no profile likelihood computed
+    rc = main(["fit-model", str(DEMO_PROFILES), "--height", "16", "-o",
+               str(tmp_path / "fm.json"), "--profile", names])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "--profile" in line and "names no parameter" in line, line
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["track", "calibrate"])
+def test_a_movie_of_complex_pixels_is_one_line(tmp_path, capsys, command):
+    # internal error: UFuncTypeError: Cannot cast ufunc 'subtract' output from complex128
+    import tifffile
+
+    from granshear.measure.synthetic import make_movie
+
+    m = make_movie(n_frames=5, v_wall=0.7, rng=np.random.default_rng(7))
+    movie = tmp_path / "c.tif"
+    tifffile.imwrite(movie, m.frames.astype(np.complex64), photometric="minisblack")
+    out = tmp_path / "o.json"
+    argv = (["track", str(movie), "--diameter", "12", "-o", str(tmp_path / "t.csv")]
+            if command == "track" else
+            ["calibrate", "light-offset", str(movie), str(movie), "--diameter", "12",
+             "-o", str(out)])
+    rc = main(argv)
+    line = _one_error_line(capsys)
+    assert rc == 2 and "complex64" in line and str(movie) in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.tif"]
+
+
+def test_parquet_profiles_are_fitted_and_reported(tmp_path, capsys):
+    # 'profiles -o p.parquet' wrote a table that fit, compare and report could not read:
+    # "profiles file 'p.parquet' is not a readable CSV table: 'utf-8' codec can't decode"
+    import pandas as pd
+
+    pq = tmp_path / "p.parquet"
+    pd.read_csv(DEMO_PROFILES).to_parquet(pq, index=False)
+    fits = {}
+    for src in (DEMO_PROFILES, pq):
+        out = tmp_path / f"fit_{src.suffix[1:]}.json"
+        assert main(["fit", str(src), "--height", "16", "-o", str(out)]) == 0
+        fits[src.suffix] = json.loads(out.read_text())
+    for k in ("delta", "y_w", "beta", "chi2"):
+        assert fits[".parquet"][k] == fits[".csv"][k]
+    assert main(["report", "--profiles", str(pq), "--fit", str(tmp_path / "fit_parquet.json"),
+                 "-o", str(tmp_path / "rep")]) == 0
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(b"PAR1 not really PAR1")
+    capsys.readouterr()
+    assert main(["fit", str(bad), "--height", "16", "-o", str(tmp_path / "b.json")]) == 2
+    line = _one_error_line(capsys)
+    assert "not a readable Parquet table" in line and str(bad) in line, line
+
+
+@pytest.mark.parametrize("force", [[], ["--force"]])
+@pytest.mark.parametrize("kind", ["loop", "dangling"])
+def test_an_output_that_is_a_broken_link_is_refused(tmp_path, capsys, force, kind):
+    # fit -o loop.json (a link in a loop) replaced the link with its table, exit 0 without
+    # --force: Path.exists() is False for a link loop
+    out, other = tmp_path / "o.json", tmp_path / "other.json"
+    out.symlink_to(other.name if kind == "loop" else "missing/x.json")
+    if kind == "loop":
+        other.symlink_to(out.name)
+    rc = main(["fit", str(DEMO_PROFILES), "--height", "16", "-o", str(out), *force])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "symbolic link" in line and str(out) in line, line
+    assert out.is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["o.json"] + (["other.json"] if kind == "loop" else []))
+
+
+def test_report_interrupted_between_files_leaves_no_half_report(tmp_path, capsys, demo_fit,
+                                                                monkeypatch):
+    # Ctrl-C after the second figure left fig2 and fig3 with their sidecars and no
+    # report.html, while the CLI said "nothing was left at the output paths"
+    import granshear.report as report
+
+    real, calls = report.write_sidecar, []
+
+    def interrupted(*a, **k):
+        calls.append(a)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(report, "write_sidecar", interrupted)
+    for rep in (tmp_path / "new", tmp_path / "empty"):
+        if rep.name == "empty":
+            rep.mkdir()
+        calls.clear()
+        rc = main(["report", "--profiles", str(DEMO_PROFILES), "--fit", str(demo_fit),
+                   "-o", str(rep)])
+        assert rc == 130 and "nothing was left" in capsys.readouterr().err
+        assert len(calls) == 3
+        assert (not rep.exists()) if rep.name == "new" else list(rep.iterdir()) == []

@@ -27,7 +27,7 @@ def register(sub):
     p.add_argument("--inner-radius", type=float, default=None, help="annular cell radius (d)")
     p.add_argument("--free-amplitude", action="store_true",
                    help="fit the fluctuation scale separately (anisotropic deltaV)")
-    p.add_argument("--profile", default="", metavar="NAMES",
+    p.add_argument("--profile", metavar="NAMES",
                    help="comma-separated parameters (delta,ell,beta; eps0, amplitude when "
                    "fitted) whose profile-likelihood interval (others refitted, "
                    "delta chi2 = 1, 5 points over +-2 stderr) is added to the JSON under "
@@ -39,7 +39,11 @@ def register(sub):
 
 def _run(args):
     # once each: '--profile delta,delta' ran the same profile likelihood twice
-    names = list(dict.fromkeys(n.strip() for n in args.profile.split(",") if n.strip()))
+    names = list(dict.fromkeys(n.strip() for n in (args.profile or "").split(",") if n.strip()))
+    if args.profile is not None and not names:  # '--profile ""' ran the fit with no profile
+        raise InvalidParameterError(f"--profile {args.profile!r} names no parameter; give some "
+                                    f"of {', '.join(PROFILED)} (comma-separated), or leave "
+                                    "--profile out")
     bad = [n for n in names if n not in PROFILED]
     if bad:
         raise InvalidParameterError(f"--profile: unknown parameter(s) {bad}; choose from "

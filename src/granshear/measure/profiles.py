@@ -830,10 +830,13 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
     R, geometry, smx, smy, sr, n_bins = pl.R, pl.geometry, pl.smx, pl.smy, pl.sr, pl.n_bins
     noise_info, noise_const, acc_ep = pl.noise_info, pl.noise_const, pl.acc_ep
     use_lags, coarse, n_fc, inside_error = pl.use_lags, pl.coarse, pl.n_fc, pl.inside_error
-    if n_valid == 0:
-        msg = ("tracks contain no step between consecutive frames of the same particle; "
-               "check that 'particle' links grains across frames (run the linker)")
+    if n_valid == 0 and n_ep:  # not a linking fault: the bound left every step out
+        msg = (f"all {n_ep} step(s) have an end whose ep (the locator's error) exceeds max_ep "
+               f"(--max-ep) = {max_ep:g} d or is not finite: none is left for the profiles; "
+               f"raise max_ep (the default is {MAX_EP:g} d; inf keeps every step)")
         raise InputDataError(msg)
+    if n_valid == 0:
+        raise InputDataError(_NO_STEP)
     if n_inside > 0.5 * n_valid:
         raise inside_error(n_inside, n_valid)
     if n_gap:

@@ -93,6 +93,11 @@ class Movie:
                    f"{frame.shape[0]} px, frame 0 {shape[1]}x{shape[0]} px: every frame of a "
                    "movie must have one size (crop or remove the odd frames)")
             raise InputDataError(msg)
+        if not (np.issubdtype(frame.dtype, np.number) or frame.dtype == bool) or np.issubdtype(
+                frame.dtype, np.complexfloating):  # complex pixels were an internal error
+            msg = (f"movie {str(self.path)!r} has {frame.dtype} pixels; give a movie of real "
+                   "intensities (integer or floating-point grey levels)")
+            raise InputDataError(msg)
         if np.issubdtype(frame.dtype, np.floating) and not np.isfinite(frame.sum()):
             bad = int(np.count_nonzero(~np.isfinite(frame)))
             if bad:
