@@ -368,3 +368,21 @@ def test_report_interrupted_between_files_leaves_no_half_report(tmp_path, capsys
         assert rc == 130 and "nothing was left" in capsys.readouterr().err
         assert len(calls) == 3
         assert (not rep.exists()) if rep.name == "new" else list(rep.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv", [
+    ["calibrate", "light-offset", "a.tif", "b.tif", "--diameter", "12", "-o", "l.json"],
+    ["profiles", "t.csv", "--grain-diameter", "12", "-o", "p.csv"],
+    ["demo", "--out", "d", "--frames", "20"],
+    ["dem", "render", "run", "-o", "m.tif"],
+    ["dem", "run", "run"],
+    ["dem", "gravity", "run"],
+], ids=lambda a: " ".join(a[:2]))
+@pytest.mark.parametrize("seed", ["-1"])  # (a seed it takes would start the run: LAMMPS)
+def test_a_seed_outside_the_generators_range_is_named(tmp_path, capsys, monkeypatch, argv, seed):
+    # --seed -1: "internal error: ValueError: expected non-negative integer" in every one
+    monkeypatch.chdir(tmp_path)
+    rc = main([*argv, "--seed", seed])
+    line = _one_error_line(capsys)
+    assert rc == 2 and "--seed" in line and "internal error" not in line, line
+    assert list(tmp_path.iterdir()) == []

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import sys
 
+from ._text import seed_int
+
 __all__ = ["register"]
 
 
@@ -53,7 +55,7 @@ def register(sub):
                    "(default fit)")
     c.add_argument("--n-boot", type=int, default=200,
                    help="bootstrap replicates over grains (default 200)")
-    c.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    c.add_argument("--seed", type=seed_int, default=0, help="bootstrap seed (default 0)")
     c.add_argument("--force", action="store_true", help="overwrite an existing output")
     c.set_defaults(func=_light_offset)
 

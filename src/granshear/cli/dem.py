@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from ._text import plain, positive_float
+from ._text import plain, positive_float, seed_int
 
 import argparse
 import sys
@@ -35,7 +35,7 @@ _CONFIG_FLAGS = (
     ("--max-segments", "max_segments", int, "equilibration segments at most"),
     ("--sample-time", "sample_time", float, "wall time-series interval (tau)"),
     ("--frames", "frames", int, "per-atom frames dumped in production"),
-    ("--seed", "seed", int, "random seed (packing and LAMMPS)"),
+    ("--seed", "seed", seed_int, "random seed (packing and LAMMPS)"),
     ("--geometry", "geometry", str, "'planar' or 'annular' (constant volume only)"),
     ("--inner-radius", "inner_radius", float, "annular: radius of the rotating cylinder (d)"),
 )
@@ -166,7 +166,7 @@ def register(sub):
             ("--read-noise", "read_noise", float, "read noise, fraction of peak"),
             ("--supersample", "supersample", int, "sub-pixels per pixel side"),
             ("--bits", "bits", int, "8 or 12"),
-            ("--seed", "seed", int, "seed of the camera noise"),
+            ("--seed", "seed", seed_int, "seed of the camera noise"),
             ("--light-azimuth", "light_azimuth", float, "turn the light by this many "
              "degrees about the camera's axis (180: the opposite side, for the still pair "
              "of 'granshear calibrate light-offset'); in [-360, 360]")):
@@ -338,7 +338,7 @@ _GRAVITY_FLAGS = (
     ("--min-segments", "min_segments", int, "shear segments at least"),
     ("--max-segments", "max_segments", int, "shear segments at most"),
     ("--frames", "frames", int, "per-atom frames dumped in production"),
-    ("--seed", "seed", int, "random seed (packing and LAMMPS)"),
+    ("--seed", "seed", seed_int, "random seed (packing and LAMMPS)"),
 )
 
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..errors import GranshearError, InvalidParameterError, OutputExistsError
 from ..io import check_output
+from ._text import seed_int
 
 __all__ = ["register", "run_demo", "PAPER"]
 
@@ -45,7 +46,7 @@ def register(sub):
     p.add_argument("--out", default="granshear-demo",
                    help="output folder (default ./granshear-demo)")
     p.add_argument("--frames", type=int, default=400, help="frames of the synthetic movie")
-    p.add_argument("--seed", type=int, default=2001,
+    p.add_argument("--seed", type=seed_int, default=2001,
                    help="random seed of the synthetic movie (default 2001)")
     p.add_argument("--force", action="store_true", help="reuse a non-empty output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")

@@ -24,6 +24,7 @@ from ..io import (atomic_output, check_csv_complete, check_output, sidecar_path,
                   written_together)
 from ..measure.experiment import load_experiment
 from ..measure.profiles import MAX_EP, NOISE_SOURCES, compute_profiles
+from ._text import seed_int
 
 __all__ = ["register", "read_table", "write_table", "numeric_column"]
 
@@ -372,7 +373,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    "needs the centre, and the calibration's grain diameter within 10 %% of "
                    "--grain-diameter")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     g = p.add_argument_group(
         "long track tables",
