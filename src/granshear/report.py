@@ -176,8 +176,8 @@ def _check_belongs(doc: Mapping[str, Any], prof) -> None:
         which = f"{'v' if worst < n else 'dv'} at y = {prof.y[worst % n]:g} d"
         msg = (f"fit.json does not belong to these profiles: at its delta, y_w, beta, U, A they "
                f"give chi2 = {chi2:.6g}, fit.json says {said!r} (residual of {which}: "
-               f"{r[worst]:+.4g}, fit.json {stored[worst]:+.4g}); was it edited or fitted to "
-               "other profiles? Fit the profiles again")
+               f"{r[worst]:+.4g}, fit.json {stored[worst]:+.4g}); was it edited, fitted to other "
+               "profiles or written by an older granshear? Fit the profiles again")
         raise InputDataError(msg)
 
 
