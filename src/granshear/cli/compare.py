@@ -30,7 +30,8 @@ def register(sub) -> None:
         "compare", help="fit the paper's model, mu(I), nonlocal fluidity and kinetic theory "
         "to the same profiles and rank them", description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("profiles", help="profiles CSV (columns y, v, dv_perp, dv_par, *_err)")
+    p.add_argument("profiles", help="profiles table, CSV or Parquet (columns y, v, dv_perp, "
+                   "dv_par, *_err)")
     p.add_argument("--height", type=float, required=True, help="gap in grain diameters")
     p.add_argument("--inner-radius", type=float, default=None,
                    help="radius of the moving inner cylinder in d (default: planar cell)")

@@ -53,7 +53,8 @@ def register(sub) -> None:
     f = sub.add_parser(
         "fit", help="fit the two-region model and the fluctuation/shear-rate scaling",
         description=_FIT_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    f.add_argument("profiles", help="profiles CSV (columns y, v, dv_perp, dv_par, *_err)")
+    f.add_argument("profiles", help="profiles table, CSV or Parquet (columns y, v, dv_perp, "
+                   "dv_par, *_err)")
     f.add_argument("--height", type=float, required=True,
                    help="gap between the moving and the resting wall, in grain diameters")
     f.add_argument("--fluctuation", choices=("perp", "par"), default="perp",
@@ -75,7 +76,8 @@ def register(sub) -> None:
     r = sub.add_parser(
         "report", help="HTML report with the figures of the fit and the model flow curve",
         description=_REPORT_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    r.add_argument("--profiles", required=True, help="profiles CSV used for the fit")
+    r.add_argument("--profiles", required=True,
+                   help="profiles table (CSV or Parquet) used for the fit")
     r.add_argument("--fit", required=True, metavar="FIT.json", help="output of granshear fit")
     r.add_argument("--closure", metavar="FILE.toml",
                    help="closure coefficients for the flow curve (keys at top level or under "
