@@ -13,7 +13,16 @@
   docs/validation);
 
 each with its JSON sidecar.  All outputs are checked before anything is drawn
-and written atomically; existing files are refused unless ``force=True``.
+and written atomically; existing files are refused unless ``force=True``.  Every figure
+is rendered before the first file is written, and the files are written as one result
+(an interrupted report leaves none of them).
+
+A fit document is drawn only with the profiles it fits: its standardized residuals and
+``chi2``, recomputed at its ``delta``, ``y_w``, ``beta``, ``U``, ``A`` on the prepared
+bins with its own weights (which must be the table's errors, or one estimated constant),
+must agree with the ones it records to ``RESIDUAL_TOLERANCE`` (0.01) standard errors;
+otherwise :class:`~granshear.errors.InputDataError`.  On genuine fits the two agree
+exactly (JSON keeps every digit); an edit of a parameter by 0.03 of its error is refused.
 """
 
 from __future__ import annotations
