@@ -340,7 +340,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="localization noise: per-bin lag dependence of the displacement "
                    "variance (lag), one lag estimate for all bins (pooled), trackpy's ep, auto "
                    "(the default: lag where determined, else ep; the smallest errors of the "
-                   "candidates on rendered DEM movies, docs/validation.md Sec. 10 (d)), or "
+                   "candidates on rendered DEM movies, docs/validation.md Sec. 10 (d); with "
+                   "track --refine occlusion, ep is as good or better on long movies, Sec. 10 "
+                   "(k)), or "
                    "uncorrelated (as auto, and lag only where the steps two frames apart are "
                    "uncorrelated)")
     p.add_argument("--static-error", type=float, metavar="SIGMA",

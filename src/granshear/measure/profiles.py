@@ -514,8 +514,15 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         a few frames (caged rattling, an Ornstein-Uhlenbeck position with lag-one
         correlation ``rho``) adds ``2 s^2 (1 - rho)^3`` to it (``s^2`` the rattling
         variance): on noise-free synthetic tracks with short caging this takes
-        1-26 % off ``dv_perp``.  A warning says so when the linear and quadratic
-        extrapolations disagree; with a trustworthy ``ep`` or a known
+        1-26 % off ``dv_perp``.  On rendered DEM movies at 0.1-2 tau the bias has the
+        other sign: the true steps across the flow persist over about one interval
+        (``C1`` = +0.2 to +0.36 of their variance, ``C2`` about 0), so the estimate is
+        short by 0.45-0.64 of the step variance, and in the slow bins of a long movie,
+        where it is precise and ``"auto"`` uses it, the fluctuations come out 24-29 %
+        high when ``ep`` follows the noise (``refine="occlusion"``); with ``refine="fit"``,
+        whose ``ep`` misses the partly hidden grains' noise, ``"auto"`` is the better one
+        (docs/validation.md Sec. 10 (k)).  A warning says so when the linear and
+        quadratic extrapolations disagree; with a trustworthy ``ep`` or a known
         ``static_error``, pass it.
     n_boot : int
         Bootstrap replicates (>= 20).
