@@ -43,7 +43,8 @@ mean-velocity exclusion above does not put it out there.  Otherwise the defaults
 Nothing is retuned after H6, H7 are seen.
 
     python benchmarks/camera_pipeline_rule2.py OUT_DIR                 # rank the known movies
-    python benchmarks/camera_pipeline_rule2.py --confirm OUT_DIR LABEL:MOVIE:FIT:OCCL:STRIDE:AUTO ...
+    python benchmarks/camera_pipeline_rule2.py --confirm OUT_DIR \
+        LABEL:MOVIE:FIT:OCCL:STRIDE:AUTO ...
 """
 
 from __future__ import annotations
