@@ -71,6 +71,25 @@ def _v_bad(t):
     return set(zip(c.loc[bad, "movie"], c.loc[bad, "stride"], c.loc[bad, "y"]))
 
 
+def _auto_refines():
+    """Per known movie, the refinement the committed S rule chose (the first rule's files)."""
+    out = {}
+    for name in ("camera_pipeline_rule.decision.json",
+                 "camera_pipeline_rule_confirm.decision.json"):
+        for m in json.loads((VAL / name).read_text())["movies"]:
+            out[m["movie"]] = m["auto_refine"]
+    return out
+
+
+def with_auto(tab, auto):
+    """The stored tables hold the fit and occlusion rows; ``auto`` refine is, per movie,
+    the rows of the refinement it chose."""
+    tab = tab[tab.refine != "auto"]
+    rows = [tab[(tab.movie == m) & (tab.refine == r)].assign(refine="auto")
+            for m, r in auto.items()]
+    return pd.concat([tab, *rows], ignore_index=True)
+
+
 def score(tab, demo=None):
     """Per candidate: E, mean, the mean-velocity bins beyond target, exclusions, rank."""
     cur = tab[(tab.refine == CURRENT[0]) & (tab.noise == CURRENT[1])]
@@ -108,6 +127,7 @@ def main(out_dir):
     out_dir.mkdir(parents=True, exist_ok=True)
     tab = pd.concat([pd.read_csv(VAL / "camera_pipeline_rule.csv"),
                      pd.read_csv(VAL / "camera_pipeline_rule_confirm.csv")], ignore_index=True)
+    tab = with_auto(tab, _auto_refines())
     demo = json.loads((VAL / "camera_pipeline_rule.demo.json").read_text())
     s = score(tab, demo)
     s.to_csv(out_dir / "pipeline_rule2_summary.csv", index=False, float_format="%.4g")
@@ -124,7 +144,7 @@ def confirm(out_dir, *specs):
     for spec in specs:
         label, movie, fit, occ, stride, auto = spec.split(":")
         t, info = movie_rows(label, movie, fit, occ, (int(stride),), auto)
-        tabs.append(t)
+        tabs.append(with_auto(t, {label: info["auto_refine"]}))
         infos.append(info)
     tab = pd.concat(tabs, ignore_index=True)
     tab.to_csv(out_dir / "confirm2.csv", index=False, float_format="%.5g")
