@@ -386,3 +386,24 @@ def test_a_seed_outside_the_generators_range_is_named(tmp_path, capsys, monkeypa
     line = _one_error_line(capsys)
     assert rc == 2 and "--seed" in line and "internal error" not in line, line
     assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------ lead: dem render leftovers
+@pytest.mark.parametrize("flag", ["--exposure", "--blur", "--photons", "--depth"])
+def test_dem_render_nan_is_not_a_number(tmp_path, capsys, flag):
+    """``dem render RUN --exposure nan`` said "must be at most 1e+06 tau, got nan"."""
+    out = tmp_path / "m.tif"
+    assert main(["dem", "render", str(tmp_path), "-o", str(out), flag, "nan"]) == 2
+    line = _one_error_line(capsys)
+    assert flag in line and "must be a number" in line
+    assert not out.exists()
+
+
+def test_dem_render_run_folder_that_is_a_link_loop_is_named_so(tmp_path, capsys):
+    """A run folder that is a symbolic-link loop was reported as "does not exist"."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    assert main(["dem", "render", str(a), "-o", str(tmp_path / "m.tif")]) == 2
+    line = _one_error_line(capsys)
+    assert "symbolic link that cannot be followed" in line and str(a) in line

@@ -210,7 +210,10 @@ class Camera:
                 ("exposure", 1e6, "tau"),
                 ("thickness", 1e6, "d"),
                 ("depth", 1e6, "d")):
-            if not getattr(self, name) <= top:
+            v = getattr(self, name)
+            if isinstance(v, float) and math.isnan(v):
+                bad(name, "must be a number")
+            if not v <= top:
                 bad(name, f"must be at most {top:g} {why}")
         if int(self.stride) < 1:
             bad("stride", "must be a positive number of dump frames")
@@ -296,7 +299,9 @@ def _run_files(run_dir: Path) -> _Run:
     work = run_dir / "lammps"
     sp = work / "state.json"
     if not run_dir.is_dir():
-        what = "is a file" if run_dir.exists() else "does not exist"
+        what = ("is a file" if run_dir.exists() else
+                "is a symbolic link that cannot be followed (a loop or a missing target)"
+                if run_dir.is_symlink() else "does not exist")
         msg = (f"run folder {str(run_dir)!r} {what}; give the folder of a finished "
                "'granshear dem run' or 'granshear dem gravity' (it holds lammps/state.json)")
         raise InputDataError(msg)
