@@ -84,6 +84,9 @@ class LocateParameters:
     #: ``refine="occlusion"``: the occluding disc (px) measured from the sample frames
     refine_occluder_radius: float | None = None
     refine_edge_width: float | None = None
+    #: ``walls`` given: the walls' grains found in the sample frames and left out
+    #: (:func:`granshear.measure.walls.wall_features`' info; None without ``walls``)
+    wall_features: dict | None = None
 
     def trackpy_kwargs(self) -> dict:
         return {"diameter": self.diameter, "separation": self.separation,
@@ -139,10 +142,15 @@ def _otsu(values: np.ndarray, nbins: int = 128) -> float:
     return float(edges[int(np.argmax(between[:-1])) + 1])
 
 
-def _noise_sigma(frame) -> float:
-    """Pixel noise RMS from the median absolute difference of horizontal neighbours."""
+def _noise_sigma(frame, keep=None) -> float:
+    """Pixel noise RMS from the median absolute difference of horizontal neighbours
+    (only pairs of pixels both ``keep``, a boolean image, when given)."""
     a = np.asarray(frame, dtype=float)
-    return float(1.4826 * np.median(np.abs(np.diff(a, axis=1))) / math.sqrt(2))
+    d = np.abs(np.diff(a, axis=1))
+    if keep is not None:
+        k = np.asarray(keep, bool)
+        d = d[k[:, 1:] & k[:, :-1]]
+    return float(1.4826 * np.median(d) / math.sqrt(2))
 
 
 def _mid_fraction(x, y) -> float:
@@ -151,8 +159,10 @@ def _mid_fraction(x, y) -> float:
     return float(((frac >= 0.25) & (frac < 0.75)).mean() / 0.5) if frac.size else float("nan")
 
 
-def _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold, minmass, D):
-    """minmass (derived unless given), how, and the pixel locking of the grains above it."""
+def _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold, minmass, D,
+                         wall_of=None):
+    """minmass (derived unless given), how, and the pixel locking of the grains above it
+    (``wall_of(x, y)``: True for the walls' grains, left out of both)."""
     import trackpy
 
     cands = []
@@ -168,6 +178,8 @@ def _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold, minma
     c = pd.concat(cands, ignore_index=True) if cands else pd.DataFrame(
         {"x": [], "y": [], "mass": []})
     c = c[c["mass"] > 0]
+    if wall_of is not None and len(c):
+        c = c[~wall_of(c["x"].to_numpy(), c["y"].to_numpy())]
     if minmass is not None:
         mm, method = float(minmass), "given"
     else:
@@ -197,7 +209,8 @@ def sample_frames(movie) -> list:
 def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
                               minmass=None, noise_size=None, smoothing_size=None,
                               threshold=None, percentile: float = 64.0,
-                              refine: str = "fit") -> LocateParameters:
+                              refine: str = "fit", walls: dict | None = None
+                              ) -> LocateParameters:
     """Derive trackpy's locate parameters from the grain diameter and a few frames.
 
     Parameters
@@ -236,6 +249,25 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     frames and refits every grain with its neighbours' spots subtracted
     (``"subtract"``: centroid of the neighbour-subtracted image; ``"none"``:
     trackpy's centroids).
+
+    ``walls`` (``{"center": (cx, cy), "inner_radius": R, "grain_diameter": d,
+    "gap": g or None}``, px and d): the cell geometry, when known.  A camera
+    filming a cell sees the rough walls' glued grains, and every quantity above
+    would otherwise be measured partly on them (on a rendered DEM movie with the
+    walls in view the template's window, chosen about the median feature, held
+    the inner wall's ring: 38 of its 85 grains).  The walls' grains are found
+    among the sample frames' features by the empty band between them and the
+    flow (:func:`granshear.measure.walls.wall_features`, the margin of
+    ``granshear profiles --wall-margin auto``; the outer wall only with ``gap``);
+    when there are any, the pixel noise is measured again off their band (the
+    pixels closer to a wall's line than the band's end plus half a grain,
+    :func:`granshear.measure.walls.wall_band_pixels`), the threshold follows it, and ``minmass``,
+    the sub-pixel fraction and the spot template (:func:`.refine.estimate_template`
+    ``walls``: its window, and its least squares off the band and half a grain
+    image about each wall feature) leave them out (the trackpy
+    diameter is the one chosen on all features).  Without wall grains in the picture nothing is
+    marked and every value is the one measured without ``walls``.  What was
+    found is in ``wall_features``.
     """
     D = require_positive(diameter, "diameter", "give the grain image diameter in px")
     if D < 4:
@@ -246,6 +278,7 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     ns = 1.0 if noise_size is None else require_positive(noise_size, "noise_size")
     ss = _odd(D, floor=False) if smoothing_size is None else int(smoothing_size)
     sample_frames = [np.asarray(f) for f in sample_frames]
+    threshold_given = threshold
     sigma = float(np.median([_noise_sigma(f) for f in sample_frames])) if sample_frames \
         else None
     if threshold is None and sigma is not None:
@@ -261,20 +294,78 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         d_method = (f"raised from {tp_d} to {tp_d + 2}: pixel locking "
                     f"(subpixel mid fraction {mid:.2f} < 0.7)")
         tp_d += 2
+    wall_info, wall_of, wall_pixels = None, None, None
+    if walls is not None:
+        wall_info, wall_of, wall_pixels = _sample_walls(
+            sample_frames, walls, {"diameter": tp_d, "separation": sep, "minmass": mm,
+                                   "noise_size": ns, "smoothing_size": ss,
+                                   "percentile": percentile, "threshold": threshold})
+        if wall_info["n_wall"]:
+            wall_info["noise_sigma_with_walls"] = sigma
+            wall_info.pop("_xy")
+            sigma = float(np.median([_noise_sigma(f, ~wall_pixels(f.shape))
+                                     for f in sample_frames]))
+            if threshold_given is None:
+                threshold = 0.5 * sigma if sigma > 0 else None
+            mm, method, mid = _minmass_and_locking(sample_frames, tp_d, sep, ns, ss,
+                                                   percentile, threshold, minmass, D,
+                                                   wall_of=wall_of)
+        else:
+            wall_info.pop("_xy")
+            wall_of = wall_pixels = None
     minmass = mm
-    ref = _refine_fields(refine, sample_frames, tp_d, sep, mm, ns, ss, percentile, threshold, D)
+    ref = _refine_fields(refine, sample_frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
+                         wall_of=wall_of, wall_pixels=wall_pixels)
     return LocateParameters(grain_image_diameter=D, diameter=tp_d, separation=float(sep),
                             minmass=float(minmass), noise_size=float(ns),
                             smoothing_size=int(ss), percentile=float(percentile),
                             threshold=None if threshold is None else float(threshold),
                             minmass_method=method, noise_sigma=sigma,
                             diameter_method=d_method, subpixel_mid_fraction=mid,
-                            engine=fastest_engine(), **ref)
+                            engine=fastest_engine(), wall_features=wall_info, **ref)
 
 
-def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold, D) -> dict:
+def _sample_walls(frames, walls, kw):
+    """The walls' grains among the sample frames' features: the margins (with each
+    frame's wall positions under ``"_xy"``), a rule ``wall_of(x, y)`` marking any
+    position with the same margins and ``wall_pixels(shape)``, their band's pixels
+    (both None when no feature was located)."""
+    from .walls import wall_band_pixels, wall_features
+
+    if not isinstance(walls, dict) or not {"center", "inner_radius"} <= set(walls):
+        msg = ("walls must be a dict with the cell's 'center' (px), 'inner_radius' (px) "
+               "and optionally 'grain_diameter' (px) and 'gap' (d), got "
+               f"{walls!r}")
+        raise InvalidParameterError(msg)
+    geo = {"center": walls["center"], "inner_radius": walls["inner_radius"],
+           "grain_diameter": walls.get("grain_diameter") or kw["diameter"],
+           "gap": walls.get("gap")}
+    xy = []
+    for f in frames:
+        g = _locate_one(f, 0, kw)
+        xy.append(g[["x", "y"]].to_numpy(dtype=float))
+    allxy = np.concatenate(xy) if xy else np.empty((0, 2))
+    if allxy.shape[0] == 0:
+        return {"n_wall": 0, "_xy": []}, None, None
+    mask, info = wall_features(allxy[:, 0], allxy[:, 1], **geo)
+    cuts = np.cumsum([len(p) for p in xy])[:-1]
+    masks = np.split(mask, cuts)
+    info["_xy"] = [p[m] for p, m in zip(xy, masks)]
+
+    def wall_of(x, y):
+        return wall_features(x, y, **geo, margins=info)[0]
+
+    def wall_pixels(shape):
+        return wall_band_pixels(shape, info, **geo)
+
+    return info, wall_of, wall_pixels
+
+
+def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
+                   wall_of=None, wall_pixels=None) -> dict:
     """The spot template of the sample frames (support 1.5 grain images, the reach of
-    the bandpassed spot's negative ring), fitted within trackpy's mask radius."""
+    the bandpassed spot's negative ring), fitted within trackpy's mask radius
+    (``wall_of(x, y)``: the walls' grains, whose pixels it leaves out)."""
     from .refine import METHODS, estimate_template
 
     if refine == "none":
@@ -288,9 +379,12 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
     for f in frames:
         g = _locate_one(f, 0, kw)
         pos.append((g["x"].to_numpy(), g["y"].to_numpy()))
+    masks = None if wall_of is None else [wall_of(x, y) for x, y in pos]
     # unblurred (noise_size 0): white pixel noise, so the fit's covariance is its error
     tm = estimate_template(frames, pos, noise_size=0.0, smoothing_size=ss, radius=1.5 * D,
-                           fit_radius=0.5 * tp_d)
+                           fit_radius=0.5 * tp_d, walls=masks, wall_radius=0.5 * D,
+                           wall_pixels=None if wall_pixels is None else
+                           [wall_pixels(np.shape(f)) for f in frames])
     if refine == "occlusion":
         from .occlusion import estimate_occlusion_model
 

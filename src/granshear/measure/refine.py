@@ -218,26 +218,45 @@ def _unmodelled_peaks(R, x, y, amp_scale, min_dist, *, nsigma=5.0, rel=0.15):
     return ix[keep].astype(float), iy[keep].astype(float), R[iy[keep], ix[keep]]
 
 
-def _crop(frame, x, y, max_spots):
+def _crop(frame, x, y, max_spots, wall=None, banned=None):
     """A window of ``frame`` around the median grain holding about ``max_spots`` grains
-    (the template's least squares costs memory in proportion to the grains)."""
+    (the template's least squares costs memory in proportion to the grains).
+
+    ``wall`` (bool per grain): the walls' grains, which neither choose the window nor
+    count towards ``max_spots`` but stay in it (modelled spots).  Returns the window,
+    the grains' positions in it, their ``wall`` flags and the window of ``banned``
+    (a boolean image, or None).
+    """
     frame = np.asarray(frame)
-    if x.size <= max_spots:
-        return frame, x, y
+    wall = np.zeros(x.size, bool) if wall is None else np.asarray(wall, bool)
+    flow = ~wall
+    if flow.sum() <= max_spots:
+        return frame, x, y, wall, banned
     ny, nx = frame.shape
-    f = math.sqrt(max_spots / x.size)
+    f = math.sqrt(max_spots / flow.sum())
     hy, hx = max(8, int(f * ny / 2)), max(8, int(f * nx / 2))
-    cy = int(np.clip(np.median(y), hy, ny - hy))
-    cx = int(np.clip(np.median(x), hx, nx - hx))
+    cy = int(np.clip(np.median(y[flow]), hy, ny - hy))
+    cx = int(np.clip(np.median(x[flow]), hx, nx - hx))
     y0, x0 = max(cy - hy, 0), max(cx - hx, 0)
     sub = frame[y0:cy + hy, x0:cx + hx]
     keep = (x >= x0) & (x < x0 + sub.shape[1]) & (y >= y0) & (y < y0 + sub.shape[0])
-    return sub, x[keep] - x0, y[keep] - y0
+    ban = None if banned is None else np.asarray(banned, bool)[y0:cy + hy, x0:cx + hx]
+    return sub, x[keep] - x0, y[keep] - y0, wall[keep], ban
+
+
+def _near(shape, x, y, radius):
+    """Flat indices of the pixels within ``radius`` px of any of the points."""
+    if x.size == 0:
+        return np.empty(0, np.int64)
+    w = _Windows(np.asarray(x, float), np.asarray(y, float), shape, radius)
+    return np.unique(w.pix)
 
 
 def estimate_template(frames, positions, *, noise_size: float, smoothing_size: int,
                       radius: float, step: float = 0.5, n_iter: int = 3,
-                      max_spots: int = 120, fit_radius: float | None = None) -> SpotTemplate:
+                      max_spots: int = 120, fit_radius: float | None = None,
+                      walls=None, wall_radius: float | None = None,
+                      wall_pixels=None) -> SpotTemplate:
     """Measure the radial spot profile of a movie by least squares.
 
     Parameters
@@ -263,6 +282,20 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
         this radius) with each new profile before the next alternation: trackpy's
         positions are pushed away from touching neighbours, and a profile fitted at
         them is wrong in the overlap.
+    walls : sequence of bool arrays, optional
+        Per frame, True for the positions that are the walls' grains
+        (:func:`granshear.measure.walls.wall_features`).  They stay in the model
+        (their amplitudes are fitted, so their light is taken off their
+        neighbours') but do not choose the window, and the pixels within
+        ``wall_radius`` of them are left out of the profile's least squares: a
+        glued, packed ring is not the flowing grains' spot.
+    wall_radius : float, optional
+        px; default ``radius / 3`` (half a grain image for the default support
+        of 1.5 grain images).
+    wall_pixels : sequence of boolean images, optional
+        Per frame, pixels also left out of the least squares (the walls' band,
+        :func:`granshear.measure.walls.wall_band_pixels`: a wall grain the locator
+        missed leaves its light there, beyond ``wall_radius`` of every located one).
 
     Notes
     -----
@@ -280,13 +313,42 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
         msg = f"radius must exceed 2 step > 0 px, got radius={radius!r}, step={step!r}"
         raise InvalidParameterError(msg)
     K = int(math.floor(radius / step)) + 1
-    crops = [_crop(f, np.asarray(x, float), np.asarray(y, float), int(max_spots))
-             for f, (x, y) in zip(frames, positions)]
+    if walls is None:
+        walls = [None] * len(positions)
+    elif len(walls) != len(positions):
+        msg = (f"walls must give one mask per frame ({len(positions)}), got "
+               f"{len(walls)}")
+        raise InvalidParameterError(msg)
+    wr = radius / 3.0 if wall_radius is None else float(wall_radius)
+    if not (math.isfinite(wr) and wr >= 0):
+        msg = f"wall_radius must be a distance >= 0 px, got {wall_radius!r}"
+        raise InvalidParameterError(msg)
+    if wall_pixels is None:
+        wall_pixels = [None] * len(positions)
+    elif len(wall_pixels) != len(positions):
+        msg = (f"wall_pixels must give one image per frame ({len(positions)}), got "
+               f"{len(wall_pixels)}")
+        raise InvalidParameterError(msg)
+    crops = []
+    for f, (x, y), wm, wp in zip(frames, positions, walls, wall_pixels):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if wm is not None and np.shape(wm) != x.shape:
+            msg = f"walls: a mask of shape {np.shape(wm)} for {x.size} positions"
+            raise InvalidParameterError(msg)
+        if wp is not None and np.shape(wp) != np.shape(f):
+            msg = f"wall_pixels: an image of shape {np.shape(wp)} for a frame {np.shape(f)}"
+            raise InvalidParameterError(msg)
+        crops.append(_crop(f, x, y, int(max_spots), wm, wp))
     images = [linear_bandpass(c[0], noise_size, smoothing_size) for c in crops]
     pos = [(c[1], c[2]) for c in crops]
+    # the pixels of the walls' grains, left out of the profile's least squares
+    banned = [_near(c[0].shape, c[1][c[3]], c[2][c[3]], wr) for c in crops]
+    banned = [b if c[4] is None else np.union1d(b, np.flatnonzero(c[4]))
+              for b, c in zip(banned, crops)]
     raw = [c[0] for c in crops] if fit_radius is not None else None
+    n_flow = sum(int((~c[3]).sum()) for c in crops)
     del crops
-    if sum(p[0].size for p in pos) < 10:
+    if n_flow < 10:
         msg = "fewer than 10 located grains in the sample frames: cannot measure the spot"
         raise InputDataError(msg)
     tmpl = SpotTemplate(step, tuple(np.exp(-0.5 * (np.arange(K) * step / (0.25 * radius)) ** 2)))
@@ -295,7 +357,7 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
     for it in range(n_iter):
         AtA = np.zeros((K + 1, K + 1))
         Atb = np.zeros(K + 1)
-        for B, (x, y), a in zip(images, pos, amps):
+        for B, (x, y), a, ban in zip(images, pos, amps, banned):
             w = _Windows(x, y, B.shape, tmpl.radius)
             # light near the window's border may come from grains beyond it, which no
             # located spot models: those pixels would widen the profile's tail
@@ -303,6 +365,8 @@ def estimate_template(frames, positions, *, noise_size: float, smoothing_size: i
             m = min(tmpl.radius, 0.25 * min(ny, nx))
             py, px = np.divmod(w.pix, nx)
             inner = (px >= m) & (px < nx - m) & (py >= m) & (py < ny - m)
+            if ban.size:
+                inner &= ~np.isin(w.pix, ban)
             w.spot, w.pix, w.dx, w.dy, w.r = (v[inner] for v in (w.spot, w.pix, w.dx, w.dy,
                                                                    w.r))
             order = np.argsort(w.pix, kind="stable")

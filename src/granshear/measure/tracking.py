@@ -404,7 +404,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                 progress: bool = True, workers: int | None = None,
                 scheduler: str | None = None, chunk_frames: int = 100, checkpoint=None,
                 resume: bool = False, refine: str = "fit",
-                outlier_threshold=OUTLIER_THRESHOLD, lean: bool = False) -> TrackResult:
+                outlier_threshold=OUTLIER_THRESHOLD, lean: bool = False,
+                gap: float | None = None) -> TrackResult:
     """Locate and link the grains of a movie (the convenience wrapper).
 
     Parameters
@@ -460,6 +461,12 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         by chunk.  ``link="plain"``: only what linking reads (``frame, x, y,
         mass, size``), ``particle`` and ``_row`` are held; files as
         ``(first, end, chunk file)``.
+    gap : float, optional
+        Distance between the walls' lines, grain diameters.  With ``center`` and
+        ``inner_radius`` given, the walls' grains in the picture are found in the
+        sample frames and left out of the locate parameters' self-measurement
+        (:func:`default_locate_parameters` ``walls``: the inner wall, and the
+        outer one with ``gap``); a movie without them gets the same parameters.
 
     Notes
     -----
@@ -488,6 +495,10 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         raise InvalidParameterError(msg)
     t0 = time.perf_counter()
     sample = sample_frames(movie)
+    walls = None if center is None or inner_radius is None else {
+        "center": tuple(float(c) for c in center), "inner_radius": float(inner_radius),
+        "grain_diameter": float(grain_diameter if grain_diameter is not None else diameter),
+        "gap": None if gap is None else float(gap)}
     auto = None
     if refine == "auto":
         auto = choose_refine_for_movie(
@@ -500,7 +511,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     else:
         lp = default_locate_parameters(sample, diameter, separation=separation,
                                        minmass=minmass, noise_size=noise_size,
-                                       smoothing_size=smoothing_size, refine=refine)
+                                       smoothing_size=smoothing_size, refine=refine,
+                                       walls=walls)
     del sample
     timing["locate_parameters"] = time.perf_counter() - t0
     D = float(grain_diameter) if grain_diameter is not None else lp.grain_image_diameter

@@ -17,7 +17,10 @@ the gap, with the density profile, so that a user can see whether it is empty.
 The margin is then given to the profile code
 (:func:`granshear.measure.profiles.compute_profiles` ``wall_margin``,
 ``granshear profiles --wall-margin``), which leaves out every step with an end
-within it of a wall.
+within it of a wall.  :func:`wall_features` applies the same gap to the located
+features of a few sample frames, so that the tracker measures its spot template,
+pixel noise and mass threshold on the flowing grains alone
+(:func:`granshear.measure.locate.default_locate_parameters` ``walls``).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 
 from ..errors import InvalidParameterError
 
-__all__ = ["near_walls", "wall_margins"]
+__all__ = ["near_walls", "wall_band_pixels", "wall_features", "wall_margins"]
 
 
 def wall_margins(x, y, *, center, inner_radius, grain_diameter, gap=None,
@@ -124,4 +127,94 @@ def near_walls(x, y, *, center, inner_radius, grain_diameter, margin, gap=None):
     out = yd < m
     if gap is not None:
         out |= yd > float(gap) - m
+    return out
+
+
+def wall_features(x, y, *, center, inner_radius, grain_diameter, gap=None,
+                  resolution: float = 0.05, search: float = 0.75, margins=None):
+    """Which features are the walls' grains: those on the wall's side of its empty band.
+
+    The band is that of :func:`wall_margins`, measured on these features
+    themselves, taken to its far end: the run of bins as empty as its emptiest,
+    from that bin on (a few sample frames leave several empty bins between the wall
+    grains' spread and the first flowing layer, and the first of them may lie
+    inside the spread).  A feature is a wall grain's when it lies closer to the
+    inner line than that (``y < margin``, either side of the line) or, with
+    ``gap``, to the outer line (``y > gap - margin``).  Without wall grains in the
+    picture the band runs from the line to the first flowing layer and nothing
+    is marked (no flowing grain, a hard sphere, has its centre on a wall's line).
+
+    Parameters
+    ----------
+    x, y : array_like
+        Feature positions, px (e.g. every feature of a few sample frames).
+    center, inner_radius, grain_diameter, gap, resolution, search
+        As :func:`wall_margins` (px; ``gap``, ``resolution``, ``search`` in d).
+    margins : dict, optional
+        The ``info`` of an earlier call: mark with its margins instead of measuring
+        them again (e.g. the candidate maxima, with the margins of the features).
+
+    Returns
+    -------
+    mask : ndarray of bool
+        True for a wall grain's feature, shape of ``x``.
+    info : dict
+        Per wall (``"inner"``, ``"outer"``) :func:`wall_margins`' values without the
+        profile and ``band_end_d`` (d from the line: the margin used here);
+        ``n_wall`` the features marked.
+    """
+    if margins is None:
+        m = wall_margins(x, y, center=center, inner_radius=inner_radius,
+                         grain_diameter=grain_diameter, gap=gap, resolution=resolution,
+                         search=search)
+        info = {}
+        for side in ("inner", "outer"):
+            if side in m:
+                w = m[side]
+                info[side] = {k: v for k, v in w.items() if k != "profile"}
+                info[side]["band_end_d"] = _band_end(w, search)
+        info["margin_d"] = m["margin_d"]
+    else:
+        info = {k: v for k, v in margins.items() if k != "n_wall"}
+    cx, cy = (float(c) for c in center)
+    yd = (np.hypot(np.asarray(x, float) - cx, np.asarray(y, float) - cy)
+          - float(inner_radius)) / float(grain_diameter)
+    mask = yd < info["inner"]["band_end_d"]
+    if gap is not None:
+        mask |= yd > float(gap) - info["outer"]["band_end_d"]
+    info["n_wall"] = int(np.count_nonzero(mask))
+    return mask, info
+
+
+def _band_end(wall, search):
+    """Far edge (d from the line) of the run of bins, from the emptiest one on, whose
+    counts equal its count, within ``search``."""
+    edges = np.asarray(wall["profile"]["edges_d"])
+    counts = np.asarray(wall["profile"]["counts"])
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    k = int(np.argmin(np.abs(centres - wall["margin_d"])))
+    while k + 1 < counts.size and centres[k + 1] < search and counts[k + 1] <= counts[k]:
+        k += 1
+    return float(edges[k + 1])
+
+
+def wall_band_pixels(shape, info, *, center, inner_radius, grain_diameter, gap=None,
+                     reach: float = 0.5) -> np.ndarray:
+    """Boolean image, True on the pixels of the walls' grains' band.
+
+    ``info`` is :func:`wall_features`' result: the wall grains' centres lie within
+    ``band_end_d`` of their line on either side, so their band is ``|y| < band_end_d +
+    reach`` (d; ``reach``, half a grain, the wall grain's image beyond its centre),
+    the outer one ``|y - gap| < band_end_d + reach``; the cell's inside and outside
+    beyond are not in it.  A wall whose band marked no feature has no band here.
+    """
+    ny, nx = (int(v) for v in shape)
+    cx, cy = (float(c) for c in center)
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    yd = (np.hypot(xx - cx, yy - cy) - float(inner_radius)) / float(grain_diameter)
+    out = np.zeros((ny, nx), bool)
+    if info["inner"].get("wall_band_features", 1):
+        out |= np.abs(yd) < info["inner"]["band_end_d"] + reach
+    if gap is not None and "outer" in info and info["outer"].get("wall_band_features", 1):
+        out |= np.abs(yd - float(gap)) < info["outer"]["band_end_d"] + reach
     return out
