@@ -142,3 +142,16 @@ def test_estimate_template_bad_wall_masks():
     with pytest.raises(InvalidParameterError, match="wall_radius"):
         estimate_template(f, pos, noise_size=0.0, smoothing_size=9, radius=12.0,
                           walls=[np.array([True, False])], wall_radius=-1.0)
+
+
+def test_occlusion_model_bad_wall_pixels():
+    from granshear.measure.occlusion import estimate_occlusion_model
+    from granshear.measure.refine import SpotTemplate
+
+    f = _frames(ring=False)[:1]
+    pos = [(np.array([40.0, 60.0]), np.array([40.0, 60.0]))]
+    start = SpotTemplate(0.5, tuple(np.linspace(1.0, 0.0, 13)))
+    with pytest.raises(InvalidParameterError, match="wall_pixels"):
+        estimate_occlusion_model(f, pos, diameter=D, noise_size=0.0, smoothing_size=9,
+                                 fit_radius=4.0, start=start,
+                                 wall_pixels=[np.zeros((3, 3), bool)])

@@ -380,17 +380,23 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
         g = _locate_one(f, 0, kw)
         pos.append((g["x"].to_numpy(), g["y"].to_numpy()))
     masks = None if wall_of is None else [wall_of(x, y) for x, y in pos]
+    bands = None if wall_pixels is None else [wall_pixels(np.shape(f)) for f in frames]
     # unblurred (noise_size 0): white pixel noise, so the fit's covariance is its error
     tm = estimate_template(frames, pos, noise_size=0.0, smoothing_size=ss, radius=1.5 * D,
                            fit_radius=0.5 * tp_d, walls=masks, wall_radius=0.5 * D,
-                           wall_pixels=None if wall_pixels is None else
-                           [wall_pixels(np.shape(f)) for f in frames])
+                           wall_pixels=bands)
     if refine == "occlusion":
         from .occlusion import estimate_occlusion_model
 
+        if masks is not None:
+            from .refine import _near
+
+            # the walls' band and the discs of their features, as for the template
+            for b, (x, y), m in zip(bands, pos, masks):
+                b.ravel()[_near(b.shape, x[m], y[m], 0.5 * D)] = True
         raw, R, w, _ = estimate_occlusion_model(frames, pos, diameter=D, noise_size=0.0,
                                                 smoothing_size=ss, fit_radius=0.5 * tp_d,
-                                                start=tm)
+                                                start=tm, wall_pixels=bands)
         return {"refine": refine, "refine_template": raw.values, "refine_step": raw.step,
                 "refine_fit_radius": 0.5 * tp_d, "refine_occluder_radius": float(R),
                 "refine_edge_width": float(w)}

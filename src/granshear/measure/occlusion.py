@@ -261,33 +261,40 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     return (*out, info)
 
 
-def _inner_ss(e, margin):
+def _inner_ss(e, margin, banned=None):
     ny, nx = e.shape
     mg = int(math.ceil(margin))
-    return float((e[mg:ny - mg, mg:nx - mg] ** 2).sum())
+    e2 = e[mg:ny - mg, mg:nx - mg] ** 2
+    if banned is not None:
+        e2 = e2[~banned[mg:ny - mg, mg:nx - mg]]
+    return float(e2.sum())
 
 
-def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size, R, w):
+def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size, R, w,
+                         banned=None):
     """Least-squares raw profile (knots ``k * step``, k < K) given the spots' positions,
     amplitudes and orders: the filtered image of each knot's hat function summed over
-    the spots is one column."""
+    the spots is one column (``banned``: per frame, pixels left out, or None)."""
     AtA = np.zeros((K, K))
     Atb = np.zeros(K)
     margin = step * K + 1.5 * smoothing_size
-    for f, s in zip(frames, states):
+    banned = [None] * len(frames) if banned is None else banned
+    for f, s, ban in zip(frames, states, banned):
         B = _filter(np.asarray(f, dtype=float), noise_size, smoothing_size)
         ny, nx = B.shape
         mg = int(math.ceil(min(margin, 0.25 * min(ny, nx))))
         inner = (slice(mg, ny - mg), slice(mg, nx - mg))
+        keep = slice(None) if ban is None else ~ban[inner].ravel()
         cols = []
         for k in range(K):
             hat = np.zeros(K + 1)
             hat[k] = 1.0
             img = _k.render(s["x"], s["y"], s["a"], step, hat, ny, nx, s["ptr"], s["idx"], R, w)
-            cols.append(_filter(img.reshape(ny, nx), noise_size, smoothing_size)[inner].ravel())
+            cols.append(_filter(img.reshape(ny, nx), noise_size,
+                                smoothing_size)[inner].ravel()[keep])
         A = np.stack(cols, axis=1)
         AtA += A.T @ A
-        Atb += A.T @ B[inner].ravel()
+        Atb += A.T @ B[inner].ravel()[keep]
     c = np.linalg.lstsq(AtA, Atb, rcond=None)[0]
     if not c[0] > 0:
         msg = "the measured raw spot profile is not bright at its centre: grains must be " \
@@ -298,7 +305,7 @@ def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size,
 
 def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: float,
                              smoothing_size: int, fit_radius: float, start: SpotTemplate,
-                             step: float = 0.5, n_iter: int = 2):
+                             step: float = 0.5, n_iter: int = 2, wall_pixels=None):
     """Measure a movie's raw spot profile and its grains' occluding disc.
 
     Parameters
@@ -321,6 +328,11 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
         Knot spacing of the raw profile (px).
     n_iter : int
         Alternations of positions/orders and profile at the chosen disc.
+    wall_pixels : sequence of boolean images, optional
+        Per frame, the pixels of the walls' grains (their band and discs,
+        :func:`granshear.measure.locate.default_locate_parameters` ``walls``): left
+        out of the profile's least squares and of the residual that chooses the
+        disc (the walls' grains stay in the model).
 
     Returns
     -------
@@ -338,6 +350,12 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
         raise InvalidParameterError(msg)
     frames = [np.asarray(f, dtype=float) for f in frames]
     pos = [(np.asarray(px, float), np.asarray(py, float)) for px, py in positions]
+    if wall_pixels is not None:
+        if len(wall_pixels) != len(frames) or any(
+                np.shape(b) != f.shape for b, f in zip(wall_pixels, frames)):
+            msg = "wall_pixels must give one boolean image per frame, of the frame's shape"
+            raise InvalidParameterError(msg)
+        wall_pixels = [np.asarray(b, bool) for b in wall_pixels]
     K = int(math.floor(0.75 * D / step)) + 1
     r = step * np.arange(K)
     t0 = np.clip(start(r), 0, None)
@@ -355,19 +373,21 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
     for n_sweeps in (1, 4):  # first the spots alone (one sweep: no order), then hidden
         tmpl = _measure_raw_profile(frames, states(tmpl, R0, w0, n_sweeps), step=step, K=K,
                                     R=R0, w=w0, noise_size=noise_size,
-                                    smoothing_size=smoothing_size)
+                                    smoothing_size=smoothing_size, banned=wall_pixels)
     grid = {}
     margin = 0.75 * D + 1.5 * smoothing_size
     for fr in RADIUS_GRID:
         for fw in EDGE_GRID:
             st = states(tmpl, fr * R0, fw * D)
             grid[(fr, fw)] = sum(_inner_ss(s["residual"], min(margin, 0.25 * min(s[
-                "residual"].shape))) for s in st)
+                "residual"].shape)), None if wall_pixels is None else wall_pixels[i])
+                for i, s in enumerate(st))
     fr, fw = min(grid, key=grid.get)
     R, w = fr * R0, fw * D
     for _ in range(int(n_iter)):
         tmpl = _measure_raw_profile(frames, states(tmpl, R, w), step=step, K=K, R=R, w=w,
-                                    noise_size=noise_size, smoothing_size=smoothing_size)
+                                    noise_size=noise_size, smoothing_size=smoothing_size,
+                                    banned=wall_pixels)
     on_edge = fr in (RADIUS_GRID[0], RADIUS_GRID[-1]) or fw in (EDGE_GRID[0], EDGE_GRID[-1])
     info = {"grid_ss": {f"{a:g},{b:g}": v for (a, b), v in grid.items()},
             "radius_fraction": fr, "edge_fraction": fw, "on_grid_edge": bool(on_edge)}
