@@ -160,7 +160,8 @@ def wall_features(x, y, *, center, inner_radius, grain_diameter, gap=None,
         True for a wall grain's feature, shape of ``x``.
     info : dict
         Per wall (``"inner"``, ``"outer"``) :func:`wall_margins`' values without the
-        profile and ``band_end_d`` (d from the line: the margin used here);
+        profile, ``band_end_d`` (d from the line: the margin used here) and
+        ``extent_d`` (the farthest marked feature from the line, d; None if none);
         ``n_wall`` the features marked.
     """
     if margins is None:
@@ -180,8 +181,14 @@ def wall_features(x, y, *, center, inner_radius, grain_diameter, gap=None,
     yd = (np.hypot(np.asarray(x, float) - cx, np.asarray(y, float) - cy)
           - float(inner_radius)) / float(grain_diameter)
     mask = yd < info["inner"]["band_end_d"]
+    sides = [("inner", mask, np.abs(yd))]
     if gap is not None:
-        mask |= yd > float(gap) - info["outer"]["band_end_d"]
+        outer = yd > float(gap) - info["outer"]["band_end_d"]
+        sides.append(("outer", outer, np.abs(yd - float(gap))))
+        mask = mask | outer
+    if margins is None:
+        for side, m, dist in sides:
+            info[side]["extent_d"] = float(dist[m].max()) if m.any() else None
     info["n_wall"] = int(np.count_nonzero(mask))
     return mask, info
 
@@ -202,19 +209,21 @@ def wall_band_pixels(shape, info, *, center, inner_radius, grain_diameter, gap=N
                      reach: float = 0.5) -> np.ndarray:
     """Boolean image, True on the pixels of the walls' grains' band.
 
-    ``info`` is :func:`wall_features`' result: the wall grains' centres lie within
-    ``band_end_d`` of their line on either side, so their band is ``|y| < band_end_d +
-    reach`` (d; ``reach``, half a grain, the wall grain's image beyond its centre),
-    the outer one ``|y - gap| < band_end_d + reach``; the cell's inside and outside
-    beyond are not in it.  A wall whose band marked no feature has no band here.
+    ``info`` is :func:`wall_features`' result: a wall's grains have their centres
+    within ``extent_d`` of its line (the farthest of the features marked, either
+    side), so their band is ``|y| < extent_d + reach`` (d; ``reach``, half a grain,
+    the wall grain's image beyond its centre) for the inner wall and ``|y - gap| <
+    extent_d + reach`` for the outer one; the cell's inside and outside beyond are
+    not in it.  A wall that marked no feature has no band.
     """
     ny, nx = (int(v) for v in shape)
     cx, cy = (float(c) for c in center)
     yy, xx = np.mgrid[0:ny, 0:nx]
     yd = (np.hypot(xx - cx, yy - cy) - float(inner_radius)) / float(grain_diameter)
     out = np.zeros((ny, nx), bool)
-    if info["inner"].get("wall_band_features", 1):
-        out |= np.abs(yd) < info["inner"]["band_end_d"] + reach
-    if gap is not None and "outer" in info and info["outer"].get("wall_band_features", 1):
-        out |= np.abs(yd - float(gap)) < info["outer"]["band_end_d"] + reach
+    e = info["inner"].get("extent_d")
+    if e is not None:
+        out |= np.abs(yd) < e + reach
+    if gap is not None and "outer" in info and info["outer"].get("extent_d") is not None:
+        out |= np.abs(yd - float(gap)) < info["outer"]["extent_d"] + reach
     return out
