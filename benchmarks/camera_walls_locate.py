@@ -115,7 +115,7 @@ def steps(movies, lps, n_frames):
         b = a.copy()
         b.index = pd.MultiIndex.from_arrays([b.index.get_level_values(0),
                                              b.index.get_level_values(1) - LAG])
-        j = a.join(b, rsuffix="1", how="inner")
+        j = a.merge(b, left_index=True, right_index=True, suffixes=("", "1"))
         j = j[np.isfinite(j.ep) & np.isfinite(j.ep1) & (j.ep < 1) & (j.ep1 < 1)]
         for k in range(int(np.floor(walls["gap"]))):
             s = j[(j.yd >= k) & (j.yd < k + 1)]
