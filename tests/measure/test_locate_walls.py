@@ -81,7 +81,9 @@ def measured():
 
 def test_ring_left_out_of_template_and_noise(measured):
     """With the ring and ``walls``: template within 0.035 of the peak at every knot and
-    noise within 3 % of the frames without the ring; the ring's features are marked."""
+    noise within 3 % of the frames without the ring; the ring's features are marked.
+    Without ``walls`` (what the walls did to the tracker) the ring widens the template
+    by more than 0.05 and raises the noise estimate by more than 5 %."""
     plain = measured[(False, True)]
     wall = measured[(True, True)]
     t0, t1 = np.array(plain.refine_template), np.array(wall.refine_template)
@@ -92,15 +94,9 @@ def test_ring_left_out_of_template_and_noise(measured):
     # all marked, no loose grain is (test_wall_features_marks_the_ring_only)
     n_ring = 3 * len(_ring(0.0))
     assert 0.5 * n_ring <= wall.wall_features["n_wall"] <= n_ring
-
-
-def test_without_walls_the_ring_moves_template_and_noise(measured):
-    """What the old self-measurement did: the ring widens the template and raises the
-    noise estimate well beyond the tolerances above."""
-    plain, ring = measured[(False, False)], measured[(True, False)]
-    t0, t1 = np.array(plain.refine_template), np.array(ring.refine_template)
-    assert np.max(np.abs(t1 - t0)) > 0.05
-    assert ring.noise_sigma / plain.noise_sigma - 1 > 0.05
+    before = measured[(True, False)]
+    assert np.max(np.abs(np.array(before.refine_template) - t0)) > 0.05
+    assert before.noise_sigma / plain.noise_sigma - 1 > 0.05
 
 
 def test_no_wall_grains_same_parameters(measured):
