@@ -151,3 +151,56 @@ def test_occlusion_model_bad_wall_pixels():
         estimate_occlusion_model(f, pos, diameter=D, noise_size=0.0, smoothing_size=9,
                                  fit_radius=4.0, start=start,
                                  wall_pixels=[np.zeros((3, 3), bool)])
+
+
+class _Captured(Exception):
+    pass
+
+
+def test_auto_refine_passes_the_walls_to_both_locate_parameters(monkeypatch):
+    """``--refine auto`` measured both refinements' parameters with the walls' grains in
+    (the geometry was not passed on): each call must get the same ``walls``."""
+    import granshear.measure.tracking as tracking
+
+    seen = []
+
+    def spy(sample, diameter, **kw):
+        seen.append((kw.get("refine"), kw.get("walls")))
+        if len(seen) == 2:
+            raise _Captured
+        return default_locate_parameters(sample, diameter, **kw)
+
+    monkeypatch.setattr(tracking, "default_locate_parameters", spy)
+    movie = np.stack(_frames(ring=True)).astype(np.float32)
+    with pytest.raises(_Captured):
+        tracking.track_movie(movie, D, center=C, inner_radius=R_IN, gap=GAP, refine="auto",
+                             progress=False)
+    assert [r for r, _ in seen] == ["fit", "occlusion"]
+    for _, walls in seen:
+        assert walls == {"center": C, "inner_radius": R_IN, "grain_diameter": D, "gap": GAP}
+
+
+def test_track_cli_gap_in_px_reaches_track_movie_in_d(tmp_path, monkeypatch):
+    """``granshear track --gap PX`` is the walls' distance in px; track_movie takes d."""
+    import granshear.measure.tracking as tracking
+    from granshear.cli import main
+
+    got = {}
+
+    def spy(movie, diameter, **kw):
+        got.update(kw)
+        raise _Captured
+
+    monkeypatch.setattr(tracking, "track_movie", spy)
+    movie = tmp_path / "m.tif"
+    import tifffile
+
+    tifffile.imwrite(movie, np.stack(_frames(ring=True)).astype(np.uint8),
+                     photometric="minisblack")
+    argv = ["track", str(movie), "--diameter", "10", "--grain-diameter", "8",
+            "--center", "80", "80", "--inner-radius", "24", "--gap", "44",
+            "-o", str(tmp_path / "t.csv"), "--no-progress"]
+    main(argv)  # the spy stops it after the call (main turns the exception into a line)
+    assert got["gap"] == pytest.approx(44 / 8)
+    assert not (tmp_path / "t.csv").exists()
+    assert main([*argv[:-4], "--gap", "-3", "-o", str(tmp_path / "u.csv")]) == 2

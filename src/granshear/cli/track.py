@@ -34,6 +34,12 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--separation", type=float, help="minimum distance between grains, px")
     g.add_argument("--noise-size", type=float, help="bandpass short cutoff, px")
     g.add_argument("--smoothing-size", type=int, help="bandpass long cutoff, px (odd)")
+    g.add_argument("--gap", type=float, metavar="PX",
+                   help="distance between the inner and the outer wall's grain-centre "
+                        "lines, px; with --center and --inner-radius, the outer wall's "
+                        "grains in the picture are found and left out of the spot "
+                        "template and threshold as the inner wall's are (docs/validation.md "
+                        "Sec. 10 (g))")
     g.add_argument("--refine", choices=("fit", "occlusion", "auto", "subtract", "none"),
                    default="fit",
                    help="touching grains: fit every spot with its neighbours' measured spots "
@@ -75,9 +81,18 @@ def _track_kwargs(args) -> dict:
             "smoothing_size": args.smoothing_size, "search_range": args.search_range,
             "iterations": args.iterations, "link": args.link,
             "processes": args.processes, "progress": _progress(args),
-            "refine": args.refine,
+            "refine": args.refine, "gap": _gap_d(args),
             "outlier_threshold": None if args.keep_outlier_links
             else tuple(args.outlier_threshold)}
+
+
+def _gap_d(args):
+    """``--gap`` (px) in grain diameters, as :func:`~granshear.measure.tracking.track_movie`
+    takes it."""
+    if args.gap is None:
+        return None
+    return args.gap / (args.grain_diameter if args.grain_diameter is not None
+                       else args.diameter)
 
 
 def check_track_flags(args) -> None:
@@ -89,7 +104,8 @@ def check_track_flags(args) -> None:
 
     positive = {"--diameter": args.diameter, "--separation": args.separation,
                 "--noise-size": args.noise_size, "--search-range": args.search_range,
-                "--inner-radius": args.inner_radius, "--grain-diameter": args.grain_diameter}
+                "--inner-radius": args.inner_radius, "--grain-diameter": args.grain_diameter,
+                "--gap": args.gap}
     for flag, v in positive.items():
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InvalidParameterError(f"{flag} must be finite and > 0 (px), got {v!r}")

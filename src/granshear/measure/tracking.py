@@ -329,7 +329,7 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
                             center=None, inner_radius=None, minmass=None, separation=None,
                             noise_size=None, smoothing_size=None, search_range=None,
                             iterations: int = 3, outlier_threshold=OUTLIER_THRESHOLD,
-                            block=None, sample=None) -> AutoRefine:
+                            block=None, sample=None, walls=None) -> AutoRefine:
     """``fit`` or ``occlusion`` for this movie, from the movie alone.
 
     The block of consecutive frames :func:`auto_block` (or ``block``) is located with
@@ -337,7 +337,9 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
     estimated from the ``fit`` block's flow); then
     :func:`granshear.measure.choice.choose_refinement` compares the two.  Parameters
     as :func:`track_movie`; ``sample``: the frames the locate parameters come from
-    (default ``granshear.measure.locate.sample_frames``).
+    (default ``granshear.measure.locate.sample_frames``); ``walls``: the cell geometry
+    :func:`~granshear.measure.locate.default_locate_parameters` takes to leave the walls'
+    grains out of the self-measurement (:func:`track_movie` builds it).
 
     Returns
     -------
@@ -362,7 +364,8 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
         sample = sample_frames(movie) if sample is None else sample
         lps = {r: default_locate_parameters(sample, diameter, separation=separation,
                                             minmass=minmass, noise_size=noise_size,
-                                            smoothing_size=smoothing_size, refine=r)
+                                            smoothing_size=smoothing_size, refine=r,
+                                            walls=walls)
                for r in ("fit", "occlusion")}
         t1 = time.perf_counter()
         D = float(grain_diameter) if grain_diameter is not None else \
@@ -505,7 +508,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
             movie, diameter, grain_diameter=grain_diameter, center=center,
             inner_radius=inner_radius, minmass=minmass, separation=separation,
             noise_size=noise_size, smoothing_size=smoothing_size, search_range=search_range,
-            iterations=iterations, outlier_threshold=outlier_threshold, sample=sample)
+            iterations=iterations, outlier_threshold=outlier_threshold, sample=sample,
+            walls=walls)
         lp = auto.locate[auto.choice]
         log.info("%s", auto.choice_result.summary())
     else:
@@ -523,7 +527,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
               "inner_radius": inner_radius, "search_range": search_range,
               "iterations": iterations, "outlier_threshold": None if outlier_threshold is None
               else np.atleast_1d(outlier_threshold).astype(float).tolist(),
-              "refine": refine, "refine_used": lp.refine}
+              "refine": refine, "refine_used": lp.refine,
+              "gap": None if gap is None else float(gap)}
     t0 = time.perf_counter()
     stream = lean and link == "flow"
     features, chunk_info = locate_chunked(
