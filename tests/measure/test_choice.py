@@ -264,3 +264,71 @@ def test_cli_refuses_an_unknown_refine(movie_path, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "invalid choice: 'automatic'" in err and "'auto'" in err
     assert not (tmp_path / "t.csv").exists()
+
+
+# ------------------------------------------------------------ review (session 21)
+def test_identical_tables_have_a_zero_statistic_in_every_replicate(rng):
+    """Both tables are resampled with the same blocks of frames: for two identical
+    tables every bootstrap replicate's ``S`` is exactly 0, so is its error."""
+    truth = _truth(rng, n_frames=30)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    r = choose_refinement(fit, fit.copy(), GEO, grain_diameter=D, n_boot=20)
+    assert r.statistic == 0.0 and r.statistic_err == 0.0
+
+
+def test_shift_is_the_median_of_the_features_displacements(rng):
+    """The shift is the median distance from a feature to its other refinement: 70 % of
+    the features moved by 0.02 px and 30 % by 3 px give 0.02 px (a mean would say
+    0.914 px), and as 0.02 px is below 0.005 d (0.05 px) the two agree: ``fit``."""
+    truth = _truth(rng, n_frames=30)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    far = rng.random(len(fit)) < 0.3
+    occ = fit.assign(x=fit["x"] + np.where(far, 3.0, 0.02))
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    assert r.median_shift_px == pytest.approx(0.02, abs=1e-9)
+    assert r.choice == "fit" and "nothing hides" in r.reason
+
+
+def test_a_statistic_either_side_of_the_threshold(rng):
+    """Tables whose expected ``S`` is +0.20 and 0.00 (the threshold +0.10 between,
+    several bootstrap errors from each) get ``fit`` and ``occlusion``."""
+    truth = _truth(rng)
+    got = {}
+    for sd_occ in (0.2, float(np.sqrt(0.04 + 0.2 * (TRUE_SD**2 + 2 * 0.04) / 2))):
+        fit = _measured(truth, rng, 0.2, 0.2)
+        occ = _measured(truth, rng, sd_occ, 0.2)
+        want = _expected_S(0.2, 0.2, sd_occ, 0.2)
+        r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
+        assert abs(r.statistic - want) < 3 * r.statistic_err + 0.02
+        assert abs(want - THRESHOLD) > 3 * r.statistic_err
+        got[round(want, 2)] = r.choice
+    assert got == {0.0: "occlusion", 0.2: "fit"}
+
+
+def _committed(name):
+    from pathlib import Path
+
+    return pd.read_csv(Path(__file__).parents[2] / "docs" / "validation" / name)
+
+
+@pytest.mark.parametrize("name", ["camera_refine_choice_training.csv",
+                                  "camera_refine_choice_holdout.csv"])
+def test_the_committed_tables_follow_the_shipped_rule(name):
+    """docs/validation.md Sec. 10 (j): the rule (THRESHOLD, MIN_SHIFT) applied to each
+    movie's committed ``S`` and shift gives its committed choice, whole movie and block;
+    the block's ``S`` is within 0.03 of the whole movie's; the better refinement is the
+    one with the smaller E; a hit is the choice being the better one."""
+    t = _committed(name)
+    for part in ("full", "block"):
+        rule = np.where(t[f"shift_{part}_d"] < MIN_SHIFT, "fit",
+                        np.where(t[f"S_{part}"] > THRESHOLD, "fit", "occlusion"))
+        assert list(rule) == list(t[f"choice_{part}"]), part
+        assert list(t[f"hit_{part}"]) == list(t[f"choice_{part}"] == t["better"])
+    assert (t["S_block"] - t["S_full"]).abs().max() < 0.03
+    close = ((t["E_fit"] - t["E_occlusion"]).abs() <= 0.01) | (
+        np.maximum(t["E_fit"], t["E_occlusion"]) <= 0.05)
+    assert not close.any()     # no tie: the better one is decided by E
+    better = np.where(t["E_fit"] < t["E_occlusion"], "fit", "occlusion")
+    assert list(better) == list(t["better"])
+    hits = int(t["hit_block"].sum())
+    assert (hits, len(t)) == ((6, 6) if "training" in name else (1, 3))

@@ -173,3 +173,128 @@ def test_compare_camera_with_the_margin_compares_flowing_grains(movie):
     assert cut["walls"]["truth_rows_dropped"] == 0
     raw = compare_camera("unused.tif", **kw)
     assert raw["table"]["v_rel"].iloc[0] > 0.1 and raw["walls"] is None
+
+
+# ------------------------------------------------------------ review (session 21)
+def _steps_touching(t, m):
+    """Consecutive-frame steps of ``t`` with an end within ``m`` d of a wall's line,
+    counted here from the rows (independent of the profile code's radius band)."""
+    t = t.sort_values(["particle", "frame"])
+    near = near_walls(t.x, t.y, center=C, inner_radius=R, grain_diameter=D, margin=m,
+                      gap=GAP)
+    p, f = t.particle.to_numpy(), t.frame.to_numpy()
+    step = (p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1)
+    return int((step & (near[1:] | near[:-1])).sum())
+
+
+def test_a_step_with_only_one_end_near_a_wall_is_left_out(movie):
+    """The docs' rule is "every step with an end within M": a margin of 0.8 d cuts the
+    first row (at 0.8 d, radial SD 0.05 d) in two, so many of its steps have one end on
+    either side.  The profile code must drop exactly the steps counted from the rows, and
+    its mean velocity must be that of the table with the near rows removed (removing a
+    row removes the two steps that touch it)."""
+    flow, _, _ = movie
+    m = 0.8
+    cut = compute_profiles(flow, rng=1, wall_margin=m, **OPTS)
+    want = _steps_touching(flow, m)
+    t = flow.sort_values(["particle", "frame"])
+    near = near_walls(t.x, t.y, center=C, inner_radius=R, grain_diameter=D, margin=m,
+                      gap=GAP)
+    p, f = t.particle.to_numpy(), t.frame.to_numpy()
+    step = (p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1)
+    one_end = int((step & (near[1:] ^ near[:-1])).sum())
+    assert one_end > 200                        # the case is really exercised
+    assert cut.metadata["counts"]["steps_near_wall"] == want
+    rows_out = compute_profiles(flow[~near_walls(flow.x, flow.y, center=C, inner_radius=R,
+                                                 grain_diameter=D, margin=m, gap=GAP)],
+                                rng=1, **OPTS)
+    np.testing.assert_allclose(cut.table["v"], rows_out.table["v"], rtol=1e-12,
+                               equal_nan=True)
+
+
+def test_a_position_exactly_at_the_margin_is_kept_by_both_rules(movie):
+    """``y < M`` is near, ``y = M`` is not, for near_walls and the profile code alike: a
+    grain held at exactly 0.5 d (x on the axis through the centre: the radius is exact in
+    binary) keeps its steps, one at 0.5 d less 1e-9 d loses them (with the flow's)."""
+    flow, _, _ = movie
+    m = 0.5
+    frames = np.arange(N_FRAMES)
+    rows = [flow]
+    for pid, yd in ((10**7, m), (10**7 + 1, m - 1e-9)):
+        rows.append(pd.DataFrame({"frame": frames, "particle": pid,
+                                  "x": C[0] + R + yd * D, "y": C[1] + 0.0 * frames}))
+    t = pd.concat(rows, ignore_index=True).sort_values(["frame", "particle"])
+    near = near_walls(t.x, t.y, center=C, inner_radius=R, grain_diameter=D, margin=m,
+                      gap=GAP)
+    assert list(np.unique(t.particle[near])) == [10**7 + 1]
+    res = compute_profiles(t, rng=1, wall_margin=m, **OPTS)
+    assert res.metadata["counts"]["steps_near_wall"] == N_FRAMES - 1 == _steps_touching(t, m)
+
+
+def test_the_margin_is_the_larger_of_the_two_walls(rng):
+    """A rougher outer wall (its grains' features within 0.35 d of the line, the inner
+    one's within 0.1 d): the outer margin is the larger, it is the one returned, and with
+    it the profiles are those of the flow alone (the inner one would keep the outer wall's
+    outlying features)."""
+    flow = _flow(rng)
+    walls = _wall_features(rng)
+    outer = walls.particle >= 10**6 + 20
+    # push each outer feature track radially by its own offset in [-0.25, 0.25] d
+    off = {p: rng.uniform(-0.25, 0.25) for p in walls.particle[outer].unique()}
+    r = np.hypot(walls.x - C[0], walls.y - C[1])
+    k = 1 + walls.particle.map(off).fillna(0.0) * D / r
+    walls = walls.assign(x=C[0] + (walls.x - C[0]) * k, y=C[1] + (walls.y - C[1]) * k)
+    both = pd.concat([flow, walls], ignore_index=True).sort_values(["frame", "particle"])
+    found = wall_margins(both.x, both.y, center=C, inner_radius=R, grain_diameter=D,
+                         gap=GAP)
+    assert found["outer"]["margin_d"] > found["inner"]["margin_d"] + 0.1
+    assert found["margin_d"] == found["outer"]["margin_d"]
+    clean = compute_profiles(flow, rng=1, **OPTS)
+    cut = compute_profiles(both, rng=1, wall_margin=found["margin_d"], **OPTS)
+    np.testing.assert_allclose(cut.table["v"], clean.table["v"], rtol=1e-12, equal_nan=True)
+    inner_only = compute_profiles(both, rng=1, wall_margin=found["inner"]["margin_d"],
+                                  **OPTS)
+    assert not np.allclose(inner_only.table["v"], clean.table["v"], rtol=1e-6)
+
+
+def test_density_at_margin_is_the_bin_over_the_next_grain_diameter(rng):
+    """``density_at_margin`` = features in the emptiest bin / mean count of the next
+    1 d of bins: computed here from the positions for a band that is not empty."""
+    yd = np.r_[rng.uniform(-0.1, 0.1, 3000),            # the wall's grains
+               rng.uniform(0.2, 0.3, 7),                 # a few in the band
+               rng.uniform(0.3, 2.0, 20000)]             # the flow
+    th = rng.uniform(-0.1, 0.1, yd.size)
+    x, y = C[0] + (R + yd * D) * np.cos(th), C[1] + (R + yd * D) * np.sin(th)
+    w = wall_margins(x, y, center=C, inner_radius=R, grain_diameter=D)["inner"]
+    m = w["margin_d"]
+    assert 0.1 < m < 0.3
+    in_bin = np.count_nonzero(np.abs(yd - m) < 0.025)
+    nxt = np.count_nonzero((yd >= m + 0.025) & (yd < m + 1.025)) / 20
+    assert w["density_at_margin"] == pytest.approx(in_bin / nxt, rel=1e-6)
+    assert w["wall_band_features"] == np.count_nonzero(np.abs(yd) < m)
+
+
+def test_compare_camera_cuts_the_truth_with_the_same_margin(movie):
+    """A margin that cuts into the first flowing row (0.8 d) drops rows of the truth too,
+    and the same ones as of the camera's flowing grains: the mean velocity is still the
+    truth's in every bin."""
+    from granshear.dem.camera import compare_camera
+
+    flow, walls, both = movie
+    truth = flow.sort_values(["particle", "frame"]).copy()
+    g = truth.groupby("particle")
+    truth["vx"] = g["x"].shift(-1) - truth["x"]
+    truth["vy"] = g["y"].shift(-1) - truth["y"]
+    truth = truth.dropna().sort_values(["frame", "particle"])
+    truth = truth[truth.frame < N_FRAMES - 1]
+    cam = both[both.frame < N_FRAMES - 1]
+    geo = {"geometry": "annular", "center_px": list(C), "inner_radius_px": R,
+           "px_per_d": D, "fps_for_speeds": 1.0, "gap_d": GAP}
+    res = compare_camera("unused.tif", truth=truth, geometry=geo, tracks=cam, strides=(1,),
+                         min_steps=100, n_boot=20, wall_margin=0.8)
+    flow_near = near_walls(truth.x, truth.y, center=C, inner_radius=R, grain_diameter=D,
+                           margin=0.8, gap=GAP)
+    assert res["walls"]["truth_rows_dropped"] == int(flow_near.sum()) > 1000
+    assert res["walls"]["camera_rows_dropped"] == (
+        int(flow_near.sum()) + len(walls[walls.frame < N_FRAMES - 1]))
+    np.testing.assert_allclose(res["table"]["v_rel"], 0.0, atol=1e-12)
