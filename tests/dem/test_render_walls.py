@@ -342,3 +342,49 @@ def test_gravity_walls_stand_above_the_free_surface_and_move_with_the_drive(tmp_
     pd.testing.assert_frame_equal(t.reset_index(drop=True),
                                   t2[t2.particle == 1].reset_index(drop=True))
     assert t["depth"].to_numpy() == pytest.approx(0.0)   # its own top is its surface
+
+
+# ------------------------------------------------------------ review (session 21)
+@pytest.mark.parametrize("geometry", ["annular", "planar"])
+def test_wall_motion_is_the_drive_at_every_step_of_every_segment(tmp_path, geometry):
+    """Three segments of unequal length (300, 500, 1200 steps), each re-specifying the
+    drive: the inner cylinder's angle (annular) or the moving wall's shift (planar) is
+    U t (over R) at every step, inside the first segments as well as the last, from the
+    configuration's speed and time step; the other wall does not move.  (A segment that
+    started at its predecessor's length instead of the steps summed so far, or a later
+    segment counting before it began, gives the right answer only at the end of the run.)"""
+    from granshear.dem.walls import read_wall_grains
+
+    if geometry == "annular":
+        c = ANNULAR
+    else:
+        c = CellConfig(geometry="planar", mode="pressure", lx=6.0, lz=6.0, n_grains=10,
+                       speed=0.5)
+    z = c.box[1] - 0.3
+    run = _folder(tmp_path / "r", c, [[(1, 0.0, 6.0, z)]], [(101, 2, c.box[0] / 3, 0.0, z),
+                                                            (102, 3, 1.0, 5.0, z)])
+    work = run / "lammps"
+    lengths = (300, 500, 1200)
+    segs = []
+    for i, n in enumerate(lengths):
+        kind = "production" if i == len(lengths) - 1 else "equilibrate"
+        start = "cell.data" if i == 0 else f"seg_{i - 1}.restart"
+        (work / f"in.seg_{i}").write_text(segment_script(
+            c, Segment(i, kind, n, dump_every=100 if kind == "production" else 0),
+            start=start, lammps_seed=1))
+        segs.append({"index": i, "kind": kind, "steps": n})
+    steps = np.arange(0, sum(lengths) + 1, 50)
+    series = {"step": steps.astype(float) + 100, "y_bottom": np.zeros(steps.size),
+              "y_top": np.full(steps.size, 5.0)}
+    w = read_wall_grains(work, segs, geometry=geometry, kind="two_wall", lx=c.box[0],
+                         series=series)
+    U = c.speed * c.speed_unit
+    for s in steps:
+        if geometry == "annular":
+            assert w.angle(2, s) == pytest.approx(U / c.inner_radius * c.timestep * s,
+                                                  rel=1e-9, abs=1e-15)
+            assert w.angle(3, s) == 0.0
+        else:
+            assert w.shift(2, s)[0] == pytest.approx(U * c.timestep * s, rel=1e-9,
+                                                     abs=1e-15)
+            assert w.shift(3, s)[0] == 0.0
