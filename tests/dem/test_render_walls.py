@@ -388,3 +388,33 @@ def test_wall_motion_is_the_drive_at_every_step_of_every_segment(tmp_path, geome
             assert w.shift(2, s)[0] == pytest.approx(U * c.timestep * s, rel=1e-9,
                                                      abs=1e-15)
             assert w.shift(3, s)[0] == 0.0
+
+
+def test_a_frame_before_the_first_production_window_uses_the_whole_runs_series(tmp_path):
+    """The loaded top wall's height at the first frame (step 300, before the centre of
+    the production's first averaging window, 350.5) is the series of the whole run
+    interpolated at the windows' centres (the equilibration's last sample on one side),
+    not an extrapolation of the production's samples: a wall that moves unevenly
+    (0.02 d sin(step / 150)) tells them apart by ~1e-3 d."""
+    c = CellConfig(geometry="planar", mode="pressure", lx=6.0, lz=6.0, n_grains=10,
+                   speed=0.5)
+    z = c.box[1] - 0.3
+    k = 100
+    S = k * np.arange(1, (EQ_STEPS + DUMP_EVERY * N_FRAMES) // k + 1)
+    y_top = 5.0 + 0.02 * np.sin(S / 150.0)
+    series = np.zeros((S.size, len(SERIES_COLUMNS)))
+    series[:, 0] = S
+    series[:, SERIES_COLUMNS.index("y_top")] = y_top
+    series[:, SERIES_COLUMNS.index("y_bottom")] = 0.1
+    run = _folder(tmp_path / "r", c, [[(1, 3.0, 2.5, c.box[1] - 0.2)]] * N_FRAMES,
+                  [(101, 2, 5.5, 0.1, z), (102, 3, 2.0, 5.0, z), (103, 3, 4.0, 5.0, z)],
+                  series=series)
+    render_run(run, tmp_path / "w.tif", camera=Camera(**CAM, walls="draw"))
+    w = json.loads((tmp_path / "w.tif.meta.json").read_text())["diagnostics"]["walls"]
+    centres = S - 0.5 * (k - 1)
+    want = float(np.interp(EQ_STEPS, centres, y_top))
+    prod = S > EQ_STEPS
+    extrapolated = y_top[prod][0] + (y_top[prod][1] - y_top[prod][0]) * (
+        EQ_STEPS - centres[prod][0]) / k
+    assert abs(want - extrapolated) > 5e-4                 # the case is exercised
+    assert w["first_frame"]["3"]["position_d"] == pytest.approx(want, abs=1e-9)
