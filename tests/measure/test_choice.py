@@ -19,8 +19,9 @@ GEO = FlowGeometry(kind="circular", center=(0.0, 0.0), inner_radius=200.0)
 TRUE_SD = 0.5   # px, RMS true step per component per frame
 
 
-def _truth(rng, n_frames=60, n_grains=600):
-    """Grains in 0-6 d from the wall, a linear shear plus independent true steps."""
+def _truth(rng, n_frames=60, n_grains=600, shear=0.04):
+    """Grains in 0-6 d from the wall, a linear shear (``shear`` d per frame per d) plus
+    independent true steps."""
     y = rng.uniform(0.0, 6.0, n_grains)
     r = GEO.inner_radius + D * y
     th = rng.uniform(0.0, 2 * np.pi, n_grains)
@@ -28,7 +29,7 @@ def _truth(rng, n_frames=60, n_grains=600):
     for t in range(n_frames):
         rows.append(pd.DataFrame({"frame": t, "particle": np.arange(n_grains),
                                   "x": r * np.cos(th), "y": r * np.sin(th)}))
-        v = D * (0.3 - 0.04 * (r - GEO.inner_radius) / D)  # px per frame along the flow
+        v = D * (0.3 - shear * (r - GEO.inner_radius) / D)  # px per frame along the flow
         th = th + (v + TRUE_SD * rng.standard_normal(n_grains)) / r
         r = r + TRUE_SD * rng.standard_normal(n_grains)
     return pd.concat(rows, ignore_index=True)
@@ -332,3 +333,63 @@ def test_the_committed_tables_follow_the_shipped_rule(name):
     assert list(better) == list(t["better"])
     hits = int(t["hit_block"].sum())
     assert (hits, len(t)) == ((6, 6) if "training" in name else (1, 3))
+
+
+def test_auto_tracks_with_the_refinement_it_chose(monkeypatch):
+    """Whatever the choice, the movie is tracked with the chosen refinement's locate
+    parameters and the choice is recorded: with the choice forced to ``occlusion`` (the
+    demo's spots would give ``fit``), ``refine="auto"`` locates with the occlusion
+    parameters the choice measured, and the parameters and diagnostics say so."""
+    from dataclasses import asdict
+
+    import granshear.measure.tracking as tracking
+    from granshear.measure.choice import RefineChoice
+    from granshear.measure.locate import default_locate_parameters, sample_frames
+
+    cell = CouetteCell()
+    m = make_movie(cell, n_frames=3, v_wall=0.7, rng=np.random.default_rng(7))
+    made = {}
+
+    def forced(movie, diameter, **kw):
+        s = sample_frames(movie)
+        made.update({r: default_locate_parameters(s, diameter, refine=r)
+                     for r in ("fit", "occlusion")})
+        res = RefineChoice("occlusion", -0.3, 0.01, THRESHOLD, 0.2, [], 3, "forced")
+        return tracking.AutoRefine(res, dict(made), (0, 3), {})
+    monkeypatch.setattr(tracking, "choose_refine_for_movie", forced)
+    auto = track_movie(m.frames, cell.grain_diameter, refine="auto", progress=False,
+                       center=cell.center, inner_radius=cell.inner_radius)
+    assert made["fit"] != made["occlusion"]
+    assert auto.parameters["locate"] == asdict(made["occlusion"])
+    assert auto.parameters["refine"] == "auto"
+    assert auto.parameters["refine_used"] == "occlusion"
+    assert auto.diagnostics["refine_choice"]["choice"] == "occlusion"
+    assert auto.diagnostics["refine_choice"]["block"] == [0, 3]
+    assert len(auto.tracks) > 0
+
+
+def test_the_along_flow_variance_is_about_the_bins_shear_line(rng):
+    """A shear of 0.2 d per frame per d spreads the mean step across a 1-d bin by 2 px,
+    variance 0.33 px^2, as much as the true and measured noise together: the statistic is
+    still the expected one (the variance is taken about the bin's least-squares line, as
+    in compute_profiles; about the bin's mean it would be about half)."""
+    truth = _truth(rng, shear=0.2)
+    fit = _measured(truth, rng, 0.2, 0.2)
+    occ = _measured(truth, rng, 0.35, 0.1)
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
+    want = _expected_S(0.2, 0.2, 0.35, 0.1)
+    assert abs(r.statistic - want) < 4 * r.statistic_err + 0.05 * want, (r.statistic, want)
+
+
+def test_a_bin_short_of_steps_in_one_table_is_left_out(rng):
+    """A bin counts only with 200 steps in both tables: with the occlusion table's
+    features of the first bin cut to a few, that bin is not among ``bins`` though the fit
+    table has thousands of steps there."""
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.2, 0.2)
+    occ = _measured(truth, rng, 0.2, 0.2)
+    y = (np.hypot(occ["x"], occ["y"]) - GEO.inner_radius) / D
+    occ = occ[~((y < 1.0) & (occ["particle"] % 50 != 0))]
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    ys = [b["y"] for b in r.bins]
+    assert 0.5 not in ys and 1.5 in ys
