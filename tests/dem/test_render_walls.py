@@ -233,8 +233,9 @@ def _restart_positions(engine, work, index):
 @pytest.mark.parametrize("geometry", ["annular", "planar"])
 def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
     """A short LAMMPS run: the walls' grains placed by the renderer's reading of the run at
-    its last step are where LAMMPS' final restart has them (to 1e-6 d; the planar top
-    wall's height, from the series printed to 6 digits, to 1e-4 d)."""
+    its last step are where LAMMPS' final restart has them (to 1e-12 d, the docs' "to the
+    last bit": a time step or period rounded on the way would show; the planar top
+    wall's height, from the series printed to 6 digits, to 1e-5 d)."""
     from granshear.dem import LammpsNotFoundError, find_engine, run_cell
     from granshear.dem.parse import read_series
     from granshear.dem.walls import read_wall_grains
@@ -271,14 +272,15 @@ def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
     err[:, 0] = np.minimum(err[:, 0], cfg.box[0] - err[:, 0]) if geometry == "planar" \
         else err[:, 0]
     moving = at["type"] == 2
-    assert err[moving].max() < 1e-6
+    assert err[moving].max() < 1e-12             # measured: 0 (annular), 7e-18 d (planar)
     if geometry == "annular":
-        assert err[~moving].max() < 1e-6
+        assert err[~moving].max() < 1e-12
         assert w.angle(2, end) > 0.5                       # it did turn
         assert [s["kind"] for s in segs] == ["grow", "equilibrate", "production"]
     else:
-        assert err[~moving][:, [0, 2]].max() < 1e-6
-        assert err[~moving][:, 1].max() < 1e-4           # its height, from the series
+        assert err[~moving][:, [0, 2]].max() < 1e-12
+        # its height, from the series printed to 6 digits (~6.5 d: 5e-6 d; measured 3e-6)
+        assert err[~moving][:, 1].max() < 1e-5
         assert w.shift(2, end)[0] > 1.0                   # it did move
         assert [s["kind"] for s in segs] == ["compact", "approach", "equilibrate",
                                              "production"]
