@@ -342,7 +342,7 @@ def test_auto_tracks_with_the_refinement_it_chose(monkeypatch):
     parameters the choice measured, and the parameters and diagnostics say so."""
     from dataclasses import asdict
 
-    import granshear.measure.tracking as tracking
+    from granshear.measure import tracking
     from granshear.measure.choice import RefineChoice
     from granshear.measure.locate import default_locate_parameters, sample_frames
 
@@ -393,3 +393,16 @@ def test_a_bin_short_of_steps_in_one_table_is_left_out(rng):
     r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
     ys = [b["y"] for b in r.bins]
     assert 0.5 not in ys and 1.5 in ys
+
+
+def test_steps_across_a_missing_frame_are_not_consecutive_frame_steps(rng):
+    """The statistic uses steps between consecutive frames only: occlusion losing 30 % of
+    its features at random (where fit keeps them all) leaves S at its expected 0 for two
+    refinements whose ep says their noise; a step across a lost frame, with twice the
+    true variance, counted as one would push S far above the threshold."""
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.2, 0.2)
+    occ = _measured(truth, rng, 0.2, 0.2)
+    occ = occ[rng.random(len(occ)) > 0.3]
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=50)
+    assert abs(r.statistic) < 4 * r.statistic_err + 0.02, (r.statistic, r.statistic_err)
