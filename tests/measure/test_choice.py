@@ -406,3 +406,18 @@ def test_steps_across_a_missing_frame_are_not_consecutive_frame_steps(rng):
     occ = occ[rng.random(len(occ)) > 0.3]
     r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=50)
     assert abs(r.statistic) < 4 * r.statistic_err + 0.02, (r.statistic, r.statistic_err)
+
+
+def test_the_printed_line_is_the_docs_example():
+    """docs/validation.md Sec. 10 (j)'s stderr line, from a sidecar's refine_choice: the
+    block [730, 770) is printed as its first and last frame, 730-769."""
+    from granshear.cli.track import _choice_line
+    from granshear.measure.choice import RefineChoice
+    from granshear.measure.tracking import AutoRefine
+
+    bins = [{"y": 0.5 + k, "n_fit": 300, "n_occlusion": 300, "delta_par": -0.1,
+             "delta_perp": -0.2} for k in range(8)]
+    rc = RefineChoice("occlusion", -0.1612, 0.0101, THRESHOLD, 0.2, bins, 40, "why")
+    d = json.loads(json.dumps(AutoRefine(rc, {}, (730, 770), {"block": 1.0}).as_dict()))
+    assert _choice_line(d) == ("refine auto -> occlusion: S = -0.161 +- 0.010 (threshold "
+                               "+0.10; 8 bins, frames 730-769); why")
