@@ -420,3 +420,25 @@ def test_a_frame_before_the_first_production_window_uses_the_whole_runs_series(t
         EQ_STEPS - centres[prod][0]) / k
     assert abs(want - extrapolated) > 5e-4                 # the case is exercised
     assert w["first_frame"]["3"]["position_d"] == pytest.approx(want, abs=1e-9)
+
+
+def test_a_wall_grain_above_a_flowing_one_hides_part_of_it(tmp_path):
+    """Z-buffered with the flowing grains: the outer wall's grain 0.3 d below the top
+    lies over a flowing grain 0.6 d beside it and 0.5 d deeper, and hides part of it,
+    pixel for pixel as a flowing grain in its place would (the truth's visible fraction
+    of the flowing grain falls below 1 and is the one of that picture); without the
+    walls the flowing grain is fully visible."""
+    c = ANNULAR
+    lz, Ro = c.box[1], c.outer_radius
+    z = lz - 0.3
+    grain = (1, -Ro + 0.6, 0.0, z - 0.5)
+    run = _folder(tmp_path / "w", c, [[grain]] * 2, [(102, 3, -Ro, 0.0, z)])
+    res = render_run(run, tmp_path / "w.tif", camera=Camera(**CAM, walls="draw"))
+    mimic = _folder(tmp_path / "m", c, [[grain, (102, -Ro, 0.0, z)]] * 2, [])
+    res2 = render_run(mimic, tmp_path / "m.tif", camera=Camera(**CAM))
+    none = render_run(run, tmp_path / "n.tif", camera=Camera(**CAM))
+    assert np.abs(_movie(res["movie"]) - _movie(res2["movie"])).max() <= 2
+    t, t2, tn = (pd.read_csv(r["truth"]) for r in (res, res2, none))
+    v = t.loc[t.particle == 1, "visible"].to_numpy()
+    assert (v < 0.9).all() and (tn.loc[tn.particle == 1, "visible"] == 1.0).all()
+    np.testing.assert_allclose(v, t2.loc[t2.particle == 1, "visible"], rtol=1e-12)
