@@ -336,11 +336,12 @@ def test_the_committed_tables_follow_the_shipped_rule(name):
 
 
 def test_auto_tracks_with_the_refinement_it_chose(monkeypatch):
-    """Whatever the choice, the movie is tracked with the chosen refinement's locate
-    parameters and the choice is recorded: with the choice forced to ``occlusion`` (the
-    demo's spots would give ``fit``), ``refine="auto"`` locates with the occlusion
-    parameters the choice measured, and the parameters and diagnostics say so."""
-    from dataclasses import asdict
+    """Whatever the choice, the movie is tracked with the chosen entry's locate
+    parameters and the choice is recorded: with the choice forced to ``occlusion``, whose
+    entry here holds cheap parameters (trackpy's centroids alone, so that the test takes
+    a second), ``refine="auto"`` locates with them, not with ``fit``'s, and the
+    parameters and diagnostics say so."""
+    from dataclasses import asdict, replace
 
     from granshear.measure import tracking
     from granshear.measure.choice import RefineChoice
@@ -351,18 +352,16 @@ def test_auto_tracks_with_the_refinement_it_chose(monkeypatch):
     made = {}
 
     def forced(movie, diameter, **kw):
-        s = sample_frames(movie)
-        made.update({r: default_locate_parameters(s, diameter, refine=r)
-                     for r in ("fit", "occlusion")})
+        lp = default_locate_parameters(sample_frames(movie), diameter, refine="fit")
+        made.update({"fit": lp, "occlusion": replace(lp, refine="none")})
         res = RefineChoice("occlusion", -0.3, 0.01, THRESHOLD, 0.2, [], 3, "forced")
         return tracking.AutoRefine(res, dict(made), (0, 3), {})
     monkeypatch.setattr(tracking, "choose_refine_for_movie", forced)
     auto = track_movie(m.frames, cell.grain_diameter, refine="auto", progress=False,
                        center=cell.center, inner_radius=cell.inner_radius)
-    assert made["fit"] != made["occlusion"]
-    assert auto.parameters["locate"] == asdict(made["occlusion"])
+    assert auto.parameters["locate"] == asdict(made["occlusion"]) != asdict(made["fit"])
     assert auto.parameters["refine"] == "auto"
-    assert auto.parameters["refine_used"] == "occlusion"
+    assert auto.parameters["refine_used"] == "none"      # the chosen entry's refinement
     assert auto.diagnostics["refine_choice"]["choice"] == "occlusion"
     assert auto.diagnostics["refine_choice"]["block"] == [0, 3]
     assert len(auto.tracks) > 0
