@@ -233,8 +233,9 @@ def _restart_positions(engine, work, index):
 @pytest.mark.parametrize("geometry", ["annular", "planar"])
 def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
     """A short LAMMPS run: the walls' grains placed by the renderer's reading of the run at
-    its last step are where LAMMPS' final restart has them (to 1e-6 d; the planar top
-    wall's height, from the series printed to 6 digits, to 1e-4 d)."""
+    its last step are where LAMMPS' final restart has them (to 1e-12 d, the docs' "to the
+    last bit": a time step or period rounded on the way would show; the planar top
+    wall's height, from the series printed to 6 digits, to 1e-5 d)."""
     from granshear.dem import LammpsNotFoundError, find_engine, run_cell
     from granshear.dem.parse import read_series
     from granshear.dem.walls import read_wall_grains
@@ -271,14 +272,15 @@ def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
     err[:, 0] = np.minimum(err[:, 0], cfg.box[0] - err[:, 0]) if geometry == "planar" \
         else err[:, 0]
     moving = at["type"] == 2
-    assert err[moving].max() < 1e-6
+    assert err[moving].max() < 1e-12             # measured: 0 (annular), 7e-18 d (planar)
     if geometry == "annular":
-        assert err[~moving].max() < 1e-6
+        assert err[~moving].max() < 1e-12
         assert w.angle(2, end) > 0.5                       # it did turn
         assert [s["kind"] for s in segs] == ["grow", "equilibrate", "production"]
     else:
-        assert err[~moving][:, [0, 2]].max() < 1e-6
-        assert err[~moving][:, 1].max() < 1e-4           # its height, from the series
+        assert err[~moving][:, [0, 2]].max() < 1e-12
+        # its height, from the series printed to 6 digits (~6.5 d: 5e-6 d; measured 3e-6)
+        assert err[~moving][:, 1].max() < 1e-5
         assert w.shift(2, end)[0] > 1.0                   # it did move
         assert [s["kind"] for s in segs] == ["compact", "approach", "equilibrate",
                                              "production"]
@@ -342,3 +344,101 @@ def test_gravity_walls_stand_above_the_free_surface_and_move_with_the_drive(tmp_
     pd.testing.assert_frame_equal(t.reset_index(drop=True),
                                   t2[t2.particle == 1].reset_index(drop=True))
     assert t["depth"].to_numpy() == pytest.approx(0.0)   # its own top is its surface
+
+
+# ------------------------------------------------------------ review (session 21)
+@pytest.mark.parametrize("geometry", ["annular", "planar"])
+def test_wall_motion_is_the_drive_at_every_step_of_every_segment(tmp_path, geometry):
+    """Three segments of unequal length (300, 500, 1200 steps), each re-specifying the
+    drive: the inner cylinder's angle (annular) or the moving wall's shift (planar) is
+    U t (over R) at every step, inside the first segments as well as the last, from the
+    configuration's speed and time step; the other wall does not move.  (A segment that
+    started at its predecessor's length instead of the steps summed so far, or a later
+    segment counting before it began, gives the right answer only at the end of the run.)"""
+    from granshear.dem.walls import read_wall_grains
+
+    if geometry == "annular":
+        c = ANNULAR
+    else:
+        c = CellConfig(geometry="planar", mode="pressure", lx=6.0, lz=6.0, n_grains=10,
+                       speed=0.5)
+    z = c.box[1] - 0.3
+    run = _folder(tmp_path / "r", c, [[(1, 0.0, 6.0, z)]], [(101, 2, c.box[0] / 3, 0.0, z),
+                                                            (102, 3, 1.0, 5.0, z)])
+    work = run / "lammps"
+    lengths = (300, 500, 1200)
+    segs = []
+    for i, n in enumerate(lengths):
+        kind = "production" if i == len(lengths) - 1 else "equilibrate"
+        start = "cell.data" if i == 0 else f"seg_{i - 1}.restart"
+        (work / f"in.seg_{i}").write_text(segment_script(
+            c, Segment(i, kind, n, dump_every=100 if kind == "production" else 0),
+            start=start, lammps_seed=1))
+        segs.append({"index": i, "kind": kind, "steps": n})
+    steps = np.arange(0, sum(lengths) + 1, 50)
+    series = {"step": steps.astype(float) + 100, "y_bottom": np.zeros(steps.size),
+              "y_top": np.full(steps.size, 5.0)}
+    w = read_wall_grains(work, segs, geometry=geometry, kind="two_wall", lx=c.box[0],
+                         series=series)
+    U = c.speed * c.speed_unit
+    for s in steps:
+        if geometry == "annular":
+            assert w.angle(2, s) == pytest.approx(U / c.inner_radius * c.timestep * s,
+                                                  rel=1e-9, abs=1e-15)
+            assert w.angle(3, s) == 0.0
+        else:
+            assert w.shift(2, s)[0] == pytest.approx(U * c.timestep * s, rel=1e-9,
+                                                     abs=1e-15)
+            assert w.shift(3, s)[0] == 0.0
+
+
+def test_a_frame_before_the_first_production_window_uses_the_whole_runs_series(tmp_path):
+    """The loaded top wall's height at the first frame (step 300, before the centre of
+    the production's first averaging window, 350.5) is the series of the whole run
+    interpolated at the windows' centres (the equilibration's last sample on one side),
+    not an extrapolation of the production's samples: a wall that moves unevenly
+    (0.02 d sin(step / 150)) tells them apart by ~1e-3 d."""
+    c = CellConfig(geometry="planar", mode="pressure", lx=6.0, lz=6.0, n_grains=10,
+                   speed=0.5)
+    z = c.box[1] - 0.3
+    k = 100
+    S = k * np.arange(1, (EQ_STEPS + DUMP_EVERY * N_FRAMES) // k + 1)
+    y_top = 5.0 + 0.02 * np.sin(S / 150.0)
+    series = np.zeros((S.size, len(SERIES_COLUMNS)))
+    series[:, 0] = S
+    series[:, SERIES_COLUMNS.index("y_top")] = y_top
+    series[:, SERIES_COLUMNS.index("y_bottom")] = 0.1
+    run = _folder(tmp_path / "r", c, [[(1, 3.0, 2.5, c.box[1] - 0.2)]] * N_FRAMES,
+                  [(101, 2, 5.5, 0.1, z), (102, 3, 2.0, 5.0, z), (103, 3, 4.0, 5.0, z)],
+                  series=series)
+    render_run(run, tmp_path / "w.tif", camera=Camera(**CAM, walls="draw"))
+    w = json.loads((tmp_path / "w.tif.meta.json").read_text())["diagnostics"]["walls"]
+    centres = S - 0.5 * (k - 1)
+    want = float(np.interp(EQ_STEPS, centres, y_top))
+    prod = S > EQ_STEPS
+    extrapolated = y_top[prod][0] + (y_top[prod][1] - y_top[prod][0]) * (
+        EQ_STEPS - centres[prod][0]) / k
+    assert abs(want - extrapolated) > 5e-4                 # the case is exercised
+    assert w["first_frame"]["3"]["position_d"] == pytest.approx(want, abs=1e-9)
+
+
+def test_a_wall_grain_above_a_flowing_one_hides_part_of_it(tmp_path):
+    """Z-buffered with the flowing grains: the outer wall's grain 0.3 d below the top
+    lies over a flowing grain 0.6 d beside it and 0.5 d deeper, and hides part of it,
+    pixel for pixel as a flowing grain in its place would (the truth's visible fraction
+    of the flowing grain falls below 1 and is the one of that picture); without the
+    walls the flowing grain is fully visible."""
+    c = ANNULAR
+    lz, Ro = c.box[1], c.outer_radius
+    z = lz - 0.3
+    grain = (1, -Ro + 0.6, 0.0, z - 0.5)
+    run = _folder(tmp_path / "w", c, [[grain]] * 2, [(102, 3, -Ro, 0.0, z)])
+    res = render_run(run, tmp_path / "w.tif", camera=Camera(**CAM, walls="draw"))
+    mimic = _folder(tmp_path / "m", c, [[grain, (102, -Ro, 0.0, z)]] * 2, [])
+    res2 = render_run(mimic, tmp_path / "m.tif", camera=Camera(**CAM))
+    none = render_run(run, tmp_path / "n.tif", camera=Camera(**CAM))
+    assert np.abs(_movie(res["movie"]) - _movie(res2["movie"])).max() <= 2
+    t, t2, tn = (pd.read_csv(r["truth"]) for r in (res, res2, none))
+    v = t.loc[t.particle == 1, "visible"].to_numpy()
+    assert (v < 0.9).all() and (tn.loc[tn.particle == 1, "visible"] == 1.0).all()
+    np.testing.assert_allclose(v, t2.loc[t2.particle == 1, "visible"], rtol=1e-12)

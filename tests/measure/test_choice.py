@@ -19,8 +19,9 @@ GEO = FlowGeometry(kind="circular", center=(0.0, 0.0), inner_radius=200.0)
 TRUE_SD = 0.5   # px, RMS true step per component per frame
 
 
-def _truth(rng, n_frames=60, n_grains=600):
-    """Grains in 0-6 d from the wall, a linear shear plus independent true steps."""
+def _truth(rng, n_frames=60, n_grains=600, shear=0.04):
+    """Grains in 0-6 d from the wall, a linear shear (``shear`` d per frame per d) plus
+    independent true steps."""
     y = rng.uniform(0.0, 6.0, n_grains)
     r = GEO.inner_radius + D * y
     th = rng.uniform(0.0, 2 * np.pi, n_grains)
@@ -28,7 +29,7 @@ def _truth(rng, n_frames=60, n_grains=600):
     for t in range(n_frames):
         rows.append(pd.DataFrame({"frame": t, "particle": np.arange(n_grains),
                                   "x": r * np.cos(th), "y": r * np.sin(th)}))
-        v = D * (0.3 - 0.04 * (r - GEO.inner_radius) / D)  # px per frame along the flow
+        v = D * (0.3 - shear * (r - GEO.inner_radius) / D)  # px per frame along the flow
         th = th + (v + TRUE_SD * rng.standard_normal(n_grains)) / r
         r = r + TRUE_SD * rng.standard_normal(n_grains)
     return pd.concat(rows, ignore_index=True)
@@ -264,3 +265,158 @@ def test_cli_refuses_an_unknown_refine(movie_path, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "invalid choice: 'automatic'" in err and "'auto'" in err
     assert not (tmp_path / "t.csv").exists()
+
+
+# ------------------------------------------------------------ review (session 21)
+def test_identical_tables_have_a_zero_statistic_in_every_replicate(rng):
+    """Both tables are resampled with the same blocks of frames: for two identical
+    tables every bootstrap replicate's ``S`` is exactly 0, so is its error."""
+    truth = _truth(rng, n_frames=30)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    r = choose_refinement(fit, fit.copy(), GEO, grain_diameter=D, n_boot=20)
+    assert r.statistic == 0.0 and r.statistic_err == 0.0
+
+
+def test_shift_is_the_median_of_the_features_displacements(rng):
+    """The shift is the median distance from a feature to its other refinement: 70 % of
+    the features moved by 0.02 px and 30 % by 3 px give 0.02 px (a mean would say
+    0.914 px), and as 0.02 px is below 0.005 d (0.05 px) the two agree: ``fit``."""
+    truth = _truth(rng, n_frames=30)
+    fit = _measured(truth, rng, 0.1, 0.1)
+    far = rng.random(len(fit)) < 0.3
+    occ = fit.assign(x=fit["x"] + np.where(far, 3.0, 0.02))
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    assert r.median_shift_px == pytest.approx(0.02, abs=1e-9)
+    assert r.choice == "fit" and "nothing hides" in r.reason
+
+
+def test_a_statistic_either_side_of_the_threshold(rng):
+    """Tables whose expected ``S`` is +0.20 and 0.00 (the threshold +0.10 between,
+    several bootstrap errors from each) get ``fit`` and ``occlusion``."""
+    truth = _truth(rng)
+    got = {}
+    for sd_occ in (0.2, float(np.sqrt(0.04 + 0.2 * (TRUE_SD**2 + 2 * 0.04) / 2))):
+        fit = _measured(truth, rng, 0.2, 0.2)
+        occ = _measured(truth, rng, sd_occ, 0.2)
+        want = _expected_S(0.2, 0.2, sd_occ, 0.2)
+        r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
+        assert abs(r.statistic - want) < 3 * r.statistic_err + 0.02
+        assert abs(want - THRESHOLD) > 3 * r.statistic_err
+        got[round(want, 2)] = r.choice
+    assert got == {0.0: "occlusion", 0.2: "fit"}
+
+
+def _committed(name):
+    from pathlib import Path
+
+    return pd.read_csv(Path(__file__).parents[2] / "docs" / "validation" / name)
+
+
+@pytest.mark.parametrize("name", ["camera_refine_choice_training.csv",
+                                  "camera_refine_choice_holdout.csv"])
+def test_the_committed_tables_follow_the_shipped_rule(name):
+    """docs/validation.md Sec. 10 (j): the rule (THRESHOLD, MIN_SHIFT) applied to each
+    movie's committed ``S`` and shift gives its committed choice, whole movie and block;
+    the block's ``S`` is within 0.03 of the whole movie's; the better refinement is the
+    one with the smaller E; a hit is the choice being the better one."""
+    t = _committed(name)
+    for part in ("full", "block"):
+        rule = np.where(t[f"shift_{part}_d"] < MIN_SHIFT, "fit",
+                        np.where(t[f"S_{part}"] > THRESHOLD, "fit", "occlusion"))
+        assert list(rule) == list(t[f"choice_{part}"]), part
+        assert list(t[f"hit_{part}"]) == list(t[f"choice_{part}"] == t["better"])
+    assert (t["S_block"] - t["S_full"]).abs().max() < 0.03
+    close = ((t["E_fit"] - t["E_occlusion"]).abs() <= 0.01) | (
+        np.maximum(t["E_fit"], t["E_occlusion"]) <= 0.05)
+    assert not close.any()     # no tie: the better one is decided by E
+    better = np.where(t["E_fit"] < t["E_occlusion"], "fit", "occlusion")
+    assert list(better) == list(t["better"])
+    hits = int(t["hit_block"].sum())
+    assert (hits, len(t)) == ((6, 6) if "training" in name else (1, 3))
+
+
+def test_auto_tracks_with_the_refinement_it_chose(monkeypatch):
+    """Whatever the choice, the movie is tracked with the chosen entry's locate
+    parameters and the choice is recorded: with the choice forced to ``occlusion``, whose
+    entry here holds cheap parameters (trackpy's centroids alone, so that the test takes
+    a second), ``refine="auto"`` locates with them, not with ``fit``'s, and the
+    parameters and diagnostics say so."""
+    from dataclasses import asdict, replace
+
+    from granshear.measure import tracking
+    from granshear.measure.choice import RefineChoice
+    from granshear.measure.locate import default_locate_parameters, sample_frames
+
+    cell = CouetteCell()
+    m = make_movie(cell, n_frames=3, v_wall=0.7, rng=np.random.default_rng(7))
+    made = {}
+
+    def forced(movie, diameter, **kw):
+        lp = default_locate_parameters(sample_frames(movie), diameter, refine="fit")
+        made.update({"fit": lp, "occlusion": replace(lp, refine="none")})
+        res = RefineChoice("occlusion", -0.3, 0.01, THRESHOLD, 0.2, [], 3, "forced")
+        return tracking.AutoRefine(res, dict(made), (0, 3), {})
+    monkeypatch.setattr(tracking, "choose_refine_for_movie", forced)
+    auto = track_movie(m.frames, cell.grain_diameter, refine="auto", progress=False,
+                       center=cell.center, inner_radius=cell.inner_radius)
+    assert auto.parameters["locate"] == asdict(made["occlusion"]) != asdict(made["fit"])
+    assert auto.parameters["refine"] == "auto"
+    assert auto.parameters["refine_used"] == "none"      # the chosen entry's refinement
+    assert auto.diagnostics["refine_choice"]["choice"] == "occlusion"
+    assert auto.diagnostics["refine_choice"]["block"] == [0, 3]
+    assert len(auto.tracks) > 0
+
+
+def test_the_along_flow_variance_is_about_the_bins_shear_line(rng):
+    """A shear of 0.2 d per frame per d spreads the mean step across a 1-d bin by 2 px,
+    variance 0.33 px^2, as much as the true and measured noise together: the statistic is
+    still the expected one (the variance is taken about the bin's least-squares line, as
+    in compute_profiles; about the bin's mean it would be about half)."""
+    truth = _truth(rng, shear=0.2)
+    fit = _measured(truth, rng, 0.2, 0.2)
+    occ = _measured(truth, rng, 0.35, 0.1)
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=100)
+    want = _expected_S(0.2, 0.2, 0.35, 0.1)
+    assert abs(r.statistic - want) < 4 * r.statistic_err + 0.05 * want, (r.statistic, want)
+
+
+def test_a_bin_short_of_steps_in_one_table_is_left_out(rng):
+    """A bin counts only with 200 steps in both tables: with the occlusion table's
+    features of the first bin cut to a few, that bin is not among ``bins`` though the fit
+    table has thousands of steps there."""
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.2, 0.2)
+    occ = _measured(truth, rng, 0.2, 0.2)
+    y = (np.hypot(occ["x"], occ["y"]) - GEO.inner_radius) / D
+    occ = occ[~((y < 1.0) & (occ["particle"] % 50 != 0))]
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    ys = [b["y"] for b in r.bins]
+    assert 0.5 not in ys and 1.5 in ys
+
+
+def test_steps_across_a_missing_frame_are_not_consecutive_frame_steps(rng):
+    """The statistic uses steps between consecutive frames only: occlusion losing 30 % of
+    its features at random (where fit keeps them all) leaves S at its expected 0 for two
+    refinements whose ep says their noise; a step across a lost frame, with twice the
+    true variance, counted as one would push S far above the threshold."""
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.2, 0.2)
+    occ = _measured(truth, rng, 0.2, 0.2)
+    occ = occ[rng.random(len(occ)) > 0.3]
+    r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=50)
+    assert abs(r.statistic) < 4 * r.statistic_err + 0.02, (r.statistic, r.statistic_err)
+
+
+def test_the_printed_line_is_the_docs_example():
+    """docs/validation.md Sec. 10 (j)'s stderr line, from a sidecar's refine_choice: the
+    block [730, 770) is printed as its first and last frame, 730-769."""
+    from granshear.cli.track import _choice_line
+    from granshear.measure.choice import RefineChoice
+    from granshear.measure.tracking import AutoRefine
+
+    bins = [{"y": 0.5 + k, "n_fit": 300, "n_occlusion": 300, "delta_par": -0.1,
+             "delta_perp": -0.2} for k in range(8)]
+    rc = RefineChoice("occlusion", -0.1612, 0.0101, THRESHOLD, 0.2, bins, 40, "why")
+    d = json.loads(json.dumps(AutoRefine(rc, {}, (730, 770), {"block": 1.0}).as_dict()))
+    assert _choice_line(d) == ("refine auto -> occlusion: S = -0.161 +- 0.010 (threshold "
+                               "+0.10; 8 bins, frames 730-769); why")
