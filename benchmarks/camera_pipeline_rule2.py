@@ -135,11 +135,11 @@ def main(out_dir):
     print(s.to_string())
 
 
-def confirm(out_dir, *specs):
-    out_dir = Path(out_dir)
-    s = pd.read_csv(out_dir / "pipeline_rule2_summary.csv")
+def winner_and_fresh(summary, specs, table):
+    """The ranking's winner (from ``summary``) and every candidate measured on the fresh
+    movies ``specs`` (``LABEL:MOVIE:FIT:OCCL:STRIDE:AUTO``), written to ``table``."""
+    s = pd.read_csv(summary)
     w = s[s.winner].iloc[0]
-    winner = (w.refine, w.noise)
     tabs, infos = [], []
     for spec in specs:
         label, movie, fit, occ, stride, auto = spec.split(":")
@@ -147,7 +147,14 @@ def confirm(out_dir, *specs):
         tabs.append(with_auto(t, {label: info["auto_refine"]}))
         infos.append(info)
     tab = pd.concat(tabs, ignore_index=True)
-    tab.to_csv(out_dir / "confirm2.csv", index=False, float_format="%.5g")
+    tab.to_csv(table, index=False, float_format="%.5g")
+    return (w.refine, w.noise), tab, infos
+
+
+def confirm(out_dir, *specs):
+    out_dir = Path(out_dir)
+    winner, tab, infos = winner_and_fresh(out_dir / "pipeline_rule2_summary.csv", specs,
+                                          out_dir / "confirm2.csv")
     checks = {}
     for label in tab.movie.unique():
         c = score(tab[tab.movie == label])

@@ -66,8 +66,8 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
-from camera_pipeline_rule import CURRENT, NOISES, REFINES, _values, movie_rows
-from camera_pipeline_rule2 import VAL, _auto_refines, with_auto
+from camera_pipeline_rule import CURRENT, NOISES, REFINES, _values
+from camera_pipeline_rule2 import VAL, _auto_refines, winner_and_fresh, with_auto
 
 TIE = 0.02
 POOLED = 0.005
@@ -145,17 +145,8 @@ def main(out_dir):
 
 def confirm(out_dir, *specs):
     out_dir = Path(out_dir)
-    s = pd.read_csv(out_dir / "pipeline_rule3_summary.csv")
-    w = s[s.winner].iloc[0]
-    winner = (w.refine, w.noise)
-    tabs, infos = [], []
-    for spec in specs:
-        label, movie, fit, occ, stride, auto = spec.split(":")
-        t, info = movie_rows(label, movie, fit, occ, (int(stride),), auto)
-        tabs.append(with_auto(t, {label: info["auto_refine"]}))
-        infos.append(info)
-    tab = pd.concat(tabs, ignore_index=True)
-    tab.to_csv(out_dir / "confirm3.csv", index=False, float_format="%.5g")
+    winner, tab, infos = winner_and_fresh(out_dir / "pipeline_rule3_summary.csv", specs,
+                                          out_dir / "confirm3.csv")
     both = score(tab)
     both.to_csv(out_dir / "confirm3_summary.csv", index=False, float_format="%.4g")
     rw = both[(both.refine == winner[0]) & (both.noise == winner[1])].iloc[0]
