@@ -183,13 +183,10 @@ def test_cli_wall_margin_auto(movie, tmp_path, capsys):
     assert "--wall-margin" in err and "Traceback" not in err
 
 
-def test_compare_camera_with_the_margin_compares_flowing_grains(movie):
-    """compare_camera(wall_margin="auto") on camera tracks holding wall features and a
-    truth without them: the mean velocity is the truth's in every bin (the same steps),
-    and without the margin the first bin is pulled towards the wall's speed."""
-    from granshear.dem.camera import compare_camera
-
-    flow, walls, both = movie
+def _camera_case(movie):
+    """The flowing grains as a truth (velocities from their next frame), the camera's
+    tracks with the wall features, and the cell's geometry sidecar, for compare_camera."""
+    flow, _, both = movie
     truth = flow.sort_values(["particle", "frame"]).copy()
     g = truth.groupby("particle")
     truth["vx"] = g["x"].shift(-1) - truth["x"]
@@ -199,6 +196,17 @@ def test_compare_camera_with_the_margin_compares_flowing_grains(movie):
     cam = both[both.frame < N_FRAMES - 1]
     geo = {"geometry": "annular", "center_px": list(C), "inner_radius_px": R,
            "px_per_d": D, "fps_for_speeds": 1.0, "gap_d": GAP}
+    return truth, cam, geo
+
+
+def test_compare_camera_with_the_margin_compares_flowing_grains(movie):
+    """compare_camera(wall_margin="auto") on camera tracks holding wall features and a
+    truth without them: the mean velocity is the truth's in every bin (the same steps),
+    and without the margin the first bin is pulled towards the wall's speed."""
+    from granshear.dem.camera import compare_camera
+
+    _, walls, _ = movie
+    truth, cam, geo = _camera_case(movie)
     kw = {"truth": truth, "geometry": geo, "tracks": cam, "strides": (1,),
           "min_steps": 100, "n_boot": 20}
     cut = compare_camera("unused.tif", wall_margin="auto", **kw)
@@ -314,16 +322,8 @@ def test_compare_camera_cuts_the_truth_with_the_same_margin(movie):
     truth's in every bin."""
     from granshear.dem.camera import compare_camera
 
-    flow, walls, both = movie
-    truth = flow.sort_values(["particle", "frame"]).copy()
-    g = truth.groupby("particle")
-    truth["vx"] = g["x"].shift(-1) - truth["x"]
-    truth["vy"] = g["y"].shift(-1) - truth["y"]
-    truth = truth.dropna().sort_values(["frame", "particle"])
-    truth = truth[truth.frame < N_FRAMES - 1]
-    cam = both[both.frame < N_FRAMES - 1]
-    geo = {"geometry": "annular", "center_px": list(C), "inner_radius_px": R,
-           "px_per_d": D, "fps_for_speeds": 1.0, "gap_d": GAP}
+    _, walls, _ = movie
+    truth, cam, geo = _camera_case(movie)
     res = compare_camera("unused.tif", truth=truth, geometry=geo, tracks=cam, strides=(1,),
                          min_steps=100, n_boot=20, wall_margin=0.8)
     flow_near = near_walls(truth.x, truth.y, center=C, inner_radius=R, grain_diameter=D,
