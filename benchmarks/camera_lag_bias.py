@@ -33,11 +33,10 @@ import pandas as pd
 from granshear.dem.camera import polar_geometry, read_camera_geometry
 from granshear.measure.interval import subsample_tracks
 
+sys.path.insert(0, str(Path(__file__).parent))
+from camera_paired import _read  # noqa: E402
+
 MAX_EP = 0.1
-
-
-def _read(path):
-    return pd.read_parquet(path) if str(path).endswith(".parquet") else pd.read_csv(path)
 
 
 def lag_sums(tracks, stride, center, R, D, n_bins):

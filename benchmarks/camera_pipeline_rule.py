@@ -82,6 +82,9 @@ from granshear.dem.camera import compare_camera, read_camera_geometry
 from granshear.measure.choice import choose_refinement
 from granshear.measure.flowfield import FlowGeometry
 
+sys.path.insert(0, str(Path(__file__).parent))
+from camera_paired import _read, _truth  # noqa: E402
+
 REFINES = ("fit", "occlusion", "auto")
 NOISES = ("auto", "ep", "lag", "uncorrelated")
 CURRENT = ("fit", "auto")
@@ -90,15 +93,6 @@ N_BOOT = 50
 TIE = 0.02          # E within 2 points: ranked by the mean
 V_MARGIN = 0.01     # L / R16: largest |v_rel| may exceed (fit, auto)'s by 1 point
 V_MOVIES = ("L", "R16")
-
-
-def _read(path):
-    return pd.read_parquet(path) if str(path).endswith(".parquet") else pd.read_csv(path)
-
-
-def _truth(movie):
-    p = Path(movie).with_name(Path(movie).stem + ".truth.csv")
-    return pd.read_csv(p if p.exists() else p.with_name(p.name + ".gz"))
 
 
 def _auto_choice(tf, to, center, inner_radius, D):

@@ -76,18 +76,12 @@ from granshear.dem.camera import compare_camera, read_camera_geometry
 from granshear.measure.choice import choose_refinement
 from granshear.measure.flowfield import FlowGeometry
 
+sys.path.insert(0, str(Path(__file__).parent))
+from camera_paired import _read, _truth  # noqa: E402
+
 MIN_STEPS = 1000
 TIE_POINTS = 0.01
 GOOD = 0.05
-
-
-def _read(path):
-    return pd.read_parquet(path) if str(path).endswith(".parquet") else pd.read_csv(path)
-
-
-def _truth(movie):
-    p = Path(movie).with_name(Path(movie).stem + ".truth.csv")
-    return pd.read_csv(p if p.exists() else p.with_name(p.name + ".gz"))
 
 
 def worst(movie, tracks, stride):
