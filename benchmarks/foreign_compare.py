@@ -90,6 +90,80 @@ def locate_stats(tracks, truth, D):
             "track_len_frames": float(tracks.groupby("particle").size().mean())}
 
 
+def paired_steps(tracks, truth, geom, bin_width=1.0):
+    """The camera's one-frame steps against the true steps of the same grains.
+
+    Every located position is matched to the nearest true centre of its frame (within
+    0.4 d, after removing the mean offset of all matches: the highlight); a camera
+    step counts as *paired* when its two ends match the same true grain in both frames.
+    Per bin of the true radial position (d): the share of camera steps paired, the
+    RMS of the true and the camera's radial and along-flow steps over the paired ones,
+    the RMS of their difference (the camera's own step noise, per component: 2 sigma^2
+    if it is white locating noise), the ``ep`` estimate ``ep_0^2 + ep_1^2`` of that
+    noise, and the RMS steps of the unpaired camera steps (d per frame).
+    """
+    D = geom["px_per_d"]
+    cx, cy = geom["center_px"]
+    R = geom["inner_radius_px"]
+    tr = tracks.sort_values(["frame", "particle"]).reset_index(drop=True)
+    st = locate_stats(tr, truth, D)
+    bias = np.array([st["bias_x_px"], st["bias_y_px"]])
+    match = np.full(len(tr), -1, np.int64)
+    tx = np.full(len(tr), np.nan)
+    ty = np.full(len(tr), np.nan)
+    for f, idx in tr.groupby("frame").indices.items():
+        t = truth[truth["frame"] == f]
+        if not len(t):
+            continue
+        q = tr.loc[idx, ["x", "y"]].to_numpy() - bias
+        d, i = cKDTree(t[["x", "y"]].to_numpy()).query(q)
+        ok = d < 0.4 * D
+        match[idx[ok]] = t["particle"].to_numpy()[i[ok]]
+        tx[idx[ok]] = t["x"].to_numpy()[i[ok]]
+        ty[idx[ok]] = t["y"].to_numpy()[i[ok]]
+    tr["tp"], tr["tx"], tr["ty"] = match, tx, ty
+    tr = tr.sort_values(["particle", "frame"]).reset_index(drop=True)
+    nxt = tr.groupby("particle").shift(-1)
+    ok = (nxt["frame"] == tr["frame"] + 1).to_numpy()
+    a, b = tr[ok], nxt[ok]
+    paired = ((a["tp"] >= 0) & (a["tp"].to_numpy() == b["tp"].to_numpy())).to_numpy()
+    x0, y0 = a["tx"].to_numpy() - cx, a["ty"].to_numpy() - cy
+    r = np.hypot(x0, y0)
+    er = np.stack([x0 / r, y0 / r])
+    et = np.stack([-er[1], er[0]])
+    cam = np.stack([(b["x"] - a["x"]).to_numpy(), (b["y"] - a["y"]).to_numpy()])
+    tru = np.stack([(b["tx"] - a["tx"]).to_numpy(), (b["ty"] - a["ty"]).to_numpy()])
+    yy = (r - R) / D
+    # unpaired steps binned at the camera's own position
+    xc, yc = a["x"].to_numpy() - cx, a["y"].to_numpy() - cy
+    rc = np.hypot(xc, yc)
+    ycam = (rc - R) / D
+    erc = np.stack([xc / rc, yc / rc])
+    rows = []
+    ep2 = (a["ep"].to_numpy() ** 2 + b["ep"].to_numpy() ** 2) if "ep" in a else None
+    top = geom["gap_d"]
+    for k in range(int(top / bin_width)):
+        lo, hi = k * bin_width, (k + 1) * bin_width
+        m = paired & (yy >= lo) & (yy < hi)
+        mu = (~paired) & (ycam >= lo) & (ycam < hi)
+        allc = ((ycam >= lo) & (ycam < hi)) | m
+        row = {"y": lo + bin_width / 2, "steps": int(allc.sum()),
+               "paired_share": float(m.sum() / max(allc.sum(), 1))}
+        for name, e in (("perp", er), ("par", et)):
+            c = (cam[:, m] * e[:, m]).sum(0)
+            t = (tru[:, m] * e[:, m]).sum(0)
+            row[f"true_{name}"] = float(np.std(t) / D)
+            row[f"camera_{name}"] = float(np.std(c) / D)
+            row[f"noise_{name}"] = float(np.std(c - t) / D)
+            row[f"corr_{name}"] = float(np.corrcoef(c - t, t)[0, 1])
+        if ep2 is not None:
+            row["ep_noise"] = float(np.sqrt(np.nanmean(ep2[m])) / D)
+        cu = (cam[:, mu] * erc[:, mu]).sum(0)
+        row["unpaired_perp"] = float(np.std(cu) / D) if mu.sum() > 2 else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def compare(cam, tru):
     c, t = cam.set_index("y"), tru.set_index("y")
     rows = []
@@ -197,3 +271,19 @@ def _find(obj, key):
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def paired_v(d, tracks_name, offset=None, margin=None):
+    """``compare_camera``'s paired error of camera / truth - 1 of ``v`` (stride 1, bins
+    with >= 1000 steps), the tracks shifted by a calibration ``offset`` (px) first."""
+    from granshear.dem.camera import compare_camera
+
+    d = Path(d)
+    g = json.loads((d / "movie.camera.json").read_text())["camera_geometry"]
+    tr = read_tab(d / tracks_name)
+    if offset is not None:
+        tr = tr.assign(x=tr["x"] + offset[0], y=tr["y"] + offset[1])
+    truth = pd.read_csv(d / "movie.truth.csv")
+    res = compare_camera(d / "movie.tif", truth=truth, geometry=g, tracks=tr,
+                         min_steps=MIN_STEPS, noise_source="ep", wall_margin=margin)
+    return res["table"][["y", "v_rel", "v_rel_err", "dv_par_rel", "dv_perp_rel"]]
