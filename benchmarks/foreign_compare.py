@@ -174,6 +174,8 @@ def compare(cam, tru):
             row[f"{q}_camera_err"], row[f"{q}_truth_err"] = c.loc[y, f"{q}_err"], \
                 t.loc[y, f"{q}_err"]
             row[f"{q}_rel"] = c.loc[y, q] / t.loc[y, q] - 1
+            if f"{q}_raw" in c.columns:  # before the noise correction (diagnosis)
+                row[f"{q}_raw_rel"] = c.loc[y, f"{q}_raw"] / t.loc[y, q] - 1
         row["checked"] = row["n_camera"] >= MIN_STEPS and row["n_truth"] >= MIN_STEPS
         rows.append(row)
     return pd.DataFrame(rows)
@@ -232,12 +234,18 @@ def main(argv=None):
             tab["wall_margin_d"] = margin
             tables.append(tab)
             chk = tab[tab["checked"]]
-            fl = np.abs(chk[["dv_par_rel", "dv_perp_rel"]].to_numpy())
+            # an unresolved fluctuation (NaN) where the truth has one counts as 100 %
+            fl = np.nan_to_num(np.abs(chk[["dv_par_rel", "dv_perp_rel"]].to_numpy()),
+                               nan=1.0)
+            inner = (chk["y"] < 7).to_numpy()  # the bins compare_camera checks (y_max 7)
             summ.append({"camera": side["camera"], "pipeline": name,
                          "frames": g["n_frames"], "interval_tau": g["frame_interval_tau"],
                          "bins_checked": len(chk),
                          "max_abs_v_rel": float(np.abs(chk["v_rel"]).max()),
                          "E": float(fl.max()), "mean_abs_fluct": float(fl.mean()),
+                         "E_inner": float(fl[inner].max()),
+                         "unresolved": int(np.isnan(chk[["dv_par_rel", "dv_perp_rel"]]
+                                                    .to_numpy()).sum()),
                          "v_bins_over_2pct": int((np.abs(chk["v_rel"]) > 0.02).sum()),
                          "fluct_values_over_5pct": int((fl > 0.05).sum()),
                          "wall_margin_d": margin, "fps_for_speeds": fps})
