@@ -25,8 +25,9 @@ checked bins.  Diagnosis with the truth, per pipeline: every located position ma
 to the nearest true centre of its frame (within 0.4 d): the mean offset (bias, px and
 d), the RMS scatter about it, the fraction of true grains found, the features matched
 to no true top-layer grain (extra: deeper grains, wall grains, noise), and the tracks'
-mean length.  Writes ``OUT.csv`` (every camera, pipeline and bin), ``OUT_summary.csv``
-and ``OUT_locate.csv``.
+mean length; and per bin the camera's steps against the same grains' true steps
+(``paired_steps``: its real step noise against ``ep``'s).  Writes ``OUT.csv`` (every
+camera, pipeline and bin), ``OUT_summary.csv``, ``OUT_locate.csv`` and ``OUT_steps.csv``.
 """
 
 from __future__ import annotations
@@ -188,7 +189,7 @@ def main(argv=None):
     ap.add_argument("--pipelines", default="default,adopted")
     ap.add_argument("--out", default="docs/validation/camera_foreign")
     args = ap.parse_args(argv)
-    tables, summ, locs = [], [], []
+    tables, summ, locs, steps = [], [], [], []
     for d in map(Path, args.dirs):
         side = json.loads((d / "movie.camera.json").read_text())
         g = side["camera_geometry"]
@@ -210,7 +211,7 @@ def main(argv=None):
                     "--no-progress"], log)
             extra = [] if noise is None else ["--noise-source", noise]
             runs.append((name, tracks, extra, None))
-            if args.calibration and name == "adopted":
+            if args.calibration and name == "adopted" and (d / "still.tif").exists():
                 cal = d / "light.json"
                 if not cal.exists():
                     sh([G, "calibrate", "light-offset", str(d / "still.tif"),
@@ -253,11 +254,16 @@ def main(argv=None):
                 st = locate_stats(read_tab(tracks), truth, D)
                 st.update({"camera": side["camera"], "pipeline": name})
                 locs.append(st)
+                ps = paired_steps(read_tab(tracks), truth, g)
+                ps.insert(0, "pipeline", name)
+                ps.insert(0, "camera", side["camera"])
+                steps.append(ps)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     pd.concat(tables).to_csv(f"{out}.csv", index=False, float_format="%.5g")
     pd.DataFrame(summ).to_csv(f"{out}_summary.csv", index=False, float_format="%.4g")
     pd.DataFrame(locs).to_csv(f"{out}_locate.csv", index=False, float_format="%.4g")
+    pd.concat(steps).to_csv(f"{out}_steps.csv", index=False, float_format="%.4g")
     print(pd.DataFrame(summ).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(pd.DataFrame(locs).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return 0
