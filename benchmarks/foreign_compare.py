@@ -175,8 +175,8 @@ def compare(cam, tru):
             row[f"{q}_camera_err"], row[f"{q}_truth_err"] = c.loc[y, f"{q}_err"], \
                 t.loc[y, f"{q}_err"]
             row[f"{q}_rel"] = c.loc[y, q] / t.loc[y, q] - 1
-            if f"{q}_raw" in c.columns:  # before the noise correction (diagnosis)
-                row[f"{q}_raw_rel"] = c.loc[y, f"{q}_raw"] / t.loc[y, q] - 1
+            if f"{q}_raw" in c.columns:  # both before the corrections (diagnosis)
+                row[f"{q}_raw_rel"] = c.loc[y, f"{q}_raw"] / t.loc[y, f"{q}_raw"] - 1
         row["checked"] = row["n_camera"] >= MIN_STEPS and row["n_truth"] >= MIN_STEPS
         rows.append(row)
     return pd.DataFrame(rows)
