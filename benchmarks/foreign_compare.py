@@ -27,7 +27,8 @@ d), the RMS scatter about it, the fraction of true grains found, the features ma
 to no true top-layer grain (extra: deeper grains, wall grains, noise), and the tracks'
 mean length; and per bin the camera's steps against the same grains' true steps
 (``paired_steps``: its real step noise against ``ep``'s).  Writes ``OUT.csv`` (every
-camera, pipeline and bin), ``OUT_summary.csv``, ``OUT_locate.csv`` and ``OUT_steps.csv``.
+camera, pipeline and bin), ``OUT_summary.csv``, ``OUT_locate.csv``, ``OUT_steps.csv``
+and the figure ``OUT.png`` (``--plot-only`` redraws it from ``OUT.csv``).
 """
 
 from __future__ import annotations
@@ -188,7 +189,12 @@ def main(argv=None):
     ap.add_argument("--calibration", action="store_true")
     ap.add_argument("--pipelines", default="default,adopted")
     ap.add_argument("--out", default="docs/validation/camera_foreign")
+    ap.add_argument("--plot-only", action="store_true",
+                    help="only draw OUT.png from an existing OUT.csv")
     args = ap.parse_args(argv)
+    if args.plot_only:
+        plot(f"{args.out}.csv", f"{args.out}.png")
+        return 0
     tables, summ, locs, steps = [], [], [], []
     for d in map(Path, args.dirs):
         side = json.loads((d / "movie.camera.json").read_text())
@@ -264,9 +270,38 @@ def main(argv=None):
     pd.DataFrame(summ).to_csv(f"{out}_summary.csv", index=False, float_format="%.4g")
     pd.DataFrame(locs).to_csv(f"{out}_locate.csv", index=False, float_format="%.4g")
     pd.concat(steps).to_csv(f"{out}_steps.csv", index=False, float_format="%.4g")
+    plot(f"{out}.csv", f"{out}.png")
     print(pd.DataFrame(summ).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(pd.DataFrame(locs).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return 0
+
+
+def plot(csv, png):
+    """camera / truth - 1 per bin: one panel per quantity, one line per camera and
+    pipeline, the tolerances shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = pd.read_csv(csv)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharex=True)
+    colors = {"F1": "C0", "F2": "C3", "F3": "C2"}
+    styles = {"default": "-", "adopted": "--", "adopted+calibration": ":"}
+    for ax, (q, tol) in zip(axes, (("v", 0.02), ("dv_par", 0.05), ("dv_perp", 0.05))):
+        ax.axhspan(-100 * tol, 100 * tol, color="0.85")
+        for (c, p), g in t.groupby(["camera", "pipeline"], sort=False):
+            g = g.sort_values("y")
+            ax.plot(g["y"], 100 * g[f"{q}_rel"], styles[p], color=colors[c], marker="o",
+                    ms=3, label=f"{c} {p}")
+        ax.set_xlabel("y (d)")
+        ax.set_title(f"{q}: camera / truth - 1 (%)")
+        ax.set_ylim(-60, 120)
+        ax.axhline(0, color="k", lw=0.5)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
 
 
 def _find(obj, key):
