@@ -105,7 +105,8 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                     smoothing_size: int, fit_radius: float, occluder_radius: float,
                     edge_width: float, n_iter: int = 4, max_shift: float = 1.0,
                     extra_spots: bool = False, full: bool = False,
-                    pair_distance: float | None = None, order_margin: float = 0.0):
+                    pair_distance: float | None = None, order_margin: float = 0.0,
+                    error_model: str = "frame", error_lag: int | None = None):
     """Refined centres of one frame's grains, with the grains hiding each other.
 
     Parameters
@@ -142,6 +143,14 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     order_margin : float
         Leave a pair unordered unless its two orders' residuals differ by more than
         this many times the frame's robust pixel variance (default 0: the lower wins).
+    error_model : {"frame", "local", "sandwich", "local_sandwich"}
+        How ``error`` is made (:mod:`.spot_error`): ``"frame"`` (default) the fit's
+        ``s^2 (J^T J)^-1`` with one residual variance for the frame, taken at the last
+        sweep's Jacobian; the others from the residual and Jacobian at the returned
+        centres, with the grain's own residual variance and / or the frame residual's
+        spatial correlation (a sandwich covariance).
+    error_lag : int, optional
+        Largest lag of that correlation (px; default ``ceil(fit_radius / 2)``).
 
     Notes
     -----
@@ -159,6 +168,11 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         ``full``, a fifth item (dict).
     """
     _check(occluder_radius, edge_width, fit_radius)
+    from .spot_error import ERROR_MODELS
+
+    if error_model not in ERROR_MODELS:
+        msg = f"error_model must be one of {ERROR_MODELS}, got {error_model!r}"
+        raise InvalidParameterError(msg)
     if int(n_iter) < 1:
         msg = f"n_iter must be >= 1, got {n_iter!r}"
         raise InvalidParameterError(msg)
@@ -253,10 +267,17 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     err = np.where(good, np.sqrt(s2 * 0.5 * np.clip(cov[:, 0, 0] + cov[:, 1, 1], 0, None)),
                    np.nan)
     m = slice(0, n_located)
+    e = None
+    if error_model != "frame":
+        e = residual()
+        from .spot_error import occluded_spot_errors
+
+        err = occluded_spot_errors(e, x, y, a, float(fit_radius), ny, nx, step_px, pvals,
+                                   ptr, idx, R, w, error_model, error_lag)
     out = (x[m], y[m], a[m], err[m])
     if not full:
         return out
-    e = residual()
+    e = residual() if e is None else e
     info.update(x=x, y=y, a=a, ptr=ptr, idx=idx, residual=e.reshape(ny, nx))
     return (*out, info)
 
