@@ -1,0 +1,174 @@
+"""The static error of a fitted centre (granshear.measure.spot_error) against the scatter
+of many noise draws of the same spots, whose truth is known."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from granshear.errors import InvalidParameterError
+from granshear.measure.occlusion import refine_occluded
+from granshear.measure.refine import SpotTemplate
+from granshear.measure.spot_error import residual_correlation, spot_errors
+
+D = 12.0          # grain image diameter, px
+R = 0.5 * D       # grain (and occluder) radius, px
+SS = 13           # bandpass long cutoff
+FIT_R = 4.5       # fit disc
+STEP = 0.5
+SHAPE = (64, 72)
+N_DRAWS = 160     # noise draws per case: the scatter's relative standard error is
+SE = 1 / np.sqrt(4 * N_DRAWS)   # 1 / sqrt(4 N) (x and y pooled, a standard deviation)
+
+
+def raw_spot(r):
+    return np.where(r < R, 0.25 + 0.75 * np.sqrt(np.clip(1 - (r / R) ** 2, 0, None)), 0.0)
+
+
+def draw(grains, blur, sub=4):
+    """Hard-edged lit discs drawn back to front on sub-pixels, blurred (px), averaged."""
+    ny, nx = SHAPE
+    g = (np.arange(sub) + 0.5) / sub - 0.5
+    Y, X = np.meshgrid((np.arange(ny)[:, None] + g).ravel(), (np.arange(nx)[:, None] + g).ravel(),
+                       indexing="ij")
+    img = np.full(Y.shape, 0.05)
+    for x, y, a in grains:
+        r = np.hypot(X - x, Y - y)
+        img = np.where(r < R, a * raw_spot(r), img)
+    if blur:
+        img = ndimage.gaussian_filter(img, blur * sub)
+    return img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
+
+
+def template(blur, sub=8):
+    """The raw spot of an isolated grain as the camera sees it (blur and pixel box)."""
+    g = (np.arange(64 * sub) + 0.5) / sub
+    Y, X = np.meshgrid(g, g, indexing="ij")
+    r = np.hypot(X - 32.0, Y - 32.0)
+    im = np.where(r < R, raw_spot(r), 0.0)
+    if blur:
+        im = ndimage.gaussian_filter(im, blur * sub)
+    im = ndimage.uniform_filter(im, sub)
+    k = STEP * np.arange(int(0.75 * D / STEP) + 1)
+    v = ndimage.map_coordinates(im, [np.full(k.size, 32.0 * sub - 0.5), 32.0 * sub - 0.5
+                                     + k * sub], order=1)
+    return SpotTemplate(STEP, tuple(v / v[0]))
+
+
+LONE = [(36.4, 32.7, 1.0)]
+TOUCH = [(24.3, 31.6, 1.0), (24.3 + D, 31.6 + 0.4, 1.0)]                 # one plane
+HIDDEN = [(24.3, 31.6, 1.0), (24.3 + 0.7 * D, 31.6 + 0.6, 1.0)]          # back, front
+
+
+def scatter_and_errors(grains, blur, noise, model, rng):
+    """Scatter of the fitted centres over the draws, and the rms reported error."""
+    clean = draw(grains, blur)
+    tm = template(blur)
+    truth = np.array([g[:2] for g in grains])
+    xs, es = [], []
+    for _ in range(N_DRAWS):
+        img = clean + 0.03 * rng.standard_normal(clean.shape) if noise == "white" \
+            else rng.poisson(clean * 400) / 400.0
+        x, y, _, e = refine_occluded(img, truth[:, 0] + 0.2, truth[:, 1] - 0.2, tm,
+                                     noise_size=0.0, smoothing_size=SS, fit_radius=FIT_R,
+                                     occluder_radius=R, edge_width=1.0, error_model=model)
+        xs.append(np.c_[x, y])
+        es.append(e)
+    xs, es = np.array(xs), np.array(es)
+    sc = np.sqrt(0.5 * (xs[:, :, 0].var(axis=0, ddof=1) + xs[:, :, 1].var(axis=0, ddof=1)))
+    return sc, np.sqrt((es ** 2).mean(axis=0)), np.hypot(*(xs.mean(axis=0) - truth).T)
+
+
+CASES = [("lone", LONE, 0.0, "white"), ("lone", LONE, 0.0, "poisson"),
+         ("touch", TOUCH, 0.0, "white"), ("touch", TOUCH, 0.0, "poisson"),
+         ("hidden", HIDDEN[:1] + HIDDEN[1:], 0.0, "white"),
+         ("lone", LONE, 1.3, "white"), ("touch", TOUCH, 1.3, "white"),
+         ("touch", TOUCH, 1.3, "poisson")]
+
+
+@pytest.mark.parametrize(("name", "grains", "blur", "noise"), CASES)
+def test_sandwich_error_matches_the_scatter(name, grains, blur, noise, rng):
+    sc, ep, bias = scatter_and_errors(grains, blur, noise, "sandwich", rng)
+    # unbiased fits (the scatter is what there is to estimate) ...
+    assert np.all(bias < 3 * sc / np.sqrt(N_DRAWS) + 0.03), bias
+    # ... and the reported error within 3 standard errors of the scatter, plus 5 % for
+    # the estimate's own bias (measured 0.88-1.05 over these cases with 150 draws)
+    ratio = ep / sc
+    assert np.all(np.abs(ratio - 1) < 3 * SE + 0.05), ratio
+
+
+@pytest.mark.parametrize(("name", "grains", "blur", "noise"), CASES[:3] + CASES[5:6])
+def test_frame_error_overstates_the_scatter(name, grains, blur, noise, rng):
+    # the classic s^2 (J^T J)^-1 with one variance per frame: 1.09-1.28 of the scatter
+    # (measured), the residual's negative short-lag correlation that the fit leaves
+    # (it takes out a smooth part of the noise) is what the sandwich counts
+    # (per grain 1.03-1.28: the mean over the case's grains is asserted)
+    sc, ep, _ = scatter_and_errors(grains, blur, noise, "frame", rng)
+    assert np.mean(ep / sc) > 1.05, ep / sc
+
+
+def test_partly_hidden_grain_under_blur_is_a_model_error(rng):
+    # the occluder's edge is modelled sharp (width 1 px) on a blurred image: the hidden
+    # grain's centre comes out biased by several times its scatter, which no error model
+    # of the noise can report (docs/validation.md Sec. 10 (m))
+    sc, ep, bias = scatter_and_errors(HIDDEN, 1.3, "white", "sandwich", rng)
+    assert bias[0] > 3 * sc[0]
+
+
+def test_residual_correlation_of_white_and_smooth_noise(rng):
+    white = rng.standard_normal((200, 200))
+    mask = np.ones_like(white, dtype=bool)
+    rho = residual_correlation(white, mask, 2)
+    assert rho.shape == (5, 5) and rho[2, 2] == 1.0
+    off = np.delete(rho.ravel(), 12)
+    assert np.all(np.abs(off) < 4 / 200)        # ~1 / sqrt(N pixels) each
+    s = 1.5
+    smooth = ndimage.gaussian_filter(rng.standard_normal((400, 400)), s)
+    rho = residual_correlation(smooth, np.ones_like(smooth, dtype=bool), 3)
+    expect = np.exp(-(np.arange(-3, 4)[None, :] ** 2 + np.arange(-3, 4)[:, None] ** 2)
+                    / (4 * s * s))
+    np.testing.assert_allclose(rho, expect, atol=0.03)
+    # only pairs inside the mask count
+    half = np.zeros_like(mask)
+    half[:, :100] = True
+    r2 = residual_correlation(np.where(half, white, 1e6), half, 1)
+    assert np.all(np.abs(np.delete(r2.ravel(), 4)) < 0.05)
+
+
+def test_spot_errors_models_agree_for_white_noise_and_exact_geometry(rng):
+    # two spots of 40 pixels, Jacobian random, residual white: with rho = delta the
+    # sandwich is the classic formula; "local" uses each spot's own variance
+    n, P = 2, 40
+    J = rng.standard_normal((n, P, 3))
+    res = np.stack([0.1 * rng.standard_normal(P), 0.3 * rng.standard_normal(P)])
+    off = np.stack([np.c_[np.arange(P) % 7, np.arange(P) // 7]] * n).astype(np.int64)
+    count = np.full(n, P)
+    delta = np.zeros((3, 3))
+    delta[1, 1] = 1.0
+    a = spot_errors(count, off, J, res, model="frame")
+    b = spot_errors(count, off, J, res, model="sandwich", rho=delta)
+    np.testing.assert_allclose(a, b, rtol=1e-12)
+    c = spot_errors(count, off, J, res, model="local")
+    s2 = (res ** 2).sum(axis=1) / (P - 3)
+    C = np.linalg.inv(np.einsum("npu,npv->nuv", J, J))
+    np.testing.assert_allclose(c, np.sqrt(s2 * 0.5 * (C[:, 0, 0] + C[:, 1, 1])), rtol=1e-12)
+    # a positive correlation between neighbouring pixels (x lags) raises the error
+    corr = delta.copy()
+    corr[1, 0] = corr[1, 2] = 0.5
+    J[:, :, 0] = 1.0 + 0.1 * rng.standard_normal((n, P))  # a smooth x derivative
+    assert np.all(spot_errors(count, off, J, res, model="sandwich", rho=corr)
+                  > spot_errors(count, off, J, res, model="frame"))
+
+
+def test_bad_input_names_the_argument():
+    with pytest.raises(InvalidParameterError, match="model"):
+        spot_errors(np.array([5]), np.zeros((1, 5, 2), int), np.ones((1, 5, 3)),
+                    np.ones((1, 5)), model="robust")
+    with pytest.raises(InvalidParameterError, match="rho"):
+        spot_errors(np.array([5]), np.zeros((1, 5, 2), int), np.ones((1, 5, 3)),
+                    np.ones((1, 5)), model="sandwich")
+    with pytest.raises(InvalidParameterError, match="max_lag"):
+        residual_correlation(np.zeros((4, 4)), np.ones((4, 4), bool), -1)
+    with pytest.raises(InvalidParameterError, match="error_model"):
+        refine_occluded(np.zeros((20, 20)), [10.0], [10.0], template(0.0), noise_size=0.0,
+                        smoothing_size=SS, fit_radius=FIT_R, occluder_radius=R,
+                        edge_width=1.0, error_model="robust")
