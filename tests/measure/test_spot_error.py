@@ -172,3 +172,21 @@ def test_bad_input_names_the_argument():
         refine_occluded(np.zeros((20, 20)), [10.0], [10.0], template(0.0), noise_size=0.0,
                         smoothing_size=SS, fit_radius=FIT_R, occluder_radius=R,
                         edge_width=1.0, error_model="robust")
+
+
+def test_refine_positions_passes_the_error_model(rng):
+    from granshear.measure.refine import refine_positions
+
+    img = draw(TOUCH, 0.0) + 0.03 * rng.standard_normal(SHAPE)
+    x0, y0 = np.array([g[0] for g in TOUCH]), np.array([g[1] for g in TOUCH])
+    kw = {"noise_size": 0.0, "smoothing_size": SS, "fit_radius": FIT_R}
+    occ = {"occluder_radius": R, "edge_width": 1.0}
+    a = refine_positions(img, x0, y0, template(0.0), method="occlusion", error_model="local",
+                         **kw, **occ)
+    b = refine_occluded(img, x0, y0, template(0.0), error_model="local", **kw, **occ)
+    c = refine_occluded(img, x0, y0, template(0.0), **kw, **occ)
+    np.testing.assert_array_equal(a[3], b[3])
+    np.testing.assert_array_equal(a[0], c[0])      # the centres do not depend on it
+    assert not np.array_equal(b[3], c[3])
+    with pytest.raises(InvalidParameterError, match="error_model"):
+        refine_positions(img, x0, y0, template(0.0), method="fit", error_model="local", **kw)

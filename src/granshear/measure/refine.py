@@ -416,7 +416,7 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
                      smoothing_size: int, fit_radius: float, method: str = "fit",
                      n_iter: int = 3, max_shift: float = 1.0, extra_spots: bool = True,
                      engine: str = "auto", occluder_radius: float | None = None,
-                     edge_width: float | None = None):
+                     edge_width: float | None = None, error_model: str = "frame"):
     """Refined centres of one frame's grains.
 
     Parameters
@@ -445,6 +445,9 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
     extra_spots : bool
         After the first sweep, model the residual's unexplained peaks as extra
         spots (grains the locator missed), fitted but not returned.
+    error_model : str
+        ``method="occlusion"``: how ``error`` is made (:mod:`.spot_error`; the default
+        ``"frame"`` as below).  The other methods have ``"frame"`` only.
 
     Returns
     -------
@@ -461,6 +464,10 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
     if engine not in ENGINES:
         msg = f"engine must be one of {ENGINES}, got {engine!r}"
         raise InvalidParameterError(msg)
+    if error_model != "frame" and method != "occlusion":
+        msg = (f"error_model={error_model!r} needs method='occlusion' (the other methods "
+               "report the 'frame' error only)")
+        raise InvalidParameterError(msg)
     if method == "occlusion":
         from .occlusion import refine_occluded
 
@@ -471,7 +478,7 @@ def refine_positions(frame, x, y, template: SpotTemplate, *, noise_size: float,
         return refine_occluded(frame, x, y, template, noise_size=noise_size,
                                smoothing_size=smoothing_size, fit_radius=fit_radius,
                                occluder_radius=occluder_radius, edge_width=edge_width,
-                               max_shift=max_shift)
+                               max_shift=max_shift, error_model=error_model)
     B = linear_bandpass(frame, noise_size, smoothing_size)
     x = np.asarray(x, dtype=float).copy()
     y = np.asarray(y, dtype=float).copy()
