@@ -55,8 +55,14 @@ occlusion`` / ``auto``) only if stage 2 passed and on the Q movies measured ``E`
 put it out.  Otherwise ``"frame"`` stays the default and the new models are an option.
 Whatever stage 3 says is reported; nothing is retuned after Q is seen.
 
+AMENDMENT (20:03 UTC, before any stage-2 or stage-3 number existed; stage 1 was still
+running and unread): the machine's load (13 on 2 cores) gives these jobs about a tenth of
+a core each, so stages 2 and 3 re-locate only the even frames (``relocate ... 2``) and
+compare the old and the new ``ep`` on the same even-frame tracks (at stride 2 the one
+phase of frames 0, 2, 4, ...; half the steps of the full tracks, the pairing unchanged).
+
     python benchmarks/camera_ep_rule.py sample OUT_DIR LABEL:MOVIE:STRIDE ...     # stage 1
-    python benchmarks/camera_ep_rule.py relocate MOVIE TRACKS OUT                  # all models
+    python benchmarks/camera_ep_rule.py relocate MOVIE TRACKS OUT [EVERY]          # all models
     python benchmarks/camera_ep_rule.py pipeline OUT_DIR STAGE MODEL LABEL:MOVIE:TRACKS:NEW:STRIDE ...
 """
 
@@ -184,14 +190,17 @@ def sample(out_dir, *specs):
     print(json.dumps(dec, indent=1))
 
 
-def relocate(movie, tracks, out):
-    """Every frame re-located with all error models; joined to ``tracks`` exactly."""
+def relocate(movie, tracks, out, every="1"):
+    """Every ``every``-th frame re-located with all error models; joined to ``tracks``
+    (restricted to those frames) exactly."""
     logging.disable(logging.WARNING)
     c0 = time.process_time()
     mv, lp, tm, kw, pvals = _locator(movie)
-    new = pd.concat([locate_all_models(mv, lp, tm, kw, pvals, t) for t in range(len(mv))],
+    frames = range(0, len(mv), int(every))
+    new = pd.concat([locate_all_models(mv, lp, tm, kw, pvals, t) for t in frames],
                     ignore_index=True)
     old = _read(tracks)
+    old = old[old.frame % int(every) == 0].reset_index(drop=True)
     j = old.merge(new, on=["frame", "x", "y"], how="left", validate="one_to_one")
     miss = int(j["ep_frame"].isna().sum() - old["ep"].isna().sum())
     same = bool(np.allclose(j["ep_frame"], j["ep"], equal_nan=True, rtol=0, atol=0))
