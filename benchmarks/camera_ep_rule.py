@@ -156,7 +156,7 @@ def sample(out_dir, *specs):
         b = m[m.frame.isin(starts + s)].copy()
         b["frame"] -= s
         b = b.set_index(["frame", "tp"])
-        j = a.join(b, how="inner", lsuffix="0", rsuffix="1")
+        j = a.add_suffix("0").join(b.add_suffix("1"), how="inner")
         # true ends, for the bin and the projection
         tx0, ty0 = j.x0 - shift[0] - j.ex0, j.y0 - shift[1] - j.ey0
         tx1, ty1 = j.x1 - shift[0] - j.ex1, j.y1 - shift[1] - j.ey1
@@ -181,13 +181,28 @@ def sample(out_dir, *specs):
         print(f"{label}: {len(j)} steps, {time.process_time() - c0:.0f} s", flush=True)
         pd.DataFrame(rows).to_csv(out_dir / "ep_rule_sample.csv", index=False,
                                   float_format="%.5g")
-    t = pd.DataFrame(rows)
+    decide(out_dir, pd.DataFrame(rows))
+
+
+def decide(out_dir, t):
+    """Stage 1's score S per model and the decision, from the sample rows ``t``."""
+    out_dir = Path(out_dir)
     sc = t.groupby("model")["R"].apply(lambda r: float(np.sqrt(np.mean(np.log(r) ** 2))))
     best = min(NEW, key=lambda m: sc[m])
     dec = {"S": {k: float(v) for k, v in sc.items()}, "winner": best,
            "goes_on": bool(sc[best] < sc["frame"])}
     (out_dir / "ep_rule_sample.decision.json").write_text(json.dumps(dec, indent=1) + "\n")
     print(json.dumps(dec, indent=1))
+
+
+def combine(out_dir, *tables):
+    """Stage 1 run in parts (one ``sample`` per group of movies): one table, one decision."""
+    t = pd.concat([pd.read_csv(p) for p in tables], ignore_index=True)
+    t = t.drop_duplicates(["movie", "model", "y", "component"], keep="last")
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    t.to_csv(Path(out_dir) / "ep_rule_sample.csv", index=False, float_format="%.5g")
+    print(f"{t.movie.nunique()} movies: {sorted(t.movie.unique())}")
+    decide(out_dir, t)
 
 
 def relocate(movie, tracks, out, every="1"):
@@ -261,4 +276,5 @@ def pipeline(out_dir, stage, model, *specs):
 
 if __name__ == "__main__":
     cmd = sys.argv[1]
-    {"sample": sample, "relocate": relocate, "pipeline": pipeline}[cmd](*sys.argv[2:])
+    {"sample": sample, "combine": combine, "relocate": relocate,
+     "pipeline": pipeline}[cmd](*sys.argv[2:])
