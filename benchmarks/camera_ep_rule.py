@@ -254,6 +254,20 @@ def pipeline(out_dir, stage, model, *specs):
             print(f"  {label} {which}: done", flush=True)
     tab = pd.concat(tabs, ignore_index=True)
     tab.to_csv(out_dir / f"ep_rule_{stage}.csv", index=False, float_format="%.5g")
+    pipeline_decide(out_dir, stage, model, tab)
+
+
+def pipeline_combine(out_dir, stage, model, *tables):
+    """Stages 2 and 3 run one movie per process: one table, one decision."""
+    tab = pd.concat([pd.read_csv(p) for p in tables], ignore_index=True)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    tab.to_csv(Path(out_dir) / f"ep_rule_{stage}.csv", index=False, float_format="%.5g")
+    pipeline_decide(Path(out_dir), stage, model, tab)
+
+
+def pipeline_decide(out_dir, stage, model, tab):
+    for c in ("dv_par_checked", "dv_perp_checked", "v_checked"):
+        tab[c] = tab[c].astype(bool)
     res = {}
     for which in ("old", "new"):
         v = _values(tab[tab.ep_model == which])
@@ -276,5 +290,5 @@ def pipeline(out_dir, stage, model, *specs):
 
 if __name__ == "__main__":
     cmd = sys.argv[1]
-    {"sample": sample, "combine": combine, "relocate": relocate,
-     "pipeline": pipeline}[cmd](*sys.argv[2:])
+    {"sample": sample, "combine": combine, "relocate": relocate, "pipeline": pipeline,
+     "pipeline_combine": pipeline_combine}[cmd](*sys.argv[2:])
