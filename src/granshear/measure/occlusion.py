@@ -270,31 +270,72 @@ def _inner_ss(e, margin, banned=None):
     return float(e2.sum())
 
 
+#: pixels x knots of the raw profile's design matrix held at once (16 MB of float64):
+#: the normal equations are summed tile by tile, so the self-measurement's memory does
+#: not grow with the frame (it held every knot's filtered image of every pixel: 350 B
+#: per pixel of three frames, 1.4 GB for three 1200^2 frames of 40 px grains)
+TILE_ENTRIES = 2_000_000
+
+
+def _filter_reach(noise_size, smoothing_size):
+    """Pixels beyond which :func:`.refine.linear_bandpass` does not look (scipy's
+    kernel radius, ``int(truncate * sigma + 0.5)``, of each of its two blurs)."""
+    reach = int(3.0 * 0.5 * float(smoothing_size) + 0.5)
+    if noise_size > 0:
+        reach = max(reach, int(4.0 * float(noise_size) + 0.5))
+    return reach + 1
+
+
+def _tiles(ny, nx, mg, side, halo):
+    """Tiles of the frame's inner part (``mg`` px in from the edges), ``side`` px
+    square, each with the window the bandpass needs about it (``halo`` px, cut at the
+    frame's edges, where the filter's own edge rule then applies as on the whole
+    frame): ``(core in the frame, window in the frame, core in the window)``."""
+    for y0 in range(mg, ny - mg, side):
+        y1 = min(y0 + side, ny - mg)
+        wy0, wy1 = max(y0 - halo, 0), min(y1 + halo, ny)
+        for x0 in range(mg, nx - mg, side):
+            x1 = min(x0 + side, nx - mg)
+            wx0, wx1 = max(x0 - halo, 0), min(x1 + halo, nx)
+            yield ((slice(y0, y1), slice(x0, x1)), (slice(wy0, wy1), slice(wx0, wx1)),
+                   (slice(y0 - wy0, y1 - wy0), slice(x0 - wx0, x1 - wx0)))
+
+
 def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size, R, w,
-                         banned=None):
+                         banned=None, tile_entries=None):
     """Least-squares raw profile (knots ``k * step``, k < K) given the spots' positions,
     amplitudes and orders: the filtered image of each knot's hat function summed over
-    the spots is one column (``banned``: per frame, pixels left out, or None)."""
+    the spots is one column (``banned``: per frame, pixels left out, or None).
+
+    The normal equations are summed over tiles of at most ``tile_entries / K`` pixels
+    (default :data:`TILE_ENTRIES`), each rendered and filtered on a window that holds
+    the bandpass's reach: the same sums as over the whole frame (to rounding)."""
     AtA = np.zeros((K, K))
     Atb = np.zeros(K)
     margin = step * K + 1.5 * smoothing_size
+    halo = _filter_reach(noise_size, smoothing_size)
+    side = max(16, int(math.sqrt((TILE_ENTRIES if tile_entries is None else tile_entries)
+                                 / K)))
     banned = [None] * len(frames) if banned is None else banned
+    hats = np.eye(K, K + 1)
     for f, s, ban in zip(frames, states, banned):
-        B = _filter(np.asarray(f, dtype=float), noise_size, smoothing_size)
-        ny, nx = B.shape
+        f = np.asarray(f)
+        ny, nx = f.shape
         mg = int(math.ceil(min(margin, 0.25 * min(ny, nx))))
-        inner = (slice(mg, ny - mg), slice(mg, nx - mg))
-        keep = slice(None) if ban is None else ~ban[inner].ravel()
-        cols = []
-        for k in range(K):
-            hat = np.zeros(K + 1)
-            hat[k] = 1.0
-            img = _k.render(s["x"], s["y"], s["a"], step, hat, ny, nx, s["ptr"], s["idx"], R, w)
-            cols.append(_filter(img.reshape(ny, nx), noise_size,
-                                smoothing_size)[inner].ravel()[keep])
-        A = np.stack(cols, axis=1)
-        AtA += A.T @ A
-        Atb += A.T @ B[inner].ravel()[keep]
+        for core, win, sub in _tiles(ny, nx, mg, side, halo):
+            keep = slice(None) if ban is None else ~ban[core].ravel()
+            wy, wx = win[0].start, win[1].start
+            my, mx = win[0].stop - wy, win[1].stop - wx
+            b = _filter(np.asarray(f[win], dtype=float), noise_size,
+                        smoothing_size)[sub].ravel()[keep]
+            A = np.empty((b.size, K))
+            for k in range(K):
+                img = _k.render(s["x"] - wx, s["y"] - wy, s["a"], step, hats[k], my, mx,
+                                s["ptr"], s["idx"], R, w)
+                A[:, k] = _filter(img.reshape(my, mx), noise_size,
+                                  smoothing_size)[sub].ravel()[keep]
+            AtA += A.T @ A
+            Atb += A.T @ b
     c = np.linalg.lstsq(AtA, Atb, rcond=None)[0]
     if not c[0] > 0:
         msg = "the measured raw spot profile is not bright at its centre: grains must be " \
@@ -348,7 +389,9 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
     if not (np.isfinite(D) and D > 0):
         msg = f"diameter must be a positive number of px, got {diameter!r}"
         raise InvalidParameterError(msg)
-    frames = [np.asarray(f, dtype=float) for f in frames]
+    # kept as given (a float copy of every frame would be 8 B per pixel each, held
+    # throughout): each use converts the frame or the tile it needs
+    frames = [np.asarray(f) for f in frames]
     pos = [(np.asarray(px, float), np.asarray(py, float)) for px, py in positions]
     if wall_pixels is not None:
         if len(wall_pixels) != len(frames) or any(
@@ -365,9 +408,22 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
     tmpl = SpotTemplate(step, tuple(float(v) for v in t0 / t0[0]))
     kw = {"noise_size": noise_size, "smoothing_size": smoothing_size, "fit_radius": fit_radius}
 
+    margin = 0.75 * D + 1.5 * smoothing_size
+
     def states(t, R, w, n_iter=4):
-        return [refine_occluded(f, px, py, t, occluder_radius=R, edge_width=w, full=True,
-                                n_iter=n_iter, **kw)[4] for f, (px, py) in zip(frames, pos)]
+        # per frame the spots and their orders, and the residual's sum of squares off
+        # the frame's edges and walls (not the residual image: one per frame held
+        # through the grid was 8 B per pixel each)
+        out = []
+        for i, (f, (px, py)) in enumerate(zip(frames, pos)):
+            s = refine_occluded(f, px, py, t, occluder_radius=R, edge_width=w, full=True,
+                                n_iter=n_iter, **kw)[4]
+            e = s["residual"]
+            out.append({k: s[k] for k in ("x", "y", "a", "ptr", "idx")}
+                       | {"ss": _inner_ss(e, min(margin, 0.25 * min(e.shape)),
+                                          None if wall_pixels is None else wall_pixels[i])})
+            del s, e
+        return out
 
     R0, w0 = 0.5 * D, 0.1 * D
     for n_sweeps in (1, 4):  # first the spots alone (one sweep: no order), then hidden
@@ -375,13 +431,9 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
                                     R=R0, w=w0, noise_size=noise_size,
                                     smoothing_size=smoothing_size, banned=wall_pixels)
     grid = {}
-    margin = 0.75 * D + 1.5 * smoothing_size
     for fr in RADIUS_GRID:
         for fw in EDGE_GRID:
-            st = states(tmpl, fr * R0, fw * D)
-            grid[(fr, fw)] = sum(_inner_ss(s["residual"], min(margin, 0.25 * min(s[
-                "residual"].shape)), None if wall_pixels is None else wall_pixels[i])
-                for i, s in enumerate(st))
+            grid[(fr, fw)] = sum(s["ss"] for s in states(tmpl, fr * R0, fw * D))
     fr, fw = min(grid, key=grid.get)
     R, w = fr * R0, fw * D
     for _ in range(int(n_iter)):
