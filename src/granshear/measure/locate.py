@@ -144,13 +144,11 @@ def _otsu(values: np.ndarray, nbins: int = 128) -> float:
 
 def _noise_sigma(frame, keep=None) -> float:
     """Pixel noise RMS from the median absolute difference of horizontal neighbours
-    (only pairs of pixels both ``keep``, a boolean image, when given)."""
-    a = np.asarray(frame, dtype=float)
-    d = np.abs(np.diff(a, axis=1))
-    if keep is not None:
-        k = np.asarray(keep, bool)
-        d = d[k[:, 1:] & k[:, :-1]]
-    return float(1.4826 * np.median(d) / math.sqrt(2))
+    (only pairs of pixels both ``keep``, a boolean image, when given), quantization-aware
+    on integer frames (:func:`.pixelnoise.pixel_noise_sigma`)."""
+    from .pixelnoise import pixel_noise_sigma
+
+    return pixel_noise_sigma(frame, keep)
 
 
 def _mid_fraction(x, y) -> float:
