@@ -287,6 +287,64 @@ def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
     assert res.segments[-1]["kind"] == "production"
 
 
+def test_gravity_wall_positions_are_lammps_own_at_every_segment_end(tmp_path):
+    """A short 'granshear dem gravity' run with the wall on a spring (110 grains: three
+    settling segments with the wall held, a shear and a production segment with it a
+    rigid body pulled by the spring): at the end of every segment the renderer's wall
+    grains are where LAMMPS' restart has them.  The held wall and the wall at rest to
+    1e-12 d, the rigid wall across the flow and vertically to 1e-12 d (measured 5e-15);
+    along the flow, where its position is the series' window means (``xcm``, printed to
+    6 digits) extrapolated over the last half window, within a fifth of the distance it
+    travels in half a window at its largest speed (measured: 0 while held, where the
+    series' windows had put it 4e-7 and 1.5e-5 d off before the held span was taken from
+    the scripts; then 1e-5 and 2.3e-4 d, 0.06 of that distance, 0.002 px at 10 px/d)."""
+    from granshear.dem import LammpsNotFoundError, find_engine
+    from granshear.dem.gravity import GravityCellConfig
+    from granshear.dem.gravity_run import read_gravity_series, run_gravity_cell
+    from granshear.dem.walls import read_wall_grains
+
+    try:
+        engine = find_engine()
+    except LammpsNotFoundError as exc:  # pragma: no cover - depends on the installation
+        pytest.skip(f"LAMMPS not available ({exc})")
+    cfg = GravityCellConfig(lx=5, gap=5, fill_height=5, settle_time=6, segment_time=3,
+                            production_time=3, frames=6, min_segments=1, max_segments=1,
+                            overlap_target=5e-4, drive="spring", drive_speed=0.5,
+                            spring_stiffness=0.5)
+    run_gravity_cell(cfg, tmp_path / "g", engine=engine, force=True)
+    work = tmp_path / "g" / "lammps"
+    segs = json.loads((work / "state.json").read_text())["segments"]
+    parts = [read_gravity_series(work / f"walls_{s['index']}.dat") for s in segs]
+    series = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+    w = read_wall_grains(work, segs, geometry="planar", kind="gravity", lx=cfg.lx,
+                         series=series)
+    assert 2 in w.rigid                                  # the spring's rigid body
+    v_max = max(np.abs(p["v_wall"]).max() for p, s in zip(parts, segs)
+                if s["kind"] != "settle")
+    half_window = 0.5 * cfg.sample_steps * cfg.timestep * v_max
+    end = 0
+    kinds = []
+    for s in segs:
+        end += int(s["steps"])
+        kinds.append(s["kind"])
+        at = w.at(end)
+        ref = _restart_positions(engine, work, s["index"])
+        got = np.column_stack([at["x"], at["y"], at["z"]])
+        want = np.array([ref[int(i)] for i in at["id"]])
+        err = np.abs(got - want)
+        err[:, 0] = np.abs(np.mod(got[:, 0] - want[:, 0] + 0.5 * cfg.lx, cfg.lx) - 0.5 * cfg.lx)
+        moving = at["type"] == 2
+        assert err[~moving].max() < 1e-12
+        assert err[moving][:, 1:].max() < 1e-12
+        if s["kind"] == "settle":
+            assert err[moving][:, 0].max() < 1e-12
+        else:
+            assert err[moving][:, 0].max() < 0.2 * half_window
+            assert err[moving][:, 0].max() < 1e-3
+    assert kinds[0] == "settle" and kinds[-1] == "production" and "shear" in kinds
+    assert w.shift(2, end)[0] > 0.05                      # the spring did pull it
+
+
 def test_gravity_walls_stand_above_the_free_surface_and_move_with_the_drive(tmp_path):
     """A planar 'granshear dem gravity' cell: the moving wall's grain (held while the
     grains settle, then driven at U) and the resting wall's, standing above the free

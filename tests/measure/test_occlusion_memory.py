@@ -90,7 +90,7 @@ def test_raw_profile_memory_does_not_grow_with_the_frame(rng):
     peaks = []
     for shape in ((192, 192), (384, 384)):
         f, g = _packed(rng, shape)
-        peaks.append(_peak(lambda: occ._measure_raw_profile([f], [_state(g)], **kw)))
+        peaks.append(_peak(lambda f=f, g=g: occ._measure_raw_profile([f], [_state(g)], **kw)))
     assert peaks[1] < 1.25 * peaks[0], peaks
 
 
@@ -105,9 +105,9 @@ def test_self_measurement_grows_no_faster_than_one_frames_refinement(rng, monkey
     for shape in ((96, 96), (192, 192)):
         f, g = _packed(rng, shape)
         pos = [(g[:, 0] + 0.2, g[:, 1] - 0.2)]
-        est.append(_peak(lambda: occ.estimate_occlusion_model(
+        est.append(_peak(lambda f=f, pos=pos: occ.estimate_occlusion_model(
             [f], pos, diameter=D, start=cone, n_iter=1, **kw)))
-        ref.append(_peak(lambda: occ.refine_occluded(
+        ref.append(_peak(lambda f=f, pos=pos: occ.refine_occluded(
             f, *pos[0], cone, occluder_radius=R, edge_width=1.0, full=True, **kw)))
         area.append(f.size)
     da = area[1] - area[0]

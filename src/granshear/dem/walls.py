@@ -76,8 +76,10 @@ class WallGrains:
     moves : dict
         Atom type -> list of script moves (``_Piece``).
     rigid : dict
-        Atom type -> ``(axis, steps, values)``: a rigid body's mean position along
-        ``axis`` (0 = x, 1 = y) from the series, at the window centres.
+        Atom type -> ``(axis, steps, values, first)``: a rigid body's mean position
+        along ``axis`` (0 = x, 1 = y) from the series, at the window centres, used from
+        step ``first`` on (before it the scripts' moves hold the wall: a gravity cell's
+        settling; ``-inf`` for a two-wall cell's loaded walls, followed throughout).
     lx : float
         Planar period along the flow (positions are wrapped into it), d.
     source : dict
@@ -111,9 +113,10 @@ class WallGrains:
                 v = np.nan_to_num(np.asarray(p.params, float))  # a variable: series below
                 s += v * _overlap(p, step) * p.dt
         if wall_type in self.rigid:
-            axis, steps, values = self.rigid[wall_type]
-            m = self.xyz0[self.types == wall_type, axis].mean()
-            s[axis] = _interp(step, steps, values) - m
+            axis, steps, values, first = self.rigid[wall_type]
+            if step > first:
+                m = self.xyz0[self.types == wall_type, axis].mean()
+                s[axis] = _interp(step, steps, values) - m
         return s
 
     def velocity(self, wall_type: int, step: float, xyz: np.ndarray) -> np.ndarray:
@@ -129,8 +132,8 @@ class WallGrains:
                 w = 2 * math.pi / p.params[6]
                 v[:, 0] += -w * xyz[:, 1]
                 v[:, 1] += w * xyz[:, 0]
-        if wall_type in self.rigid:
-            axis, steps, values = self.rigid[wall_type]
+        if wall_type in self.rigid and step > self.rigid[wall_type][3]:
+            axis, steps, values, _ = self.rigid[wall_type]
             dt = self.source["timestep"]
             v[:, axis] = float(np.interp(step, steps[1:], np.diff(values) / np.diff(steps) / dt)
                                ) if len(steps) > 1 else 0.0
@@ -317,6 +320,7 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
         raise InputDataError(msg)
     moves: dict[int, list[_Piece]] = {}
     rigid_axes: dict[int, tuple] = {}
+    rigid_from: dict[int, int] = {}  # first step of each wall's rigid span up to the end
     step, dt = 0, None
     seen: dict[str, tuple] = {}
     for seg in segments:
@@ -344,6 +348,12 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
                        "other than +z through the origin; not followed (--walls none)")
                 raise InputDataError(msg)
             moves.setdefault(t, []).append(p)
+        rigid_types = {groups.get(g) for g in rigid}
+        for t in WALL_TYPES:
+            if t not in rigid_types:
+                rigid_from.pop(t, None)
+            else:
+                rigid_from.setdefault(t, step)
         for grp, free in rigid.items():
             t = groups.get(grp)
             if t in WALL_TYPES and seg is segments[-1]:
@@ -353,7 +363,7 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
     if geometry == "planar" and kind == "two_wall":
         # the walls' y: the series' mean y of each wall's grains (loads, approaches)
         for t, col in ((2, "y_bottom"), (3, "y_top")):
-            rigid_out[t] = (1, *_window_centres(series, col))
+            rigid_out[t] = (1, *_window_centres(series, col), -math.inf)
     for t, free in rigid_axes.items():
         if free[2] or (free[1] and not (geometry == "planar" and kind == "two_wall")):
             msg = (f"the wall of type {t} is a rigid body free along z or y; its position is "
@@ -364,7 +374,17 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
                 msg = (f"the wall of type {t} is a rigid body free along the flow and the "
                        "series records no position for it (render with --walls none)")
                 raise InputDataError(msg)
-            rigid_out[t] = (0, *_window_centres(series, "x_wall"))
+            # a rigid body from its first segment on; before it, held by the scripts'
+            # moves (settling), at the exact position the series' windows would only
+            # approach: that position anchors the series at the span's first step
+            first = rigid_from[t]
+            steps, values = _window_centres(series, "x_wall")
+            keep = steps > first
+            x0 = float(xyz0[types == t, 0].mean()) + sum(
+                p.params[0] * _overlap(p, first) * p.dt for p in moves.get(t, [])
+                if p.kind == "linear" and not math.isnan(p.params[0]))
+            rigid_out[t] = (0, np.r_[float(first), steps[keep]], np.r_[x0, values[keep]],
+                            float(first))
     src = {"data_file": "cell.data",
            "inputs": [f"in.seg_{s['index']}" for s in segments], "timestep": dt,
            "moves": {str(t): [{"fix": p.fix, "kind": p.kind,
