@@ -11,6 +11,9 @@ reading
 locate
     Grain positions: trackpy bandpass + centroid, parameters derived from the
     grain diameter (:func:`~granshear.measure.locate.locate_frames`).
+pixelnoise
+    A frame's pixel-noise RMS, quantization-aware on integer (8-16 bit) frames
+    (:func:`~granshear.measure.pixelnoise.pixel_noise_sigma`).
 flowfield
     Mean flow, cell geometry and per-frame speed estimated before linking
     (:func:`~granshear.measure.flowfield.estimate_geometry`).

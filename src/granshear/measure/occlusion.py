@@ -384,6 +384,14 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
         and ``diameter``) with the smallest residual of the sample frames.
     info : dict
         The residual of every pair of the grid, and whether the choice is on its edge.
+
+    Notes
+    -----
+    Memory: the profile's normal equations are summed tile by tile
+    (:data:`TILE_ENTRIES`) and only each frame's spots, orders and residual sum are
+    kept between the steps, so the peak is one frame's :func:`refine_occluded` plus
+    16 MB, whatever the frame's area (it was about 350 B per pixel of the frames,
+    BENCHMARKS.md).
     """
     D = float(diameter)
     if not (np.isfinite(D) and D > 0):
