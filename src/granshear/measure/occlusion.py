@@ -388,7 +388,7 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
     Notes
     -----
     Memory: the profile's normal equations are summed tile by tile
-    (:data:`TILE_ENTRIES`) and only each frame's spots, orders and residual sum are
+    (``TILE_ENTRIES``) and only each frame's spots, orders and residual sum are
     kept between the steps, so the peak is one frame's :func:`refine_occluded` plus
     16 MB, whatever the frame's area (it was about 350 B per pixel of the frames,
     BENCHMARKS.md).
