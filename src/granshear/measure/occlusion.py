@@ -272,8 +272,9 @@ def _inner_ss(e, margin, banned=None):
 
 #: pixels x knots of the raw profile's design matrix held at once (16 MB of float64):
 #: the normal equations are summed tile by tile, so the self-measurement's memory does
-#: not grow with the frame (it held every knot's filtered image of every pixel: 350 B
-#: per pixel of three frames, 1.4 GB for three 1200^2 frames of 40 px grains)
+#: not grow with the frame (it held every knot's filtered image of every pixel: 330-630
+#: B per pixel of three frames measured, ~1.4 GB projected for three 1200^2 frames of
+#: 40 px grains; BENCHMARKS.md)
 TILE_ENTRIES = 2_000_000
 
 
@@ -390,7 +391,7 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
     Memory: the profile's normal equations are summed tile by tile
     (``TILE_ENTRIES``) and only each frame's spots, orders and residual sum are
     kept between the steps, so the peak is one frame's :func:`refine_occluded` plus
-    16 MB, whatever the frame's area (it was about 350 B per pixel of the frames,
+    16 MB, whatever the frame's area (it was 330-630 B per pixel of the frames,
     BENCHMARKS.md).
     """
     D = float(diameter)
