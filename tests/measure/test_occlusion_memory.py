@@ -3,9 +3,9 @@
 ``estimate_occlusion_model`` held every knot's filtered image of every pixel of its
 sample frames (the raw profile's design matrix: 16-61 knots x 8 B per pixel, twice) and
 every frame's residual image: 330-630 B per pixel measured, ~1.4 GB projected for three
-1200^2 frames
-(BENCHMARKS.md).  The normal equations are now summed tile by tile; these tests fail if
-its memory again grows with the frame's area faster than one frame's refinement does.
+1200^2 frames (BENCHMARKS.md).  The normal equations are now summed tile by tile; these
+tests fail if its memory again grows with the frame's area faster than one frame's
+refinement does.
 """
 
 import tracemalloc
