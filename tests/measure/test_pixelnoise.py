@@ -50,10 +50,13 @@ def test_eight_bit_frames_of_known_noise(rng, sigma):
 
 
 def test_float_copies_of_integer_frames_and_12_bit_frames(rng):
-    """An 8-bit frame read as float32 (integer-valued) gets the same estimate; a 12-bit
-    camera's uint16 frame too."""
+    """An 8-bit frame read as float32 (integer-valued) or scaled by 1/255 gets the same
+    estimate; a 12-bit camera's uint16 frame too."""
     f = _camera(_smooth_signal(), 0.6, rng)
     assert pixel_noise_sigma(f.astype(np.float32)) == pixel_noise_sigma(f)
+    # scaled to [0, 1] by a reader: the same noise in the scaled units
+    assert pixel_noise_sigma(f / 255.0) == pytest.approx(pixel_noise_sigma(f) / 255.0,
+                                                         rel=1e-6)
     g = _camera(16 * _smooth_signal(), 3.0, rng, np.uint16)
     assert pixel_noise_sigma(g) == pytest.approx(math.hypot(3.0, 16 * GRAD / math.sqrt(2)),
                                                  rel=0.03)

@@ -83,16 +83,17 @@ def pixel_noise_sigma(frame, keep=None) -> float:
     Parameters
     ----------
     frame : 2-D array
-        One frame; integer-valued (whatever its dtype) -> the quantization-aware
-        estimate of the module docstring, else ``1.4826 median|d| / sqrt(2)``.
+        One frame; integer-valued (whatever its dtype), or on a lattice of counts (an
+        integer frame scaled, e.g. by 1/255) -> the quantization-aware estimate of the
+        module docstring, else ``1.4826 median|d| / sqrt(2)``.
     keep : boolean 2-D array, optional
         Only pairs of pixels both ``True`` count (e.g. off the walls' band).
 
     Returns
     -------
     float
-        ``sigma`` in counts (the noise before an integer camera's rounding); NaN when
-        no pair is left.
+        ``sigma`` in the frame's units (the noise before an integer camera's rounding);
+        NaN when no pair is left.
 
     Notes
     -----
@@ -116,4 +117,10 @@ def pixel_noise_sigma(frame, keep=None) -> float:
         return float("nan")
     if np.issubdtype(a.dtype, np.integer) or np.array_equal(d, np.rint(d)):
         return _quantized_sigma(d.astype(np.int64))
+    # a float frame on a lattice of counts (an integer frame scaled, e.g. by 1/255)
+    q = float(d[d > 0].min()) if (d > 0).any() else 0.0
+    if q > 0:
+        k = d / q
+        if np.abs(k - np.rint(k)).max() < 1e-6 and k.max() < 2 ** 20:
+            return q * _quantized_sigma(np.rint(k).astype(np.int64))
     return float(_MAD * np.median(d) / math.sqrt(2.0))
