@@ -212,19 +212,24 @@ def test_memory_far_below_movie_size(tmp_path, rng):
     assert res.tracks["frame"].nunique() == 160
     print(f"tracemalloc peak {p_short / 1e6:.2f} MB (10 frames) and {p_long / 1e6:.2f} MB "
           f"(160 frames, movie {sizes[160] / 1e6:.1f} MB)")
-    # the touching-grain refinement adds a one-off ~6 MB (its spot template is measured
-    # by least squares on the sample frames, and each frame's model image), whatever the
-    # length of the movie: the bound is on the streaming, so it holds that cost apart
+    # the touching-grain refinements add a one-off cost whatever the length of the movie
+    # (the spot template measured by least squares on the sample frames, each frame's
+    # model image): ~6 MB for `fit`, ~23 MB for `occlusion` (its raw spot, occluder
+    # radius and edge fitted on a grid), both of which the default `auto` measures; the
+    # bound is on the streaming, so it holds that cost apart
     from granshear.measure.locate import default_locate_parameters
     from granshear.measure.reading import open_movie
 
     m = open_movie(paths[10])
     sample = [m[i] for i in (0, 5, 9)]
-    _, p_refine = _traced_peak(lambda: default_locate_parameters(sample, D))
+    _, p_fit = _traced_peak(lambda: default_locate_parameters(sample, D, refine="fit"))
+    _, p_occl = _traced_peak(lambda: default_locate_parameters(sample, D,
+                                                               refine="occlusion"))
     _, p_plain = _traced_peak(lambda: default_locate_parameters(sample, D, refine="none"))
     m.close()
-    assert p_long < 0.25 * sizes[160] + (p_refine - p_plain)
-    assert p_refine - p_plain < 8e6
+    assert p_long < 0.25 * sizes[160] + (max(p_fit, p_occl) - p_plain)
+    assert p_fit - p_plain < 8e6
+    assert p_occl - p_plain < 30e6
     # what grows is the feature table (a few copies while sorting and linking,
     # measured ~300 B per grain and frame, i.e. ~0.15 of a frame here), not frames
     assert p_long - p_short < 0.25 * (sizes[160] - sizes[10])

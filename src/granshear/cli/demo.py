@@ -199,8 +199,11 @@ def _stages(out, *, frames, seed, force, progress, v_wall, fluct, shape):
     step("granshear track (bandpass + centroid, flow-predicted linking)")
     # locate on every core (the tracks do not depend on the number of workers)
     workers = ["--workers", str(min(4, os.cpu_count() or 1))]
-    run(["track", str(movie), "--diameter", str(D), *geo, "-o", str(out / "tracks.csv"),
-          *workers, *fl])
+    # --refine fit: what the default `auto` chooses on this movie (its Gaussian spots never
+    # hide: the two refinements agree to 0.0013 d, docs/validation.md Sec. 10 (j)), given
+    # explicitly because measuring that costs the demo about 20 s of its 60
+    run(["track", str(movie), "--diameter", str(D), *geo, "--refine", "fit",
+         "-o", str(out / "tracks.csv"), *workers, *fl])
     step("granshear profiles (block bootstrap, noise and shear-broadening corrections)")
     run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(H),
           "-o", str(out / "profiles.csv"), *fl])

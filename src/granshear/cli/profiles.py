@@ -337,15 +337,16 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="image scale in px/mm (instead of --grain-diameter-mm)")
     p.add_argument("--experiment", metavar="EXP.toml", help="experiment file ([camera], [cell], "
                    "[grains])")
-    p.add_argument("--noise-source", choices=NOISE_SOURCES, default="auto",
-                   help="localization noise: per-bin lag dependence of the displacement "
-                   "variance (lag), one lag estimate for all bins (pooled), trackpy's ep, auto "
-                   "(the default: lag where determined, else ep; the smallest errors of the "
-                   "candidates on rendered DEM movies, docs/validation.md Sec. 10 (d); with "
-                   "track --refine occlusion, ep is as good or better on long movies, Sec. 10 "
-                   "(k)), or "
-                   "uncorrelated (as auto, and lag only where the steps two frames apart are "
-                   "uncorrelated)")
+    p.add_argument("--noise-source", choices=NOISE_SOURCES, default="ep",
+                   help="localization noise: the tracks' ep column (the default; with track's "
+                   "default --refine auto the smallest fluctuation errors of the twelve "
+                   "refinement x noise pairs on 15 rendered DEM movies, docs/validation.md "
+                   "Sec. 10 (k); without an ep column as auto), the per-bin lag dependence "
+                   "of the displacement variance (lag; biased by half the variance where "
+                   "steps persist over a frame, Sec. 10 (k)), one lag estimate for all bins "
+                   "(pooled), auto (lag where its bootstrap error is below 25 %%, else ep; "
+                   "the default before, better with --refine fit), or uncorrelated (as "
+                   "auto, and lag only where the steps two frames apart are uncorrelated)")
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")

@@ -41,16 +41,17 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
                         "template and threshold as the inner wall's are (docs/validation.md "
                         "Sec. 10 (g))")
     g.add_argument("--refine", choices=("fit", "occlusion", "auto", "subtract", "none"),
-                   default="fit",
-                   help="touching grains: fit every spot with its neighbours' measured spots "
-                        "subtracted (default); 'occlusion': also let grains hide each "
-                        "other (partly hidden grains' steps not short; better on sharp "
-                        "DEM movies, worse on a blurred 8 px one); 'auto': track a block "
-                        "of about 40 frames both ways and keep occlusion unless it leaves "
-                        "more step noise than its error says or changes nothing "
-                        "(statistic and decision printed and in the sidecar; "
-                        "docs/validation.md Sec. 10 (i), (j)); centroid of the "
-                        "neighbour-subtracted image; or trackpy's centroids alone")
+                   default="auto",
+                   help="touching grains: 'auto' (default): track a block of about 40 "
+                        "frames both ways and keep occlusion unless it leaves more step "
+                        "noise than its error says or changes nothing, else fit "
+                        "(statistic and decision printed and in the sidecar; with "
+                        "profiles' default --noise-source ep the smallest fluctuation "
+                        "errors on 15 rendered DEM movies, docs/validation.md Sec. 10 (j), "
+                        "(k)); 'fit': every spot fitted with its neighbours' measured "
+                        "spots subtracted (4x faster than occlusion); 'occlusion': also "
+                        "let grains hide each other; centroid of the neighbour-subtracted "
+                        "image; or trackpy's centroids alone")
     k = p.add_argument_group("linking")
     k.add_argument("--link", choices=("flow", "plain"), default="flow",
                    help="flow: predict each grain's step from the estimated mean flow and "

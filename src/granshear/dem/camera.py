@@ -210,7 +210,7 @@ def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_
 
 def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width: float = 1.0,
                    min_steps: int = 2000, tracks=None, n_boot: int = 100, rng=0,
-                   noise_source: str = "auto", refine: str = "fit",
+                   noise_source: str = "ep", refine: str = "auto",
                    outlier_threshold="default", progress: bool = False,
                    wall_margin=None) -> dict:
     """Track and profile a rendered movie and compare it with its truth.

@@ -45,10 +45,14 @@ uncorrelated steps (:math:`C_{j\ge1} = 0`) and for ballistic short-time motion
 The noise need not be uniform: in rendered movies it grows towards the moving
 wall (0.1 px far from it, 0.3 px at it, on the ``granshear demo`` movie), and
 trackpy's ``ep`` underestimates it about tenfold there (0.02 px), which made the
-weakest fluctuations 40 % too large.  By default (``noise_source="auto"``) each
-bin uses its own lag estimate where its bootstrap error is below 25 %, and
-``ep`` (or the pooled estimate) elsewhere.  The noise is subtracted from both
-components.
+weakest fluctuations 40 % too large (that was trackpy's centroid ``ep``; the
+refinements' ``ep`` follows the noise far better).  By default
+(``noise_source="ep"``) each bin subtracts twice the mean ``ep^2`` of its steps'
+ends, and without an ``ep`` column it does what ``"auto"`` does: its own lag
+estimate where its bootstrap error is below 25 %, the pooled one elsewhere
+(docs/validation.md Sec. 10 (k) measured the twelve refinement x noise pairs on
+15 rendered DEM movies: with ``granshear track``'s default ``--refine auto``,
+``ep`` gave the smallest errors).  The noise is subtracted from both components.
 
 *Uncertainties.*  Successive frames are correlated, so errors come from a
 block bootstrap over frames.  The block length is chosen from the
@@ -463,7 +467,7 @@ def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot):
 
 
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
-                     px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
+                     px_per_mm=None, static_error=None, noise_source="ep", n_boot=200,
                      rng=None, y_max=None,
                      noise_correction=True, shear_correction=True,
                      max_ep=MAX_EP, wall_margin=None) -> ProfilesResult:
@@ -498,14 +502,16 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         radial displacement variance of the segments in that bin (pooled over
         bins where a bin has fewer than 400 segments); ``"pooled"``: one lag
         estimate for all bins (most precise when the noise is uniform);
-        ``"ep"``: trackpy's ``ep`` column; ``"auto"`` (default): the per-bin lag
+        ``"ep"`` (default): the tracks' ``ep`` column (as ``"auto"`` without one);
+        ``"auto"``: the per-bin lag
         estimate where its bootstrap error is below 25 % of its value, ``ep``
         (else the pooled estimate) elsewhere; ``"uncorrelated"``: as ``"auto"``,
         but a bin's lag estimate only where its steps two frames apart are
         uncorrelated (``v1 - 2 v2 + v3 = 2 C2``, untouched by white noise, within
         2 bootstrap errors of 0).  Over five rendered DEM movies and 2-4 frame
         intervals each, ``"auto"`` had the smallest worst-bin and mean error of
-        the fluctuations (docs/validation.md Sec. 10 (d)).  On synthetic movies trackpy's ``ep``
+        the fluctuations (docs/validation.md Sec. 10 (d)); on 15 movies of up to
+        2550 frames, with ``refine="auto"`` tracks, ``"ep"`` had (Sec. 10 (k)).  On synthetic movies trackpy's ``ep``
         underestimates the step noise about tenfold (0.02 px against 0.1-0.3 px
         measured, growing towards the moving wall), which biases weak
         fluctuations high; the per-bin lag estimate recovers them to ~7 %.

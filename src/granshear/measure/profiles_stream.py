@@ -357,7 +357,7 @@ def _save_state(folder: Path, **arrays):
 
 # ------------------------------------------------------------------ the profiles
 def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
-                     px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
+                     px_per_mm=None, static_error=None, noise_source="ep", n_boot=200,
                      rng=None, y_max=None, noise_correction=True, shear_correction=True,
                      window_rows: int = 1 << 18, checkpoint=None, resume: bool = False,
                      progress: bool = False, max_ep=MAX_EP,

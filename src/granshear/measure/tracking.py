@@ -406,7 +406,7 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                 iterations: int = 3, link: str = "flow", processes: int = 1,
                 progress: bool = True, workers: int | None = None,
                 scheduler: str | None = None, chunk_frames: int = 100, checkpoint=None,
-                resume: bool = False, refine: str = "fit",
+                resume: bool = False, refine: str = "auto",
                 outlier_threshold=OUTLIER_THRESHOLD, lean: bool = False,
                 gap: float | None = None) -> TrackResult:
     """Locate and link the grains of a movie (the convenience wrapper).
@@ -448,7 +448,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         (:mod:`granshear.measure.refine`; ``"occlusion"``: grains that hide each
         other, :mod:`granshear.measure.occlusion`; ``"auto"``: ``fit`` or
         ``occlusion`` chosen from a block of the movie, :func:`choose_refine_for_movie`,
-        recorded in ``diagnostics["refine_choice"]``); ``"none"``: trackpy alone.
+        recorded in ``diagnostics["refine_choice"]``; the default, docs/validation.md
+        Sec. 10 (k)); ``"none"``: trackpy alone.
     outlier_threshold : (float, float), float or None
         ``link="flow"``: refuse links whose step is an outlier among its
         neighbours' (see :func:`link_flow`); ``None`` keeps them all.
