@@ -170,11 +170,13 @@ def movies(tmp_path_factory):
 
 def test_track_says_wrote_and_warns_on_a_wrong_center(tmp_path, capsys, movies):
     out = tmp_path / "t.csv"
-    assert main(["track", str(movies["good"]), "--diameter", "12", "-o", str(out)]) == 0
+    assert main(["track", str(movies["good"]), "--diameter", "12", "--refine", "fit",
+                 "-o", str(out)]) == 0
     err = capsys.readouterr().err
     assert f"wrote {out}" in err and "warning" not in err
     out2 = tmp_path / "t2.csv"
-    assert main(["track", str(movies["good"]), "--diameter", "12", "-o", str(out2),
+    assert main(["track", str(movies["good"]), "--diameter", "12", "--refine", "fit",
+                 "-o", str(out2),
                  "--center", "256", "256", "--inner-radius", "80"]) == 0
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if "--center" in ln]
@@ -308,7 +310,8 @@ def test_readme_chain_matches_the_demo_geometry():
 
 def test_profiles_sidecar_records_the_full_command_line(tmp_path, movies):
     tracks = tmp_path / "t.csv"
-    assert main(["track", str(movies["good"]), "--diameter", "12", "-o", str(tracks)]) == 0
+    assert main(["track", str(movies["good"]), "--diameter", "12", "--refine", "fit",
+                 "-o", str(tracks)]) == 0
     out = tmp_path / "p.csv"
     argv = ["profiles", str(tracks), "--grain-diameter", "12", "--n-boot", "20", "-o", str(out)]
     assert main(argv) == 0
@@ -350,7 +353,8 @@ def test_report_draws_the_glued_bin_hollow_and_explains_the_unphysical_curve(
 @pytest.mark.parametrize("d", ["1e6", "1000"])
 def test_profiles_absurd_grain_diameter_is_an_error(tmp_path, capsys, movies, d):
     tracks = tmp_path / "t.csv"
-    assert main(["track", str(movies["good"]), "--diameter", "12", "-o", str(tracks)]) == 0
+    assert main(["track", str(movies["good"]), "--diameter", "12", "--refine", "fit",
+                 "-o", str(tracks)]) == 0
     capsys.readouterr()
     out = tmp_path / "p.csv"
     assert main(["profiles", str(tracks), "--grain-diameter", d, "-o", str(out)]) == 2

@@ -25,7 +25,7 @@ def movie(tmp_path_factory):
 @pytest.fixture(scope="module")
 def tracks(tmp_path_factory, movie):
     out = tmp_path_factory.mktemp("tracks") / "t.csv"
-    assert main(["track", str(movie), "-o", str(out), "--diameter", "12",
+    assert main(["track", str(movie), "-o", str(out), "--diameter", "12", "--refine", "fit",
                  "--no-progress"]) == 0
     return out
 
@@ -53,7 +53,7 @@ def test_track_failing_first_chunk_leaves_nothing_and_says_where(
     _failing_chunk_writer(monkeypatch, exc_type, 1)
     out = tmp_path / "t.csv"
     rc = main(["track", str(movie), "-o", str(out), "--diameter", "12", "--no-progress",
-               "--chunk-frames", "4"])
+               "--refine", "fit", "--chunk-frames", "4"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1, err
     if exc_type is OSError:
@@ -69,7 +69,7 @@ def test_track_interrupted_later_says_what_is_kept_and_how_to_resume(
     _failing_chunk_writer(monkeypatch, exc_type, 2)
     out = tmp_path / "t.csv"
     argv = ["track", str(movie), "-o", str(out), "--diameter", "12", "--no-progress",
-            "--chunk-frames", "4"]
+            "--refine", "fit", "--chunk-frames", "4"]
     rc = main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1, err

@@ -173,7 +173,7 @@ def readonly_case():
                       "ITEM: ATOMS " + " ".join(DUMP_COLUMNS)]
             lines += [" ".join(f"{v:.7g}" for v in a) for a in atoms]
         (work / "dump_0.txt").write_text("\n".join(lines) + "\n")
-        assert main(["track", str(src / "m.tif"), "--diameter", "12",
+        assert main(["track", str(src / "m.tif"), "--diameter", "12", "--refine", "fit",
                      "-o", str(src / "tracks.csv")]) == 0
         assert main(["fit", str(src / "profiles.csv"), "--height", "16",
                      "-o", str(src / "fit.json")]) == 0
@@ -255,7 +255,8 @@ def small_tracks(tmp_path_factory):
     d = tmp_path_factory.mktemp("tracks")
     m = make_movie(n_frames=10, v_wall=0.7, rng=np.random.default_rng(7))
     movie = write_tiff(d / "m.tif", m.frames)
-    assert main(["track", str(movie), "--diameter", "12", "-o", str(d / "t.csv")]) == 0
+    assert main(["track", str(movie), "--diameter", "12", "--refine", "fit",
+                 "-o", str(d / "t.csv")]) == 0
     return d / "t.csv"
 
 

@@ -69,7 +69,10 @@ def test_fluctuations_within_tolerance_at_one_tau():
     run; the test then asserted 5 % in 0.5-4.5 d.)"""
     from granshear.measure.tracking import link_flow
 
-    res = compare_camera(CLIP, strides=(2,), min_steps=1000, n_boot=30)
+    # the numbers above are fit's with the lag-or-ep correction (the defaults before Sec. 10
+    # (k)); what this tests is the linker's outlier rule, so both are given explicitly
+    fit = {"refine": "fit", "noise_source": "auto"}
+    res = compare_camera(CLIP, strides=(2,), min_steps=1000, n_boot=30, **fit)
     t = res["table"]
     assert len(t) == 7 and t["dv_perp_checked"].all() and t["dv_par_checked"].all()
     rel = np.abs(t[["dv_par_rel", "dv_perp_rel"]].to_numpy())
@@ -78,7 +81,8 @@ def test_fluctuations_within_tolerance_at_one_tau():
     lr = link_flow(res["tracks"].drop(columns="particle"), grain_diameter=g["px_per_d"],
                    center=tuple(g["center_px"]), inner_radius=g["inner_radius_px"],
                    outlier_threshold=None)
-    off = compare_camera(CLIP, strides=(2,), min_steps=1000, n_boot=30, tracks=lr.tracks)
+    off = compare_camera(CLIP, strides=(2,), min_steps=1000, n_boot=30, tracks=lr.tracks,
+                         noise_source="auto")
     bad = off["table"][off["table"]["y"] < 5]
     assert (bad["dv_perp_rel"] > 0.05).sum() >= 3
 
@@ -111,6 +115,38 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
         compare_camera(tmp_path / "none.tif")
 
 
+def test_paired_error_is_the_error_of_the_reported_ratio_with_bad_ep():
+    """compare_camera's ``v_rel`` is the profiles' (which leave out the steps with an end
+    whose ep exceeds max_ep) and ``v_rel_err`` is :func:`paired_velocity_error`'s, so the
+    latter must leave the same steps out: the occlusion model gives a few features per
+    movie a huge or NaN ep (4 steps on the clip), and the paired ratio then differed from
+    the reported one by up to 0.3 points (7 % of the value) in two bins of the clip's
+    default pipeline.  Here the clip's truth is its own camera with 2 % of the rows given
+    an ep of 1-2 d along with a 0.5 d jump, and the ratio recomputed paired is the
+    profiles' ratio to 1e-12."""
+    from granshear.measure.profiles import compute_profiles
+
+    g = read_camera_geometry(CLIP)
+    truth = pd.read_csv(CLIP.with_name("dem_clip.truth.csv.gz"))[["frame", "particle", "x",
+                                                                  "y"]]
+    rng = np.random.default_rng(5)
+    k = g["px_per_d"]
+    cam = truth.assign(ep=0.01 * k)
+    bad = rng.random(len(cam)) < 0.02
+    cam.loc[bad, "ep"] = np.where(rng.random(bad.sum()) < 0.5, np.nan, k * 1.5)
+    cam.loc[bad, "x"] += 0.5 * k
+    opts = {"center": g["center_px"], "inner_radius": g["inner_radius_px"],
+            "grain_diameter": k, "y_max": 7.0, "n_boot": 20, "rng": 0}
+    c = compute_profiles(cam, noise_source="ep", **opts).table
+    t = compute_profiles(truth, static_error=0.0, **opts).table
+    assert (c["n"] < t["n"]).all()          # the bad steps are left out of the profiles
+    rel, err = paired_velocity_error(cam, truth, stride=1, center=g["center_px"],
+                                     inner_radius=g["inner_radius_px"], grain_diameter=k,
+                                     bin_width=1.0, n_bins=len(t), block_frames=5, n_boot=20)
+    np.testing.assert_allclose(rel, c["v"] / t["v"] - 1, rtol=1e-9, atol=1e-12)
+    assert (err > 0).all()
+
+
 @pytest.mark.slow
 def test_demo_movie_dem(tmp_path, capsys):
     out = tmp_path / "d"
@@ -132,9 +168,10 @@ def test_pipeline_on_a_gravity_free_surface_clip():
     geometric error from the limit), and the camera's mean velocity agrees with the truth
     within the errors in every bin; in the three fast bins within 6 % (measured -1.2,
     -5.2, +0.4 %; docs/validation.md Sec. 10 (f))."""
+    # (measured with fit, given explicitly: the planar limit is the point, not the default)
     g = read_camera_geometry(GRAVITY_CLIP)
     assert g["geometry"] == "planar" and g["cell"] == "gravity"
-    res = compare_camera(GRAVITY_CLIP, strides=(1,), min_steps=400, n_boot=50)
+    res = compare_camera(GRAVITY_CLIP, strides=(1,), min_steps=400, n_boot=50, refine="fit")
     t = res["table"]
     assert len(t) == 10 and (t["n_camera"] > 200).all()
     # the polar code in its planar limit: truth chord steps = per-particle velocities

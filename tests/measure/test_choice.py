@@ -230,9 +230,9 @@ def movie_path(tmp_path_factory):
 
 
 def test_track_auto_records_the_choice(movie_path, tmp_path, capsys):
+    """``auto`` is the default (docs/validation.md Sec. 10 (k)): no ``--refine`` needed."""
     out = tmp_path / "tracks.parquet"
-    rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--refine",
-               "auto", "--no-progress"])
+    rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--no-progress"])
     assert rc == 0
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if "refine auto ->" in ln]
@@ -420,3 +420,54 @@ def test_the_printed_line_is_the_docs_example():
     d = json.loads(json.dumps(AutoRefine(rc, {}, (730, 770), {"block": 1.0}).as_dict()))
     assert _choice_line(d) == ("refine auto -> occlusion: S = -0.161 +- 0.010 (threshold "
                                "+0.10; 8 bins, frames 730-769); why")
+
+
+# ------------------------------------------------ the default's faults (session 22)
+def _spy_refinements(monkeypatch):
+    """The refinements whose locate parameters ``choose_refine_for_movie`` measures."""
+    from granshear.measure import tracking
+
+    asked = []
+    real = tracking.default_locate_parameters
+
+    def spy(sample, diameter, **kw):
+        asked.append(kw.get("refine"))
+        return real(sample, diameter, **kw)
+    monkeypatch.setattr(tracking, "default_locate_parameters", spy)
+    return asked
+
+
+def test_auto_fails_as_fit_does_before_measuring_occlusion(monkeypatch):
+    """A movie whose block is the whole movie and cannot be linked (3 frames, no geometry
+    given: no flow to estimate) gets fit's own one-line error from ``auto``, raised after
+    the fit block alone: the occlusion model's parameters (seconds of CPU) are never
+    measured.  (A movie of noise gets fit's "no grain-like features" the same way:
+    tests/cli/test_issue12.py.)"""
+    m = make_movie(n_frames=3, v_wall=0.7, rng=np.random.default_rng(7))
+    with pytest.raises(InputDataError) as fit:
+        track_movie(m.frames, 12, refine="fit", progress=False)
+    asked = _spy_refinements(monkeypatch)
+    with pytest.raises(InputDataError) as auto:
+        track_movie(m.frames, 12, progress=False)
+    assert str(auto.value) == str(fit.value) and "flow" in str(fit.value)
+    assert asked == ["fit"]
+
+
+def test_a_stuck_block_keeps_fit_and_the_whole_movie_is_tracked(monkeypatch):
+    """Stick-slip: the wall stuck for the 20 middle frames of 60, exactly ``auto``'s block.
+    The block has no flow to link, but the movie has: ``auto`` keeps ``fit`` and says why,
+    and the tracks are those of ``refine="fit"`` (it raised "cannot estimate the flow
+    geometry" where fit tracked the movie)."""
+    f = make_movie(n_frames=41, v_wall=0.7, rng=np.random.default_rng(7)).frames
+    frames = np.concatenate([f[:21], np.repeat(f[20:21], 19, axis=0), f[21:]])
+    assert auto_block(len(frames)) == (20, 40)
+    asked = _spy_refinements(monkeypatch)
+    auto = track_movie(frames, 12, progress=False)
+    assert asked == ["fit"]   # measured once, for the block and the movie; never occlusion
+    rc = auto.diagnostics["refine_choice"]
+    assert rc["choice"] == "fit" and rc["block"] == [20, 40] and rc["statistic"] is None
+    assert "block could not be linked" in rc["reason"] and "no detectable flow" in rc["reason"]
+    assert auto.parameters["refine"] == "auto" and auto.parameters["refine_used"] == "fit"
+    monkeypatch.undo()
+    fit = track_movie(frames, 12, refine="fit", progress=False)
+    pd.testing.assert_frame_equal(auto.tracks, fit.tracks)

@@ -84,7 +84,7 @@ def test_label_tracks_follows_chains():
 
 
 def test_parallel_chunks_equal_serial(movie_path):
-    kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0}
+    kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0, "refine": "fit"}
     serial = track_movie(movie_path, D, **kw)
     par = track_movie(movie_path, D, workers=2, chunk_frames=7, **kw)  # 5 chunks, uneven
     assert par.diagnostics["chunks"]["n_chunks"] == 5
@@ -122,7 +122,7 @@ def test_parallel_chunks_are_refined(movie_path):
 
 def test_distributed_cluster_equals_serial(movie_path):
     distributed = pytest.importorskip("distributed")
-    kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0}
+    kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0, "refine": "fit"}
     serial = track_movie(movie_path, D, **kw)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster:
@@ -155,7 +155,8 @@ def test_checkpoint_refuses_other_parameters(movie_path, tmp_path):
 def test_resume_after_sigkill_gives_the_uninterrupted_result(movie_path, tmp_path):
     """Kill a ``granshear track`` subprocess with SIGKILL part-way, resume it."""
     ref = tmp_path / "ref.csv"
-    args = [str(movie_path), "--diameter", "12", "--no-progress", "--chunk-frames", "2"]
+    args = [str(movie_path), "--diameter", "12", "--refine", "fit", "--no-progress",
+            "--chunk-frames", "2"]
     assert main(["track", *args, "-o", str(ref)]) == 0
     assert not checkpoint_path(ref).exists()  # removed after success
     out = tmp_path / "t.csv"
@@ -185,7 +186,7 @@ def test_resume_after_sigkill_gives_the_uninterrupted_result(movie_path, tmp_pat
 
 def test_cli_workers_and_parquet(movie_path, tmp_path):
     a, b = tmp_path / "a.parquet", tmp_path / "b.parquet"
-    common = [str(movie_path), "--diameter", "12", "--no-progress"]
+    common = [str(movie_path), "--diameter", "12", "--refine", "fit", "--no-progress"]
     assert main(["track", *common, "-o", str(a)]) == 0
     assert main(["track", *common, "-o", str(b), "--workers", "2", "--chunk-frames", "8"]) == 0
     ta, tb = pd.read_parquet(a), pd.read_parquet(b)
@@ -243,8 +244,8 @@ def test_killed_worker_then_resume(movie_path, tmp_path):
     caught under load)."""
     out = tmp_path / "t.parquet"
     ckpt = checkpoint_path(out)
-    args = ["track", str(movie_path), "--diameter", "12", "--no-progress", "--workers", "2",
-            "--chunk-frames", "1", "-o", str(out)]
+    args = ["track", str(movie_path), "--diameter", "12", "--refine", "fit", "--no-progress",
+            "--workers", "2", "--chunk-frames", "1", "-o", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "granshear.cli", *args],
                             stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
@@ -279,7 +280,7 @@ def test_killed_worker_then_resume(movie_path, tmp_path):
     assert not out.exists() and any(ckpt.glob("chunk-*.parquet"))
     assert main([*args, "--resume"]) == 0
     assert not ckpt.exists()
-    ref = track_movie(movie_path, D, progress=False).tracks
+    ref = track_movie(movie_path, D, refine="fit", progress=False).tracks
     assert _links(pd.read_parquet(out)) == _links(ref)
 
 
@@ -292,7 +293,7 @@ def test_lean_tracks_written_chunk_by_chunk_equal_the_full_table(movie_path, tmp
     link holds only frame, particle, x, y, mass, size and the chunk row."""
     from granshear.measure.tracking import read_tracks, write_tracks, write_tracks_chunked
 
-    kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0}
+    kw = {"progress": False, "center": (128.0, -24.0), "inner_radius": 80.0, "refine": "fit"}
     full = track_movie(movie_path, D, **kw)
     lean = track_movie(movie_path, D, workers=2, chunk_frames=7, lean=True,
                        checkpoint=tmp_path / "ck", **kw)

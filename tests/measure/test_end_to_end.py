@@ -34,7 +34,7 @@ D = 12.0
 @pytest.mark.parametrize("v_wall", [0.3, 0.7])
 def test_movie_to_profiles(v_wall):
     m = make_movie(n_frames=40, v_wall=v_wall, rng=np.random.default_rng(20011307))
-    res = track_movie(m.frames, D, progress=False)
+    res = track_movie(m.frames, D, refine="fit", progress=False)
     g = res.link.geometry
     assert g.kind == "circular"
     prof = compute_profiles(res.tracks, center=g.center, inner_radius=g.inner_radius,

@@ -596,7 +596,7 @@ def test_noise_that_varies_across_the_gap_needs_the_per_bin_estimate(rng):
     perp = _fluct_truth(truth)
     kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
               y_max=10, rng=1)
-    auto = compute_profiles(tracks, **kw)
+    auto = compute_profiles(tracks, noise_source="auto", **kw)
     pooled = compute_profiles(tracks, noise_source="pooled", **kw)
     ep = compute_profiles(tracks, noise_source="ep", **kw)
     err_auto = np.abs(auto.table["dv_perp"] / perp - 1)
@@ -680,7 +680,7 @@ def test_uncorrelated_rule_uses_the_lag_estimate_only_where_steps_are_uncorrelat
     kw = {"center": info["center"], "inner_radius": info["inner_radius"],
           "grain_diameter": D, "y_max": 5.0, "rng": 1}
     unc = compute_profiles(tracks, noise_source="uncorrelated", **kw)
-    auto = compute_profiles(tracks, **kw)
+    auto = compute_profiles(tracks, noise_source="auto", **kw)
     true = np.sqrt(2 * info["s2"] * (1 - rho))
     rows = unc.table["y"] > 1
     err_unc = (unc.table["dv_perp"][rows] / true - 1).to_numpy()

@@ -42,7 +42,8 @@ def _digest(p):
 def test_track_cli_csv(movie_path, tmp_path, capsys):
     before = _digest(movie_path)
     out = tmp_path / "tracks.csv"
-    rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--no-progress"])
+    rc = main(["track", str(movie_path), "--refine", "fit", "-o", str(out), "--diameter", "12",
+               "--no-progress"])
     assert rc == 0
     assert _digest(movie_path) == before  # input untouched
     t = pd.read_csv(out)
@@ -63,7 +64,8 @@ def test_track_cli_csv(movie_path, tmp_path, capsys):
 
 def test_track_cli_parquet_with_geometry(movie_path, tmp_path):
     out = tmp_path / "tracks.parquet"
-    rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--no-progress",
+    rc = main(["track", str(movie_path), "--refine", "fit", "-o", str(out), "--diameter", "12",
+               "--no-progress",
                "--center", "128", "-24", "--inner-radius", "80", "--grain-diameter", "12"])
     assert rc == 0
     t = read_tracks(out)
@@ -79,7 +81,8 @@ def test_no_overwrite_without_force(movie_path, tmp_path, capsys):
     rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--no-progress"])
     assert rc == 2 and out.read_text() == "keep me\n"
     assert "--force" in capsys.readouterr().err
-    rc = main(["track", str(movie_path), "-o", str(out), "--diameter", "12", "--no-progress",
+    rc = main(["track", str(movie_path), "--refine", "fit", "-o", str(out), "--diameter", "12",
+               "--no-progress",
                "--force"])
     assert rc == 0 and out.read_text().startswith("frame,particle")
     with pytest.raises(OutputExistsError):
@@ -116,7 +119,8 @@ def test_outlier_rule_options(movie_path, tmp_path, capsys):
     assert rc != 0 and not out.exists()
     assert "--outlier-threshold" in err and len(err.splitlines()) == 1
     for extra, want in (([], [8.0, 4.0]), (["--keep-outlier-links"], None)):
-        assert main(["track", str(movie_path), "-o", str(out), "--diameter", "12",
+        assert main(["track", str(movie_path), "--refine", "fit", "-o", str(out), "--diameter",
+                     "12",
                      "--no-progress", "--force", *extra]) == 0
         side = json.loads(sidecar_path(out).read_text())
         assert side["parameters"]["outlier_threshold"] == want
@@ -129,7 +133,8 @@ def test_track_batch_cli(movie_path, tmp_path):
     other.write_bytes(movie_path.read_bytes())
     out = tmp_path / "out"
     out.mkdir()
-    rc = main(["track-batch", str(movie_path), str(other), "--out-dir", str(out),
+    rc = main(["track-batch", "--refine", "fit", str(movie_path), str(other), "--out-dir",
+               str(out),
                "--diameter", "12", "--scheduler", "synchronous", "--format", "csv",
                "--no-progress"])
     assert rc == 0
@@ -142,7 +147,7 @@ def test_track_many_reports_failures(movie_path, tmp_path):
     bad = tmp_path / "bad.tif"
     bad.write_bytes(b"nope")
     movies = [movie_path, bad]
-    res = track_many(movies, outputs_for(movies, tmp_path), diameter=D,
+    res = track_many(movies, outputs_for(movies, tmp_path), refine="fit", diameter=D,
                      scheduler="threads", workers=2, progress=False)
     assert res[0]["ok"] and not res[1]["ok"] and "bad.tif" in res[1]["error"]
 
@@ -151,7 +156,7 @@ def test_track_many_on_distributed_cluster(movie_path, tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
-        res = track_many([movie_path], [tmp_path / "t.parquet"], diameter=D,
+        res = track_many([movie_path], [tmp_path / "t.parquet"], refine="fit", diameter=D,
                          scheduler=cluster.scheduler_address)
     assert res[0]["ok"] and (tmp_path / "t.parquet").exists()
 
@@ -176,7 +181,7 @@ def _counting_movie(n_frames, rng):
 
 def test_frames_stream_never_all_held(rng):
     movie, alive = _counting_movie(60, rng)
-    res = track_movie(movie, D, progress=False)
+    res = track_movie(movie, D, refine="fit", progress=False)
     assert res.tracks["frame"].nunique() == 60
     assert alive["max"] <= 4  # 3 sample frames for the defaults + the one being located
 
@@ -205,31 +210,26 @@ def test_memory_far_below_movie_size(tmp_path, rng):
         paths[n] = write_tiff(tmp_path / f"m{n}.tif",
                               render_frames(truth, cell, dtype="uint16", rng=rng))
         sizes[n] = n * 256 * 256 * 2
-    kw = {"progress": False, "center": cell.center, "inner_radius": 80.0}
+    kw = {"progress": False, "center": cell.center, "inner_radius": 80.0, "refine": "fit"}
     track_movie(paths[10], D, **kw)  # warm up: imports and caches are not the point
     _, p_short = _traced_peak(lambda: track_movie(paths[10], D, **kw))
     res, p_long = _traced_peak(lambda: track_movie(paths[160], D, **kw))
     assert res.tracks["frame"].nunique() == 160
     print(f"tracemalloc peak {p_short / 1e6:.2f} MB (10 frames) and {p_long / 1e6:.2f} MB "
           f"(160 frames, movie {sizes[160] / 1e6:.1f} MB)")
-    # the touching-grain refinements add a one-off cost whatever the length of the movie
-    # (the spot template measured by least squares on the sample frames, each frame's
-    # model image): ~6 MB for `fit`, ~23 MB for `occlusion` (its raw spot, occluder
-    # radius and edge fitted on a grid), both of which the default `auto` measures; the
-    # bound is on the streaming, so it holds that cost apart
+    # the touching-grain refinement adds a one-off ~6 MB (its spot template is measured
+    # by least squares on the sample frames, and each frame's model image), whatever the
+    # length of the movie: the bound is on the streaming, so it holds that cost apart
     from granshear.measure.locate import default_locate_parameters
     from granshear.measure.reading import open_movie
 
     m = open_movie(paths[10])
     sample = [m[i] for i in (0, 5, 9)]
-    _, p_fit = _traced_peak(lambda: default_locate_parameters(sample, D, refine="fit"))
-    _, p_occl = _traced_peak(lambda: default_locate_parameters(sample, D,
-                                                               refine="occlusion"))
+    _, p_refine = _traced_peak(lambda: default_locate_parameters(sample, D))
     _, p_plain = _traced_peak(lambda: default_locate_parameters(sample, D, refine="none"))
     m.close()
-    assert p_long < 0.25 * sizes[160] + (max(p_fit, p_occl) - p_plain)
-    assert p_fit - p_plain < 8e6
-    assert p_occl - p_plain < 30e6
+    assert p_long < 0.25 * sizes[160] + (p_refine - p_plain)
+    assert p_refine - p_plain < 8e6
     # what grows is the feature table (a few copies while sorting and linking,
     # measured ~300 B per grain and frame, i.e. ~0.15 of a frame here), not frames
     assert p_long - p_short < 0.25 * (sizes[160] - sizes[10])

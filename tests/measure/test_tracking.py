@@ -167,12 +167,12 @@ def test_parallel_locate_matches_serial(tmp_path):
 def test_track_movie_wrapper(tmp_path):
     m, _, _ = located(0.7)
     path = write_tiff(tmp_path / "m.tif", m.frames[:12])
-    res = track_movie(path, D, progress=False)
+    res = track_movie(path, D, refine="fit", progress=False)
     assert list(res.tracks.columns[:4]) == ["frame", "particle", "x", "y"]
     assert {"mass", "size", "ecc", "signal", "raw_mass", "ep"} <= set(res.tracks.columns)
     assert res.parameters["locate"]["diameter"] == 9
     assert res.diagnostics["fraction_linked"] > 0.95
-    plain = track_movie(path, D, link="plain", progress=False)
+    plain = track_movie(path, D, link="plain", refine="fit", progress=False)
     assert plain.link is None and len(plain.tracks) == len(res.tracks)
     with pytest.raises(InvalidParameterError, match="link"):
         track_movie(path, D, link="magic")
@@ -198,7 +198,7 @@ def test_unreadable_movie(tmp_path):
 def test_reversed_and_faster_than_a_spacing(v_wall):
     """Clockwise rotation, and a wall row moving 1.2 spacings per frame."""
     m = make_movie(n_frames=20, v_wall=v_wall, rng=np.random.default_rng(3))
-    res = track_movie(m.frames, D, progress=False)
+    res = track_movie(m.frames, D, refine="fit", progress=False)
     s = link_scores(res.tracks, m.truth, D)
     assert s["fraction_correct"] > 0.995
     assert row_speed(s, m.cell, 0.5)[0] == pytest.approx(v_wall, rel=0.01)
@@ -219,7 +219,7 @@ def test_stick_slip_flow():
     n = 40
     sf = np.where((np.arange(n) // 4) % 2 == 0, 0.0, 2.0)
     m = make_movie(n_frames=n, v_wall=0.45, speed_factor=sf, rng=np.random.default_rng(4))
-    res = track_movie(m.frames, D, progress=False)
+    res = track_movie(m.frames, D, refine="fit", progress=False)
     assert link_scores(res.tracks, m.truth, D)["fraction_correct"] > 0.995
     sc = res.diagnostics["speed_scale"]  # relative to the slipping flow
     series = np.array(sc["series"])

@@ -42,6 +42,7 @@ import pandas as pd
 
 from ..errors import InputDataError
 from ..io import find_sidecar, sidecar_path
+from ..measure.profiles import MAX_EP
 
 __all__ = ["TOLERANCES", "compare_camera", "paired_velocity_error", "particle_profiles",
            "polar_geometry", "read_camera_geometry"]
@@ -132,19 +133,21 @@ def _rel(a, b):
     return (a - b) / np.abs(b)
 
 
-def _step_sums(tracks, stride, center, R, D, w, n_bins):
-    """Per-frame step counts and along-flow sums of the profile code, at ``stride``."""
+def _step_sums(tracks, stride, center, R, D, w, n_bins, max_ep):
+    """Per-frame step counts and along-flow sums of the profile code, at ``stride`` (with
+    the ``ep`` column, the steps the profiles leave out left out)."""
     from ..measure.interval import subsample_tracks
     from ..measure.profiles import frame_step_sums
 
-    t = subsample_tracks(tracks[["frame", "particle", "x", "y"]], stride)
+    cols = [c for c in ("frame", "particle", "x", "y", "ep") if c in tracks.columns]
+    t = subsample_tracks(tracks[cols], stride)
     return frame_step_sums(t, center=center, inner_radius=R, grain_diameter=D, bin_width=w,
-                           n_bins=n_bins)
+                           n_bins=n_bins, max_ep=max_ep)
 
 
 def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_radius,
                           grain_diameter, bin_width, n_bins, block_frames, n_boot=200,
-                          rng=0):
+                          rng=0, max_ep=MAX_EP):
     """Standard error of camera / truth - 1 of the mean velocity per bin, paired over frames.
 
     The camera and the truth film the same grains in the same frames, so the slow
@@ -174,6 +177,10 @@ def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_
         profiles' blocks: both are correlated over it).
     n_boot : int
     rng : numpy.random.Generator, int or None
+    max_ep : float or None
+        d: steps with an end whose ``ep`` exceeds it (or is not finite) are left out, as
+        :func:`granshear.measure.profiles.compute_profiles` leaves them out of ``v`` (the
+        same default; a table without ``ep``, such as the truth's, keeps every step).
 
     Returns
     -------
@@ -183,7 +190,7 @@ def paired_velocity_error(camera_tracks, truth_tracks, *, stride, center, inner_
         Its standard deviation over the paired replicates.
     """
     D, w = float(grain_diameter), float(bin_width)
-    sums = [_step_sums(tr, stride, center, inner_radius, D, w, n_bins)
+    sums = [_step_sums(tr, stride, center, inner_radius, D, w, n_bins, max_ep)
             for tr in (camera_tracks, truth_tracks)]
     # blocks from the first to the last frame with a step in a bin, in either table
     used = [f[n.sum(axis=1) > 0] for f, n, _ in sums]

@@ -706,11 +706,13 @@ def _step_rows(tracks):
     return frame, particle, x, y, ep, pairs, step, n_gap_pairs, strict, n_rows
 
 
-def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, n_bins):
+def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, n_bins,
+                    max_ep=MAX_EP):
     """Per frame and bin, the steps of :func:`compute_profiles` and their along-flow sum.
 
     The same pass over the same steps as the profiles (one-frame steps of a particle,
-    binned by the radius of their midpoint, the along-flow chord of each), without the
+    binned by the radius of their midpoint, the along-flow chord of each; with an ``ep``
+    column, a step with an end beyond ``max_ep`` left out as there), without the
     geometry estimate, the corrections and the bootstrap: for estimates that resample
     the steps themselves (:func:`granshear.dem.camera.paired_velocity_error`).
 
@@ -725,6 +727,8 @@ def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, 
     bin_width : float
         d; bins start at ``inner_radius``.
     n_bins : int
+    max_ep : float or None
+        d, as in :func:`compute_profiles` (the same default).
 
     Returns
     -------
@@ -737,15 +741,17 @@ def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, 
         report the flow's sense as positive): summed over the frames, ``along / count``
         is the profile's ``v`` in d/frame up to that sign.
     """
-    frame, particle, x, y, _, pairs, step, _, _, _ = _step_rows(tracks)
+    frame, particle, x, y, ep, pairs, step, _, _, _ = _step_rows(tracks)
     n_cand = frame.size - step if pairs is None else pairs[0].size
     f_min = int(frame.min())
     n_frames = int(frame.max()) - f_min + 1
+    D = float(grain_diameter)
+    ep_bound = _ep_bound(max_ep, D, ep is not None and bool(np.isfinite(ep).any()))
     F, _, _, _, _ = _accumulate(
-        frame, particle, x, y, None, pairs, n_cand=n_cand, center=tuple(map(float, center)),
-        R=float(inner_radius), D=float(grain_diameter), w=float(bin_width), n_bins=int(n_bins),
+        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=tuple(map(float, center)),
+        R=float(inner_radius), D=D, w=float(bin_width), n_bins=int(n_bins),
         f_min=f_min, coarse=1, n_fc=n_frames, noise_from_ep=False, use_lags=False,
-        n_gap_possible=False, step=step)
+        n_gap_possible=False, step=step, ep_bound=ep_bound)
     return f_min + np.arange(n_frames), F[:, :, 0], F[:, :, 3]
 
 

@@ -303,7 +303,8 @@ class AutoRefine:
     choice_result : RefineChoice
         The statistic and the decision (:func:`granshear.measure.choice.choose_refinement`).
     locate : dict
-        ``"fit"`` and ``"occlusion"``: the movie's :class:`LocateParameters` for each.
+        ``"fit"`` and ``"occlusion"``: the movie's :class:`LocateParameters` for each
+        (``"fit"`` alone when the ``fit`` block could not be linked).
     block : (int, int)
         The frames ``[first, end)`` tracked both ways.
     timing_s : dict
@@ -341,16 +342,26 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
     :func:`~granshear.measure.locate.default_locate_parameters` takes to leave the walls'
     grains out of the self-measurement (:func:`track_movie` builds it).
 
+    ``fit`` is measured first, and a block whose ``fit`` features cannot be linked
+    stops there, before the occlusion model's costlier parameters are measured: a
+    movie without grains raises the ``fit`` path's error ("no grain-like features",
+    :mod:`granshear.measure.quality`), a block that is the whole movie raises the
+    linker's own error (the ``fit`` run would fail alike), and otherwise ``fit`` is
+    kept (``reason`` says why; ``locate`` then holds ``fit`` alone).  So is ``fit``
+    when only the occlusion block cannot be linked.
+
     Returns
     -------
     AutoRefine
     """
     import time
 
-    from .choice import choose_refinement
+    from .choice import THRESHOLD, RefineChoice, choose_refinement
 
     owned = not isinstance(source, Movie)
     movie = open_movie(source)
+    timing = {"locate_parameters": 0.0, "block": 0.0, "statistic": 0.0}
+    lps, links = {}, {}
     try:
         n = len(movie)
         if n < 2:
@@ -360,30 +371,54 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
         if not (0 <= a < b <= n and b - a >= 2):
             msg = f"block must be two frame indices 0 <= first < end <= {n}, got {block!r}"
             raise InvalidParameterError(msg)
-        t0 = time.perf_counter()
+        t = time.perf_counter()
         sample = sample_frames(movie) if sample is None else sample
-        lps = {r: default_locate_parameters(sample, diameter, separation=separation,
-                                            minmass=minmass, noise_size=noise_size,
-                                            smoothing_size=smoothing_size, refine=r,
-                                            walls=walls)
-               for r in ("fit", "occlusion")}
-        t1 = time.perf_counter()
-        D = float(grain_diameter) if grain_diameter is not None else \
-            lps["fit"].grain_image_diameter
-        links = {}
-        for r, lp in lps.items():
-            feats = locate_frames(movie, lp, frames=range(a, b), progress=False)
-            links[r] = link_flow(feats, grain_diameter=D, center=center,
-                                 inner_radius=inner_radius, search_range=search_range,
-                                 iterations=iterations, outlier_threshold=outlier_threshold)
-        t2 = time.perf_counter()
+        timing["locate_parameters"] += time.perf_counter() - t
+        reason = None
+        for r in ("fit", "occlusion"):
+            t = time.perf_counter()
+            lps[r] = default_locate_parameters(sample, diameter, separation=separation,
+                                               minmass=minmass, noise_size=noise_size,
+                                               smoothing_size=smoothing_size, refine=r,
+                                               walls=walls)
+            D = (float(grain_diameter) if grain_diameter is not None
+                 else lps["fit"].grain_image_diameter)
+            t1 = time.perf_counter()
+            timing["locate_parameters"] += t1 - t
+            feats = locate_frames(movie, lps[r], frames=range(a, b), progress=False)
+            try:
+                links[r] = link_flow(feats, grain_diameter=D, center=center,
+                                     inner_radius=inner_radius, search_range=search_range,
+                                     iterations=iterations,
+                                     outlier_threshold=outlier_threshold)
+            except InputDataError as exc:
+                if r == "fit":
+                    # what the fit run would say, before the occlusion model's costlier
+                    # parameters are measured
+                    _raise_if_noise(exc, lambda f=feats: f, D, {"diameter": float(diameter)})
+                    if (a, b) == (0, n):
+                        if len(feats) == 0:
+                            from .chunked import no_grains_error
+
+                            raise no_grains_error(lps["fit"]) from None
+                        raise
+                reason = (f"the {r} block could not be linked ({exc}): fit kept"
+                          + (", the whole movie decides" if r == "fit" else ""))
+                break
+            finally:
+                timing["block"] += time.perf_counter() - t1
     finally:
         if owned:
             movie.close()
-    res = choose_refinement(links["fit"].tracks, links["occlusion"].tracks,
-                            links["fit"].geometry, grain_diameter=D)
-    return AutoRefine(res, lps, (a, b), {"locate_parameters": t1 - t0, "block": t2 - t1,
-                                         "statistic": time.perf_counter() - t2})
+    if reason is not None:
+        res = RefineChoice("fit", float("nan"), float("nan"), float(THRESHOLD), float("nan"),
+                           [], b - a, reason)
+    else:
+        t = time.perf_counter()
+        res = choose_refinement(links["fit"].tracks, links["occlusion"].tracks,
+                                links["fit"].geometry, grain_diameter=D)
+        timing["statistic"] = time.perf_counter() - t
+    return AutoRefine(res, lps, (a, b), timing)
 
 
 # ----------------------------------------------------------------------------- wrapper
@@ -505,6 +540,12 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         "gap": None if gap is None else float(gap)}
     auto = None
     if refine == "auto":
+        if checkpoint is not None and not resume:
+            # refused before the block is measured, as the other refinements' runs
+            # refuse it before locating (locate_chunked checks the manifest itself)
+            from ..io import check_checkpoint
+
+            check_checkpoint(checkpoint, {}, resume=False)
         auto = choose_refine_for_movie(
             movie, diameter, grain_diameter=grain_diameter, center=center,
             inner_radius=inner_radius, minmass=minmass, separation=separation,
