@@ -89,7 +89,10 @@ def test_fluctuations_within_tolerance_at_one_tau():
 
 def test_pipeline_against_truth_on_the_clip(tmp_path):
     """track + profiles on the clip against the same frames' truth (measured, not tuned:
-    docs/validation.md Sec. 10 states which tolerances hold)."""
+    docs/validation.md Sec. 10 states which tolerances hold): the default pipeline,
+    ``refine="auto"`` (which chooses occlusion on the clip) and the ``ep`` correction of
+    Sec. 10 (k).  Measured with it (session 22): ``v_rel`` -1.1 / -3.4 / -3.5 % in the
+    three fast bins (fit: -0.9 / -2.9 / -3.6 %)."""
     res = compare_camera(CLIP, strides=(1,), min_steps=1000, n_boot=50)
     t = res["table"]
     fast = t[t["v_truth"] > 0.05]  # the three bins next to the moving wall
@@ -100,7 +103,9 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
     assert s["v"]["bins_checked"] >= 6 and set(s) == {"v", "dv_par", "dv_perp"}
     assert (t["dv_perp_camera"] > 0).all()
     # the paired error of v's ratio: the flow's common fluctuations cancel (on the clip's
-    # 60 frames 1.8-1.9 % in the three fast bins against 3.8-6.1 % combined)
+    # 60 frames 1.7-1.8 % in the three fast bins against 3.9-6.1 % combined, at most 0.46
+    # of it in any bin; with fit 1.8-1.9 % against 3.8-6.1 %, at most 0.48), and it is the
+    # error of the reported ratio: the same steps (the occlusion tracks' bad-ep ones out)
     comb = np.hypot(t["v_camera_err"], t["v_truth_err"]) / t["v_truth"]
     assert ((t["v_rel_err"] > 0) & (t["v_rel_err"] < 0.6 * comb)).all()
     g = read_camera_geometry(CLIP)

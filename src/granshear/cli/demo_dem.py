@@ -61,7 +61,9 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
     gap = float(int(g["gap_d"]))
     step(f"the DEM clip: {g['n_frames']} frames of an annular run's top layer, "
          f"{k:g} px/d, frame interval {g['frame_interval_tau']:.3g} tau")
-    step("granshear track (bandpass + centroid + touching-grain fit, flow-predicted linking)")
+    # the default --refine auto: occlusion on this clip (docs/validation.md Sec. 10 (j))
+    step("granshear track (bandpass + centroid, the touching-grain refinement chosen from "
+         "the movie, flow-predicted linking)")
     run(["track", str(movie), "--diameter", str(k), *geo, "-o", str(out / "tracks.csv"),
           *fl])
     step("granshear profiles (speeds in c, noise and shear-broadening corrections)")

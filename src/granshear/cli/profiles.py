@@ -340,8 +340,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise-source", choices=NOISE_SOURCES, default="ep",
                    help="localization noise: the tracks' ep column (the default; with track's "
                    "default --refine auto the smallest fluctuation errors of the twelve "
-                   "refinement x noise pairs on 15 rendered DEM movies, docs/validation.md "
-                   "Sec. 10 (k); without an ep column as auto), the per-bin lag dependence "
+                   "refinement x noise pairs on 13 rendered DEM movies, confirmed on 2 "
+                   "fresh ones, docs/validation.md Sec. 10 (k); without an ep column as "
+                   "auto), the per-bin lag dependence "
                    "of the displacement variance (lag; biased by half the variance where "
                    "steps persist over a frame, Sec. 10 (k)), one lag estimate for all bins "
                    "(pooled), auto (lag where its bootstrap error is below 25 %%, else ep; "

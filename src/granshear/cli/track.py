@@ -47,11 +47,13 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
                         "noise than its error says or changes nothing, else fit "
                         "(statistic and decision printed and in the sidecar; with "
                         "profiles' default --noise-source ep the smallest fluctuation "
-                        "errors on 15 rendered DEM movies, docs/validation.md Sec. 10 (j), "
+                        "errors of the twelve refinement x noise pairs on 13 rendered DEM "
+                        "movies, confirmed on 2 fresh ones, docs/validation.md Sec. 10 (j), "
                         "(k)); 'fit': every spot fitted with its neighbours' measured "
-                        "spots subtracted (4x faster than occlusion); 'occlusion': also "
-                        "let grains hide each other; centroid of the neighbour-subtracted "
-                        "image; or trackpy's centroids alone")
+                        "spots subtracted (no block to measure, and locating 4x faster "
+                        "than occlusion); 'occlusion': also let grains hide each other; "
+                        "'subtract': centroid of the neighbour-subtracted image; 'none': "
+                        "trackpy's centroids alone")
     k = p.add_argument_group("linking")
     k.add_argument("--link", choices=("flow", "plain"), default="flow",
                    help="flow: predict each grain's step from the estimated mean flow and "

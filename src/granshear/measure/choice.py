@@ -29,9 +29,9 @@ features' median displacement between the two below ``min_shift`` grain diameter
 spots that never hide), where the simpler ``fit`` is kept.  The threshold and
 ``min_shift`` were fixed on the training movies before the held-out test
 (``benchmarks/camera_refine_choice.py``), where the rule chose the better refinement on
-one of three movies: ``auto`` is an option, not the default (docs/validation.md Sec. 10
-(j): ``S`` measures the noise beyond ``ep``, while the profiles' default correction of the
-slowest bins is the lag estimate).
+one of three movies; with the profiles' ``ep`` correction, whose noise is the one ``S``
+compares, ``refine="auto"`` had the smallest fluctuation errors of the twelve refinement x
+noise pairs and is the pipeline's default (docs/validation.md Sec. 10 (j), (k)).
 
 Public API
 ----------
