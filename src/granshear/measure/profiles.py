@@ -52,7 +52,8 @@ ends, and without an ``ep`` column it does what ``"auto"`` does: its own lag
 estimate where its bootstrap error is below 25 %, the pooled one elsewhere
 (docs/validation.md Sec. 10 (k) measured the twelve refinement x noise pairs on
 13 rendered DEM movies and confirmed the winner on 2 fresh ones: with ``granshear
-track``'s default ``--refine auto``, ``ep`` gave the smallest errors).  The noise is subtracted from both components.
+track``'s default ``--refine auto``, ``ep`` gave the smallest errors).  The noise is
+subtracted from both components.
 
 *Uncertainties.*  Successive frames are correlated, so errors come from a
 block bootstrap over frames.  The block length is chosen from the
@@ -511,7 +512,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         2 bootstrap errors of 0).  Over five rendered DEM movies and 2-4 frame
         intervals each, ``"auto"`` had the smallest worst-bin and mean error of
         the fluctuations (docs/validation.md Sec. 10 (d)); on 13 movies of up to
-        2550 frames, with ``refine="auto"`` tracks, ``"ep"`` had (Sec. 10 (k)).  On synthetic movies trackpy's ``ep``
+        2550 frames, with ``refine="auto"`` tracks, ``"ep"`` had (Sec. 10 (k)).  On
+        synthetic movies trackpy's ``ep``
         underestimates the step noise about tenfold (0.02 px against 0.1-0.3 px
         measured, growing towards the moving wall), which biases weak
         fluctuations high; the per-bin lag estimate recovers them to ~7 %.
