@@ -68,8 +68,11 @@ def test_track_interrupted_later_says_what_is_kept_and_how_to_resume(
         movie, tmp_path, capsys, monkeypatch, exc_type):
     _failing_chunk_writer(monkeypatch, exc_type, 2)
     out = tmp_path / "t.csv"
+    # Ctrl-C on the default path: --refine auto measures its block again on --resume, and
+    # its choice must give the checkpoint's manifest again (the full disk: fit, faster)
+    fit = ["--refine", "fit"] if exc_type is OSError else []
     argv = ["track", str(movie), "-o", str(out), "--diameter", "12", "--no-progress",
-            "--refine", "fit", "--chunk-frames", "4"]
+            *fit, "--chunk-frames", "4"]
     rc = main(argv)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1, err
@@ -78,8 +81,9 @@ def test_track_interrupted_later_says_what_is_kept_and_how_to_resume(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv.checkpoint"]
     monkeypatch.undo()
     assert main(argv + ["--resume"]) == 0  # the advice works
-    capsys.readouterr()
+    err = capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv", "t.csv.meta.json"]
+    assert ("refine auto -> fit" in err) == (not fit)
 
 
 def test_checkpoint_manifest_on_full_disk_leaves_no_folder(tmp_path, monkeypatch):
