@@ -45,10 +45,15 @@ uncorrelated steps (:math:`C_{j\ge1} = 0`) and for ballistic short-time motion
 The noise need not be uniform: in rendered movies it grows towards the moving
 wall (0.1 px far from it, 0.3 px at it, on the ``granshear demo`` movie), and
 trackpy's ``ep`` underestimates it about tenfold there (0.02 px), which made the
-weakest fluctuations 40 % too large.  By default (``noise_source="auto"``) each
-bin uses its own lag estimate where its bootstrap error is below 25 %, and
-``ep`` (or the pooled estimate) elsewhere.  The noise is subtracted from both
-components.
+weakest fluctuations 40 % too large (that was trackpy's centroid ``ep``; the
+refinements' ``ep`` follows the noise far better).  By default
+(``noise_source="ep"``) each bin subtracts twice the mean ``ep^2`` of its steps'
+ends, and without an ``ep`` column it does what ``"auto"`` does: its own lag
+estimate where its bootstrap error is below 25 %, the pooled one elsewhere
+(docs/validation.md Sec. 10 (k) measured the twelve refinement x noise pairs on
+13 rendered DEM movies and confirmed the winner on 2 fresh ones: with ``granshear
+track``'s default ``--refine auto``, ``ep`` gave the smallest errors).  The noise is
+subtracted from both components.
 
 *Uncertainties.*  Successive frames are correlated, so errors come from a
 block bootstrap over frames.  The block length is chosen from the
@@ -463,7 +468,7 @@ def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot):
 
 
 def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=1.0, fps=None,
-                     px_per_mm=None, static_error=None, noise_source="auto", n_boot=200,
+                     px_per_mm=None, static_error=None, noise_source="ep", n_boot=200,
                      rng=None, y_max=None,
                      noise_correction=True, shear_correction=True,
                      max_ep=MAX_EP, wall_margin=None) -> ProfilesResult:
@@ -498,14 +503,17 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         radial displacement variance of the segments in that bin (pooled over
         bins where a bin has fewer than 400 segments); ``"pooled"``: one lag
         estimate for all bins (most precise when the noise is uniform);
-        ``"ep"``: trackpy's ``ep`` column; ``"auto"`` (default): the per-bin lag
+        ``"ep"`` (default): the tracks' ``ep`` column (as ``"auto"`` without one);
+        ``"auto"``: the per-bin lag
         estimate where its bootstrap error is below 25 % of its value, ``ep``
         (else the pooled estimate) elsewhere; ``"uncorrelated"``: as ``"auto"``,
         but a bin's lag estimate only where its steps two frames apart are
         uncorrelated (``v1 - 2 v2 + v3 = 2 C2``, untouched by white noise, within
         2 bootstrap errors of 0).  Over five rendered DEM movies and 2-4 frame
         intervals each, ``"auto"`` had the smallest worst-bin and mean error of
-        the fluctuations (docs/validation.md Sec. 10 (d)).  On synthetic movies trackpy's ``ep``
+        the fluctuations (docs/validation.md Sec. 10 (d)); on 13 movies of up to
+        2550 frames, with ``refine="auto"`` tracks, ``"ep"`` had (Sec. 10 (k)).  On
+        synthetic movies trackpy's ``ep``
         underestimates the step noise about tenfold (0.02 px against 0.1-0.3 px
         measured, growing towards the moving wall), which biases weak
         fluctuations high; the per-bin lag estimate recovers them to ~7 %.
@@ -700,11 +708,13 @@ def _step_rows(tracks):
     return frame, particle, x, y, ep, pairs, step, n_gap_pairs, strict, n_rows
 
 
-def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, n_bins):
+def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, n_bins,
+                    max_ep=MAX_EP):
     """Per frame and bin, the steps of :func:`compute_profiles` and their along-flow sum.
 
     The same pass over the same steps as the profiles (one-frame steps of a particle,
-    binned by the radius of their midpoint, the along-flow chord of each), without the
+    binned by the radius of their midpoint, the along-flow chord of each; with an ``ep``
+    column, a step with an end beyond ``max_ep`` left out as there), without the
     geometry estimate, the corrections and the bootstrap: for estimates that resample
     the steps themselves (:func:`granshear.dem.camera.paired_velocity_error`).
 
@@ -719,6 +729,8 @@ def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, 
     bin_width : float
         d; bins start at ``inner_radius``.
     n_bins : int
+    max_ep : float or None
+        d, as in :func:`compute_profiles` (the same default).
 
     Returns
     -------
@@ -731,15 +743,17 @@ def frame_step_sums(tracks, *, center, inner_radius, grain_diameter, bin_width, 
         report the flow's sense as positive): summed over the frames, ``along / count``
         is the profile's ``v`` in d/frame up to that sign.
     """
-    frame, particle, x, y, _, pairs, step, _, _, _ = _step_rows(tracks)
+    frame, particle, x, y, ep, pairs, step, _, _, _ = _step_rows(tracks)
     n_cand = frame.size - step if pairs is None else pairs[0].size
     f_min = int(frame.min())
     n_frames = int(frame.max()) - f_min + 1
+    D = float(grain_diameter)
+    ep_bound = _ep_bound(max_ep, D, ep is not None and bool(np.isfinite(ep).any()))
     F, _, _, _, _ = _accumulate(
-        frame, particle, x, y, None, pairs, n_cand=n_cand, center=tuple(map(float, center)),
-        R=float(inner_radius), D=float(grain_diameter), w=float(bin_width), n_bins=int(n_bins),
+        frame, particle, x, y, ep, pairs, n_cand=n_cand, center=tuple(map(float, center)),
+        R=float(inner_radius), D=D, w=float(bin_width), n_bins=int(n_bins),
         f_min=f_min, coarse=1, n_fc=n_frames, noise_from_ep=False, use_lags=False,
-        n_gap_possible=False, step=step)
+        n_gap_possible=False, step=step, ep_bound=ep_bound)
     return f_min + np.arange(n_frames), F[:, :, 0], F[:, :, 3]
 
 
