@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from granshear.dem import CellConfig, Segment, build_packing, data_file, find_engine, segment_script
+from granshear.dem import (CellConfig, Segment, build_packing, data_file, find_engine,
+                           segment_script)
 from granshear.dem.engine import processor_grid
 
 
@@ -45,7 +46,8 @@ def main():
             grid = processor_grid(n, lx, cfg.n_grains * np.pi / 6 / (0.6 * cfg.area) + 2, lz)
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp)
-            (work / "cell.data").write_text(data_file(build_packing(cfg, np.random.default_rng(1))))
+            packing = build_packing(cfg, np.random.default_rng(1))
+            (work / "cell.data").write_text(data_file(packing))
             for k, start in ((0, "cell.data"), (1, "seg_0.restart")):
                 (work / f"in.{k}").write_text(segment_script(
                     cfg, Segment(k, "equilibrate", steps), start=start, lammps_seed=1,

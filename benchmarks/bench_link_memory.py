@@ -40,7 +40,8 @@ from granshear.measure.tracking import link_flow, write_tracks_chunked, LINK_COL
 files = [tuple(f) for f in __import__("json").load(open(sys.argv[1]))]
 t0 = time.perf_counter()
 cols = [*LINK_COLUMNS, "frame"]
-parts = [pd.read_parquet(p, columns=cols)[cols].assign(_row=lambda d: np.arange(len(d), dtype=np.int32))
+parts = [pd.read_parquet(p, columns=cols)[cols]
+         .assign(_row=lambda d: np.arange(len(d), dtype=np.int32))
          for _, _, p in files]
 f = pd.concat(parts, ignore_index=True); del parts
 f = f.sort_values(["frame", "y", "x"], ignore_index=True)

@@ -119,7 +119,8 @@ def main(argv=None):
     print(f"flow curve, {args.n} speeds in [1e-4, 1e3]:")
     print(f"  granshear flow_curve   : {t_fast * 1e3:9.1f} ms (best of {args.repeat}; "
           f"median {t_fast_med * 1e3:.1f} ms; CPU {cpu_fast * 1e3:.1f} ms)")
-    print(f"  baseline quad + brentq : {t_base * 1e3:9.1f} ms (CPU {cpu_base * 1e3:.1f} ms; one run"
+    print(f"  baseline quad + brentq : {t_base * 1e3:9.1f} ms (CPU {cpu_base * 1e3:.1f} ms; "
+          "one run"
           + (f", {len(sub)} speeds timed and scaled" if step > 1 else "") + ")")
     print(f"  scalar Psi vs granshear Psi: max rel. difference {err_Psi:.1e} (1e-10 < X < 1e10)")
     print(f"  speed-up               : {t_base / t_fast:9.0f} x wall, "
@@ -128,12 +129,17 @@ def main(argv=None):
 
     solve_cell(c, 0.5, 16.0)
     t_scan, t_scan_med, r = timed(lambda: solve_cell(c, 0.5, 16.0), args.repeat * 4)
-    t_noscan, t_noscan_med, _ = timed(lambda: solve_cell(c, 0.5, 16.0, scan=False), args.repeat * 4)
-    t_ann, t_ann_med, _ = timed(lambda: solve_cell(c, 0.5, 16.0, inner_radius=68.0), args.repeat * 4)
+    t_noscan, t_noscan_med, _ = timed(lambda: solve_cell(c, 0.5, 16.0, scan=False),
+                                      args.repeat * 4)
+    t_ann, t_ann_med, _ = timed(lambda: solve_cell(c, 0.5, 16.0, inner_radius=68.0),
+                                args.repeat * 4)
     print("finite gap H = 16 d, U = 0.5 (paper's walls):")
-    print(f"  with state scan        : best {t_scan * 1e3:6.1f} ms, median {t_scan_med * 1e3:6.1f} ms")
-    print(f"  collocation only       : best {t_noscan * 1e3:6.1f} ms, median {t_noscan_med * 1e3:6.1f} ms")
-    print(f"  annular R = 68 d       : best {t_ann * 1e3:6.1f} ms, median {t_ann_med * 1e3:6.1f} ms")
+    print(f"  with state scan        : best {t_scan * 1e3:6.1f} ms, "
+          f"median {t_scan_med * 1e3:6.1f} ms")
+    print(f"  collocation only       : best {t_noscan * 1e3:6.1f} ms, "
+          f"median {t_noscan_med * 1e3:6.1f} ms")
+    print(f"  annular R = 68 d       : best {t_ann * 1e3:6.1f} ms, "
+          f"median {t_ann_med * 1e3:6.1f} ms")
     print(f"  (friction {r.friction:.12f}, agreement of the two solvers "
           f"{r.diagnostics['solver_agreement']:.1e})")
 
