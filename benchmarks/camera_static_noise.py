@@ -25,7 +25,8 @@ trackpy's ``ep`` column, the truth table beside the movie):
    of the two coordinates, in every bin), ``ep_k`` (every ``ep`` scaled by ``sqrt(k)``,
    ``k = sigma_static^2 / <ep^2>`` of the static features) and ``ep_k_slowF`` (scaled only
    where the bin's camera speed is below ``F`` times the first bin's).  The truth through
-   the same ``compute_profiles`` with ``static_error=0`` and the camera's wall margin.
+   the same ``compute_profiles`` with ``static_error=0`` and the camera's wall margin;
+   ``none``: the camera without any noise correction (what the others subtract from).
 
 Usage (CPU ~3-5 min per movie at ``nice 19``)::
 
@@ -258,7 +259,8 @@ def run_movie(label, spec, rng):
         base = profiles(sub, cam_center, R, D, gap, margin, noise_source="ep")
         v1 = float(base["v"].iloc[0])
         variants = {"ep": dict(noise_source="ep"), "auto": dict(noise_source="auto"),
-                    "static": dict(static_error=float(np.sqrt(sig2)) * D)}
+                    "static": dict(static_error=float(np.sqrt(sig2)) * D),
+                    "none": dict(static_error=0.0)}
         scaled = ep_all * np.sqrt(k)
         variants["ep_k"] = dict(noise_source="ep", max_ep=MAX_EP * np.sqrt(k),
                                 _ep=scaled)
