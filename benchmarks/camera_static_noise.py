@@ -185,7 +185,7 @@ def flow_noise(feats, truth, stride, center, R, D, shift, gap):
     ep = cam["ep"].to_numpy()
     ep2 = 0.5 * (ep[c0] ** 2 + ep[c1] ** 2) / D**2
     rows = []
-    for b in range(int(np.floor(gap))):
+    for b in range(int(np.ceil(gap))):
         m = (yg >= b) & (yg < b + 1)
         if m.sum() < 50:
             continue
