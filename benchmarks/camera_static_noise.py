@@ -47,12 +47,12 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from camera_paired import match_features, project, steps  # noqa: E402
+from camera_paired import match_features, project, steps
 
-from granshear.dem.camera import read_camera_geometry  # noqa: E402
-from granshear.measure.interval import subsample_tracks  # noqa: E402
-from granshear.measure.profiles import MAX_EP, compute_profiles  # noqa: E402
-from granshear.measure.walls import wall_margins  # noqa: E402
+from granshear.dem.camera import read_camera_geometry
+from granshear.measure.interval import subsample_tracks
+from granshear.measure.profiles import MAX_EP, compute_profiles
+from granshear.measure.walls import wall_margins
 
 BAND = 0.6            # d: a static feature's mean y within this of the outer wall's line
 MIN_TRACK_TAU = 50.0  # tau: a static feature is tracked at least this long
@@ -218,7 +218,7 @@ def run_movie(label, spec, rng):
     if spec.get("calibration"):  # as `granshear profiles --calibration` does
         off = json.loads(Path(spec["calibration"]).read_text())["offset_px"]
         cam_center = (center[0] - off[0], center[1] - off[1])
-    summ, ids, v_flow = find_static(tracks, g, cam_center, R)
+    _summ, ids, v_flow = find_static(tracks, g, cam_center, R)
     share = truth_share(tracks, truth, ids, D)
     wall_share, wall_dist = cell_share(tracks, ids, spec, center, D)
     wm = wall_margins(tracks["x"].to_numpy(), tracks["y"].to_numpy(), center=cam_center,
@@ -229,7 +229,7 @@ def run_movie(label, spec, rng):
     y_all, _ = polar(tracks["x"].to_numpy(), tracks["y"].to_numpy(), cam_center, R, D)
     st_rows, fl_rows, pr_rows = [], [], []
     for tau in spec["taus"]:
-        s = max(1, int(round(tau / dt)))
+        s = max(1, round(tau / dt))
         rad, tan, ep2, trk = static_steps(tracks, ids, s, cam_center, R, D)
         s2r, s2r_e = boot_over_tracks(0.5 * rad**2, trk, rng)
         s2t, s2t_e = boot_over_tracks(0.5 * tan**2, trk, rng)
@@ -258,18 +258,18 @@ def run_movie(label, spec, rng):
         tru = profiles(subsample_tracks(truth, s), center, R, D, gap, margin, static_error=0)
         base = profiles(sub, cam_center, R, D, gap, margin, noise_source="ep")
         v1 = float(base["v"].iloc[0])
-        variants = {"ep": dict(noise_source="ep"), "auto": dict(noise_source="auto"),
-                    "static": dict(static_error=float(np.sqrt(sig2)) * D),
-                    "none": dict(static_error=0.0)}
+        variants = {"ep": {"noise_source": "ep"}, "auto": {"noise_source": "auto"},
+                    "static": {"static_error": float(np.sqrt(sig2)) * D},
+                    "none": {"static_error": 0.0}}
         scaled = ep_all * np.sqrt(k)
-        variants["ep_k"] = dict(noise_source="ep", max_ep=MAX_EP * np.sqrt(k),
-                                _ep=scaled)
+        variants["ep_k"] = {"noise_source": "ep", "max_ep": MAX_EP * np.sqrt(k),
+                                "_ep": scaled}
         for f in SLOW:
             slow_bins = np.flatnonzero(np.abs(base["v"].to_numpy()) < f * abs(v1))
             b_of = np.floor(y_all).astype(int)
             ep_f = np.where(np.isin(b_of, slow_bins), scaled, ep_all)
-            variants[f"ep_k_slow{f:g}"] = dict(noise_source="ep", max_ep=MAX_EP * np.sqrt(k),
-                                               _ep=ep_f)
+            variants[f"ep_k_slow{f:g}"] = {"noise_source": "ep", "max_ep": MAX_EP * np.sqrt(k),
+                                               "_ep": ep_f}
         for name, kw in variants.items():
             epcol = kw.pop("_ep", None)
             tr = sub if epcol is None else subsample_tracks(tracks.assign(ep=epcol), s)
