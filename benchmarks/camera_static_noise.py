@@ -21,7 +21,7 @@ trackpy's ``ep`` column, the truth table beside the movie):
    ``camera_paired.py``): ``var(camera - true) / 2`` per coordinate and ``<ep0^2 +
    ep1^2> / 2`` of the same steps.
 3. The fluctuations' camera / truth - 1 per bin with the noise estimators ``ep`` (the
-   adopted pair's), ``auto`` (the shipped default), ``static`` (2 sigma_static^2, the mean
+   adopted pair's), ``auto`` (the default before it), ``static`` (2 sigma_static^2, the mean
    of the two coordinates, in every bin), ``ep_k`` (every ``ep`` scaled by ``sqrt(k)``,
    ``k = sigma_static^2 / <ep^2>`` of the static features) and ``ep_k_slowF`` (scaled only
    where the bin's camera speed is below ``F`` times the first bin's).  The truth through
