@@ -24,6 +24,9 @@ check_diameter
 assess_tracks
     Raise on a movie without grain-like features; warnings for a geometry the
     tracks contradict.
+raise_if_not_grains
+    The first of the two alone (what :func:`granshear.measure.tracking.track_movie`
+    checks on every linked result).
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError
 
-__all__ = ["check_diameter", "assess_tracks", "MIN_FRACTION_LINKED", "MIN_MEAN_TRACK_LENGTH"]
+__all__ = ["check_diameter", "assess_tracks", "raise_if_not_grains", "MIN_FRACTION_LINKED",
+           "MIN_MEAN_TRACK_LENGTH"]
 
 #: below both, the features are not grains (noise: 31 %, 1.4 frames; grains 97 %, 13 frames)
 MIN_FRACTION_LINKED = 0.5
@@ -63,6 +67,34 @@ def check_diameter(diameter, frame_shape, *, name: str = "--diameter") -> float:
     return d
 
 
+def raise_if_not_grains(tracks: pd.DataFrame | None, parameters: dict,
+                        diagnostics: dict) -> bool:
+    """Raise :class:`~granshear.errors.InputDataError` if the linked features are not
+    grains (fewer than ``MIN_FRACTION_LINKED`` linked to the next frame *and* tracks
+    shorter than ``MIN_MEAN_TRACK_LENGTH`` frames on average); arguments as
+    :func:`assess_tracks`.  Returns False when there is too little to judge (no
+    feature, fewer than 3 frames), True otherwise.  The flow linker can succeed on a
+    movie of noise (it finds a "flow" in 31 % of chance links), so this is checked on
+    every linked result, not only when the link fails."""
+    n_frames = int(parameters.get("n_frames") or 0)
+    n_rows = int(diagnostics.get("n_features", 0)) if tracks is None else len(tracks)
+    if n_rows == 0 or n_frames < 3:
+        return False
+    linked = diagnostics.get("fraction_linked")
+    n_tracks = (int(diagnostics["n_tracks"]) if tracks is None
+                else int(tracks["particle"].nunique()))
+    length = n_rows / max(n_tracks, 1)
+    if linked is not None and linked < MIN_FRACTION_LINKED and length < MIN_MEAN_TRACK_LENGTH:
+        msg = (f"no grain-like features in the movie: only {linked:.0%} of the "
+               f"{n_rows} features link to the next frame and tracks last {length:.2g} "
+               f"frames on average (grains persist: > {MIN_FRACTION_LINKED:.0%}, > "
+               f"{MIN_MEAN_TRACK_LENGTH:g} frames); check --diameter "
+               f"({parameters.get('diameter')} "
+               "px) and that the movie shows the grains")
+        raise InputDataError(msg)
+    return True
+
+
 def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: dict, *,
                   center_from_steps=None) -> list[str]:
     """Check a tracking result; raise if it holds no grains, return warnings otherwise.
@@ -88,22 +120,12 @@ def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: di
         average: maxima of noise, not grains.
     """
     warnings: list[str] = []
-    n_frames = int(parameters.get("n_frames") or 0)
-    n_rows = int(diagnostics.get("n_features", 0)) if tracks is None else len(tracks)
-    if n_rows == 0 or n_frames < 3:
+    if not raise_if_not_grains(tracks, parameters, diagnostics):
         return warnings
-    linked = diagnostics.get("fraction_linked")
+    n_rows = int(diagnostics.get("n_features", 0)) if tracks is None else len(tracks)
     n_tracks = (int(diagnostics["n_tracks"]) if tracks is None
                 else int(tracks["particle"].nunique()))
     length = n_rows / n_tracks
-    if linked is not None and linked < MIN_FRACTION_LINKED and length < MIN_MEAN_TRACK_LENGTH:
-        msg = (f"no grain-like features in the movie: only {linked:.0%} of the "
-               f"{n_rows} features link to the next frame and tracks last {length:.2g} "
-               f"frames on average (grains persist: > {MIN_FRACTION_LINKED:.0%}, > "
-               f"{MIN_MEAN_TRACK_LENGTH:g} frames); check --diameter "
-               f"({parameters.get('diameter')} "
-               "px) and that the movie shows the grains")
-        raise InputDataError(msg)
     center = parameters.get("center")
     spacing = diagnostics.get("spacing_px")
     if center is not None and spacing:

@@ -88,6 +88,7 @@ from .locate import (
 from .linking import (
     OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs, spot_appearance,
 )
+from .quality import raise_if_not_grains
 from .reading import Movie, open_movie
 
 __all__ = [
@@ -591,6 +592,7 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
             _raise_if_noise(exc, lambda: _feature_sample(chunk_info["files"]), D, params)
             raise
         res.parameters.update(params)
+        raise_if_not_grains(None, res.parameters, res.diagnostics)
         res.diagnostics["timing_s"] = timing | {"link": time.perf_counter() - t0}
         if auto is not None:
             res.diagnostics["refine_choice"] = auto.as_dict()
@@ -615,6 +617,7 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                                                      "success": lr.success,
                                                      "message": lr.message}
     timing["link"] = time.perf_counter() - t0
+    raise_if_not_grains(tracks, params, diag)
     diag["locate"] = locate_diagnostics(features)
     diag["chunks"] = chunk_info
     diag["timing_s"] = timing
