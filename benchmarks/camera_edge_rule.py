@@ -1,0 +1,178 @@
+"""The occluder's edge on blurred cameras: the old edge-width grid against the new one.
+
+THE RULE (written and committed by edge22 in session 22, before the new occlusion model
+had tracked a frame of any movie and before the fresh cameras P1, P2 of /work/runs22/P
+existed; docs/validation.md Sec. 10 (n)).
+
+What was known when it was written.  On synthetic pairs (hard-edged lit discs, 10-12 px,
+Gaussian blur sigma 0-1.6 px, the hidden grain 0.6-0.9 D behind its occluder, no noise;
+/tmp/edge22/synth.py) the hidden grain's centre is biased by 0.3-0.6 px with the 1 px
+edge of ``tests/measure/test_spot_error.py`` and by 0.01-0.03 px with a linear edge
+whose variance is the blur's, w = (1 + 12 sigma^2)^1/2 px, wherever the pair's order is
+found; the residual at the true positions is smallest there too (w = 4-5 px at sigma 1.3).
+Where the order is not found (0.6 D at sigma >= 1.3, 0.8 D at 1.6, 10 px at 0.8 D) the
+bias is 0.26-1.1 px for every w: not an edge error.  ``estimate_occlusion_model`` on the
+movies' sample frames (the extended grid's residuals, no tracking; /tmp/edge22/
+movies_rw.py): the old grid (w up to 0.3 D) chose its last point, 0.3 D, on H1, H4, Q1,
+Q4 (3.0-3.6 px; the PSF-matched w is 3.6-5.0 px); with the grid extended to 0.5 D it
+stays at 0.3 D on H1, H4, Q1 and goes to 0.4 D on Q4; the residual's minimum in w is
+shallow (0.3-0.8 % of the residual over +-0.1 D).
+
+The candidate (``new``): ``EDGE_GRID`` extended to 0.5 D and ``w`` placed at the vertex
+of the parabola through the residuals of the grid's best ``w`` and its neighbours
+(``occlusion._edge_vertex``).  ``old``: the grid of before (0.05-0.3 D), its best point.
+Both are run by this script from the same code (``old`` restores the old grid and choice).
+
+The measure.  Each movie's first 700 frames (the same array for both), tracked with
+``track_movie(refine="occlusion")`` and the sidecar's geometry (``center``,
+``inner_radius``, ``grain_diameter`` = px per d), then ``compare_camera`` at stride 2
+(about 1 tau on these movies), ``noise_source="ep"``, ``min_steps`` 1000, ``n_boot``
+50, the truth restricted to the same frames.  ``E`` = the largest |camera / truth - 1| of
+``dv_par`` and ``dv_perp`` over the checked bins (bins with >= 1000 steps; unresolved:
+100 %), ``mean`` their mean.  A movie whose chosen (R, w) and template are the same for
+both needs no second tracking (its tracks are identical).
+
+Stage 1, known: H1 (12 px/d, blur 1.3 px) and H4 (10 px/d, blur 1.0 px), and the sharp H3
+(14 px/d, blur 0.9 px).  Passes if, pooled over H1 and H4, ``E`` and ``mean`` are both
+smaller with ``new``, and H3's ``E`` is not larger by more than 1 point.
+
+Stage 2, blind: the fresh P1 and P2 (opened only after this file is committed and stage 1
+has its numbers), the same measure.  ``new`` is ADOPTED (stays in the code) only if stage
+1 passed and, pooled over P1 and P2, ``E`` and ``mean`` are both not larger with
+``new``.  Otherwise the old grid is restored and the measurement reported.  The mean
+velocity is reported (largest |v_rel| change over checked bins), not a criterion.
+Whatever stage 2 says is reported; nothing is retuned after P is seen.
+
+    python benchmarks/camera_edge_rule.py track LABEL MOVIE MODEL OUT.parquet [N_FRAMES]
+    python benchmarks/camera_edge_rule.py compare OUT_DIR LABEL:MOVIE:OLD.parquet:NEW.parquet ...
+    python benchmarks/camera_edge_rule.py decide OUT_DIR STAGE TABLE.csv ...
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import granshear.measure.occlusion as occ
+from granshear.dem.camera import compare_camera, polar_geometry, read_camera_geometry
+from granshear.measure.reading import open_movie
+from granshear.measure.tracking import track_movie
+
+OLD_GRID = (0.05, 0.1, 0.2, 0.3)
+N_FRAMES = 700
+STRIDE = 2
+
+
+def _use(model):
+    """Set the occlusion model's edge grid and choice to ``old`` or ``new``."""
+    if model == "old":
+        occ.EDGE_GRID = OLD_GRID
+        occ._edge_vertex = lambda grid, fr: min(OLD_GRID, key=lambda w: grid[(fr, w)])
+    elif model != "new":
+        raise SystemExit(f"model must be old or new, got {model!r}")
+
+
+def track(label, movie, model, out, n_frames=N_FRAMES):
+    logging.disable(logging.WARNING)
+    _use(model)
+    chosen = {}
+    orig = occ.estimate_occlusion_model
+
+    def spy(*a, **k):
+        r = orig(*a, **k)
+        chosen.update(R=float(r[1]), w=float(r[2]), info=r[3])
+        return r
+
+    occ.estimate_occlusion_model = spy
+    c0 = time.process_time()
+    g = read_camera_geometry(movie)
+    k = float(g["px_per_d"])
+    center, R = polar_geometry(g)
+    mv = open_movie(movie)
+    arr = np.stack([np.asarray(mv[i]) for i in range(min(int(n_frames), len(mv)))])
+    tr = track_movie(arr, k, grain_diameter=k, center=center, inner_radius=R, progress=False,
+                     refine="occlusion")
+    tr.tracks.to_parquet(out)
+    info = {"label": label, "movie": str(movie), "model": model, "frames": int(arr.shape[0]),
+            "R": chosen.get("R"), "w": chosen.get("w"), "edge_info": chosen.get("info"),
+            "features": len(tr.tracks), "cpu_s": time.process_time() - c0}
+    Path(str(out) + ".json").write_text(json.dumps(info, indent=1, default=float) + "\n")
+    print(json.dumps({q: v for q, v in info.items() if q != "edge_info"}), flush=True)
+
+
+def _truth(movie, n_frames):
+    t = pd.read_csv(Path(movie).with_name(Path(movie).stem + ".truth.csv"))
+    return t[t.frame < n_frames].reset_index(drop=True)
+
+
+def compare(out_dir, *specs):
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for spec in specs:
+        label, movie, old, new = spec.split(":")
+        g = read_camera_geometry(movie)
+        tabs = []
+        for model, path in (("old", old), ("new", new)):
+            t = pd.read_parquet(path)
+            truth = _truth(movie, int(t.frame.max()) + 1)
+            r = compare_camera(movie, truth=truth, geometry=g, tracks=t, strides=(STRIDE,),
+                               min_steps=1000, n_boot=50, noise_source="ep")
+            tabs.append(r["table"].assign(movie=label, model=model))
+        tab = pd.concat(tabs, ignore_index=True)
+        tab.to_csv(out_dir / f"edge_{label}.csv", index=False, float_format="%.5g")
+        print(f"{label}: {_summary(tab)}", flush=True)
+
+
+def _values(t):
+    out = []
+    for q in ("dv_par", "dv_perp"):
+        c = t[t[f"{q}_checked"].astype(bool)]
+        e = np.abs(c[f"{q}_rel"].to_numpy(float))
+        out += list(np.where(np.isfinite(e), e, 1.0))
+    return np.array(out)
+
+
+def _summary(tab):
+    res = {}
+    for m in ("old", "new"):
+        v = _values(tab[tab.model == m])
+        res[m] = {"E": float(v.max()) if v.size else np.nan,
+                  "mean": float(v.mean()) if v.size else np.nan, "n": int(v.size)}
+    a = tab[(tab.model == "old") & tab.v_checked.astype(bool)].set_index(["movie", "y"])
+    b = tab[(tab.model == "new") & tab.v_checked.astype(bool)].set_index(["movie", "y"])
+    j = a.index.intersection(b.index)
+    d = np.abs(b.loc[j, "v_rel"]) - np.abs(a.loc[j, "v_rel"])
+    res["v_abs_change_max"] = float(d.max()) if len(d) else np.nan
+    return res
+
+
+def decide(out_dir, stage, *tables):
+    tab = pd.concat([pd.read_csv(p) for p in tables], ignore_index=True)
+    res = {"stage": stage}
+    if stage == "stage1":
+        blur = tab[tab.movie.isin(["H1", "H4"])]
+        s, h3 = _summary(blur), _summary(tab[tab.movie == "H3"])
+        passed = (s["new"]["E"] < s["old"]["E"] and s["new"]["mean"] < s["old"]["mean"]
+                  and h3["new"]["E"] <= h3["old"]["E"] + 0.01)
+        res.update(blurred=s, H3=h3)
+    else:
+        s = _summary(tab)
+        passed = s["new"]["E"] <= s["old"]["E"] and s["new"]["mean"] <= s["old"]["mean"]
+        res.update(blind=s)
+    res["per_movie"] = {m: _summary(tab[tab.movie == m]) for m in tab.movie.unique()}
+    res["passed"] = bool(passed)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    (Path(out_dir) / f"edge_rule_{stage}.decision.json").write_text(
+        json.dumps(res, indent=1, default=float) + "\n")
+    print(json.dumps(res, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    cmd = sys.argv[1]
+    {"track": track, "compare": compare, "decide": decide}[cmd](*sys.argv[2:])
