@@ -1,0 +1,103 @@
+"""The occluder's edge on a blurred camera (granshear.measure.occlusion's edge width,
+docs/validation.md Sec. 10 (n)): a blurred image's occluder edge is the grain's outline
+blurred by the camera, a ramp about (1 + 12 sigma^2)^1/2 px wide, wider than the old
+grid's last point (0.3 D)."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from granshear.measure.occlusion import EDGE_GRID, _edge_vertex, refine_occluded
+from granshear.measure.refine import SpotTemplate
+
+D = 10.0          # grain image diameter, px
+R = 0.5 * D
+SS = 11           # bandpass long cutoff (odd diameter, as locate derives it)
+FIT_R = 3.5       # half trackpy's mask (odd 0.8 D = 7)
+STEP = 0.5
+BLUR = 1.3        # Gaussian PSF, px
+SHAPE = (64, 72)
+N_DRAWS = 60
+
+
+def raw_spot(r):
+    return np.where(r < R, 0.25 + 0.75 * np.sqrt(np.clip(1 - (r / R) ** 2, 0, None)), 0.0)
+
+
+def draw(grains, sub=4):
+    """Hard-edged lit discs drawn back to front on sub-pixels, blurred, averaged."""
+    ny, nx = SHAPE
+    g = (np.arange(sub) + 0.5) / sub - 0.5
+    Y, X = np.meshgrid((np.arange(ny)[:, None] + g).ravel(), (np.arange(nx)[:, None] + g).ravel(),
+                       indexing="ij")
+    img = np.full(Y.shape, 0.05)
+    for x, y, a in grains:
+        r = np.hypot(X - x, Y - y)
+        img = np.where(r < R, a * raw_spot(r), img)
+    img = ndimage.gaussian_filter(img, BLUR * sub)
+    return img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
+
+
+def template(sub=8):
+    """The raw spot of an isolated grain as the blurred camera sees it."""
+    g = (np.arange(64 * sub) + 0.5) / sub
+    Y, X = np.meshgrid(g, g, indexing="ij")
+    im = ndimage.gaussian_filter(np.where(np.hypot(X - 32, Y - 32) < R,
+                                          raw_spot(np.hypot(X - 32, Y - 32)), 0.0), BLUR * sub)
+    im = ndimage.uniform_filter(im, sub)
+    k = STEP * np.arange(int(0.75 * D / STEP) + 1)
+    v = ndimage.map_coordinates(im, [np.full(k.size, 32.0 * sub - 0.5), 32.0 * sub - 0.5
+                                     + k * sub], order=1)
+    return SpotTemplate(STEP, tuple(v / v[0]))
+
+
+def fit(img, truth, tm, w):
+    return refine_occluded(img, truth[:, 0] + 0.2, truth[:, 1] - 0.2, tm, noise_size=0.0,
+                           smoothing_size=SS, fit_radius=FIT_R, occluder_radius=R,
+                           edge_width=w, full=True)
+
+
+def test_edge_vertex_between_the_grid_points():
+    grid = {(1.0, f): (f - 0.37) ** 2 for f in EDGE_GRID}
+    assert _edge_vertex(grid, 1.0) == pytest.approx(0.37, abs=1e-12)
+    # on the grid's edge, or not convex: the grid's own point
+    assert _edge_vertex({(1.0, f): f for f in EDGE_GRID}, 1.0) == EDGE_GRID[0]
+    flat = {(1.0, f): 1.0 for f in EDGE_GRID}
+    assert _edge_vertex(flat, 1.0) in EDGE_GRID
+
+
+@pytest.mark.parametrize("sep", [0.7, 0.75])
+def test_blurred_hidden_grain_unbiased_with_the_edge_the_residual_chooses(sep, rng):
+    tm = template()
+    grains = [(24.3, 31.6, 1.0), (24.3 + sep * D, 31.6 + 0.6, 1.0)]    # back, front
+    truth = np.array([g[:2] for g in grains])
+    clean = draw(grains)
+    # the edge width chosen as estimate_occlusion_model chooses it (the residual over
+    # the grid, the vertex between its points), here on the pair's clean image
+    grid = {(1.0, f): float((fit(clean, truth, tm, f * D)[4]["residual"][8:-8, 8:-8] ** 2
+                             ).sum()) for f in EDGE_GRID}
+    w = _edge_vertex(grid, 1.0) * D
+    # measured 4.3-4.45 px (the PSF-matched ramp: 4.6 px); the old grid stopped at 3 px
+    assert w > 0.35 * D, w
+    xs = []
+    for _ in range(N_DRAWS):
+        x, y = fit(clean + 0.03 * rng.standard_normal(clean.shape), truth, tm, w)[:2]
+        xs.append([x[0], y[0]])
+    xs = np.array(xs)
+    bias = np.hypot(*(xs.mean(axis=0) - truth[0]))
+    sc = np.sqrt(0.5 * xs.var(axis=0, ddof=1).sum())
+    # the hidden grain within 3 standard errors of its mean (+0.03 px for the
+    # template's sampling); with the old grid's 3 px edge it is 0.13-0.15 px off
+    # (measured, 40 draws), with a 1 px edge 0.4-0.6 px (test_spot_error.py)
+    assert bias < 3 * sc / np.sqrt(N_DRAWS) + 0.03, (bias, sc)
+
+
+def test_old_grid_edge_leaves_the_blurred_hidden_grain_biased():
+    # the same pair with the old grid's last point (0.3 D), where the blurred movies'
+    # choice sat: the test above can fail
+    tm = template()
+    grains = [(24.3, 31.6, 1.0), (24.3 + 0.7 * D, 31.6 + 0.6, 1.0)]
+    truth = np.array([g[:2] for g in grains])
+    clean = draw(grains)
+    x, y = fit(clean, truth, tm, 0.3 * D)[:2]
+    assert np.hypot(x[0] - truth[0, 0], y[0] - truth[0, 1]) > 0.1
