@@ -43,6 +43,11 @@ has its numbers), the same measure.  ``new`` is ADOPTED (stays in the code) only
 velocity is reported (largest |v_rel| change over checked bins), not a criterion.
 Whatever stage 2 says is reported; nothing is retuned after P is seen.
 
+AMENDMENT (21:05 UTC, before any track of the new model had finished and before any number
+of stage 1 or 2 existed): the machine's load (7-8 on 2 cores) would leave stage 2 no time
+after stage 1, so P1 and P2 are tracked (old and new) while stage 1 runs; their tables are
+compared and read only after stage 1's decision is written.  The rule is unchanged.
+
     python benchmarks/camera_edge_rule.py track LABEL MOVIE MODEL OUT.parquet [N_FRAMES]
     python benchmarks/camera_edge_rule.py compare OUT_DIR LABEL:MOVIE:OLD.parquet:NEW.parquet ...
     python benchmarks/camera_edge_rule.py decide OUT_DIR STAGE TABLE.csv ...
