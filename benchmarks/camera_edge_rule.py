@@ -23,7 +23,7 @@ of the parabola through the residuals of the grid's best ``w`` and its neighbour
 (``occlusion._edge_vertex``).  ``old``: the grid of before (0.05-0.3 D), its best point.
 Both are run by this script from the same code (``old`` restores the old grid and choice).
 
-The measure.  Each movie's first 700 frames (the same array for both), tracked with
+The measure.  Each movie's first 700 frames (300: amendment 2) (the same array for both), tracked with
 ``track_movie(refine="occlusion")`` and the sidecar's geometry (``center``,
 ``inner_radius``, ``grain_diameter`` = px per d), then ``compare_camera`` at stride 2
 (about 1 tau on these movies), ``noise_source="ep"``, ``min_steps`` 1000, ``n_boot``
@@ -47,6 +47,9 @@ AMENDMENT (21:05 UTC, before any track of the new model had finished and before 
 of stage 1 or 2 existed): the machine's load (7-8 on 2 cores) would leave stage 2 no time
 after stage 1, so P1 and P2 are tracked (old and new) while stage 1 runs; their tables are
 compared and read only after stage 1's decision is written.  The rule is unchanged.
+AMENDMENT 2 (21:07 UTC, no track finished, no number): at 8 % of a core per job the 700
+frames would not be done by the deadline; every movie is tracked on its first 300 frames
+(the same array for old and new, ``N_FRAMES``), all ten jobs at once.
 
     python benchmarks/camera_edge_rule.py track LABEL MOVIE MODEL OUT.parquet [N_FRAMES]
     python benchmarks/camera_edge_rule.py compare OUT_DIR LABEL:MOVIE:OLD.parquet:NEW.parquet ...
@@ -70,7 +73,7 @@ from granshear.measure.reading import open_movie
 from granshear.measure.tracking import track_movie
 
 OLD_GRID = (0.05, 0.1, 0.2, 0.3)
-N_FRAMES = 700
+N_FRAMES = 300
 STRIDE = 2
 
 
