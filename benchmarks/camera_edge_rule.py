@@ -23,7 +23,7 @@ of the parabola through the residuals of the grid's best ``w`` and its neighbour
 (``occlusion._edge_vertex``).  ``old``: the grid of before (0.05-0.3 D), its best point.
 Both are run by this script from the same code (``old`` restores the old grid and choice).
 
-The measure.  Each movie's first 700 frames (300: amendment 2) (the same array for both), tracked with
+The measure.  Each movie's first 700 frames (200: amendments 2, 3) (the same array for both), tracked with
 ``track_movie(refine="occlusion")`` and the sidecar's geometry (``center``,
 ``inner_radius``, ``grain_diameter`` = px per d), then ``compare_camera`` at stride 2
 (about 1 tau on these movies), ``noise_source="ep"``, ``min_steps`` 1000, ``n_boot``
@@ -50,6 +50,7 @@ compared and read only after stage 1's decision is written.  The rule is unchang
 AMENDMENT 2 (21:07 UTC, no track finished, no number): at 8 % of a core per job the 700
 frames would not be done by the deadline; every movie is tracked on its first 300 frames
 (the same array for old and new, ``N_FRAMES``), all ten jobs at once.
+AMENDMENT 3 (21:08 UTC, no track finished, no number): 4 % of a core per job; 200 frames.
 
     python benchmarks/camera_edge_rule.py track LABEL MOVIE MODEL OUT.parquet [N_FRAMES]
     python benchmarks/camera_edge_rule.py compare OUT_DIR LABEL:MOVIE:OLD.parquet:NEW.parquet ...
@@ -73,7 +74,7 @@ from granshear.measure.reading import open_movie
 from granshear.measure.tracking import track_movie
 
 OLD_GRID = (0.05, 0.1, 0.2, 0.3)
-N_FRAMES = 300
+N_FRAMES = 200
 STRIDE = 2
 
 
