@@ -52,6 +52,12 @@ frames would not be done by the deadline; every movie is tracked on its first 30
 (the same array for old and new, ``N_FRAMES``), all ten jobs at once.
 AMENDMENT 3 (21:08 UTC, no track finished, no number): 4 % of a core per job; 200 frames.
 
+RESULT (after both stages): stage 1 failed (H1, H4: E 13.2 -> 12.2 %, mean 4.87 -> 5.07 %),
+stage 2 failed (P1, P2: E 7.7 -> 9.3 %, mean 2.70 -> 3.75 %): the candidate is not adopted
+and ``occlusion.py`` is back to the old grid.  The candidate is commit 226b031's
+``occlusion.py`` (``_edge_vertex``); to rerun ``new``, check that file out first (this
+script's ``new`` uses the code as it is).
+
     python benchmarks/camera_edge_rule.py track LABEL MOVIE MODEL OUT.parquet [N_FRAMES]
     python benchmarks/camera_edge_rule.py compare OUT_DIR LABEL:MOVIE:OLD.parquet:NEW.parquet ...
     python benchmarks/camera_edge_rule.py decide OUT_DIR STAGE TABLE.csv ...
@@ -80,7 +86,7 @@ STRIDE = 2
 
 def _use(model):
     """Set the occlusion model's edge grid and choice to ``old`` or ``new``."""
-    if model == "old":
+    if model == "old" and hasattr(occ, "_edge_vertex"):
         occ.EDGE_GRID = OLD_GRID
         occ._edge_vertex = lambda grid, fr: min(OLD_GRID, key=lambda w: grid[(fr, w)])
     elif model != "new":

@@ -162,7 +162,7 @@ def test_locate_parameters_measure_the_occluding_disc(rng):
     # the least squares pick the drawn radius (6 px) from the grid 0.9-1.3 x D/2
     assert lp.refine == "occlusion"
     assert lp.refine_occluder_radius == pytest.approx(R, abs=0.1 * R + 1e-9)
-    assert 0 <= lp.refine_edge_width <= 0.5 * D
+    assert 0 <= lp.refine_edge_width <= 0.3 * D
     kw = lp.refine_kwargs()
     assert kw["method"] == "occlusion" and kw["occluder_radius"] == lp.refine_occluder_radius
     f = locate_frames(np.stack(frames), lp, progress=False)

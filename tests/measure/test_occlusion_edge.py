@@ -1,13 +1,14 @@
 """The occluder's edge on a blurred camera (granshear.measure.occlusion's edge width,
 docs/validation.md Sec. 10 (n)): a blurred image's occluder edge is the grain's outline
-blurred by the camera, a ramp about (1 + 12 sigma^2)^1/2 px wide, wider than the old
-grid's last point (0.3 D)."""
+blurred by the camera, a ramp about (1 + 12 sigma^2)^1/2 px wide, wider than the
+self-measurement's grid ends (0.3 D); a grid to 0.5 D with the parabola's vertex was
+measured and not adopted by its rule (benchmarks/camera_edge_rule.py)."""
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from granshear.measure.occlusion import EDGE_GRID, _edge_vertex, refine_occluded
+from granshear.measure.occlusion import refine_occluded
 from granshear.measure.refine import SpotTemplate
 
 D = 10.0          # grain image diameter, px
@@ -18,6 +19,8 @@ STEP = 0.5
 BLUR = 1.3        # Gaussian PSF, px
 SHAPE = (64, 72)
 N_DRAWS = 60
+#: the edge widths (fractions of D) of the measurement of Sec. 10 (n)
+GRID = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 
 def raw_spot(r):
@@ -57,13 +60,13 @@ def fit(img, truth, tm, w):
                            edge_width=w, full=True)
 
 
-def test_edge_vertex_between_the_grid_points():
-    grid = {(1.0, f): (f - 0.37) ** 2 for f in EDGE_GRID}
-    assert _edge_vertex(grid, 1.0) == pytest.approx(0.37, abs=1e-12)
-    # on the grid's edge, or not convex: the grid's own point
-    assert _edge_vertex({(1.0, f): f for f in EDGE_GRID}, 1.0) == EDGE_GRID[0]
-    flat = {(1.0, f): 1.0 for f in EDGE_GRID}
-    assert _edge_vertex(flat, 1.0) in EDGE_GRID
+def vertex(ws, ss):
+    """The vertex of the parabola through the smallest residual and its neighbours."""
+    k = int(np.argmin(ss))
+    if k in (0, len(ws) - 1):
+        return ws[k]
+    c2, c1, _ = np.polyfit(ws[k - 1:k + 2], ss[k - 1:k + 2], 2)
+    return float(-c1 / (2 * c2)) if c2 > 0 else ws[k]
 
 
 @pytest.mark.parametrize("sep", [0.7, 0.75])
@@ -72,11 +75,11 @@ def test_blurred_hidden_grain_unbiased_with_the_edge_the_residual_chooses(sep, r
     grains = [(24.3, 31.6, 1.0), (24.3 + sep * D, 31.6 + 0.6, 1.0)]    # back, front
     truth = np.array([g[:2] for g in grains])
     clean = draw(grains)
-    # the edge width chosen as estimate_occlusion_model chooses it (the residual over
-    # the grid, the vertex between its points), here on the pair's clean image
-    grid = {(1.0, f): float((fit(clean, truth, tm, f * D)[4]["residual"][8:-8, 8:-8] ** 2
-                             ).sum()) for f in EDGE_GRID}
-    w = _edge_vertex(grid, 1.0) * D
+    # the edge width the pair's own residual chooses (over the grid to 0.5 D, the
+    # vertex between its points), on its clean image
+    ss = [float((fit(clean, truth, tm, f * D)[4]["residual"][8:-8, 8:-8] ** 2).sum())
+          for f in GRID]
+    w = vertex(GRID, ss) * D
     # measured 4.3-4.45 px (the PSF-matched ramp: 4.6 px); the old grid stopped at 3 px
     assert w > 0.35 * D, w
     xs = []

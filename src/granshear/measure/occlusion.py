@@ -47,12 +47,9 @@ __all__ = ["estimate_occlusion_model", "filtered_profile", "refine_occluded"]
 
 #: the occluder's radius, as a fraction of half the grain image diameter, and its
 #: edge width, as a fraction of the diameter, among which the sample frames' least
-#: squares choose (a grain's image edge is its radius blurred by the camera: a ramp
-#: whose variance is the blur's, w = (1 + 12 sigma^2)^1/2 px with the pixel's box, is
-#: 0.38-0.50 D for sigma = 1.3-1.6 px at 10-12 px/d; the grid ended at 0.3 D, where the
-#: blurred cameras' choice sat, docs/validation.md Sec. 10 (n))
+#: squares choose (a grain's image edge is its radius blurred by the camera)
 RADIUS_GRID = (0.9, 1.0, 1.1, 1.2, 1.3)
-EDGE_GRID = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
+EDGE_GRID = (0.05, 0.1, 0.2, 0.3)
 
 
 def _filter(img, noise_size, smoothing_size):
@@ -326,22 +323,6 @@ def _tiles(ny, nx, mg, side, halo):
                    (slice(y0 - wy0, y1 - wy0), slice(x0 - wx0, x1 - wx0)))
 
 
-def _edge_vertex(grid, fr):
-    """The edge width (fraction of the diameter) at the vertex of the parabola through
-    the residuals of the grid's best ``w`` and its two neighbours at radius ``fr``
-    (the grid's own ``w`` where it is on the grid's edge or the parabola is not convex)."""
-    ws = EDGE_GRID
-    k = min(range(len(ws)), key=lambda i: grid[(fr, ws[i])])
-    if k in (0, len(ws) - 1):
-        return ws[k]
-    (x0, x1, x2), (y0, y1, y2) = ws[k - 1:k + 2], (grid[(fr, w)] for w in ws[k - 1:k + 2])
-    num = (x1 - x0) ** 2 * (y1 - y2) - (x1 - x2) ** 2 * (y1 - y0)
-    den = (x1 - x0) * (y1 - y2) - (x1 - x2) * (y1 - y0)
-    if not den < 0:  # convex: y1 below the chord, so den < 0 with x0 < x1 < x2
-        return ws[k]
-    return float(min(max(x1 - 0.5 * num / den, x0), x2))
-
-
 def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size, R, w,
                          banned=None, tile_entries=None):
     """Least-squares raw profile (knots ``k * step``, k < K) given the spots' positions,
@@ -422,10 +403,7 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
         The raw profile (``values[0] = 1``).
     occluder_radius, edge_width : float
         px: the pair of ``RADIUS_GRID`` x ``EDGE_GRID`` (times ``diameter / 2``
-        and ``diameter``) with the smallest residual of the sample frames, the edge
-        width then moved to the vertex of the parabola through the residuals of its
-        two neighbours in ``EDGE_GRID`` at that radius (``info["edge_fraction_grid"]``:
-        the grid's own point).
+        and ``diameter``) with the smallest residual of the sample frames.
     info : dict
         The residual of every pair of the grid, and whether the choice is on its edge.
 
@@ -487,14 +465,12 @@ def estimate_occlusion_model(frames, positions, *, diameter: float, noise_size: 
         for fw in EDGE_GRID:
             grid[(fr, fw)] = sum(s["ss"] for s in states(tmpl, fr * R0, fw * D))
     fr, fw = min(grid, key=grid.get)
-    fw_grid, fw = fw, _edge_vertex(grid, fr)  # w between the grid's points (Sec. 10 (n))
     R, w = fr * R0, fw * D
     for _ in range(int(n_iter)):
         tmpl = _measure_raw_profile(frames, states(tmpl, R, w), step=step, K=K, R=R, w=w,
                                     noise_size=noise_size, smoothing_size=smoothing_size,
                                     banned=wall_pixels)
-    on_edge = fr in (RADIUS_GRID[0], RADIUS_GRID[-1]) or fw_grid in (EDGE_GRID[0], EDGE_GRID[-1])
+    on_edge = fr in (RADIUS_GRID[0], RADIUS_GRID[-1]) or fw in (EDGE_GRID[0], EDGE_GRID[-1])
     info = {"grid_ss": {f"{a:g},{b:g}": v for (a, b), v in grid.items()},
-            "radius_fraction": fr, "edge_fraction": fw, "edge_fraction_grid": fw_grid,
-            "on_grid_edge": bool(on_edge)}
+            "radius_fraction": fr, "edge_fraction": fw, "on_grid_edge": bool(on_edge)}
     return tmpl, R, w, info
