@@ -1,9 +1,11 @@
 """Hidden grain's bias against the occluder's edge width w on blurred synthetic pairs (noiseless;
 validation 10 (n), table validation/camera_edge_synth.csv).  python benchmarks/camera_edge_synth.py"""
-import sys, numpy as np
+import numpy as np
 from scipy import ndimage
+
 from granshear.measure.occlusion import refine_occluded
 from granshear.measure.refine import SpotTemplate
+
 STEP=0.5
 def setup(D):
     R=D/2; tp=int(0.8*D); tp = tp if tp%2 else tp-1
@@ -32,7 +34,7 @@ def bias(D,blur,sep,w,noise=0.0,n=1,rng=None,shape=(64,72)):
     xs=[]
     for _ in range(n):
         img=clean+(noise*rng.standard_normal(clean.shape) if noise else 0)
-        x,y,a,e=refine_occluded(img,truth[:,0]+0.2,truth[:,1]-0.2,tm,noise_size=0.0,smoothing_size=ss,
+        x,y,_,_=refine_occluded(img,truth[:,0]+0.2,truth[:,1]-0.2,tm,noise_size=0.0,smoothing_size=ss,
                                 fit_radius=fr,occluder_radius=R,edge_width=w)
         xs.append(np.c_[x,y])
     xs=np.array(xs); b=xs.mean(0)-truth

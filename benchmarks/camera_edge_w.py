@@ -1,10 +1,15 @@
 """What estimate_occlusion_model chooses for (R, w) on a movie, on the grid extended to 0.5 D
 (validation 10 (n), validation/camera_edge_w.csv).  python benchmarks/camera_edge_w.py LABEL MOVIE"""
-import sys, json, numpy as np
+import json
+import sys
+
+import numpy as np
+
 import granshear.measure.occlusion as occ
 from granshear.dem.camera import read_camera_geometry
 from granshear.measure.locate import default_locate_parameters, sample_frames
 from granshear.measure.reading import open_movie
+
 occ.EDGE_GRID = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 orig = occ.estimate_occlusion_model
 cap = {}
@@ -13,7 +18,8 @@ def wrap(*a, **k):
 occ.estimate_occlusion_model = wrap
 label, movie = sys.argv[1], sys.argv[2]
 g = read_camera_geometry(movie); D = float(g["px_per_d"])
-meta = json.load(open(movie + ".meta.json"))["parameters"]["camera"]
+with open(movie + ".meta.json") as fh:
+    meta = json.load(fh)["parameters"]["camera"]
 walls = {"center": tuple(float(c) for c in g["center_px"]), "inner_radius": float(g["inner_radius_px"]),
          "grain_diameter": D, "gap": None}
 lp = default_locate_parameters(sample_frames(open_movie(movie)), D, refine="occlusion", walls=walls)
