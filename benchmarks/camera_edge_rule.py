@@ -54,7 +54,7 @@ AMENDMENT 3 (21:08 UTC, no track finished, no number): 4 % of a core per job; 20
 
 RESULT (after both stages): stage 1 failed (H1, H4: E 13.2 -> 12.2 %, mean 4.87 -> 5.07 %),
 stage 2 failed (P1, P2: E 7.7 -> 9.3 %, mean 2.70 -> 3.75 %): the candidate is not adopted
-and ``occlusion.py`` is back to the old grid.  The candidate is commit 226b031's
+and ``occlusion.py`` is back to the old grid.  The candidate is commit 72efac6's (226b031 before the rebase on main)
 ``occlusion.py`` (``_edge_vertex``); to rerun ``new``, check that file out first (this
 script's ``new`` uses the code as it is).
 
