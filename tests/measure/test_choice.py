@@ -74,6 +74,30 @@ def test_fit_noisier_than_its_ep_gives_occlusion(rng):
     assert "no more step noise" in r.reason
 
 
+def test_an_undefined_statistic_keeps_fit_and_says_so(rng, monkeypatch):
+    """A statistic that is NaN (a bin whose fit variance is zero) is no evidence for
+    occlusion: ``S > threshold`` is False for NaN, and the choice was 'occlusion' with the
+    reason "S at or below the threshold", a false statement in the sidecar."""
+    import granshear.measure.choice as ch
+
+    truth = _truth(rng)
+    fit = _measured(truth, rng, 0.35, 0.1)
+    occ = _measured(truth, rng, 0.2, 0.2)
+    real = ch._bin_vars
+
+    def zero_fit_variance(*args):
+        v = real(*args)
+        v[:, :2] = 0.0  # raw variances 0: the relative difference is not finite
+        return v
+
+    monkeypatch.setattr(ch, "_bin_vars", zero_fit_variance)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = choose_refinement(fit, occ, GEO, grain_diameter=D, n_boot=20)
+    assert r.choice == "fit"
+    assert not np.isfinite(r.statistic)
+    assert "undefined" in r.reason
+
+
 def test_refinements_that_agree_keep_fit(rng):
     truth = _truth(rng, n_frames=30)
     fit = _measured(truth, rng, 0.1, 0.1)

@@ -250,8 +250,17 @@ def choose_refinement(tracks_fit: pd.DataFrame, tracks_occlusion: pd.DataFrame, 
         return RefineChoice("fit", float("nan"), float("nan"), float(threshold), shift, [],
                             n_frames, reason)
     allrep = np.concatenate(deltas, axis=1)  # (rep, 2 * bins)
-    S_rep = np.nanmean(allrep, axis=1)
-    S, S_err = float(S_rep[0]), float(np.nanstd(S_rep[1:], ddof=1))
+    # a replicate whose resampled blocks leave every bin short is NaN (few frames)
+    ok = np.isfinite(allrep).any(axis=1)
+    S_rep = np.full(allrep.shape[0], np.nan)
+    S_rep[ok] = np.nanmean(allrep[ok], axis=1)
+    S = float(S_rep[0])
+    S_err = float(np.nanstd(S_rep[1:], ddof=1)) if np.isfinite(S_rep[1:]).sum() > 1 \
+        else float("nan")
+    if not math.isfinite(S):
+        reason = ("the statistic is undefined (a bin's fit variance is zero or not finite): "
+                  "fit kept (the default)")
+        return RefineChoice("fit", S, S_err, float(threshold), shift, rows, n_frames, reason)
     if not (shift / D >= min_shift):
         choice = "fit"
         reason = (f"the two refinements agree (median shift {shift / D:.2g} d < "
