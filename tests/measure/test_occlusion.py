@@ -7,6 +7,8 @@ from granshear.errors import InvalidParameterError
 from granshear.measure.occlusion import filtered_profile, refine_occluded
 from granshear.measure.refine import SpotTemplate, refine_positions
 
+from disc_helpers import draw_discs, raw_spot
+
 D = 12.0          # grain image diameter, px
 R = 0.5 * D       # occluder radius
 SS = 13           # bandpass long cutoff (odd diameter, as locate derives it)
@@ -14,24 +16,10 @@ FIT_R = 4.5       # fit disc: half trackpy's mask (odd 0.8 D = 9)
 STEP = 0.5
 
 
-def raw_spot(r):
-    """A lit sphere seen from above: bright centre, dark limb, zero beyond the edge."""
-    return np.where(r < R, 0.25 + 0.75 * np.sqrt(np.clip(1 - (r / R) ** 2, 0, None)), 0.0)
-
-
 def frame(grains, shape=(64, 72), sub=4, noise=0.0, rng=None):
     """Grains ``(x, y, amplitude)`` drawn back to front on ``sub`` x ``sub`` sub-pixels
     (a hard-edged disc; each later grain hides the earlier ones), averaged to pixels."""
-    ny, nx = shape
-    g = (np.arange(sub) + 0.5) / sub - 0.5
-    yy = (np.arange(ny)[:, None] + g[None, :]).ravel()
-    xx = (np.arange(nx)[:, None] + g[None, :]).ravel()
-    Y, X = np.meshgrid(yy, xx, indexing="ij")
-    img = np.full(Y.shape, 0.05)
-    for x, y, a in grains:  # back to front
-        r = np.hypot(X - x, Y - y)
-        img = np.where(r < R, a * raw_spot(r), img)
-    img = img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
+    img = draw_discs(grains, R, shape, sub=sub)
     if noise:
         img = img + noise * rng.standard_normal(img.shape)
     return img
@@ -39,7 +27,7 @@ def frame(grains, shape=(64, 72), sub=4, noise=0.0, rng=None):
 
 def template():
     r = STEP * np.arange(int(0.75 * D / STEP) + 1)
-    v = raw_spot(r)
+    v = raw_spot(r, R)
     return SpotTemplate(STEP, tuple(v / v[0]))
 
 

@@ -6,10 +6,10 @@ measured and not adopted by its rule (benchmarks/camera_edge_rule.py)."""
 
 import numpy as np
 import pytest
-from scipy import ndimage
 
 from granshear.measure.occlusion import refine_occluded
-from granshear.measure.refine import SpotTemplate
+
+from disc_helpers import camera_template, draw_discs
 
 D = 10.0          # grain image diameter, px
 R = 0.5 * D
@@ -23,35 +23,14 @@ N_DRAWS = 60
 GRID = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 
-def raw_spot(r):
-    return np.where(r < R, 0.25 + 0.75 * np.sqrt(np.clip(1 - (r / R) ** 2, 0, None)), 0.0)
-
-
-def draw(grains, sub=4):
+def draw(grains):
     """Hard-edged lit discs drawn back to front on sub-pixels, blurred, averaged."""
-    ny, nx = SHAPE
-    g = (np.arange(sub) + 0.5) / sub - 0.5
-    Y, X = np.meshgrid((np.arange(ny)[:, None] + g).ravel(), (np.arange(nx)[:, None] + g).ravel(),
-                       indexing="ij")
-    img = np.full(Y.shape, 0.05)
-    for x, y, a in grains:
-        r = np.hypot(X - x, Y - y)
-        img = np.where(r < R, a * raw_spot(r), img)
-    img = ndimage.gaussian_filter(img, BLUR * sub)
-    return img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
+    return draw_discs(grains, R, SHAPE, BLUR)
 
 
-def template(sub=8):
+def template():
     """The raw spot of an isolated grain as the blurred camera sees it."""
-    g = (np.arange(64 * sub) + 0.5) / sub
-    Y, X = np.meshgrid(g, g, indexing="ij")
-    im = ndimage.gaussian_filter(np.where(np.hypot(X - 32, Y - 32) < R,
-                                          raw_spot(np.hypot(X - 32, Y - 32)), 0.0), BLUR * sub)
-    im = ndimage.uniform_filter(im, sub)
-    k = STEP * np.arange(int(0.75 * D / STEP) + 1)
-    v = ndimage.map_coordinates(im, [np.full(k.size, 32.0 * sub - 0.5), 32.0 * sub - 0.5
-                                     + k * sub], order=1)
-    return SpotTemplate(STEP, tuple(v / v[0]))
+    return camera_template(R, D, STEP, BLUR)
 
 
 def fit(img, truth, tm, w):

@@ -7,8 +7,9 @@ from scipy import ndimage
 
 from granshear.errors import InvalidParameterError
 from granshear.measure.occlusion import filtered_profile, refine_occluded
-from granshear.measure.refine import SpotTemplate
 from granshear.measure.spot_error import occluded_spot_errors, residual_correlation, spot_errors
+
+from disc_helpers import camera_template, draw_discs
 
 D = 12.0          # grain image diameter, px
 R = 0.5 * D       # grain (and occluder) radius, px
@@ -20,38 +21,12 @@ N_DRAWS = 160     # noise draws per case: the scatter's relative standard error 
 SE = 1 / np.sqrt(4 * N_DRAWS)   # 1 / sqrt(4 N) (x and y pooled, a standard deviation)
 
 
-def raw_spot(r):
-    return np.where(r < R, 0.25 + 0.75 * np.sqrt(np.clip(1 - (r / R) ** 2, 0, None)), 0.0)
+def draw(grains, blur):
+    return draw_discs(grains, R, SHAPE, blur)
 
 
-def draw(grains, blur, sub=4):
-    """Hard-edged lit discs drawn back to front on sub-pixels, blurred (px), averaged."""
-    ny, nx = SHAPE
-    g = (np.arange(sub) + 0.5) / sub - 0.5
-    Y, X = np.meshgrid((np.arange(ny)[:, None] + g).ravel(), (np.arange(nx)[:, None] + g).ravel(),
-                       indexing="ij")
-    img = np.full(Y.shape, 0.05)
-    for x, y, a in grains:
-        r = np.hypot(X - x, Y - y)
-        img = np.where(r < R, a * raw_spot(r), img)
-    if blur:
-        img = ndimage.gaussian_filter(img, blur * sub)
-    return img.reshape(ny, sub, nx, sub).mean(axis=(1, 3))
-
-
-def template(blur, sub=8):
-    """The raw spot of an isolated grain as the camera sees it (blur and pixel box)."""
-    g = (np.arange(64 * sub) + 0.5) / sub
-    Y, X = np.meshgrid(g, g, indexing="ij")
-    r = np.hypot(X - 32.0, Y - 32.0)
-    im = np.where(r < R, raw_spot(r), 0.0)
-    if blur:
-        im = ndimage.gaussian_filter(im, blur * sub)
-    im = ndimage.uniform_filter(im, sub)
-    k = STEP * np.arange(int(0.75 * D / STEP) + 1)
-    v = ndimage.map_coordinates(im, [np.full(k.size, 32.0 * sub - 0.5), 32.0 * sub - 0.5
-                                     + k * sub], order=1)
-    return SpotTemplate(STEP, tuple(v / v[0]))
+def template(blur):
+    return camera_template(R, D, STEP, blur)
 
 
 LONE = [(36.4, 32.7, 1.0)]
