@@ -151,20 +151,31 @@ def winner_and_fresh(summary, specs, table):
     return (w.refine, w.noise), tab, infos
 
 
-def confirm(out_dir, *specs):
-    out_dir = Path(out_dir)
-    winner, tab, infos = winner_and_fresh(out_dir / "pipeline_rule2_summary.csv", specs,
-                                          out_dir / "confirm2.csv")
+def per_movie_checks(tab, winner, score, out_dir, prefix, extra=None):
+    """Per fresh movie of ``tab``: its candidates scored by ``score`` (written to
+    ``OUT_DIR/PREFIX_LABEL_summary.csv``) and the winner's ``E`` and mean beside the
+    current default's; ``extra(winner_row)`` adds a rule's own entries."""
     checks = {}
     for label in tab.movie.unique():
         c = score(tab[tab.movie == label])
-        c.to_csv(out_dir / f"confirm2_{label}_summary.csv", index=False, float_format="%.4g")
+        c.to_csv(out_dir / f"{prefix}_{label}_summary.csv", index=False, float_format="%.4g")
         rw = c[(c.refine == winner[0]) & (c.noise == winner[1])].iloc[0]
         rc = c[(c.refine == CURRENT[0]) & (c.noise == CURRENT[1])].iloc[0]
         checks[label] = {"E_winner": float(rw.E), "mean_winner": float(rw["mean"]),
                          "E_current": float(rc.E), "mean_current": float(rc["mean"]),
-                         "not_larger": bool(rw.E <= rc.E), "out_v": bool(rw.out_v),
-                         "v_beyond_target_not_default": rw.v_beyond_target_not_default}
+                         "not_larger": bool(rw.E <= rc.E)}
+        if extra is not None:
+            checks[label].update(extra(rw))
+    return checks
+
+
+def confirm(out_dir, *specs):
+    out_dir = Path(out_dir)
+    winner, tab, infos = winner_and_fresh(out_dir / "pipeline_rule2_summary.csv", specs,
+                                          out_dir / "confirm2.csv")
+    checks = per_movie_checks(tab, winner, score, out_dir, "confirm2", lambda rw: {
+        "out_v": bool(rw.out_v),
+        "v_beyond_target_not_default": rw.v_beyond_target_not_default})
     adopt = winner != CURRENT and all(v["not_larger"] and not v["out_v"]
                                       for v in checks.values())
     dec = {"winner": list(winner), "current": list(CURRENT), "checks": checks,

@@ -67,7 +67,8 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
 from camera_pipeline_rule import CURRENT, NOISES, REFINES, _values
-from camera_pipeline_rule2 import VAL, _auto_refines, winner_and_fresh, with_auto
+from camera_pipeline_rule2 import (VAL, _auto_refines, per_movie_checks, winner_and_fresh,
+                                   with_auto)
 
 TIE = 0.02
 POOLED = 0.005
@@ -150,15 +151,7 @@ def confirm(out_dir, *specs):
     both = score(tab)
     both.to_csv(out_dir / "confirm3_summary.csv", index=False, float_format="%.4g")
     rw = both[(both.refine == winner[0]) & (both.noise == winner[1])].iloc[0]
-    checks = {}
-    for label in tab.movie.unique():
-        c = score(tab[tab.movie == label])
-        c.to_csv(out_dir / f"confirm3_{label}_summary.csv", index=False, float_format="%.4g")
-        a = c[(c.refine == winner[0]) & (c.noise == winner[1])].iloc[0]
-        b = c[(c.refine == CURRENT[0]) & (c.noise == CURRENT[1])].iloc[0]
-        checks[label] = {"E_winner": float(a.E), "mean_winner": float(a["mean"]),
-                         "E_current": float(b.E), "mean_current": float(b["mean"]),
-                         "not_larger": bool(a.E <= b.E)}
+    checks = per_movie_checks(tab, winner, score, out_dir, "confirm3")
     v = {k: (bool(rw[k]) if isinstance(rw[k], (bool, np.bool_)) else rw[k])
          for k in ("v_d_mean", "v_d_se", "v_n", "v_d_max", "v_d_max_err", "v_bins_out",
                    "out_v_pooled", "out_v_bin")}
