@@ -3,8 +3,10 @@
 For every spot, the pixels of its fit disc that steer it (transparency at least
 ``min_m``, as :func:`._occlusion_kernels.normal_equations`), their offsets from the spot's
 rounded centre, the Jacobian of ``a_i p(|x - x_i|)`` times the transparency in
-``(x_i, y_i, a_i)`` and the residual there.  Without numba the same function runs as
-plain Python (slow, same numbers).
+``(x_i, y_i, a_i)`` and the residual there.  The Jacobian is written out as in
+:func:`._occlusion_kernels.normal_equations` and ``residual_ss`` (a shared per-pixel
+helper made their hot loop 13 % slower): change the three together.  Without numba the
+same function runs as plain Python (slow, same numbers).
 """
 
 from __future__ import annotations

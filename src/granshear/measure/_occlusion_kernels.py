@@ -155,7 +155,9 @@ def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m, 
 
     ``J`` is :func:`normal_equations`' Jacobian, written out again on purpose: one shared
     per-pixel helper (numba, inlined or not) made a frame 13 % slower (108-110 against
-    95-96 ms on the shipped clip, ``benchmarks/bench_occlusion.py``).  Change both together.
+    95-96 ms on the shipped clip, ``benchmarks/bench_occlusion.py``).  Change both together,
+    and :func:`._error_kernels.disc_jacobians` (the same Jacobian, stored per pixel for
+    the non-default error models) with them.
     """
     total = 0.0
     h = int(np.ceil(radius))
