@@ -68,18 +68,19 @@ def check_diameter(diameter, frame_shape, *, name: str = "--diameter") -> float:
 
 
 def raise_if_not_grains(tracks: pd.DataFrame | None, parameters: dict,
-                        diagnostics: dict) -> bool:
+                        diagnostics: dict) -> tuple[int, float] | None:
     """Raise :class:`~granshear.errors.InputDataError` if the linked features are not
     grains (fewer than ``MIN_FRACTION_LINKED`` linked to the next frame *and* tracks
     shorter than ``MIN_MEAN_TRACK_LENGTH`` frames on average); arguments as
-    :func:`assess_tracks`.  Returns False when there is too little to judge (no
-    feature, fewer than 3 frames), True otherwise.  The flow linker can succeed on a
-    movie of noise (it finds a "flow" in 31 % of chance links), so this is checked on
-    every linked result, not only when the link fails."""
+    :func:`assess_tracks`.  Returns the number of tracks and their mean length
+    (frames), or None when there is too little to judge (no feature, fewer than 3
+    frames).  The flow linker can succeed on a movie of noise (it finds a "flow" in
+    31 % of chance links), so this is checked on every linked result, not only when
+    the link fails."""
     n_frames = int(parameters.get("n_frames") or 0)
     n_rows = int(diagnostics.get("n_features", 0)) if tracks is None else len(tracks)
     if n_rows == 0 or n_frames < 3:
-        return False
+        return None
     linked = diagnostics.get("fraction_linked")
     n_tracks = (int(diagnostics["n_tracks"]) if tracks is None
                 else int(tracks["particle"].nunique()))
@@ -92,7 +93,7 @@ def raise_if_not_grains(tracks: pd.DataFrame | None, parameters: dict,
                f"({parameters.get('diameter')} "
                "px) and that the movie shows the grains")
         raise InputDataError(msg)
-    return True
+    return n_tracks, length
 
 
 def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: dict, *,
@@ -120,12 +121,10 @@ def assess_tracks(tracks: pd.DataFrame | None, parameters: dict, diagnostics: di
         average: maxima of noise, not grains.
     """
     warnings: list[str] = []
-    if not raise_if_not_grains(tracks, parameters, diagnostics):
+    judged = raise_if_not_grains(tracks, parameters, diagnostics)
+    if judged is None:
         return warnings
-    n_rows = int(diagnostics.get("n_features", 0)) if tracks is None else len(tracks)
-    n_tracks = (int(diagnostics["n_tracks"]) if tracks is None
-                else int(tracks["particle"].nunique()))
-    length = n_rows / n_tracks
+    n_tracks, length = judged
     center = parameters.get("center")
     spacing = diagnostics.get("spacing_px")
     if center is not None and spacing:
