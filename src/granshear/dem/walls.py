@@ -60,6 +60,16 @@ class _Piece:
     dt: float
 
 
+def _scripted_shift(pieces, step) -> np.ndarray:
+    """Translation (d, (3,)) by the scripts' ``linear`` moves up to ``step`` (a
+    component given by a variable, NaN, moves by the series instead: 0 here)."""
+    s = np.zeros(3)
+    for p in pieces:
+        if p.kind == "linear":
+            s += np.nan_to_num(np.asarray(p.params, float)) * _overlap(p, step) * p.dt
+    return s
+
+
 @dataclass
 class WallGrains:
     """The side walls' grains of one run and how they move.
@@ -107,11 +117,7 @@ class WallGrains:
 
     def shift(self, wall_type: int, step: float) -> np.ndarray:
         """Translation of a wall at ``step`` since the data file (d, (3,))."""
-        s = np.zeros(3)
-        for p in self.moves.get(wall_type, []):
-            if p.kind == "linear":
-                v = np.nan_to_num(np.asarray(p.params, float))  # a variable: series below
-                s += v * _overlap(p, step) * p.dt
+        s = _scripted_shift(self.moves.get(wall_type, []), step)
         if wall_type in self.rigid:
             axis, steps, values, first = self.rigid[wall_type]
             if step > first:
@@ -380,9 +386,8 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
             first = rigid_from[t]
             steps, values = _window_centres(series, "x_wall")
             keep = steps > first
-            x0 = float(xyz0[types == t, 0].mean()) + sum(
-                p.params[0] * _overlap(p, first) * p.dt for p in moves.get(t, [])
-                if p.kind == "linear" and not math.isnan(p.params[0]))
+            x0 = float(xyz0[types == t, 0].mean()) + float(
+                _scripted_shift(moves.get(t, []), first)[0])
             rigid_out[t] = (0, np.r_[float(first), steps[keep]], np.r_[x0, values[keep]],
                             float(first))
     src = {"data_file": "cell.data",
