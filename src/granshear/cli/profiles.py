@@ -17,6 +17,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError
@@ -98,6 +99,7 @@ def _run(args: argparse.Namespace) -> int:
     diameter = args.grain_diameter if args.grain_diameter is not None else (
         exp.grain_diameter_px if exp else None)
     fps = args.fps if args.fps is not None else (exp.fps if exp else None)
+    exposure = _exposure(args, fps)
     if diameter is None:
         msg = ("the grain diameter in px is needed: pass --grain-diameter D or give [camera] "
                "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
@@ -128,7 +130,9 @@ def _run(args: argparse.Namespace) -> int:
     from ..measure.profiles_stream import is_frame_sorted
 
     ckpt = None
-    if is_frame_sorted(args.tracks):
+    if exposure is not None:
+        res = _exposure_corrected(read_table(args.tracks, name="tracks"), kw, exposure, args)
+    elif is_frame_sorted(args.tracks):
         res, ckpt = _streamed(args, out, kw)
     else:
         if args.resume:
@@ -152,7 +156,9 @@ def _run(args: argparse.Namespace) -> int:
                   "position_offset_source": (None if offset is None else "--position-offset"
                                              if calibration is None else "--calibration"),
                   "calibration": calibration,
-                  "center_px_used": list(center_used) if center_used is not None else None}
+                  "center_px_used": list(center_used) if center_used is not None else None,
+                  "exposure_frames": exposure, "exposure_s": args.exposure_time,
+                  "exposure_model": args.exposure_model if exposure is not None else None}
         meta = dict(res.metadata)
         warnings = meta.pop("warnings", [])
         write_sidecar(out, command="profiles", command_line=getattr(args, "command_line", None),
@@ -169,6 +175,59 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {out} ({len(res.table)} bins; {units}) and its sidecar "
           f"{sidecar_path(out).name}", file=sys.stderr)
     return 0
+
+
+def _exposure(args, fps):
+    """The exposure over the frame interval from ``--exposure`` or ``--exposure-time`` (s,
+    with the frame rate), checked once here; None without either."""
+    from ..measure.exposure import check_exposure
+
+    if args.exposure is not None and args.exposure_time is not None:
+        msg = ("give either --exposure (frame intervals) or --exposure-time (s), not both")
+        raise InvalidParameterError(msg)
+    if args.exposure_time is not None:
+        if fps is None:
+            msg = ("--exposure-time is in seconds and needs the frame rate: pass --fps (or "
+                   "give [camera] fps in --experiment), or give --exposure in frame intervals")
+            raise InvalidParameterError(msg)
+        return check_exposure(args.exposure_time * fps,
+                              name=f"--exposure-time {args.exposure_time:g} s x --fps {fps:g}")
+    if args.exposure is None:
+        return None
+    return check_exposure(args.exposure, name="--exposure")
+
+
+def _exposure_corrected(tracks, kw, exposure, args):
+    """The profiles at the movie's interval with the fluctuations corrected for the
+    exposure (:mod:`granshear.measure.exposure`, strides 1-3); the measured ones kept as
+    ``dv_*_blurred``."""
+    from ..measure.exposure import exposure_profiles
+
+    results, corr = exposure_profiles(tracks, exposure=exposure, model=args.exposure_model,
+                                      n_lags=3, **kw)
+    res = results[1]
+    tab = res.table.copy()
+    c = corr.set_index("y").reindex(tab["y"])
+    for comp in ("par", "perp"):
+        tab[f"dv_{comp}_blurred"] = tab[f"dv_{comp}"]
+        tab[f"dv_{comp}_blurred_err"] = tab[f"dv_{comp}_err"]
+        tab[f"dv_{comp}"] = c[f"dv_{comp}_s1_exp"].to_numpy()
+        tab[f"dv_{comp}_err"] = c[f"dv_{comp}_s1_exp_err"].to_numpy()
+        tab[f"dv_{comp}_exp_sys"] = c[f"dv_{comp}_s1_exp_sys"].to_numpy()
+    res.table = tab
+    res.metadata["exposure"] = {
+        "exposure_frames": exposure, "model": args.exposure_model, "strides": [1, 2, 3],
+        "method": "steps of exposure-averaged positions inverted for the instantaneous "
+                  "displacement variance at lags 1-3 (granshear.measure.exposure); dv_par, "
+                  "dv_perp and their errors are the corrected values, dv_*_blurred the "
+                  "measured ones, dv_*_exp_sys the other short-time model's difference",
+        "per_bin": corr.to_dict(orient="list")}
+    bad = int(np.sum(np.isfinite(tab["dv_par_blurred"]) & ~np.isfinite(tab["dv_par"])))
+    if bad:
+        res.metadata.setdefault("warnings", []).append(
+            f"the exposure correction left {bad} bin(s) without a corrected dv_par (too few "
+            "steps at stride 3, or a fluctuation unresolved at one of the strides 1-3)")
+    return res
 
 
 def _wall_margin(args, center, inner, diameter, y_max):
@@ -376,6 +435,19 @@ def register(subparsers) -> argparse.ArgumentParser:
                    "(instead of --position-offset; the file is recorded in the sidecar); "
                    "needs the centre, and the calibration's grain diameter within 10 %% of "
                    "--grain-diameter")
+    p.add_argument("--exposure", type=float, metavar="FRACTION",
+                   help="the camera's exposure over its frame interval (0-1): correct the "
+                   "fluctuations for the averaging of the positions over the exposure, from "
+                   "the steps at 1, 2 and 3 frames (the table is then read whole; the measured "
+                   "values are kept as dv_*_blurred; docs/validation.md Sec. 10 (r)). A "
+                   "camera whose spots smear but whose located centre is the grain's at the "
+                   "frame's time needs none")
+    p.add_argument("--exposure-time", type=float, metavar="SECONDS",
+                   help="the exposure in s (with --fps), instead of --exposure")
+    p.add_argument("--exposure-model", choices=("exponential", "power"), default="exponential",
+                   help="the displacement variance below one frame, which no lag measures: "
+                   "an exponentially decorrelating velocity (ballistic at short times; "
+                   "default) or the power law of the first two lags (corrects more)")
     p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
     p.add_argument("--seed", type=seed_int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")

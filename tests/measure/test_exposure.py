@@ -1,0 +1,189 @@
+"""The camera's exposure: steps between exposure-averaged positions (granshear.measure.exposure)."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.integrate import quad
+
+from granshear.errors import InvalidParameterError
+from granshear.measure.exposure import (
+    blurred_msd,
+    correct_profiles_for_exposure,
+    exposure_profiles,
+    invert_blurred_msd,
+    msd_model,
+)
+from granshear.measure.profiles import compute_profiles
+
+D, R = 10.0, 200.0  # px
+
+
+def _ou_msd(T, tau):
+    """Displacement variance of an Ornstein-Uhlenbeck velocity, <v(0) v(t)> = T e^(-t/tau)."""
+    return lambda t: 2 * T * tau * tau * (np.abs(t) / tau - 1 + np.exp(-np.abs(t) / tau))
+
+
+# ----------------------------------------------------------------- the forward map, exactly
+
+@pytest.mark.parametrize("te", [0.0, 1e-7])
+def test_no_exposure_changes_nothing(te):
+    m = _ou_msd(0.3, 0.2)
+    lags = np.array([0.5, 1.0, 2.0, 3.0])
+    np.testing.assert_allclose(blurred_msd(m, lags, te), m(lags), rtol=1e-6)
+    inv = invert_blurred_msd([1, 2, 3], m(np.array([1.0, 2, 3])), te)
+    np.testing.assert_allclose(inv.factor, 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("te", [0.2, 0.5, 1.0])
+def test_ballistic_steps_are_unchanged(te):
+    # m = v^2 t^2: the average of a straight line is the line's point, at any lag
+    lags = np.array([0.3, 1.0, 2.0, 3.0])
+    np.testing.assert_allclose(blurred_msd(lambda t: 0.7 * t * t, lags, te), 0.7 * lags**2,
+                               rtol=1e-12)
+
+
+@pytest.mark.parametrize("te", [0.2, 0.5, 1.0])
+def test_diffusive_steps_shorten_by_a_third_of_the_exposure(te):
+    lags = np.array([1.0, 2.0, 3.0])  # >= te
+    np.testing.assert_allclose(blurred_msd(lambda t: 2 * 0.4 * t, lags, te),
+                               2 * 0.4 * (lags - te / 3), rtol=1e-12)
+
+
+@pytest.mark.parametrize("delta,te", [(0.3, 0.7), (1.0, 0.5), (2.0, 1.0)])
+def test_forward_map_against_adaptive_quadrature(delta, te):
+    m = _ou_msd(1.0, 0.25)
+    ref = quad(lambda u: (1 - abs(u) / te) / te * (m(delta + u) - m(u)), -te, te,
+               points=[0.0, -delta], limit=200, epsabs=1e-13)[0]
+    assert blurred_msd(m, delta, te) == pytest.approx(ref, rel=1e-9)
+
+
+# ----------------------------------------------------------------- the inversion
+
+@pytest.mark.parametrize("model", ["exponential", "power"])
+@pytest.mark.parametrize("m", [lambda t: 2.0 * t, lambda t: 3.0 * t * t],
+                         ids=["diffusive", "ballistic"])
+def test_inversion_exact_where_the_model_is(model, m):
+    lags = np.array([1.0, 2.0, 3.0])
+    inv = invert_blurred_msd(lags, blurred_msd(m, lags, 0.6), 0.6, model=model)
+    assert inv.success
+    np.testing.assert_allclose(inv.msd, m(lags), rtol=1e-8)
+
+
+def test_power_model_exact_on_a_power_law():
+    lags = np.array([1.0, 2.0, 3.0])
+    m = lambda t: 0.5 * np.abs(t) ** 1.4  # noqa: E731
+    inv = invert_blurred_msd(lags, blurred_msd(m, lags, 0.8), 0.8, model="power")
+    np.testing.assert_allclose(inv.msd, m(lags), rtol=1e-8)
+    assert inv.model_info["exponent"] == pytest.approx(1.4, rel=1e-6)
+
+
+@pytest.mark.parametrize("tau", [0.1, 0.25, 0.5, 1.0])
+def test_exponential_model_recovers_an_ou_velocity(tau):
+    # between the lags the model is a power law, not the OU curve: within 1 % in variance
+    # at lags 1 and 2 (measured 0.1-0.6 %), while the blur itself takes 4-15 % off
+    m = _ou_msd(1.0, tau)
+    lags = np.array([1.0, 2.0, 3.0])
+    M = blurred_msd(m, lags, 0.5)
+    inv = invert_blurred_msd(lags, M, 0.5)
+    np.testing.assert_allclose(inv.msd[:2], m(lags[:2]), rtol=0.01)
+    assert M[0] / m(1.0) < 0.97
+    assert inv.model_info["tau_over_t1"] == pytest.approx(tau, rel=0.2)
+
+
+def test_power_model_corrects_more_than_the_exponential():
+    lags = np.array([1.0, 2.0, 3.0])
+    M = blurred_msd(_ou_msd(1.0, 0.25), lags, 0.5)
+    e = invert_blurred_msd(lags, M, 0.5).msd[0]
+    p = invert_blurred_msd(lags, M, 0.5, model="power").msd[0]
+    assert p > e * 1.02
+
+
+# ----------------------------------------------------------------- synthetic trajectories
+
+def _averaged_ou_tracks(rng, *, n=700, frames=220, T=0.01, tau=0.3, te=0.6, sub=20):
+    """Grains circling the cell with OU velocities (d/frame); returns the instantaneous
+    positions at each frame and the positions averaged over ``te`` about it (trapezoid
+    over the fine path, ``te/2`` a multiple of the fine step)."""
+    h = 1.0 / sub
+    half = round(te / 2 / h)
+    assert abs(half * h - te / 2) < 1e-12
+    y0 = rng.uniform(1.0, 5.0, n)
+    th0 = rng.uniform(0, 2 * np.pi, n)
+    a = math.exp(-h / tau)
+    s = math.sqrt(T * (1 - a * a))
+    v = rng.standard_normal((2, n)) * math.sqrt(T)
+    pos = np.zeros((2, n))
+    inst = np.zeros((frames, 2, n))
+    avg = np.zeros((frames, 2, n))
+
+    def xy(t, p):
+        r = R + y0 * D + p[1] * D
+        th = th0 + 0.05 * t * D / R + p[0] * D / r
+        return np.stack([r * np.cos(th), r * np.sin(th)])
+
+    for j in range(-half, frames * sub + half + 1):
+        t = j * h
+        f, off = divmod(j, sub)
+        if off > sub // 2:
+            f, off = f + 1, off - sub
+        if 0 <= f < frames and abs(off) <= half:
+            p = xy(t, pos)
+            avg[f] += p * ((0.5 if abs(off) == half else 1.0) / (2 * half))
+            if off == 0:
+                inst[f] = p
+        vn = a * v + s * rng.standard_normal((2, n))
+        pos += 0.5 * h * (v + vn)
+        v = vn
+
+    def table(P):
+        return pd.DataFrame({"frame": np.repeat(np.arange(frames), n),
+                             "particle": np.tile(np.arange(n), frames),
+                             "x": P[:, 0].ravel(), "y": P[:, 1].ravel()})
+
+    return table(inst), table(avg)
+
+
+def test_box_averaged_trajectories_corrected_to_the_truth(rng):
+    te = 0.6
+    inst, avg = _averaged_ou_tracks(rng, te=te)
+    opts = {"center": (0.0, 0.0), "inner_radius": R, "grain_diameter": D,
+            "static_error": 0.0, "y_max": 6.0, "n_boot": 40, "rng": 1}
+    truth = compute_profiles(inst, **opts).table.set_index("y")
+    _, corr = exposure_profiles(avg, exposure=te, **opts)
+    corr = corr.set_index("y")
+    mid = [y for y in corr.index if 1.5 < y < 5.0]
+    assert len(mid) >= 3
+    for c in ("perp", "par"):
+        t = truth.loc[mid, f"dv_{c}"].to_numpy()
+        blurred = corr.loc[mid, f"dv_{c}_s1"].to_numpy()
+        fixed = corr.loc[mid, f"dv_{c}_s1_exp"].to_numpy()
+        # the exposure takes 6-7 % off (the same grains: the difference is hardly noisy)
+        assert np.all(blurred / t - 1 < -0.04)
+        # corrected within 1.5 % (measured -0.6 to +0.4 %), and within its own errors
+        np.testing.assert_allclose(fixed / t, 1.0, atol=0.015)
+        err = corr.loc[mid, f"dv_{c}_s1_exp_err"].to_numpy()
+        assert np.all(np.abs(fixed - t) < 3 * err + 0.01 * t)
+        assert np.all(corr.loc[mid, f"dv_{c}_s1_exp_sys"] > 0)
+
+
+# ----------------------------------------------------------------- bad input
+
+@pytest.mark.parametrize("te", [-0.1, 1.5, math.nan, "x"])
+def test_exposure_outside_a_frame_is_refused(te):
+    with pytest.raises(InvalidParameterError, match="exposure must be between 0 and 1") as e:
+        correct_profiles_for_exposure({1: None, 2: None}, exposure=te)
+    assert "\n" not in str(e.value)
+
+
+def test_strides_must_start_at_one():
+    with pytest.raises(InvalidParameterError, match="strides 1, 2, ..., K"):
+        correct_profiles_for_exposure({2: None, 4: None}, exposure=0.5)
+
+
+def test_msd_model_refuses_bad_lags():
+    with pytest.raises(InvalidParameterError, match="lags"):
+        msd_model([2.0, 1.0], [1.0, 2.0])
+    with pytest.raises(InvalidParameterError, match="model"):
+        msd_model([1.0, 2.0], [1.0, 2.0], model="spline")
