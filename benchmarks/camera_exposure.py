@@ -8,6 +8,11 @@ Movies (``MOVIES``; tracks made beforehand, nothing re-tracked here):
   half a frame interval along the grains' real trajectories, cubic Hermite through every
   dump frame; rows read over the whole interval): exposure 0.5 frame; its adopted tracks
   (``--refine auto``, which chose ``fit``), ``--wall-margin`` as measured there (0.325 d).
+* ``F3rolling``, ``F3box``, ``F3discrete``: F3's truth grains at the times its rolling
+  shutter films their rows, instantaneous, averaged over the row's half-frame exposure
+  (an ideal box) and averaged as F3's renderer does (five sub-frames blended), from
+  the dump (``benchmarks/camera_exposure_dump.py``), with no optics and no locator:
+  profiles without noise correction.
 * ``R0`` and ``R5``: ``granshear dem render /work/runs22/fresh800 --stride 2 --start 100
   --frames 300 --seed 4`` with ``--exposure 0`` and ``0.49`` (tau; 0.502 of the 0.976-tau
   interval), tracked with ``granshear track ... --refine fit``.  The renderer draws a
@@ -47,6 +52,12 @@ MOVIES = {
     "F3": {"tracks": F3 / "tracks_auto.parquet", "truth": F3 / "movie.truth.csv",
            "exposure": 0.5, "center": (149.5, 149.5), "inner_radius": 60.0786,
            "y_max": 7.9845, "wall_margin": 0.325, "rolling_rows": 300},
+    # F3's shutter on the true trajectories, no optics (benchmarks/camera_exposure_dump.py)
+    **{f"F3{k}": {"tracks": T23 / f"F3dump/{k}.parquet", "truth": F3 / "movie.truth.csv",
+                  "exposure": 0.0 if k == "rolling" else 0.5, "center": (149.5, 149.5),
+                  "inner_radius": 60.0786, "y_max": 7.9845, "wall_margin": 0.325,
+                  "noise_free": True}
+       for k in ("rolling", "box", "discrete")},
     "R0": {"tracks": T23 / "R0/tracks_fit.parquet", "truth": T23 / "R0/movie.truth.csv",
            "exposure": 0.0, "center": (149.5, 149.5), "inner_radius": 59.9663,
            "y_max": 7.99607, "wall_margin": None},
@@ -67,7 +78,8 @@ def one_movie(name, spec, *, exposure=None):
     geo = {"center": spec["center"], "inner_radius": spec["inner_radius"],
            "grain_diameter": D, "y_max": spec["y_max"], "wall_margin": spec["wall_margin"],
            "n_boot": 200, "rng": 0}
-    cam = profiles_at_strides(read(spec["tracks"]), [1, 2, 3], noise_source="ep", **geo)
+    noise = {"static_error": 0.0} if spec.get("noise_free") else {"noise_source": "ep"}
+    cam = profiles_at_strides(read(spec["tracks"]), [1, 2, 3], **noise, **geo)
     tru = profiles_at_strides(read(spec["truth"])[["frame", "particle", "x", "y"]], [1, 2],
                               static_error=0.0, **geo)
     corr = {m: correct_profiles_for_exposure(cam, exposure=max(te, 0.0), model=m,
@@ -98,10 +110,10 @@ def one_movie(name, spec, *, exposure=None):
                     row[f"tau_over_interval_{c}"] = ce[f"tau_over_interval_{c}"]
             if spec.get("rolling_rows"):
                 kappa = 1.0 / spec["rolling_rows"]           # per px/frame (k = 1)
-                V = abs(ct.loc[y, "v"]) * D                  # px/frame at stride k
+                V = abs(ct.loc[y, "v"]) * D                  # px per frame of the movie
                 dvp = ct.loc[y, "dv_par"] * D
-                row["rolling_speed_scale"] = kappa * V / k   # one side of the cell
-                row["rolling_dv_par_rel"] = float(np.sqrt(1 + (kappa * V / k) ** 2 * V ** 2
+                row["rolling_speed_scale"] = kappa * V       # one side of the cell
+                row["rolling_dv_par_rel"] = float(np.sqrt(1 + (kappa * V) ** 2 * V ** 2
                                                           / 2 / dvp ** 2) - 1)
             rows.append(row)
     return rows

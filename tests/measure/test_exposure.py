@@ -82,7 +82,7 @@ def test_power_model_exact_on_a_power_law():
 @pytest.mark.parametrize("tau", [0.1, 0.25, 0.5, 1.0])
 def test_exponential_model_recovers_an_ou_velocity(tau):
     # between the lags the model is a power law, not the OU curve: within 1 % in variance
-    # at lags 1 and 2 (measured 0.1-0.6 %), while the blur itself takes 4-15 % off
+    # at lags 1 and 2 (measured 0.3-0.9 % and 0.2-0.6 %), while the blur takes 3-11 % off
     m = _ou_msd(1.0, tau)
     lags = np.array([1.0, 2.0, 3.0])
     M = blurred_msd(m, lags, 0.5)
@@ -159,10 +159,11 @@ def test_box_averaged_trajectories_corrected_to_the_truth(rng):
         t = truth.loc[mid, f"dv_{c}"].to_numpy()
         blurred = corr.loc[mid, f"dv_{c}_s1"].to_numpy()
         fixed = corr.loc[mid, f"dv_{c}_s1_exp"].to_numpy()
-        # the exposure takes 6-7 % off (the same grains: the difference is hardly noisy)
+        # the exposure takes 4.7-4.9 % off (the same grains: the ratio is hardly noisy)
         assert np.all(blurred / t - 1 < -0.04)
-        # corrected within 1.5 % (measured -0.6 to +0.4 %), and within its own errors
-        np.testing.assert_allclose(fixed / t, 1.0, atol=0.015)
+        # corrected within 1 % (measured +0.2 to +0.5 % over three seeds: the model's
+        # power law between the lags, as in the exact OU test), and within its errors
+        np.testing.assert_allclose(fixed / t, 1.0, atol=0.01)
         err = corr.loc[mid, f"dv_{c}_s1_exp_err"].to_numpy()
         assert np.all(np.abs(fixed - t) < 3 * err + 0.01 * t)
         assert np.all(corr.loc[mid, f"dv_{c}_s1_exp_sys"] > 0)
@@ -187,3 +188,59 @@ def test_msd_model_refuses_bad_lags():
         msd_model([2.0, 1.0], [1.0, 2.0])
     with pytest.raises(InvalidParameterError, match="model"):
         msd_model([1.0, 2.0], [1.0, 2.0], model="spline")
+
+
+# ----------------------------------------------------------------- the CLI
+
+@pytest.fixture(scope="module")
+def averaged_csv(tmp_path_factory):
+    inst, avg = _averaged_ou_tracks(np.random.default_rng(3), n=300, frames=120)
+    d = tmp_path_factory.mktemp("exposure")
+    avg.to_csv(d / "avg.csv", index=False)
+    return d / "avg.csv"
+
+
+GEO = ["--center", "0", "0", "--inner-radius", str(R), "--grain-diameter", str(D),
+       "--static-error", "0", "--y-max", "6", "--n-boot", "20"]
+
+
+def test_cli_exposure_corrects_and_keeps_the_measured(tmp_path, averaged_csv):
+    from granshear.cli import main
+
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(averaged_csv), *GEO, "--exposure", "0.6", "-o",
+                 str(out)]) == 0
+    tab = pd.read_csv(out)
+    mid = tab[(tab.y > 1.5) & (tab.y < 5)]
+    # the measured values are kept, the corrected ones 3-7 % larger (factor of the OU)
+    ratio = mid["dv_perp"] / mid["dv_perp_blurred"]
+    assert np.all((ratio > 1.03) & (ratio < 1.08))
+    import json
+
+    meta = json.loads(out.with_name("p.csv.meta.json").read_text())
+    assert meta["parameters"]["exposure_frames"] == 0.6
+    assert meta["diagnostics"]["exposure"]["model"] == "exponential"
+    # seconds with the frame rate: the same numbers
+    out2 = tmp_path / "q.csv"
+    assert main(["profiles", str(averaged_csv), *GEO, "--exposure-time", "0.03", "--fps",
+                 "20", "-o", str(out2)]) == 0
+    t2 = pd.read_csv(out2)
+    np.testing.assert_allclose(t2["dv_perp"] / t2["dv_perp_blurred"],
+                               tab["dv_perp"] / tab["dv_perp_blurred"], rtol=1e-9)
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--exposure", "1.5"], "--exposure must be between 0 and 1"),
+    (["--exposure", "-0.2"], "--exposure must be between 0 and 1"),
+    (["--exposure-time", "0.1", "--fps", "20"], "--exposure-time 0.1 s x --fps 20"),
+    (["--exposure-time", "0.01"], "needs the frame rate"),
+    (["--exposure", "0.5", "--exposure-time", "0.01"], "not both"),
+])
+def test_cli_bad_exposure_is_one_line(tmp_path, capsys, averaged_csv, extra, needle):
+    from granshear.cli import main
+
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(averaged_csv), *GEO, *extra, "-o", str(out)]) != 0
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()
