@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
-from foreign_camera import dump_frames, read_run  # noqa: E402
+from foreign_camera import dump_frames, read_run
 
 TRUTH = Path("/work/runs22/foreign/F3/movie.truth.csv")
 RUN = "/work/runs20/long4000"

@@ -73,7 +73,10 @@ def test_inversion_exact_where_the_model_is(model, m):
 
 def test_power_model_exact_on_a_power_law():
     lags = np.array([1.0, 2.0, 3.0])
-    m = lambda t: 0.5 * np.abs(t) ** 1.4  # noqa: E731
+
+    def m(t):
+        return 0.5 * np.abs(t) ** 1.4
+
     inv = invert_blurred_msd(lags, blurred_msd(m, lags, 0.8), 0.8, model="power")
     np.testing.assert_allclose(inv.msd, m(lags), rtol=1e-8)
     assert inv.model_info["exponent"] == pytest.approx(1.4, rel=1e-6)
@@ -194,7 +197,7 @@ def test_msd_model_refuses_bad_lags():
 
 @pytest.fixture(scope="module")
 def averaged_csv(tmp_path_factory):
-    inst, avg = _averaged_ou_tracks(np.random.default_rng(3), n=300, frames=120)
+    _, avg = _averaged_ou_tracks(np.random.default_rng(3), n=300, frames=120)
     d = tmp_path_factory.mktemp("exposure")
     avg.to_csv(d / "avg.csv", index=False)
     return d / "avg.csv"

@@ -77,6 +77,7 @@ exposure_profiles
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -85,8 +86,9 @@ import pandas as pd
 
 from ..errors import ConvergenceError, InputDataError, InvalidParameterError
 
-__all__ = ["blurred_msd", "msd_model", "invert_blurred_msd", "ExposureInversion",
-           "correct_profiles_for_exposure", "exposure_profiles", "check_exposure", "MODELS"]
+__all__ = ["MODELS", "ExposureInversion", "blurred_msd", "check_exposure",
+           "correct_profiles_for_exposure", "exposure_profiles", "invert_blurred_msd",
+           "msd_model"]
 
 #: the models of ``m`` below the first lag
 MODELS = ("exponential", "power")
@@ -137,7 +139,7 @@ def blurred_msd(msd, delta, exposure):
         cuts = np.unique(np.clip([-te, 0.0, -di, te], -te, te))
         u = []
         wts = []
-        for a, b in zip(cuts[:-1], cuts[1:]):
+        for a, b in itertools.pairwise(cuts):
             # two panels per piece: the integrand's power laws are steep near their kinks
             for lo, hi in ((a, 0.5 * (a + b)), (0.5 * (a + b), b)):
                 h = 0.5 * (hi - lo)
