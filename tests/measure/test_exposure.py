@@ -247,3 +247,17 @@ def test_cli_bad_exposure_is_one_line(tmp_path, capsys, averaged_csv, extra, nee
     err = capsys.readouterr().err.strip()
     assert needle in err and "\n" not in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_exposure_profiles_keep_the_callers_units(rng):
+    _, avg = _averaged_ou_tracks(rng, n=200, frames=60)
+    opts = {"center": (0.0, 0.0), "inner_radius": R, "grain_diameter": D,
+            "static_error": 0.0, "y_max": 6.0, "n_boot": 20, "rng": 1}
+    res, corr = exposure_profiles(avg, exposure=0.5, min_n=10, **opts)
+    assert res[1].metadata["units"]["v"] == "d/frame"
+    res20, corr20 = exposure_profiles(avg, exposure=0.5, fps=20.0, min_n=10, **opts)
+    assert res20[1].metadata["units"]["v"] == "d/s"
+    # the correction factor does not depend on the unit of time
+    np.testing.assert_allclose(corr20["factor_perp_s1"], corr["factor_perp_s1"], rtol=1e-9)
+    np.testing.assert_allclose(corr20["dv_perp_s1_exp"], 20 * corr["dv_perp_s1_exp"],
+                               rtol=1e-9)

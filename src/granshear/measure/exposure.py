@@ -463,17 +463,24 @@ def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exp
     Returns
     -------
     results : dict
-        ``{stride: ProfilesResult}``.
+        ``{stride: ProfilesResult}``; stride 1 in the units of ``fps`` (d/frame without),
+        the others at ``fps / stride`` (``1 / stride`` without: d per frame of ``tracks``).
     table : DataFrame
         :func:`correct_profiles_for_exposure`'s table.
     """
-    from .interval import profiles_at_strides
+    from .interval import subsample_tracks
+    from .profiles import compute_profiles
 
     te = check_exposure(exposure)
     if int(n_lags) < 2:
         msg = f"n_lags must be >= 2 (the inversion needs two lags at least), got {n_lags!r}"
         raise InvalidParameterError(msg)
-    results = profiles_at_strides(tracks, range(1, int(n_lags) + 1), fps=fps,
-                                  **profile_options)
+    results = {}
+    for k in range(1, int(n_lags) + 1):
+        # stride 1 in the caller's units (d/frame without fps); the others at fps / k so
+        # that every stride's velocities are per frame of ``tracks`` (as profiles_at_strides)
+        fk = fps if k == 1 else (1.0 if fps is None else float(fps)) / k
+        results[k] = compute_profiles(subsample_tracks(tracks, k), fps=fk, **profile_options)
+        results[k].metadata["stride"] = k
     return results, correct_profiles_for_exposure(results, exposure=te, model=model,
                                                   min_n=min_n)
