@@ -31,6 +31,10 @@ streamlink
 profiles_stream
     The profiles of a long frame-sorted track file read in windows of frames,
     checkpointed (:func:`~granshear.measure.profiles_stream.profiles_of_file`).
+exposure
+    The steps of exposure-averaged positions and their inversion for the true
+    fluctuations from the known exposure
+    (:func:`~granshear.measure.exposure.exposure_profiles`).
 calibrate
     The fixed light's offset of the located spots from the grains' centres, from
     two stills under the light and the light turned by 180 degrees
