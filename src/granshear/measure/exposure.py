@@ -40,7 +40,9 @@ with the last segment's exponent.  Below the first lag (``model``):
 ``"power"``
     ``m(t) = m(Delta_1) (t/Delta_1)^a`` with ``a`` the exponent between the first two
     lags (clipped to [0, 2]): the local power law.  With ``a < 2`` it puts more
-    displacement below the first lag than any ballistic start, so it corrects more.
+    displacement below the first lag than a ballistic start through the same lags, so
+    it corrects more (on DEM grains filmed with an ideal half-frame box it over-corrected
+    by 1-4 % where the default was within 0.8 %: docs/validation.md Sec. 10 (r)).
 
 The two differ only in that unmeasured part; their difference is the model's
 systematic error, which :func:`correct_profiles_for_exposure` reports beside the
