@@ -160,7 +160,10 @@ def register(sub):
              "with this fraction of their disc seen from above"),
             ("--depth", "depth", float,
              "two-wall cell: top of the layer below the cell's top (d)"),
-            ("--exposure", "exposure", float, "exposure time (tau; 0 instantaneous)"),
+            ("--exposure", "exposure", float,
+             "exposure time (tau; 0 instantaneous): a streak along each grain's dumped "
+             "velocity, not the motion's average over exposures longer than the time "
+             "between collisions"),
             ("--blur", "blur", float, "defocus, Gaussian px"),
             ("--photons", "photons", float, "photo-electrons at peak (shot noise)"),
             ("--read-noise", "read_noise", float, "read noise, fraction of peak"),

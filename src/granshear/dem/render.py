@@ -40,7 +40,11 @@ Image formation, per frame (one dump frame every ``stride``):
 * uneven lighting (a linear gradient and a radial fall-off about the image
   centre), a background, the inner cylinder's top as a dark disc;
 * finite exposure (optional): the average of ``exposure_samples`` renders at
-  ``x + v t`` across the exposure time, from the dumped velocities;
+  ``x + v t`` across the exposure time, from the dumped velocities: a streak
+  along each grain's velocity at the dump, right while the exposure is shorter
+  than the time between a grain's collisions; a longer one smears the spots
+  (what the locator sees) but does not average the motion over the exposure
+  (docs/validation.md Sec. 10 (r): its true steps are the dump's steps);
 * ``supersample`` x ``supersample`` sub-pixels per pixel (the pixel's area
   integrates the light, so edges are not jagged), an optional Gaussian defocus
   of ``blur`` px, photon (Poisson) and read noise, quantised to 8 or 12 bits.
@@ -139,7 +143,9 @@ class Camera:
     background : float
         Background light (fraction of a grain's peak).
     exposure : float
-        Exposure time, tau (0: instantaneous).
+        Exposure time, tau (0: instantaneous); a straight streak along the dumped
+        velocity, so not an average of the motion over exposures longer than the
+        time between collisions.
     exposure_samples : int
         Renders averaged over the exposure.
     supersample : int
