@@ -49,7 +49,8 @@ def main(argv=None):
         c = Closure(beta=beta)
         x0 = np.logspace(-6, 6, 1000)
         U = np.logspace(-4, 3, 1000)
-        cases = [("speed_from_wall_temperature, 1000 x0", lambda m: m.speed_from_wall_temperature(c, x0)),
+        cases = [("speed_from_wall_temperature, 1000 x0",
+                  lambda m: m.speed_from_wall_temperature(c, x0)),
                  ("flow_curve, 1000 U (table)", lambda m: m.flow_curve(c, U)),
                  ("flow_curve, 20 U (Newton)", lambda m: m.flow_curve(c, U[::50])),
                  ("profile U = 0.5, 201 points", lambda m: m.profile(c, 0.5)),

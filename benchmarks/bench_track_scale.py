@@ -73,7 +73,8 @@ def main(argv=None):
             t = r["timing"]
             print(f"--workers {w}: wall {r['wall']:.1f} s ({1e3 * r['wall'] / args.frames:.1f} "
                   f"ms/frame, {args.frames / r['wall']:.1f} frames/s), CPU {r['cpu']:.1f} s, "
-                  f"peak RSS {r['maxrss_mb']:.0f} MB, {r['rows'] / args.frames:.0f} features/frame;"
+                  f"peak RSS {r['maxrss_mb']:.0f} MB, {r['rows'] / args.frames:.0f} "
+                  "features/frame;"
                   f" stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in t.items())
                   + f"; load average {os.getloadavg()[0]:.1f}")
     return 0

@@ -191,7 +191,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         movie = demo_movie(Path(d) / "demo.tif", args.frames)
-        print("command:", "python " + " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])))
+        print("command:",
+              "python " + " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:])))
         print(f"{platform.processor() or '?'}, {os.cpu_count()} CPUs, load average "
               f"{os.getloadavg()[0]:.1f} at start")
         s = stages(movie, args.repeat)

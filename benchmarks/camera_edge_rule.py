@@ -23,7 +23,8 @@ of the parabola through the residuals of the grid's best ``w`` and its neighbour
 (``occlusion._edge_vertex``).  ``old``: the grid of before (0.05-0.3 D), its best point.
 Both are run by this script from the same code (``old`` restores the old grid and choice).
 
-The measure.  Each movie's first 700 frames (200: amendments 2, 3) (the same array for both), tracked with
+The measure.  Each movie's first 700 frames (200: amendments 2, 3) (the same array for both),
+tracked with
 ``track_movie(refine="occlusion")`` and the sidecar's geometry (``center``,
 ``inner_radius``, ``grain_diameter`` = px per d), then ``compare_camera`` at stride 2
 (about 1 tau on these movies), ``noise_source="ep"``, ``min_steps`` 1000, ``n_boot``
@@ -54,7 +55,8 @@ AMENDMENT 3 (21:08 UTC, no track finished, no number): 4 % of a core per job; 20
 
 RESULT (after both stages): stage 1 failed (H1, H4: E 13.2 -> 12.2 %, mean 4.87 -> 5.07 %),
 stage 2 failed (P1, P2: E 7.7 -> 9.3 %, mean 2.70 -> 3.75 %): the candidate is not adopted
-and ``occlusion.py`` is back to the old grid.  The candidate is commit 72efac6's (226b031 before the rebase on main)
+and ``occlusion.py`` is back to the old grid.  The candidate is commit 72efac6's (226b031
+before the rebase on main)
 ``occlusion.py`` (``_edge_vertex``); to rerun ``new``, check that file out first (this
 script's ``new`` uses the code as it is).
 

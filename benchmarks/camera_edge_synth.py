@@ -1,5 +1,6 @@
-"""Hidden grain's bias against the occluder's edge width w on blurred synthetic pairs (noiseless;
-validation 10 (n), table validation/camera_edge_synth.csv).  python benchmarks/camera_edge_synth.py"""
+"""Hidden grain's bias against the occluder's edge width w on blurred synthetic pairs
+(noiseless; validation 10 (n), table validation/camera_edge_synth.csv).
+python benchmarks/camera_edge_synth.py"""
 import numpy as np
 from scipy import ndimage
 

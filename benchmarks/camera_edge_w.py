@@ -1,5 +1,6 @@
 """What estimate_occlusion_model chooses for (R, w) on a movie, on the grid extended to 0.5 D
-(validation 10 (n), validation/camera_edge_w.csv).  python benchmarks/camera_edge_w.py LABEL MOVIE"""
+(validation 10 (n), validation/camera_edge_w.csv).
+python benchmarks/camera_edge_w.py LABEL MOVIE"""
 import json
 import sys
 
@@ -20,12 +21,14 @@ label, movie = sys.argv[1], sys.argv[2]
 g = read_camera_geometry(movie); D = float(g["px_per_d"])
 with open(movie + ".meta.json") as fh:
     meta = json.load(fh)["parameters"]["camera"]
-walls = {"center": tuple(float(c) for c in g["center_px"]), "inner_radius": float(g["inner_radius_px"]),
-         "grain_diameter": D, "gap": None}
-lp = default_locate_parameters(sample_frames(open_movie(movie)), D, refine="occlusion", walls=walls)
+walls = {"center": tuple(float(c) for c in g["center_px"]),
+         "inner_radius": float(g["inner_radius_px"]), "grain_diameter": D, "gap": None}
+lp = default_locate_parameters(sample_frames(open_movie(movie)), D, refine="occlusion",
+                               walls=walls)
 gs = {tuple(map(float, k.split(','))): v for k, v in cap['info']['grid_ss'].items()}
 old = min((k for k in gs if k[1] <= 0.3), key=gs.get); new = min(gs, key=gs.get)
-res = {"movie": label, "px_per_d": D, "blur": meta["blur"], "old_R": old[0] * D / 2, "old_w": old[1] * D,
-       "new_R": new[0] * D / 2, "new_w": new[1] * D, "w_psf": float(np.sqrt(1 + 12 * meta["blur"] ** 2)),
+res = {"movie": label, "px_per_d": D, "blur": meta["blur"], "old_R": old[0] * D / 2,
+       "old_w": old[1] * D, "new_R": new[0] * D / 2, "new_w": new[1] * D,
+       "w_psf": float(np.sqrt(1 + 12 * meta["blur"] ** 2)),
        "grid_ss": {f"{a:g},{b:g}": v for (a, b), v in gs.items()}}
 print(json.dumps(res), flush=True)

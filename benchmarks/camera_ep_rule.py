@@ -63,7 +63,8 @@ phase of frames 0, 2, 4, ...; half the steps of the full tracks, the pairing unc
 
     python benchmarks/camera_ep_rule.py sample OUT_DIR LABEL:MOVIE:STRIDE ...     # stage 1
     python benchmarks/camera_ep_rule.py relocate MOVIE TRACKS OUT [EVERY]          # all models
-    python benchmarks/camera_ep_rule.py pipeline OUT_DIR STAGE MODEL LABEL:MOVIE:TRACKS:NEW:STRIDE ...
+    python benchmarks/camera_ep_rule.py pipeline OUT_DIR STAGE MODEL \\
+        LABEL:MOVIE:TRACKS:NEW:STRIDE ...
 """
 
 from __future__ import annotations
@@ -164,8 +165,10 @@ def sample(out_dir, *specs):
         rr = np.hypot(mx, my)
         yb = ((rr - R) / D).to_numpy()
         ux, uy = (mx / rr).to_numpy(), (my / rr).to_numpy()
-        comps = {"perp": ((j.ex0 * ux + j.ey0 * uy).to_numpy(), (j.ex1 * ux + j.ey1 * uy).to_numpy()),
-                 "par": ((-j.ex0 * uy + j.ey0 * ux).to_numpy(), (-j.ex1 * uy + j.ey1 * ux).to_numpy())}
+        comps = {"perp": ((j.ex0 * ux + j.ey0 * uy).to_numpy(),
+                          (j.ex1 * ux + j.ey1 * uy).to_numpy()),
+                 "par": ((-j.ex0 * uy + j.ey0 * ux).to_numpy(),
+                         (-j.ex1 * uy + j.ey1 * ux).to_numpy())}
         for model in ERROR_MODELS:
             e0, e1 = j[f"ep_{model}0"].to_numpy(), j[f"ep_{model}1"].to_numpy()
             ok = np.isfinite(e0) & np.isfinite(e1) & (e0 <= MAX_EP * D) & (e1 <= MAX_EP * D)
@@ -176,7 +179,8 @@ def sample(out_dir, *specs):
                     rows.append({"movie": label, "model": model, "y": y, "component": comp,
                                  "n": int(mb.sum()), "noise_px2": float(np.var(d, ddof=1)),
                                  "ep2_px2": float(np.mean(e0[mb] ** 2 + e1[mb] ** 2)),
-                                 "R": float(np.var(d, ddof=1) / np.mean(e0[mb] ** 2 + e1[mb] ** 2)),
+                                 "R": float(np.var(d, ddof=1)
+                                            / np.mean(e0[mb] ** 2 + e1[mb] ** 2)),
                                  "left_out": float(1 - ok.mean())})
         print(f"{label}: {len(j)} steps, {time.process_time() - c0:.0f} s", flush=True)
         pd.DataFrame(rows).to_csv(out_dir / "ep_rule_sample.csv", index=False,

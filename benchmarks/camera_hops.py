@@ -24,7 +24,8 @@ seg=brk.groupby(tr.particle).cumsum()
 clean=tr.copy(); clean['particle']=tr.particle.astype(np.int64)*1000+seg
 clean=clean[clean.tp>=0]
 print("kept rows", len(clean)/len(tr))
-r=compare_camera('/tmp/camera10/dem/movie.tif', tracks=clean.drop(columns=['tp']), strides=(1,5,10), min_steps=2000)
+r=compare_camera('/tmp/camera10/dem/movie.tif', tracks=clean.drop(columns=['tp']),
+                 strides=(1,5,10), min_steps=2000)
 t=r['table']
 print(t.pivot_table(index='y',columns='stride',values=['v_rel','dv_perp_rel','dv_par_rel']).round(3).to_string())
 t.to_csv('docs/validation/camera_dem_hops_split.csv', index=False, float_format='%.5g')

@@ -10,7 +10,8 @@ run's own wall motion (``granshear.dem.walls``: a feature within 0.3 d of a wall
 grain's centre in its frame; diagnosis only, the pipeline never sees it) and
 counted per bin, with their speed.
 
-    python benchmarks/camera_walls.py OUT.csv RUN_DIR NONE.tif:NONE_TRACKS DRAW.tif:DRAW_TRACKS [STRIDE]
+    python benchmarks/camera_walls.py OUT.csv RUN_DIR NONE.tif:NONE_TRACKS \\
+        DRAW.tif:DRAW_TRACKS [STRIDE]
 
 writes OUT.csv (per case and bin: camera / truth - 1 of v, dv_par, dv_perp, v's paired
 error, steps) and OUT_features.csv (per 1-d bin of the features' distance from the

@@ -71,7 +71,8 @@ F2, white glossy beads under a ring light.  Diffuse (Lambert, albedo 0.85) under
 LEDs on a ring 55 deg from the axis (brightnesses 1 +- 8 %, fixed), each shadowed by
 the other grains (one ray per grain and LED, from the grain's point facing it: an LED
 lights a grain wholly or not at all, a coarse shadow whose cost to the locator
-docs/validation.md Sec. 10 (l) measures), plus the ring's specular image through a thin diffuser (a continuous
+docs/validation.md Sec. 10 (l) measures), plus the ring's specular image through a thin
+diffuser (a continuous
 ring in reflected-ray polar angle, Gaussian width 5 deg, 10 % brighter on one side):
 a ring-shaped highlight at r sin(27.5 deg); 10 % ambient from above for grains whose
 top is exposed (exp(-h / 0.6 d)).  In focus (only the pixel's area, 2 x 2

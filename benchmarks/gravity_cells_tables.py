@@ -70,8 +70,9 @@ def meta(name):
 t = pd.read_csv(v / "gravity_cells.csv")
 side = meta("gravity_cells.csv")
 print("## gravity_cells.csv: one row per cell\n")
-print("| run | cell | R/gap | gap (d) | filled (d) | grains | k_n | U | steady (segments) | F_s/F_n "
-      "| base cell at U (635 grains) | diff. (sigma) | within quoted size error | other cells at U: "
+print("| run | cell | R/gap | gap (d) | filled (d) | grains | k_n | U | steady (segments) "
+      "| F_s/F_n | base cell at U (635 grains) | diff. (sigma) | within quoted size error "
+      "| other cells at U: "
       "diff. (sigma) | mu(I) at P_mid: diff. (sigma) | mu(I), depth | NGF | surface (d) | P_mid "
       "| max overlap (d) | wall-clock (s) |")
 print("|" + "---|" * 21)
@@ -93,7 +94,8 @@ for run, q in t.groupby("run", sort=False):
           f"{f(a.get('reference_friction'), '.3f')} +- {f(a.get('reference_err'), '.3f')} | "
           f"{f(a.get('difference'), '+.3f')} ({f(a.get('sigma'), '+.1f')}) | "
           f"{a.get('within_quoted_error', '-')} (+-{f(a.get('quoted_error'), '.3f')}) | {oc} | "
-          f"{th['mu_i_friction']:.3f}: {f(mi.get('difference'), '+.3f')} ({f(mi.get('sigma'), '+.1f')}) | "
+          f"{th['mu_i_friction']:.3f}: {f(mi.get('difference'), '+.3f')} "
+          f"({f(mi.get('sigma'), '+.1f')}) | "
           f"{th['mu_i_depth_friction']:.3f} | {th['ngf_friction']:.3f} | "
           f"{r.surface_height:.2f} | {r.P_mid:.2f} | {r.max_overlap:.1e} | {r.wallclock_s:.0f} |")
 
@@ -113,8 +115,8 @@ for run, s in side["runs"].items():
           f"{c['atom_steps'] / QUIET_2_RANKS / 60:.1f} |")
 
 print("\n## bands per layer (gravity_cells.csv)\n")
-print("| run | layer | depth (d) | P_litho | lambda_V (d) | lambda_T (d) | delta (d) | y_w (d) | beta "
-      "| alpha | chi2/dof |")
+print("| run | layer | depth (d) | P_litho | lambda_V (d) | lambda_T (d) | delta (d) | y_w (d) "
+      "| beta | alpha | chi2/dof |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
 for r in t.itertuples():
     print(f"| {r.run} | {r.layer} | {f(r.depth, '.1f')} | {f(r.P_litho, '.2f')} | "
@@ -138,7 +140,8 @@ for r in t[t.layer == "top"].itertuples():
                   f"y_w {fj['y_w']:.3f}, beta {fj['beta']:.3f}, alpha {fj['alpha']:.3f}, "
                   f"chi2/dof {fj['chi2_dof']:.2f}: {'same as the table' if same else 'DIFFERS'}")
 
-print("\n## profiles V/U across the gap: top layer and the deepest slab (gravity_cells_profiles.csv)\n")
+print("\n## profiles V/U across the gap: top layer and the deepest slab "
+      "(gravity_cells_profiles.csv)\n")
 pr = pd.read_csv(v / "gravity_cells_profiles.csv")
 for run, q in pr.groupby("run", sort=False):
     U = float(t[t.run == run].U.iloc[0])
@@ -161,8 +164,8 @@ except FileNotFoundError:
     fl = None
 if fl:
     print("\n## fluidity (gravity_cells_fluidity.csv)\n")
-    print("| run | bulk bins | phi | sd ln g | sd ln(g d/dv) | median g d/dv | F at phi 0.55 / 0.60 "
-          "(line) | c in F ~ p^c | k in g ~ dv^k |")
+    print("| run | bulk bins | phi | sd ln g | sd ln(g d/dv) | median g d/dv "
+          "| F at phi 0.55 / 0.60 (line) | c in F ~ p^c | k in g ~ dv^k |")
     print("|---|---|---|---|---|---|---|---|---|")
     for run, z in fl["zhang_kamrin"].items():
         if "error" in z:
@@ -184,8 +187,9 @@ if fl:
 print("\n## finite size (gravity_finite_size.csv)\n")
 fs = pd.read_csv(v / "gravity_finite_size.csv")
 fside = meta("gravity_finite_size.csv")
-print("| run | grains | lx (d) | filled height (d) | seed | k_n | layer | F_s/F_n | lambda_V (d) | "
-      "lambda_T (d) | steady (segments) | surface (d) | max overlap (d) | wall-clock (s) |")
+print("| run | grains | lx (d) | filled height (d) | seed | k_n | layer | F_s/F_n "
+      "| lambda_V (d) | lambda_T (d) | steady (segments) | surface (d) | max overlap (d) "
+      "| wall-clock (s) |")
 print("|" + "---|" * 14)
 for r in fs.itertuples():
     print(f"| {r.run} | {r.n_grains} | {r.lx:g} | {r.fill_height:g} | {r.seed} | {r.k_n:.3g} | "

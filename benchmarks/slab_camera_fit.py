@@ -20,7 +20,8 @@ y`` of ``slab.truth.csv``) through the same ``profiles --static-error 0`` and ``
 (``fit_truth.json``); the same at 2 and 4 frames (``*_s2``, ``*_s4``: the tracks a camera
 2 or 4 times slower would have seen, ``granshear.measure.interval.subsample_tracks``,
 profiled with ``--fps FPS/k``).  ``interval`` is the frame interval in (d/g)^1/2 (0: the
-particles' instantaneous velocities).  This script collects the fits beside the particles' top-layer fit
+particles' instantaneous velocities).  This script collects the fits beside the particles'
+top-layer fit
 (``gravity_cells.csv``) and the paper's numbers:
 
     python benchmarks/slab_camera_fit.py FOLDER OUT.csv
