@@ -260,15 +260,16 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         x = x + st[:, 0] * scale
         y = y + st[:, 1] * scale
         a = np.maximum(a + st[:, 2], 0.0)  # light is not negative
-    ss_fit = _k.residual_ss(e0, x0, y0, a0, float(fit_radius), ny, nx, step_px, pvals, ptr,
-                            idx, R, w, 1.0, st)
-    s2 = float(ss_fit / max(n_pix - 3 * n, 1))
-    cov = np.linalg.inv(JtJ)
-    err = np.where(good, np.sqrt(s2 * 0.5 * np.clip(cov[:, 0, 0] + cov[:, 1, 1], 0, None)),
-                   np.nan)
     m = slice(0, n_located)
     e = None
-    if error_model != "frame":
+    if error_model == "frame":
+        ss_fit = _k.residual_ss(e0, x0, y0, a0, float(fit_radius), ny, nx, step_px, pvals,
+                                ptr, idx, R, w, 1.0, st)
+        s2 = float(ss_fit / max(n_pix - 3 * n, 1))
+        cov = np.linalg.inv(JtJ)
+        err = np.where(good, np.sqrt(s2 * 0.5 * np.clip(cov[:, 0, 0] + cov[:, 1, 1], 0, None)),
+                       np.nan)
+    else:
         e = residual()
         from .spot_error import occluded_spot_errors
 
