@@ -11,7 +11,7 @@ from granshear.dem.gravity import (
     build_gravity_packing,
     gravity_cell_script,
 )
-from granshear.errors import InvalidParameterError
+from granshear.errors import InputDataError, InvalidParameterError
 
 from .test_smoke import needs_lammps
 
@@ -202,6 +202,34 @@ def test_production_dumps_carry_the_contact_stress_when_asked():
     # shear segments dump nothing, with or without stresses
     assert "stress/atom" not in gravity_cell_script(c, index=2, kind="shear", steps=100,
                                                     start="seg_1.restart", lammps_seed=1)
+
+
+def test_planar_production_records_the_moving_wall_at_its_dump_steps(tmp_path):
+    """The planar production prints the moving wall's instantaneous xcm and vcm at the
+    dump's interval (the renderer's exact wall positions; a LAMMPS run checks them in
+    test_render_walls); the annular cell (a scripted rotation) and the shear segments
+    do not; a record of the wrong shape is refused by name."""
+    from granshear.dem.gravity_run import read_wall_frames
+
+    c = GravityCellConfig(drive="spring")
+    s = gravity_cell_script(c, index=3, kind="production", steps=100, start="seg_2.restart",
+                            lammps_seed=1, dump_every=10, spring_anchor=(1.0, 2.0))
+    assert ('fix wall_frames all print 10 "$(step) $(xcm(moving,x):%.17g) '
+            '$(vcm(moving,x):%.17g)" file wall_frames_3.txt screen no') in s
+    assert s.index("fix wall_frames") < s.index("run 100")
+    for other in (c.with_(drive="speed", geometry="annular"), c):
+        kind = "production" if other.geometry == "annular" else "shear"
+        assert "wall_frames" not in gravity_cell_script(
+            other, index=2, kind=kind, steps=100, start="seg_1.restart", lammps_seed=1,
+            dump_every=10 if kind == "production" else 0, spring_anchor=(1.0, 2.0))
+    good = tmp_path / "wall_frames_3.txt"
+    good.write_text("# step x_wall v_wall\n10 2.5 0.125\n")
+    rec = read_wall_frames(good)
+    assert rec["step"].tolist() == [10.0] and rec["x_wall"].tolist() == [2.5]
+    bad = tmp_path / "bad.txt"
+    bad.write_text("# step x_wall v_wall\n10 2.5\n")
+    with pytest.raises(InputDataError, match="2 columns, expected 3"):
+        read_wall_frames(bad)
 
 
 @pytest.mark.parametrize("geometry, n", [("planar", 2), ("planar", 4), ("annular", 2),

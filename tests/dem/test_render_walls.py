@@ -287,7 +287,33 @@ def test_wall_positions_are_lammps_own_at_the_end_of_a_run(tmp_path, geometry):
     assert res.segments[-1]["kind"] == "production"
 
 
-def test_gravity_wall_positions_are_lammps_own_at_every_segment_end(tmp_path):
+def _spring_config():
+    from granshear.dem.gravity import GravityCellConfig
+
+    return GravityCellConfig(lx=5, gap=5, fill_height=5, settle_time=6, segment_time=3,
+                             production_time=3, frames=6, min_segments=1, max_segments=1,
+                             overlap_target=5e-4, drive="spring", drive_speed=0.5,
+                             spring_stiffness=0.5)
+
+
+@pytest.fixture(scope="module")
+def spring_run(tmp_path_factory):
+    """A short 'granshear dem gravity' run with the wall on a spring (110 grains, about
+    15 s of LAMMPS): (engine, config, run folder)."""
+    from granshear.dem import LammpsNotFoundError, find_engine
+    from granshear.dem.gravity_run import run_gravity_cell
+
+    try:
+        engine = find_engine()
+    except LammpsNotFoundError as exc:  # pragma: no cover - depends on the installation
+        pytest.skip(f"LAMMPS not available ({exc})")
+    cfg = _spring_config()
+    run = tmp_path_factory.mktemp("spring") / "g"
+    run_gravity_cell(cfg, run, engine=engine, force=True)
+    return engine, cfg, run
+
+
+def test_gravity_wall_positions_are_lammps_own_at_every_segment_end(spring_run):
     """A short 'granshear dem gravity' run with the wall on a spring (110 grains: three
     settling segments with the wall held, a shear and a production segment with it a
     rigid body pulled by the spring): at the end of every segment the renderer's wall
@@ -298,24 +324,15 @@ def test_gravity_wall_positions_are_lammps_own_at_every_segment_end(tmp_path):
     travels in half a window at its largest speed (measured: 0 while held, where the
     series' windows had put it 4e-7 and 1.5e-5 d off before the held span was taken from
     the scripts; then 1e-5 and 2.3e-4 d, 0.06 of that distance, 0.002 px at 10 px/d)."""
-    from granshear.dem import LammpsNotFoundError, find_engine
-    from granshear.dem.gravity import GravityCellConfig
-    from granshear.dem.gravity_run import read_gravity_series, run_gravity_cell
+    from granshear.dem.gravity_run import read_gravity_series
     from granshear.dem.walls import read_wall_grains
 
-    try:
-        engine = find_engine()
-    except LammpsNotFoundError as exc:  # pragma: no cover - depends on the installation
-        pytest.skip(f"LAMMPS not available ({exc})")
-    cfg = GravityCellConfig(lx=5, gap=5, fill_height=5, settle_time=6, segment_time=3,
-                            production_time=3, frames=6, min_segments=1, max_segments=1,
-                            overlap_target=5e-4, drive="spring", drive_speed=0.5,
-                            spring_stiffness=0.5)
-    run_gravity_cell(cfg, tmp_path / "g", engine=engine, force=True)
-    work = tmp_path / "g" / "lammps"
+    engine, cfg, run = spring_run
+    work = run / "lammps"
     segs = json.loads((work / "state.json").read_text())["segments"]
     parts = [read_gravity_series(work / f"walls_{s['index']}.dat") for s in segs]
     series = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+    # the series alone (as runs before the wall's instantaneous record were read)
     w = read_wall_grains(work, segs, geometry="planar", kind="gravity", lx=cfg.lx,
                          series=series)
     assert 2 in w.rigid                                  # the spring's rigid body
@@ -343,6 +360,89 @@ def test_gravity_wall_positions_are_lammps_own_at_every_segment_end(tmp_path):
             assert err[moving][:, 0].max() < 1e-3
     assert kinds[0] == "settle" and kinds[-1] == "production" and "shear" in kinds
     assert w.shift(2, end)[0] > 0.05                      # the spring did pull it
+
+
+def _dump_positions(path):
+    """Step -> atom id -> (x, y, z) of a LAMMPS text dump ``id x y z``."""
+    out, lines, i = {}, path.read_text().splitlines(), 0
+    while i < len(lines):
+        step, n = int(lines[i + 1]), int(lines[i + 3])
+        a = np.array([ln.split() for ln in lines[i + 9:i + 9 + n]], float)
+        out[step] = {int(r[0]): r[1:4] for r in a}
+        i += 9 + n
+    return out
+
+
+def test_gravity_wall_is_lammps_own_at_every_dump_frame(spring_run, tmp_path):
+    """The production records the spring-driven wall's instantaneous ``xcm`` at its dump
+    steps (``wall_frames_<k>.txt``), and the renderer places the wall from it: at every
+    dump frame the wall's grains are where LAMMPS has them, to round-off (1e-12 d;
+    measured 8e-15), where the series' window means alone were 1.7e-6 to 2.3e-4 d off.
+    LAMMPS' own positions: the production rerun from the shear's restart with a dump of
+    the wall's grains (%.17g) added, the flow dump byte for byte the run's.  The movie
+    drawn from the record says so in its sidecar; without the record (an older run) it
+    is still drawn, from the series."""
+    import shutil
+
+    from granshear.dem.gravity import wall_frames_name
+    from granshear.dem.gravity_run import read_gravity_series, read_wall_frames
+    from granshear.dem.walls import read_wall_grains
+
+    engine, cfg, run = spring_run
+    work = run / "lammps"
+    segs = json.loads((work / "state.json").read_text())["segments"]
+    prod = segs[-1]
+    k, every = prod["index"], prod["dump_every"]
+    rec = read_wall_frames(work / wall_frames_name(k))
+    steps = _dump_steps(work / f"dump_{k}.txt")
+    assert rec["step"].astype(int).tolist() == steps and len(steps) == cfg.frames + 1
+    # LAMMPS' positions of the wall's grains at those steps
+    chk = tmp_path / "check"
+    shutil.copytree(work, chk)
+    (chk / f"dump_{k}.txt").unlink()
+    script = (chk / f"in.seg_{k}").read_text().replace(
+        f"run {prod['steps']}", f"dump wcheck moving custom {every} wcheck.txt id x y z\n"
+        f"dump_modify wcheck sort id format float %.17g\nrun {prod['steps']}")
+    (chk / f"in.seg_{k}").write_text(script)
+    engine.run(f"in.seg_{k}", cwd=chk, log_file="log.check", total_steps=prod["steps"])
+    assert (chk / f"dump_{k}.txt").read_bytes() == (work / f"dump_{k}.txt").read_bytes()
+    lammps = _dump_positions(chk / "wcheck.txt")
+    assert sorted(lammps) == steps
+    parts = [read_gravity_series(work / f"walls_{s['index']}.dat") for s in segs]
+    series = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+    errs = {}
+    for label, frames in (("record", rec), ("series", None)):
+        w = read_wall_grains(work, segs, geometry="planar", kind="gravity", lx=cfg.lx,
+                             series=series, frames=frames)
+        e = []
+        for step in steps:
+            at = w.at(step)
+            m = at["type"] == 2
+            got = np.column_stack([at["x"], at["y"], at["z"]])[m]
+            want = np.array([lammps[step][int(i)] for i in at["id"][m]])
+            d = got - want
+            d[:, 0] = np.mod(d[:, 0] + 0.5 * cfg.lx, cfg.lx) - 0.5 * cfg.lx
+            e.append(np.abs(d).max())
+        errs[label] = np.array(e)
+    assert errs["record"].max() < 1e-12
+    assert errs["series"].max() > 1e-5            # the case is exercised (measured 2.3e-4)
+    cam = Camera(**CAM, walls="draw")
+    render_run(run, tmp_path / "new.tif", camera=cam)
+    side = json.loads((tmp_path / "new.tif.meta.json").read_text())["diagnostics"]["walls"]
+    assert side["rigid_instantaneous_steps"] == {"2": len(steps)}
+    # an older run (no record): drawn from the series, as before
+    old = tmp_path / "old"
+    shutil.copytree(run, old)
+    (old / "lammps" / wall_frames_name(k)).unlink()
+    render_run(old, tmp_path / "old.tif", camera=cam)
+    side = json.loads((tmp_path / "old.tif.meta.json").read_text())["diagnostics"]["walls"]
+    assert side["rigid_instantaneous_steps"] == {}
+    assert side["rigid_from_series"] == {"2": "x"}
+
+
+def _dump_steps(path):
+    lines = path.read_text().splitlines()
+    return [int(lines[i + 1]) for i, ln in enumerate(lines) if ln == "ITEM: TIMESTEP"]
 
 
 def test_gravity_walls_stand_above_the_free_surface_and_move_with_the_drive(tmp_path):

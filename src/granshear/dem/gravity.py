@@ -52,7 +52,7 @@ from .script import contact_lines, data_file
 
 __all__ = ["GravityCellConfig", "build_gravity_packing", "gravity_cell_script",
            "GRAVITY_SERIES_COLUMNS", "GRAVITY_DUMP_COLUMNS", "STRESS_DUMP_COLUMNS",
-           "FULL_EXPERIMENT", "dump_columns"]
+           "FULL_EXPERIMENT", "WALL_FRAMES_COLUMNS", "dump_columns", "wall_frames_name"]
 
 GEOMETRIES = ("planar", "annular")
 DRIVES = ("speed", "spring")
@@ -67,6 +67,14 @@ GRAVITY_DUMP_COLUMNS = ("id", "type", "radius", "x", "y", "z", "vx", "vy", "vz")
 #: per-atom contact (pair) stress times volume, LAMMPS ``compute stress/atom NULL pair``
 #: (xx, yy, zz, xy, xz, yz; ``m g d``, sign: tension positive); dumped with ``dump_stress``
 STRESS_DUMP_COLUMNS = tuple(f"c_sa[{i}]" for i in range(1, 7))
+#: the planar moving wall at each production dump step (``wall_frames_<k>.txt``): its
+#: centre of mass along the flow (d) and speed ((g d)^1/2), instantaneous, to 17 digits
+WALL_FRAMES_COLUMNS = ("step", "x_wall", "v_wall")
+
+
+def wall_frames_name(index: int) -> str:
+    """The file of segment ``index``'s instantaneous wall record (planar production)."""
+    return f"wall_frames_{index}.txt"
 
 #: the experiment's cell (Bocquet et al.: inner radius 51 mm, gap 12 mm, beads of
 #: 0.55-0.95 mm, granshear's GLASS_BEADS filled height 30 mm), in grain diameters
@@ -466,7 +474,10 @@ def gravity_cell_script(config: GravityCellConfig, *, index: int, kind: str, ste
     per-atom dumps.  Writes ``walls_<index>.dat`` (``GRAVITY_SERIES_COLUMNS``: the
     moving wall's shear and normal contact forces, its velocity and position along
     the flow, the spring force, the kinetic energy per grain and the surface
-    height) and ``seg_<index>.restart``.
+    height) and ``seg_<index>.restart``; a planar production also writes
+    ``wall_frames_<index>.txt`` (``WALL_FRAMES_COLUMNS``: the moving wall's instantaneous
+    ``xcm`` and ``vcm`` along the flow at every dump step, which the renderer takes for
+    the wall's position there, :mod:`granshear.dem.walls`).
     """
     if kind not in KINDS:
         raise InvalidParameterError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -567,6 +578,13 @@ def gravity_cell_script(config: GravityCellConfig, *, index: int, kind: str, ste
         out += [f"dump frames flow custom {dump_every} dump_{index}.txt "
                 + " ".join(dump_columns(config)),
                 "dump_modify frames sort id format float %.7g"]
+        if not annular:
+            # the moving wall's own position and speed at the dump's steps, to the last
+            # bit (the series holds window means, which a driven spring wall outruns)
+            out.append(f"fix wall_frames all print {dump_every} "
+                       '"$(step) $(xcm(moving,x):%.17g) $(vcm(moving,x):%.17g)" '
+                       f"file {wall_frames_name(index)} screen no "
+                       f'title "# {" ".join(WALL_FRAMES_COLUMNS)}"')
     out.append(f"run {steps}")
     out.append(f"write_restart seg_{index}.restart")
     return "\n".join(out) + "\n"

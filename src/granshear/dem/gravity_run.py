@@ -34,6 +34,7 @@ from ..io import atomic_output, check_output, write_json, write_sidecar
 from .engine import Engine, find_engine, processor_grid
 from .gravity import (
     GRAVITY_SERIES_COLUMNS,
+    WALL_FRAMES_COLUMNS,
     GravityCellConfig,
     build_gravity_packing,
     dump_columns,
@@ -44,7 +45,7 @@ from .parse import read_dump
 from .profiles import block_mean
 
 __all__ = ["run_gravity_cell", "reduce_gravity_run", "gravity_processor_grid", "layer_profiles",
-           "read_gravity_series",
+           "read_gravity_series", "read_wall_frames",
            "max_overlap", "gap_coordinates", "free_surface", "OVERLAP_BOUND"]
 
 log = logging.getLogger(__name__)
@@ -71,6 +72,22 @@ def read_gravity_series(path) -> dict[str, np.ndarray]:
                              f"{len(GRAVITY_SERIES_COLUMNS)} "
                              f"({', '.join(GRAVITY_SERIES_COLUMNS)})")
     return {c: a[:, i] for i, c in enumerate(GRAVITY_SERIES_COLUMNS)}
+
+
+def read_wall_frames(path) -> dict[str, np.ndarray]:
+    """The planar moving wall's instantaneous record ``wall_frames_<k>.txt`` of a production
+    segment (``WALL_FRAMES_COLUMNS``: step, ``xcm`` (d) and ``vcm`` ((g d)^1/2) along the
+    flow at every dump step)."""
+    p = Path(path)
+    try:
+        a = np.loadtxt(p, comments="#", ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise InputDataError(f"cannot read the wall's record {str(p)!r}: {exc}") from None
+    if a.size and a.shape[1] != len(WALL_FRAMES_COLUMNS):
+        raise InputDataError(f"{str(p)!r} has {a.shape[1]} columns, expected "
+                             f"{len(WALL_FRAMES_COLUMNS)} ({', '.join(WALL_FRAMES_COLUMNS)})")
+    a = a.reshape(-1, len(WALL_FRAMES_COLUMNS))
+    return {c: a[:, i] for i, c in enumerate(WALL_FRAMES_COLUMNS)}
 
 
 def _friction_test(prev: dict, last: dict, rtol: float = 0.03, n_blocks: int = 8):

@@ -363,8 +363,17 @@ def _wall_grains(run: _Run, g: _Geometry):
                                  for seg in run.segments) if f.is_file()]
     series = ({c: np.concatenate([p[c] for p in parts]) for c in parts[0]} if parts
               else None)
+    frames = None
+    if run.kind == "gravity":
+        from .gravity import wall_frames_name
+        from .gravity_run import read_wall_frames
+
+        # the wall's instantaneous position at the dump steps (runs from session 23 on;
+        # older ones are placed from the series alone)
+        rec = run.dump.parent / wall_frames_name(run.production["index"])
+        frames = read_wall_frames(rec) if rec.is_file() else None
     return read_wall_grains(run.dump.parent, run.segments, geometry=g.geometry,
-                            kind=run.kind, lx=g.lx, series=series)
+                            kind=run.kind, lx=g.lx, series=series, frames=frames)
 
 
 def iter_production(run_dir) -> Iterator[tuple[int, np.ndarray, dict[str, np.ndarray]]]:

@@ -18,7 +18,10 @@ predecessors ended on, as the restart files carry the step on):
   moving wall's ``xcm`` for a gravity cell), each sample the mean over the
   ``Nrepeat`` steps ending at it (``fix ave/time 1 N N``) and so placed at the
   window's centre, linearly interpolated (and extrapolated over the half window
-  at either end);
+  at either end); at the steps of a gravity run's instantaneous record
+  (``wall_frames_<k>.txt``, its production's dump steps: the wall's ``xcm`` and
+  ``vcm`` printed to 17 digits) from that record instead, exact: a spring-driven wall
+  outruns its window means by up to 2.3e-4 d (docs/validation.md Sec. 10 (g));
 * a displacement LAMMPS was given through a variable (``${...}``, the top wall's
   approach) is allowed only across the flow of a planar two-wall cell, where the
   series gives the wall's position anyway.
@@ -94,6 +97,10 @@ class WallGrains:
         Planar period along the flow (positions are wrapped into it), d.
     source : dict
         What was read (files, fixes), for the sidecar.
+    instant : dict
+        Atom type -> ``(steps, position, speed)``: a rigid wall's instantaneous
+        position along its axis (d) and speed at the recorded steps (ascending), used
+        there instead of the series.
     """
 
     ids: np.ndarray
@@ -105,6 +112,15 @@ class WallGrains:
     rigid: dict
     lx: float
     source: dict = field(default_factory=dict)
+    instant: dict = field(default_factory=dict)
+
+    def _recorded(self, wall_type: int, step: float):
+        """Index of ``step`` in the wall's instantaneous record, or None."""
+        rec = self.instant.get(wall_type)
+        if rec is None:
+            return None
+        i = int(np.searchsorted(rec[0], step))
+        return i if i < rec[0].size and rec[0][i] == step else None
 
     def angle(self, wall_type: int, step: float) -> float:
         """Rotation about ``+z`` of a wall at ``step`` since the data file (rad)."""
@@ -122,7 +138,9 @@ class WallGrains:
             axis, steps, values, first = self.rigid[wall_type]
             if step > first:
                 m = self.xyz0[self.types == wall_type, axis].mean()
-                s[axis] = _interp(step, steps, values) - m
+                i = self._recorded(wall_type, step)
+                x = _interp(step, steps, values) if i is None else self.instant[wall_type][1][i]
+                s[axis] = x - m
         return s
 
     def velocity(self, wall_type: int, step: float, xyz: np.ndarray) -> np.ndarray:
@@ -141,8 +159,13 @@ class WallGrains:
         if wall_type in self.rigid and step > self.rigid[wall_type][3]:
             axis, steps, values, _ = self.rigid[wall_type]
             dt = self.source["timestep"]
-            v[:, axis] = float(np.interp(step, steps[1:], np.diff(values) / np.diff(steps) / dt)
-                               ) if len(steps) > 1 else 0.0
+            i = self._recorded(wall_type, step)
+            if i is not None:
+                v[:, axis] = self.instant[wall_type][2][i]
+            else:
+                v[:, axis] = float(np.interp(step, steps[1:],
+                                             np.diff(values) / np.diff(steps) / dt)
+                                   ) if len(steps) > 1 else 0.0
         return v
 
     def at(self, step: int) -> dict[str, np.ndarray]:
@@ -299,7 +322,8 @@ def _close(active, fid, now, pieces):
 
 
 def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: str,
-                     lx: float, series: dict | None) -> WallGrains:
+                     lx: float, series: dict | None,
+                     frames: dict | None = None) -> WallGrains:
     """The side walls' grains of the run in ``work`` (its ``lammps`` folder).
 
     Parameters
@@ -314,6 +338,10 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
         Planar period along the flow (d).
     series : dict or None
         The production segment's wall series (columns by name), for rigid walls.
+    frames : dict or None
+        A gravity run's instantaneous record of its moving wall (``step``, ``x_wall``,
+        ``v_wall``; :func:`granshear.dem.gravity_run.read_wall_frames`): the rigid
+        wall's position and speed at those steps (runs without one: the series).
 
     Raises
     ------
@@ -390,14 +418,23 @@ def read_wall_grains(work: Path, segments: list[dict], *, geometry: str, kind: s
                 _scripted_shift(moves.get(t, []), first)[0])
             rigid_out[t] = (0, np.r_[float(first), steps[keep]], np.r_[x0, values[keep]],
                             float(first))
+    instant: dict[int, tuple] = {}
+    if frames is not None and 2 in rigid_out and rigid_out[2][0] == 0 and len(frames["step"]):
+        order = np.argsort(frames["step"], kind="stable")
+        st = np.asarray(frames["step"], float)[order]
+        keep = st > rigid_out[2][3]
+        instant[2] = (st[keep], np.asarray(frames["x_wall"], float)[order][keep],
+                      np.asarray(frames["v_wall"], float)[order][keep])
     src = {"data_file": "cell.data",
            "inputs": [f"in.seg_{s['index']}" for s in segments], "timestep": dt,
            "moves": {str(t): [{"fix": p.fix, "kind": p.kind,
                                "params": [None if math.isnan(v) else v for v in p.params],
                                "steps": [p.start, p.end]} for p in ps]
                      for t, ps in moves.items()},
-           "rigid_from_series": {str(t): ["x", "y", "z"][v[0]] for t, v in rigid_out.items()}}
-    return WallGrains(ids, types, radius, xyz0, geometry, moves, rigid_out, float(lx), src)
+           "rigid_from_series": {str(t): ["x", "y", "z"][v[0]] for t, v in rigid_out.items()},
+           "rigid_instantaneous_steps": {str(t): int(v[0].size) for t, v in instant.items()}}
+    return WallGrains(ids, types, radius, xyz0, geometry, moves, rigid_out, float(lx), src,
+                      instant)
 
 
 def _window_centres(series: dict | None, col: str):
