@@ -124,6 +124,101 @@ def test_stills_that_are_not_one_packing_are_refused(stills, capsys, which):
     assert not out.exists()
 
 
+# --- --refine auto: the stills located as the movie was (session 23) -------------------
+
+def _tracks_with_sidecar(path, **parameters):
+    """A track table and the sidecar 'granshear track' writes beside it."""
+    from granshear.io import write_sidecar
+
+    path.write_text("frame,particle,x,y\n0,0,1.0,2.0\n")
+    write_sidecar(path, command="track", parameters=parameters, force=True)
+    return str(path)
+
+
+@pytest.mark.parametrize("used", ["occlusion", "fit"])
+def test_refine_auto_takes_the_refinement_the_movies_tracks_record(stills, capsys, used):
+    """``--refine auto --tracks T`` locates the stills with T's ``refine_used`` (what
+    ``granshear track``'s default auto chose): the same offset, to the bit, as naming that
+    refinement, and not the other refinement's (the two differ on these stills)."""
+    tmp = stills["tmp"]
+    t = _tracks_with_sidecar(tmp / f"t_{used}.csv", refine="auto", refine_used=used,
+                             diameter=D)
+    res = {}
+    for r in ("fit", "occlusion"):
+        out = tmp / f"named_{r}.json"
+        if not out.exists():
+            assert _calibrate(stills["a"], stills["b"], out, "--refine", r) == 0
+        res[r] = json.loads(out.read_text())
+    assert res["fit"]["offset_px"] != res["occlusion"]["offset_px"]
+    out = tmp / f"auto_{used}.json"
+    assert _calibrate(stills["a"], stills["b"], out, "--refine", "auto", "--tracks", t) == 0
+    assert f"refine auto -> {used} (from {t})" in capsys.readouterr().err
+    c = json.loads(out.read_text())
+    assert c["offset_px"] == res[used]["offset_px"]
+    assert c["offset_err_px"] == res[used]["offset_err_px"]
+    p = c["parameters"]
+    assert (p["refine"], p["refine_used"], p["refine_from"]) == ("auto", used, t)
+    assert p["locate"] == res[used]["parameters"]["locate"]
+
+
+def test_refine_auto_on_the_movie_uses_the_choice_track_would_make(stills, monkeypatch):
+    """``--refine auto --movie M``: the choice of ``choose_refine_for_movie`` (the one
+    ``granshear track --refine auto`` makes) on M with the stills' --diameter, recorded
+    with its statistic; the stills are located with it."""
+    from granshear.measure import tracking
+    from granshear.measure.choice import RefineChoice
+
+    calls = []
+
+    def forced(movie, diameter, **kw):
+        calls.append((movie, diameter))
+        rc = RefineChoice("occlusion", 0.01, 0.02, 0.1, 0.5, [], 12, "forced")
+        return tracking.AutoRefine(rc, {}, (0, 12), {})
+
+    monkeypatch.setattr(tracking, "choose_refine_for_movie", forced)
+    tmp = stills["tmp"]
+    out = tmp / "auto_movie.json"
+    assert _calibrate(stills["a"], stills["b"], out, "--refine", "auto", "--movie",
+                      stills["flow"]) == 0
+    assert calls == [(stills["flow"], D)]
+    c = json.loads(out.read_text())
+    p = c["parameters"]
+    assert (p["refine"], p["refine_used"], p["refine_from"]) == ("auto", "occlusion",
+                                                                 stills["flow"])
+    assert p["refine_choice"]["choice"] == "occlusion" and p["refine_choice"]["block"] == [0, 12]
+    named = tmp / "named_occlusion.json"
+    if not named.exists():
+        assert _calibrate(stills["a"], stills["b"], named, "--refine", "occlusion") == 0
+    assert c["offset_px"] == json.loads(named.read_text())["offset_px"]
+
+
+@pytest.mark.parametrize("case, what", [
+    ("alone", "give its track table"),
+    ("both", "not both"),
+    ("fit with tracks", "is read only by refine='auto'"),
+    ("no sidecar", "sidecar of"),
+    ("no refine_used", "records no refinement"),
+    ("other diameter", "tracked with 12 px"),
+])
+def test_refine_auto_bad_input_is_one_line(stills, capsys, case, what):
+    tmp = stills["tmp"]
+    good = _tracks_with_sidecar(tmp / "t_good.csv", refine_used="fit", diameter=D)
+    (tmp / "t_bare.csv").write_text("frame,particle,x,y\n")
+    extra = {"alone": ["--refine", "auto"],
+             "both": ["--refine", "auto", "--tracks", good, "--movie", stills["flow"]],
+             "fit with tracks": ["--refine", "fit", "--tracks", good],
+             "no sidecar": ["--refine", "auto", "--tracks", str(tmp / "t_bare.csv")],
+             "no refine_used": ["--refine", "auto", "--tracks", _tracks_with_sidecar(
+                 tmp / "t_old.csv", diameter=D)],
+             "other diameter": ["--refine", "auto", "--tracks", _tracks_with_sidecar(
+                 tmp / "t_12.csv", refine_used="fit", diameter=12.0)]}[case]
+    out = tmp / "bad_auto.json"
+    assert _calibrate(stills["a"], stills["b"], out, *extra) == 2
+    err = capsys.readouterr().err
+    assert what in err and "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
 # --- profiles --calibration: a calibration that cannot belong to the movie -------------
 
 @pytest.fixture(scope="module")

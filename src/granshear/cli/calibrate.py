@@ -36,7 +36,9 @@ def register(sub):
         "s.  Writes -s as offset_px (px, with its bootstrap error over grains and the "
         "offset in a 3 x 3 grid of tiles) for 'granshear profiles --calibration'.  Frame "
         "i of TURNED must show the same packing as frame i of STILL (a still packing: "
-        "any frames).  Locate the stills as the movie is (same --diameter, --refine).  "
+        "any frames).  Locate the stills as the movie is (same --diameter, --refine; a "
+        "movie tracked with the default --refine auto: --refine auto with its --tracks or "
+        "--movie).  "
         "Refused: one image twice, and stills that are not one packing under two lights "
         "(fewer than half the grains matched, or their offsets scatter like unrelated "
         "grains').",
@@ -50,9 +52,20 @@ def register(sub):
                    help="grain image diameter in px, as given to 'granshear track'")
     c.add_argument("--grain-diameter", type=float, metavar="D",
                    help="grain diameter in px for matching (default --diameter)")
-    c.add_argument("--refine", choices=("fit", "occlusion", "subtract", "none"), default="fit",
-                   help="the locator's refinement, as given to 'granshear track' "
-                   "(default fit)")
+    c.add_argument("--refine", choices=("fit", "occlusion", "auto", "subtract", "none"),
+                   default="fit",
+                   help="the locator's refinement, as the movie was located (default fit); "
+                   "'auto' (granshear track's default): the refinement the movie's --tracks "
+                   "sidecar records (refine_used), or the one 'granshear track --refine "
+                   "auto' chooses on --movie")
+    c.add_argument("--tracks", metavar="TRACKS",
+                   help="with --refine auto: the movie's track table from 'granshear track' "
+                   "(its sidecar's refine_used and --diameter are the movie's)")
+    c.add_argument("--movie", metavar="MOVIE",
+                   help="with --refine auto: the movie itself; a block of about 40 frames is "
+                   "tracked with fit and occlusion and one chosen as 'granshear track "
+                   "--refine auto' does (geometry estimated from the flow: --tracks gives "
+                   "exactly the track run's choice)")
     c.add_argument("--n-boot", type=int, default=200,
                    help="bootstrap replicates over grains (default 200)")
     c.add_argument("--seed", type=seed_int, default=0, help="bootstrap seed (default 0)")
@@ -65,14 +78,18 @@ def _light_offset(args) -> int:
 
     from ..errors import InvalidParameterError
     from ..io import check_output
-    from ..measure.calibrate import measure_light_offset, write_light_offset
+    from ..measure.calibrate import (check_refine_source, measure_light_offset,
+                                     write_light_offset)
     from ..units import require_positive
 
     out = Path(args.output)
     if out.suffix.lower() != ".json":
         msg = f"output {str(out)!r} must be a .json file"
         raise InvalidParameterError(msg)
-    check_output(out, force=args.force, name="calibration", inputs=(args.still, args.turned))
+    check_refine_source(args.refine, movie=args.movie, tracks=args.tracks)
+    check_output(out, force=args.force, name="calibration",
+                 inputs=tuple(p for p in (args.still, args.turned, args.movie, args.tracks)
+                              if p is not None))
     D = require_positive(args.diameter, "--diameter", "grain image diameter in px")
     # checked before the stills are located (tens of seconds), by the flags' names
     if args.grain_diameter is not None:
@@ -84,12 +101,16 @@ def _light_offset(args) -> int:
                f"standard error), got {args.n_boot}")
         raise InvalidParameterError(msg)
     res = measure_light_offset(args.still, args.turned, D, grain_diameter=args.grain_diameter,
-                               refine=args.refine, n_boot=args.n_boot, rng=args.seed)
+                               refine=args.refine, n_boot=args.n_boot, rng=args.seed,
+                               movie=args.movie, tracks=args.tracks)
     res.parameters["command_line"] = getattr(args, "command_line", None)
     write_light_offset(res, out, force=args.force)
     (dx, dy), (ex, ey) = res.offset_px, res.offset_err_px
+    p = res.parameters
+    how = ("" if p["refine"] != "auto" else
+           f", refine auto -> {p['refine_used']} (from {p['refine_from']})")
     print(f"light offset ({dx:+.3f} +- {ex:.3f}, {dy:+.3f} +- {ey:.3f}) px = "
           f"({res.offset_d[0]:+.4f}, {res.offset_d[1]:+.4f}) d from {res.n_pairs} matched "
-          f"grains in {res.n_frames} frame pair(s) ({res.matched_fraction:.0%} matched); "
-          f"wrote {out}", file=sys.stderr)
+          f"grains in {res.n_frames} frame pair(s) ({res.matched_fraction:.0%} "
+          f"matched){how}; wrote {out}", file=sys.stderr)
     return 0

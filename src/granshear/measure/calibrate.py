@@ -38,6 +38,8 @@ light_offset_from_features
     The offset from the features located in the two stills.
 measure_light_offset
     Locate the two stills (as ``granshear track`` does) and calibrate.
+refine_of_tracks
+    The refinement a movie was tracked with, from its tracks' sidecar.
 write_light_offset, read_light_offset
     The calibration's JSON file (written by ``granshear calibrate light-offset``,
     read by ``granshear profiles --calibration``).
@@ -60,9 +62,11 @@ from ..io import read_json
 __all__ = [
     "KIND",
     "LightOffset",
+    "check_refine_source",
     "light_offset_from_features",
     "measure_light_offset",
     "read_light_offset",
+    "refine_of_tracks",
     "write_light_offset",
 ]
 
@@ -289,11 +293,39 @@ def light_offset_from_features(fa: pd.DataFrame, fb: pd.DataFrame, *,
         parameters={"match_radius_d": float(match_radius), "n_boot": int(n_boot)})
 
 
+#: the refinements a still can be located with (``"auto"`` resolves to one of them)
+LOCATE_REFINES = ("fit", "occlusion", "subtract", "none")
+
+
+def refine_of_tracks(tracks) -> tuple[str, float | None]:
+    """The refinement a movie was located with and its ``--diameter``, from the sidecar of
+    its track table (``granshear track``'s ``parameters.refine_used``, ``.diameter``).
+
+    Raises
+    ------
+    InputDataError
+        No sidecar, or one that records no refinement (not written by ``granshear track``).
+    """
+    from ..io import read_sidecar
+
+    side = read_sidecar(tracks, required=True, what="the tracks' sidecar")
+    par = side.get("parameters")
+    used = par.get("refine_used") if isinstance(par, dict) else None
+    if used not in LOCATE_REFINES:
+        msg = (f"the sidecar of {str(tracks)!r} records no refinement (parameters.refine_used "
+               f"is {used!r}, expected one of {LOCATE_REFINES}); give the tracks "
+               "'granshear track' wrote, or --refine fit / occlusion as the movie was located")
+        raise InputDataError(msg)
+    D = par.get("diameter")
+    D = float(D) if isinstance(D, (int, float)) and not isinstance(D, bool) else None
+    return used, D
+
+
 def measure_light_offset(still, still_turned, diameter: float, *,
                          grain_diameter: float | None = None, refine: str = "fit",
                          minmass=None, separation=None, noise_size=None,
                          smoothing_size=None, n_boot: int = 200, rng=0,
-                         progress: bool = False) -> LightOffset:
+                         progress: bool = False, movie=None, tracks=None) -> LightOffset:
     """Locate two stills as ``granshear track`` does and calibrate the light's offset.
 
     Parameters
@@ -308,19 +340,46 @@ def measure_light_offset(still, still_turned, diameter: float, *,
         Grain diameter for the match radius, px (default ``diameter``).
     refine, minmass, separation, noise_size, smoothing_size
         As for :func:`granshear.measure.tracking.track_movie`; use the movie's.
+        ``refine="auto"`` (``track_movie``'s default) locates the stills with the
+        refinement the movie was, or would be, tracked with: the one its track table's
+        sidecar records (``tracks``, :func:`refine_of_tracks`; its ``diameter`` must be
+        ``diameter``), else the one :func:`~granshear.measure.tracking.choose_refine_for_movie`
+        chooses on ``movie`` (a still packing has no steps to choose from).
     n_boot, rng
         Bootstrap over grains.
     progress : bool
+    movie, tracks : path, optional
+        ``refine="auto"``: exactly one of them (the movie this calibration is for, or
+        its track table).
 
     Returns
     -------
     LightOffset
-        With the locate parameters of both stills in ``parameters``.
+        With the locate parameters of both stills in ``parameters``, and the
+        refinement asked for (``refine``) and used (``refine_used``; with ``auto``,
+        ``refine_from`` and, from a movie, ``refine_choice``).
     """
+    refine_info = check_refine_source(refine, movie=movie, tracks=tracks)
     from .locate import default_locate_parameters, locate_frames, sample_frames
     from .quality import check_diameter
     from .reading import Movie, open_movie
 
+    if tracks is not None:
+        used, D_tracks = refine_of_tracks(tracks)
+        if D_tracks is not None and not math.isclose(D_tracks, float(diameter), rel_tol=1e-9):
+            msg = (f"diameter (--diameter) is {float(diameter):g} px but {str(tracks)!r} was "
+                   f"tracked with {D_tracks:g} px; locate the stills as the movie was")
+            raise InvalidParameterError(msg)
+        refine_info.update(refine_used=used, refine_from=str(tracks))
+    elif movie is not None:
+        from .tracking import choose_refine_for_movie
+
+        auto = choose_refine_for_movie(movie, diameter, grain_diameter=grain_diameter,
+                                       minmass=minmass, separation=separation,
+                                       noise_size=noise_size, smoothing_size=smoothing_size)
+        refine_info.update(refine_used=auto.choice, refine_from=str(movie),
+                           refine_choice=auto.as_dict())
+    refine = refine_info["refine_used"]
     movies, owned = [], []
     feats, params, shapes = [], [], []
     try:
@@ -358,9 +417,31 @@ def measure_light_offset(still, still_turned, diameter: float, *,
     res.parameters.update({
         "stills": [str(getattr(s, "path", None) or s) if not isinstance(s, np.ndarray)
                    else "<array>" for s in (still, still_turned)],
-        "diameter_px": float(diameter), "refine": refine, "frame_shape": shapes[0],
+        "diameter_px": float(diameter), **refine_info, "frame_shape": shapes[0],
         "locate": params})
     return res
+
+
+def check_refine_source(refine: str, *, movie=None, tracks=None) -> dict:
+    """Check ``refine`` and where ``"auto"`` takes the movie's refinement from (before any
+    locating); returns ``{"refine": ..., "refine_used": ...}`` (``refine_used`` None for
+    ``"auto"``, to be read from ``tracks`` or chosen on ``movie``)."""
+    if refine not in (*LOCATE_REFINES, "auto"):
+        msg = f"refine (--refine) must be one of {(*LOCATE_REFINES, 'auto')}, got {refine!r}"
+        raise InvalidParameterError(msg)
+    given = [n for n, v in (("tracks (--tracks)", tracks), ("movie (--movie)", movie))
+             if v is not None]
+    if refine == "auto" and len(given) != 1:
+        msg = ("refine='auto' (--refine auto) takes the refinement of the movie the stills "
+               "calibrate: give its track table (tracks, --tracks) or the movie itself "
+               "(movie, --movie), one of them" + (", not both" if given else "")
+               + "; or name the refinement (--refine fit / occlusion)")
+        raise InvalidParameterError(msg)
+    if refine != "auto" and given:
+        msg = (f"{given[0]} is read only by refine='auto' (--refine auto); drop it, or "
+               f"ask for auto instead of {refine!r}")
+        raise InvalidParameterError(msg)
+    return {"refine": refine, "refine_used": None if refine == "auto" else refine}
 
 
 def write_light_offset(result: LightOffset, path, *, force: bool = False) -> Path:
