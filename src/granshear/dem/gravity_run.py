@@ -58,36 +58,32 @@ WALLS = "gravity_walls.csv"
 SETTLED_KE = 1e-4
 
 
-def read_gravity_series(path) -> dict[str, np.ndarray]:
-    """The wall time series ``walls_<k>.dat`` of a gravity-cell segment."""
+def _read_columns(path, columns, what: str) -> dict[str, np.ndarray]:
+    """A whitespace table LAMMPS wrote (``#`` comments), as ``columns`` (empty arrays for
+    an empty file)."""
     p = Path(path)
     try:
         a = np.loadtxt(p, comments="#", ndmin=2)
     except (OSError, ValueError) as exc:
-        raise InputDataError(f"cannot read the wall time series {str(p)!r}: {exc}") from None
+        raise InputDataError(f"cannot read {what} {str(p)!r}: {exc}") from None
     if a.size == 0:
-        return {c: np.empty(0) for c in GRAVITY_SERIES_COLUMNS}
-    if a.shape[1] != len(GRAVITY_SERIES_COLUMNS):
+        return {c: np.empty(0) for c in columns}
+    if a.shape[1] != len(columns):
         raise InputDataError(f"{str(p)!r} has {a.shape[1]} columns, expected "
-                             f"{len(GRAVITY_SERIES_COLUMNS)} "
-                             f"({', '.join(GRAVITY_SERIES_COLUMNS)})")
-    return {c: a[:, i] for i, c in enumerate(GRAVITY_SERIES_COLUMNS)}
+                             f"{len(columns)} ({', '.join(columns)})")
+    return {c: a[:, i] for i, c in enumerate(columns)}
+
+
+def read_gravity_series(path) -> dict[str, np.ndarray]:
+    """The wall time series ``walls_<k>.dat`` of a gravity-cell segment."""
+    return _read_columns(path, GRAVITY_SERIES_COLUMNS, "the wall time series")
 
 
 def read_wall_frames(path) -> dict[str, np.ndarray]:
     """The planar moving wall's instantaneous record ``wall_frames_<k>.txt`` of a production
     segment (``WALL_FRAMES_COLUMNS``: step, ``xcm`` (d) and ``vcm`` ((g d)^1/2) along the
     flow at every dump step)."""
-    p = Path(path)
-    try:
-        a = np.loadtxt(p, comments="#", ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise InputDataError(f"cannot read the wall's record {str(p)!r}: {exc}") from None
-    if a.size and a.shape[1] != len(WALL_FRAMES_COLUMNS):
-        raise InputDataError(f"{str(p)!r} has {a.shape[1]} columns, expected "
-                             f"{len(WALL_FRAMES_COLUMNS)} ({', '.join(WALL_FRAMES_COLUMNS)})")
-    a = a.reshape(-1, len(WALL_FRAMES_COLUMNS))
-    return {c: a[:, i] for i, c in enumerate(WALL_FRAMES_COLUMNS)}
+    return _read_columns(path, WALL_FRAMES_COLUMNS, "the wall's record")
 
 
 def _friction_test(prev: dict, last: dict, rtol: float = 0.03, n_blocks: int = 8):
