@@ -20,13 +20,19 @@ __all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive", "requi
 
 def require_positive(value: float, name: str, hint: str = "") -> float:
     """Return ``float(value)`` or raise naming ``name`` if it is not finite and > 0."""
+    return _finite_sign(value, name, hint, zero_ok=False)
+
+
+def _finite_sign(value, name: str, hint: str, *, zero_ok: bool) -> float:
+    """``float(value)`` if finite and > 0 (``zero_ok``: >= 0), else the error naming ``name``."""
     try:
         v = float(value)
     except (TypeError, ValueError):
         msg = f"{name} must be a number, got {value!r}"
         raise InvalidParameterError(msg) from None
-    if not math.isfinite(v) or v <= 0:
-        msg = f"{name} must be finite and > 0, got {value!r}{'; ' + hint if hint else ''}"
+    if not (math.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+        msg = (f"{name} must be finite and {'>=' if zero_ok else '>'} 0, got "
+               f"{value!r}{'; ' + hint if hint else ''}")
         raise InvalidParameterError(msg)
     return v
 
@@ -57,17 +63,7 @@ def require_in_range(value: float, name: str, unit: str, hint: str = "") -> floa
     admits 0.
     """
     lower, upper = LABORATORY_RANGES[unit]
-    if lower == 0.0:
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            msg = f"{name} must be a number, got {value!r}"
-            raise InvalidParameterError(msg) from None
-        if not (math.isfinite(v) and v >= 0):
-            msg = f"{name} must be finite and >= 0, got {value!r}{'; ' + hint if hint else ''}"
-            raise InvalidParameterError(msg)
-    else:
-        v = require_positive(value, name, hint)
+    v = _finite_sign(value, name, hint, zero_ok=lower == 0.0)
     tail = f"; check its unit{'; ' + hint if hint else ''}"
     if v > upper:
         msg = f"{name} = {v:g} {unit} is beyond {upper:g} {unit}, no laboratory cell's{tail}"
