@@ -78,8 +78,7 @@ def _light_offset(args) -> int:
 
     from ..errors import InvalidParameterError
     from ..io import check_output
-    from ..measure.calibrate import (check_refine_source, measure_light_offset,
-                                     write_light_offset)
+    from ..measure.calibrate import check_refine_source, measure_light_offset, write_light_offset
     from ..units import require_positive
 
     out = Path(args.output)

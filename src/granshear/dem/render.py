@@ -33,7 +33,9 @@ Image formation, per frame (one dump frame every ``stride``):
   too, drawn, lit and z-buffered as the flowing grains are, at the positions the
   run's own wall motion gives them at each dumped step (:mod:`granshear.dem.walls`:
   the data file's wall grains moved as the run's LAMMPS inputs and wall series
-  moved them; the annular inner cylinder's at ``U``, the outer wall's at rest); at
+  moved them, a gravity run's spring-driven wall from its instantaneous record at
+  the dump steps where the run has one; the annular inner cylinder's at ``U``, the
+  outer wall's at rest); at
   a free surface they do not count as the surface.  They are never rows of the
   truth.  The default ``"none"`` draws the flowing grains only (every committed
   table of docs/validation.md Sec. 10 was made so);

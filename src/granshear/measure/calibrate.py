@@ -400,17 +400,17 @@ def measure_light_offset(still, still_turned, diameter: float, *,
             msg = ("the two stills' first frames are the same image (the same file twice?); "
                    "TURNED must be filmed with the lamp turned by 180 degrees")
             raise InputDataError(msg)
-        for movie in movies:
-            lp = default_locate_parameters(sample_frames(movie), diameter,
+        for m in movies:
+            lp = default_locate_parameters(sample_frames(m), diameter,
                                            separation=separation, minmass=minmass,
                                            noise_size=noise_size,
                                            smoothing_size=smoothing_size, refine=refine)
-            feats.append(locate_frames(movie, lp, progress=progress))
+            feats.append(locate_frames(m, lp, progress=progress))
             params.append(asdict(lp))
     finally:
-        for movie, own in zip(movies, owned):
+        for m, own in zip(movies, owned):
             if own:
-                movie.close()
+                m.close()
     D = float(grain_diameter) if grain_diameter is not None else float(diameter)
     res = light_offset_from_features(feats[0], feats[1], grain_diameter=D,
                                      image_shape=shapes[0], n_boot=n_boot, rng=rng)
