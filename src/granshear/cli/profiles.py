@@ -406,7 +406,11 @@ def register(subparsers) -> argparse.ArgumentParser:
                    "steps persist over a frame, Sec. 10 (k)), one lag estimate for all bins "
                    "(pooled), auto (lag where its bootstrap error is below 25 %%, else ep; "
                    "the default before, better with --refine fit), or uncorrelated (as "
-                   "auto, and lag only where the steps two frames apart are uncorrelated)")
+                   "auto, and lag only where the steps two frames apart are uncorrelated); "
+                   "static: twice the noise of the outer wall's glued grains, at rest, "
+                   "found in the tracks (needs --y-max, the gap between the walls' grain "
+                   "centres, and a camera that shows the wall; Sec. 10 (p)), static_or_ep: "
+                   "static, else ep with the reason on stderr and in the sidecar")
     p.add_argument("--static-error", type=float, metavar="SIGMA",
                    help="localization error per coordinate in px (default: ep column, else "
                    "estimated from the lag dependence of the displacement variance)")

@@ -120,7 +120,9 @@ _CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay i
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
 #: the values of ``noise_source``
-NOISE_SOURCES = ("auto", "lag", "pooled", "ep", "uncorrelated")
+NOISE_SOURCES = ("auto", "lag", "pooled", "ep", "uncorrelated", "static", "static_or_ep")
+#: the sources that measure the noise on the outer wall's glued grains
+_STATIC_SOURCES = ("static", "static_or_ep")
 #: Largest ``ep`` (grain diameters) of a position the profiles use (``max_ep``).
 MAX_EP = 0.1
 _LAG_MIN_SEGMENTS = 400   # fewer 4-frame segments in a bin: that bin uses the pooled noise
@@ -498,7 +500,17 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     static_error : float or None
         Localization error per coordinate in px; overrides ``noise_source``.
         ``0`` disables the noise correction.
-    noise_source : {"auto", "lag", "pooled", "ep", "uncorrelated"}
+    noise_source : {"auto", "lag", "pooled", "ep", "uncorrelated", "static", "static_or_ep"}
+        ``"static"``: ``2 sigma_static^2`` in every bin, measured on the outer wall's
+        glued grains, which are at rest, so that their steps are locating noise
+        (:func:`granshear.measure.static_noise.static_wall_noise`: tracks at rest within
+        the wall's band of ``y = y_max``, found without the truth; ``sigma_static^2`` the
+        mean of the two coordinates' ``<step^2> / 2``, its error a bootstrap over those
+        grains, carried into the fluctuations' errors); needs ``y_max``, the outer
+        wall's line, and raises ``InputDataError`` naming what is missing where the
+        tracks show too few static grains (docs/validation.md Sec. 10 (o), (p));
+        ``"static_or_ep"``: the same, falling back to ``"ep"`` with the reason in the
+        warnings and ``metadata["noise"]["static_fallback"]``.
         ``"lag"``: the noise variance of each bin from the lag dependence of the
         radial displacement variance of the segments in that bin (pooled over
         bins where a bin has fewer than 400 segments); ``"pooled"``: one lag
@@ -615,6 +627,13 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                y_max=y_max, noise_source=noise_source, static_error=static_error,
                have_ep=have_ep, n_frames=n_frames, warnings=warnings)
     band = _wall_band(wall_margin, y_max, pl.R, D, warnings)
+
+    def static_rows():
+        cols = validate_tracks(tracks)
+        return cols["frame"], cols["particle"], cols["x"], cols["y"], cols.get("ep")
+
+    _static_step(pl, static_rows, D=D, y_max=y_max, max_ep_px=ep_bound,
+                 noise_source=noise_source, warnings=warnings)
     F, lag, counts, n_lag, n_gap = _accumulate(
         frame, particle, x, y, ep, pairs, n_cand=n_cand, center=(pl.cx, pl.cy), R=pl.R, D=D,
         w=w, n_bins=pl.n_bins, f_min=f_min, coarse=pl.coarse, n_fc=pl.n_fc,
@@ -817,6 +836,7 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
         raise InvalidParameterError(msg)
     noise_const = None
     acc_ep = use_lags = False
+    static_fallback = None
     if static_error is not None:
         s_err = float(static_error)
         if not math.isfinite(s_err) or s_err < 0:
@@ -824,13 +844,23 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
             raise InvalidParameterError(msg)
         noise_const = 2 * (s_err / D) ** 2
         noise_info.update(method="given", sigma_px=s_err)
-    else:
+    elif noise_source in _STATIC_SOURCES and y_max is None:
+        if noise_source == "static":
+            msg = ("noise_source='static' measures the noise on the outer wall's glued grains "
+                   "and needs the wall's line: give y_max (--y-max), the gap between the "
+                   "walls' grain centres in d")
+            raise InvalidParameterError(msg)
+        static_fallback = ("no y_max (--y-max, the outer wall's line) to find the static "
+                           "wall's grains")
+    if static_error is None:
         if noise_source == "ep" and not have_ep:
             warnings.append("noise_source='ep' but the tracks have no complete ep column; "
                             "localization noise estimated from the lag dependence of the "
                             "displacement variance instead")
-        acc_ep = have_ep and noise_source in ("auto", "ep", "uncorrelated")
-        use_lags = noise_source in ("auto", "lag", "pooled", "uncorrelated") or not have_ep
+        # the static sources accumulate what their fallback (ep) needs
+        acc_ep = have_ep and noise_source in ("auto", "ep", "uncorrelated", *_STATIC_SOURCES)
+        use_lags = (noise_source in ("auto", "lag", "pooled", "uncorrelated")
+                    or (not have_ep and noise_source != "static"))
     # coarsen frames so that the (frame, bin) arrays stay small
     coarse = max(1, int(np.ceil(n_frames * nb1 / 4e6)))
     n_fc = (n_frames + coarse - 1) // coarse
@@ -838,7 +868,44 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
     return SimpleNamespace(cx=cx, cy=cy, R=R, geometry=geometry, smx=smx, smy=smy, sr=sr,
                            n_bins=n_bins, noise_info=noise_info, noise_const=noise_const,
                            acc_ep=acc_ep, use_lags=use_lags, coarse=coarse, n_fc=n_fc,
-                           inside_error=inside_error)
+                           inside_error=inside_error, static=None,
+                           static_wanted=(static_error is None and noise_source in _STATIC_SOURCES
+                                          and static_fallback is None),
+                           static_fallback=static_fallback)
+
+
+def _static_step(pl, rows, *, D, y_max, max_ep_px, noise_source, warnings):
+    """The static wall's noise for the static sources (``rows()`` -> ``frame, particle, x,
+    y, ep`` of the tracks, px, at least those near the outer wall), into ``pl``; the
+    fallback of ``"static_or_ep"`` (to ``ep``) with its reason in ``warnings``."""
+    from .static_noise import static_wall_noise
+
+    def fall_back(reason):
+        pl.noise_info["static_fallback"] = reason
+        warnings.append(f"noise_source='static_or_ep': {reason}; the ep noise correction "
+                        "used instead")
+
+    if pl.static_fallback is not None:
+        fall_back(pl.static_fallback)
+        return
+    if not pl.static_wanted:
+        return
+    frame, particle, x, y, ep = rows()
+    res = static_wall_noise(frame, particle, x, y, center=(pl.cx, pl.cy), inner_radius=pl.R,
+                            grain_diameter=D, gap=float(y_max), ep=ep, max_ep=max_ep_px, rng=0)
+    pl.noise_info["static"] = res.info()
+    if res.success:
+        pl.static = res
+        pl.noise_const = 2 * res.sigma2
+        pl.acc_ep = pl.use_lags = False
+        pl.noise_info.update(
+            method="static wall: 2 sigma_static^2 (mean of the two coordinates) of the outer "
+            "wall's glued grains, in every bin", sigma_px=math.sqrt(res.sigma2) * D)
+    elif noise_source == "static":
+        msg = f"noise_source='static' (--noise-source static): {res.message}"
+        raise InputDataError(msg)
+    else:
+        fall_back(res.message)
 
 
 def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_boot, rng,
@@ -918,6 +985,8 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
     noise2, noise2_boot = _noise_per_bin(
         noise_source, noise_const, acc_ep, lag, Stot, Sboot, W, starts, D, noise_info,
         warnings)
+    if pl.static is not None:  # the static estimate's own error: its grains resampled
+        noise2_boot = np.repeat(2 * pl.static.replicates(n_boot, rng)[:, None], n_bins, 1)
     noise_info["corrected"] = bool(noise_correction)
 
     est = _estimates(Stot[None], noise2[None], shear_correction, noise_correction)

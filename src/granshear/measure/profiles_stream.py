@@ -57,6 +57,7 @@ from .profiles import (
     _ep_bound,
     _finish_sums,
     _plan,
+    _static_step,
     _wall_band,
 )
 from .progress import progress_bar
@@ -442,6 +443,24 @@ wall_margin
                warnings=warnings)
     del s, sub
     band = _wall_band(wall_margin, y_max, pl.R, D, warnings)
+
+    def static_rows():  # the static sources read the rows near the outer wall only
+        from .static_noise import near_outer_wall
+
+        cols = [*_REQUIRED, *(["ep"] if "ep" in _names(path) else [])]
+        parts = []
+        for b in _batches(path, cols, window_rows):
+            keep = near_outer_wall(b["x"].to_numpy(float), b["y"].to_numpy(float),
+                                   center=(pl.cx, pl.cy), inner_radius=pl.R,
+                                   grain_diameter=D, gap=float(y_max))
+            parts.append(b[keep])
+        t = pd.concat(parts, ignore_index=True)
+        return (t["frame"].to_numpy(np.int64), t["particle"].to_numpy(np.int64),
+                t["x"].to_numpy(float), t["y"].to_numpy(float),
+                t["ep"].to_numpy(float) if "ep" in t else None)
+
+    _static_step(pl, static_rows, D=D, y_max=y_max, max_ep_px=ep_bound,
+                 noise_source=noise_source, warnings=warnings)
 
     # ---- pass 3: the sums, window by window (checkpointed)
     n_bins, nb1 = pl.n_bins, pl.n_bins + 3

@@ -1,0 +1,240 @@
+"""The static wall's grains as the profiles' noise source (docs/validation.md Sec. 10 (p)).
+
+Synthetic annular tracks: rows of flowing grains (an exponential mean profile, random
+along-flow and radial fluctuations, white locating noise) and, on the outer wall's line,
+glued grains at rest whose only motion is a locating noise of known variance per
+coordinate (different across and along the flow).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.cli import main
+from granshear.errors import InputDataError, InvalidParameterError
+from granshear.measure.profiles import compute_profiles
+from granshear.measure.profiles_stream import profiles_of_file
+from granshear.measure.static_noise import STATIC_SPEED, static_wall_noise
+
+D = 10.0                  # px
+R = 150.0                 # px, the inner wall's line
+GAP = 8.0                 # d, the outer wall's line
+CENTER = (400.0, 400.0)
+SIG_R, SIG_T = 0.01, 0.02  # d: the wall grains' locating noise, across and along the flow
+SIG_FLOW = 0.015          # d: the flowing grains' locating noise per coordinate
+N_WALL = 60
+
+
+def _v(y):
+    return 0.05 * np.exp(-y / 2.0)  # d/frame
+
+
+#: the rows 6.5 and 7.2 d lie in the reference zone 0.75-2 d inside the wall's line
+V_REF = 0.5 * (_v(6.5) + _v(7.2))
+
+
+def _annulus(rng, *, n_frames=400, wall=True, extra=()):
+    """Tracks (px) of flowing rows, the outer wall's static grains and ``extra`` rows
+    ``(y, speed in d/frame, n_grains, first_frame, last_frame)``; returns the table and
+    the wall grains' particle ids."""
+    rows = [(y, _v(y), 40, 0, n_frames) for y in (0.5, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.2)]
+    rows += list(extra)
+    out, pid = [], 0
+    for y0, v, n, f0, f1 in rows:
+        f = np.arange(f0, f1)
+        phi0 = rng.uniform(0, 2 * np.pi, n)
+        s = np.cumsum(v + 0.3 * v * rng.standard_normal((f.size, n)), axis=0)  # d along
+        yy = y0 + 0.04 * rng.standard_normal((f.size, n))
+        r = R / D + yy
+        phi = phi0 + s / r
+        x = CENTER[0] + r * D * np.cos(phi) + SIG_FLOW * D * rng.standard_normal(phi.shape)
+        yv = CENTER[1] + r * D * np.sin(phi) + SIG_FLOW * D * rng.standard_normal(phi.shape)
+        out.append(pd.DataFrame({"frame": np.repeat(f, n), "particle": pid + np.tile(np.arange(n), f.size),
+                                 "x": x.ravel(), "y": yv.ravel()}))
+        pid += n
+    wall_ids = np.arange(pid, pid + N_WALL)
+    if wall:
+        f = np.arange(n_frames)
+        phi = np.linspace(0, 2 * np.pi, N_WALL, endpoint=False)
+        r = (R / D + GAP) * D
+        er = SIG_R * D * rng.standard_normal((f.size, N_WALL))
+        et = SIG_T * D * rng.standard_normal((f.size, N_WALL))
+        c, s_ = np.cos(phi), np.sin(phi)
+        x = CENTER[0] + (r + er) * c - et * s_
+        yv = CENTER[1] + (r + er) * s_ + et * c
+        out.append(pd.DataFrame({"frame": np.repeat(f, N_WALL),
+                                 "particle": np.tile(wall_ids, f.size),
+                                 "x": x.ravel(), "y": yv.ravel()}))
+    t = pd.concat(out, ignore_index=True).sort_values(["frame", "particle"])
+    t["ep"] = 0.01 * D
+    return t.reset_index(drop=True), wall_ids
+
+
+def _static(t):
+    return static_wall_noise(t["frame"], t["particle"], t["x"], t["y"], center=CENTER,
+                             inner_radius=R, grain_diameter=D, gap=GAP, ep=t["ep"],
+                             max_ep=0.1 * D, rng=1)
+
+
+@pytest.fixture(scope="module")
+def annulus():
+    return _annulus(np.random.default_rng(5))
+
+
+def test_known_static_noise_recovered_within_its_bootstrap_error(annulus):
+    t, wall_ids = annulus
+    res = _static(t)
+    assert res.success, res.message
+    assert sorted(res.particles) == sorted(wall_ids)  # the wall's grains and nothing else
+    assert res.n_grains == N_WALL
+    # tolerance: 3 bootstrap standard errors over the grains
+    assert abs(res.sigma2_radial - SIG_R**2) < 3 * res.sigma2_radial_err
+    assert abs(res.sigma2_tangential - SIG_T**2) < 3 * res.sigma2_tangential_err
+    assert res.sigma2_radial_err < 0.1 * SIG_R**2  # 60 grains x 400 frames: a few %
+    assert res.sigma2 == pytest.approx(0.5 * (res.sigma2_radial + res.sigma2_tangential))
+    th = res.thresholds
+    assert th["v_ref_d_per_frame"] == pytest.approx(V_REF, rel=0.05)
+    assert th["min_span_frames"] == pytest.approx(0.1 / th["v_ref_d_per_frame"])
+    assert 0.04 < th["band_d"] < 0.75
+
+
+def test_flowing_grains_in_the_band_are_not_static():
+    rng = np.random.default_rng(6)
+    v_ref = V_REF
+    slow = (GAP, 3 * STATIC_SPEED * v_ref, 20, 0, 400)      # on the line, 0.3 v_ref
+    t, wall_ids = _annulus(rng, extra=[slow])
+    res = _static(t)
+    assert res.success, res.message
+    assert sorted(res.particles) == sorted(wall_ids)
+    # the same grains at a tenth of the threshold's speed are taken: speed decides
+    crawl = (GAP, 0.1 * STATIC_SPEED * v_ref, 20, 0, 400)
+    t2, _ = _annulus(np.random.default_rng(6), extra=[crawl])
+    assert _static(t2).n_features == N_WALL + 20  # (some share a wall grain's place)
+
+
+def test_static_tracks_inside_the_flow_or_short_are_not_taken():
+    rng = np.random.default_rng(7)
+    jammed = (GAP - 1.0, 0.0, 10, 0, 400)   # at rest, but 1 d inside the wall's line
+    brief = (GAP, 0.0, 10, 100, 110)        # on the line, 10 frames: shorter than the rule
+    t, wall_ids = _annulus(rng, extra=[jammed, brief])
+    res = _static(t)
+    assert sorted(res.particles) == sorted(wall_ids)
+    assert res.thresholds["min_span_frames"] > 10
+
+
+def test_no_wall_grains_no_reference(annulus):
+    t, _ = _annulus(np.random.default_rng(8), wall=False)
+    res = _static(t)
+    assert not res.success
+    assert "does not show the outer wall" in res.message
+    assert np.isnan(res.sigma2)
+
+
+@pytest.fixture(scope="module")
+def profiles_kw():
+    return {"center": CENTER, "inner_radius": R, "grain_diameter": D, "y_max": GAP,
+            "wall_margin": 0.3, "n_boot": 40, "rng": 0}
+
+
+def test_profiles_subtract_twice_the_static_noise(annulus, profiles_kw):
+    t, _ = annulus
+    res = compute_profiles(t, noise_source="static", **profiles_kw)
+    st = res.metadata["noise"]["static"]
+    assert st["n_grains"] == N_WALL and st["success"]
+    s2 = st["sigma2_static_d2"]
+    assert abs(s2 - 0.5 * (SIG_R**2 + SIG_T**2)) < 3 * st["sigma2_static_err_d2"]
+    given = compute_profiles(t, static_error=np.sqrt(s2) * D, **profiles_kw)
+    for c in ("dv_par", "dv_perp", "v"):
+        np.testing.assert_allclose(res.table[c], given.table[c], rtol=1e-12)
+    raw = res.table["dv_perp_raw"] ** 2 - res.table["dv_perp"] ** 2
+    np.testing.assert_allclose(raw, 2 * s2, rtol=1e-9)
+    # the same from the file, read in windows (only its rows near the outer wall)
+    p = _write(t)
+    streamed = profiles_of_file(p, noise_source="static", window_rows=3000, **profiles_kw)
+    np.testing.assert_allclose(streamed.table["dv_par"], res.table["dv_par"], rtol=1e-12)
+    np.testing.assert_allclose(streamed.table["dv_par_err"], res.table["dv_par_err"], rtol=1e-12)
+
+
+_TMP = {}
+
+
+def _write(t):
+    import tempfile
+    from pathlib import Path
+
+    d = _TMP.setdefault("d", Path(tempfile.mkdtemp()))
+    p = d / f"t{len(_TMP)}.parquet"
+    _TMP[p] = 1
+    t.to_parquet(p)
+    return p
+
+
+def test_static_needs_the_outer_wall_line(annulus, profiles_kw):
+    t, _ = annulus
+    kw = {**profiles_kw, "y_max": None, "wall_margin": None}
+    with pytest.raises(InvalidParameterError, match="y_max"):
+        compute_profiles(t, noise_source="static", **kw)
+    res = compute_profiles(t, noise_source="static_or_ep", **kw)
+    ep = compute_profiles(t, noise_source="ep", **kw)
+    np.testing.assert_array_equal(res.table["dv_par"], ep.table["dv_par"])
+    assert "y_max" in res.metadata["noise"]["static_fallback"]
+    assert any("static_or_ep" in w for w in res.warnings)
+
+
+def test_no_wall_explicit_error_default_fallback(profiles_kw):
+    t, _ = _annulus(np.random.default_rng(8), wall=False)
+    with pytest.raises(InputDataError, match="outer wall"):
+        compute_profiles(t, noise_source="static", **profiles_kw)
+    res = compute_profiles(t, noise_source="static_or_ep", **profiles_kw)
+    ep = compute_profiles(t, noise_source="ep", **profiles_kw)
+    np.testing.assert_array_equal(res.table["dv_perp"], ep.table["dv_perp"])
+    assert "does not show the outer wall" in res.metadata["noise"]["static_fallback"]
+    assert res.metadata["noise"]["static"]["n_grains"] == 0
+
+
+def _cli(tmp_path, t, *extra):
+    p = tmp_path / "tracks.csv"
+    t.to_csv(p, index=False)
+    out = tmp_path / "prof.csv"
+    argv = ["profiles", str(p), "-o", str(out), "--center", str(CENTER[0]), str(CENTER[1]),
+            "--inner-radius", str(R), "--grain-diameter", str(D), "--n-boot", "30",
+            "--no-progress", *extra]
+    return main(argv), out
+
+
+def test_cli_static_writes_the_reference_to_the_sidecar(tmp_path, annulus):
+    t, _ = annulus
+    rc, out = _cli(tmp_path, t, "--noise-source", "static", "--y-max", str(GAP),
+                   "--wall-margin", "0.3")
+    assert rc == 0
+    side = json.loads((tmp_path / "prof.csv.meta.json").read_text())
+    st = side["diagnostics"]["noise"]["static"]
+    assert st["n_grains"] == N_WALL and st["sigma2_static_err_d2"] > 0
+    assert {"band_d", "min_span_frames", "v_ref_d_per_frame"} <= set(st["thresholds"])
+
+
+@pytest.mark.parametrize("wall, extra, needle", [
+    (True, [], "--y-max"),                                  # no outer wall's line
+    (False, ["--y-max", str(GAP)], "outer wall"),           # the camera shows no wall
+])
+def test_cli_static_bad_input_one_line(tmp_path, capsys, wall, extra, needle):
+    t, _ = _annulus(np.random.default_rng(9), n_frames=200, wall=wall)
+    rc, out = _cli(tmp_path, t, "--noise-source", "static", *extra)
+    err = capsys.readouterr().err.strip()
+    assert rc != 0
+    assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_cli_static_or_ep_falls_back_with_one_line(tmp_path, capsys):
+    t, _ = _annulus(np.random.default_rng(9), n_frames=200, wall=False)
+    rc, out = _cli(tmp_path, t, "--noise-source", "static_or_ep", "--y-max", str(GAP))
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert sum("noise_source='static_or_ep'" in line for line in err.splitlines()) == 1, err
+    side = json.loads((tmp_path / "prof.csv.meta.json").read_text())
+    assert "outer wall" in side["diagnostics"]["noise"]["static_fallback"]
