@@ -238,3 +238,15 @@ def test_cli_static_or_ep_falls_back_with_one_line(tmp_path, capsys):
     assert sum("noise_source='static_or_ep'" in line for line in err.splitlines()) == 1, err
     side = json.loads((tmp_path / "prof.csv.meta.json").read_text())
     assert "outer wall" in side["diagnostics"]["noise"]["static_fallback"]
+
+
+def test_a_strided_table_counts_each_wall_grain_once(annulus):
+    from granshear.measure.interval import subsample_tracks
+
+    t, wall_ids = annulus
+    s = subsample_tracks(t, 3)  # each grain becomes three tracks, one per phase
+    res = _static(s)
+    assert res.success, res.message
+    assert res.n_features == 3 * N_WALL
+    assert res.n_grains == N_WALL  # the bootstrap resamples grains, not phases
+    assert abs(res.sigma2_tangential - SIG_T**2) < 3 * res.sigma2_tangential_err
