@@ -35,6 +35,10 @@ exposure
     The steps of exposure-averaged positions and their inversion for the true
     fluctuations from the known exposure
     (:func:`~granshear.measure.exposure.exposure_profiles`).
+static_noise
+    The outer wall's glued grains, at rest, as the profiles' locating-noise reference
+    (:func:`~granshear.measure.static_noise.static_wall_noise`,
+    ``compute_profiles(noise_source="static")``).
 calibrate
     The fixed light's offset of the located spots from the grains' centres, from
     two stills under the light and the light turned by 180 degrees

@@ -53,7 +53,10 @@ estimate where its bootstrap error is below 25 %, the pooled one elsewhere
 (docs/validation.md Sec. 10 (k) measured the twelve refinement x noise pairs on
 13 rendered DEM movies and confirmed the winner on 2 fresh ones: with ``granshear
 track``'s default ``--refine auto``, ``ep`` gave the smallest errors).  The noise is
-subtracted from both components.
+subtracted from both components.  ``noise_source="static"`` measures it instead on the
+outer wall's glued grains, at rest in the tracks (:mod:`granshear.measure.static_noise`;
+docs/validation.md Sec. 10 (p): better than ``ep`` on sharp cameras, worse on a blurred
+one, so not the default).
 
 *Uncertainties.*  Successive frames are correlated, so errors come from a
 block bootstrap over frames.  The block length is chosen from the
