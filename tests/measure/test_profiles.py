@@ -191,6 +191,31 @@ def test_unresolved_fluctuation_is_nan_and_recorded(rng):
     assert np.all(np.abs(t["dv_par"] - 0.05) < 4 * t["dv_par_err"])
 
 
+def test_noise_dominated_bins_are_named(rng):
+    # sigma = 1 px = 0.02 d: the subtracted noise 2 sigma^2 = 8e-4 d^2; dv_perp 0.06 in the
+    # first row (noise 18 % of the raw variance) and 0.02 in the second (67 %): only the
+    # second rests on the noise estimate (threshold 1/3: a 20 % error of the noise moves
+    # dv by more than 5 % beyond it), and it is named in the warnings and the metadata
+    step = lambda y: np.where(y < 1.0, 0.06, 0.02)  # noqa: E731
+    tracks, truth = synthetic_tracks(n_frames=300, grains_per_row=30, rows=[0.5, 1.5],
+                                     V=V, dv_par=dv_par, dv_perp=step, sigma=1.0, rng=rng)
+    geo = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
+               y_max=2, rng=1)
+    res = compute_profiles(tracks, static_error=1.0, **geo)
+    frac = res.metadata["noise_fraction_of_raw_variance"]["perp"]
+    # the fraction is the subtracted 2 sigma^2 over the raw variance the table reports
+    assert frac == pytest.approx(list(8e-4 / res.table["dv_perp_raw"] ** 2), rel=1e-9)
+    assert frac[0] < 0.25 and frac[1] > 0.5
+    assert res.metadata["noise_dominated_y"] == {"perp": [1.5]}
+    msg = [w for w in res.warnings if "rests on the noise estimate" in w]
+    assert len(msg) == 1 and "dv_perp" in msg[0] and "(static_error)" in msg[0]
+    assert "[1.5]" in msg[0]
+    # the same tracks without the correction: nothing subtracted, nothing to warn about
+    res0 = compute_profiles(tracks, static_error=1.0, noise_correction=False, **geo)
+    assert not res0.metadata["noise_dominated_y"]
+    assert not any("rests on the noise estimate" in w for w in res0.warnings)
+
+
 def test_input_order_does_not_matter_and_input_is_not_modified(rng):
     tracks, truth = synthetic_tracks(n_frames=100, grains_per_row=10, sigma=0.5, rng=rng)
     shuffled = tracks.sample(frac=1.0, random_state=3)

@@ -66,7 +66,13 @@ blocks are ``2 m + 1`` frames.  Every estimator is a function of per-block,
 per-bin sums, so the bootstrap resamples those (a matrix product), never the
 raw steps.  A fluctuation is reported (not NaN) only when its corrected
 variance exceeds twice its bootstrap standard error; unresolved bins are
-listed in the metadata.
+listed in the metadata.  The bootstrap error does not include the noise
+estimate's own systematic error, so where the subtracted noise is more than a
+third of the raw variance (``NOISE_DOMINATED``: a 20 % error of the noise then
+moves ``dv`` by more than 5 %) the bin is named in a warning and in the
+metadata (``noise_dominated_y``, with ``noise_fraction_of_raw_variance`` per
+bin): there the number rests on the noise estimate (docs/validation.md
+Sec. 10 (m), (o), (p)).
 
 Public API
 ----------
@@ -115,6 +121,12 @@ TABLE_COLUMNS = ("y", "y_mean", "v", "dv_par", "dv_perp", "n", "v_err", "dv_par_
 _HEX_DENSITY = 2.0 / math.sqrt(3.0)
 #: a corrected variance must exceed this many bootstrap standard errors
 _RESOLVE_Z = 2.0
+# A corrected fluctuation "rests on the noise estimate" where the subtracted noise is more
+# than this fraction f of the raw variance: d ln(dv) / d ln(noise) = -f / (2 (1 - f)) is
+# then beyond -1/4, so a 20 % error of the noise estimate moves dv by more than 5 % (the
+# estimates' measured errors are 0.6-1.9x on our cameras and up to 17x on the paper's
+# black glass, docs/validation.md Sec. 10 (l), (m), (o)).
+NOISE_DOMINATED = 1.0 / 3.0
 # per-step sums accumulated per (frame, bin)
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
 _MAX_BINS = 10_000
@@ -1010,6 +1022,8 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
 
     fluct = {}
     unresolved = {}
+    noise_fraction, noise_dominated = {}, {}
+    label = noise_source if pl.noise_const is None else "static_error"
     for comp in ("par", "perp"):
         var = est[f"var_{comp}"]
         with np.errstate(invalid="ignore"):
@@ -1023,6 +1037,22 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
         if unresolved[comp]:
             warnings.append(f"dv_{comp} unresolved (corrected variance not > {_RESOLVE_Z:g} "
                             f"standard errors above 0) at y = {unresolved[comp]}; reported NaN")
+        if noise_correction:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.broadcast_to(noise2, var.shape) / est[f"var_{comp}_raw"]
+            noise_fraction[comp] = [None if not np.isfinite(f) else float(f) for f in frac]
+            heavy = resolved & (frac > NOISE_DOMINATED)
+            if heavy.any():
+                noise_dominated[comp] = [float(c) for c in centres[heavy]]
+                lo, hi = (f"{100 * f:.0f}" for f in (np.nanmin(frac[heavy]),
+                                                     np.nanmax(frac[heavy])))
+                warnings.append(
+                    f"dv_{comp} rests on the noise estimate ({label}) at y = "
+                    f"{noise_dominated[comp]}: the noise subtracted is "
+                    f"{lo if lo == hi else f'{lo}-{hi}'} % of "
+                    f"the raw variance there, so a 20 % error of the estimate moves dv by more "
+                    f"than 5 %; compare dv_{comp}_raw (no correction) and another "
+                    f"--noise-source (docs/validation.md Sec. 10 (m), (o))")
 
     empty = n == 0
     if empty.any():
@@ -1077,6 +1107,9 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
                         "shear_broadening": bool(shear_correction),
                         "resolve_threshold_stderr": _RESOLVE_Z},
         "unresolved_y": unresolved,
+        "noise_fraction_of_raw_variance": noise_fraction,
+        "noise_dominated_y": noise_dominated,
+        "noise_dominated_threshold": NOISE_DOMINATED,
         "warnings": warnings,
     }
     for wmsg in warnings:
