@@ -19,7 +19,8 @@ except ImportError:  # pragma: no cover - numba is part of the measure extra
     def _jit(f):
         return f
 
-__all__ = ["normal_equations", "pair_ss", "render", "residual_ss", "transparency"]
+__all__ = ["normal_equations", "pair_refit_ss", "pair_ss", "render", "residual_ss",
+           "transparency"]
 
 
 @_jit
@@ -238,4 +239,149 @@ def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj):
         out[k, 0] = s0
         out[k, 1] = s1
         out[k, 2] = s2
+    return out
+
+
+@_jit
+def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_steps,
+                  max_shift):
+    """Residual sum of squares of each pair (pi[k], pj[k]) under its three orders, each
+    at the pair's own least-squares fit under that order.
+
+    Column 0: neither hides the other; 1: ``pi`` in front of ``pj``; 2: ``pj`` in front
+    of ``pi``.  ``E`` is the *raw* residual of the current model (frame minus
+    :func:`render`, flat).  On the pixels within the spot's support (or the occluder's
+    reach) of either current centre, the pair's current light is added back and, for
+    each order, the two centres, the two amplitudes and a constant background are fitted
+    by ``n_steps`` Gauss-Newton steps (Levenberg-damped, centres moving at most
+    ``max_shift`` px a step); the other grains, and the third grains' occlusion of the
+    pair, are held as modelled.  The same pixels serve every order, so the three sums
+    compare the orders' best fits (a likelihood ratio with equal parameter counts).
+    """
+    out = np.zeros((pi.size, 3))
+    reach = R + 0.5 * w
+    support = step * (vals.size - 1)
+    win = max(support, reach)
+    win2 = win * win
+    reach2 = reach * reach
+    for k in range(pi.size):
+        i = pi[k]
+        j = pj[k]
+        cur_ij = False  # j currently in front of i
+        cur_ji = False
+        for q in range(ptr[i], ptr[i + 1]):
+            if idx[q] == j:
+                cur_ij = True
+        for q in range(ptr[j], ptr[j + 1]):
+            if idx[q] == i:
+                cur_ji = True
+        x0 = max(int(np.floor(min(x[i], x[j]) - win)), 0)
+        x1 = min(int(np.ceil(max(x[i], x[j]) + win)), nx - 1)
+        y0 = max(int(np.floor(min(y[i], y[j]) - win)), 0)
+        y1 = min(int(np.ceil(max(y[i], y[j]) + win)), ny - 1)
+        m = max((x1 - x0 + 1) * (y1 - y0 + 1), 0)
+        PX = np.empty(m)
+        PY = np.empty(m)
+        B = np.empty(m)
+        Mi = np.empty(m)
+        Mj = np.empty(m)
+        npx = 0
+        for py in range(y0, y1 + 1):
+            for px in range(x0, x1 + 1):
+                dxi = px - x[i]
+                dyi = py - y[i]
+                dxj = px - x[j]
+                dyj = py - y[j]
+                if dxi * dxi + dyi * dyi >= win2 and dxj * dxj + dyj * dyj >= win2:
+                    continue
+                ri = np.hypot(dxi, dyi)
+                rj = np.hypot(dxj, dyj)
+                mi = transparency(px, py, i, x, y, ptr, idx, R, w, j)
+                mj = transparency(px, py, j, x, y, ptr, idx, R, w, i)
+                ti = a[i] * _interp(ri, step, vals) * mi
+                tj = a[j] * _interp(rj, step, vals) * mj
+                cur = ti * (1.0 - _disc(rj, R, w) if cur_ij else 1.0) \
+                    + tj * (1.0 - _disc(ri, R, w) if cur_ji else 1.0)
+                PX[npx] = px
+                PY[npx] = py
+                B[npx] = E[py * nx + px] + cur
+                Mi[npx] = mi
+                Mj[npx] = mj
+                npx += 1
+        for o in range(3):
+            p = np.array([x[i], y[i], a[i], x[j], y[j], a[j], 0.0])
+            ss = 0.0
+            for it in range(n_steps + 1):
+                A = np.zeros((7, 7))
+                g = np.zeros(7)
+                J = np.zeros(7)
+                ss = 0.0
+                for q in range(npx):
+                    dxi = PX[q] - p[0]
+                    dyi = PY[q] - p[1]
+                    dxj = PX[q] - p[3]
+                    dyj = PY[q] - p[4]
+                    ri = np.hypot(dxi, dyi)
+                    rj = np.hypot(dxj, dyj)
+                    Ti = _interp(ri, step, vals)
+                    Tj = _interp(rj, step, vals)
+                    sTi = _slope(ri, step, vals)
+                    sTj = _slope(rj, step, vals)
+                    # opacity and its slope in r of each grain as an occluder
+                    di = 0.0
+                    ddi = 0.0
+                    dj = 0.0
+                    ddj = 0.0
+                    if dxi * dxi + dyi * dyi < reach2:
+                        di = _disc(ri, R, w)
+                        if w > 0.0 and 0.0 < di < 1.0:
+                            ddi = -1.0 / w
+                    if dxj * dxj + dyj * dyj < reach2:
+                        dj = _disc(rj, R, w)
+                        if w > 0.0 and 0.0 < dj < 1.0:
+                            ddj = -1.0 / w
+                    hi = 1.0 - dj if o == 2 else 1.0
+                    hj = 1.0 - di if o == 1 else 1.0
+                    Li = p[2] * Ti * Mi[q]
+                    Lj = p[5] * Tj * Mj[q]
+                    res = B[q] - Li * hi - Lj * hj - p[6]
+                    ss += res * res
+                    if it == n_steps:
+                        continue
+                    rsi = ri if ri > 1e-9 else 1.0
+                    rsj = rj if rj > 1e-9 else 1.0
+                    J[0] = -p[2] * sTi * dxi / rsi * Mi[q] * hi
+                    J[1] = -p[2] * sTi * dyi / rsi * Mi[q] * hi
+                    J[2] = Ti * Mi[q] * hi
+                    J[3] = -p[5] * sTj * dxj / rsj * Mj[q] * hj
+                    J[4] = -p[5] * sTj * dyj / rsj * Mj[q] * hj
+                    J[5] = Tj * Mj[q] * hj
+                    J[6] = 1.0
+                    if o == 1:  # j's light under i's edge: moves with i
+                        J[0] += Lj * ddi * dxi / rsi
+                        J[1] += Lj * ddi * dyi / rsi
+                    elif o == 2:
+                        J[3] += Li * ddj * dxj / rsj
+                        J[4] += Li * ddj * dyj / rsj
+                    for u in range(7):
+                        g[u] += J[u] * res
+                        for v in range(u, 7):
+                            A[u, v] += J[u] * J[v]
+                if it == n_steps:
+                    break
+                for u in range(7):
+                    for v in range(u):
+                        A[u, v] = A[v, u]
+                    A[u, u] = A[u, u] * (1.0 + 1e-3) + 1e-12
+                d = np.linalg.solve(A, g)
+                for c in (0, 3):
+                    s = np.hypot(d[c], d[c + 1])
+                    if s > max_shift:
+                        d[c] *= max_shift / s
+                        d[c + 1] *= max_shift / s
+                for u in range(7):
+                    p[u] += d[u]
+                p[2] = max(p[2], 0.0)  # light is not negative
+                p[5] = max(p[5], 0.0)
+            out[k, o] = ss
     return out

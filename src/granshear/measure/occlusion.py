@@ -50,6 +50,10 @@ __all__ = ["estimate_occlusion_model", "filtered_profile", "refine_occluded"]
 #: squares choose (a grain's image edge is its radius blurred by the camera)
 RADIUS_GRID = (0.9, 1.0, 1.1, 1.2, 1.3)
 EDGE_GRID = (0.05, 0.1, 0.2, 0.3)
+#: how a close pair's order is decided (:func:`refine_occluded` ``order_test``)
+ORDER_TESTS = ("refit", "fixed")
+#: Gauss-Newton steps of each order's own pair fit
+ORDER_STEPS = 3
 
 
 def _filter(img, noise_size, smoothing_size):
@@ -106,7 +110,8 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                     edge_width: float, n_iter: int = 4, max_shift: float = 1.0,
                     extra_spots: bool = False, full: bool = False,
                     pair_distance: float | None = None, order_margin: float = 0.0,
-                    error_model: str = "frame", error_lag: int | None = None):
+                    error_model: str = "frame", error_lag: int | None = None,
+                    order_test: str = "refit", order_steps: int = ORDER_STEPS):
     """Refined centres of one frame's grains, with the grains hiding each other.
 
     Parameters
@@ -151,6 +156,16 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         spatial correlation (a sandwich covariance).
     error_lag : int, optional
         Largest lag of that correlation (px; default ``ceil(fit_radius / 2)``).
+    order_test : {"refit", "fixed"}
+        How a pair's order is decided.  ``"refit"`` (default): each order's residual at
+        the pair's own least-squares fit under that order (the two centres, amplitudes
+        and a local background, ``order_steps`` Gauss-Newton steps, on the raw frame:
+        a likelihood ratio between the orders).  ``"fixed"``: each order's residual at
+        the current centres (before session 23; under blur the first, additive sweep
+        moves a pair's centres apart until "neither" fits best there, and the pair is
+        left unordered, docs/validation.md Sec. 10 (q)).
+    order_steps : int
+        Gauss-Newton steps of each order's pair fit (``order_test="refit"``).
 
     Notes
     -----
@@ -175,6 +190,12 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         raise InvalidParameterError(msg)
     if int(n_iter) < 1:
         msg = f"n_iter must be >= 1, got {n_iter!r}"
+        raise InvalidParameterError(msg)
+    if order_test not in ORDER_TESTS:
+        msg = f"order_test must be one of {ORDER_TESTS}, got {order_test!r}"
+        raise InvalidParameterError(msg)
+    if int(order_steps) < 0:
+        msg = f"order_steps must be >= 0, got {order_steps!r}"
         raise InvalidParameterError(msg)
     frame = np.asarray(frame, dtype=float)
     if frame.ndim != 2:
@@ -205,7 +226,11 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
              + np.clip(np.rint(x), 0, nx - 1).astype(np.int64)] / p0
     ptr, idx = np.zeros(n + 1, dtype=np.int64), np.empty(0, dtype=np.int64)
 
+    raw = frame.ravel()
+    model = None
+
     def residual():
+        nonlocal model
         model = _k.render(x, y, a, step_px, vals, ny, nx, ptr, idx, R, w)
         return flat - _filter(model.reshape(ny, nx), noise_size, smoothing_size).ravel()
 
@@ -226,15 +251,22 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
             pairs = cKDTree(np.c_[x, y]).query_pairs(
                 2 * R if pair_distance is None else float(pair_distance), output_type="ndarray")
             pairs = pairs.astype(np.int64).reshape(-1, 2)
-            ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
-                            pairs[:, 0].copy(), pairs[:, 1].copy())
+            if order_test == "refit":
+                e_raw = raw - model
+                ss = _k.pair_refit_ss(e_raw, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
+                                      pairs[:, 0].copy(), pairs[:, 1].copy(),
+                                      int(order_steps), float(max_shift))
+            else:
+                e_raw = e
+                ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
+                                pairs[:, 0].copy(), pairs[:, 1].copy())
             # a spot the locator did not find (light only the residual shows) may be
             # hidden but hides nothing: it is not known to be a grain
             ss[pairs[:, 0] >= n_located, 2] = np.inf
             ss[pairs[:, 1] >= n_located, 1] = np.inf
             order = np.argmin(ss, axis=1)
             if order_margin > 0:
-                s2 = (1.4826 * np.median(np.abs(e - np.median(e)))) ** 2
+                s2 = (1.4826 * np.median(np.abs(e_raw - np.median(e_raw)))) ** 2
                 amb = np.abs(ss[:, 1] - ss[:, 2]) < order_margin * s2
                 order[amb] = 0
             f1, f2 = order == 1, order == 2
