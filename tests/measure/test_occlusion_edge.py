@@ -74,12 +74,18 @@ def test_blurred_hidden_grain_unbiased_with_the_edge_the_residual_chooses(sep, r
     assert bias < 3 * sc / np.sqrt(N_DRAWS) + 0.03, (bias, sc)
 
 
-def test_old_grid_edge_leaves_the_blurred_hidden_grain_biased():
+def test_old_grid_edge_leaves_the_blurred_hidden_grain_biased(rng):
     # the same pair with the old grid's last point (0.3 D), where the blurred movies'
-    # choice sat: the test above can fail
+    # choice sat: the test above can fail.  Over noise draws (the clean image alone is
+    # 0.07 px off since the order is decided at each order's own pair fit, Sec. 10 (q):
+    # the old order test, at the additive sweep's centres, put it 0.24 px off)
     tm = template()
     grains = [(24.3, 31.6, 1.0), (24.3 + 0.7 * D, 31.6 + 0.6, 1.0)]
     truth = np.array([g[:2] for g in grains])
     clean = draw(grains)
-    x, y = fit(clean, truth, tm, 0.3 * D)[:2]
-    assert np.hypot(x[0] - truth[0, 0], y[0] - truth[0, 1]) > 0.1
+    xs = []
+    for _ in range(30):
+        x, y = fit(clean + 0.03 * rng.standard_normal(clean.shape), truth, tm, 0.3 * D)[:2]
+        xs.append([x[0], y[0]])
+    # measured 0.11 px (0.05 with the edge of the test above), scatter 0.07 px
+    assert np.hypot(*(np.mean(xs, axis=0) - truth[0])) > 0.08

@@ -1,0 +1,172 @@
+"""The occlusion model's order decision on blurred images of known truth
+(granshear.measure.occlusion ``order_test``, docs/validation.md Sec. 10 (q)).
+
+Under blur the first, additive sweep moves a partly hidden pair's centres apart (the
+hidden grain towards its crescent's light, its occluder away from it) and, at those
+centres, "neither hides the other" has the smallest residual: the old test
+(``order_test="fixed"``) leaves the pair unordered and the hidden grain ~1 px off.  The
+default decides each order at the pair's own fit under that order.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from granshear.errors import InvalidParameterError
+from granshear.measure.occlusion import refine_occluded
+
+from disc_helpers import camera_template, draw_discs
+
+D = 10.0          # grain image diameter, px
+R = 0.5 * D       # occluder radius (the drawn one)
+SS = 11           # bandpass long cutoff (odd diameter, as locate derives it)
+FIT_R = 3.5       # half trackpy's mask (odd 0.8 D = 7)
+STEP = 0.5
+SHAPE = (64, 72)
+NOISE = 0.02      # pixel noise, in units of a grain's peak
+
+
+def edge(blur):
+    """The linear edge whose variance is the PSF's and the pixel's (Sec. 10 (n))."""
+    return float(np.sqrt(1 + 12 * blur ** 2))
+
+
+def fit(img, x, y, blur, **kw):
+    return refine_occluded(img, x, y, camera_template(R, D, STEP, blur), noise_size=0.0,
+                           smoothing_size=SS, fit_radius=FIT_R, occluder_radius=R,
+                           edge_width=edge(blur), full=True, **kw)
+
+
+def front_of(info, i, j):
+    """The grain the refinement put in front in pair (i, j), -1 for none."""
+    for (p, q), o in zip(info["pairs"], info["order"]):
+        if {p, q} == {i, j}:
+            return -1 if o == 0 else int(p if o == 1 else q)
+    return -1
+
+
+def pair_draws(blur, sep, rng, n, swap=False, **kw):
+    """``n`` noisy images of a back grain (index 0) hidden by a front one (index 1)
+    ``sep`` D away in directions 0-330 deg; the starts where a centroid puts them
+    (the hidden one 0.5 px towards its crescent, the front one 0.2 px away)."""
+    out = []
+    for k in range(n):
+        th = 2 * np.pi * k / n
+        u = np.array([np.cos(th), np.sin(th)])
+        c = np.array([36.2, 31.7])
+        back, front = c - 0.5 * sep * D * u, c + 0.5 * sep * D * u
+        grains = [(*back, 1.0), (*front, 0.9)]
+        img = draw_discs(grains[::-1] if swap else grains, R, SHAPE, blur)
+        img = img + NOISE * rng.standard_normal(img.shape)
+        hidden, occluder = (1, 0) if swap else (0, 1)
+        truth = np.array([back, front])
+        start = truth.copy()
+        start[hidden] -= 0.5 * u * (1 if hidden == 0 else -1)
+        start[occluder] += 0.2 * u * (1 if occluder == 1 else -1)
+        x, y, *_, info = fit(img, start[:, 0], start[:, 1], blur, **kw)
+        out.append((front_of(info, 0, 1), np.hypot(x - truth[:, 0], y - truth[:, 1]),
+                    (np.c_[x, y] - truth) @ u))
+    return out
+
+
+@pytest.mark.parametrize("blur", [1.3, 1.6])
+def test_blurred_pair_is_ordered_and_the_hidden_grain_unbiased(blur, rng):
+    draws = pair_draws(blur, 0.6, rng, 12)
+    fronts = np.array([d[0] for d in draws])
+    axial = np.array([d[2] for d in draws])     # error along the pair's axis, px
+    # measured: the truth's order in 12 of 12 draws at both blurs
+    assert np.mean(fronts == 1) >= 10 / 12, fronts
+    # the hidden grain's mean error along the axis within 0.15 px (measured -0.04 ..
+    # +0.07 px on trackpy's starts, benchmarks/camera_order_synth.py); the old test
+    # leaves it 0.3-0.5 px off here, 1.0-1.2 px on trackpy's starts (the test below)
+    assert abs(axial[:, 0].mean()) < 0.15, axial[:, 0]
+    assert abs(axial[:, 1].mean()) < 0.2, axial[:, 1]
+
+
+@pytest.mark.parametrize("blur", [1.3, 1.6])
+def test_the_old_order_test_leaves_the_blurred_pair_unordered(blur, rng):
+    # what main's order test (at the additive sweep's centres) does with the same draws:
+    # the truth's order in at most 3 of 12 (measured: 3 of 12 at 1.3 px, most of the
+    # others the wrong order; none of 12 at 1.6 px, 11 unordered), and the hidden grain
+    # left towards its crescent (-0.33 and -0.50 px along the axis)
+    draws = pair_draws(blur, 0.6, rng, 12, order_test="fixed")
+    fronts = np.array([d[0] for d in draws])
+    axial = np.array([d[2] for d in draws])
+    assert np.mean(fronts == 1) <= 3 / 12, fronts
+    assert axial[:, 0].mean() < -0.25, axial[:, 0]
+
+
+def test_blurred_order_follows_the_image_when_the_grains_swap_depth(rng):
+    draws = pair_draws(1.3, 0.6, rng, 6, swap=True)
+    assert all(d[0] == 0 for d in draws), [d[0] for d in draws]
+    assert abs(np.mean([d[2][1] for d in draws])) < 0.15
+
+
+def _packed(rng, blur, shape=(110, 110)):
+    """Rows of grains 0.95 D apart, a third of them pushed 0.15-0.35 D towards a
+    neighbour, at random depths (drawn back to front: later is higher)."""
+    grains = []
+    for row in range(8):
+        for col in range(8):
+            x = 8 + col * 0.95 * D + (row % 2) * 0.45 * D + rng.uniform(-0.3, 0.3)
+            y = 8 + row * 0.85 * D + rng.uniform(-0.3, 0.3)
+            if rng.uniform() < 0.35:
+                x += rng.uniform(-0.35, -0.15) * D
+            grains.append((x, y, rng.uniform(0.8, 1.0)))
+    grains = [grains[i] for i in rng.permutation(len(grains))]
+    img = draw_discs(grains, R, shape, blur) + NOISE * rng.standard_normal(shape)
+    return img, np.array([g[:2] for g in grains])
+
+
+def packed_outcome(rng, blur, n_frames=4, **kw):
+    """Pairs closer than 0.8 D: (right, unordered, total), and the centres' RMS error."""
+    trackpy = pytest.importorskip("trackpy")
+    right = unordered = total = 0
+    errs = []
+    for _ in range(n_frames):
+        img, T = _packed(rng, blur)
+        tp = trackpy.locate(img, 7, separation=0.6 * D, noise_size=1.0, smoothing_size=SS,
+                            minmass=0, engine="python")
+        x, y, *_, info = fit(img, tp.x.to_numpy(), tp.y.to_numpy(), blur, **kw)
+        d, i = cKDTree(T).query(np.c_[x, y])
+        ok = d < 0.35 * D
+        inner = np.all((T[i] > 8) & (T[i] < 102), axis=1)
+        errs += list(d[ok & inner])
+        for (p, q), o in zip(info["pairs"], info["order"]):
+            if not (ok[p] and ok[q]) or i[p] == i[q]:
+                continue
+            if np.hypot(*(T[i[p]] - T[i[q]])) >= 0.8 * D:
+                continue
+            total += 1
+            truth_front = p if i[p] > i[q] else q   # drawn later: higher
+            chosen = -1 if o == 0 else (p if o == 1 else q)
+            right += chosen == truth_front
+            unordered += chosen == -1
+    return right, unordered, total, float(np.sqrt(np.mean(np.square(errs))))
+
+
+def test_packed_blurred_frames_close_pairs_ordered(rng):
+    right, unordered, total, rms = packed_outcome(rng, 1.3)
+    # measured on 4 frames, three other seeds: 0.69-0.86 of the pairs closer than 0.8 D
+    # the truth's order, none unordered, the centres' RMS error 0.25-0.26 px (main's
+    # test: 0.24-0.53 right, 0.35-0.57 unordered, 0.42-0.48 px)
+    assert total >= 30
+    assert right / total >= 0.6, (right, total)
+    assert unordered / total <= 0.1, (unordered, total)
+    assert rms < 0.35, rms
+
+
+def test_sharp_pair_orders_agree():
+    img = draw_discs([(30.3, 31.6, 1.0), (30.3 + 0.7 * D, 32.2, 1.0)], R, SHAPE)
+    a = fit(img, np.array([30.5, 37.3]), np.array([31.4, 32.4]), 0.0)
+    b = fit(img, np.array([30.5, 37.3]), np.array([31.4, 32.4]), 0.0, order_test="fixed")
+    assert front_of(a[4], 0, 1) == front_of(b[4], 0, 1) == 1
+    assert np.hypot(a[0] - b[0], a[1] - b[1]).max() < 0.02
+
+
+@pytest.mark.parametrize("kw, word", [({"order_test": "best"}, "order_test"),
+                                      ({"order_steps": -1}, "order_steps")])
+def test_bad_order_options_name_the_argument(kw, word):
+    img = draw_discs([(30.3, 31.6, 1.0)], R, SHAPE)
+    with pytest.raises(InvalidParameterError, match=word):
+        fit(img, np.array([30.3]), np.array([31.6]), 0.0, **kw)
