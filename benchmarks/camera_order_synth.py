@@ -9,7 +9,7 @@ template, the true occluder radius and the PSF-matched edge w = (1 + 12 blur^2)^
 positions trackpy's (``trackpy.locate``, the pipeline's diameter).  For each draw: the
 order found (right / wrong / none) and both centres' errors.
 
-    python benchmarks/camera_order_synth.py OUT.csv [ORDER_TEST ...] [--draws N]
+    python benchmarks/camera_order_synth.py OUT.csv [fixed] [refit] [--draws N]
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def one(D, blur, sep, rng, order_test, noise=0.02):
     if k[0] == k[1] or d[k, [0, 1]].max() > 0.35 * D:
         return None
     x0, y0 = P[k, 0], P[k, 1]
-    kw = {} if order_test is None else {"order_test": order_test}
+    kw = {"order_test": order_test}
     x, y, _, _, info = occ.refine_occluded(
         img, x0, y0, camera_template(R, D, STEP, blur), noise_size=0.0, smoothing_size=ss,
         fit_radius=fr, occluder_radius=R, edge_width=w, full=True, **kw)
@@ -85,8 +85,8 @@ def main(out, *args):
         if v == "--draws":
             draws = int(a.pop(0))
         else:
-            tests.append(None if v == "main" else v)
-    tests = tests or [None]
+            tests.append(v)
+    tests = tests or ["refit"]
     rows = []
     c0 = time.process_time()
     for t in tests:
@@ -97,7 +97,7 @@ def main(out, *args):
                     for _ in range(draws):
                         r = one(D, blur, sep, rng, t)
                         if r is not None:
-                            rows.append({"order_test": t or "main", **r})
+                            rows.append({"order_test": t, **r})
     tab = pd.DataFrame(rows)
     tab.to_csv(out, index=False, float_format="%.4g")
     g = tab.groupby(["order_test", "D", "blur", "sep"])

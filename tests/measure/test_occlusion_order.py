@@ -165,8 +165,36 @@ def test_sharp_pair_orders_agree():
 
 
 @pytest.mark.parametrize("kw, word", [({"order_test": "best"}, "order_test"),
-                                      ({"order_steps": -1}, "order_steps")])
+                                      ({"order_steps": 0}, "order_steps")])
 def test_bad_order_options_name_the_argument(kw, word):
     img = draw_discs([(30.3, 31.6, 1.0)], R, SHAPE)
     with pytest.raises(InvalidParameterError, match=word):
         fit(img, np.array([30.3]), np.array([31.6]), 0.0, **kw)
+
+
+def test_one_pass_kernel_equals_the_general_pair_fit(rng):
+    # the default's kernel (three orders in one pass) against the general one with one
+    # predicted step: the same sums to rounding, on a blurred packed frame's pairs
+    from granshear.measure import _occlusion_kernels as k
+    from granshear.measure.occlusion import _csr
+
+    img, T = _packed(rng, 1.3)
+    x, y = T[:, 0] + rng.normal(0, 0.3, len(T)), T[:, 1] + rng.normal(0, 0.3, len(T))
+    a = rng.uniform(0.7, 1.0, len(T))
+    tm = camera_template(R, D, STEP, 1.3)
+    vals = np.append(np.asarray(tm.values), 0.0)
+    pairs = cKDTree(np.c_[x, y]).query_pairs(2 * R, output_type="ndarray").astype(np.int64)
+    ptr, idx = _csr(len(T), pairs[::2, 0], pairs[::2, 1])   # some pairs ordered already
+    ny, nx = img.shape
+    E = img.ravel() - k.render(x, y, a, STEP, vals, ny, nx, ptr, idx, R, 4.6)
+    args = (E, x, y, a, STEP, vals, ny, nx, ptr, idx, R, 4.6, pairs[:, 0].copy(),
+            pairs[:, 1].copy())
+    one = k.pair_quadratic_ss(*args, 1.0)
+    gen = k.pair_refit_ss(*args, 1, 1.0, True)
+    assert len(pairs) > 50
+    np.testing.assert_allclose(one, gen, rtol=1e-9, atol=1e-12)
+    # the predicted fit is never worse than the pair as it stands (no step, no
+    # background): the damped Gauss-Newton step lowers the quadratic model
+    now = k.pair_refit_ss(*args, 0, 1.0, True)
+    assert np.all(one <= now + 1e-12)
+    assert np.mean(one < 0.99 * now) > 0.5

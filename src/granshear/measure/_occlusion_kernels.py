@@ -19,8 +19,8 @@ except ImportError:  # pragma: no cover - numba is part of the measure extra
     def _jit(f):
         return f
 
-__all__ = ["normal_equations", "pair_refit_ss", "pair_ss", "render", "residual_ss",
-           "transparency"]
+__all__ = ["normal_equations", "pair_quadratic_ss", "pair_refit_ss", "pair_ss", "render",
+           "residual_ss", "transparency"]
 
 
 @_jit
@@ -244,7 +244,7 @@ def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj):
 
 @_jit
 def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_steps,
-                  max_shift):
+                  max_shift, predict):
     """Residual sum of squares of each pair (pi[k], pj[k]) under its three orders, each
     at the pair's own least-squares fit under that order.
 
@@ -257,6 +257,8 @@ def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_step
     ``max_shift`` px a step); the other grains, and the third grains' occlusion of the
     pair, are held as modelled.  The same pixels serve every order, so the three sums
     compare the orders' best fits (a likelihood ratio with equal parameter counts).
+    With ``predict`` the last step is not taken: its sum is the Gauss-Newton model's,
+    ``S - 2 g.d + d.A.d`` (one pass over the pixels fewer).
     """
     out = np.zeros((pi.size, 3))
     reach = R + 0.5 * w
@@ -372,6 +374,8 @@ def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_step
                 for u in range(7):
                     for v in range(u):
                         A[u, v] = A[v, u]
+                A0 = A.copy()
+                for u in range(7):
                     A[u, u] = A[u, u] * (1.0 + 1e-3) + 1e-12
                 d = np.linalg.solve(A, g)
                 for c in (0, 3):
@@ -379,9 +383,128 @@ def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_step
                     if s > max_shift:
                         d[c] *= max_shift / s
                         d[c + 1] *= max_shift / s
+                if predict and it == n_steps - 1:
+                    ss = ss - 2.0 * np.dot(g, d) + np.dot(d, A0 @ d)
+                    break
                 for u in range(7):
                     p[u] += d[u]
                 p[2] = max(p[2], 0.0)  # light is not negative
                 p[5] = max(p[5], 0.0)
             out[k, o] = ss
+    return out
+
+
+@_jit
+def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, max_shift):
+    """:func:`pair_refit_ss` with one step, predicted (``n_steps=1, predict=True``), in
+    one pass over each pair's pixels for the three orders together: the same sums (to
+    rounding) at a third of the pixel work.  The per-pixel model and Jacobian are
+    :func:`pair_refit_ss`'s, written out again for speed; change both together."""
+    out = np.zeros((pi.size, 3))
+    reach = R + 0.5 * w
+    support = step * (vals.size - 1)
+    win = max(support, reach)
+    win2 = win * win
+    reach2 = reach * reach
+    A = np.zeros((3, 7, 7))
+    g = np.zeros((3, 7))
+    J = np.zeros(7)
+    ss = np.zeros(3)
+    for k in range(pi.size):
+        i = pi[k]
+        j = pj[k]
+        cur_ij = False  # j currently in front of i
+        cur_ji = False
+        for q in range(ptr[i], ptr[i + 1]):
+            if idx[q] == j:
+                cur_ij = True
+        for q in range(ptr[j], ptr[j + 1]):
+            if idx[q] == i:
+                cur_ji = True
+        x0 = max(int(np.floor(min(x[i], x[j]) - win)), 0)
+        x1 = min(int(np.ceil(max(x[i], x[j]) + win)), nx - 1)
+        y0 = max(int(np.floor(min(y[i], y[j]) - win)), 0)
+        y1 = min(int(np.ceil(max(y[i], y[j]) + win)), ny - 1)
+        A[:] = 0.0
+        g[:] = 0.0
+        ss[:] = 0.0
+        ai = a[i]
+        aj = a[j]
+        for py in range(y0, y1 + 1):
+            for px in range(x0, x1 + 1):
+                dxi = px - x[i]
+                dyi = py - y[i]
+                dxj = px - x[j]
+                dyj = py - y[j]
+                ri2 = dxi * dxi + dyi * dyi
+                rj2 = dxj * dxj + dyj * dyj
+                if ri2 >= win2 and rj2 >= win2:
+                    continue
+                ri = np.sqrt(ri2)
+                rj = np.sqrt(rj2)
+                mi = transparency(px, py, i, x, y, ptr, idx, R, w, j)
+                mj = transparency(px, py, j, x, y, ptr, idx, R, w, i)
+                Ti = _interp(ri, step, vals)
+                Tj = _interp(rj, step, vals)
+                di = 0.0
+                ddi = 0.0
+                dj = 0.0
+                ddj = 0.0
+                if ri2 < reach2:
+                    di = _disc(ri, R, w)
+                    if w > 0.0 and 0.0 < di < 1.0:
+                        ddi = -1.0 / w
+                if rj2 < reach2:
+                    dj = _disc(rj, R, w)
+                    if w > 0.0 and 0.0 < dj < 1.0:
+                        ddj = -1.0 / w
+                Li = ai * Ti * mi
+                Lj = aj * Tj * mj
+                cur = Li * (1.0 - dj if cur_ij else 1.0) + Lj * (1.0 - di if cur_ji else 1.0)
+                b = E[py * nx + px] + cur
+                sTi = _slope(ri, step, vals)
+                sTj = _slope(rj, step, vals)
+                rsi = ri if ri > 1e-9 else 1.0
+                rsj = rj if rj > 1e-9 else 1.0
+                gxi = -ai * sTi * dxi / rsi * mi
+                gyi = -ai * sTi * dyi / rsi * mi
+                gxj = -aj * sTj * dxj / rsj * mj
+                gyj = -aj * sTj * dyj / rsj * mj
+                for o in range(3):
+                    hi = 1.0 - dj if o == 2 else 1.0
+                    hj = 1.0 - di if o == 1 else 1.0
+                    res = b - Li * hi - Lj * hj
+                    ss[o] += res * res
+                    J[0] = gxi * hi
+                    J[1] = gyi * hi
+                    J[2] = Ti * mi * hi
+                    J[3] = gxj * hj
+                    J[4] = gyj * hj
+                    J[5] = Tj * mj * hj
+                    J[6] = 1.0
+                    if o == 1:  # j's light under i's edge: moves with i
+                        J[0] += Lj * ddi * dxi / rsi
+                        J[1] += Lj * ddi * dyi / rsi
+                    elif o == 2:
+                        J[3] += Li * ddj * dxj / rsj
+                        J[4] += Li * ddj * dyj / rsj
+                    for u in range(7):
+                        g[o, u] += J[u] * res
+                        for v in range(u, 7):
+                            A[o, u, v] += J[u] * J[v]
+        for o in range(3):
+            M = A[o]
+            for u in range(7):
+                for v in range(u):
+                    M[u, v] = M[v, u]
+            M0 = M.copy()
+            for u in range(7):
+                M[u, u] = M[u, u] * (1.0 + 1e-3) + 1e-12
+            d = np.linalg.solve(M, g[o])
+            for c in (0, 3):
+                s = np.hypot(d[c], d[c + 1])
+                if s > max_shift:
+                    d[c] *= max_shift / s
+                    d[c + 1] *= max_shift / s
+            out[k, o] = ss[o] - 2.0 * np.dot(g[o], d) + np.dot(d, M0 @ d)
     return out

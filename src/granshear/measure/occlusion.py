@@ -52,8 +52,8 @@ RADIUS_GRID = (0.9, 1.0, 1.1, 1.2, 1.3)
 EDGE_GRID = (0.05, 0.1, 0.2, 0.3)
 #: how a close pair's order is decided (:func:`refine_occluded` ``order_test``)
 ORDER_TESTS = ("refit", "fixed")
-#: Gauss-Newton steps of each order's own pair fit
-ORDER_STEPS = 3
+#: Gauss-Newton steps of each order's own pair fit (the last one predicted, not taken)
+ORDER_STEPS = 1
 
 
 def _filter(img, noise_size, smoothing_size):
@@ -159,13 +159,17 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     order_test : {"refit", "fixed"}
         How a pair's order is decided.  ``"refit"`` (default): each order's residual at
         the pair's own least-squares fit under that order (the two centres, amplitudes
-        and a local background, ``order_steps`` Gauss-Newton steps, on the raw frame:
-        a likelihood ratio between the orders).  ``"fixed"``: each order's residual at
+        and a local background, on the raw frame: a likelihood ratio between the
+        orders), at every ordered sweep.  ``"fixed"``: each order's residual at
         the current centres (before session 23; under blur the first, additive sweep
         moves a pair's centres apart until "neither" fits best there, and the pair is
         left unordered, docs/validation.md Sec. 10 (q)).
     order_steps : int
-        Gauss-Newton steps of each order's pair fit (``order_test="refit"``).
+        Gauss-Newton steps of each order's pair fit (``order_test="refit"``), the last
+        one not taken: its residual is the Gauss-Newton model's (default 1: the
+        quadratic model's minimum about the current centres, one pass over the pair's
+        pixels per order; 2-3 steps taken in full gave the same orders on the tests'
+        pairs and packed frames at 2-4 times the cost).
 
     Notes
     -----
@@ -194,8 +198,8 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     if order_test not in ORDER_TESTS:
         msg = f"order_test must be one of {ORDER_TESTS}, got {order_test!r}"
         raise InvalidParameterError(msg)
-    if int(order_steps) < 0:
-        msg = f"order_steps must be >= 0, got {order_steps!r}"
+    if int(order_steps) < 1:
+        msg = f"order_steps must be >= 1, got {order_steps!r}"
         raise InvalidParameterError(msg)
     frame = np.asarray(frame, dtype=float)
     if frame.ndim != 2:
@@ -253,9 +257,13 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
             pairs = pairs.astype(np.int64).reshape(-1, 2)
             if order_test == "refit":
                 e_raw = raw - model
-                ss = _k.pair_refit_ss(e_raw, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
-                                      pairs[:, 0].copy(), pairs[:, 1].copy(),
-                                      int(order_steps), float(max_shift))
+                pi_, pj_ = pairs[:, 0].copy(), pairs[:, 1].copy()
+                ss = (_k.pair_quadratic_ss(e_raw, x, y, a, step_px, vals, ny, nx, ptr, idx,
+                                           R, w, pi_, pj_, float(max_shift))
+                      if int(order_steps) == 1 else
+                      _k.pair_refit_ss(e_raw, x, y, a, step_px, vals, ny, nx, ptr, idx, R,
+                                       w, pi_, pj_, int(order_steps), float(max_shift),
+                                       True))
             else:
                 e_raw = e
                 ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
