@@ -10,6 +10,7 @@ positions trackpy's (``trackpy.locate``, the pipeline's diameter).  For each dra
 order found (right / wrong / none) and both centres' errors.
 
     python benchmarks/camera_order_synth.py OUT.csv [fixed] [refit] [--draws N]
+    python benchmarks/camera_order_synth.py --summary OUT.csv
 """
 
 from __future__ import annotations
@@ -100,6 +101,14 @@ def main(out, *args):
                             rows.append({"order_test": t, **r})
     tab = pd.DataFrame(rows)
     tab.to_csv(out, index=False, float_format="%.4g")
+    summarize(tab, out)
+    print(f"CPU {time.process_time() - c0:.1f} s")
+
+
+def summarize(tab, out):
+    """Per (order test, D, blur, sep): the decisions' shares and both centres' bias along
+    the pair's axis ``u``, back to front (px), and RMS error (px); and per
+    decision over D and sep.  Written beside ``out`` (``.summary.csv``)."""
     g = tab.groupby(["order_test", "D", "blur", "sep"])
     s = g.decision.value_counts(normalize=True).unstack(fill_value=0.0)
     s["back_bias_axial"] = g.back_axial.mean()
@@ -115,8 +124,12 @@ def main(out, *args):
                         "front_axial": by.front_axial.mean(),
                         "front_rms": np.sqrt(by.front_err.apply(lambda v: np.mean(v ** 2)))})
           .round(3).to_string())
-    print(f"CPU {time.process_time() - c0:.1f} s")
+    s.reset_index().to_csv(str(out).replace(".csv", ".summary.csv"), index=False,
+                           float_format="%.4g")
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    if sys.argv[1] == "--summary":  # the summary of a table already made
+        summarize(pd.read_csv(sys.argv[2]), sys.argv[2])
+    else:
+        main(*sys.argv[1:])
