@@ -26,13 +26,13 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
+import granshear.measure.occlusion as occ
 from granshear.dem.camera import read_camera_geometry
 from granshear.measure.locate import _locate_one, default_locate_parameters, sample_frames
 from granshear.measure.occlusion import refine_occluded
 from granshear.measure.reading import open_movie
 
 MATCH = 0.3
-import granshear.measure.occlusion as occ  # noqa: E402
 
 
 def _truth(movie):
@@ -48,7 +48,7 @@ def one_movie(movie, n_frames):
     rows = []
     for test in ("fixed", "refit"):
         orig = occ.refine_occluded
-        occ.refine_occluded = lambda *a, _o=orig, **k: _o(*a, order_test=test, **k)
+        occ.refine_occluded = lambda *a, _o=orig, _t=test, **k: _o(*a, order_test=_t, **k)
         try:
             lp = default_locate_parameters(sample_frames(mv), D, refine="occlusion")
         finally:
@@ -88,7 +88,10 @@ def one_movie(movie, n_frames):
                 back = (b if front == a else a) if front >= 0 else a
                 fr = a if back == b else b
                 u = (T[tp_of[back]] - T[tp_of[fr]]) / max(sep, 1e-9)  # front -> back
+                pid = g.particle.to_numpy()
                 rows.append({"movie": label, "order_test": test, "frame": t,
+                             "pa": int(min(pid[ta], pid[tb])), "pb": int(max(pid[ta], pid[tb])),
+                             "front_particle": -1 if chosen < 0 else int(pid[tp_of[chosen]]),
                              "dist_d": sep / D, "truth": "overlap" if overlap else "apart",
                              "decision": dec,
                              "back_axial_px": float(err[back] @ u),
@@ -119,6 +122,17 @@ def main(out, *args):
     pd.set_option("display.width", 200)
     print(s.round(3).to_string())
     s.reset_index().to_csv(Path(out).with_suffix(".summary.csv"), index=False,
+                           float_format="%.4g")
+    # how often a pair's decision changes from one frame to the next (the same two true
+    # grains, both matched in both frames): a flip moves the hidden grain between frames
+    r = r.sort_values("frame")
+    nxt = r.assign(frame=r.frame - 1)
+    j = r.merge(nxt, on=["movie", "order_test", "pa", "pb", "frame"], suffixes=("", "_next"))
+    j["changed"] = j.front_particle != j.front_particle_next
+    f = j.groupby(["movie", "order_test", "truth", "distance_d"], observed=True).changed.agg(
+        ["size", "mean"])
+    print(f.round(3).to_string())
+    f.reset_index().to_csv(Path(out).with_suffix(".flips.csv"), index=False,
                            float_format="%.4g")
 
 

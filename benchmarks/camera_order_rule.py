@@ -53,7 +53,7 @@ def _use(model):
 def _stride(movie):
     g = read_camera_geometry(movie)
     dt = float(g.get("frame_interval_tau") or g.get("frame_interval") or 0.0)
-    return max(1, int(round(1.0 / dt))) if dt > 0 else 2
+    return max(1, round(1.0 / dt)) if dt > 0 else 2
 
 
 def track(label, movie, model, out, n_frames=N_FRAMES):

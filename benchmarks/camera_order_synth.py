@@ -23,16 +23,16 @@ import pandas as pd
 import trackpy
 
 sys.path.insert(0, "tests/measure")
-from disc_helpers import camera_template, draw_discs  # noqa: E402
+from disc_helpers import camera_template, draw_discs
 
-from granshear.measure import occlusion as occ  # noqa: E402
+from granshear.measure import occlusion as occ
 
 STEP = 0.5
 SHAPE = (64, 72)
 
 
 def _odd(v):
-    v = int(round(v))
+    v = round(v)
     return v if v % 2 else v + 1
 
 

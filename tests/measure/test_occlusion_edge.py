@@ -77,8 +77,8 @@ def test_blurred_hidden_grain_unbiased_with_the_edge_the_residual_chooses(sep, r
 def test_old_grid_edge_leaves_the_blurred_hidden_grain_biased(rng):
     # the same pair with the old grid's last point (0.3 D), where the blurred movies'
     # choice sat: the test above can fail.  Over noise draws (the clean image alone is
-    # 0.07 px off since the order is decided at each order's own pair fit, Sec. 10 (q):
-    # the old order test, at the additive sweep's centres, put it 0.24 px off)
+    # 0.24 px off with the default order test, but 0.07 px with order_test="refit",
+    # Sec. 10 (q): part of the clean image's bias is the order decision's)
     tm = template()
     grains = [(24.3, 31.6, 1.0), (24.3 + 0.7 * D, 31.6 + 0.6, 1.0)]
     truth = np.array([g[:2] for g in grains])
@@ -87,5 +87,6 @@ def test_old_grid_edge_leaves_the_blurred_hidden_grain_biased(rng):
     for _ in range(30):
         x, y = fit(clean + 0.03 * rng.standard_normal(clean.shape), truth, tm, 0.3 * D)[:2]
         xs.append([x[0], y[0]])
-    # measured 0.11 px (0.05 with the edge of the test above), scatter 0.07 px
+    # measured 0.16 px (0.08 with the edge of the test above; with "refit" 0.11 and 0.05),
+    # scatter 0.07-0.08 px
     assert np.hypot(*(np.mean(xs, axis=0) - truth[0])) > 0.08

@@ -3,10 +3,14 @@
 
 Under blur the first, additive sweep moves a partly hidden pair's centres apart (the
 hidden grain towards its crescent's light, its occluder away from it) and, at those
-centres, "neither hides the other" has the smallest residual: the old test
-(``order_test="fixed"``) leaves the pair unordered and the hidden grain ~1 px off.  The
-default decides each order at the pair's own fit under that order.
+centres, "neither hides the other" has the smallest residual: the default test
+(``order_test="fixed"``) leaves the pair unordered or wrongly ordered and the hidden grain
+0.3-1.2 px off.  ``order_test="refit"`` decides each order at the pair's own fit under
+that order.  (On the blurred rendered movies ``refit`` made the fluctuations worse, so it
+is not the default: docs/validation.md Sec. 10 (q).)
 """
+
+import warnings
 
 import numpy as np
 import pytest
@@ -32,6 +36,7 @@ def edge(blur):
 
 
 def fit(img, x, y, blur, **kw):
+    kw = {"order_test": "refit", **kw}
     return refine_occluded(img, x, y, camera_template(R, D, STEP, blur), noise_size=0.0,
                            smoothing_size=SS, fit_radius=FIT_R, occluder_radius=R,
                            edge_width=edge(blur), full=True, **kw)
@@ -85,8 +90,8 @@ def test_blurred_pair_is_ordered_and_the_hidden_grain_unbiased(blur, rng):
 
 @pytest.mark.parametrize("blur", [1.3, 1.6])
 def test_the_old_order_test_leaves_the_blurred_pair_unordered(blur, rng):
-    # what main's order test (at the additive sweep's centres) does with the same draws:
-    # the truth's order in at most 3 of 12 (measured: 3 of 12 at 1.3 px, most of the
+    # what the default order test (main's; at the additive sweep's centres) does with the
+    # same draws: the truth's order in at most 3 of 12 (measured: 3 of 12 at 1.3 px, most of the
     # others the wrong order; none of 12 at 1.6 px, 11 unordered), and the hidden grain
     # left towards its crescent (-0.33 and -0.50 px along the axis)
     draws = pair_draws(blur, 0.6, rng, 12, order_test="fixed")
@@ -125,8 +130,10 @@ def packed_outcome(rng, blur, n_frames=4, **kw):
     errs = []
     for _ in range(n_frames):
         img, T = _packed(rng, blur)
-        tp = trackpy.locate(img, 7, separation=0.6 * D, noise_size=1.0, smoothing_size=SS,
-                            minmass=0, engine="python")
+        with warnings.catch_warnings():  # trackpy's own pandas deprecations
+            warnings.simplefilter("ignore")
+            tp = trackpy.locate(img, 7, separation=0.6 * D, noise_size=1.0,
+                                smoothing_size=SS, minmass=0, engine="python")
         x, y, *_, info = fit(img, tp.x.to_numpy(), tp.y.to_numpy(), blur, **kw)
         d, i = cKDTree(T).query(np.c_[x, y])
         ok = d < 0.35 * D

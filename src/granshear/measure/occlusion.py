@@ -50,8 +50,9 @@ __all__ = ["estimate_occlusion_model", "filtered_profile", "refine_occluded"]
 #: squares choose (a grain's image edge is its radius blurred by the camera)
 RADIUS_GRID = (0.9, 1.0, 1.1, 1.2, 1.3)
 EDGE_GRID = (0.05, 0.1, 0.2, 0.3)
-#: how a close pair's order is decided (:func:`refine_occluded` ``order_test``)
-ORDER_TESTS = ("refit", "fixed")
+#: how a close pair's order is decided (:func:`refine_occluded` ``order_test``; the
+#: first is the default)
+ORDER_TESTS = ("fixed", "refit")
 #: Gauss-Newton steps of each order's own pair fit (the last one predicted, not taken)
 ORDER_STEPS = 1
 
@@ -111,7 +112,7 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                     extra_spots: bool = False, full: bool = False,
                     pair_distance: float | None = None, order_margin: float = 0.0,
                     error_model: str = "frame", error_lag: int | None = None,
-                    order_test: str = "refit", order_steps: int = ORDER_STEPS):
+                    order_test: str = "fixed", order_steps: int = ORDER_STEPS):
     """Refined centres of one frame's grains, with the grains hiding each other.
 
     Parameters
@@ -156,14 +157,17 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         spatial correlation (a sandwich covariance).
     error_lag : int, optional
         Largest lag of that correlation (px; default ``ceil(fit_radius / 2)``).
-    order_test : {"refit", "fixed"}
-        How a pair's order is decided.  ``"refit"`` (default): each order's residual at
-        the pair's own least-squares fit under that order (the two centres, amplitudes
-        and a local background, on the raw frame: a likelihood ratio between the
-        orders), at every ordered sweep.  ``"fixed"``: each order's residual at
-        the current centres (before session 23; under blur the first, additive sweep
-        moves a pair's centres apart until "neither" fits best there, and the pair is
-        left unordered, docs/validation.md Sec. 10 (q)).
+    order_test : {"fixed", "refit"}
+        How a pair's order is decided.  ``"fixed"`` (default): each order's residual at
+        the current centres.  ``"refit"``: each order's residual at the pair's own
+        least-squares fit under that order (the two centres, amplitudes and a local
+        background, on the raw frame: a likelihood ratio between the orders), at every
+        ordered sweep.  Measured (docs/validation.md Sec. 10 (q)): on synthetic blurred
+        pairs ``"fixed"`` leaves pairs 0.5-0.7 D apart unordered and their hidden grain
+        ~1 px off, ``"refit"`` orders them and leaves it within 0.15 px; on the blurred
+        rendered movies ``"refit"`` made the slow bins' fluctuations worse (its orders
+        flip more often between frames, and with the movie's self-measured disc a right
+        order moves the hidden grain more than "none"), so it is not the default.
     order_steps : int
         Gauss-Newton steps of each order's pair fit (``order_test="refit"``), the last
         one not taken: its residual is the Gauss-Newton model's (default 1: the
