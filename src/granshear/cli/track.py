@@ -10,7 +10,7 @@ import argparse
 import logging
 import sys
 
-__all__ = ["register", "add_geometry_arguments"]
+__all__ = ["add_geometry_arguments", "register"]
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,11 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--separation", type=float, help="minimum distance between grains, px")
     g.add_argument("--noise-size", type=float, help="bandpass short cutoff, px")
     g.add_argument("--smoothing-size", type=int, help="bandpass long cutoff, px (odd)")
+    g.add_argument("--detect-blur", type=float, metavar="PX",
+                   help="Gaussian sigma (px) of a blur of the bandpassed frame the grains "
+                        "are found on (0: none); default chosen from the sample frames, "
+                        "non-zero for spots that are not brightest at their centre (a ring "
+                        "light's highlight)")
     g.add_argument("--gap", type=float, metavar="PX",
                    help="distance between the inner and the outer wall's grain-centre "
                         "lines, px; with --center and --inner-radius, the outer wall's "
@@ -82,6 +87,7 @@ def _track_kwargs(args) -> dict:
             "inner_radius": args.inner_radius, "minmass": args.minmass,
             "separation": args.separation, "noise_size": args.noise_size,
             "smoothing_size": args.smoothing_size, "search_range": args.search_range,
+            "detect_blur": args.detect_blur,
             "iterations": args.iterations, "link": args.link,
             "processes": args.processes, "progress": _progress(args),
             "refine": args.refine, "gap": _gap_d(args),
@@ -156,10 +162,9 @@ def check_scheduler(address: str, timeout: float = 5.0) -> None:
 def _cmd_track(args) -> int:
     from ..io import check_output, sidecar_path
     from ..measure.batch import track_to_file
-    from ..measure.tracking import table_format
-
     from ..measure.quality import check_diameter
     from ..measure.reading import open_movie
+    from ..measure.tracking import table_format
 
     for flag, v in (("--workers", args.workers), ("--processes", args.processes)):
         if v is not None and v < 1:

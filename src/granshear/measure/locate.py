@@ -37,8 +37,13 @@ from ..errors import InputDataError, InvalidParameterError
 from ..units import require_positive
 from .reading import Movie, open_movie
 
-__all__ = ["LocateParameters", "default_locate_parameters", "locate_frames",
-           "locate_diagnostics", "fastest_engine"]
+__all__ = [
+    "LocateParameters",
+    "default_locate_parameters",
+    "fastest_engine",
+    "locate_diagnostics",
+    "locate_frames",
+]
 
 
 @contextlib.contextmanager
@@ -87,12 +92,21 @@ class LocateParameters:
     #: ``walls`` given: the walls' grains found in the sample frames and left out
     #: (:func:`granshear.measure.walls.wall_features`' info; None without ``walls``)
     wall_features: dict | None = None
+    #: Gaussian sigma (px) of the blur of the bandpassed frame on which the maxima and
+    #: centroids are found (0: trackpy's own image); chosen from the sample frames
+    detect_blur: float = 0.0
+    detect_blur_method: str = ""
+    #: per candidate blur (px): the median fitted error of the sample frames' centres (px)
+    detect_blur_errors: dict | None = None
 
     def trackpy_kwargs(self) -> dict:
-        return {"diameter": self.diameter, "separation": self.separation,
-                "minmass": self.minmass, "noise_size": self.noise_size,
-                "smoothing_size": self.smoothing_size, "percentile": self.percentile,
-                "threshold": self.threshold, "engine": self.engine or fastest_engine()}
+        kw = {"diameter": self.diameter, "separation": self.separation,
+              "minmass": self.minmass, "noise_size": self.noise_size,
+              "smoothing_size": self.smoothing_size, "percentile": self.percentile,
+              "threshold": self.threshold, "engine": self.engine or fastest_engine()}
+        if self.detect_blur > 0:
+            kw["detect_blur"] = self.detect_blur
+        return kw
 
     def refine_kwargs(self) -> dict | None:
         """Arguments of :func:`.refine.refine_positions` (None: no refinement)."""
@@ -158,21 +172,18 @@ def _mid_fraction(x, y) -> float:
 
 
 def _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold, minmass, D,
-                         wall_of=None):
+                         wall_of=None, blur=0.0):
     """minmass (derived unless given), how, and the pixel locking of the grains above it
-    (``wall_of(x, y)``: True for the walls' grains, left out of both)."""
-    import trackpy
-
+    (``wall_of(x, y)``: True for the walls' grains, left out of both; ``blur``: the
+    detection blur, :func:`_trackpy_locate`)."""
     cands = []
     # characterize=True although only mass is used: trackpy compiles its numba
     # refinement separately for each setting, and locating uses True
     for f in frames:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            cands.append(trackpy.locate(f, tp_d, minmass=0, separation=sep, noise_size=ns,
-                                        smoothing_size=ss, percentile=percentile,
-                                        threshold=threshold, characterize=True,
-                                        engine=fastest_engine()))
+        kw = {"diameter": tp_d, "minmass": 0, "separation": sep, "noise_size": ns,
+              "smoothing_size": ss, "percentile": percentile, "threshold": threshold,
+              "characterize": True, "engine": fastest_engine(), "detect_blur": blur}
+        cands.append(_trackpy_locate(f, kw))
     c = pd.concat(cands, ignore_index=True) if cands else pd.DataFrame(
         {"x": [], "y": [], "mass": []})
     c = c[c["mass"] > 0]
@@ -207,8 +218,8 @@ def sample_frames(movie) -> list:
 def default_locate_parameters(sample_frames, diameter: float, *, separation=None,
                               minmass=None, noise_size=None, smoothing_size=None,
                               threshold=None, percentile: float = 64.0,
-                              refine: str = "fit", walls: dict | None = None
-                              ) -> LocateParameters:
+                              refine: str = "fit", walls: dict | None = None,
+                              detect_blur: float | None = None) -> LocateParameters:
     """Derive trackpy's locate parameters from the grain diameter and a few frames.
 
     Parameters
@@ -230,6 +241,10 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         estimated from the frames (an overestimate where grains are dense, so
         about 4 RMS of the smoothed noise); ``minmass`` from the mass
         distribution of the candidate features (below).
+    detect_blur : float, optional
+        Gaussian sigma (px) of a blur of trackpy's bandpassed frame on which the
+        grains' maxima and centroids are found; 0: none (trackpy as it is).  Default:
+        chosen from the sample frames (below; 0 with ``refine="none"``).
 
     Notes
     -----
@@ -266,6 +281,21 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     diameter is the one chosen on all features).  Without wall grains in the picture nothing is
     marked and every value is the one measured without ``walls``.  What was
     found is in ``wall_features``.
+
+    ``detect_blur``: trackpy takes a grain's brightest pixel and the centroid about it.
+    A spot that is not brightest at its centre (a ring light's ring-shaped highlight on
+    a white bead, flat after the bandpass to ~0.3 grain image) is located on its ring,
+    up to the ring's radius off (measured on the foreign camera F2: 40 % of the grains
+    2.5-3.5 px off at 11 px per grain, docs/validation.md Sec. 10 (s)).  A Gaussian
+    blur of about the ring's radius makes such a spot brightest at its centre.  The
+    blur is chosen by the locator's own precision: for each of ``BLUR_CANDIDATES``
+    (x ``diameter``) minmass and the spot template are measured at that blur's
+    positions, the sample frames' grains are refined (``"fit"``) and the median of
+    their fitted centre errors taken (the fit's covariance with the residual's
+    variance: a spot located off its centre is fitted worse); a blur is taken only when
+    its error is below ``BLUR_GAIN`` times that of no blur, then the one with the
+    smallest error (errors in ``detect_blur_errors``).  On spots brightest at their
+    centre no blur is taken and every parameter is the one without it.
     """
     D = require_positive(diameter, "diameter", "give the grain image diameter in px")
     if D < 4:
@@ -311,16 +341,65 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         else:
             wall_info.pop("_xy")
             wall_of = wall_pixels = None
+    blur_errors = None
+    if detect_blur is None and refine != "none":
+        blur, blur_errors = _choose_blur(sample_frames, tp_d, sep, ns, ss, percentile,
+                                         threshold, D, minmass, wall_of, wall_pixels)
+        blur_method = (f"chosen: median fitted error {blur_errors[f'{blur:.4g}']:.3g} px "
+                       f"against {blur_errors['0']:.3g} px without"
+                       if blur > 0 else "none: no candidate lowers the fitted error by "
+                       f"the factor {BLUR_GAIN:g}")
+    elif detect_blur is None:
+        blur, blur_method = 0.0, "none: refine='none'"
+    else:
+        blur = float(detect_blur)
+        if not (math.isfinite(blur) and blur >= 0):
+            msg = f"detect_blur must be a sigma >= 0 px (0: no blur), got {detect_blur!r}"
+            raise InvalidParameterError(msg)
+        blur_method = "given"
+    if blur > 0:
+        mm, method, mid = _minmass_and_locking(sample_frames, tp_d, sep, ns, ss,
+                                               percentile, threshold, minmass, D,
+                                               wall_of=wall_of, blur=blur)
     minmass = mm
     ref = _refine_fields(refine, sample_frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
-                         wall_of=wall_of, wall_pixels=wall_pixels)
+                         wall_of=wall_of, wall_pixels=wall_pixels, blur=blur)
     return LocateParameters(grain_image_diameter=D, diameter=tp_d, separation=float(sep),
                             minmass=float(minmass), noise_size=float(ns),
                             smoothing_size=int(ss), percentile=float(percentile),
                             threshold=None if threshold is None else float(threshold),
                             minmass_method=method, noise_sigma=sigma,
                             diameter_method=d_method, subpixel_mid_fraction=mid,
-                            engine=fastest_engine(), wall_features=wall_info, **ref)
+                            engine=fastest_engine(), wall_features=wall_info,
+                            detect_blur=blur, detect_blur_method=blur_method,
+                            detect_blur_errors=blur_errors, **ref)
+
+
+def _choose_blur(frames, tp_d, sep, ns, ss, percentile, threshold, D, minmass, wall_of,
+                 wall_pixels):
+    """The detection blur (px) of ``BLUR_CANDIDATES`` and the median fitted error of
+    each (keys: the blur in px, ``"%.4g"``)."""
+    errs, unblurred = {}, None
+    for b in BLUR_CANDIDATES:
+        blur = float(b) * D
+        try:
+            e, _ = _blur_score(frames, blur, tp_d, sep, ns, ss, percentile, threshold, D,
+                               minmass=minmass, wall_of=wall_of, wall_pixels=wall_pixels)
+        except InputDataError as exc:
+            # no spot measured at these positions (e.g. located on a ring, the profile
+            # not bright at its centre): another blur may measure one
+            if blur == 0:
+                unblurred = exc
+            e = float("inf")
+        errs[f"{blur:.4g}"] = e
+    e0 = errs["0"]
+    ok = {k: v for k, v in errs.items()
+          if k != "0" and math.isfinite(v) and v < BLUR_GAIN * e0}
+    if not ok:
+        if unblurred is not None:
+            raise unblurred
+        return 0.0, errs
+    return float(min(ok, key=ok.get)), errs
 
 
 def _sample_walls(frames, walls, kw):
@@ -359,8 +438,43 @@ def _sample_walls(frames, walls, kw):
     return info, wall_of, wall_pixels
 
 
+#: detection blurs tried (sigma, in grain image diameters): none, and blurs that fill in
+#: a highlight ring of radius up to ~0.3 grain image (a ring light's, r sin(beta / 2))
+BLUR_CANDIDATES = (0.0, 0.15, 0.2, 0.25)
+#: a blur is taken only when it lowers the median fitted centre error by this factor
+BLUR_GAIN = 0.8
+
+
+def _blur_score(frames, blur, tp_d, sep, ns, ss, percentile, threshold, D, minmass=None,
+                wall_of=None, wall_pixels=None):
+    """Median fitted error (px per coordinate, :func:`.refine.refine_positions`) of the
+    sample frames' flowing grains located with detection blur ``blur`` (px) and refined
+    with the spot template measured at those positions; with the minmass used."""
+    from .refine import SpotTemplate, refine_positions
+
+    mm, _, _ = _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold,
+                                    minmass, D, wall_of=wall_of, blur=blur)
+    ref = _refine_fields("fit", frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
+                         wall_of=wall_of, wall_pixels=wall_pixels, blur=blur)
+    tm = SpotTemplate(ref["refine_step"], tuple(ref["refine_template"]))
+    kw = {"diameter": tp_d, "separation": sep, "minmass": mm, "noise_size": ns,
+          "smoothing_size": ss, "percentile": percentile, "threshold": threshold,
+          "detect_blur": blur}
+    errs = []
+    for f in frames:
+        g = _locate_one(f, 0, kw)
+        x, y = g["x"].to_numpy(), g["y"].to_numpy()
+        keep = np.ones(x.size, bool) if wall_of is None else ~wall_of(x, y)
+        _, _, _, err = refine_positions(f, x, y, tm, noise_size=0.0, smoothing_size=ss,
+                                        fit_radius=ref["refine_fit_radius"])
+        errs.append(err[keep])
+    e = np.concatenate(errs) if errs else np.array([])
+    e = e[np.isfinite(e)]
+    return (float(np.median(e)) if e.size else float("inf")), mm
+
+
 def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
-                   wall_of=None, wall_pixels=None) -> dict:
+                   wall_of=None, wall_pixels=None, blur=0.0) -> dict:
     """The spot template of the sample frames (support 1.5 grain images, the reach of
     the bandpassed spot's negative ring), fitted within trackpy's mask radius
     (``wall_of(x, y)``: the walls' grains, whose pixels it leaves out)."""
@@ -372,7 +486,8 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
         msg = f"refine must be 'none' or one of {METHODS}, got {refine!r}"
         raise InvalidParameterError(msg)
     kw = {"diameter": tp_d, "separation": sep, "minmass": mm, "noise_size": ns,
-          "smoothing_size": ss, "percentile": percentile, "threshold": threshold}
+          "smoothing_size": ss, "percentile": percentile, "threshold": threshold,
+          "detect_blur": blur}
     pos = []
     for f in frames:
         g = _locate_one(f, 0, kw)
@@ -422,12 +537,30 @@ def _init_worker(source=None):
         _WORKER_MOVIE = open_movie(source)
 
 
-def _locate_one(frame, t, kw, refine=None):
+def _trackpy_locate(frame, kw):
+    """:func:`trackpy.locate` with ``kw``; ``kw["detect_blur"]`` > 0: on trackpy's
+    bandpassed frame blurred by a Gaussian of that sigma (px), so that a spot that is
+    not brightest at its centre (a ring-shaped highlight) becomes one that is: its
+    maxima and centroids are then taken on the blurred image (``mass``, ``signal``,
+    ``raw_mass`` in its units)."""
     import trackpy
 
+    kw = dict(kw)
+    blur = float(kw.pop("detect_blur", 0.0) or 0.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        f = trackpy.locate(np.asarray(frame), **kw)
+        if blur <= 0:
+            return trackpy.locate(np.asarray(frame), **kw)
+        from scipy import ndimage
+
+        img = trackpy.bandpass(np.asarray(frame), kw.pop("noise_size"),
+                               kw.pop("smoothing_size"), threshold=kw.pop("threshold"))
+        img = ndimage.gaussian_filter(img.astype(float), blur, mode="nearest")
+        return trackpy.locate(img, preprocess=False, **kw)
+
+
+def _locate_one(frame, t, kw, refine=None):
+    f = _trackpy_locate(frame, kw)
     if refine is not None and len(f):
         from .refine import refine_positions
 

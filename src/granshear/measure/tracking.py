@@ -78,26 +78,52 @@ from scipy.spatial import cKDTree
 from ..errors import InputDataError, InvalidParameterError
 from ..units import require_positive
 from .flowfield import (
-    FlowGeometry, FlowProfile, _scale_of,
-    _steps, estimate_geometry,
-)
-from .locate import (
-    LocateParameters, _quiet_trackpy, default_locate_parameters, locate_diagnostics,
-    locate_frames, sample_frames,
+    FlowGeometry,
+    FlowProfile,
+    _scale_of,
+    _steps,
+    estimate_geometry,
 )
 from .linking import (
-    OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs, spot_appearance,
+    OUTLIER_THRESHOLD,
+    check_outlier_threshold,
+    label_tracks,
+    link_pairs,
+    spot_appearance,
+)
+from .locate import (
+    LocateParameters,
+    _quiet_trackpy,
+    default_locate_parameters,
+    locate_diagnostics,
+    locate_frames,
+    sample_frames,
 )
 from .quality import raise_if_not_grains
 from .reading import Movie, open_movie
 
 __all__ = [
-    "LocateParameters", "default_locate_parameters", "locate_frames",
-    "FlowGeometry", "FlowProfile", "estimate_geometry",
-    "LinkResult", "link_flow", "link_plain", "link_diagnostics", "locate_diagnostics",
-    "TrackResult", "track_movie", "AutoRefine", "choose_refine_for_movie", "auto_block",
-    "REFINE_CHOICES", "table_format", "write_tracks", "write_tracks_chunked",
+    "REFINE_CHOICES",
+    "AutoRefine",
+    "FlowGeometry",
+    "FlowProfile",
+    "LinkResult",
+    "LocateParameters",
+    "TrackResult",
+    "auto_block",
+    "choose_refine_for_movie",
+    "default_locate_parameters",
+    "estimate_geometry",
+    "link_diagnostics",
+    "link_flow",
+    "link_plain",
+    "locate_diagnostics",
+    "locate_frames",
     "read_tracks",
+    "table_format",
+    "track_movie",
+    "write_tracks",
+    "write_tracks_chunked",
 ]
 
 log = logging.getLogger(__name__)
@@ -181,7 +207,7 @@ def link_diagnostics(tracks, geometry: FlowGeometry | None, profile: FlowProfile
     last = tracks["frame"].max()
     n_cand = int((tracks["frame"] < last).sum())
     step = np.hypot(x1 - x0, y1 - y0)
-    out = {"n_features": int(len(tracks)), "n_steps": int(step.size),
+    out = {"n_features": len(tracks), "n_steps": int(step.size),
            "n_tracks": int(tracks["particle"].nunique()),
            "fraction_linked": float(step.size / n_cand) if n_cand else 0.0,
            "fraction_steps_over_half_spacing": float((step > 0.5 * spacing).mean())
@@ -270,7 +296,7 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
     -------
     LinkResult
     """
-    from .streamlink import TableSource, TableSink, link_stream
+    from .streamlink import TableSink, TableSource, link_stream
 
     source = TableSource(features)
     sink = TableSink()
@@ -331,7 +357,8 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
                             center=None, inner_radius=None, minmass=None, separation=None,
                             noise_size=None, smoothing_size=None, search_range=None,
                             iterations: int = 3, outlier_threshold=OUTLIER_THRESHOLD,
-                            block=None, sample=None, walls=None) -> AutoRefine:
+                            block=None, sample=None, walls=None,
+                            detect_blur=None) -> AutoRefine:
     """``fit`` or ``occlusion`` for this movie, from the movie alone.
 
     The block of consecutive frames :func:`auto_block` (or ``block``) is located with
@@ -341,7 +368,9 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
     as :func:`track_movie`; ``sample``: the frames the locate parameters come from
     (default ``granshear.measure.locate.sample_frames``); ``walls``: the cell geometry
     :func:`~granshear.measure.locate.default_locate_parameters` takes to leave the walls'
-    grains out of the self-measurement (:func:`track_movie` builds it).
+    grains out of the self-measurement (:func:`track_movie` builds it);
+    ``detect_blur``: as :func:`track_movie` (the blur chosen with ``fit`` is used for
+    ``occlusion`` too: one spot, one detection).
 
     ``fit`` is measured first, and a block whose ``fit`` features cannot be linked
     stops there, before the occlusion model's costlier parameters are measured: a
@@ -381,7 +410,9 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
             lps[r] = default_locate_parameters(sample, diameter, separation=separation,
                                                minmass=minmass, noise_size=noise_size,
                                                smoothing_size=smoothing_size, refine=r,
-                                               walls=walls)
+                                               walls=walls, detect_blur=detect_blur)
+            if detect_blur is None:
+                detect_blur = lps[r].detect_blur
             D = (float(grain_diameter) if grain_diameter is not None
                  else lps["fit"].grain_image_diameter)
             t1 = time.perf_counter()
@@ -444,7 +475,7 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                 scheduler: str | None = None, chunk_frames: int = 100, checkpoint=None,
                 resume: bool = False, refine: str = "auto",
                 outlier_threshold=OUTLIER_THRESHOLD, lean: bool = False,
-                gap: float | None = None) -> TrackResult:
+                gap: float | None = None, detect_blur: float | None = None) -> TrackResult:
     """Locate and link the grains of a movie (the convenience wrapper).
 
     Parameters
@@ -459,6 +490,10 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         Cell geometry, px; estimated from the flow when missing.
     minmass, separation, noise_size, smoothing_size : optional
         Override the derived locate parameters.
+    detect_blur : float, optional
+        Gaussian sigma (px) of the blur of the bandpassed frame the grains are found
+        on; default chosen from the sample frames
+        (:func:`~granshear.measure.locate.default_locate_parameters`), 0: none.
     search_range : float, optional
         ``link="flow"``: search radius in the co-moving frame (default half a
         spacing); ``link="plain"``: trackpy's search range (default 0.8 d).
@@ -552,14 +587,14 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
             inner_radius=inner_radius, minmass=minmass, separation=separation,
             noise_size=noise_size, smoothing_size=smoothing_size, search_range=search_range,
             iterations=iterations, outlier_threshold=outlier_threshold, sample=sample,
-            walls=walls)
+            walls=walls, detect_blur=detect_blur)
         lp = auto.locate[auto.choice]
         log.info("%s", auto.choice_result.summary())
     else:
         lp = default_locate_parameters(sample, diameter, separation=separation,
                                        minmass=minmass, noise_size=noise_size,
                                        smoothing_size=smoothing_size, refine=refine,
-                                       walls=walls)
+                                       walls=walls, detect_blur=detect_blur)
     del sample
     timing["locate_parameters"] = time.perf_counter() - t0
     D = float(grain_diameter) if grain_diameter is not None else lp.grain_image_diameter

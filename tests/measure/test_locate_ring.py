@@ -1,0 +1,91 @@
+"""The detection blur of the locator (granshear.measure.locate ``detect_blur``): ring-lit
+white beads, whose spots are not brightest at their centre, are found and located
+without bias; bright-centred spots keep the locator as it was."""
+
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+from ring_helpers import bead_frames
+from scipy.spatial import cKDTree
+
+from granshear.errors import InputDataError, InvalidParameterError
+from granshear.measure.locate import default_locate_parameters, locate_frames
+
+D = 11.0
+
+
+def _errors(frames, truth, params):
+    """Distance of each true centre to its nearest located grain (px) and the share found
+    within 0.4 D."""
+    f = locate_frames(np.array(frames), params, progress=False)
+    d = np.concatenate([cKDTree(f[f.frame == k][["x", "y"]].to_numpy()).query(t)[0]
+                        for k, t in enumerate(truth)])
+    return d[d < 0.4 * D], float(np.mean(d < 0.4 * D))
+
+
+@pytest.fixture(scope="module")
+def ring_movie():
+    return bead_frames(np.random.default_rng(1), ring=0.6)
+
+
+@pytest.fixture(scope="module")
+def blob_movie():
+    return bead_frames(np.random.default_rng(2), ring=0.0)
+
+
+def test_ring_spots_found_and_unbiased(ring_movie):
+    frames, truth = ring_movie
+    p = default_locate_parameters(frames, D)
+    # a blur of about the ring's radius (0.25 D here) is chosen
+    assert 0.1 * D <= p.detect_blur <= 0.3 * D
+    assert p.detect_blur_errors[f"{p.detect_blur:.4g}"] < 0.2  # px
+    err, found = _errors(frames, truth, p)
+    assert found == 1.0
+    # measured 0.046 px median, 0.08 px p90 (seed 1); trackpy's centroids: 1.17 px
+    assert np.median(err) < 0.15
+    assert np.percentile(err, 90) < 0.3
+
+
+def test_ring_spots_without_the_blur_sit_on_the_ring(ring_movie):
+    frames, truth = ring_movie
+    # trackpy's centroid of the brightest pixel: on the ring, ~1.2 px off
+    err, found = _errors(frames, truth, default_locate_parameters(frames, D, refine="none"))
+    assert found == 1.0 and np.median(err) > 0.8
+    # and the spot measured at those positions is not bright at its centre
+    with pytest.raises(InputDataError, match="not bright at its centre"):
+        default_locate_parameters(frames, D, detect_blur=0.0)
+
+
+def test_ring_spots_occlusion_uses_the_blur(ring_movie):
+    frames, truth = ring_movie
+    p = default_locate_parameters(frames, D, refine="occlusion")
+    assert p.detect_blur > 0 and p.refine == "occlusion"
+    err, found = _errors(frames, truth, p)
+    assert found == 1.0 and np.median(err) < 0.15
+
+
+def test_blob_spots_unchanged(blob_movie):
+    frames, _ = blob_movie
+    p = default_locate_parameters(frames, D)
+    assert p.detect_blur == 0.0
+    assert set(p.detect_blur_errors) == {"0", "1.65", "2.2", "2.75"}
+    q = default_locate_parameters(frames, D, detect_blur=0.0)
+    a, b = asdict(p), asdict(q)
+    for k in ("detect_blur_method", "detect_blur_errors"):
+        a.pop(k), b.pop(k)
+    assert a == b  # every parameter as without the blur
+    fa = locate_frames(np.array(frames), p, progress=False)
+    fb = locate_frames(np.array(frames), q, progress=False)
+    np.testing.assert_array_equal(fa[["x", "y"]].to_numpy(), fb[["x", "y"]].to_numpy())
+
+
+def test_given_blur_and_bad_blur(blob_movie):
+    frames, _ = blob_movie
+    p = default_locate_parameters(frames, D, detect_blur=2.0, refine="none")
+    assert p.detect_blur == 2.0 and p.detect_blur_method == "given"
+    assert p.trackpy_kwargs()["detect_blur"] == 2.0
+    assert default_locate_parameters(frames, D, refine="none").detect_blur == 0.0
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(InvalidParameterError, match="detect_blur"):
+            default_locate_parameters(frames, D, detect_blur=bad, refine="none")
