@@ -10,7 +10,7 @@ import argparse
 import logging
 import sys
 
-__all__ = ["add_geometry_arguments", "register"]
+__all__ = ["register", "add_geometry_arguments"]
 
 log = logging.getLogger(__name__)
 
@@ -162,9 +162,10 @@ def check_scheduler(address: str, timeout: float = 5.0) -> None:
 def _cmd_track(args) -> int:
     from ..io import check_output, sidecar_path
     from ..measure.batch import track_to_file
+    from ..measure.tracking import table_format
+
     from ..measure.quality import check_diameter
     from ..measure.reading import open_movie
-    from ..measure.tracking import table_format
 
     for flag, v in (("--workers", args.workers), ("--processes", args.processes)):
         if v is not None and v < 1:

@@ -37,13 +37,8 @@ from ..errors import InputDataError, InvalidParameterError
 from ..units import require_positive
 from .reading import Movie, open_movie
 
-__all__ = [
-    "LocateParameters",
-    "default_locate_parameters",
-    "fastest_engine",
-    "locate_diagnostics",
-    "locate_frames",
-]
+__all__ = ["LocateParameters", "default_locate_parameters", "locate_frames",
+           "locate_diagnostics", "fastest_engine"]
 
 
 @contextlib.contextmanager

@@ -78,52 +78,26 @@ from scipy.spatial import cKDTree
 from ..errors import InputDataError, InvalidParameterError
 from ..units import require_positive
 from .flowfield import (
-    FlowGeometry,
-    FlowProfile,
-    _scale_of,
-    _steps,
-    estimate_geometry,
-)
-from .linking import (
-    OUTLIER_THRESHOLD,
-    check_outlier_threshold,
-    label_tracks,
-    link_pairs,
-    spot_appearance,
+    FlowGeometry, FlowProfile, _scale_of,
+    _steps, estimate_geometry,
 )
 from .locate import (
-    LocateParameters,
-    _quiet_trackpy,
-    default_locate_parameters,
-    locate_diagnostics,
-    locate_frames,
-    sample_frames,
+    LocateParameters, _quiet_trackpy, default_locate_parameters, locate_diagnostics,
+    locate_frames, sample_frames,
+)
+from .linking import (
+    OUTLIER_THRESHOLD, check_outlier_threshold, label_tracks, link_pairs, spot_appearance,
 )
 from .quality import raise_if_not_grains
 from .reading import Movie, open_movie
 
 __all__ = [
-    "REFINE_CHOICES",
-    "AutoRefine",
-    "FlowGeometry",
-    "FlowProfile",
-    "LinkResult",
-    "LocateParameters",
-    "TrackResult",
-    "auto_block",
-    "choose_refine_for_movie",
-    "default_locate_parameters",
-    "estimate_geometry",
-    "link_diagnostics",
-    "link_flow",
-    "link_plain",
-    "locate_diagnostics",
-    "locate_frames",
+    "LocateParameters", "default_locate_parameters", "locate_frames",
+    "FlowGeometry", "FlowProfile", "estimate_geometry",
+    "LinkResult", "link_flow", "link_plain", "link_diagnostics", "locate_diagnostics",
+    "TrackResult", "track_movie", "AutoRefine", "choose_refine_for_movie", "auto_block",
+    "REFINE_CHOICES", "table_format", "write_tracks", "write_tracks_chunked",
     "read_tracks",
-    "table_format",
-    "track_movie",
-    "write_tracks",
-    "write_tracks_chunked",
 ]
 
 log = logging.getLogger(__name__)
@@ -207,7 +181,7 @@ def link_diagnostics(tracks, geometry: FlowGeometry | None, profile: FlowProfile
     last = tracks["frame"].max()
     n_cand = int((tracks["frame"] < last).sum())
     step = np.hypot(x1 - x0, y1 - y0)
-    out = {"n_features": len(tracks), "n_steps": int(step.size),
+    out = {"n_features": int(len(tracks)), "n_steps": int(step.size),
            "n_tracks": int(tracks["particle"].nunique()),
            "fraction_linked": float(step.size / n_cand) if n_cand else 0.0,
            "fraction_steps_over_half_spacing": float((step > 0.5 * spacing).mean())
@@ -296,7 +270,7 @@ def link_flow(features: pd.DataFrame, *, grain_diameter: float, spacing: float |
     -------
     LinkResult
     """
-    from .streamlink import TableSink, TableSource, link_stream
+    from .streamlink import TableSource, TableSink, link_stream
 
     source = TableSource(features)
     sink = TableSink()
