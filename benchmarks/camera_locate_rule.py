@@ -4,6 +4,7 @@ camera's movie against its truth: the measure of ``docs/validation/camera_locate
 
     python benchmarks/camera_locate_rule.py compare CAMERA_DIR --out OUT_DIR [--frames 200]
     python benchmarks/camera_locate_rule.py blur MOVIE [MOVIE ...]
+    python benchmarks/camera_locate_rule.py diag OUT_DIR
 
 ``compare``: CAMERA_DIR is a foreign-camera folder (``movie.tif``, ``movie.truth.csv``,
 ``movie.camera.json``, as ``benchmarks/foreign_camera.py`` writes).  Its first
@@ -11,8 +12,9 @@ camera's movie against its truth: the measure of ``docs/validation/camera_locate
 restricted to them) and run, as a user would, through
 
 * ``granshear track movie.tif --diameter D --center X Y --inner-radius R --gap G --refine
-  auto`` with ``--detect-blur 0`` (``old``) and without it (``new``: the blur chosen from
-  the sample frames);
+  auto`` with ``--detect-blur 0`` (``old``, the default) and ``--detect-blur auto``
+  (``new``: the blur chosen from the sample frames; the default when the rule was
+  written, no longer: the rule's stage 1 failed);
 * ``granshear profiles TRACKS --center X Y --inner-radius R --grain-diameter D --y-max
   GAP --wall-margin auto --noise-source ep``, and the truth through the same profiles
   with the camera's wall margin and ``--static-error 0``
@@ -29,6 +31,10 @@ the chosen blur and the refinement ``auto`` chose.  Writes ``OUT_DIR/locate_rule
 ``blur``: the blur each movie's sample frames choose (``granshear track``'s own sample
 frames and wall geometry from the movie's sidecar: ``movie.camera.json`` beside a
 foreign camera's movie, ``MOVIE.meta.json`` of ``granshear dem render``), no tracking.
+
+``diag``: of a ``compare`` folder, per model, the share of the truth's grains found per
+depth bin and the distribution of the top grains' |located - true| (px):
+``OUT_DIR/locate_rule_diag.csv``.
 """
 
 from __future__ import annotations
@@ -93,7 +99,7 @@ def run_compare(camera_dir, out_dir, frames=200):
             "--no-progress"]
     truth = pd.read_csv(out / "movie.truth.csv")
     tabs, summ = [], []
-    for model, extra in (("old", ["--detect-blur", "0"]), ("new", [])):
+    for model, extra in (("old", ["--detect-blur", "0"]), ("new", ["--detect-blur", "auto"])):
         tracks = out / f"tracks_{model}.parquet"
         if not tracks.exists():
             sh([G, "track", str(out / "movie.tif"), "--diameter", f"{D:g}", *geo, "--gap",
@@ -145,6 +151,40 @@ def run_compare(camera_dir, out_dir, frames=200):
     return dec
 
 
+def run_diag(out_dir):
+    """Per model of a ``compare`` folder: the truth's grains found per depth bin, and the
+    top grains' (h < 0.4 d) |located - true| in 0.5 px bins (the bimodal scatter)."""
+    out = Path(out_dir)
+    side = json.loads((out / "movie.camera.json").read_text())
+    D = side["camera_geometry"]["px_per_d"]
+    truth = pd.read_csv(out / "movie.truth.csv")
+    rows = []
+    for model in ("old", "new"):
+        tr = read_tab(out / f"tracks_{model}.parquet")
+        parts = []
+        for f, t in truth.groupby("frame"):
+            q = tr[tr.frame == f]
+            d, i = cKDTree(q[["x", "y"]].to_numpy()).query(t[["x", "y"]].to_numpy())
+            parts.append(t.assign(found=d < 0.4 * D, off=d))
+        a = pd.concat(parts)
+        for lo, hi in ((0, 0.2), (0.2, 0.4), (0.4, 0.6), (0.6, 0.8), (0.8, 1.0), (1.0, 1.2)):
+            s = a[(a.h_d >= lo) & (a.h_d < hi)]
+            rows.append({"model": model, "kind": "found_by_depth", "lo": lo, "hi": hi,
+                         "n": len(s), "value": float(s.found.mean())})
+        top = a[(a.h_d < 0.4) & a.found]
+        edges = np.arange(0, 4.5, 0.5)
+        h, _ = np.histogram(top.off, bins=edges)
+        for lo, c in zip(edges[:-1], h):
+            rows.append({"model": model, "kind": "top_offset_px", "lo": lo, "hi": lo + 0.5,
+                         "n": int(c), "value": float(c / max(len(top), 1))})
+        for q in (50, 90, 99):
+            rows.append({"model": model, "kind": f"top_offset_p{q}_px", "lo": np.nan,
+                         "hi": np.nan, "n": len(top), "value": float(np.percentile(top.off, q))})
+    t = pd.DataFrame(rows)
+    t.to_csv(out / "locate_rule_diag.csv", index=False, float_format="%.4g")
+    print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+
+
 def _find_dict(obj, key):
     if isinstance(obj, dict):
         if isinstance(obj.get(key), dict):
@@ -183,7 +223,8 @@ def run_blur(*movies):
         center, R = polar_geometry(g)
         walls = {"center": center, "inner_radius": R, "grain_diameter": D, "gap": gap}
         with open_movie(m) as mv:
-            p = default_locate_parameters(sample_frames(mv), D, refine="fit", walls=walls)
+            p = default_locate_parameters(sample_frames(mv), D, refine="fit", walls=walls,
+                                          detect_blur="auto")
         rows.append({"movie": str(m), "px_per_d": D, "detect_blur_px": p.detect_blur,
                      "method": p.detect_blur_method,
                      **{f"err_{k}": v for k, v in (p.detect_blur_errors or {}).items()}})
@@ -200,9 +241,13 @@ def main(argv=None):
     c.add_argument("--frames", type=int, default=200)
     b = sub.add_parser("blur")
     b.add_argument("movies", nargs="+")
+    d = sub.add_parser("diag")
+    d.add_argument("out_dir")
     a = ap.parse_args(argv)
     if a.cmd == "compare":
         run_compare(a.camera_dir, a.out, a.frames)
+    elif a.cmd == "diag":
+        run_diag(a.out_dir)
     else:
         run_blur(*a.movies)
     return 0

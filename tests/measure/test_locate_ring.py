@@ -36,7 +36,7 @@ def blob_movie():
 
 def test_ring_spots_found_and_unbiased(ring_movie):
     frames, truth = ring_movie
-    p = default_locate_parameters(frames, D)
+    p = default_locate_parameters(frames, D, detect_blur="auto")
     # a blur of about the ring's radius (0.25 D here) is chosen
     assert 0.1 * D <= p.detect_blur <= 0.3 * D
     assert p.detect_blur_errors[f"{p.detect_blur:.4g}"] < 0.2  # px
@@ -54,12 +54,12 @@ def test_ring_spots_without_the_blur_sit_on_the_ring(ring_movie):
     assert found == 1.0 and np.median(err) > 0.8
     # and the spot measured at those positions is not bright at its centre
     with pytest.raises(InputDataError, match="not bright at its centre"):
-        default_locate_parameters(frames, D, detect_blur=0.0)
+        default_locate_parameters(frames, D)  # the default: no blur
 
 
 def test_ring_spots_occlusion_uses_the_blur(ring_movie):
     frames, truth = ring_movie
-    p = default_locate_parameters(frames, D, refine="occlusion")
+    p = default_locate_parameters(frames, D, refine="occlusion", detect_blur="auto")
     assert p.detect_blur > 0 and p.refine == "occlusion"
     err, found = _errors(frames, truth, p)
     assert found == 1.0 and np.median(err) < 0.15
@@ -67,10 +67,10 @@ def test_ring_spots_occlusion_uses_the_blur(ring_movie):
 
 def test_blob_spots_unchanged(blob_movie):
     frames, _ = blob_movie
-    p = default_locate_parameters(frames, D)
+    p = default_locate_parameters(frames, D, detect_blur="auto")
     assert p.detect_blur == 0.0
     assert set(p.detect_blur_errors) == {"0", "1.65", "2.2", "2.75"}
-    q = default_locate_parameters(frames, D, detect_blur=0.0)
+    q = default_locate_parameters(frames, D)  # the default: no blur
     a, b = asdict(p), asdict(q)
     for k in ("detect_blur_method", "detect_blur_errors"):
         a.pop(k), b.pop(k)
@@ -86,6 +86,16 @@ def test_given_blur_and_bad_blur(blob_movie):
     assert p.detect_blur == 2.0 and p.detect_blur_method == "given"
     assert p.trackpy_kwargs()["detect_blur"] == 2.0
     assert default_locate_parameters(frames, D, refine="none").detect_blur == 0.0
-    for bad in (-1.0, float("nan")):
+    for bad in (-1.0, float("nan"), "sometimes"):
         with pytest.raises(InvalidParameterError, match="detect_blur"):
             default_locate_parameters(frames, D, detect_blur=bad, refine="none")
+
+
+def test_cli_detect_blur_argument():
+    import argparse
+
+    from granshear.cli.track import _blur_arg
+
+    assert _blur_arg("auto") == "auto" and _blur_arg("1.5") == 1.5
+    with pytest.raises(argparse.ArgumentTypeError, match="'auto' or a sigma"):
+        _blur_arg("sometimes")

@@ -25,6 +25,17 @@ def add_geometry_arguments(p: argparse.ArgumentParser) -> None:
                    help="grain diameter, px (default: --diameter)")
 
 
+def _blur_arg(s: str):
+    """``--detect-blur``: ``auto`` or a sigma in px (checked by the library)."""
+    if s == "auto":
+        return s
+    try:
+        return float(s)
+    except ValueError:
+        msg = f"expected 'auto' or a sigma in px, got {s!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
 def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--diameter", type=float, required=True, metavar="PX",
                    help="diameter of a grain's image in px (the paper has ~20); every other "
@@ -34,11 +45,11 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--separation", type=float, help="minimum distance between grains, px")
     g.add_argument("--noise-size", type=float, help="bandpass short cutoff, px")
     g.add_argument("--smoothing-size", type=int, help="bandpass long cutoff, px (odd)")
-    g.add_argument("--detect-blur", type=float, metavar="PX",
+    g.add_argument("--detect-blur", type=_blur_arg, metavar="PX|auto",
                    help="Gaussian sigma (px) of a blur of the bandpassed frame the grains "
-                        "are found on (0: none); default chosen from the sample frames, "
-                        "non-zero for spots that are not brightest at their centre (a ring "
-                        "light's highlight)")
+                        "are found on (default 0: none); 'auto' chooses it from the sample "
+                        "frames: non-zero for spots that are not brightest at their centre "
+                        "(white beads under a ring light, whose highlight is a ring)")
     g.add_argument("--gap", type=float, metavar="PX",
                    help="distance between the inner and the outer wall's grain-centre "
                         "lines, px; with --center and --inner-radius, the outer wall's "

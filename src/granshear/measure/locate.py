@@ -214,7 +214,7 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
                               minmass=None, noise_size=None, smoothing_size=None,
                               threshold=None, percentile: float = 64.0,
                               refine: str = "fit", walls: dict | None = None,
-                              detect_blur: float | None = None) -> LocateParameters:
+                              detect_blur: float | str | None = None) -> LocateParameters:
     """Derive trackpy's locate parameters from the grain diameter and a few frames.
 
     Parameters
@@ -236,10 +236,11 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         estimated from the frames (an overestimate where grains are dense, so
         about 4 RMS of the smoothed noise); ``minmass`` from the mass
         distribution of the candidate features (below).
-    detect_blur : float, optional
+    detect_blur : float or "auto", optional
         Gaussian sigma (px) of a blur of trackpy's bandpassed frame on which the
-        grains' maxima and centroids are found; 0: none (trackpy as it is).  Default:
-        chosen from the sample frames (below; 0 with ``refine="none"``).
+        grains' maxima and centroids are found; 0: none (trackpy as it is); ``"auto"``:
+        chosen from the sample frames (below).  Default ``DETECT_BLUR_DEFAULT`` (0:
+        the choice did not pass its rule, docs/validation/camera_locate_rule.md).
 
     Notes
     -----
@@ -282,8 +283,8 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     a white bead, flat after the bandpass to ~0.3 grain image) is located on its ring,
     up to the ring's radius off (measured on the foreign camera F2: 40 % of the grains
     2.5-3.5 px off at 11 px per grain, docs/validation.md Sec. 10 (s)).  A Gaussian
-    blur of about the ring's radius makes such a spot brightest at its centre.  The
-    blur is chosen by the locator's own precision: for each of ``BLUR_CANDIDATES``
+    blur of about the ring's radius makes such a spot brightest at its centre.  With
+    ``detect_blur="auto"`` the blur is chosen by the locator's own precision: for each of ``BLUR_CANDIDATES``
     (x ``diameter``) minmass and the spot template are measured at that blur's
     positions, the sample frames' grains are refined (``"fit"``) and the median of
     their fitted centre errors taken (the fit's covariance with the residual's
@@ -336,22 +337,26 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         else:
             wall_info.pop("_xy")
             wall_of = wall_pixels = None
-    blur_errors = None
-    if detect_blur is None and refine != "none":
+    blur_errors, blur_given = None, detect_blur is not None
+    if detect_blur is None:
+        detect_blur = DETECT_BLUR_DEFAULT
+    if isinstance(detect_blur, str) and detect_blur == "auto":
         blur, blur_errors = _choose_blur(sample_frames, tp_d, sep, ns, ss, percentile,
                                          threshold, D, minmass, wall_of, wall_pixels)
         blur_method = (f"chosen: median fitted error {blur_errors[f'{blur:.4g}']:.3g} px "
                        f"against {blur_errors['0']:.3g} px without"
                        if blur > 0 else "none: no candidate lowers the fitted error by "
                        f"the factor {BLUR_GAIN:g}")
-    elif detect_blur is None:
-        blur, blur_method = 0.0, "none: refine='none'"
     else:
-        blur = float(detect_blur)
+        try:
+            blur = float(detect_blur)
+        except (TypeError, ValueError):
+            blur = float("nan")
         if not (math.isfinite(blur) and blur >= 0):
-            msg = f"detect_blur must be a sigma >= 0 px (0: no blur), got {detect_blur!r}"
+            msg = (f"detect_blur must be a sigma >= 0 px (0: no blur) or 'auto', got "
+                   f"{detect_blur!r}")
             raise InvalidParameterError(msg)
-        blur_method = "given"
+        blur_method = "given" if blur_given else "default"
     if blur > 0:
         mm, method, mid = _minmass_and_locking(sample_frames, tp_d, sep, ns, ss,
                                                percentile, threshold, minmass, D,
@@ -438,6 +443,12 @@ def _sample_walls(frames, walls, kw):
 BLUR_CANDIDATES = (0.0, 0.15, 0.2, 0.25)
 #: a blur is taken only when it lowers the median fitted centre error by this factor
 BLUR_GAIN = 0.8
+#: ``detect_blur`` when not given: none.  ``"auto"`` was the candidate of
+#: docs/validation/camera_locate_rule.md; on F2 (ring-lit white beads) it halved the
+#: locating scatter (1.22 -> 0.65 px) and the corrected fluctuations' mean error (63 ->
+#: 24 %), but the rule's E stayed 100 % (a bin unresolved with and without), so it is
+#: not the default: ask for it (``granshear track --detect-blur auto``)
+DETECT_BLUR_DEFAULT = 0.0
 
 
 def _blur_score(frames, blur, tp_d, sep, ns, ss, percentile, threshold, D, minmass=None,

@@ -385,7 +385,7 @@ def choose_refine_for_movie(source, diameter: float, *, grain_diameter: float | 
                                                minmass=minmass, noise_size=noise_size,
                                                smoothing_size=smoothing_size, refine=r,
                                                walls=walls, detect_blur=detect_blur)
-            if detect_blur is None:
+            if detect_blur == "auto":
                 detect_blur = lps[r].detect_blur
             D = (float(grain_diameter) if grain_diameter is not None
                  else lps["fit"].grain_image_diameter)
@@ -449,7 +449,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                 scheduler: str | None = None, chunk_frames: int = 100, checkpoint=None,
                 resume: bool = False, refine: str = "auto",
                 outlier_threshold=OUTLIER_THRESHOLD, lean: bool = False,
-                gap: float | None = None, detect_blur: float | None = None) -> TrackResult:
+                gap: float | None = None, detect_blur: float | str | None = None
+                ) -> TrackResult:
     """Locate and link the grains of a movie (the convenience wrapper).
 
     Parameters
@@ -464,10 +465,10 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         Cell geometry, px; estimated from the flow when missing.
     minmass, separation, noise_size, smoothing_size : optional
         Override the derived locate parameters.
-    detect_blur : float, optional
+    detect_blur : float or "auto", optional
         Gaussian sigma (px) of the blur of the bandpassed frame the grains are found
-        on; default chosen from the sample frames
-        (:func:`~granshear.measure.locate.default_locate_parameters`), 0: none.
+        on, 0: none (the default), ``"auto"``: chosen from the sample frames
+        (:func:`~granshear.measure.locate.default_locate_parameters`).
     search_range : float, optional
         ``link="flow"``: search radius in the co-moving frame (default half a
         spacing); ``link="plain"``: trackpy's search range (default 0.8 d).
