@@ -164,7 +164,7 @@ def run_diag(out_dir):
         parts = []
         for f, t in truth.groupby("frame"):
             q = tr[tr.frame == f]
-            d, i = cKDTree(q[["x", "y"]].to_numpy()).query(t[["x", "y"]].to_numpy())
+            d, _ = cKDTree(q[["x", "y"]].to_numpy()).query(t[["x", "y"]].to_numpy())
             parts.append(t.assign(found=d < 0.4 * D, off=d))
         a = pd.concat(parts)
         for lo, hi in ((0, 0.2), (0.2, 0.4), (0.4, 0.6), (0.6, 0.8), (0.8, 1.0), (1.0, 1.2)):
