@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from scipy.integrate import quad
 
-from granshear.errors import InvalidParameterError
+from granshear.errors import ConvergenceError, InputDataError, InvalidParameterError
 from granshear.measure.exposure import (
     blurred_msd,
     correct_profiles_for_exposure,
@@ -261,3 +261,91 @@ def test_exposure_profiles_keep_the_callers_units(rng):
     np.testing.assert_allclose(corr20["factor_perp_s1"], corr["factor_perp_s1"], rtol=1e-9)
     np.testing.assert_allclose(corr20["dv_perp_s1_exp"], 20 * corr["dv_perp_s1_exp"],
                                rtol=1e-9)
+
+
+# ----------------------------------------------------------------- review 23: what no test held
+
+def _fake_results(dv, err, n=500):
+    """``{stride: result}`` with one bin at y = 1 (dv per stride for both components)."""
+    from types import SimpleNamespace
+
+    return {k: SimpleNamespace(table=pd.DataFrame(
+        {"y": [1.0], "n": [n], "dv_par": [d], "dv_perp": [d], "dv_par_err": [e],
+         "dv_perp_err": [e]})) for k, (d, e) in enumerate(zip(dv, err), start=1)}
+
+
+def test_corrected_error_is_the_spread_of_the_corrected_value(rng):
+    """The propagated ``_exp_err`` against a Monte-Carlo of the inputs: each stride's
+    dv drawn independently within its error (as the propagation assumes) and corrected;
+    the spread of the corrected stride-1 value matches within 15 % (300 draws: 4 %
+    statistical; the inputs' 1-2 % errors keep the map linear)."""
+    from granshear.measure.exposure import _corrected
+
+    m = _ou_msd(1.0, 0.25)
+    ks = np.array([1.0, 2.0, 3.0])
+    dv = np.sqrt(blurred_msd(m, ks, 0.5)) / ks
+    err = dv * np.array([0.01, 0.015, 0.02])
+    got = correct_profiles_for_exposure(_fake_results(dv, err), exposure=0.5)
+    draws = [_corrected(dv + err * rng.standard_normal(3), 0.5, ks, "exponential")[0][0]
+             for _ in range(300)]
+    assert got["dv_par_s1_exp_err"].iloc[0] == pytest.approx(np.std(draws, ddof=1), rel=0.15)
+    assert got["dv_perp_s1_exp_err"].iloc[0] == got["dv_par_s1_exp_err"].iloc[0]
+
+
+def test_bins_with_too_few_steps_are_left_out_and_none_is_an_error():
+    m = _ou_msd(1.0, 0.25)
+    ks = np.array([1.0, 2.0, 3.0])
+    dv = np.sqrt(blurred_msd(m, ks, 0.5)) / ks
+    res = _fake_results(dv, dv * 0.01, n=500)
+    few = _fake_results(dv, dv * 0.01, n=50)
+    both = {k: type(res[k])(table=pd.concat([res[k].table, few[k].table.assign(y=2.0)]))
+            for k in res}
+    assert correct_profiles_for_exposure(both, exposure=0.5)["y"].tolist() == [1.0]
+    with pytest.raises(InputDataError, match="no bin has 100 steps") as e:
+        correct_profiles_for_exposure(few, exposure=0.5)
+    assert "the most at all strides: 50" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_an_inversion_out_of_evaluations_is_a_convergence_error():
+    # two evaluations of the forward map: not converged, whatever the misfit reached
+    # (variances falling with the lag are inverted, as a caged grain's can: no error)
+    with pytest.raises(ConvergenceError, match="did not converge"):
+        invert_blurred_msd([1.0, 2.0, 3.0], [1.0, 1.8, 2.5], 0.5, max_iter=2)
+
+
+def test_cli_errors_and_mm_columns_are_the_corrected_ones(tmp_path, averaged_csv):
+    """The table's dv_*_err are the corrected values' propagated errors (not the measured
+    ones), and the columns in mm (--px-per-mm) are the corrected values in mm."""
+    from granshear.cli import main
+
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(averaged_csv), *GEO, "--exposure", "0.6", "--fps", "20",
+                 "--px-per-mm", "5", "-o", str(out)]) == 0
+    tab = pd.read_csv(out)
+    mid = tab[(tab.y > 1.5) & (tab.y < 5)]
+    assert len(mid) >= 3
+    # three strides' errors propagated: larger than the measured stride's error alone
+    assert np.all(mid["dv_perp_err"] > 1.05 * mid["dv_perp_blurred_err"])
+    assert np.all(mid["dv_perp_exp_sys"] > 0)
+    mm = D / 5  # mm per d
+    for c in ("dv_par", "dv_perp", "dv_par_err", "dv_perp_err", "v"):
+        np.testing.assert_allclose(tab[f"{c}_mm_s"], mm * tab[c], rtol=1e-12)
+
+
+@pytest.mark.parametrize("frames, needle", [
+    (4, "no bin has 100 steps (min_n) at every stride 1-3"),
+    (3, "profiles at stride 3 (one frame in 3 of the tracks"),
+])
+def test_cli_too_short_for_the_correction_is_one_line(tmp_path, capsys, averaged_csv, frames,
+                                                      needle):
+    from granshear.cli import main
+
+    t = pd.read_csv(averaged_csv)
+    short = tmp_path / "short.csv"
+    t[(t.frame < frames) & (t.particle < 30)].to_csv(short, index=False)
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(short), *GEO, "--no-progress", "--exposure", "0.5", "-o",
+                 str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert needle in err[-1] and "Traceback" not in "".join(err) and "internal" not in err[-1]
+    assert not out.exists()

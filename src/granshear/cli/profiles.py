@@ -202,6 +202,7 @@ def _exposure_corrected(tracks, kw, exposure, args):
     exposure (:mod:`granshear.measure.exposure`, strides 1-3); the measured ones kept as
     ``dv_*_blurred``."""
     from ..measure.exposure import exposure_profiles
+    from ..units import Calibration
 
     results, corr = exposure_profiles(tracks, exposure=exposure, model=args.exposure_model,
                                       n_lags=3, **kw)
@@ -214,7 +215,10 @@ def _exposure_corrected(tracks, kw, exposure, args):
         tab[f"dv_{comp}"] = c[f"dv_{comp}_s1_exp"].to_numpy()
         tab[f"dv_{comp}_err"] = c[f"dv_{comp}_s1_exp_err"].to_numpy()
         tab[f"dv_{comp}_exp_sys"] = c[f"dv_{comp}_s1_exp_sys"].to_numpy()
-    res.table = tab
+    # the columns in mm (with --px-per-mm) follow the corrected values, not the measured
+    conv = res.metadata["conversion"]
+    res.table = Calibration(grain_diameter_px=kw["grain_diameter"], fps=kw["fps"],
+                            px_per_mm=conv["px_per_mm"]).physical_columns(tab)
     res.metadata["exposure"] = {
         "exposure_frames": exposure, "model": args.exposure_model, "strides": [1, 2, 3],
         "method": "steps of exposure-averaged positions inverted for the instantaneous "

@@ -390,6 +390,12 @@ def correct_profiles_for_exposure(results: dict, *, exposure: float, model="expo
         model - corrected|: the unmeasured short-time part), and ``factor_<c>_s<k>``
         (corrected / measured).  The last stride's correction leans on the
         extrapolation beyond the last lag; use strides below K.
+
+    Raises
+    ------
+    InputDataError
+        When no bin has ``min_n`` steps at every stride (a record too short for the
+        correction), or the strides share no bin.
     """
     te = check_exposure(exposure)
     if model not in MODELS:
@@ -437,6 +443,12 @@ def correct_profiles_for_exposure(results: dict, *, exposure: float, model="expo
             if inv is not None and "exponent" in inv.model_info:
                 row[f"exponent_{c}"] = inv.model_info["exponent"]
         rows.append(row)
+    if not rows:
+        n_max = max(int(np.nanmin([tables[k].loc[y, "n"] for k in ks])) for y in ys)
+        msg = (f"no bin has {min_n} steps (min_n) at every stride 1-{ks[-1]} for the exposure "
+               f"correction (the most at all strides: {n_max}); record more frames or "
+               "grains, or use wider bins")
+        raise InputDataError(msg)
     return pd.DataFrame(rows)
 
 
@@ -482,7 +494,15 @@ def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exp
         # stride 1 in the caller's units (d/frame without fps); the others at fps / k so
         # that every stride's velocities are per frame of ``tracks`` (as profiles_at_strides)
         fk = fps if k == 1 else (1.0 if fps is None else float(fps)) / k
-        results[k] = compute_profiles(subsample_tracks(tracks, k), fps=fk, **profile_options)
+        try:
+            results[k] = compute_profiles(subsample_tracks(tracks, k), fps=fk,
+                                          **profile_options)
+        except InputDataError as exc:
+            if k == 1:
+                raise
+            msg = (f"the exposure correction's profiles at stride {k} (one frame in {k} of "
+                   f"the tracks, lags 1-{int(n_lags)} needed): {exc}")
+            raise InputDataError(msg) from None
         results[k].metadata["stride"] = k
     return results, correct_profiles_for_exposure(results, exposure=te, model=model,
                                                   min_n=min_n)
