@@ -250,3 +250,84 @@ def test_a_strided_table_counts_each_wall_grain_once(annulus):
     assert res.n_features == 3 * N_WALL
     assert res.n_grains == N_WALL  # the bootstrap resamples grains, not phases
     assert abs(res.sigma2_tangential - SIG_T**2) < 3 * res.sigma2_tangential_err
+
+
+# ----------------------------------------------------------------- review 23: what no test held
+
+def test_the_reference_error_is_carried_into_the_fluctuations(annulus, profiles_kw, monkeypatch):
+    """The static estimate's bootstrap replicates enter the fluctuations' errors: with
+    replicates of a known 20 % spread, each dv's error is the given-noise error and
+    ``std(sigma2 replicates) / dv`` (from dv^2 = raw - 2 sigma2) in quadrature, within
+    20 % (measured 0.95-1.11: the blocks' own resampling differs between the runs)."""
+    from granshear.measure import static_noise
+
+    def replicates(self, n_boot, rng):
+        return self.sigma2 * (1 + 0.2 * np.random.default_rng(3).standard_normal(n_boot))
+
+    monkeypatch.setattr(static_noise.StaticNoise, "replicates", replicates)
+    t, _ = annulus
+    res = compute_profiles(t, noise_source="static", **profiles_kw)
+    s2 = res.metadata["noise"]["static"]["sigma2_static_d2"]
+    given = compute_profiles(t, static_error=np.sqrt(s2) * D, **profiles_kw)
+    sd = np.std(replicates(type("S", (), {"sigma2": s2})(), profiles_kw["n_boot"], 0), ddof=1)
+    dv = res.table["dv_perp"].to_numpy()
+    pred = np.hypot(given.table["dv_perp_err"].to_numpy(), sd / dv)
+    assert np.all(sd / dv > 2 * given.table["dv_perp_err"])  # the case is exercised
+    np.testing.assert_allclose(res.table["dv_perp_err"], pred, rtol=0.2)
+    # the warning names the source the noise came from
+    assert any("rests on the noise estimate (static)" in w for w in res.warnings)
+
+
+def test_steps_with_an_end_beyond_max_ep_are_not_used(annulus):
+    """Wall positions the locator flags (ep > max_ep) and throws 0.3 d off are left out
+    as the profiles leave them out: the same noise, its ep the flagged rows' not."""
+    t, _ = annulus
+    res0 = _static(t)
+    bad = t.copy()
+    rng = np.random.default_rng(11)
+    wall = np.flatnonzero(bad["particle"].to_numpy() >= res0.particles.min())
+    hit = rng.choice(wall, size=wall.size // 50, replace=False)
+    bad.loc[hit, "x"] += 0.3 * D * rng.choice([-1.0, 1.0], hit.size)
+    bad.loc[hit, "ep"] = 0.5 * D
+    res = _static(bad)
+    assert res.success and res.n_grains == N_WALL
+    assert abs(res.sigma2_radial - SIG_R**2) < 3 * res.sigma2_radial_err
+    assert abs(res.sigma2_tangential - SIG_T**2) < 3 * res.sigma2_tangential_err
+    assert res.n_steps < res0.n_steps
+    assert res.ep2 == pytest.approx(0.01**2, rel=1e-9)  # ep = 0.01 d on every step used
+
+
+def test_a_reference_known_too_poorly_is_refused():
+    """Six wall grains, one of them ten times noisier: the bootstrap over grains puts the
+    reference's error far above MAX_REL_ERR (25 %), so it is no reference, and says so."""
+    t, wall_ids = _annulus(np.random.default_rng(12))
+    keep = ~t["particle"].isin(wall_ids[6:])
+    t = t[keep].reset_index(drop=True)
+    loud = t["particle"] == wall_ids[0]
+    for c, c0 in (("x", CENTER[0]), ("y", CENTER[1])):
+        mean = t.loc[loud, c].mean()
+        t.loc[loud, c] = mean + 10 * (t.loc[loud, c] - mean)
+    res = _static(t)
+    assert res.n_grains == 6 and not res.success
+    assert "known to" in res.message and "at most 25%" in res.message
+    assert res.sigma2_err / res.sigma2 > 0.25
+
+
+def test_a_record_too_short_to_tell_rest_says_so():
+    t, _ = _annulus(np.random.default_rng(13), n_frames=40)
+    res = _static(t)
+    assert not res.success and res.thresholds["min_span_frames"] > 40
+    assert "the record (39 frames) is shorter than the" in res.message
+
+
+def test_static_or_ep_falls_back_where_the_gap_is_too_narrow(annulus, profiles_kw):
+    """A gap of 4 d leaves no room for the reference zone 0.75-2 d inside the outer wall
+    (and 2.5 d read): 'static' refuses it by name, 'static_or_ep' falls back to ep."""
+    t, _ = annulus
+    kw = {**profiles_kw, "y_max": 4.0}
+    with pytest.raises(InvalidParameterError, match="y_max"):
+        compute_profiles(t, noise_source="static", **kw)
+    res = compute_profiles(t, noise_source="static_or_ep", **kw)
+    ep = compute_profiles(t, noise_source="ep", **kw)
+    np.testing.assert_array_equal(res.table["dv_perp"], ep.table["dv_perp"])
+    assert "got 4.0" in res.metadata["noise"]["static_fallback"]

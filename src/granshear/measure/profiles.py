@@ -906,8 +906,15 @@ def _static_step(pl, rows, *, D, y_max, max_ep_px, noise_source, warnings):
     if not pl.static_wanted:
         return
     frame, particle, x, y, ep = rows()
-    res = static_wall_noise(frame, particle, x, y, center=(pl.cx, pl.cy), inner_radius=pl.R,
-                            grain_diameter=D, gap=float(y_max), ep=ep, max_ep=max_ep_px, rng=0)
+    try:
+        res = static_wall_noise(frame, particle, x, y, center=(pl.cx, pl.cy),
+                                inner_radius=pl.R, grain_diameter=D, gap=float(y_max), ep=ep,
+                                max_ep=max_ep_px, rng=0)
+    except InvalidParameterError as exc:  # a gap too narrow for the reference zone
+        if noise_source == "static":
+            raise
+        fall_back(str(exc))
+        return
     pl.noise_info["static"] = res.info()
     if res.success:
         pl.static = res
@@ -1023,7 +1030,8 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
     fluct = {}
     unresolved = {}
     noise_fraction, noise_dominated = {}, {}
-    label = noise_source if pl.noise_const is None else "static_error"
+    label = ("static" if pl.static is not None else noise_source if pl.noise_const is None
+             else "static_error")
     for comp in ("par", "perp"):
         var = est[f"var_{comp}"]
         with np.errstate(invalid="ignore"):
