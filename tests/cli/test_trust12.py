@@ -192,6 +192,13 @@ def test_refine_auto_on_the_movie_uses_the_choice_track_would_make(stills, monke
     assert c["offset_px"] == json.loads(named.read_text())["offset_px"]
 
 
+def _corrupt(tmp):
+    p = tmp / "t_corrupt.csv"
+    p.write_text("frame,particle,x,y\n")
+    (tmp / "t_corrupt.csv.meta.json").write_text("{not json")
+    return str(p)
+
+
 @pytest.mark.parametrize("case, what", [
     ("alone", "give its track table"),
     ("both", "not both"),
@@ -199,6 +206,8 @@ def test_refine_auto_on_the_movie_uses_the_choice_track_would_make(stills, monke
     ("no sidecar", "sidecar of"),
     ("no refine_used", "records no refinement"),
     ("other diameter", "tracked with 12 px"),
+    ("no tracks file", "not found; give the track table"),
+    ("corrupt sidecar", "is not valid JSON"),
 ])
 def test_refine_auto_bad_input_is_one_line(stills, capsys, case, what):
     tmp = stills["tmp"]
@@ -211,7 +220,9 @@ def test_refine_auto_bad_input_is_one_line(stills, capsys, case, what):
              "no refine_used": ["--refine", "auto", "--tracks", _tracks_with_sidecar(
                  tmp / "t_old.csv", diameter=D)],
              "other diameter": ["--refine", "auto", "--tracks", _tracks_with_sidecar(
-                 tmp / "t_12.csv", refine_used="fit", diameter=12.0)]}[case]
+                 tmp / "t_12.csv", refine_used="fit", diameter=12.0)],
+             "no tracks file": ["--refine", "auto", "--tracks", str(tmp / "t_none.csv")],
+             "corrupt sidecar": ["--refine", "auto", "--tracks", _corrupt(tmp)]}[case]
     out = tmp / "bad_auto.json"
     assert _calibrate(stills["a"], stills["b"], out, *extra) == 2
     err = capsys.readouterr().err

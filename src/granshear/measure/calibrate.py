@@ -304,10 +304,15 @@ def refine_of_tracks(tracks) -> tuple[str, float | None]:
     Raises
     ------
     InputDataError
-        No sidecar, or one that records no refinement (not written by ``granshear track``).
+        No such file, no sidecar (or not JSON), or one that records no refinement (not
+        written by ``granshear track``).
     """
     from ..io import read_sidecar
 
+    if not Path(tracks).is_file():
+        msg = (f"tracks {str(tracks)!r} not found; give the track table 'granshear track' "
+               "wrote for the movie (its sidecar records the refinement)")
+        raise InputDataError(msg)
     side = read_sidecar(tracks, required=True, what="the tracks' sidecar")
     par = side.get("parameters")
     used = par.get("refine_used") if isinstance(par, dict) else None
