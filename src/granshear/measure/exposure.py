@@ -406,20 +406,16 @@ def correct_profiles_for_exposure(results: dict, *, exposure: float, model="expo
         msg = (f"the exposure correction needs the profiles at strides 1, 2, ..., K (K >= 2) "
                f"of one track table, got strides {ks}")
         raise InvalidParameterError(msg)
+    from .interval import _stride_bins
+
     other = MODELS[1 - MODELS.index(model)]
-    tables = {k: results[k].table.set_index("y") for k in ks}
-    ys = sorted(set.intersection(*(set(tb.index) for tb in tables.values())))
-    if not ys:
-        raise InputDataError("the strides' profiles share no bin")
+    bins, n_best = _stride_bins(results, ks, min_n=min_n)
     kk = np.asarray(ks, dtype=float)
     rows = []
-    for y in ys:
-        if min(int(tables[k].loc[y, "n"]) for k in ks) < min_n:
-            continue
+    for y, series in bins:
         row = {"y": y}
         for c in ("par", "perp"):
-            s = np.array([tables[k].loc[y, f"dv_{c}"] for k in ks], dtype=float)
-            e = np.array([tables[k].loc[y, f"dv_{c}_err"] for k in ks], dtype=float)
+            s, e = series[c]
             corr, inv = _corrected(s, te, kk, model)
             alt, _ = _corrected(s, te, kk, other)
             var = np.zeros(len(ks))
@@ -444,9 +440,8 @@ def correct_profiles_for_exposure(results: dict, *, exposure: float, model="expo
                 row[f"exponent_{c}"] = inv.model_info["exponent"]
         rows.append(row)
     if not rows:
-        n_max = max(int(np.nanmin([tables[k].loc[y, "n"] for k in ks])) for y in ys)
         msg = (f"no bin has {min_n} steps (min_n) at every stride 1-{ks[-1]} for the exposure "
-               f"correction (the most at all strides: {n_max}); record more frames or "
+               f"correction (the most at all strides: {n_best}); record more frames or "
                "grains, or use wider bins")
         raise InputDataError(msg)
     return pd.DataFrame(rows)

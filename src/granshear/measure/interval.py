@@ -152,6 +152,31 @@ def _fit_bin(dt, s2, e2, model):
             float(tau * math.sqrt(max(cov[1, 1], 0))), float((sol.fun ** 2).sum()), dt.size - 2)
 
 
+def _stride_bins(results: dict, ks, *, min_n: int):
+    """The bins the strides' profiles share with >= ``min_n`` steps at every stride.
+
+    Returns ``(bins, n_best)``: ``bins`` a list of ``(y, {"par": (dv, err), "perp": (dv,
+    err)})``, each ``dv`` and ``err`` an array over the strides ``ks`` (the tables' units);
+    ``n_best`` the largest over the shared bins of their fewest steps at any stride.
+    Raises ``InputDataError`` when the tables share no bin.
+    """
+    tables = {k: results[k].table.set_index("y") for k in ks}
+    ys = sorted(set.intersection(*(set(t.index) for t in tables.values())))
+    if not ys:
+        raise InputDataError("the strides' profiles share no bin")
+    bins, n_best = [], 0
+    for y in ys:
+        n = min(int(tables[k].loc[y, "n"]) for k in ks)
+        n_best = max(n_best, n)
+        if n < min_n:
+            continue
+        bins.append((y, {c: (np.array([tables[k].loc[y, f"dv_{c}"] for k in ks], dtype=float),
+                             np.array([tables[k].loc[y, f"dv_{c}_err"] for k in ks],
+                                      dtype=float))
+                         for c in ("par", "perp")}))
+    return bins, n_best
+
+
 def extrapolate_to_zero_interval(results: dict, *, frame_interval: float = 1.0,
                                  model: str = "linear", min_n: int = 100) -> pd.DataFrame:
     """Per-bin fluctuations at zero frame interval from :func:`profiles_at_strides`.
@@ -183,19 +208,12 @@ def extrapolate_to_zero_interval(results: dict, *, frame_interval: float = 1.0,
     if len(ks) < need:
         msg = f"the {model!r} extrapolation needs at least {need} strides, got {ks}"
         raise InvalidParameterError(msg)
-    tables = {k: results[k].table.set_index("y") for k in ks}
-    ys = sorted(set.intersection(*(set(t.index) for t in tables.values())))
-    if not ys:
-        raise InputDataError("the strides' profiles share no bin")
     dt = np.asarray(ks, dtype=float) * float(frame_interval)
     rows = []
-    for y in ys:
-        if min(int(tables[k].loc[y, "n"]) for k in ks) < min_n:
-            continue
+    for y, series in _stride_bins(results, ks, min_n=min_n)[0]:
         row = {"y": y}
         for c in ("par", "perp"):
-            s = np.array([tables[k].loc[y, f"dv_{c}"] for k in ks], dtype=float)
-            e = np.array([tables[k].loc[y, f"dv_{c}_err"] for k in ks], dtype=float)
+            s, e = series[c]
             for k, v in zip(ks, s):
                 row[f"dv_{c}_s{k}"] = v
             ok = np.isfinite(s) & np.isfinite(e) & (e > 0)
