@@ -207,7 +207,7 @@ GEO = ["--center", "0", "0", "--inner-radius", str(R), "--grain-diameter", str(D
        "--static-error", "0", "--y-max", "6", "--n-boot", "20"]
 
 
-def test_cli_exposure_corrects_and_keeps_the_measured(tmp_path, averaged_csv):
+def test_cli_exposure_corrects_and_keeps_the_measured(tmp_path, capsys, averaged_csv):
     from granshear.cli import main
 
     out = tmp_path / "p.csv"
@@ -220,13 +220,16 @@ def test_cli_exposure_corrects_and_keeps_the_measured(tmp_path, averaged_csv):
     assert np.all((ratio > 1.03) & (ratio < 1.08))
     import json
 
+    assert "nothing to resume" not in capsys.readouterr().err
     meta = json.loads(out.with_name("p.csv.meta.json").read_text())
     assert meta["parameters"]["exposure_frames"] == 0.6
     assert meta["diagnostics"]["exposure"]["model"] == "exponential"
     # seconds with the frame rate: the same numbers
     out2 = tmp_path / "q.csv"
     assert main(["profiles", str(averaged_csv), *GEO, "--exposure-time", "0.03", "--fps",
-                 "20", "-o", str(out2)]) == 0
+                 "20", "--resume", "-o", str(out2)]) == 0
+    # --resume has nothing to resume where the table is read whole, and says so
+    assert "--exposure reads the tracks whole" in capsys.readouterr().err
     t2 = pd.read_csv(out2)
     np.testing.assert_allclose(t2["dv_perp"] / t2["dv_perp_blurred"],
                                tab["dv_perp"] / tab["dv_perp_blurred"], rtol=1e-9)

@@ -331,3 +331,17 @@ def test_static_or_ep_falls_back_where_the_gap_is_too_narrow(annulus, profiles_k
     ep = compute_profiles(t, noise_source="ep", **kw)
     np.testing.assert_array_equal(res.table["dv_perp"], ep.table["dv_perp"])
     assert "got 4.0" in res.metadata["noise"]["static_fallback"]
+
+
+def test_unresolved_bins_are_not_named_noise_dominated(annulus, profiles_kw):
+    """A bin reported NaN (unresolved) is not also named as resting on the noise estimate,
+    though its noise fraction is beyond the threshold (the case is exercised here)."""
+    t, _ = annulus
+    res = compute_profiles(t, noise_source="static", **profiles_kw)
+    md = res.metadata
+    unres = md["unresolved_y"]["par"]
+    frac = dict(zip(res.table["y"], md["noise_fraction_of_raw_variance"]["par"]))
+    assert any(frac[y] > md["noise_dominated_threshold"] for y in unres)
+    assert md["noise_dominated_y"]["par"]
+    assert not set(md["noise_dominated_y"]["par"]) & set(unres)
+    assert all(np.isfinite(res.table.set_index("y").loc[md["noise_dominated_y"]["par"], "dv_par"]))

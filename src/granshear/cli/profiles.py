@@ -131,6 +131,9 @@ def _run(args: argparse.Namespace) -> int:
 
     ckpt = None
     if exposure is not None:
+        if args.resume:
+            print("granshear profiles: --exposure reads the tracks whole (strides 1-3), so "
+                  "there is nothing to resume", file=sys.stderr)
         res = _exposure_corrected(read_table(args.tracks, name="tracks"), kw, exposure, args)
     elif is_frame_sorted(args.tracks):
         res, ckpt = _streamed(args, out, kw)
