@@ -12,7 +12,8 @@ mean(V_refit - V_fixed) <= 0.3 points.
 
     python benchmarks/camera_order_rule.py run OUT_DIR STAGE MOVIE.tif ...   (all steps)
     python benchmarks/camera_order_rule.py track LABEL MOVIE MODEL OUT.parquet [N_FRAMES]
-    python benchmarks/camera_order_rule.py compare OUT_DIR LABEL:MOVIE:FIXED.parquet:REFIT.parquet ...
+    python benchmarks/camera_order_rule.py compare OUT_DIR LABEL:MOVIE:FIX:REFIT ...
+        (FIX, REFIT: the two tracks' .parquet files)
     python benchmarks/camera_order_rule.py decide OUT_DIR STAGE TABLE.csv ...
 
 STAGE is ``known`` (X = 1.0 point) or ``blind`` (X = 0).  Each movie needs its truth

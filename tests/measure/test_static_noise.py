@@ -53,7 +53,8 @@ def _annulus(rng, *, n_frames=400, wall=True, extra=()):
         phi = phi0 + s / r
         x = CENTER[0] + r * D * np.cos(phi) + SIG_FLOW * D * rng.standard_normal(phi.shape)
         yv = CENTER[1] + r * D * np.sin(phi) + SIG_FLOW * D * rng.standard_normal(phi.shape)
-        out.append(pd.DataFrame({"frame": np.repeat(f, n), "particle": pid + np.tile(np.arange(n), f.size),
+        out.append(pd.DataFrame({"frame": np.repeat(f, n),
+                                 "particle": pid + np.tile(np.arange(n), f.size),
                                  "x": x.ravel(), "y": yv.ravel()}))
         pid += n
     wall_ids = np.arange(pid, pid + N_WALL)
