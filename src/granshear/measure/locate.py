@@ -285,8 +285,8 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     2.5-3.5 px off at 11 px per grain, docs/validation.md Sec. 10 (s)).  A Gaussian
     blur of about the ring's radius makes such a spot brightest at its centre.  With
     ``detect_blur="auto"`` the blur is chosen by the locator's own precision: for each
-    of ``BLUR_CANDIDATES`` (x ``diameter``) minmass and the spot template are measured at that blur's
-    positions, the sample frames' grains are refined (``"fit"``) and the median of
+    of ``BLUR_CANDIDATES`` (x ``diameter``) minmass and the spot template are measured
+    at that blur's positions, the sample frames' grains are refined (``"fit"``) and the median of
     their fitted centre errors taken (the fit's covariance with the residual's
     variance: a spot located off its centre is fitted worse); a blur is taken only when
     its error is below ``BLUR_GAIN`` times that of no blur, then the one with the
