@@ -386,8 +386,9 @@ def correct_profiles_for_exposure(results: dict, *, exposure: float, model="expo
         ``y`` and, per component ``c`` in ``par``, ``perp`` and stride ``k``:
         ``dv_<c>_s<k>`` (measured), ``dv_<c>_s<k>_exp`` (corrected), its statistical
         error ``_err`` (the strides' bootstrap errors propagated as independent, an
-        upper bound: the strides share steps) and ``_sys`` (|corrected with the other
-        model - corrected|: the unmeasured short-time part), and ``factor_<c>_s<k>``
+        upper bound: the strides share steps) and ``_sys`` (the absolute difference
+        between the other model's corrected value and this one's: the unmeasured
+        short-time part), and ``factor_<c>_s<k>``
         (corrected / measured).  The last stride's correction leans on the
         extrapolation beyond the last lag; use strides below K.
 

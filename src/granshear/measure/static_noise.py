@@ -63,7 +63,7 @@ __all__ = ["MAX_REL_ERR", "MIN_FEATURES", "MIN_TRAVEL", "REACH", "REF_ZONE", "ST
 
 #: d inside the outer wall's line: the reference flowing grains' zone
 REF_ZONE = (0.75, 2.0)
-#: the static features' largest |mean speed|, as a fraction of the reference flow's
+#: the static features' largest absolute mean speed, as a fraction of the reference flow's
 STATIC_SPEED = 0.1
 #: d: the reference flow moves at least this far during a static feature's track
 MIN_TRAVEL = 0.1
