@@ -1,0 +1,262 @@
+"""Self-simulation of the step noise: the movie's forward model, without the truth.
+
+Diagnosis only (docs/validation.md Sec. 10 (t); no rule reads it).  The question of
+Sec. 10 (m) and (p): the noise correction needs the flowing grains' own two-frame error,
+which neither ``ep`` (one frame's covariance) nor the static wall's grains give.  Can the
+movie's own spot model give it, by injection and recovery?
+
+Per movie, ``N_PAIRS`` frame pairs ``(f, f + stride)`` (stride 2, 0.98 tau, ``f`` evenly
+spaced).  Each real frame is located as the occlusion pipeline locates it (the movie's own
+locate parameters from its sample frames, ``camera_ep_rule._locator``: raw template, disc
+``R``, edge ``w``, bandpass); its fit gives every grain's centre, amplitude and the
+pairs' orders.  Those located grains are taken as the truth: a synthetic frame is drawn
+from them with the same forward model (``_occlusion_kernels.render``: raw template,
+occluding discs, the real frame's orders), plus the real frame's background (its
+residual ``frame - model`` smoothed with a Gaussian of one grain diameter) plus white
+Gaussian noise, rounded to the camera's integer counts.  Two noise levels:
+
+* ``pixel``: the movie's pixel noise (``pixelnoise.pixel_noise_sigma`` of the real frame);
+* ``residual``: the RMS (robust) of the real frame's unsmoothed residual about the
+  background, i.e. the template's misfit to the grains taken as if it were white noise
+  (an upper bracket: the misfit is spatially correlated and kept between frames).
+
+The synthetic frames are located and refined from scratch (trackpy, then
+``refine_occluded``), each recovered feature matched to the nearest injected grain within
+0.3 d.  A step = one grain (the real frames' features linked by the movie's tracks)
+recovered in both synthetic frames; its noise per coordinate is
+``var(recovered step - injected step) / 2`` (radial and along-flow, d^2), binned by the
+injected midpoint, as ``camera_static_noise.flow_noise`` bins the flowing grains' REAL
+step noise (camera step minus the same grain's true step, here at stride 2 on all of the
+movie's steps and on the sampled pairs alone), beside the ``ep`` prediction
+``<ep0^2 + ep1^2> / 2`` of the same real steps.
+
+    python benchmarks/camera_selfsim.py [OUT_CSV] [LABEL ...]
+
+Writes ``docs/validation/camera_selfsim.csv`` (one row per movie, bin and noise level);
+about 2-4 min of CPU per movie at 30 pairs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from camera_ep_rule import _locator
+from camera_paired import MATCH, match_features, project, steps
+
+from granshear.measure import _occlusion_kernels as _k
+from granshear.measure.interval import subsample_tracks
+from granshear.measure.locate import LocateParameters, _locate_one
+from granshear.measure.occlusion import refine_occluded
+from granshear.measure.pixelnoise import pixel_noise_sigma
+
+MOVIES = {
+    "W1": ("/work/runs22/W/W1.tif", "/work/runs23/W/W1.auto_gap.parquet"),
+    "W2": ("/work/runs22/W/W2.tif", "/work/runs23/W/W2.auto_gap.parquet"),
+    "H1": ("/work/runs21/holdout/H1.tif", "/work/runs21/holdout/H1.occlusion.parquet"),
+}
+STRIDE = 2
+N_PAIRS = int(__import__("os").environ.get("SELFSIM_PAIRS", 30))
+NOISES = ("pixel", "residual")
+
+
+def _pipeline(tracks_path, movie):
+    """The tracks' own locate parameters: their sidecar's, else (no sidecar) the
+    occlusion pipeline's as ``track_movie`` derives them (``camera_ep_rule._locator``)."""
+    side = Path(str(tracks_path) + ".meta.json")
+    if side.exists():
+        lp = LocateParameters(**json.loads(side.read_text())["parameters"]["locate"])
+    else:
+        lp = _locator(movie)[1]
+    return lp
+
+
+def _recover(img, t, lp):
+    """A frame located as the tracks' pipeline locates it: x, y, ep (px)."""
+    f = _locate_one(img, t, lp.trackpy_kwargs(), lp.refine_kwargs())
+    if not len(f):
+        return np.empty(0), np.empty(0), np.empty(0)
+    return f["x"].to_numpy(), f["y"].to_numpy(), f["ep"].to_numpy()
+
+
+def _model(frame_raw, info, tm, kw):
+    """The forward model of the fitted grains of ``info`` (x, y, a and the orders) and
+    the real frame's residual about it."""
+    frame = np.asarray(frame_raw, float)
+    ny, nx = frame.shape
+    vals = np.append(np.asarray(tm.values, float), 0.0)
+    model = _k.render(info["x"], info["y"], info["a"], float(tm.step), vals, ny, nx,
+                      info["ptr"], info["idx"], float(kw["occluder_radius"]),
+                      float(kw["edge_width"])).reshape(ny, nx)
+    return model, frame - model
+
+
+def _synth(model, bg, sigma, dtype, rng):
+    """Model + background + white noise of RMS ``sigma``, rounded for an integer camera."""
+    img = model + bg + rng.normal(0.0, sigma, model.shape)
+    if np.issubdtype(dtype, np.integer):
+        info = np.iinfo(dtype)
+        img = np.clip(np.rint(img), info.min, info.max).astype(dtype)
+    return img
+
+
+def _nearest(xq, yq, xr, yr, tol):
+    """Index into (xr, yr) of the nearest point to each query within ``tol`` (-1: none)."""
+    if not len(xr):
+        return np.full(len(xq), -1)
+    d, i = cKDTree(np.c_[xr, yr]).query(np.c_[xq, yq])
+    return np.where(d < tol, i, -1)
+
+
+def _noise(d):
+    """``var(d) / 2`` (d^2) and the same with ``|d - median|`` beyond 6 robust sigma
+    left out (a mismatched grain, a linker's error: one outlier of 0.3 d outweighs a
+    hundred steps' noise)."""
+    d = np.asarray(d, float)
+    if d.size < 20:
+        return np.nan, np.nan
+    med = np.median(d)
+    s = 1.4826 * np.median(np.abs(d - med))
+    k = np.abs(d - med) <= 6 * s
+    return 0.5 * float(np.var(d, ddof=1)), 0.5 * float(np.var(d[k], ddof=1))
+
+
+def _real_steps(feats, c, R, D, shift):
+    """The movie's steps at ``STRIDE`` paired with the same grain's true step (as
+    ``camera_static_noise.flow_noise``): true midpoint ``y`` (d), the radial and along
+    errors of the step (d), ``<ep^2>`` of its ends (d^2), its first frame."""
+    cam = subsample_tracks(feats, STRIDE).reset_index(drop=True)
+    c0, c1 = steps(cam)
+    tp = cam["tp"].to_numpy()
+    good = (tp[c0] >= 0) & (tp[c0] == tp[c1])
+    c0, c1 = c0[good], c1[good]
+    cx, cy = cam["x"].to_numpy(), cam["y"].to_numpy()
+    ex, ey = cam["ex"].to_numpy(), cam["ey"].to_numpy()
+    _, ac, rc = project(cx[c0], cy[c0], cx[c1], cy[c1], c, R, D)
+    yg, ag, rg = project(cx[c0] - shift[0] - ex[c0], cy[c0] - shift[1] - ey[c0],
+                         cx[c1] - shift[0] - ex[c1], cy[c1] - shift[1] - ey[c1], c, R, D)
+    ep = cam["ep"].to_numpy()
+    f0 = feats["frame"].to_numpy()[c0]  # subsample_tracks keeps the row order
+    return {"y": np.asarray(yg), "dr": np.asarray(rc - rg), "dt": np.asarray(ac - ag),
+            "ep2": 0.5 * (ep[c0] ** 2 + ep[c1] ** 2) / D**2, "f0": f0}
+
+
+def run_movie(label, movie, tracks_path, rng):
+    c0 = time.process_time()
+    mv, lp_occ, tm, kw, _pvals = _locator(movie)  # the movie's occlusion spot model
+    lp = _pipeline(tracks_path, movie)              # the tracks' pipeline (fit / occlusion)
+    g = json.loads(Path(movie + ".meta.json").read_text())["diagnostics"]["camera_geometry"]
+    D, gap, R = float(g["px_per_d"]), float(g["gap_d"]), float(g["inner_radius_px"])
+    c = tuple(float(v) for v in g["center_px"])
+    tracks = pd.read_parquet(tracks_path)
+    n = len(mv)
+    starts = np.unique(np.rint(np.linspace(0, n - STRIDE - 1, N_PAIRS)).astype(int))
+    rows = []  # one per (pair, grain, noise)
+    check = []
+    for f0 in starts:
+        ends = {}
+        for t in (f0, f0 + STRIDE):
+            raw = mv[t]
+            f = _locate_one(raw, t, lp_occ.trackpy_kwargs())
+            x, y, _a, ep, info = refine_occluded(np.asarray(raw, float), f["x"].to_numpy(),
+                                                 f["y"].to_numpy(), tm, full=True, **kw)
+            model, resid = _model(raw, info, tm, kw)
+            bg = ndimage.gaussian_filter(resid, D)
+            r = resid - bg
+            s_res = float(1.4826 * np.median(np.abs(r - np.median(r))))
+            s_pix = pixel_noise_sigma(np.asarray(raw))
+            tr = tracks[tracks.frame == t]
+            j = _nearest(x, y, tr.x.to_numpy(), tr.y.to_numpy(), 0.25 * D)
+            check.append(float(np.mean(j >= 0)))
+            pid = np.where(j >= 0, tr.particle.to_numpy()[np.maximum(j, 0)], -1)
+            rec = {}
+            for noise, s in (("pixel", s_pix), ("residual", s_res)):
+                img = _synth(model, bg, s, np.asarray(raw).dtype, rng)
+                rx, ry, rep = _recover(img, t, lp)
+                k = _nearest(x, y, rx, ry, MATCH * D)
+                kk = np.maximum(k, 0)
+                rec[noise] = (np.where(k >= 0, rx[kk] if len(rx) else 0, np.nan),
+                              np.where(k >= 0, ry[kk] if len(rx) else 0, np.nan),
+                              np.where(k >= 0, rep[kk] if len(rx) else 0, np.nan), s)
+            ends[t] = (pd.DataFrame({"pid": pid, "x": x, "y": y, "ep": ep}), rec)
+        (a0, r0), (a1, r1) = ends[f0], ends[f0 + STRIDE]
+        ia = pd.Series(np.arange(len(a0)), index=a0.pid)
+        ib = pd.Series(np.arange(len(a1)), index=a1.pid)
+        ia, ib = ia[~ia.index.duplicated(keep=False)], ib[~ib.index.duplicated(keep=False)]
+        both = np.intersect1d(ia.index[ia.index >= 0], ib.index[ib.index >= 0])
+        i0 = ia.loc[both].to_numpy()
+        i1 = ib.loc[both].to_numpy()
+        for noise in NOISES:
+            rx0, ry0, rep0, s0 = (v[i0] if np.ndim(v) else v for v in r0[noise])
+            rx1, ry1, rep1, s1 = (v[i1] if np.ndim(v) else v for v in r1[noise])
+            rows.append(pd.DataFrame({
+                "f0": f0, "noise": noise, "sigma0": s0, "sigma1": s1,
+                "ix0": a0.x.to_numpy()[i0], "iy0": a0.y.to_numpy()[i0],
+                "ix1": a1.x.to_numpy()[i1], "iy1": a1.y.to_numpy()[i1],
+                "rx0": rx0, "ry0": ry0, "rx1": rx1, "ry1": ry1,
+                "iep0": a0.ep.to_numpy()[i0], "iep1": a1.ep.to_numpy()[i1],
+                "rep0": rep0, "rep1": rep1}))
+    sim = pd.concat(rows, ignore_index=True)
+    cpu_sim = time.process_time() - c0
+    # the flowing grains' real step noise, paired with the truth
+    truth = pd.read_csv(movie.replace(".tif", ".truth.csv"),
+                        usecols=["frame", "particle", "x", "y"])
+    feats, shift = match_features(tracks, truth, D)
+    real = _real_steps(feats, c, R, D, shift)
+    yi, ai, ri = (np.asarray(v, float) for v in project(
+        sim.ix0.to_numpy(), sim.iy0.to_numpy(), sim.ix1.to_numpy(), sim.iy1.to_numpy(), c, R, D))
+    _, ar, rr = (np.asarray(v, float) for v in project(
+        sim.rx0.to_numpy(), sim.ry0.to_numpy(), sim.rx1.to_numpy(), sim.ry1.to_numpy(), c, R, D))
+    ok = np.isfinite(ar) & np.isfinite(rr)
+    sampled = np.isin(real["f0"], starts)
+    out = []
+    for noise in NOISES:
+        isn = (sim.noise == noise).to_numpy()
+        for yb in np.arange(0.5, np.ceil(gap), 1.0):
+            inb = isn & (yi >= yb - 0.5) & (yi < yb + 0.5)
+            m = inb & ok
+            mr = (real["y"] >= yb - 0.5) & (real["y"] < yb + 0.5)
+            row = {"movie": label, "refine": lp.refine, "noise": noise, "y": yb,
+                   "sim_steps": int(m.sum()),
+                   "sim_recovered": float(m.sum() / max(inb.sum(), 1))}
+            for tag, (dr, dt) in (("sim", (rr[m] - ri[m], ar[m] - ai[m])),
+                                  ("real", (real["dr"][mr], real["dt"][mr])),
+                                  ("real_sample", (real["dr"][mr & sampled],
+                                                   real["dt"][mr & sampled]))):
+                if tag != "sim":
+                    row[f"{tag}_steps"] = int(dr.size)
+                for comp, d in (("radial", dr), ("tangential", dt)):
+                    row[f"{tag}_{comp}"], row[f"{tag}_{comp}_clip"] = _noise(d)
+            row["ep2"] = float(np.mean(real["ep2"][mr]))
+            row["sim_ep2"] = float(np.nanmean(0.5 * (sim.rep0[m] ** 2 + sim.rep1[m] ** 2))
+                                   / D**2)
+            row.update(sigma_px=float(sim.loc[isn, "sigma0"].mean()), pairs=len(starts),
+                       cpu_selfsim_s=cpu_sim, linked_to_tracks=float(np.mean(check)))
+            out.append(row)
+    print(f"{label}: {len(starts)} pairs, {len(sim) // len(NOISES)} steps, selfsim "
+          f"{cpu_sim:.0f} s CPU, real frames' grains linked to a track "
+          f"{np.mean(check):.4f}", flush=True)
+    return pd.DataFrame(out)
+
+
+def main(out="docs/validation/camera_selfsim.csv", *labels):
+    logging.disable(logging.WARNING)
+    rng = np.random.default_rng(23)
+    labels = labels or tuple(MOVIES)
+    tabs = []
+    for lab in labels:
+        tabs.append(run_movie(lab, *MOVIES[lab], rng))
+        pd.concat(tabs).to_csv(out, index=False, float_format="%.5g")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
