@@ -31,6 +31,7 @@ movie's steps and on the sampled pairs alone), beside the ``ep`` prediction
 ``<ep0^2 + ep1^2> / 2`` of the same real steps.
 
     python benchmarks/camera_selfsim.py [OUT_CSV] [LABEL ...]
+    python benchmarks/camera_selfsim.py summary [OUT_CSV]     # ratio ranges, S
 
 Writes ``docs/validation/camera_selfsim.csv`` (one row per movie, bin and noise level);
 about 2-4 min of CPU per movie at 30 pairs.
@@ -236,7 +237,8 @@ def run_movie(label, movie, tracks_path, rng):
                     row[f"{tag}_steps"] = int(dr.size)
                 for comp, d in (("radial", dr), ("tangential", dt)):
                     row[f"{tag}_{comp}"], row[f"{tag}_{comp}_clip"] = _noise(d)
-            row["ep2"] = float(np.mean(real["ep2"][mr]))
+            row["ep2"] = float(np.nanmean(real["ep2"][mr]))  # NaN ep: a singular fit
+            row["ep_finite"] = float(np.isfinite(real["ep2"][mr]).mean())
             row["sim_ep2"] = float(np.nanmean(0.5 * (sim.rep0[m] ** 2 + sim.rep1[m] ** 2))
                                    / D**2)
             row.update(sigma_px=float(sim.loc[isn, "sigma0"].mean()), pairs=len(starts),
@@ -246,6 +248,51 @@ def run_movie(label, movie, tracks_path, rng):
           f"{cpu_sim:.0f} s CPU, real frames' grains linked to a track "
           f"{np.mean(check):.4f}", flush=True)
     return pd.DataFrame(out)
+
+
+def summary(path="docs/validation/camera_selfsim.csv"):
+    """Per movie and noise level: the ratios to the real (clipped) step noise of the
+    self-simulated noise and of ``ep^2``, radial and along, in 4.5-7.5 d and in all bins
+    (0.5-7.5 d): their range and ``S`` = rms of their logarithm."""
+    t = pd.read_csv(path)
+    t = t[t.y <= 7.5]
+    rows = []
+    for (m, nz), g in t.groupby(["movie", "noise"], sort=False):
+        for rng_name, gg in (("4.5-7.5", g[g.y >= 4.5]), ("0.5-7.5", g)):
+            sim = np.r_[gg.sim_radial_clip / gg.real_radial_clip,
+                        gg.sim_tangential_clip / gg.real_tangential_clip]
+            ep = np.r_[gg.ep2 / gg.real_radial_clip, gg.ep2 / gg.real_tangential_clip]
+            rows.append({"movie": m, "noise": nz, "bins": rng_name,
+                         "sim_min": sim.min(), "sim_max": sim.max(),
+                         "sim_S": float(np.sqrt(np.mean(np.log(sim) ** 2))),
+                         "ep_min": ep.min(), "ep_max": ep.max(),
+                         "ep_S": float(np.sqrt(np.mean(np.log(ep) ** 2))),
+                         "sim_spread": sim.max() / sim.min(), "ep_spread": ep.max() / ep.min(),
+                         "cpu_s": float(g.cpu_selfsim_s.iloc[0]), "pairs": int(g.pairs.iloc[0])})
+    s = pd.DataFrame(rows)
+    s.to_csv(path.replace(".csv", "_summary.csv"), index=False, float_format="%.3g")
+    print(s.round(2).to_string(index=False))
+
+
+def fix_ep(path="docs/validation/camera_selfsim.csv"):
+    """Recompute the real steps' ``<ep^2>`` columns of a written table (the truth-paired
+    steps only; no frame is located)."""
+    t = pd.read_csv(path)
+    for label, g in t.groupby("movie"):
+        movie, tracks_path = MOVIES[label]
+        geo = json.loads(Path(movie + ".meta.json").read_text())
+        geo = geo["diagnostics"]["camera_geometry"]
+        D, R = float(geo["px_per_d"]), float(geo["inner_radius_px"])
+        c = tuple(float(v) for v in geo["center_px"])
+        truth = pd.read_csv(movie.replace(".tif", ".truth.csv"),
+                            usecols=["frame", "particle", "x", "y"])
+        feats, shift = match_features(pd.read_parquet(tracks_path), truth, D)
+        real = _real_steps(feats, c, R, D, shift)
+        for i, yb in zip(g.index, g.y):
+            mr = (real["y"] >= yb - 0.5) & (real["y"] < yb + 0.5)
+            t.loc[i, "ep2"] = float(np.nanmean(real["ep2"][mr]))
+            t.loc[i, "ep_finite"] = float(np.isfinite(real["ep2"][mr]).mean())
+    t.to_csv(path, index=False, float_format="%.5g")
 
 
 def main(out="docs/validation/camera_selfsim.csv", *labels):
@@ -259,4 +306,9 @@ def main(out="docs/validation/camera_selfsim.csv", *labels):
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    if sys.argv[1:2] == ["summary"]:
+        summary(*sys.argv[2:])
+    elif sys.argv[1:2] == ["fix_ep"]:
+        fix_ep(*sys.argv[2:])
+    else:
+        main(*sys.argv[1:])
