@@ -86,9 +86,12 @@ def test_given_blur_and_bad_blur(blob_movie):
     assert p.detect_blur == 2.0 and p.detect_blur_method == "given"
     assert p.trackpy_kwargs()["detect_blur"] == 2.0
     assert default_locate_parameters(frames, D, refine="none").detect_blur == 0.0
-    for bad in (-1.0, float("nan"), "sometimes"):
+    # a sigma beyond the grain image (1e300 px made scipy's filter fail with an internal
+    # error) and a bool are refused too, by name
+    for bad in (-1.0, float("nan"), float("inf"), "sometimes", 1e300, D + 0.5, True, [1.0]):
         with pytest.raises(InvalidParameterError, match="detect_blur"):
             default_locate_parameters(frames, D, detect_blur=bad, refine="none")
+    assert default_locate_parameters(frames, D, detect_blur=D, refine="none").detect_blur == D
 
 
 def test_cli_detect_blur_argument():
@@ -99,3 +102,25 @@ def test_cli_detect_blur_argument():
     assert _blur_arg("auto") == "auto" and _blur_arg("1.5") == 1.5
     with pytest.raises(argparse.ArgumentTypeError, match="'auto' or a sigma"):
         _blur_arg("sometimes")
+
+
+@pytest.fixture(scope="module")
+def small_movie(tmp_path_factory):
+    from granshear.measure.synthetic import make_movie, write_tiff
+
+    m = make_movie(n_frames=4, v_wall=0.7, rng=np.random.default_rng(7))
+    return write_tiff(tmp_path_factory.mktemp("movie") / "m.tif", m.frames)
+
+
+@pytest.mark.parametrize("value, word", [("-1", "detect_blur"), ("nan", "detect_blur"),
+                                         ("1e300", "detect_blur"),
+                                         ("abc", "--detect-blur")])
+def test_cli_bad_detect_blur_one_line(small_movie, tmp_path, capsys, value, word):
+    from granshear.cli import main
+
+    out = tmp_path / "t.csv"
+    rc = main(["track", str(small_movie), "--refine", "fit", "-o", str(out), "--diameter",
+               "12", "--no-progress", f"--detect-blur={value}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not out.exists()
+    assert len(err) == 1 and word in err[0] and "Traceback" not in err[0], err

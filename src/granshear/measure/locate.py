@@ -240,7 +240,8 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         Gaussian sigma (px) of a blur of trackpy's bandpassed frame on which the
         grains' maxima and centroids are found; 0: none (trackpy as it is); ``"auto"``:
         chosen from the sample frames (below).  Default ``DETECT_BLUR_DEFAULT`` (0:
-        the choice did not pass its rule, docs/validation/camera_locate_rule.md).
+        the choice did not pass its rule, docs/validation/camera_locate_rule.md).  At
+        most ``diameter`` (a wider blur merges neighbouring grains).
 
     Notes
     -----
@@ -297,6 +298,9 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
     if D < 4:
         msg = f"diameter must be >= 4 px for sub-pixel centroids, got {diameter!r}"
         raise InvalidParameterError(msg)
+    blur_given = detect_blur is not None
+    detect_blur = _check_detect_blur(DETECT_BLUR_DEFAULT if detect_blur is None
+                                     else detect_blur, D)
     tp_d = _odd(0.8 * D)
     sep = 0.6 * D if separation is None else require_positive(separation, "separation")
     ns = 1.0 if noise_size is None else require_positive(noise_size, "noise_size")
@@ -337,10 +341,8 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
         else:
             wall_info.pop("_xy")
             wall_of = wall_pixels = None
-    blur_errors, blur_given = None, detect_blur is not None
-    if detect_blur is None:
-        detect_blur = DETECT_BLUR_DEFAULT
-    if isinstance(detect_blur, str) and detect_blur == "auto":
+    blur_errors = None
+    if detect_blur == "auto":
         blur, blur_errors = _choose_blur(sample_frames, tp_d, sep, ns, ss, percentile,
                                          threshold, D, minmass, wall_of, wall_pixels)
         blur_method = (f"chosen: median fitted error {blur_errors[f'{blur:.4g}']:.3g} px "
@@ -348,14 +350,7 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
                        if blur > 0 else "none: no candidate lowers the fitted error by "
                        f"the factor {BLUR_GAIN:g}")
     else:
-        try:
-            blur = float(detect_blur)
-        except (TypeError, ValueError):
-            blur = float("nan")
-        if not (math.isfinite(blur) and blur >= 0):
-            msg = (f"detect_blur must be a sigma >= 0 px (0: no blur) or 'auto', got "
-                   f"{detect_blur!r}")
-            raise InvalidParameterError(msg)
+        blur = detect_blur
         blur_method = "given" if blur_given else "default"
     if blur > 0:
         mm, method, mid = _minmass_and_locking(sample_frames, tp_d, sep, ns, ss,
@@ -373,6 +368,22 @@ def default_locate_parameters(sample_frames, diameter: float, *, separation=None
                             engine=fastest_engine(), wall_features=wall_info,
                             detect_blur=blur, detect_blur_method=blur_method,
                             detect_blur_errors=blur_errors, **ref)
+
+
+def _check_detect_blur(detect_blur, D):
+    """``detect_blur`` checked: ``"auto"`` or a sigma in px, 0 <= sigma <= ``D``."""
+    if isinstance(detect_blur, str) and detect_blur == "auto":
+        return detect_blur
+    try:
+        blur = None if isinstance(detect_blur, bool) else float(detect_blur)
+    except (TypeError, ValueError):
+        blur = None
+    # a blur wider than a grain image merges neighbouring grains into one spot
+    if blur is None or not (math.isfinite(blur) and 0 <= blur <= D):
+        msg = (f"detect_blur must be a sigma from 0 (no blur) to the grain image diameter "
+               f"({D:g} px) or 'auto', got {detect_blur!r}")
+        raise InvalidParameterError(msg)
+    return blur
 
 
 def _choose_blur(frames, tp_d, sep, ns, ss, percentile, threshold, D, minmass, wall_of,
