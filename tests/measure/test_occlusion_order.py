@@ -172,7 +172,16 @@ def test_sharp_pair_orders_agree():
 
 
 @pytest.mark.parametrize("kw, word", [({"order_test": "best"}, "order_test"),
-                                      ({"order_steps": 0}, "order_steps")])
+                                      ({"order_test": None}, "order_test"),
+                                      ({"order_steps": 0}, "order_steps"),
+                                      ({"order_steps": -1}, "order_steps"),
+                                      ({"order_steps": 2.5}, "order_steps"),
+                                      ({"order_steps": float("nan")}, "order_steps"),
+                                      ({"order_steps": float("inf")}, "order_steps"),
+                                      ({"order_steps": "abc"}, "order_steps"),
+                                      ({"order_steps": True}, "order_steps"),
+                                      ({"n_iter": 1.5}, "n_iter"),
+                                      ({"n_iter": "abc"}, "n_iter")])
 def test_bad_order_options_name_the_argument(kw, word):
     img = draw_discs([(30.3, 31.6, 1.0)], R, SHAPE)
     with pytest.raises(InvalidParameterError, match=word):
@@ -205,3 +214,30 @@ def test_one_pass_kernel_equals_the_general_pair_fit(rng):
     now = k.pair_refit_ss(*args, 0, 1.0, True)
     assert np.all(one <= now + 1e-12)
     assert np.mean(one < 0.99 * now) > 0.5
+
+
+def test_refit_dispatch_passes_steps_and_max_shift(monkeypatch):
+    # which pair fit each setting runs, with which steps and step limit (the tests above
+    # give the same orders for 1 and 3 steps, so only the dispatch tells them apart)
+    from granshear.measure import _occlusion_kernels as k
+
+    calls = []
+
+    def spy(name, f):
+        def wrapped(*args):
+            calls.append((name, args[14:]))  # after E .. pj
+            return f(*args)
+        return wrapped
+
+    monkeypatch.setattr(k, "pair_quadratic_ss", spy("quadratic", k.pair_quadratic_ss))
+    monkeypatch.setattr(k, "pair_refit_ss", spy("general", k.pair_refit_ss))
+    img = draw_discs([(30.3, 31.6, 1.0), (30.3 + 0.6 * D, 32.2, 0.9)], R, SHAPE, 1.3)
+    x0, y0 = np.array([30.0, 36.6]), np.array([31.5, 32.3])
+    fit(img, x0, y0, 1.3, max_shift=0.7)
+    assert calls and {c for c in calls} == {("quadratic", (0.7,))}
+    calls.clear()
+    fit(img, x0, y0, 1.3, max_shift=0.7, order_steps=3)
+    assert calls and {c for c in calls} == {("general", (3, 0.7, True))}
+    calls.clear()
+    fit(img, x0, y0, 1.3, order_test="fixed")
+    assert calls == []

@@ -57,6 +57,18 @@ ORDER_TESTS = ("fixed", "refit")
 ORDER_STEPS = 1
 
 
+def _count(value, name, what):
+    """``value`` as an int >= 1 (a whole number: 2.5 is refused, not truncated)."""
+    try:
+        ok = not isinstance(value, bool) and float(value) == int(value) >= 1
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        msg = f"{name} must be a whole number >= 1 ({what}), got {value!r}"
+        raise InvalidParameterError(msg)
+    return int(value)
+
+
 def _filter(img, noise_size, smoothing_size):
     return linear_bandpass(img, noise_size, smoothing_size)
 
@@ -196,15 +208,11 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     if error_model not in ERROR_MODELS:
         msg = f"error_model must be one of {ERROR_MODELS}, got {error_model!r}"
         raise InvalidParameterError(msg)
-    if int(n_iter) < 1:
-        msg = f"n_iter must be >= 1, got {n_iter!r}"
-        raise InvalidParameterError(msg)
+    n_iter = _count(n_iter, "n_iter", "sweeps of the refinement")
     if order_test not in ORDER_TESTS:
         msg = f"order_test must be one of {ORDER_TESTS}, got {order_test!r}"
         raise InvalidParameterError(msg)
-    if int(order_steps) < 1:
-        msg = f"order_steps must be >= 1, got {order_steps!r}"
-        raise InvalidParameterError(msg)
+    order_steps = _count(order_steps, "order_steps", "Gauss-Newton steps of each order's fit")
     frame = np.asarray(frame, dtype=float)
     if frame.ndim != 2:
         msg = f"frame must be a 2-D image, got shape {frame.shape}"
