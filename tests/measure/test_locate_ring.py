@@ -39,6 +39,9 @@ def test_ring_spots_found_and_unbiased(ring_movie):
     p = default_locate_parameters(frames, D, detect_blur="auto")
     # a blur of about the ring's radius (0.25 D here) is chosen
     assert 0.1 * D <= p.detect_blur <= 0.3 * D
+    # the candidate of smallest fitted error, and well below the unblurred one
+    assert p.detect_blur_errors[f"{p.detect_blur:.4g}"] == min(p.detect_blur_errors.values())
+    assert p.detect_blur_errors[f"{p.detect_blur:.4g}"] < 0.8 * p.detect_blur_errors["0"]
     assert p.detect_blur_errors[f"{p.detect_blur:.4g}"] < 0.2  # px
     err, found = _errors(frames, truth, p)
     assert found == 1.0
@@ -85,7 +88,11 @@ def test_given_blur_and_bad_blur(blob_movie):
     p = default_locate_parameters(frames, D, detect_blur=2.0, refine="none")
     assert p.detect_blur == 2.0 and p.detect_blur_method == "given"
     assert p.trackpy_kwargs()["detect_blur"] == 2.0
-    assert default_locate_parameters(frames, D, refine="none").detect_blur == 0.0
+    q = default_locate_parameters(frames, D, refine="none")
+    assert q.detect_blur == 0.0 and q.detect_blur_method == "default"
+    assert "detect_blur" not in q.trackpy_kwargs()
+    # minmass is measured again on the blurred frame (its masses are in that image's units)
+    assert p.minmass != q.minmass
     # a sigma beyond the grain image (1e300 px made scipy's filter fail with an internal
     # error) and a bool are refused too, by name
     for bad in (-1.0, float("nan"), float("inf"), "sometimes", 1e300, D + 0.5, True, [1.0]):
