@@ -131,3 +131,27 @@ def test_cli_bad_detect_blur_one_line(small_movie, tmp_path, capsys, value, word
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and not out.exists()
     assert len(err) == 1 and word in err[0] and "Traceback" not in err[0], err
+
+
+def test_track_movie_passes_the_blur_on(small_movie, monkeypatch):
+    # track_movie hands detect_blur to the locator on both paths, and with refine="auto"
+    # the blur "auto" chose for fit is the one occlusion's parameters use
+    from granshear.measure import tracking
+
+    seen = []
+    real = tracking.default_locate_parameters
+
+    def spy(*args, **kw):
+        seen.append((kw.get("refine"), kw.get("detect_blur")))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(tracking, "default_locate_parameters", spy)
+    with pytest.raises(InvalidParameterError, match="detect_blur"):
+        tracking.track_movie(small_movie, 12.0, refine="fit", detect_blur=-1.0,
+                             progress=False)
+    assert seen == [("fit", -1.0)]
+    seen.clear()
+    tracking.choose_refine_for_movie(small_movie, 12.0, detect_blur="auto")
+    assert seen[0] == ("fit", "auto")
+    assert [r for r, _ in seen] == ["fit", "occlusion"]
+    assert seen[1][1] == 0.0 and not isinstance(seen[1][1], str)
