@@ -3,9 +3,12 @@
 bit for bit, on the small cases of ``defaults_cases.py`` (frozen in
 ``tests/data/defaults_0b0eea7.npz``, written by 0b0eea7's code).
 
-Exact equality is intended: the default path must be the old code's arithmetic.  A
-different CPU or numba/numpy build may change the last bits; then regenerate the file
-with 0b0eea7's code (``defaults_cases.py``'s docstring), never with the current code.
+Integer outputs (orders, pairs, counts) must be equal; floating-point ones within 1e-10
+(relative and absolute, px): a different CPU or numba/numpy build may change the last bits,
+while any change of the default path's arithmetic worth the name (the ``"refit"`` test
+moves centres by 0.01-1 px) is far beyond it.  If a platform's bits ever differ by more,
+regenerate the file with 0b0eea7's code (``defaults_cases.py``'s docstring), never with
+the current code.
 """
 
 from pathlib import Path
@@ -15,6 +18,14 @@ import pytest
 from defaults_cases import locate_case, occlusion_case
 
 FROZEN = Path(__file__).parents[1] / "data" / "defaults_0b0eea7.npz"
+
+
+def _same(now, then, name):
+    now, then = np.asarray(now), np.asarray(then)
+    if np.issubdtype(then.dtype, np.floating):
+        np.testing.assert_allclose(now, then, rtol=1e-10, atol=1e-10, err_msg=name)
+    else:
+        np.testing.assert_array_equal(now, then, err_msg=name)
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +39,7 @@ def test_occlusion_default_order_test_as_before(frozen):
     now = occlusion_case()
     assert len(now["occ_pairs"]) > 30 and np.any(now["occ_order"] != 0)
     for k, v in now.items():
-        np.testing.assert_array_equal(v, frozen[k], err_msg=k)
+        _same(v, frozen[k], k)
 
 
 def test_locate_default_detect_blur_as_before(frozen):
@@ -36,4 +47,4 @@ def test_locate_default_detect_blur_as_before(frozen):
     now = locate_case()
     assert now["loc_f_x"].size > 100
     for k, v in now.items():
-        np.testing.assert_array_equal(v, frozen[k], err_msg=k)
+        _same(v, frozen[k], k)
