@@ -16,6 +16,7 @@ same profile code, and with the grains' instantaneous velocities
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import sys
 from importlib import resources
@@ -23,9 +24,19 @@ from pathlib import Path
 
 from ..errors import GranshearError
 
-__all__ = ["run_dem_demo", "CLIP"]
+__all__ = ["CLIP", "run_dem_demo"]
 
 CLIP = "dem_clip.tif"
+
+
+def whole_gap(gap_d: float) -> float:
+    """The gap between the walls' grain-centre lines in whole grain diameters (d).
+
+    The renderer records the run's 8 d gap as 7.99924 d (its radii rounded to the
+    pixel grid); ``int()`` made that 7, so the demo's profiles stopped a bin short of
+    the outer wall and its fit modelled a 7 d gap.  Rounded down only beyond 1e-3 d.
+    """
+    return float(math.floor(float(gap_d) + 1e-3))
 
 
 def _clip_files() -> list[Path]:
@@ -58,7 +69,7 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
     import functools
 
     run = functools.partial(_run, progress=progress)
-    gap = float(int(g["gap_d"]))
+    gap = whole_gap(g["gap_d"])
     step(f"the DEM clip: {g['n_frames']} frames of an annular run's top layer, "
          f"{k:g} px/d, frame interval {g['frame_interval_tau']:.3g} tau")
     # the default --refine auto: occlusion on this clip (docs/validation.md Sec. 10 (j))

@@ -1,0 +1,56 @@
+"""Faults a new user met on ``granshear demo --movie dem`` (helper session 23).
+
+The demo's stages are recorded, not run, where only their arguments matter
+(``granshear.cli.demo._run`` replaced), so these tests take a second; the whole demo
+runs in ``tests/dem/test_camera.py::test_demo_movie_dem`` (slow).
+"""
+
+from importlib import resources
+from pathlib import Path
+
+import pytest
+
+from granshear.cli import demo as demo_mod
+from granshear.cli.demo_dem import run_dem_demo, whole_gap
+from granshear.dem.camera import read_camera_geometry
+
+
+class _Stop(Exception):
+    """Raised by the recording stage runner to end the demo after the stages of interest."""
+
+
+def _record_stages(monkeypatch, stop_at):
+    calls = []
+
+    def fake_run(argv, *, progress=True):
+        calls.append(list(argv))
+        if argv[0] == stop_at:
+            raise _Stop
+
+    monkeypatch.setattr(demo_mod, "_run", fake_run)
+    return calls
+
+
+def _value(argv, flag):
+    return float(argv[argv.index(flag) + 1])
+
+
+def test_whole_gap_keeps_the_runs_gap():
+    """The shipped clip's sidecar records its run's 8 d gap as 7.99924 d (the radii on the
+    pixel grid); the demo's bins and fitted gap are the run's 8 d, not int()'s 7."""
+    g = read_camera_geometry(Path(str(resources.files("granshear") / "data" / "dem_clip.tif")))
+    assert 7.99 < g["gap_d"] < 8.0
+    assert whole_gap(g["gap_d"]) == 8.0
+    assert whole_gap(8.0) == 8.0 and whole_gap(8.4) == 8.0 and whole_gap(7.9) == 7.0
+
+
+def test_demo_dem_profiles_and_fit_span_the_whole_gap(tmp_path, monkeypatch):
+    """profiles got --y-max 7 and fit --height 7 for the clip's 8 d gap: the last bin (3021
+    steps, 10 % of them) was dropped and the two-region model fitted a gap 1 d short
+    (delta 2.78 +- 0.19 d; 3.04 +- 0.19 with the right gap)."""
+    calls = _record_stages(monkeypatch, stop_at="fit")
+    with pytest.raises(_Stop):
+        run_dem_demo(tmp_path, force=False, progress=False, step=lambda text: None)
+    stages = {argv[0]: argv for argv in calls}
+    assert _value(stages["profiles"], "--y-max") == 8.0
+    assert _value(stages["fit"], "--height") == 8.0
