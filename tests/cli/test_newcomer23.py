@@ -54,3 +54,14 @@ def test_demo_dem_profiles_and_fit_span_the_whole_gap(tmp_path, monkeypatch):
     stages = {argv[0]: argv for argv in calls}
     assert _value(stages["profiles"], "--y-max") == 8.0
     assert _value(stages["fit"], "--height") == 8.0
+
+
+def test_demo_dem_says_where_the_clip_is(tmp_path, monkeypatch):
+    """A user who wants to track the clip themselves was not told where it is (the demo
+    copies it into --out, and said only '60 frames of an annular run's top layer')."""
+    _record_stages(monkeypatch, stop_at="track")
+    steps = []
+    with pytest.raises(_Stop):
+        run_dem_demo(tmp_path, force=False, progress=False, step=steps.append)
+    clip = tmp_path / "dem_clip.tif"
+    assert clip.is_file() and repr(str(clip)) in steps[0]

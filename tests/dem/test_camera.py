@@ -161,6 +161,12 @@ def test_demo_movie_dem(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["movie"] == "dem" and "against_truth" in summary
     assert (out / "comparison.csv").exists() and (out / "profiles.csv").exists()
+    # where everything is, and what the files' 'd/s' means (helper session 23)
+    assert f"movie: {out / 'dem_clip.tif'}" in text and f"fit.json: {out / 'fit.json'}" in text
+    assert "their 's' is d/c" in text
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["height"] == 8.0      # the run's gap, not int(7.99924)
+    assert pd.read_csv(out / "profiles.csv")["y"].iloc[-1] == 7.5
 
 
 GRAVITY_CLIP = Path(__file__).parent / "data" / "gravity_clip.tif"

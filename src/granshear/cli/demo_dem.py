@@ -70,8 +70,9 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
 
     run = functools.partial(_run, progress=progress)
     gap = whole_gap(g["gap_d"])
-    step(f"the DEM clip: {g['n_frames']} frames of an annular run's top layer, "
-         f"{k:g} px/d, frame interval {g['frame_interval_tau']:.3g} tau")
+    step(f"the DEM clip {str(movie)!r} (the shipped one, copied): {g['n_frames']} frames of "
+         f"an annular run's top layer, {k:g} px/d, frame interval "
+         f"{g['frame_interval_tau']:.3g} tau")
     # the default --refine auto: occlusion on this clip (docs/validation.md Sec. 10 (j))
     step("granshear track (bandpass + centroid, the touching-grain refinement chosen from "
          "the movie, flow-predicted linking)")
@@ -118,4 +119,13 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
               f"beta = {fit['beta']:.3f}, chi2/dof = {fit['chi2_dof']:.2f}")
     print("speeds in c = (P/(m rho0))^0.5; truth: the same frames' true positions through "
           "the same profile code (chord steps over one frame)")
+    fc = float(g["fps_for_speeds_in_c"])
+    print(f"profiles.csv and fit.json label these speeds d/s: their --fps {fc:.6g} counts "
+          f"frames per d/c (a frame is {1 / fc:.3g} d/c = {g['frame_interval_tau']:.3g} tau), "
+          "so their 's' is d/c")
+    print(f"movie: {movie} (the camera's geometry in {movie.name}.meta.json, the grains' "
+          "truth in dem_clip.truth.csv.gz)")
+    for name in ("tracks.csv", "profiles.csv", "fit.json", "comparison.csv", "summary.json"):
+        if (out / name).exists():
+            print(f"{name}: {out / name}")
     return summary
