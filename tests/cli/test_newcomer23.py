@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from granshear.cli import demo as demo_mod
+from granshear.cli import main
 from granshear.cli.demo_dem import run_dem_demo, whole_gap
 from granshear.dem.camera import read_camera_geometry
 
@@ -65,3 +66,16 @@ def test_demo_dem_says_where_the_clip_is(tmp_path, monkeypatch):
         run_dem_demo(tmp_path, force=False, progress=False, step=steps.append)
     clip = tmp_path / "dem_clip.tif"
     assert clip.is_file() and repr(str(clip)) in steps[0]
+
+
+@pytest.mark.parametrize("flags", [["--frames", "10"], ["--seed", "5"],
+                                   ["--frames", "100", "--seed", "5"]])
+def test_demo_dem_refuses_the_synthetic_movies_flags(tmp_path, capsys, flags):
+    """--frames and --seed were accepted with --movie dem and silently ignored (the clip has
+    its 60 frames): one line naming them, exit 2, no folder made."""
+    out = tmp_path / "d"
+    assert main(["demo", "--movie", "dem", "--out", str(out), *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert all(f in err for f in flags if f.startswith("--")) and "--movie dem" in err
+    assert not out.exists()

@@ -31,7 +31,7 @@ from ..errors import GranshearError, InvalidParameterError, OutputExistsError
 from ..io import check_output
 from ._text import seed_int
 
-__all__ = ["register", "run_demo", "PAPER"]
+__all__ = ["PAPER", "register", "run_demo"]
 
 #: the paper's glass-bead numbers (Figs. 2, 3, 9) and the synthetic camera
 PAPER = {"delta": 4.7, "y_w": 2.8, "beta": 1.75, "height": 16.0}
@@ -45,8 +45,10 @@ def register(sub):
                        "paper's numbers: movie -> tracks -> profiles -> fit -> report")
     p.add_argument("--out", default="granshear-demo",
                    help="output folder (default ./granshear-demo)")
-    p.add_argument("--frames", type=int, default=400, help="frames of the synthetic movie")
-    p.add_argument("--seed", type=seed_int, default=2001,
+    # defaults None so that --movie dem can refuse them rather than ignore them
+    p.add_argument("--frames", type=int, default=None,
+                   help="frames of the synthetic movie (default 400)")
+    p.add_argument("--seed", type=seed_int, default=None,
                    help="random seed of the synthetic movie (default 2001)")
     p.add_argument("--force", action="store_true", help="reuse a non-empty output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
@@ -58,9 +60,16 @@ def register(sub):
 
 def _cli(args):
     if args.movie == "dem":
+        given = [f for f, v in (("--frames", args.frames), ("--seed", args.seed))
+                 if v is not None]
+        if given:  # the shipped clip has its 60 frames: the flags would be silently ignored
+            msg = (f"{' and '.join(given)} set the synthetic movie; --movie dem runs the "
+                   "shipped 60-frame clip: drop them, or use --movie synthetic")
+            raise InvalidParameterError(msg)
         run_demo_dem(args.out, force=args.force, progress=not args.no_progress)
         return 0
-    run_demo(args.out, frames=args.frames, seed=args.seed, force=args.force,
+    run_demo(args.out, frames=400 if args.frames is None else args.frames,
+             seed=2001 if args.seed is None else args.seed, force=args.force,
              progress=not args.no_progress)
     return 0
 
