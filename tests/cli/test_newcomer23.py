@@ -5,6 +5,8 @@ The demo's stages are recorded, not run, where only their arguments matter
 runs in ``tests/dem/test_camera.py::test_demo_movie_dem`` (slow).
 """
 
+import logging
+import sys
 from importlib import resources
 from pathlib import Path
 
@@ -12,7 +14,7 @@ import pytest
 
 from granshear.cli import demo as demo_mod
 from granshear.cli import main
-from granshear.cli.demo_dem import run_dem_demo, whole_gap
+from granshear.cli.demo_dem import collected_warnings, run_dem_demo, whole_gap
 from granshear.dem.camera import read_camera_geometry
 
 
@@ -79,3 +81,19 @@ def test_demo_dem_refuses_the_synthetic_movies_flags(tmp_path, capsys, flags):
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert all(f in err for f in flags if f.startswith("--")) and "--movie dem" in err
     assert not out.exists()
+
+
+def test_collected_warnings_keeps_the_librarys_warnings_off_the_terminal(capsys):
+    handler = logging.StreamHandler(sys.stderr)  # as main's logging.basicConfig
+    root = logging.getLogger()
+    root.addHandler(handler)
+    try:
+        with collected_warnings() as notes:
+            logging.getLogger("granshear.measure.profiles").warning("dv rests at y = [1.5]")
+            logging.getLogger("elsewhere").warning("not ours")
+        logging.getLogger("granshear.measure.profiles").warning("after the block")
+    finally:
+        root.removeHandler(handler)
+    err = capsys.readouterr().err
+    assert notes == ["dv rests at y = [1.5]"] and "dv rests" not in err
+    assert "not ours" in err and "after the block" in err

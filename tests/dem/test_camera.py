@@ -156,10 +156,14 @@ def test_paired_error_is_the_error_of_the_reported_ratio_with_bad_ep():
 def test_demo_movie_dem(tmp_path, capsys):
     out = tmp_path / "d"
     assert main(["demo", "--movie", "dem", "--out", str(out), "--no-progress"]) == 0
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.out
     assert "largest |camera/truth - 1|" in text
+    # the comparison's own profiles no longer repeat the profiles stage's warnings
+    assert cap.err.count("dv_perp rests on the noise estimate") == 1, cap.err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["movie"] == "dem" and "against_truth" in summary
+    assert any("rests on the noise estimate" in w for w in summary["comparison_warnings"])
     assert (out / "comparison.csv").exists() and (out / "profiles.csv").exists()
     # where everything is, and what the files' 'd/s' means (helper session 23)
     assert f"movie: {out / 'dem_clip.tif'}" in text and f"fit.json: {out / 'fit.json'}" in text

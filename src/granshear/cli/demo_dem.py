@@ -15,7 +15,9 @@ same profile code, and with the grains' instantaneous velocities
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import math
 import shutil
 import sys
@@ -37,6 +39,36 @@ def whole_gap(gap_d: float) -> float:
     the outer wall and its fit modelled a 7 d gap.  Rounded down only beyond 1e-3 d.
     """
     return float(math.floor(float(gap_d) + 1e-3))
+
+
+@contextlib.contextmanager
+def collected_warnings():
+    """Collect (and keep off the terminal) the warnings the library logs inside the block.
+
+    The comparison with the truth profiles the camera's tracks again and the truth, each
+    over one and two frames: its warnings repeated the profiles stage's word for word,
+    twice, among others about the truth's own tables, which a user took for their own.
+    """
+    got: list[str] = []
+    seen: dict[int, logging.LogRecord] = {}  # every root handler asks about each record
+    # (the records are kept, so that no id is reused within the block)
+
+    def keep(record: logging.LogRecord) -> bool:
+        if record.levelno >= logging.WARNING and record.name.startswith("granshear"):
+            if id(record) not in seen:
+                seen[id(record)] = record
+                got.append(record.getMessage())
+            return False
+        return True
+
+    handlers = list(logging.getLogger().handlers)
+    for h in handlers:
+        h.addFilter(keep)
+    try:
+        yield got
+    finally:
+        for h in handlers:
+            h.removeFilter(keep)
 
 
 def _clip_files() -> list[Path]:
@@ -91,11 +123,17 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
         print(f"fit: {exc}", file=sys.stderr)
     step("the measured profiles against the particles' truth")
     tracks = pd.read_csv(out / "tracks.csv")
-    cmp = compare_camera(movie, tracks=tracks, strides=(1, 2), min_steps=1000)
+    with collected_warnings() as notes:
+        cmp = compare_camera(movie, tracks=tracks, strides=(1, 2), min_steps=1000)
+    notes = list(dict.fromkeys(notes))
+    if notes:
+        print(f"the comparison's own profiles (camera and truth, over 1 and 2 frames) gave "
+              f"{len(notes)} distinct warning(s), not about profiles.csv: in summary.json, "
+              "'comparison_warnings'", file=sys.stderr)
     cmp["table"].to_csv(out / "comparison.csv", index=False, float_format="%.6g")
     s = cmp["summary"][1]
     summary = {"movie": "dem", "camera_geometry": g, "against_truth": s,
-               "against_truth_two_frames": cmp["summary"][2],
+               "against_truth_two_frames": cmp["summary"][2], "comparison_warnings": notes,
                "fit": None if fit is None else {
                    k_: fit.get(k_) for k_ in ("delta", "y_w", "beta", "alpha", "chi2_dof")}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
