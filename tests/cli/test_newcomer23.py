@@ -5,17 +5,20 @@ The demo's stages are recorded, not run, where only their arguments matter
 runs in ``tests/dem/test_camera.py::test_demo_movie_dem`` (slow).
 """
 
+import json
 import logging
 import sys
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from granshear.cli import demo as demo_mod
 from granshear.cli import main
 from granshear.cli.demo_dem import collected_warnings, run_dem_demo, whole_gap
 from granshear.dem.camera import read_camera_geometry
+from granshear.io import sidecar_path
 
 
 class _Stop(Exception):
@@ -97,3 +100,34 @@ def test_collected_warnings_keeps_the_librarys_warnings_off_the_terminal(capsys)
     err = capsys.readouterr().err
     assert notes == ["dv rests at y = [1.5]"] and "dv rests" not in err
     assert "not ours" in err and "after the block" in err
+
+
+@pytest.fixture(scope="module")
+def small_movie(tmp_path_factory):
+    from granshear.measure.synthetic import make_movie, write_tiff
+
+    m = make_movie(n_frames=12, v_wall=0.7, rng=np.random.default_rng(7))
+    return write_tiff(tmp_path_factory.mktemp("movie") / "m.tif", m.frames), m.cell
+
+
+def test_track_prints_the_geometry_it_estimated(small_movie, tmp_path, capsys):
+    """The tutorial says to check the estimated centre and inner radius, which track kept
+    in its sidecar only; it now prints them (the sidecar's numbers), and nothing when the
+    geometry was given."""
+    movie, cell = small_movie
+    out = tmp_path / "t.csv"
+    assert main(["track", str(movie), "--diameter", "12", "--refine", "fit", "-o", str(out),
+                 "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    g = json.loads(sidecar_path(out).read_text())["diagnostics"]["geometry"]
+    line = [x for x in err.splitlines() if "cell geometry estimated" in x]
+    assert len(line) == 1, err
+    cx, cy = g["center"]
+    assert f"centre ({cx:.1f}, {cy:.1f}) px" in line[0]
+    assert f"inner radius {g['inner_radius']:.1f} px" in line[0]
+    assert "--center and --inner-radius" in line[0]
+    out2 = tmp_path / "t2.csv"
+    assert main(["track", str(movie), "--diameter", "12", "--refine", "fit", "-o", str(out2),
+                 "--no-progress", "--center", *(str(c) for c in cell.center),
+                 "--inner-radius", str(cell.inner_radius)]) == 0
+    assert "cell geometry estimated" not in capsys.readouterr().err

@@ -227,7 +227,39 @@ def _cmd_track(args) -> int:
     linked = "" if linked is None else f", {linked:.0%} linked to the next frame"
     print(f"wrote {args.output} ({summary['n_rows']} rows{linked}) and its sidecar",
           file=sys.stderr)
+    line = _estimated_geometry_line(sidecar_path(args.output))
+    if line:
+        print(f"granshear track: {line}", file=sys.stderr)
     return 0
+
+
+def _estimated_geometry_line(sidecar) -> str | None:
+    """The cell geometry the linker estimated, in one line, or None if it was all given.
+
+    The tutorial asks the user to check these numbers, which were only in the sidecar;
+    and ``profiles`` without the flags estimates them anew, from the tracks."""
+    import json
+
+    try:
+        g = json.loads(sidecar.read_text())["diagnostics"]["geometry"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    src = g.get("source") or {}
+    est = [k for k in ("center", "inner_radius") if src.get(k) == "estimated"]
+    if not est or g.get("kind") != "circular":
+        return None
+    parts = []
+    if "center" in est and g.get("center") is not None:
+        cx, cy = g["center"]
+        parts.append(f"centre ({cx:.1f}, {cy:.1f}) px")
+    if "inner_radius" in est and g.get("inner_radius") is not None:
+        parts.append(f"inner radius {g['inner_radius']:.1f} px")
+    if not parts:
+        return None
+    flags = " and ".join(f"--{k.replace('_', '-')}" for k in est)
+    return (f"cell geometry estimated from the flow: {', '.join(parts)}; if you know it, "
+            f"pass {flags} here and to profiles (which otherwise estimates it again, from "
+            "the tracks)")
 
 
 def _choice_line(d: dict) -> str:
