@@ -7,6 +7,7 @@ runs in ``tests/dem/test_camera.py::test_demo_movie_dem`` (slow).
 
 import json
 import logging
+import re
 import sys
 from importlib import resources
 from pathlib import Path
@@ -131,3 +132,26 @@ def test_track_prints_the_geometry_it_estimated(small_movie, tmp_path, capsys):
                  "--no-progress", "--center", *(str(c) for c in cell.center),
                  "--inner-radius", str(cell.inner_radius)]) == 0
     assert "cell geometry estimated" not in capsys.readouterr().err
+
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
+def test_readme_runs_the_shipped_dem_clip_with_its_own_geometry():
+    """The README's commands on the shipped DEM clip pass the camera its sidecar records
+    (px/d, centre, inner radius to 0.01 px, the whole gap), and the docs it points a
+    camera user to exist."""
+    text = README.read_text()
+    m = re.search(r"granshear track dem-out/dem_clip\.tif --diameter (?P<d>\S+) --center "
+                  r"(?P<cx>\S+) (?P<cy>\S+) --inner-radius (?P<r>\S+) -o (?P<tracks>\S+)", text)
+    assert m, "README no longer tracks the shipped DEM clip"
+    g = read_camera_geometry(Path(str(resources.files("granshear") / "data" / "dem_clip.tif")))
+    assert float(m["d"]) == g["px_per_d"]
+    assert (float(m["cx"]), float(m["cy"])) == tuple(g["center_px"])
+    assert abs(float(m["r"]) - g["inner_radius_px"]) < 0.01
+    p = re.search(rf"granshear profiles {re.escape(m['tracks'])} --center {m['cx']} {m['cy']} "
+                  rf"--inner-radius {m['r']} --grain-diameter {m['d']} --y-max (?P<y>\S+)", text)
+    assert p and float(p["y"]) == whole_gap(g["gap_d"])
+    assert re.search(rf"--height {re.escape(p['y'])} -o dem_fit\.json", text)
+    for doc in re.findall(r"`(docs/[\w/]+\.md)`", text):
+        assert (README.parent / doc).is_file(), doc
