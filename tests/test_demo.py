@@ -141,3 +141,16 @@ def test_demo_compare_is_what_the_readme_says(demo):
         assert fl[t]["chi2_dof"] == pytest.approx(float(m["flo"]), rel=0.05), t
     loo = [r["loo_rms"] for r in cmp["ranking"]]
     assert same(min(loo), m["lo"]) and same(max(loo), m["hi"])
+
+
+def test_getting_started_quotes_what_the_demo_prints(demo):
+    """docs/getting_started.md shows the demo's output; its closing 'fit:' and 'compare:'
+    lines are the run's, verbatim (they were a pipeline behind: ekt chi2/dof 8.81, not
+    8.78; found by a new user, helper session 23)."""
+    _, text = demo
+    doc = (README.parent / "docs" / "getting_started.md").read_text()
+    quoted = [x for x in doc.splitlines() if x.startswith(("fit: beta", "compare: "))]
+    assert len(quoted) == 2
+    printed = text.splitlines()
+    for line in quoted:
+        assert line in printed, line
