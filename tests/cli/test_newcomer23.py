@@ -155,3 +155,18 @@ def test_readme_runs_the_shipped_dem_clip_with_its_own_geometry():
     assert re.search(rf"--height {re.escape(p['y'])} -o dem_fit\.json", text)
     for doc in re.findall(r"`(docs/[\w/]+\.md)`", text):
         assert (README.parent / doc).is_file(), doc
+
+
+def test_demo_dem_names_its_own_first_file_when_the_folder_is_unwritable(tmp_path, capsys,
+                                                                         monkeypatch):
+    """'demo --movie dem --out RO --force' on a folder the user cannot write said
+    "'RO/movie.tif': --out cannot be written there": a file that demo never writes."""
+    from granshear.errors import OutputExistsError
+
+    def unwritable(path, **kw):
+        raise OutputExistsError(f"{str(path)!r}: --out cannot be written there")
+
+    monkeypatch.setattr(demo_mod, "check_output", unwritable)
+    assert main(["demo", "--movie", "dem", "--out", str(tmp_path), "--force"]) != 0
+    err = capsys.readouterr().err
+    assert "dem_clip.tif" in err and "movie.tif" not in err.replace("dem_clip.tif", "")

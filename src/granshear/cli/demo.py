@@ -80,17 +80,19 @@ def run_demo_dem(out="granshear-demo", *, force: bool = False, progress: bool = 
 
     out = Path(out)
     step = _Stages(6)
-    with _demo_folder(out, force):
+    with _demo_folder(out, force, probe="dem_clip.tif"):
         summary = run_dem_demo(out, force=force, progress=progress, step=step)
     step("done")
     return summary
 
 
 @contextlib.contextmanager
-def _demo_folder(out: Path, force: bool):
+def _demo_folder(out: Path, force: bool, probe: str = "movie.tif"):
     """The demo's output folder: refused if it is a file or holds files (unless ``force``),
     created, and removed again, with any parent folders created for it, if the demo fails
-    or is interrupted and the folder was new (an existing empty folder is emptied)."""
+    or is interrupted and the folder was new (an existing empty folder is emptied).
+    ``probe``: the first file the demo writes, whose path an unwritable folder's error
+    names (``--movie dem`` named the synthetic demo's movie.tif, which it never writes)."""
     existed = out.exists()
     if existed and not out.is_dir():
         msg = f"--out {str(out)!r} is a file; give a folder (new, or empty) for the demo"
@@ -106,7 +108,7 @@ def _demo_folder(out: Path, force: bool):
     try:
         # an existing folder the user cannot write failed at the first stage's output,
         # after the movie was rendered (seconds to minutes of work for nothing)
-        check_output(out / "movie.tif", force=True, name="--out")
+        check_output(out / probe, force=True, name="--out")
         yield
     except BaseException:
         from . import acknowledge_signal
