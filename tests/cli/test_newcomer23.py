@@ -170,3 +170,18 @@ def test_demo_dem_names_its_own_first_file_when_the_folder_is_unwritable(tmp_pat
     assert main(["demo", "--movie", "dem", "--out", str(tmp_path), "--force"]) != 0
     err = capsys.readouterr().err
     assert "dem_clip.tif" in err and "movie.tif" not in err.replace("dem_clip.tif", "")
+
+
+def test_profiles_without_a_diameter_says_what_track_used(small_movie, tmp_path, capsys):
+    """'granshear profiles tracks.csv -o p.csv' right after track: the error asked for
+    --grain-diameter without saying that the tracks' sidecar knows the diameter used."""
+    movie, _ = small_movie
+    tracks = tmp_path / "t.csv"
+    assert main(["track", str(movie), "--diameter", "12", "--refine", "fit", "-o", str(tracks),
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["profiles", str(tracks), "-o", str(tmp_path / "p.csv")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--grain-diameter" in err
+    assert "located with --diameter 12 px" in err
+    assert not (tmp_path / "p.csv").exists()

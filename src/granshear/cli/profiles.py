@@ -84,6 +84,23 @@ def write_table(df: pd.DataFrame, path, *, force: bool = False) -> Path:
     return p
 
 
+def _tracked_with(tracks) -> str:
+    """'; the tracks were located with --diameter 8 px ...' from their sidecar, or ''.
+
+    A user who had just run track did not know which number profiles wanted; the
+    sidecar knows the image diameter track used (not taken silently: a grain's image
+    can be wider or narrower than the grain)."""
+    import json
+
+    try:
+        d = json.loads(sidecar_path(tracks).read_text())["parameters"]["diameter"]
+        d = float(d)
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    return (f"; the tracks were located with --diameter {d:g} px (their sidecar), the "
+            "grain diameter if a grain's image is as wide as the grain")
+
+
 def _run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     ins = (args.tracks, args.calibration, args.experiment)
@@ -102,7 +119,8 @@ def _run(args: argparse.Namespace) -> int:
     exposure = _exposure(args, fps)
     if diameter is None:
         msg = ("the grain diameter in px is needed: pass --grain-diameter D or give [camera] "
-               "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment")
+               "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment"
+               + _tracked_with(args.tracks))
         raise InvalidParameterError(msg)
     px_per_mm = _px_per_mm(args, exp, diameter)
     offset, calibration = _position_offset(args, diameter)
