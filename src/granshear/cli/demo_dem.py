@@ -15,7 +15,10 @@ same profile code, and with the grains' instantaneous velocities
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import math
 import shutil
 import sys
 from importlib import resources
@@ -23,9 +26,49 @@ from pathlib import Path
 
 from ..errors import GranshearError
 
-__all__ = ["run_dem_demo", "CLIP"]
+__all__ = ["CLIP", "run_dem_demo"]
 
 CLIP = "dem_clip.tif"
+
+
+def whole_gap(gap_d: float) -> float:
+    """The gap between the walls' grain-centre lines in whole grain diameters (d).
+
+    The renderer records the run's 8 d gap as 7.99924 d (its radii rounded to the
+    pixel grid); ``int()`` made that 7, so the demo's profiles stopped a bin short of
+    the outer wall and its fit modelled a 7 d gap.  Rounded down only beyond 1e-3 d.
+    """
+    return float(math.floor(float(gap_d) + 1e-3))
+
+
+@contextlib.contextmanager
+def collected_warnings():
+    """Collect (and keep off the terminal) the warnings the library logs inside the block.
+
+    The comparison with the truth profiles the camera's tracks again and the truth, each
+    over one and two frames: its warnings repeated the profiles stage's word for word,
+    twice, among others about the truth's own tables, which a user took for their own.
+    """
+    got: list[str] = []
+    seen: dict[int, logging.LogRecord] = {}  # every root handler asks about each record
+    # (the records are kept, so that no id is reused within the block)
+
+    def keep(record: logging.LogRecord) -> bool:
+        if record.levelno >= logging.WARNING and record.name.startswith("granshear"):
+            if id(record) not in seen:
+                seen[id(record)] = record
+                got.append(record.getMessage())
+            return False
+        return True
+
+    handlers = list(logging.getLogger().handlers)
+    for h in handlers:
+        h.addFilter(keep)
+    try:
+        yield got
+    finally:
+        for h in handlers:
+            h.removeFilter(keep)
 
 
 def _clip_files() -> list[Path]:
@@ -58,9 +101,10 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
     import functools
 
     run = functools.partial(_run, progress=progress)
-    gap = float(int(g["gap_d"]))
-    step(f"the DEM clip: {g['n_frames']} frames of an annular run's top layer, "
-         f"{k:g} px/d, frame interval {g['frame_interval_tau']:.3g} tau")
+    gap = whole_gap(g["gap_d"])
+    step(f"the DEM clip {str(movie)!r} (the shipped one, copied): {g['n_frames']} frames of "
+         f"an annular run's top layer, {k:g} px/d, frame interval "
+         f"{g['frame_interval_tau']:.3g} tau")
     # the default --refine auto: occlusion on this clip (docs/validation.md Sec. 10 (j))
     step("granshear track (bandpass + centroid, the touching-grain refinement chosen from "
          "the movie, flow-predicted linking)")
@@ -79,11 +123,17 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
         print(f"fit: {exc}", file=sys.stderr)
     step("the measured profiles against the particles' truth")
     tracks = pd.read_csv(out / "tracks.csv")
-    cmp = compare_camera(movie, tracks=tracks, strides=(1, 2), min_steps=1000)
+    with collected_warnings() as notes:
+        cmp = compare_camera(movie, tracks=tracks, strides=(1, 2), min_steps=1000)
+    notes = list(dict.fromkeys(notes))
+    if notes:
+        print(f"the comparison's own profiles (camera and truth, over 1 and 2 frames) gave "
+              f"{len(notes)} distinct warning(s), not about profiles.csv: in summary.json, "
+              "'comparison_warnings'", file=sys.stderr)
     cmp["table"].to_csv(out / "comparison.csv", index=False, float_format="%.6g")
     s = cmp["summary"][1]
     summary = {"movie": "dem", "camera_geometry": g, "against_truth": s,
-               "against_truth_two_frames": cmp["summary"][2],
+               "against_truth_two_frames": cmp["summary"][2], "comparison_warnings": notes,
                "fit": None if fit is None else {
                    k_: fit.get(k_) for k_ in ("delta", "y_w", "beta", "alpha", "chi2_dof")}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
@@ -107,4 +157,13 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
               f"beta = {fit['beta']:.3f}, chi2/dof = {fit['chi2_dof']:.2f}")
     print("speeds in c = (P/(m rho0))^0.5; truth: the same frames' true positions through "
           "the same profile code (chord steps over one frame)")
+    fc = float(g["fps_for_speeds_in_c"])
+    print(f"profiles.csv and fit.json label these speeds d/s: their --fps {fc:.6g} counts "
+          f"frames per d/c (a frame is {1 / fc:.3g} d/c = {g['frame_interval_tau']:.3g} tau), "
+          "so their 's' is d/c")
+    print(f"movie: {movie} (the camera's geometry in {movie.name}.meta.json, the grains' "
+          "truth in dem_clip.truth.csv.gz)")
+    for name in ("tracks.csv", "profiles.csv", "fit.json", "comparison.csv", "summary.json"):
+        if (out / name).exists():
+            print(f"{name}: {out / name}")
     return summary
