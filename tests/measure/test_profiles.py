@@ -210,6 +210,8 @@ def test_noise_dominated_bins_are_named(rng):
     msg = [w for w in res.warnings if "rests on the noise estimate" in w]
     assert len(msg) == 1 and "dv_perp" in msg[0] and "(static_error)" in msg[0]
     assert "[1.5]" in msg[0]
+    # and by how much a 20 % error of the noise moves dv there (linearized: 0.1 f / (1 - f))
+    assert f"moves dv by {100 * 0.1 * frac[1] / (1 - frac[1]):.0f} %" in msg[0]
     # the same tracks without the correction: nothing subtracted, nothing to warn about
     res0 = compute_profiles(tracks, static_error=1.0, noise_correction=False, **geo)
     assert not res0.metadata["noise_dominated_y"]

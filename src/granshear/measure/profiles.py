@@ -261,6 +261,12 @@ def _estimates(S, noise2, shear_correction, noise_correction):
             "var_par_raw": var_par_raw, "var_perp_raw": var_perp_raw}
 
 
+def _range_text(values):
+    """``"a-b"`` (or ``"a"``) of the smallest and largest of ``values``, rounded."""
+    lo, hi = (f"{v:.0f}" for v in (np.nanmin(values), np.nanmax(values)))
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
 def _nanstd(a):
     """Standard deviation over axis 0 ignoring NaN; NaN where fewer than 2 values."""
     ok = np.isfinite(a)
@@ -1052,15 +1058,16 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
             heavy = resolved & (frac > NOISE_DOMINATED)
             if heavy.any():
                 noise_dominated[comp] = [float(c) for c in centres[heavy]]
-                lo, hi = (f"{100 * f:.0f}" for f in (np.nanmin(frac[heavy]),
-                                                     np.nanmax(frac[heavy])))
+                fh = frac[heavy]
+                # a 20 % error of the noise moves ln(dv) by 0.2 f / (2 (1 - f)) (linearized)
+                share = _range_text(100 * fh)
+                moves = _range_text(100 * 0.1 * fh / (1 - fh))
                 warnings.append(
                     f"dv_{comp} rests on the noise estimate ({label}) at y = "
-                    f"{noise_dominated[comp]}: the noise subtracted is "
-                    f"{lo if lo == hi else f'{lo}-{hi}'} % of "
-                    f"the raw variance there, so a 20 % error of the estimate moves dv by more "
-                    f"than 5 %; compare dv_{comp}_raw (no correction) and another "
-                    f"--noise-source (docs/validation.md Sec. 10 (m), (o))")
+                    f"{noise_dominated[comp]}: the noise subtracted is {share} % of the raw "
+                    f"variance there, so a 20 % error of the estimate moves dv by {moves} %; "
+                    f"compare dv_{comp}_raw (no correction) and another --noise-source "
+                    f"(docs/validation.md Sec. 10 (m), (o))")
 
     empty = n == 0
     if empty.any():
