@@ -295,6 +295,178 @@ def fix_ep(path="docs/validation/camera_selfsim.csv"):
     t.to_csv(path, index=False, float_format="%.5g")
 
 
+CARRIED = ("carried", "carried_pixel")
+PATCH = 0.6  # d: a pixel belongs to the nearest grain within this distance
+
+
+def _carry(resid, x0, y0, x1, y1, D):
+    """The residual of the first frame moved, per grain, with the grain: a pixel of the
+    second frame nearest grain ``g`` (within ``PATCH`` d of its position ``(x1, y1)``)
+    takes the residual at itself minus ``g``'s displacement (cubic spline); other
+    pixels (no grain near, or a grain not linked: NaN ``x0``) keep theirs."""
+    ny, nx = resid.shape
+    py, px = np.mgrid[0:ny, 0:nx].astype(float)
+    dx, dy = np.zeros_like(px), np.zeros_like(py)
+    d, i = cKDTree(np.c_[x1, y1]).query(np.c_[px.ravel(), py.ravel()])
+    ddx, ddy = x1 - x0, y1 - y0
+    ok = (d < PATCH * D) & np.isfinite(ddx[i])
+    dx.ravel()[ok] = ddx[i[ok]]
+    dy.ravel()[ok] = ddy[i[ok]]
+    return ndimage.map_coordinates(resid, [py - dy, px - dx], order=3, mode="nearest")
+
+
+def _as_counts(img, dtype):
+    if np.issubdtype(dtype, np.integer):
+        info = np.iinfo(dtype)
+        return np.clip(np.rint(img), info.min, info.max).astype(dtype)
+    return img
+
+
+def _tabulate(label, lp, sim, starts, real, c, R, D, gap, noises, extra):
+    """Per noise level and 1-d bin of the injected midpoint: the recovered / injected
+    step noise beside the real (truth-paired) step noise and ``ep^2``, as ``run_movie``."""
+    yi, ai, ri = (np.asarray(v, float) for v in project(
+        sim.ix0.to_numpy(), sim.iy0.to_numpy(), sim.ix1.to_numpy(), sim.iy1.to_numpy(), c, R, D))
+    _, ar, rr = (np.asarray(v, float) for v in project(
+        sim.rx0.to_numpy(), sim.ry0.to_numpy(), sim.rx1.to_numpy(), sim.ry1.to_numpy(), c, R, D))
+    ok = np.isfinite(ar) & np.isfinite(rr)
+    sampled = np.isin(real["f0"], starts)
+    out = []
+    for noise in noises:
+        isn = (sim.noise == noise).to_numpy()
+        for yb in np.arange(0.5, np.ceil(gap), 1.0):
+            inb = isn & (yi >= yb - 0.5) & (yi < yb + 0.5)
+            m = inb & ok
+            mr = (real["y"] >= yb - 0.5) & (real["y"] < yb + 0.5)
+            row = {"movie": label, "refine": lp.refine, "noise": noise, "y": yb,
+                   "sim_steps": int(m.sum()),
+                   "sim_recovered": float(m.sum() / max(inb.sum(), 1))}
+            for tag, (dr, dt) in (("sim", (rr[m] - ri[m], ar[m] - ai[m])),
+                                  ("real", (real["dr"][mr], real["dt"][mr])),
+                                  ("real_sample", (real["dr"][mr & sampled],
+                                                   real["dt"][mr & sampled]))):
+                if tag != "sim":
+                    row[f"{tag}_steps"] = int(dr.size)
+                for comp, d in (("radial", dr), ("tangential", dt)):
+                    row[f"{tag}_{comp}"], row[f"{tag}_{comp}_clip"] = _noise(d)
+            row["ep2"] = float(np.nanmean(real["ep2"][mr]))
+            row["ep_finite"] = float(np.isfinite(real["ep2"][mr]).mean())
+            row["sim_ep2"] = float(np.nanmean(0.5 * (sim.rep0[m] ** 2 + sim.rep1[m] ** 2))
+                                   / D**2)
+            row.update(sigma_px=float(sim.loc[isn, "sigma0"].mean()), pairs=len(starts))
+            row.update(extra)
+            out.append(row)
+    return pd.DataFrame(out)
+
+
+def run_movie_carried(label, movie, tracks_path, rng):
+    """The self-simulation with the real frame's model error carried (Sec. 10 (t), last
+    paragraph).  Per pair ``(f, f + STRIDE)`` both real frames are fitted (the truth:
+    their located grains, linked through the movie's tracks).  The first synthetic
+    frame is the real frame ``f`` itself (its model plus its whole residual); the
+    second is the model of the grains located in frame ``f + STRIDE`` (their centres,
+    amplitudes, orders) plus frame ``f``'s residual, each grain's patch moved with the
+    grain (``_carry``).  The misfit that belongs to a grain travels with it; the
+    misfit where neighbourhoods overlap changes as the grains move.  The first frame's
+    error about its own fit is (for the occlusion pipeline) zero, so the recovered
+    step minus the injected one is the change of the fit's error between the frames,
+    which is what the real step error is.  ``carried``: no other noise (the first
+    frame's pixel noise is carried with the residual, none is fresh);
+    ``carried_pixel``: plus fresh white noise of the movie's pixel noise in both frames
+    (the fresh part counted on top of the carried one: an upper bracket)."""
+    c0 = time.process_time()
+    mv, lp_occ, tm, kw, _pvals = _locator(movie)
+    lp = _pipeline(tracks_path, movie)
+    g = json.loads(Path(movie + ".meta.json").read_text())["diagnostics"]["camera_geometry"]
+    D, gap, R = float(g["px_per_d"]), float(g["gap_d"]), float(g["inner_radius_px"])
+    c = tuple(float(v) for v in g["center_px"])
+    tracks = pd.read_parquet(tracks_path)
+    n = len(mv)
+    starts = np.unique(np.rint(np.linspace(0, n - STRIDE - 1, N_PAIRS)).astype(int))
+    rows, check, carried_rms, resid_rms = [], [], [], []
+    for f0 in starts:
+        fr = {}
+        for t in (f0, f0 + STRIDE):
+            raw = mv[t]
+            f = _locate_one(raw, t, lp_occ.trackpy_kwargs())
+            x, y, _a, ep, info = refine_occluded(np.asarray(raw, float), f["x"].to_numpy(),
+                                                 f["y"].to_numpy(), tm, full=True, **kw)
+            model, resid = _model(raw, info, tm, kw)
+            tr = tracks[tracks.frame == t]
+            j = _nearest(x, y, tr.x.to_numpy(), tr.y.to_numpy(), 0.25 * D)
+            check.append(float(np.mean(j >= 0)))
+            pid = np.where(j >= 0, tr.particle.to_numpy()[np.maximum(j, 0)], -1)
+            fr[t] = dict(x=x, y=y, ep=ep, pid=pid, model=model, resid=resid,
+                         s_pix=pixel_noise_sigma(np.asarray(raw)), dtype=np.asarray(raw).dtype)
+        a, b = fr[f0], fr[f0 + STRIDE]
+        # each grain of the second frame: its position in the first (NaN: not linked)
+        ia = pd.Series(np.arange(len(a["x"])), index=a["pid"])
+        ia = ia[~ia.index.duplicated(keep=False)]
+        ia = ia[ia.index >= 0]
+        jb = ia.reindex(b["pid"]).to_numpy()
+        has = np.isfinite(jb) & (b["pid"] >= 0)
+        jj = np.where(has, jb, 0).astype(int)
+        bx0 = np.where(has, a["x"][jj], np.nan)
+        by0 = np.where(has, a["y"][jj], np.nan)
+        moved = _carry(a["resid"], bx0, by0, b["x"], b["y"], D)
+        carried_rms.append(float(np.std(moved - a["resid"])))
+        resid_rms.append(float(np.std(a["resid"])))
+        for noise in CARRIED:
+            img0, img1 = (np.asarray(mv[f0], float), b["model"] + moved)
+            if noise == "carried_pixel":
+                img0 = img0 + rng.normal(0.0, a["s_pix"], img0.shape)
+                img1 = img1 + rng.normal(0.0, b["s_pix"], img1.shape)
+            rec = []
+            for img, fd, t in ((img0, a, f0), (img1, b, f0 + STRIDE)):
+                rx, ry, rep = _recover(_as_counts(img, fd["dtype"]), t, lp)
+                k = _nearest(fd["x"], fd["y"], rx, ry, MATCH * D)
+                kk = np.maximum(k, 0)
+                rec.append(tuple(np.where(k >= 0, v[kk] if len(rx) else 0, np.nan)
+                                 for v in (rx, ry, rep)))
+            (rx0, ry0, rep0), (rx1, ry1, rep1) = rec
+            rows.append(pd.DataFrame({
+                "f0": f0, "noise": noise,
+                "sigma0": a["s_pix"] if noise == "carried_pixel" else 0.0,
+                "ix0": bx0[has], "iy0": by0[has], "ix1": b["x"][has], "iy1": b["y"][has],
+                "rx0": rx0[jj[has]], "ry0": ry0[jj[has]], "rx1": rx1[has], "ry1": ry1[has],
+                "rep0": rep0[jj[has]], "rep1": rep1[has]}))
+    sim = pd.concat(rows, ignore_index=True)
+    cpu_sim = time.process_time() - c0
+    truth = pd.read_csv(movie.replace(".tif", ".truth.csv"),
+                        usecols=["frame", "particle", "x", "y"])
+    feats, shift = match_features(tracks, truth, D)
+    real = _real_steps(feats, c, R, D, shift)
+    # frame f's own fit recovered by the tracks' pipeline: its error about the truth
+    # taken (zero for the occlusion pipeline; `fit` on W2 differs)
+    c0m = sim.noise == "carried"
+    e0 = float(np.nanmedian(np.hypot(sim.rx0[c0m] - sim.ix0[c0m], sim.ry0[c0m] - sim.iy0[c0m])))
+    extra = {"cpu_selfsim_s": cpu_sim, "linked_to_tracks": float(np.mean(check)),
+             "carried_change_rms": float(np.mean(carried_rms)),
+             "resid_rms": float(np.mean(resid_rms)), "frame0_median_err_px": e0}
+    out = _tabulate(label, lp, sim, starts, real, c, R, D, gap, CARRIED, extra)
+    print(f"{label}: {len(starts)} pairs, {len(sim) // len(CARRIED)} steps, carried "
+          f"{cpu_sim:.0f} s CPU, residual rms {np.mean(resid_rms):.1f}, its change when "
+          f"carried {np.mean(carried_rms):.1f}, frame-f median |err| {e0:.3g} px", flush=True)
+    return out
+
+
+def main_carried(out="/tmp/camera_selfsim_carried.csv", *labels):
+    logging.disable(logging.WARNING)
+    rng = np.random.default_rng(2323)
+    labels = labels or tuple(MOVIES)
+    tabs = []
+    for lab in labels:
+        tabs.append(run_movie_carried(lab, *MOVIES[lab], rng))
+        pd.concat(tabs).to_csv(out, index=False, float_format="%.5g")
+
+
+def append(new="/tmp/camera_selfsim_carried.csv", path="docs/validation/camera_selfsim.csv"):
+    """Replace the rows of ``new``'s noise levels in the table by ``new``'s."""
+    t, a = pd.read_csv(path), pd.read_csv(new)
+    t = t[~t.noise.isin(a.noise.unique())]
+    pd.concat([t, a], ignore_index=True).to_csv(path, index=False, float_format="%.5g")
+
+
 def main(out="docs/validation/camera_selfsim.csv", *labels):
     logging.disable(logging.WARNING)
     rng = np.random.default_rng(23)
@@ -308,6 +480,10 @@ def main(out="docs/validation/camera_selfsim.csv", *labels):
 if __name__ == "__main__":
     if sys.argv[1:2] == ["summary"]:
         summary(*sys.argv[2:])
+    elif sys.argv[1:2] == ["carried"]:
+        main_carried(*sys.argv[2:])
+    elif sys.argv[1:2] == ["append"]:
+        append(*sys.argv[2:])
     elif sys.argv[1:2] == ["fix_ep"]:
         fix_ep(*sys.argv[2:])
     else:
