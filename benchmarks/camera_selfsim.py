@@ -32,6 +32,13 @@ movie's steps and on the sampled pairs alone), beside the ``ep`` prediction
 
     python benchmarks/camera_selfsim.py [OUT_CSV] [LABEL ...]
     python benchmarks/camera_selfsim.py summary [OUT_CSV]     # ratio ranges, S
+    python benchmarks/camera_selfsim.py carried [OUT_CSV] [LABEL ...]   # model error carried
+    python benchmarks/camera_selfsim.py append [OUT_CSV]      # its rows into the table
+
+``carried`` (``run_movie_carried``): the second frame of a pair is drawn as the model of its
+located grains plus the first real frame's residual, cut per grain and moved with it, so
+the real frame's model error goes into the simulated step (two levels: ``carried``, and
+``carried_pixel`` with fresh pixel noise on top).
 
 Writes ``docs/validation/camera_selfsim.csv`` (one row per movie, bin and noise level);
 about 2-4 min of CPU per movie at 30 pairs.
@@ -396,8 +403,9 @@ def run_movie_carried(label, movie, tracks_path, rng):
             j = _nearest(x, y, tr.x.to_numpy(), tr.y.to_numpy(), 0.25 * D)
             check.append(float(np.mean(j >= 0)))
             pid = np.where(j >= 0, tr.particle.to_numpy()[np.maximum(j, 0)], -1)
-            fr[t] = dict(x=x, y=y, ep=ep, pid=pid, model=model, resid=resid,
-                         s_pix=pixel_noise_sigma(np.asarray(raw)), dtype=np.asarray(raw).dtype)
+            fr[t] = {"x": x, "y": y, "ep": ep, "pid": pid, "model": model, "resid": resid,
+                     "s_pix": pixel_noise_sigma(np.asarray(raw)),
+                     "dtype": np.asarray(raw).dtype}
         a, b = fr[f0], fr[f0 + STRIDE]
         # each grain of the second frame: its position in the first (NaN: not linked)
         ia = pd.Series(np.arange(len(a["x"])), index=a["pid"])
