@@ -302,9 +302,10 @@ def test_readme_chain_matches_the_demo_geometry():
     from pathlib import Path
 
     readme = (Path(__file__).parents[2] / "README.md").read_text()
-    line = next(ln for ln in readme.splitlines() if ln.startswith("granshear profiles"))
+    lines = [ln for ln in readme.splitlines() if ln.startswith("granshear profiles")]
     from granshear.cli.demo import DEMO_CELL_U  # noqa: F401  (the demo module defines both)
-    assert "--center 160 -24 --inner-radius 80 --grain-diameter 12" in line
+    # the chain on the demo's movie (the README also has one on the shipped DEM clip)
+    assert any("--center 160 -24 --inner-radius 80 --grain-diameter 12" in ln for ln in lines)
     assert "granshear track demo-out/movie.tif" in readme
 
 
