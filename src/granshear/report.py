@@ -288,9 +288,14 @@ def _units_text(doc) -> str:
             f"({u.get('source', '')})")
     if conv.get("mm_per_d"):
         text += (f"; d = {_fmt(conv['mm_per_d'], '.4g')} mm"
-                 + (f", {_fmt(conv['fps'], '.4g')} frames/s" if conv.get("fps") else "")
+                 + (f", {_fmt(conv['fps'], '.4g')} frames/{conv.get('time_unit') or 's'}"
+                    if conv.get("fps") else "")
                  + f", so 1 {u['speed']} = {_fmt(conv['mm_per_d'], '.4g')} "
                    f"{conv['physical_speed_unit']}")
+    elif conv.get("fps"):  # the frame rate was given: only the grain size is missing
+        text += (f"; {_fmt(conv['fps'], '.4g')} frames/{conv.get('time_unit') or 's'}: give "
+                 "the profiles the grain size in mm (--grain-diameter-mm or --px-per-mm) "
+                 f"for mm/{conv.get('time_unit') or 's'}")
     else:
         text += ("; give the profiles the grain size in mm (--grain-diameter-mm or "
                  "--px-per-mm) and the frame rate (--fps) for mm/s")

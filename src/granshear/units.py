@@ -10,6 +10,7 @@ here, once, at the entry point.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 from .errors import InvalidParameterError
@@ -88,6 +89,31 @@ def length_to_m(value, unit: str):
     return value * factor
 
 
+#: a time unit's name: a word (s, ms, min, tau, tau_c), or d/<word> (d/c: speeds in c)
+_TIME_UNIT = re.compile(r"(d/)?[A-Za-z][A-Za-z0-9_]*")
+
+
+def check_time_unit(name, what: str = "fps_time_unit") -> str:
+    """``name`` if it names a time unit (``s``, ``ms``, ``tau``, ``d/c``), else an error."""
+    if not isinstance(name, str) or not _TIME_UNIT.fullmatch(name) or name in (
+            "frame", "d/frame", "d"):
+        msg = (f"{what} must name the time unit the frame rate counts frames in: a word "
+               "(s, ms, min, tau) or d/<speed scale> (d/c: speeds in c, a simulation's "
+               f"movie); got {name!r}")
+        raise InvalidParameterError(msg)
+    return name
+
+
+def speed_unit_of(time_unit: str) -> str:
+    """Speed unit of lengths in d over ``time_unit``: ``d/s``; ``c`` for ``d/c``."""
+    return time_unit[2:] if time_unit.startswith("d/") else f"d/{time_unit}"
+
+
+def rate_unit_of(time_unit: str) -> str:
+    """Rate unit for ``time_unit``: ``1/s``; ``c/d`` for ``d/c``."""
+    return f"{time_unit[2:]}/d" if time_unit.startswith("d/") else f"1/{time_unit}"
+
+
 #: the speed columns of a profiles table (d/frame, or d/s with ``fps``)
 SPEED_COLUMNS = ("v", "v_err", "dv_par", "dv_par_err", "dv_perp", "dv_perp_err")
 
@@ -101,14 +127,20 @@ class Calibration:
     grain_diameter_px : float
         Mean grain diameter in pixels (``d`` in px).
     fps : float or None
-        Frame rate; ``None`` keeps time in frames.
+        Frame rate, frames per ``fps_time_unit``; ``None`` keeps time in frames.
     px_per_mm : float or None
         Image scale, needed only to convert lengths given in mm (:meth:`mm_to_px`).
+    fps_time_unit : str
+        The time unit ``fps`` counts frames in (default ``"s"``): a name such as
+        ``"ms"`` or ``"tau"``, or ``"d/c"`` (a grain diameter over a speed scale
+        ``c``, in which speeds are in ``c`` and rates in ``c/d``; a simulation's
+        movie).  Only a label: it names the unit of every output.
     """
 
     grain_diameter_px: float
     fps: float | None = None
     px_per_mm: float | None = None
+    fps_time_unit: str = "s"
 
     def __post_init__(self):
         require_positive(self.grain_diameter_px, "grain_diameter_px",
@@ -119,6 +151,7 @@ class Calibration:
         if self.px_per_mm is not None:
             require_in_range(self.px_per_mm, "px_per_mm", "px/mm",
                              "give the image scale in px per mm (--px-per-mm)")
+        check_time_unit(self.fps_time_unit)
 
     @classmethod
     def from_mm(cls, grain_diameter_mm: float, px_per_mm: float,
@@ -145,7 +178,18 @@ class Calibration:
 
     @property
     def time_unit(self) -> str:
-        return "frame" if self.fps is None else "s"
+        """The output's time unit: ``"frame"`` without ``fps``, else ``fps_time_unit``."""
+        return "frame" if self.fps is None else self.fps_time_unit
+
+    @property
+    def speed_unit(self) -> str:
+        """The output's speed unit: ``d/<time unit>``, or ``c`` when the time unit is ``d/c``."""
+        return speed_unit_of(self.time_unit)
+
+    @property
+    def rate_unit(self) -> str:
+        """The output's shear-rate unit: ``1/<time unit>``, or ``c/d`` for ``d/c``."""
+        return rate_unit_of(self.time_unit)
 
     @property
     def mm_per_d(self) -> float | None:
@@ -157,9 +201,17 @@ class Calibration:
         mm = self.mm_per_d
         return {"grain_diameter_px": self.grain_diameter_px, "px_per_mm": self.px_per_mm,
                 "grain_diameter_mm": mm, "fps": self.fps,
-                "length_unit": "d", "speed_unit": f"d/{self.time_unit}",
-                "physical_speed_unit": None if mm is None else f"mm/{self.time_unit}",
+                "time_unit": self.time_unit, "length_unit": "d",
+                "speed_unit": self.speed_unit,
+                "physical_speed_unit": None if mm is None else self._physical()[1],
                 "mm_per_d": mm}
+
+    def _physical(self) -> tuple[str, str]:
+        """The mm speed columns' suffix and unit (``_mm_s``, ``mm/s`` with fps in s)."""
+        t = self.time_unit
+        if t in ("s", "frame"):
+            return f"_mm_{t}", f"mm/{t}"
+        return "_mm_per_" + re.sub(r"\W", "_", t), f"mm/({t})" if "/" in t else f"mm/{t}"
 
     def physical_columns(self, table, speed_columns=SPEED_COLUMNS):
         """``table`` with columns in mm added when the image scale is known.
@@ -173,7 +225,7 @@ class Calibration:
         if mm is None:
             return table
         out = table.copy()
-        tail = "_mm_s" if self.fps is not None else "_mm_frame"
+        tail = self._physical()[0]
         if "y" in out:
             out["y_mm"] = out["y"] * mm
         for col in speed_columns:
@@ -185,7 +237,7 @@ class Calibration:
         """Column -> unit of the columns :meth:`physical_columns` adds."""
         if self.mm_per_d is None:
             return {}
-        tail, unit = (("_mm_s", "mm/s") if self.fps is not None else ("_mm_frame", "mm/frame"))
+        tail, unit = self._physical()
         return {"y_mm": "mm", **{c + tail: unit for c in speed_columns}}
 
 

@@ -167,7 +167,11 @@ def test_demo_movie_dem(tmp_path, capsys):
     assert (out / "comparison.csv").exists() and (out / "profiles.csv").exists()
     # where everything is, and what the files' 'd/s' means (helper session 23)
     assert f"movie: {out / 'dem_clip.tif'}" in text and f"fit.json: {out / 'fit.json'}" in text
-    assert "their 's' is d/c" in text
+    assert "speeds in c and shear rates in c/d: --fps 3.49956 --time-unit d/c" in text
+    assert "d/s" not in text
+    side = json.loads((out / "profiles.csv.meta.json").read_text())
+    assert side["diagnostics"]["units"]["v"] == "c"
+    assert side["diagnostics"]["units"]["shear_rate"] == "c/d"
     fit = json.loads((out / "fit.json").read_text())
     assert fit["height"] == 8.0      # the run's gap, not int(7.99924)
     assert pd.read_csv(out / "profiles.csv")["y"].iloc[-1] == 7.5

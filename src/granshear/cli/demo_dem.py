@@ -29,6 +29,8 @@ from ..errors import GranshearError
 __all__ = ["CLIP", "run_dem_demo"]
 
 CLIP = "dem_clip.tif"
+#: the clip's fps_for_speeds_in_c counts frames per d/c, the run's time unit
+TIME_UNIT = "d/c"
 
 
 def whole_gap(gap_d: float) -> float:
@@ -111,8 +113,10 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
     run(["track", str(movie), "--diameter", str(k), *geo, "-o", str(out / "tracks.csv"),
           *fl])
     step("granshear profiles (speeds in c, noise and shear-broadening corrections)")
+    # --fps counts frames per d/c, so every output names its speeds c (not d/s)
     run(["profiles", str(out / "tracks.csv"), *geo, "--y-max", str(gap), "--fps",
-          str(g["fps_for_speeds_in_c"]), "-o", str(out / "profiles.csv"), *fl])
+          str(g["fps_for_speeds_in_c"]), "--time-unit", TIME_UNIT, "-o",
+          str(out / "profiles.csv"), *fl])
     step("granshear fit (two-region model, and the deltaV ~ (dV/dy)^alpha scaling)")
     fit = None
     try:
@@ -158,9 +162,9 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
     print("speeds in c = (P/(m rho0))^0.5; truth: the same frames' true positions through "
           "the same profile code (chord steps over one frame)")
     fc = float(g["fps_for_speeds_in_c"])
-    print(f"profiles.csv and fit.json label these speeds d/s: their --fps {fc:.6g} counts "
-          f"frames per d/c (a frame is {1 / fc:.3g} d/c = {g['frame_interval_tau']:.3g} tau), "
-          "so their 's' is d/c")
+    print(f"profiles.csv and fit.json give these speeds in c and shear rates in c/d: "
+          f"--fps {fc:.6g} --time-unit {TIME_UNIT} (a frame is {1 / fc:.3g} d/c = "
+          f"{g['frame_interval_tau']:.3g} tau)")
     print(f"movie: {movie} (the camera's geometry in {movie.name}.meta.json, the grains' "
           "truth in dem_clip.truth.csv.gz)")
     for name in ("tracks.csv", "profiles.csv", "fit.json", "comparison.csv", "summary.json"):

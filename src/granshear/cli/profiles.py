@@ -116,7 +116,8 @@ def _run(args: argparse.Namespace) -> int:
     diameter = args.grain_diameter if args.grain_diameter is not None else (
         exp.grain_diameter_px if exp else None)
     fps = args.fps if args.fps is not None else (exp.fps if exp else None)
-    exposure = _exposure(args, fps)
+    time_unit = _time_unit(args)
+    exposure = _exposure(args, fps, time_unit)
     if diameter is None:
         msg = ("the grain diameter in px is needed: pass --grain-diameter D or give [camera] "
                "grain_diameter_px (or px_per_mm with [grains] diameter_mm) in --experiment"
@@ -136,7 +137,7 @@ def _run(args: argparse.Namespace) -> int:
           "static_error": args.static_error, "noise_source": args.noise_source,
           "n_boot": args.n_boot, "rng": args.seed, "y_max": y_max,
           "max_ep": None if args.max_ep == math.inf else args.max_ep,
-          "wall_margin": margin}
+          "wall_margin": margin, "time_unit": time_unit}
     if not args.max_ep > 0:
         msg = (f"--max-ep must be a positive number of grain diameters (inf keeps every "
                f"step), got {args.max_ep}")
@@ -166,7 +167,9 @@ def _run(args: argparse.Namespace) -> int:
         params = {"tracks": str(args.tracks), "experiment": args.experiment,
                   "center_px": list(center) if center is not None else None,
                   "inner_radius_px": inner, "grain_diameter_px": diameter,
-                  "bin_width_d": args.bin_width, "fps": fps, "px_per_mm": px_per_mm,
+                  "bin_width_d": args.bin_width, "fps": fps,
+                  "fps_time_unit": time_unit if fps is not None else None,
+                  "px_per_mm": px_per_mm,
                   "grain_diameter_mm": args.grain_diameter_mm,
                   "static_error_px": args.static_error,
                   "n_boot": args.n_boot, "seed": args.seed, "y_max_d": y_max,
@@ -198,13 +201,30 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _exposure(args, fps):
+def _time_unit(args) -> str:
+    """``--time-unit``, checked: the unit of ``--fps`` (an experiment file's is s)."""
+    from ..units import check_time_unit
+
+    name = check_time_unit(args.time_unit, "--time-unit")
+    if name != "s" and args.fps is None:
+        msg = (f"--time-unit {name} names the time unit of --fps: give --fps (frames per "
+               f"{name}) too; without it the speeds are in d/frame (an experiment file's "
+               "[camera] fps is frames per s)")
+        raise InvalidParameterError(msg)
+    return name
+
+
+def _exposure(args, fps, time_unit="s"):
     """The exposure over the frame interval from ``--exposure`` or ``--exposure-time`` (s,
     with the frame rate), checked once here; None without either."""
     from ..measure.exposure import check_exposure
 
     if args.exposure is not None and args.exposure_time is not None:
         msg = ("give either --exposure (frame intervals) or --exposure-time (s), not both")
+        raise InvalidParameterError(msg)
+    if args.exposure_time is not None and time_unit != "s":
+        msg = (f"--exposure-time is in s and --fps counts frames per {time_unit} "
+               "(--time-unit): give --exposure, the exposure over the frame interval")
         raise InvalidParameterError(msg)
     if args.exposure_time is not None:
         if fps is None:
@@ -239,7 +259,8 @@ def _exposure_corrected(tracks, kw, exposure, args):
     # the columns in mm (with --px-per-mm) follow the corrected values, not the measured
     conv = res.metadata["conversion"]
     res.table = Calibration(grain_diameter_px=kw["grain_diameter"], fps=kw["fps"],
-                            px_per_mm=conv["px_per_mm"]).physical_columns(tab)
+                            px_per_mm=conv["px_per_mm"],
+                            fps_time_unit=kw["time_unit"]).physical_columns(tab)
     res.metadata["exposure"] = {
         "exposure_frames": exposure, "model": args.exposure_model, "strides": [1, 2, 3],
         "method": "steps of exposure-averaged positions inverted for the instantaneous "
@@ -414,6 +435,11 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--bin-width", type=float, default=1.0, metavar="W",
                    help="radial bin width in grain diameters (default 1)")
     p.add_argument("--fps", type=float, help="frame rate; velocities in d/s instead of d/frame")
+    p.add_argument("--time-unit", default="s", metavar="NAME",
+                   help="the time unit --fps counts frames in, named in every output "
+                   "(default s): a word (ms, min, tau) or d/<speed scale>, e.g. d/c for a "
+                   "simulation's movie whose speeds are in c (then speeds in c, shear rates "
+                   "in c/d)")
     p.add_argument("--grain-diameter-mm", type=float, metavar="MM",
                    help="grain diameter in mm: adds y_mm and the speeds in mm/s (with --fps; "
                    "else mm/frame) as extra columns")

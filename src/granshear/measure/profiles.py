@@ -97,7 +97,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputDataError, InvalidParameterError
-from ..units import Calibration, require_positive
+from ..units import Calibration, check_time_unit, require_positive
 from .geometry import estimate_center, estimate_inner_radius
 from .steps import (
     check_coordinate_range,
@@ -479,10 +479,12 @@ def _resolve_geometry(center, inner_radius, D, chords, frames, group, warnings):
     return cx, cy, R, geometry, (smx, smy, sr)
 
 
-def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot):
+def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot, time_unit="s"):
     """The calibration, bin width and bootstrap size of :func:`compute_profiles`, checked
     (shared with :func:`granshear.measure.profiles_stream.profiles_of_file`)."""
-    cal = Calibration(grain_diameter_px=grain_diameter, fps=fps, px_per_mm=px_per_mm)
+    check_time_unit(time_unit, "time_unit")
+    cal = Calibration(grain_diameter_px=grain_diameter, fps=fps, px_per_mm=px_per_mm,
+                      fps_time_unit=time_unit)
     w = require_positive(bin_width, "bin_width", "give the radial bin width in grain diameters")
     if int(n_boot) < 20:
         msg = f"n_boot must be >= 20 for a usable bootstrap error, got {n_boot!r}"
@@ -494,7 +496,7 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
                      px_per_mm=None, static_error=None, noise_source="ep", n_boot=200,
                      rng=None, y_max=None,
                      noise_correction=True, shear_correction=True,
-                     max_ep=MAX_EP, wall_margin=None) -> ProfilesResult:
+                     max_ep=MAX_EP, wall_margin=None, time_unit="s") -> ProfilesResult:
     """Mean velocity and RMS fluctuation profiles from a track table.
 
     Parameters
@@ -513,7 +515,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
     bin_width : float
         Radial bin width in grain diameters; bins start at the inner wall.
     fps : float or None
-        Frame rate; velocities in d/s when given, else d/frame.
+        Frame rate, frames per ``time_unit``; velocities in d/s (d per ``time_unit``)
+        when given, else d/frame.
     px_per_mm : float or None
         Image scale; when given the table also has ``y_mm`` and the speeds in mm/s
         (``v_mm_s``, ... with ``fps``; ``v_mm_frame``, ... without), and the
@@ -599,6 +602,11 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         band of the wall's grains and the first flowing layer
         (:func:`granshear.measure.walls.wall_margins`).  ``None`` (default) keeps
         every step.
+    time_unit : str
+        The time unit ``fps`` counts frames in (default ``"s"``), named in every
+        unit of the output: ``"ms"``, ``"tau"``, or ``"d/c"`` for a simulation whose
+        speeds are in a scale ``c`` (speeds then in ``c``, shear rates in ``c/d``;
+        :func:`granshear.units.check_time_unit`).  Ignored without ``fps``.
 
     Returns
     -------
@@ -613,7 +621,8 @@ def compute_profiles(tracks, *, center, inner_radius, grain_diameter, bin_width=
         Non-positive grain diameter, bin width, fps or ``n_boot < 20``.
     """
     warnings: list[str] = []
-    cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot)
+    cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot,
+                                      time_unit)
     D = cal.grain_diameter_px
     rng = np.random.default_rng(rng)
     frame, particle, x, y, ep, pairs, step, n_gap_pairs, is_sorted_strict_unit, n_rows = \
@@ -1074,7 +1083,7 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
         warnings.append(f"{int(empty.sum())} empty bin(s) at y = "
                         f"{[float(c) for c in centres[empty]]}; their rows are NaN")
 
-    density = _density(smx, smy, sr, R, D, w, n_bins, n, n_frames)
+    density = _density(smx, smy, sr, R, D, w, n_bins, n, n_frames, warnings, centres)
 
     conv = cal.per_frame_to_output
     table = pd.DataFrame({
@@ -1097,10 +1106,11 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
         if col not in ("y", "n"):
             table.loc[empty, col] = np.nan
     table = cal.physical_columns(table)
-    tu = cal.time_unit
+    sp = cal.speed_unit
     metadata = {
         "geometry": geometry,
-        "units": {"y": "d", "v": f"d/{tu}", "dv": f"d/{tu}", "shear_rate": f"1/{tu}",
+        "units": {"y": "d", "v": sp, "dv": sp, "shear_rate": cal.rate_unit,
+                  "time": cal.time_unit,
                   "density": "grain centres per d^2 / (2/sqrt(3))", **cal.physical_units()},
         "conversion": cal.conversion(),
         "rotation_sense": ("+theta (from +x towards +y in the image coordinates)" if sense > 0
@@ -1318,8 +1328,21 @@ def _finish_sums(F, lag, n_fc, n_bins, D):
     return F, lag, (n_inside, n_beyond, n_valid)
 
 
-def _density(mx, my, r, R, D, w, n_bins, n, n_frames):
-    """Grain centres per d^2 per frame in each bin, over the angular field of view."""
+#: a bin whose features span less than this fraction of a neighbour's angular span do
+#: not measure the field of view (features at rest span only their own positions)
+SPAN_FRACTION = 0.5
+
+
+def _density(mx, my, r, R, D, w, n_bins, n, n_frames, warnings=None, centres=None):
+    """Grain centres per d^2 per frame in each bin, over the angular field of view.
+
+    A bin's field of view is the angular span of its own step midpoints.  Where that
+    is under ``SPAN_FRACTION`` of the nearest measured bin's (or not measured),
+    the bin's features are at rest or too few to sample the field (a wall's glued grain
+    beyond the last flowing bin gave 6.9 times hexagonal packing): its span is that of
+    its own and the nearest measured bin's midpoints together (:func:`_short_spans`),
+    and ``warnings`` says so.
+    """
     kx, ky, kr = mx, my, r
     kb = np.floor((kr - R) / (D * w)).astype(np.int64)
     ok = (kb >= 0) & (kb < n_bins)
@@ -1334,11 +1357,59 @@ def _density(mx, my, r, R, D, w, n_bins, n, n_frames):
     np.minimum.at(lo, kb, phi)
     np.maximum.at(hi, kb, phi)
     span = np.where(hi > lo, hi - lo, np.nan)
+    short, ref, near = _short_spans(span, np.asarray(n) > 0)
+    if short.any():
+        own = span[short]
+        for b in np.flatnonzero(short):  # its own features and the nearest measured bin's
+            lo[b] = min(lo[b], lo[near[b]].min())
+            hi[b] = max(hi[b], hi[near[b]].max())
+        span = np.where(short, hi - lo, span)
+        if warnings is not None:
+            at = [float(c) for c in (centres if centres is not None
+                                     else (np.arange(n_bins) + 0.5) * w)[short]]
+            warnings.append(
+                f"density at y = {at} over the angular span of the bin's and the nearest "
+                f"measured bin's features ({_deg(span[short])} deg): the bin's own span "
+                f"({_deg(own)} deg) is under {SPAN_FRACTION:g} of that bin's "
+                f"({_deg(ref[short])} deg), so its features (at rest, e.g. a wall's glued "
+                "grains, or too few) do not sample the field of view; --y-max ends the "
+                "bins at the wall")
     Rd = R / D
     r_in = Rd + np.arange(n_bins) * w
     area = 0.5 * span * ((r_in + w) ** 2 - r_in**2)
     with np.errstate(invalid="ignore", divide="ignore"):
         return n / n_frames / area / _HEX_DENSITY
+
+
+def _short_spans(span, seen):
+    """Bins (with features: ``seen``) whose angular span is under ``SPAN_FRACTION`` of
+    the nearest bin's whose span is measured; that span, and the nearest such bins.
+
+    Flagged bins drop out of the reference and the test is repeated, so a run of bins
+    at rest beyond the flow is measured against the last flowing bin."""
+    nb = span.size
+    short = np.zeros(nb, bool)
+    ref = np.full(nb, np.nan)
+    near: list = [np.array([], int)] * nb
+    while True:
+        good = np.flatnonzero(np.isfinite(span) & ~short)
+        new = False
+        for b in np.flatnonzero(seen & ~short):
+            others = good[good != b]
+            if not others.size:
+                continue
+            dist = np.abs(others - b)
+            near[b] = others[dist == dist.min()]
+            ref[b] = span[near[b]].max()
+            if not span[b] >= SPAN_FRACTION * ref[b]:
+                short[b] = new = True
+        if not new:
+            return short, ref, near
+
+
+def _deg(a) -> str:
+    """Angles (rad) as '12.3, -' in degrees (- where not measured)."""
+    return ", ".join(f"{math.degrees(v):.3g}" if np.isfinite(v) else "-" for v in a)
 
 
 # --------------------------------------------------------------------------- synthetic

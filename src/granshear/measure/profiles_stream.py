@@ -362,7 +362,7 @@ def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.
                      rng=None, y_max=None, noise_correction=True, shear_correction=True,
                      window_rows: int = 1 << 18, checkpoint=None, resume: bool = False,
                      progress: bool = False, max_ep=MAX_EP,
-                     wall_margin=None) -> ProfilesResult:
+                     wall_margin=None, time_unit="s") -> ProfilesResult:
     """:func:`~granshear.measure.profiles.compute_profiles` of a frame-sorted track file,
     read in windows of about ``window_rows`` rows (whole frames).
 
@@ -372,7 +372,7 @@ def profiles_of_file(path, *, center, inner_radius, grain_diameter, bin_width=1.
         Track table, ``.csv`` or ``.parquet``, rows sorted by frame.
     center, inner_radius, grain_diameter, bin_width, fps, px_per_mm, static_error, \
 noise_source, n_boot, rng, y_max, noise_correction, shear_correction, max_ep, \
-wall_margin
+wall_margin, time_unit
         As for :func:`~granshear.measure.profiles.compute_profiles` (px, d).
     window_rows : int
         Rows per window (memory: a window, three more frames, and the
@@ -396,7 +396,8 @@ wall_margin
     """
     path = Path(path)
     warnings: list[str] = []
-    cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot)
+    cal, w, n_boot = _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot,
+                                      time_unit)
     D = cal.grain_diameter_px
     seed = rng
     rng = np.random.default_rng(rng)
