@@ -288,14 +288,15 @@ def _units_text(doc) -> str:
             f"({u.get('source', '')})")
     if conv.get("mm_per_d"):
         text += (f"; d = {_fmt(conv['mm_per_d'], '.4g')} mm"
-                 + (f", {_fmt(conv['fps'], '.4g')} frames/{conv.get('time_unit') or 's'}"
-                    if conv.get("fps") else "")
+                 + (f", {_frame_rate(conv)}" if conv.get("fps") else "")
                  + f", so 1 {u['speed']} = {_fmt(conv['mm_per_d'], '.4g')} "
                    f"{conv['physical_speed_unit']}")
+    elif conv.get("fps") and str(conv.get("time_unit") or "s").startswith("d/"):
+        text += f"; {_frame_rate(conv)} (a simulation's time unit)"
     elif conv.get("fps"):  # the frame rate was given: only the grain size is missing
-        text += (f"; {_fmt(conv['fps'], '.4g')} frames/{conv.get('time_unit') or 's'}: give "
-                 "the profiles the grain size in mm (--grain-diameter-mm or --px-per-mm) "
-                 f"for mm/{conv.get('time_unit') or 's'}")
+        text += (f"; {_frame_rate(conv)}: give the profiles the grain size in mm "
+                 "(--grain-diameter-mm or --px-per-mm) for mm/"
+                 f"{conv.get('time_unit') or 's'}")
     else:
         text += ("; give the profiles the grain size in mm (--grain-diameter-mm or "
                  "--px-per-mm) and the frame rate (--fps) for mm/s")
@@ -307,6 +308,12 @@ def _units_text(doc) -> str:
                  + (f"calibration {off['calibration']}" if off.get("calibration")
                     else str(off.get("source") or "given")) + ")")
     return text + "."
+
+
+def _frame_rate(conv) -> str:
+    """'30 frames/s', or '3.5 frames per d/c' in another time unit (``--time-unit``)."""
+    tu = conv.get("time_unit") or "s"
+    return f"{_fmt(conv['fps'], '.4g')} " + ("frames/s" if tu == "s" else f"frames per {tu}")
 
 
 def speed_text(value, err, units) -> str:

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from .errors import InvalidParameterError
 
 __all__ = ["Calibration", "Apparatus", "GLASS_BEADS", "require_positive", "require_in_range",
-           "LABORATORY_RANGES", "length_to_m", "LENGTH_UNITS_M"]
+           "LABORATORY_RANGES", "length_to_m", "LENGTH_UNITS_M", "check_time_unit",
+           "speed_unit_of", "rate_unit_of"]
 
 
 def require_positive(value: float, name: str, hint: str = "") -> float:

@@ -10,7 +10,7 @@ import pytest
 
 from granshear.cli import main
 from granshear.errors import InvalidParameterError
-from granshear.measure.profiles import _HEX_DENSITY, compute_profiles, synthetic_tracks
+from granshear.measure.profiles import compute_profiles, synthetic_tracks
 from granshear.report import _units_text
 from granshear.units import Calibration, check_time_unit
 
@@ -54,7 +54,8 @@ def test_time_unit_names_every_output(tracks_csv, tmp_path, capsys):
     doc = _fit_units(tmp_path, out)
     assert doc["units"]["speed"] == "c"
     text = _units_text(doc)
-    assert "speeds in c " in text and "frames/d/c" in text and "d/s" not in text
+    assert "speeds in c " in text and "3.5 frames per d/c" in text and "d/s" not in text
+    assert "--fps" not in text and "mm/" not in text
 
 
 def test_ordinary_fps_still_says_d_per_s(tracks_csv, tmp_path):
@@ -73,8 +74,8 @@ def test_time_unit_scales_nothing():
     # only a label: the same fps gives the same numbers in any named unit
     tracks, truth = synthetic_tracks(n_frames=40, rows=[0.5, 1.5], grains_per_row=8,
                                      rng=np.random.default_rng(1))
-    kw = dict(center=truth["center"], inner_radius=truth["inner_radius"], grain_diameter=D,
-              fps=2.0, y_max=2, n_boot=20, rng=0)
+    kw = {"center": truth["center"], "inner_radius": truth["inner_radius"],
+          "grain_diameter": D, "fps": 2.0, "y_max": 2, "n_boot": 20, "rng": 0}
     a = compute_profiles(tracks, **kw)
     b = compute_profiles(tracks, time_unit="ms", **kw)
     pd.testing.assert_frame_equal(a.table, b.table)
@@ -157,7 +158,8 @@ def test_density_of_a_resting_feature_beyond_the_flow():
                          "x": cx + r * math.cos(phi) + rng.normal(0, 0.2, frames.size),
                          "y": cy + r * math.sin(phi) + rng.normal(0, 0.2, frames.size)})
     both = pd.concat([tracks, rest], ignore_index=True)
-    kw = dict(center=truth["center"], inner_radius=R, grain_diameter=D, n_boot=20, rng=0)
+    kw = {"center": truth["center"], "inner_radius": R, "grain_diameter": D, "n_boot": 20,
+          "rng": 0}
     res = compute_profiles(both, **kw)  # no y_max: the bins run to the resting feature
     t = res.table
     assert len(t) == 6 and t["n"].iloc[5] == frames.size - 1
@@ -180,6 +182,37 @@ def test_units_sentence_with_fps_asks_only_for_the_grain_size():
     text = _units_text(doc)
     assert "(--fps)" not in text and "30 frames/s" in text
     assert "--grain-diameter-mm" in text and "mm/s" in text
+    doc["units"]["conversion"] = Calibration(8.0, fps=2.0, fps_time_unit="ms").conversion()
+    assert "2 frames per ms: give" in _units_text(doc) and "mm/ms" in _units_text(doc)
     doc["units"]["conversion"] = Calibration(8.0).conversion()
     doc["units"]["speed"] = "d/frame"
     assert "frame rate (--fps)" in _units_text(doc)
+
+
+@pytest.mark.parametrize("how", ["whole", "streamed", "exposure"])
+def test_time_unit_on_every_path(tracks_csv, tmp_path, how):
+    """The frame-sorted file is streamed; sorted by particle it is read whole; --exposure
+    corrects through exposure_profiles: each says c, and the mm columns per (d/c)."""
+    p, truth = tracks_csv
+    if how == "whole":
+        q = tmp_path / "by_particle.csv"
+        pd.read_csv(p).sort_values(["particle", "frame"]).to_csv(q, index=False)
+        p = q
+    extra = ["--exposure", "0.3"] if how == "exposure" else []
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(p), *_geo(truth), "--fps", "3.5", "--time-unit", "d/c",
+                 "--grain-diameter-mm", "1", *extra, "-o", str(out)]) == 0
+    side = json.loads((tmp_path / "p.csv.meta.json").read_text())
+    assert side["diagnostics"]["units"]["v"] == "c"
+    assert side["diagnostics"]["units"]["v_mm_per_d_c"] == "mm/(d/c)"
+    cols = pd.read_csv(out).columns
+    assert "v_mm_per_d_c" in cols and "v_mm_s" not in cols
+    assert ("input" in side["diagnostics"]) == (how == "streamed")
+
+
+def test_exposure_time_in_s_refused_with_another_time_unit(tracks_csv, tmp_path, capsys):
+    p, truth = tracks_csv
+    rc = main(["profiles", str(p), *_geo(truth), "--fps", "3.5", "--time-unit", "d/c",
+               "--exposure-time", "0.1", "-o", str(tmp_path / "p.csv")])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and "\n" not in err and "give --exposure" in err

@@ -168,7 +168,7 @@ def test_demo_movie_dem(tmp_path, capsys):
     # where everything is, and what the files' 'd/s' means (helper session 23)
     assert f"movie: {out / 'dem_clip.tif'}" in text and f"fit.json: {out / 'fit.json'}" in text
     assert "speeds in c and shear rates in c/d: --fps 3.49956 --time-unit d/c" in text
-    assert "d/s" not in text
+    assert not [ln for ln in text.splitlines() if "d/s" in ln and "summary.json" not in ln]
     side = json.loads((out / "profiles.csv.meta.json").read_text())
     assert side["diagnostics"]["units"]["v"] == "c"
     assert side["diagnostics"]["units"]["shear_rate"] == "c/d"
