@@ -170,3 +170,26 @@ def test_interrupt_hidden_inside_another_exception(monkeypatch, tmp_path, capsys
     monkeypatch.setattr(m, "flow_curve", boom)
     assert main(["model", "flow-curve", "-o", str(tmp_path / "fc.csv")]) == 130
     assert "interrupted" in capsys.readouterr().err
+
+
+def test_no_redelivery_thread_outlives_the_command():
+    # a signal starts a thread that re-sends it until main has caught it; if that thread
+    # outlived the command, one of its signals could land while the process exits, under
+    # the default handler (exit -2 instead of 130: seen once in the demo's SIGINT test)
+    import threading
+
+    from granshear.cli import _SIGNALS, _signals_raise
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    before = set(threading.enumerate())
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _signals_raise():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.2)
+        alive = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+        assert alive == []
+    finally:
+        _SIGNALS["handled"] = True   # let a surviving thread (a regression) stop quietly
+        for s, h in saved.items():
+            signal.signal(s, h)

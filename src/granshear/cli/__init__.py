@@ -143,7 +143,7 @@ def _describe_os_error(exc: OSError) -> str:
 
 
 #: signal bookkeeping of the outermost ``main`` call (nested calls share it)
-_SIGNALS = {"depth": 0, "seen": None, "handled": False}
+_SIGNALS = {"depth": 0, "seen": None, "handled": False, "thread": None}
 
 
 def acknowledge_signal() -> None:
@@ -170,14 +170,16 @@ def _signals_raise():
         return
     outermost = _SIGNALS["depth"] == 0
     if outermost:
-        _SIGNALS.update(seen=None, handled=False)
+        _SIGNALS.update(seen=None, handled=False, thread=None)
 
     def handler(signum, frame):
         if _SIGNALS["handled"]:
             return  # already unwinding: let the cleanup finish
         if _SIGNALS["seen"] is None:
             _SIGNALS["seen"] = signum
-            threading.Thread(target=_redeliver, args=(signum,), daemon=True).start()
+            t = threading.Thread(target=_redeliver, args=(signum,), daemon=True)
+            _SIGNALS["thread"] = t
+            t.start()
         raise _Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
     try:
@@ -198,6 +200,13 @@ def _signals_raise():
     finally:
         _SIGNALS["depth"] -= 1
         sys.unraisablehook = previous_hook
+        thread = _SIGNALS.pop("thread", None) if outermost else None
+        if thread is not None:
+            # unwinding from the signal (or done): stop re-delivering it, and wait for the
+            # re-delivery thread, so that none of its signals lands after this process has
+            # begun to exit (where the default handler would kill it: exit -2, not 130)
+            _SIGNALS["handled"] = True
+            thread.join(timeout=2.0)
         for sig, h in old.items():
             signal.signal(sig, h)
 
