@@ -258,7 +258,9 @@ def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_step
     pair, are held as modelled.  The same pixels serve every order, so the three sums
     compare the orders' best fits (a likelihood ratio with equal parameter counts).
     With ``predict`` the last step is not taken: its sum is the Gauss-Newton model's,
-    ``S - 2 g.d + d.A.d`` (one pass over the pixels fewer).
+    ``S - 2 g.d + d.A.d`` (one pass over the pixels fewer).  The per-pixel model and
+    Jacobian are written out again in :func:`pair_quadratic_ss` (for speed, as
+    :func:`normal_equations`' are elsewhere); change both together.
     """
     out = np.zeros((pi.size, 3))
     reach = R + 0.5 * w
