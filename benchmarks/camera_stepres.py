@@ -8,7 +8,9 @@ for ``frame`` (the current ``ep``) and the residual-change candidates ``step_loc
 ``step_pair``, ``step_sandwich``, ``step_int`` (the rule's definitions); ``S`` = rms ln R.
 
     python benchmarks/camera_stepres.py sample OUT_DIR LABEL:MOVIE[:STRIDE] ...
-    python benchmarks/camera_stepres.py decide OUT_DIR
+    python benchmarks/camera_stepres.py decide OUT_DIR      # R, S, the rule's verdict
+    python benchmarks/camera_stepres.py diag OUT_DIR        # quartiles (diagnosis only)
+    python benchmarks/camera_stepres.py synth               # synthetic pairs of known truth
 
 A movie's geometry is its ``.meta.json`` sidecar's or, for the foreign cameras, the
 ``movie.camera.json`` beside it; the truth ``<stem>.truth.csv`` beside it.  The stride
@@ -326,23 +328,91 @@ def diag(out_dir):
               & (t.ep1 <= MAX_EP * D) & np.isfinite(t.s2_local)
               & (t.y >= 4.0) & (t.y < 7.0)]
         q = pd.qcut(t.s2_local, 4, labels=False)
+        keep = np.ones(len(t), dtype=bool)
+        for c in ("d_perp", "d_par"):
+            d = t[c].to_numpy()
+            med = np.median(d)
+            keep &= np.abs(d - med) <= 6 * 1.4826 * np.median(np.abs(d - med))
+        tc = t[keep]
         n_all = 0.5 * (t.d_perp.var() + t.d_par.var())
+        n_cut = 0.5 * (tc.d_perp.var() + tc.d_par.var())
         for k in range(4):
             u = t[q == k]
+            uc = t[(q == k) & keep]
             noise = 0.5 * (u.d_perp.var() + u.d_par.var())
+            noise_c = 0.5 * (uc.d_perp.var() + uc.d_par.var())
             rows.append({"movie": label, "quartile": k + 1, "n": len(u),
+                         "cut_frac": float(1 - len(uc) / len(u)),
+                         "noise_cut_rel": float(noise_c / n_cut),
+                         "R_cut_frame": float(noise_c / uc.pred_frame.mean()),
+                         "R_cut_step_local": float(noise_c / uc.pred_step_local.mean()),
                          "s2_local_rel": float(u.s2_local.mean() / t.s2_local.mean()),
                          "noise_rel": float(noise / n_all),
                          "pred_frame_rel": float(u.pred_frame.mean() / t.pred_frame.mean()),
                          "s2_step_over_s2_frame": float(u.s2_local.mean()
-                                                        / (0.5 * (u.s2_frame0 + u.s2_frame1)).mean()),
-                         "R_frame": float(noise / (0.5 * u.pred_frame.mean()) / 2)})
+                         / (0.5 * (u.s2_frame0 + u.s2_frame1)).mean())})
     d = pd.DataFrame(rows)
     d.to_csv(out_dir / "stepres_quartiles.csv", index=False, float_format="%.4g")
     print(d.round(3).to_string())
     r = pd.read_csv(out_dir / "stepres_sample.csv")
     spread = r.groupby("model")["R"].apply(lambda x: float(np.std(np.log(x)))).to_dict()
     print("std of ln R over movies x bins x components:", json.dumps(spread, indent=1))
+
+
+def synth():
+    """Synthetic frame pairs of known truth (the tests' lit discs, 12 px, white noise 0.03,
+    120 draws per case): var(e1 - e0) over the ``frame`` and the ``step_local``
+    prediction, for a lone grain (sharp; blurred 1.3 px with a sharp model: a persistent
+    misfit) and a grain 0.7 D behind another (blur 1.3 px; the pair moving together; the
+    occluder moving 0.18 D relative to it: a changing misfit)."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests" / "measure"))
+    from disc_helpers import camera_template, draw_discs
+
+    from granshear.measure.occlusion import filtered_profile
+
+    D, R, SS, FIT_R, STEP, SHAPE, N = 12.0, 6.0, 13, 4.5, 0.5, (64, 72), 120
+    rng = np.random.default_rng(5)
+
+    def state(img, tm, pv, x0, y0):
+        x, y, _, e, info = refine_occluded(img, x0 + 0.2, y0 - 0.2, tm, noise_size=0.0,
+                                           smoothing_size=SS, fit_radius=FIT_R,
+                                           occluder_radius=R, edge_width=1.0, full=True)
+        count, off, J, _ = _ek.disc_jacobians(info["residual"].ravel(), info["x"], info["y"],
+                                              info["a"], FIT_R, *SHAPE, STEP, pv,
+                                              info["ptr"], info["idx"], R, 1.0, 1.0)
+        C = np.linalg.inv(np.einsum("npu,npv->nuv", J, J))
+        return x, y, e, {"e": info["residual"], "x": x, "y": y, "count": count, "off": off,
+                         "J": J, "c": 0.5 * (C[:, 0, 0] + C[:, 1, 1])}
+
+    def case(name, g0, g1, blur_img, blur_tm):
+        tm = camera_template(R, D, STEP, blur_tm)
+        pv = np.append(filtered_profile(tm, noise_size=0.0, smoothing_size=SS).values, 0.0)
+        c0, c1 = draw_discs(g0, R, SHAPE, blur_img), draw_discs(g1, R, SHAPE, blur_img)
+        t0, t1 = np.array([g[:2] for g in g0]), np.array([g[:2] for g in g1])
+        d, pf, ps = [], [], []
+        for _ in range(N):
+            x0, y0, e0, s0 = state(c0 + 0.03 * rng.standard_normal(SHAPE), tm, pv, t0[:, 0],
+                                   t0[:, 1])
+            x1, y1, e1, s1 = state(c1 + 0.03 * rng.standard_normal(SHAPE), tm, pv, t1[:, 0],
+                                   t1[:, 1])
+            d.append([x1[0] - t1[0, 0] - x0[0] + t0[0, 0], y1[0] - t1[0, 1] - y0[0] + t0[0, 1]])
+            pf.append(e0[0] ** 2 + e1[0] ** 2)
+            ss, dof, *_ = step_residuals(s0, s1, np.array([0]), np.array([0]), 5)
+            ps.append(ss[0] / dof[0] * (s0["c"][0] + s1["c"][0]))
+        d = np.array(d)
+        noise = 0.5 * (d[:, 0].var(ddof=1) + d[:, 1].var(ddof=1))
+        print(f"{name:40s} var(e1-e0) {noise:.5f} px2, R frame {noise / np.mean(pf):.2f}, "
+              f"R step_local {noise / np.mean(ps):.2f}, mean step error "
+              f"{np.hypot(*d.mean(0)):.3f} px", flush=True)
+
+    lone0, lone1 = [(36.4, 32.7, 1.0)], [(36.4 + 0.37, 32.7 - 0.21, 1.0)]
+    case("lone, white noise", lone0, lone1, 0.0, 0.0)
+    case("lone, blurred 1.3 px, sharp model", lone0, lone1, 1.3, 0.0)
+    h0 = [(24.3, 31.6, 1.0), (24.3 + 0.7 * D, 31.6 + 0.6, 1.0)]
+    h1 = [(24.6, 31.6, 1.0), (24.6 + 0.7 * D, 31.6 + 0.6, 1.0)]
+    h2 = [(24.6, 31.6, 1.0), (24.6 + 0.6 * D, 31.6 + 0.6 + 0.15 * D, 1.0)]
+    case("hidden, blur 1.3, pair moves together", h0, h1, 1.3, 1.3)
+    case("hidden, blur 1.3, occluder moves 0.18 D", h0, h2, 1.3, 1.3)
 
 
 def sample(out_dir, *specs):
@@ -355,4 +425,4 @@ def sample(out_dir, *specs):
 
 
 if __name__ == "__main__":
-    {"sample": sample, "decide": decide, "diag": diag}[sys.argv[1]](*sys.argv[2:])
+    {"sample": sample, "decide": decide, "diag": diag, "synth": synth}[sys.argv[1]](*sys.argv[2:])
