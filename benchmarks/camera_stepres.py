@@ -299,7 +299,8 @@ def decide(out_dir):
     passed = bool(S[best] <= 0.75 * S["frame"] and S["frame"] - S[best] >= 0.10
                   and wins >= 2 / 3)
     per_cut = r.groupby(["movie", "model"])["R_cut"].apply(score).unstack()
-    dec = {"S": S, "S_cut_diagnosis": S_cut, "winner": best, "movies_better": wins, "passed": passed,
+    dec = {"S": S, "S_cut_diagnosis": S_cut, "winner": best, "movies_better": wins,
+           "passed": passed,
            "per_movie_S": per.round(4).to_dict(orient="index"),
            "per_movie_geomean_R": meanR.round(4).to_dict(orient="index"),
            "per_movie_S_cut_diagnosis": per_cut.round(4).to_dict(orient="index")}
