@@ -95,9 +95,11 @@ def _use(model):
         raise SystemExit(f"model must be old or new, got {model!r}")
 
 
-def track(label, movie, model, out, n_frames=N_FRAMES):
+def track_first_frames(movie, n_frames):
+    """Track the movie's first ``n_frames`` frames with ``refine="occlusion"`` and the
+    sidecar's geometry; return the tracks, the frame count, the occlusion model chosen
+    (``R``, ``w``, ``info``) and the CPU seconds.  Shared with camera_order_rule.py."""
     logging.disable(logging.WARNING)
-    _use(model)
     chosen = {}
     orig = occ.estimate_occlusion_model
 
@@ -107,25 +109,53 @@ def track(label, movie, model, out, n_frames=N_FRAMES):
         return r
 
     occ.estimate_occlusion_model = spy
-    c0 = time.process_time()
-    g = read_camera_geometry(movie)
-    k = float(g["px_per_d"])
-    center, R = polar_geometry(g)
-    mv = open_movie(movie)
-    arr = np.stack([np.asarray(mv[i]) for i in range(min(int(n_frames), len(mv)))])
-    tr = track_movie(arr, k, grain_diameter=k, center=center, inner_radius=R, progress=False,
-                     refine="occlusion")
-    tr.tracks.to_parquet(out)
-    info = {"label": label, "movie": str(movie), "model": model, "frames": int(arr.shape[0]),
+    try:
+        c0 = time.process_time()
+        g = read_camera_geometry(movie)
+        k = float(g["px_per_d"])
+        center, R = polar_geometry(g)
+        mv = open_movie(movie)
+        arr = np.stack([np.asarray(mv[i]) for i in range(min(int(n_frames), len(mv)))])
+        tr = track_movie(arr, k, grain_diameter=k, center=center, inner_radius=R,
+                         progress=False, refine="occlusion")
+        cpu = time.process_time() - c0
+    finally:
+        occ.estimate_occlusion_model = orig
+    return tr.tracks, int(arr.shape[0]), chosen, cpu
+
+
+def track(label, movie, model, out, n_frames=N_FRAMES):
+    _use(model)
+    tracks, frames, chosen, cpu = track_first_frames(movie, n_frames)
+    tracks.to_parquet(out)
+    info = {"label": label, "movie": str(movie), "model": model, "frames": frames,
             "R": chosen.get("R"), "w": chosen.get("w"), "edge_info": chosen.get("info"),
-            "features": len(tr.tracks), "cpu_s": time.process_time() - c0}
+            "features": len(tracks), "cpu_s": cpu}
     Path(str(out) + ".json").write_text(json.dumps(info, indent=1, default=float) + "\n")
     print(json.dumps({q: v for q, v in info.items() if q != "edge_info"}), flush=True)
 
 
 def _truth(movie, n_frames):
-    t = pd.read_csv(Path(movie).with_name(Path(movie).stem + ".truth.csv"))
+    """The movie's true positions (``<stem>.truth.csv`` or ``.csv.gz``) on its first
+    ``n_frames`` frames."""
+    p = Path(movie).with_name(Path(movie).stem + ".truth.csv")
+    t = pd.read_csv(p if p.exists() else p.with_name(p.name + ".gz"))
     return t[t.frame < n_frames].reset_index(drop=True)
+
+
+def compare_models(label, movie, paths, stride):
+    """One table of ``compare_camera`` (``noise_source="ep"``, ``min_steps`` 1000,
+    ``n_boot`` 50) per model's tracks, ``paths`` = {model: parquet}, stacked with the
+    columns ``movie`` and ``model``.  Shared with camera_order_rule.py."""
+    g = read_camera_geometry(movie)
+    tabs = []
+    for model, path in paths.items():
+        t = pd.read_parquet(path)
+        truth = _truth(movie, int(t.frame.max()) + 1)
+        r = compare_camera(movie, truth=truth, geometry=g, tracks=t, strides=(stride,),
+                           min_steps=1000, n_boot=50, noise_source="ep")
+        tabs.append(r["table"].assign(movie=label, model=model))
+    return pd.concat(tabs, ignore_index=True)
 
 
 def compare(out_dir, *specs):
@@ -133,15 +163,7 @@ def compare(out_dir, *specs):
     out_dir.mkdir(parents=True, exist_ok=True)
     for spec in specs:
         label, movie, old, new = spec.split(":")
-        g = read_camera_geometry(movie)
-        tabs = []
-        for model, path in (("old", old), ("new", new)):
-            t = pd.read_parquet(path)
-            truth = _truth(movie, int(t.frame.max()) + 1)
-            r = compare_camera(movie, truth=truth, geometry=g, tracks=t, strides=(STRIDE,),
-                               min_steps=1000, n_boot=50, noise_source="ep")
-            tabs.append(r["table"].assign(movie=label, model=model))
-        tab = pd.concat(tabs, ignore_index=True)
+        tab = compare_models(label, movie, {"old": old, "new": new}, STRIDE)
         tab.to_csv(out_dir / f"edge_{label}.csv", index=False, float_format="%.5g")
         print(f"{label}: {_summary(tab)}", flush=True)
 

@@ -24,18 +24,17 @@ from __future__ import annotations
 
 import functools
 import json
-import logging
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 import granshear.measure.occlusion as occ
-from granshear.dem.camera import compare_camera, polar_geometry, read_camera_geometry
-from granshear.measure.reading import open_movie
-from granshear.measure.tracking import track_movie
+from granshear.dem.camera import read_camera_geometry
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from camera_edge_rule import _truth, _values, compare_models, track_first_frames  # noqa: F401
 
 N_FRAMES = 200
 MODELS = ("fixed", "refit")
@@ -58,37 +57,14 @@ def _stride(movie):
 
 
 def track(label, movie, model, out, n_frames=N_FRAMES):
-    logging.disable(logging.WARNING)
     _use(model)
-    chosen = {}
-    orig = occ.estimate_occlusion_model
-
-    def spy(*a, **k):
-        r = orig(*a, **k)
-        chosen.update(R=float(r[1]), w=float(r[2]))
-        return r
-
-    occ.estimate_occlusion_model = spy
-    c0 = time.process_time()
-    g = read_camera_geometry(movie)
-    k = float(g["px_per_d"])
-    center, R = polar_geometry(g)
-    mv = open_movie(movie)
-    arr = np.stack([np.asarray(mv[i]) for i in range(min(int(n_frames), len(mv)))])
-    tr = track_movie(arr, k, grain_diameter=k, center=center, inner_radius=R, progress=False,
-                     refine="occlusion")
-    tr.tracks.to_parquet(out)
-    info = {"label": label, "movie": str(movie), "model": model, "frames": int(arr.shape[0]),
-            "R": chosen.get("R"), "w": chosen.get("w"), "features": len(tr.tracks),
-            "cpu_s": time.process_time() - c0}
+    tracks, frames, chosen, cpu = track_first_frames(movie, n_frames)
+    tracks.to_parquet(out)
+    info = {"label": label, "movie": str(movie), "model": model, "frames": frames,
+            "R": chosen.get("R"), "w": chosen.get("w"), "features": len(tracks),
+            "cpu_s": cpu}
     Path(str(out) + ".json").write_text(json.dumps(info, indent=1) + "\n")
     print(json.dumps(info), flush=True)
-
-
-def _truth(movie, n_frames):
-    p = Path(movie).with_name(Path(movie).stem + ".truth.csv")
-    t = pd.read_csv(p if p.exists() else p.with_name(p.name + ".gz"))
-    return t[t.frame < n_frames].reset_index(drop=True)
 
 
 def compare(out_dir, *specs):
@@ -97,30 +73,12 @@ def compare(out_dir, *specs):
     paths = []
     for spec in specs:
         label, movie, fixed, refit = spec.split(":")
-        g = read_camera_geometry(movie)
-        s = _stride(movie)
-        tabs = []
-        for model, path in (("fixed", fixed), ("refit", refit)):
-            t = pd.read_parquet(path)
-            truth = _truth(movie, int(t.frame.max()) + 1)
-            r = compare_camera(movie, truth=truth, geometry=g, tracks=t, strides=(s,),
-                               min_steps=1000, n_boot=50, noise_source="ep")
-            tabs.append(r["table"].assign(movie=label, model=model))
-        tab = pd.concat(tabs, ignore_index=True)
+        tab = compare_models(label, movie, {"fixed": fixed, "refit": refit}, _stride(movie))
         p = out_dir / f"order_{label}.csv"
         tab.to_csv(p, index=False, float_format="%.5g")
         paths.append(p)
         print(f"{label}: {json.dumps(_summary(tab), default=float)}", flush=True)
     return paths
-
-
-def _values(t):
-    out = []
-    for q in ("dv_par", "dv_perp"):
-        c = t[t[f"{q}_checked"].astype(bool)]
-        e = np.abs(c[f"{q}_rel"].to_numpy(float))
-        out += list(np.where(np.isfinite(e), e, 1.0))
-    return np.array(out)
 
 
 def _summary(tab):
