@@ -220,41 +220,12 @@ def run_movie(label, movie, tracks_path, rng):
                         usecols=["frame", "particle", "x", "y"])
     feats, shift = match_features(tracks, truth, D)
     real = _real_steps(feats, c, R, D, shift)
-    yi, ai, ri = (np.asarray(v, float) for v in project(
-        sim.ix0.to_numpy(), sim.iy0.to_numpy(), sim.ix1.to_numpy(), sim.iy1.to_numpy(), c, R, D))
-    _, ar, rr = (np.asarray(v, float) for v in project(
-        sim.rx0.to_numpy(), sim.ry0.to_numpy(), sim.rx1.to_numpy(), sim.ry1.to_numpy(), c, R, D))
-    ok = np.isfinite(ar) & np.isfinite(rr)
-    sampled = np.isin(real["f0"], starts)
-    out = []
-    for noise in NOISES:
-        isn = (sim.noise == noise).to_numpy()
-        for yb in np.arange(0.5, np.ceil(gap), 1.0):
-            inb = isn & (yi >= yb - 0.5) & (yi < yb + 0.5)
-            m = inb & ok
-            mr = (real["y"] >= yb - 0.5) & (real["y"] < yb + 0.5)
-            row = {"movie": label, "refine": lp.refine, "noise": noise, "y": yb,
-                   "sim_steps": int(m.sum()),
-                   "sim_recovered": float(m.sum() / max(inb.sum(), 1))}
-            for tag, (dr, dt) in (("sim", (rr[m] - ri[m], ar[m] - ai[m])),
-                                  ("real", (real["dr"][mr], real["dt"][mr])),
-                                  ("real_sample", (real["dr"][mr & sampled],
-                                                   real["dt"][mr & sampled]))):
-                if tag != "sim":
-                    row[f"{tag}_steps"] = int(dr.size)
-                for comp, d in (("radial", dr), ("tangential", dt)):
-                    row[f"{tag}_{comp}"], row[f"{tag}_{comp}_clip"] = _noise(d)
-            row["ep2"] = float(np.nanmean(real["ep2"][mr]))  # NaN ep: a singular fit
-            row["ep_finite"] = float(np.isfinite(real["ep2"][mr]).mean())
-            row["sim_ep2"] = float(np.nanmean(0.5 * (sim.rep0[m] ** 2 + sim.rep1[m] ** 2))
-                                   / D**2)
-            row.update(sigma_px=float(sim.loc[isn, "sigma0"].mean()), pairs=len(starts),
-                       cpu_selfsim_s=cpu_sim, linked_to_tracks=float(np.mean(check)))
-            out.append(row)
+    out = _tabulate(label, lp, sim, starts, real, c, R, D, gap, NOISES,
+                    {"cpu_selfsim_s": cpu_sim, "linked_to_tracks": float(np.mean(check))})
     print(f"{label}: {len(starts)} pairs, {len(sim) // len(NOISES)} steps, selfsim "
           f"{cpu_sim:.0f} s CPU, real frames' grains linked to a track "
           f"{np.mean(check):.4f}", flush=True)
-    return pd.DataFrame(out)
+    return out
 
 
 def summary(path="docs/validation/camera_selfsim.csv"):
@@ -331,7 +302,9 @@ def _as_counts(img, dtype):
 
 def _tabulate(label, lp, sim, starts, real, c, R, D, gap, noises, extra):
     """Per noise level and 1-d bin of the injected midpoint: the recovered / injected
-    step noise beside the real (truth-paired) step noise and ``ep^2``, as ``run_movie``."""
+    step noise beside the real (truth-paired) step noise and ``ep^2`` (``nanmean``: a NaN
+    ``ep`` is a singular fit); ``extra`` is added to every row.  Used by ``run_movie``
+    and ``run_movie_carried``."""
     yi, ai, ri = (np.asarray(v, float) for v in project(
         sim.ix0.to_numpy(), sim.iy0.to_numpy(), sim.ix1.to_numpy(), sim.iy1.to_numpy(), c, R, D))
     _, ar, rr = (np.asarray(v, float) for v in project(
