@@ -49,7 +49,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from foreign_compare import G, _find, compare, locate_stats, read_tab, sh
+from foreign_compare import G, _find, bin_errors, compare, locate_stats, read_tab, sh
 
 INNER_MAX = 7.0  # bins below 7 d, as compare_camera checks
 
@@ -118,14 +118,13 @@ def run_compare(camera_dir, out_dir, frames=200):
         tab.insert(0, "model", model)
         tab.insert(0, "camera", side["camera"])
         tabs.append(tab)
-        chk = tab[tab["checked"] & (tab["y"] < INNER_MAX)]
-        fl = np.nan_to_num(np.abs(chk[["dv_par_rel", "dv_perp_rel"]].to_numpy()), nan=1.0)
+        chk, _fl, err = bin_errors(tab, INNER_MAX)
         tr = read_tab(tracks)
         st = locate_stats(tr, truth, D)
-        lp = _find_dict(meta, "locate") or {}
+        lp = _find(meta, "locate", dict) or {}
         summ.append({"camera": side["camera"], "model": model, "frames": g["n_frames"],
-                     "E": float(fl.max()), "mean_abs_fluct": float(fl.mean()),
-                     "vmax": float(np.abs(chk["v_rel"]).max()), "bins": len(chk),
+                     "E": err["E"], "mean_abs_fluct": err["mean_abs_fluct"],
+                     "vmax": err["max_abs_v_rel"], "bins": len(chk),
                      "found": st["found"], "missed": 1 - st["found"],
                      "found_top": _found_top(tr, truth, D), "rms_px": st["rms_px"],
                      "bias_x_px": st["bias_x_px"], "bias_y_px": st["bias_y_px"],
@@ -183,19 +182,6 @@ def run_diag(out_dir):
     t = pd.DataFrame(rows)
     t.to_csv(out / "locate_rule_diag.csv", index=False, float_format="%.4g")
     print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-
-
-def _find_dict(obj, key):
-    if isinstance(obj, dict):
-        if isinstance(obj.get(key), dict):
-            return obj[key]
-        obj = list(obj.values())
-    if isinstance(obj, list):
-        for v in obj:
-            r = _find_dict(v, key)
-            if r is not None:
-                return r
-    return None
 
 
 def _geometry(movie: Path) -> tuple[dict, float | None]:

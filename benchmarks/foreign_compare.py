@@ -183,6 +183,17 @@ def compare(cam, tru):
     return pd.DataFrame(rows)
 
 
+def bin_errors(tab, y_max=np.inf):
+    """The checked bins of a ``compare`` table below ``y_max`` (d), their
+    |camera / truth - 1| of ``dv_par`` and ``dv_perp`` (shape (bins, 2); an unresolved
+    fluctuation, NaN, where the truth has one counts as 100 %) and the summary ``E``
+    (largest), ``mean_abs_fluct`` and ``max_abs_v_rel``.  Also camera_locate_rule.py's."""
+    chk = tab[tab["checked"] & (tab["y"] < y_max)]
+    fl = np.nan_to_num(np.abs(chk[["dv_par_rel", "dv_perp_rel"]].to_numpy()), nan=1.0)
+    return chk, fl, {"E": float(fl.max()), "mean_abs_fluct": float(fl.mean()),
+                     "max_abs_v_rel": float(np.abs(chk["v_rel"]).max())}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("dirs", nargs="+")
@@ -240,16 +251,13 @@ def main(argv=None):
             tab.insert(0, "camera", side["camera"])
             tab["wall_margin_d"] = margin
             tables.append(tab)
-            chk = tab[tab["checked"]]
-            # an unresolved fluctuation (NaN) where the truth has one counts as 100 %
-            fl = np.nan_to_num(np.abs(chk[["dv_par_rel", "dv_perp_rel"]].to_numpy()),
-                               nan=1.0)
+            chk, fl, err = bin_errors(tab)
             inner = (chk["y"] < 7).to_numpy()  # the bins compare_camera checks (y_max 7)
             summ.append({"camera": side["camera"], "pipeline": name,
                          "frames": g["n_frames"], "interval_tau": g["frame_interval_tau"],
                          "bins_checked": len(chk),
-                         "max_abs_v_rel": float(np.abs(chk["v_rel"]).max()),
-                         "E": float(fl.max()), "mean_abs_fluct": float(fl.mean()),
+                         "max_abs_v_rel": err["max_abs_v_rel"],
+                         "E": err["E"], "mean_abs_fluct": err["mean_abs_fluct"],
                          "E_inner": float(fl[inner].max()),
                          "unresolved": int(np.isnan(chk[["dv_par_rel", "dv_perp_rel"]]
                                                     .to_numpy()).sum()),
@@ -304,15 +312,16 @@ def plot(csv, png):
     plt.close(fig)
 
 
-def _find(obj, key):
-    """The first value of ``key`` anywhere in a nested JSON object."""
+def _find(obj, key, kind=(int, float)):
+    """The first value of ``key`` of type ``kind`` anywhere in a nested JSON object (a
+    number as a float; ``kind=dict``: a sub-object)."""
     if isinstance(obj, dict):
-        if key in obj and isinstance(obj[key], (int, float)):
-            return float(obj[key])
+        if key in obj and isinstance(obj[key], kind):
+            return obj[key] if kind is dict else float(obj[key])
         obj = list(obj.values())
     if isinstance(obj, list):
         for v in obj:
-            r = _find(v, key)
+            r = _find(v, key, kind)
             if r is not None:
                 return r
     return None
