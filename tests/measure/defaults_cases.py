@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from disc_helpers import camera_template, draw_discs  # noqa: E402
+from disc_helpers import camera_template, packed_frame  # noqa: E402
 from ring_helpers import bead_frames  # noqa: E402
 
 D, R, SS, BLUR = 10.0, 5.0, 11, 1.3
@@ -27,21 +27,14 @@ D, R, SS, BLUR = 10.0, 5.0, 11, 1.3
 
 def occlusion_case() -> dict:
     """``refine_occluded`` with its defaults on a blurred packed frame of 64 grains (a
-    third pushed towards a neighbour), started where trackpy's centroids put them."""
+    third pushed towards a neighbour, drawn in row order: disc_helpers.packed_frame),
+    started where trackpy's centroids put them."""
     import trackpy
 
     from granshear.measure.occlusion import refine_occluded
 
     rng = np.random.default_rng(230001)
-    grains = []
-    for row in range(8):
-        for col in range(8):
-            x = 8 + col * 0.95 * D + (row % 2) * 0.45 * D + rng.uniform(-0.3, 0.3)
-            y = 8 + row * 0.85 * D + rng.uniform(-0.3, 0.3)
-            if rng.uniform() < 0.35:
-                x += rng.uniform(-0.35, -0.15) * D
-            grains.append((x, y, rng.uniform(0.8, 1.0)))
-    img = draw_discs(grains, R, (110, 110), BLUR) + 0.02 * rng.standard_normal((110, 110))
+    img, _ = packed_frame(rng, R, D, BLUR, 0.02, shuffle=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         tp = trackpy.locate(img, 7, separation=0.6 * D, noise_size=1.0, smoothing_size=SS,

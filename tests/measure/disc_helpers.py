@@ -44,3 +44,23 @@ def camera_template(R, D, step, blur=0.0, sub=8):
     v = ndimage.map_coordinates(im, [np.full(k.size, 32.0 * sub - 0.5), 32.0 * sub - 0.5
                                      + k * sub], order=1)
     return SpotTemplate(step, tuple(v / v[0]))
+
+
+def packed_frame(rng, R, D, blur, noise, shape=(110, 110), shuffle=True):
+    """Rows of 64 grains 0.95 ``D`` apart, a third of them pushed 0.15-0.35 ``D`` towards a
+    neighbour, amplitudes 0.8-1.0, drawn by :func:`draw_discs` (radius ``R``, ``blur`` px)
+    plus white noise of ``noise``; ``shuffle``: at random depths (drawn back to front in a
+    random order: later is higher), else in row order.  Returns the image and the true
+    centres (drawing order), px."""
+    grains = []
+    for row in range(8):
+        for col in range(8):
+            x = 8 + col * 0.95 * D + (row % 2) * 0.45 * D + rng.uniform(-0.3, 0.3)
+            y = 8 + row * 0.85 * D + rng.uniform(-0.3, 0.3)
+            if rng.uniform() < 0.35:
+                x += rng.uniform(-0.35, -0.15) * D
+            grains.append((x, y, rng.uniform(0.8, 1.0)))
+    if shuffle:
+        grains = [grains[i] for i in rng.permutation(len(grains))]
+    img = draw_discs(grains, R, shape, blur) + noise * rng.standard_normal(shape)
+    return img, np.array([g[:2] for g in grains])

@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from granshear.errors import InvalidParameterError
 from granshear.measure.occlusion import refine_occluded
 
-from disc_helpers import camera_template, draw_discs
+from disc_helpers import camera_template, draw_discs, packed_frame
 
 D = 10.0          # grain image diameter, px
 R = 0.5 * D       # occluder radius (the drawn one)
@@ -108,19 +108,8 @@ def test_blurred_order_follows_the_image_when_the_grains_swap_depth(rng):
 
 
 def _packed(rng, blur, shape=(110, 110)):
-    """Rows of grains 0.95 D apart, a third of them pushed 0.15-0.35 D towards a
-    neighbour, at random depths (drawn back to front: later is higher)."""
-    grains = []
-    for row in range(8):
-        for col in range(8):
-            x = 8 + col * 0.95 * D + (row % 2) * 0.45 * D + rng.uniform(-0.3, 0.3)
-            y = 8 + row * 0.85 * D + rng.uniform(-0.3, 0.3)
-            if rng.uniform() < 0.35:
-                x += rng.uniform(-0.35, -0.15) * D
-            grains.append((x, y, rng.uniform(0.8, 1.0)))
-    grains = [grains[i] for i in rng.permutation(len(grains))]
-    img = draw_discs(grains, R, shape, blur) + NOISE * rng.standard_normal(shape)
-    return img, np.array([g[:2] for g in grains])
+    """A packed frame of 64 grains at random depths (disc_helpers.packed_frame)."""
+    return packed_frame(rng, R, D, blur, NOISE, shape)
 
 
 def packed_outcome(rng, blur, n_frames=4, **kw):
