@@ -174,26 +174,31 @@ def _write(t):
     return p
 
 
-def test_static_needs_the_outer_wall_line(annulus, profiles_kw):
-    t, _ = annulus
-    kw = {**profiles_kw, "y_max": None, "wall_margin": None}
-    with pytest.raises(InvalidParameterError, match="y_max"):
+def _static_refused_ep_taken(t, kw, error, match, reason):
+    """``noise_source="static"`` raises ``error`` (message matching ``match``);
+    ``"static_or_ep"`` gives ``"ep"``'s fluctuations exactly and names ``reason`` as its
+    fallback's; returns the ``static_or_ep`` result."""
+    with pytest.raises(error, match=match):
         compute_profiles(t, noise_source="static", **kw)
     res = compute_profiles(t, noise_source="static_or_ep", **kw)
     ep = compute_profiles(t, noise_source="ep", **kw)
-    np.testing.assert_array_equal(res.table["dv_par"], ep.table["dv_par"])
-    assert "y_max" in res.metadata["noise"]["static_fallback"]
+    for c in ("dv_par", "dv_perp"):
+        np.testing.assert_array_equal(res.table[c], ep.table[c])
+    assert reason in res.metadata["noise"]["static_fallback"]
+    return res
+
+
+def test_static_needs_the_outer_wall_line(annulus, profiles_kw):
+    t, _ = annulus
+    kw = {**profiles_kw, "y_max": None, "wall_margin": None}
+    res = _static_refused_ep_taken(t, kw, InvalidParameterError, "y_max", "y_max")
     assert any("static_or_ep" in w for w in res.warnings)
 
 
 def test_no_wall_explicit_error_default_fallback(profiles_kw):
     t, _ = _annulus(np.random.default_rng(8), wall=False)
-    with pytest.raises(InputDataError, match="outer wall"):
-        compute_profiles(t, noise_source="static", **profiles_kw)
-    res = compute_profiles(t, noise_source="static_or_ep", **profiles_kw)
-    ep = compute_profiles(t, noise_source="ep", **profiles_kw)
-    np.testing.assert_array_equal(res.table["dv_perp"], ep.table["dv_perp"])
-    assert "does not show the outer wall" in res.metadata["noise"]["static_fallback"]
+    res = _static_refused_ep_taken(t, profiles_kw, InputDataError, "outer wall",
+                                   "does not show the outer wall")
     assert res.metadata["noise"]["static"]["n_grains"] == 0
 
 
@@ -325,13 +330,8 @@ def test_static_or_ep_falls_back_where_the_gap_is_too_narrow(annulus, profiles_k
     """A gap of 4 d leaves no room for the reference zone 0.75-2 d inside the outer wall
     (and 2.5 d read): 'static' refuses it by name, 'static_or_ep' falls back to ep."""
     t, _ = annulus
-    kw = {**profiles_kw, "y_max": 4.0}
-    with pytest.raises(InvalidParameterError, match="y_max"):
-        compute_profiles(t, noise_source="static", **kw)
-    res = compute_profiles(t, noise_source="static_or_ep", **kw)
-    ep = compute_profiles(t, noise_source="ep", **kw)
-    np.testing.assert_array_equal(res.table["dv_perp"], ep.table["dv_perp"])
-    assert "got 4.0" in res.metadata["noise"]["static_fallback"]
+    _static_refused_ep_taken(t, {**profiles_kw, "y_max": 4.0}, InvalidParameterError,
+                             "y_max", "got 4.0")
 
 
 def test_unresolved_bins_are_not_named_noise_dominated(annulus, profiles_kw):
