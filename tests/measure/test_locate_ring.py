@@ -155,3 +155,39 @@ def test_track_movie_passes_the_blur_on(small_movie, monkeypatch):
     assert seen[0] == ("fit", "auto")
     assert [r for r, _ in seen] == ["fit", "occlusion"]
     assert seen[1][1] == 0.0 and not isinstance(seen[1][1], str)
+
+
+def test_blur_score_locates_each_sample_frame_once(ring_movie, monkeypatch):
+    """``detect_blur="auto"`` scores a candidate blur at the positions its template was
+    measured at: each sample frame is located once per candidate (was twice), and the
+    score is the one of locating again (the same positions, the same template)."""
+    from granshear.measure import locate as L
+    from granshear.measure.refine import SpotTemplate, refine_positions
+
+    frames = [np.asarray(f) for f in ring_movie[0]]
+    tp_d, sep, ns, ss, pct = 7, 0.6 * D, 1.0, 11, 64.0
+    thr = 0.5 * float(np.median([L._noise_sigma(f) for f in frames]))
+    blur = 0.2 * D
+    mm, _, _ = L._minmass_and_locking(frames, tp_d, sep, ns, ss, pct, thr, None, D,
+                                      blur=blur)
+    # the reference: the template located on its own, each frame located again to score
+    ref = L._refine_fields("fit", frames, tp_d, sep, mm, ns, ss, pct, thr, D, blur=blur)
+    tm = SpotTemplate(ref["refine_step"], tuple(ref["refine_template"]))
+    kw = L._sample_kwargs(tp_d, sep, mm, ns, ss, pct, thr, blur)
+    errs = []
+    for f in frames:
+        g = L._locate_one(f, 0, kw)
+        errs.append(refine_positions(f, g["x"].to_numpy(), g["y"].to_numpy(), tm,
+                                     noise_size=0.0, smoothing_size=ss,
+                                     fit_radius=ref["refine_fit_radius"])[3])
+    e = np.concatenate(errs)
+    expected = float(np.median(e[np.isfinite(e)]))
+
+    calls = []
+    orig = L._trackpy_locate
+    monkeypatch.setattr(L, "_minmass_and_locking", lambda *a, **k: (mm, "given", 1.0))
+    monkeypatch.setattr(L, "_trackpy_locate", lambda *a, **k: calls.append(1) or orig(*a, **k))
+    score, mm_used = L._blur_score(frames, blur, tp_d, sep, ns, ss, pct, thr, D)
+    assert mm_used == mm
+    assert len(calls) == len(frames)  # once per sample frame (before: 2 x 3)
+    assert score == expected  # bit for bit: the same positions, template and fits

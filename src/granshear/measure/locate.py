@@ -471,16 +471,14 @@ def _blur_score(frames, blur, tp_d, sep, ns, ss, percentile, threshold, D, minma
 
     mm, _, _ = _minmass_and_locking(frames, tp_d, sep, ns, ss, percentile, threshold,
                                     minmass, D, wall_of=wall_of, blur=blur)
+    # the template's positions are the ones scored: each sample frame is located once
+    pos = _sample_positions(frames, _sample_kwargs(tp_d, sep, mm, ns, ss, percentile,
+                                                   threshold, blur))
     ref = _refine_fields("fit", frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
-                         wall_of=wall_of, wall_pixels=wall_pixels, blur=blur)
+                         wall_of=wall_of, wall_pixels=wall_pixels, blur=blur, pos=pos)
     tm = SpotTemplate(ref["refine_step"], tuple(ref["refine_template"]))
-    kw = {"diameter": tp_d, "separation": sep, "minmass": mm, "noise_size": ns,
-          "smoothing_size": ss, "percentile": percentile, "threshold": threshold,
-          "detect_blur": blur}
     errs = []
-    for f in frames:
-        g = _locate_one(f, 0, kw)
-        x, y = g["x"].to_numpy(), g["y"].to_numpy()
+    for f, (x, y) in zip(frames, pos):
         keep = np.ones(x.size, bool) if wall_of is None else ~wall_of(x, y)
         _, _, _, err = refine_positions(f, x, y, tm, noise_size=0.0, smoothing_size=ss,
                                         fit_radius=ref["refine_fit_radius"])
@@ -490,11 +488,29 @@ def _blur_score(frames, blur, tp_d, sep, ns, ss, percentile, threshold, D, minma
     return (float(np.median(e)) if e.size else float("inf")), mm
 
 
+def _sample_kwargs(tp_d, sep, mm, ns, ss, percentile, threshold, blur) -> dict:
+    """The locator's keywords (:func:`_locate_one`) for the sample frames."""
+    return {"diameter": tp_d, "separation": sep, "minmass": mm, "noise_size": ns,
+            "smoothing_size": ss, "percentile": percentile, "threshold": threshold,
+            "detect_blur": blur}
+
+
+def _sample_positions(frames, kw) -> list:
+    """Each sample frame's located positions, ``(x, y)`` arrays in px."""
+    pos = []
+    for f in frames:
+        g = _locate_one(f, 0, kw)
+        pos.append((g["x"].to_numpy(), g["y"].to_numpy()))
+    return pos
+
+
 def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold, D,
-                   wall_of=None, wall_pixels=None, blur=0.0) -> dict:
+                   wall_of=None, wall_pixels=None, blur=0.0, pos=None) -> dict:
     """The spot template of the sample frames (support 1.5 grain images, the reach of
     the bandpassed spot's negative ring), fitted within trackpy's mask radius
-    (``wall_of(x, y)``: the walls' grains, whose pixels it leaves out)."""
+    (``wall_of(x, y)``: the walls' grains, whose pixels it leaves out), at ``pos`` (the
+    frames' positions located with these parameters, :func:`_sample_positions`; None:
+    located here)."""
     from .refine import METHODS, estimate_template
 
     if refine == "none":
@@ -502,13 +518,9 @@ def _refine_fields(refine, frames, tp_d, sep, mm, ns, ss, percentile, threshold,
     if refine not in METHODS:
         msg = f"refine must be 'none' or one of {METHODS}, got {refine!r}"
         raise InvalidParameterError(msg)
-    kw = {"diameter": tp_d, "separation": sep, "minmass": mm, "noise_size": ns,
-          "smoothing_size": ss, "percentile": percentile, "threshold": threshold,
-          "detect_blur": blur}
-    pos = []
-    for f in frames:
-        g = _locate_one(f, 0, kw)
-        pos.append((g["x"].to_numpy(), g["y"].to_numpy()))
+    if pos is None:
+        pos = _sample_positions(frames, _sample_kwargs(tp_d, sep, mm, ns, ss, percentile,
+                                                       threshold, blur))
     masks = None if wall_of is None else [wall_of(x, y) for x, y in pos]
     bands = None if wall_pixels is None else [wall_pixels(np.shape(f)) for f in frames]
     # unblurred (noise_size 0): white pixel noise, so the fit's covariance is its error
