@@ -352,3 +352,30 @@ def test_cli_too_short_for_the_correction_is_one_line(tmp_path, capsys, averaged
     err = capsys.readouterr().err.strip().splitlines()
     assert needle in err[-1] and "Traceback" not in "".join(err) and "internal" not in err[-1]
     assert not out.exists()
+
+
+def test_cli_exposure_names_the_stride_of_each_warning(tmp_path, capsys, averaged_csv):
+    """A warning of the correction's profiles at strides 2 and 3 says its stride; before,
+    each came out again as a bare copy of stride 1's (with other numbers)."""
+    import json
+
+    from granshear.cli import main
+
+    t = pd.read_csv(averaged_csv)
+    gappy = tmp_path / "gappy.csv"
+    t[t["frame"] != 50].to_csv(gappy, index=False)  # a missing frame: a warning per stride
+    out = tmp_path / "p.csv"
+    assert main(["profiles", str(gappy), *GEO, "--exposure", "0.6", "-o", str(out)]) == 0
+    msgs = [ln.split(": ", 1)[1] for ln in capsys.readouterr().err.splitlines()
+            if ln.startswith("WARNING granshear")]
+    gaps = [m for m in msgs if "across gaps in the frame numbers" in m]
+    assert len(gaps) == 3, msgs
+    bare = [m for m in gaps if not m.startswith("exposure correction")]
+    assert len(bare) == 1  # stride 1's: the profiles written
+    for k in (2, 3):
+        assert sum(m.startswith(f"exposure correction, profiles at stride {k} (one frame "
+                                f"in {k}): ") for m in gaps) == 1, gaps
+    # no message said twice, and the sidecar keeps the named ones too
+    assert len(msgs) == len(set(msgs))
+    side = json.loads(out.with_name("p.csv.meta.json").read_text())["warnings"]
+    assert set(gaps) <= set(side)

@@ -268,6 +268,9 @@ def _exposure_corrected(tracks, kw, exposure, args):
                   "dv_perp and their errors are the corrected values, dv_*_blurred the "
                   "measured ones, dv_*_exp_sys the other short-time model's difference",
         "per_bin": corr.to_dict(orient="list")}
+    # the sidecar keeps the longer strides' warnings too, each naming its stride
+    res.metadata.setdefault("warnings", []).extend(
+        w for k in sorted(results) if k > 1 for w in results[k].metadata["warnings_named"])
     bad = int(np.sum(np.isfinite(tab["dv_par_blurred"]) & ~np.isfinite(tab["dv_par"])))
     if bad:
         res.metadata.setdefault("warnings", []).append(

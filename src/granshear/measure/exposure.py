@@ -79,7 +79,9 @@ exposure_profiles
 
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -93,6 +95,8 @@ __all__ = ["MODELS", "ExposureInversion", "blurred_msd", "check_exposure",
            "msd_model"]
 
 #: the models of ``m`` below the first lag
+log = logging.getLogger(__name__)
+
 MODELS = ("exponential", "power")
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
 
@@ -448,6 +452,28 @@ def correct_profiles_for_exposure(results: dict, *, exposure: float, model="expo
     return pd.DataFrame(rows)
 
 
+def stride_warning(message: str, stride: int) -> str:
+    """A warning of the exposure correction's profiles at ``stride`` (> 1), naming it."""
+    return (f"exposure correction, profiles at stride {int(stride)} (one frame in "
+            f"{int(stride)}): {message}")
+
+
+@contextlib.contextmanager
+def _profile_warnings_held():
+    """Keep the warnings :func:`~granshear.measure.profiles.compute_profiles` logs inside
+    the block off the log (they stay in its result's ``metadata["warnings"]``)."""
+    lg = logging.getLogger("granshear.measure.profiles")
+
+    def hold(record: logging.LogRecord) -> bool:
+        return record.levelno < logging.WARNING
+
+    lg.addFilter(hold)
+    try:
+        yield
+    finally:
+        lg.removeFilter(hold)
+
+
 def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exponential",
                       min_n: int = 100, **profile_options):
     """Tracks -> the profiles at strides ``1..n_lags`` and their exposure-corrected table.
@@ -475,6 +501,8 @@ def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exp
     results : dict
         ``{stride: ProfilesResult}``; stride 1 in the units of ``fps`` (d/frame without),
         the others at ``fps / stride`` (``1 / stride`` without: d per frame of ``tracks``).
+        The warnings of strides above 1 are logged with their stride named
+        (:func:`stride_warning`; also in their ``metadata["warnings_named"]``).
     table : DataFrame
         :func:`correct_profiles_for_exposure`'s table.
     """
@@ -491,8 +519,11 @@ def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exp
         # that every stride's velocities are per frame of ``tracks`` (as profiles_at_strides)
         fk = fps if k == 1 else (1.0 if fps is None else float(fps)) / k
         try:
-            results[k] = compute_profiles(subsample_tracks(tracks, k), fps=fk,
-                                          **profile_options)
+            # the longer strides' warnings are said again below with their stride named:
+            # as they were, they read as repeats of stride 1's with other numbers
+            with contextlib.nullcontext() if k == 1 else _profile_warnings_held():
+                results[k] = compute_profiles(subsample_tracks(tracks, k), fps=fk,
+                                              **profile_options)
         except InputDataError as exc:
             if k == 1:
                 raise
@@ -500,5 +531,10 @@ def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exp
                    f"the tracks, lags 1-{int(n_lags)} needed): {exc}")
             raise InputDataError(msg) from None
         results[k].metadata["stride"] = k
+        if k > 1:
+            named = [stride_warning(w, k) for w in results[k].metadata.get("warnings", [])]
+            results[k].metadata["warnings_named"] = named
+            for w in named:
+                log.warning(w)
     return results, correct_profiles_for_exposure(results, exposure=te, model=model,
                                                   min_n=min_n)
