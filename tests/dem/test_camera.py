@@ -10,7 +10,9 @@ import pytest
 
 from granshear.cli import main
 from granshear.dem.camera import (
+    GAP_BIN_TOLERANCE,
     compare_camera,
+    gap_bins,
     paired_velocity_error,
     particle_profiles,
     read_camera_geometry,
@@ -73,7 +75,8 @@ def test_fluctuations_within_tolerance_at_one_tau():
     # (k)); what this tests is the linker's outlier rule, so both are given explicitly
     fit = {"refine": "fit", "noise_source": "auto"}
     res = compare_camera(CLIP, strides=(2,), min_steps=1000, n_boot=30, **fit)
-    t = res["table"]
+    assert len(res["table"]) == 8  # and the wall's bin 7-8 d, not part of the claim
+    t = res["table"][res["table"]["y"] < 7]
     assert len(t) == 7 and t["dv_perp_checked"].all() and t["dv_par_checked"].all()
     rel = np.abs(t[["dv_par_rel", "dv_perp_rel"]].to_numpy())
     assert rel.max() <= 0.10 and (rel <= 0.05).sum() >= 11, rel.round(3).tolist()
@@ -101,13 +104,18 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
     # every bin is checked and its verdict recorded
     s = res["summary"][1]
     assert s["v"]["bins_checked"] >= 6 and set(s) == {"v", "dv_par", "dv_perp"}
-    assert (t["dv_perp_camera"] > 0).all()
+    # the recorded gap 7.99924 d makes 8 bins: the outer wall's bin 7-8 d is there
+    # (gap_bins), where v is 0 within its errors (glued grains): not checked for v
+    assert t["y"].max() == 7.5 and not t.loc[t["y"] == 7.5, "v_checked"].any()
+    flow = t[t["y"] < 7]
+    assert (flow["dv_perp_camera"] > 0).all()
     # the paired error of v's ratio: the flow's common fluctuations cancel (on the clip's
     # 60 frames 1.7-1.8 % in the three fast bins against 3.9-6.1 % combined, at most 0.46
-    # of it in any bin; with fit 1.8-1.9 % against 3.8-6.1 %, at most 0.48), and it is the
-    # error of the reported ratio: the same steps (the occlusion tracks' bad-ep ones out)
-    comb = np.hypot(t["v_camera_err"], t["v_truth_err"]) / t["v_truth"]
-    assert ((t["v_rel_err"] > 0) & (t["v_rel_err"] < 0.6 * comb)).all()
+    # of it in any bin below 7 d; with fit 1.8-1.9 % against 3.8-6.1 %, at most 0.48; in
+    # the wall's bin, where v ~ 0, 4.8 against 1.5), and it is the error of the reported
+    # ratio: the same steps (the occlusion tracks' bad-ep ones out)
+    comb = np.hypot(flow["v_camera_err"], flow["v_truth_err"]) / flow["v_truth"]
+    assert ((flow["v_rel_err"] > 0) & (flow["v_rel_err"] < 0.6 * comb)).all()
     g = read_camera_geometry(CLIP)
     rel, _ = paired_velocity_error(
         res["tracks"], res["truth_tracks"], stride=1, center=g["center_px"],
@@ -118,6 +126,40 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
                                         "bins_undecided")) == s["v"]["bins_checked"]
     with pytest.raises(InputDataError, match="camera geometry"):
         compare_camera(tmp_path / "none.tif")
+
+
+@pytest.mark.parametrize("gap, width, bins", [
+    (7.99924, 1.0, 8),   # the shipped clip's recorded gap (its run's --gap 8)
+    (8.0, 1.0, 8), (8.4, 1.0, 8),
+    (7.985, 1.0, 7),     # short by 0.015 bin: no longer round-off
+    (7.9, 1.0, 7),
+    (7.996, 0.5, 16), (7.9, 0.5, 15),
+    (3.0 * 0.1 * 10, 1.0, 3),  # 3.0000000000000004 and 2.9999999999999996 alike
+    (0.3 * 10 - 1e-15, 1.0, 3),
+])
+def test_gap_bins_robust_to_the_recorded_gaps_round_off(gap, width, bins):
+    assert GAP_BIN_TOLERANCE == 0.01
+    assert gap_bins(gap, width) == bins
+
+
+def test_compare_camera_bins_reach_the_outer_wall(monkeypatch):
+    """compare_camera's profiles end at gap_bins(gap_d) bins (before: floor, 7 for the
+    clip's 7.99924 d), for the camera, the truth and the particles alike."""
+    import granshear.measure.interval as interval
+
+    seen = {}
+
+    def stop(tracks, strides, **kw):
+        seen["y_max"] = kw["y_max"]
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(interval, "profiles_at_strides", stop)
+    g = read_camera_geometry(CLIP)
+    truth = pd.DataFrame({"frame": [0], "particle": [0], "x": [0.0], "y": [0.0]})
+    for gap, y_max in ((g["gap_d"], 8.0), (7.9, 7.0), (8.0, 8.0)):
+        with pytest.raises(RuntimeError, match="stop"):
+            compare_camera(CLIP, truth=truth, geometry={**g, "gap_d": gap}, tracks=truth)
+        assert seen["y_max"] == y_max, gap
 
 
 def test_paired_error_is_the_error_of_the_reported_ratio_with_bad_ep():

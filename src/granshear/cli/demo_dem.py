@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import math
 import shutil
 import sys
 from importlib import resources
@@ -36,11 +35,15 @@ TIME_UNIT = "d/c"
 def whole_gap(gap_d: float) -> float:
     """The gap between the walls' grain-centre lines in whole grain diameters (d).
 
-    The renderer records the run's 8 d gap as 7.99924 d (its radii rounded to the
-    pixel grid); ``int()`` made that 7, so the demo's profiles stopped a bin short of
-    the outer wall and its fit modelled a 7 d gap.  Rounded down only beyond 1e-3 d.
+    The renderer records the run's 8 d gap as 7.99924 d (the walls' grain rings
+    averaged); ``int()`` made that 7, so the demo's profiles stopped a bin short of
+    the outer wall and its fit modelled a 7 d gap.  The same count of 1-d bins as the
+    comparison's (:func:`granshear.dem.camera.gap_bins`: rounded down only when short
+    by more than 0.01 d).
     """
-    return float(math.floor(float(gap_d) + 1e-3))
+    from ..dem.camera import gap_bins
+
+    return float(gap_bins(gap_d))
 
 
 @contextlib.contextmanager

@@ -44,11 +44,43 @@ from ..errors import InputDataError
 from ..io import find_sidecar, sidecar_path
 from ..measure.profiles import MAX_EP
 
-__all__ = ["TOLERANCES", "compare_camera", "paired_velocity_error", "particle_profiles",
-           "polar_geometry", "read_camera_geometry"]
+__all__ = ["GAP_BIN_TOLERANCE", "TOLERANCES", "compare_camera", "gap_bins",
+           "paired_velocity_error", "particle_profiles", "polar_geometry",
+           "read_camera_geometry"]
 
 #: issue 10's tolerances: relative difference of the mean velocity and of the fluctuations
 TOLERANCES = {"v": 0.02, "dv_par": 0.05, "dv_perp": 0.05}
+
+#: a gap within this fraction of a bin short of a whole number of bins counts as that
+#: number (:func:`gap_bins`)
+GAP_BIN_TOLERANCE = 0.01
+
+
+def gap_bins(gap_d: float, bin_width: float = 1.0) -> int:
+    """The number of whole radial bins between the walls' grain-centre lines.
+
+    A rendered movie records the gap as the distance between the walls' grain-centre
+    lines averaged over the run's wall grains (``gap_d`` of the sidecar): 7.99924 d for
+    a run made with ``--gap 8`` (the rings of wall grains lie 5e-3 d off their nominal
+    radii).  ``floor`` made that 7 bins and dropped the outer wall's bin 7-8 d.  A gap
+    short of a whole number of bins by less than ``GAP_BIN_TOLERANCE`` (1 %) of a bin
+    counts as that number: the last bin then reaches at most 0.01 bin beyond the outer
+    wall's line, a sliver no flowing grain's centre enters (a flowing grain touching
+    the wall sits about 1 d inside its line), while a gap that is really a bin short
+    (7.9 d) still ends at 7.
+
+    Parameters
+    ----------
+    gap_d : float
+        Gap between the walls' lines, d.
+    bin_width : float
+        Radial bin width, d.
+
+    Returns
+    -------
+    int
+    """
+    return int(math.floor(float(gap_d) / float(bin_width) + GAP_BIN_TOLERANCE))
 
 
 def read_camera_geometry(movie) -> dict:
@@ -287,7 +319,8 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
     center, R = polar_geometry(geometry)
     fps = float(geometry.get("fps_for_speeds") or geometry["fps_for_speeds_in_c"])
     y_max = float(geometry["gap_d"]) if geometry.get("gap_d") else None
-    y_max = math.floor(y_max / bin_width) * bin_width if y_max else None
+    # whole bins up to the outer wall's line, robust to the recorded gap's round-off
+    y_max = gap_bins(y_max, bin_width) * bin_width if y_max else None
     if tracks is None:
         extra = {} if isinstance(outlier_threshold, str) and outlier_threshold == "default" \
             else {"outlier_threshold": outlier_threshold}
