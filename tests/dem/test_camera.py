@@ -122,8 +122,18 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
         inner_radius=g["inner_radius_px"], grain_diameter=g["px_per_d"], bin_width=1.0,
         n_bins=len(t), block_frames=5, n_boot=20)
     np.testing.assert_allclose(rel, t["v_rel"], rtol=1e-9, atol=1e-12)
-    assert sum(len(s["v"][k]) for k in ("bins_within_decided", "bins_beyond_decided",
-                                        "bins_undecided")) == s["v"]["bins_checked"]
+    for q in ("v", "dv_par", "dv_perp"):  # every checked bin has one verdict
+        assert sum(len(s[q][k]) for k in ("bins_within_decided", "bins_beyond_decided",
+                                          "bins_undecided", "bins_unresolved")) \
+            == s[q]["bins_checked"]
+        assert s[q]["verdict"] in ("met", "not met", "undecided")
+    assert s["v"]["error"] == "paired" and s["dv_par"]["error"] == "combined"
+    chk = t[t["v_checked"]]
+    i = np.argmax(np.abs(chk["v_rel"].to_numpy()))
+    assert s["v"]["max_abs_rel_err"] == chk["v_rel_err"].iloc[i]
+    comb = (t["dv_perp_camera"] / t["dv_perp_truth"]) * np.hypot(
+        t["dv_perp_camera_err"] / t["dv_perp_camera"], t["dv_perp_truth_err"] / t["dv_perp_truth"])
+    np.testing.assert_allclose(t["dv_perp_rel_err"], comb, rtol=1e-12)
     with pytest.raises(InputDataError, match="camera geometry"):
         compare_camera(tmp_path / "none.tif")
 

@@ -46,6 +46,35 @@ def whole_gap(gap_d: float) -> float:
     return float(gap_bins(gap_d))
 
 
+def _bins(ys) -> str:
+    return ", ".join(f"{y:g}" for y in ys) + " d"
+
+
+def verdict_line(q: str, s: dict) -> str:
+    """One line of the demo's verdict on quantity ``q`` from compare_camera's summary
+    ``s`` at one stride: the worst deviation with its standard error beside, and met /
+    NOT met / undecided by ``s["decide_k"]`` standard errors (a deviation that close to
+    the tolerance does not decide it, either way)."""
+    k = s["decide_k"]
+    head = f"{q}: largest |camera/truth - 1| = {s['max_abs_rel']:.1%}"
+    if "max_abs_rel_y" in s:
+        head += (f" at {s['max_abs_rel_y']:g} d (standard error {s['max_abs_rel_err']:.1%}, "
+                 f"{s['error']})")
+    head += f" over {s['bins_checked']} bins; tolerance {s['tolerance']:.0%}: "
+    undecided = s["bins_undecided"]
+    if s["verdict"] == "not met":
+        why = (f"NOT met (beyond it by more than {k:g} standard errors at "
+               f"{_bins(s['bins_beyond_decided'])}")
+    elif s["verdict"] == "met":
+        why = f"met (within it by more than {k:g} standard errors in every bin"
+    else:
+        why = (f"undecided ({len(undecided)} of {s['bins_checked']} bins within {k:g} "
+               "standard errors of it, none beyond")
+    if s["bins_unresolved"]:
+        why += f"; unresolved by the camera at {_bins(s['bins_unresolved'])}"
+    return head + why + ")"
+
+
 @contextlib.contextmanager
 def collected_warnings():
     """Collect (and keep off the terminal) the warnings the library logs inside the block.
@@ -151,9 +180,7 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
               f"{r.dv_perp_camera:8.4f}  {r.dv_perp_truth:6.4f} {r.dv_perp_rel:+6.1%}   "
               f"{r.dv_par_camera:8.4f}  {r.dv_par_truth:6.4f} {r.dv_par_rel:+6.1%}")
     for q in ("v", "dv_par", "dv_perp"):
-        print(f"{q}: largest |camera/truth - 1| = {s[q]['max_abs_rel']:.1%} over "
-              f"{s[q]['bins_checked']} bins (tolerance {s[q]['tolerance']:.0%}: "
-              f"{'met' if s[q]['passed'] else 'NOT met'})")
+        print(verdict_line(q, s[q]))
     t2 = cmp["table"][(cmp["table"]["stride"] == 2) & (cmp["table"]["y"] < 5)]
     dt2 = 2 * g["frame_interval_tau"]
     print(f"over two frames ({dt2:.2g} tau), bins y < 5 d: largest |camera/truth - 1| = "

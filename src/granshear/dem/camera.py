@@ -44,12 +44,16 @@ from ..errors import InputDataError
 from ..io import find_sidecar, sidecar_path
 from ..measure.profiles import MAX_EP
 
-__all__ = ["GAP_BIN_TOLERANCE", "TOLERANCES", "compare_camera", "gap_bins",
+__all__ = ["DECIDE_K", "GAP_BIN_TOLERANCE", "TOLERANCES", "compare_camera", "gap_bins",
            "paired_velocity_error", "particle_profiles", "polar_geometry",
            "read_camera_geometry"]
 
 #: issue 10's tolerances: relative difference of the mean velocity and of the fluctuations
 TOLERANCES = {"v": 0.02, "dv_par": 0.05, "dv_perp": 0.05}
+
+#: standard errors a checked bin's deviation must clear the tolerance by to decide it
+#: (:func:`compare_camera`'s ``verdict``): within it by more than this many, or beyond it
+DECIDE_K = 2.0
 
 #: a gap within this fraction of a bin short of a whole number of bins counts as that
 #: number (:func:`gap_bins`)
@@ -163,6 +167,40 @@ def particle_profiles(truth: pd.DataFrame, *, center, inner_radius: float,
 
 def _rel(a, b):
     return (a - b) / np.abs(b)
+
+
+def _rel_err(a, ea, b, eb):
+    """Standard error of ``a / |b| - 1`` from the errors of ``a`` and ``b`` combined as
+    independent (the camera's and the truth's bootstraps; an upper bound where they share
+    the flow's fluctuations, which the paired error of ``v`` removes)."""
+    with np.errstate(divide="ignore", invalid="ignore"):  # a zero or NaN value: NaN
+        return np.abs(a / b) * np.hypot(ea / a, eb / b)
+
+
+def _decided(rows, q, tol):
+    """The checked ``rows``' verdict on ``q``'s tolerance, weighing each bin's deviation
+    against its standard error ``e`` (``v``: the paired one, ``v_rel_err``; ``dv_*``:
+    the camera's and the truth's combined, ``*_rel_err``): within (``|rel| + k e <=
+    tol``), beyond (``|rel| - k e > tol``) or undecided, ``k`` = ``DECIDE_K``; a bin the
+    camera leaves unresolved (NaN) is none of them.  ``verdict``: "not met" if a bin is
+    beyond, "met" if every bin is within, else "undecided"; the worst bin's ``y`` and
+    error beside."""
+    a = np.abs(rows[f"{q}_rel"].to_numpy(dtype=float))
+    e = DECIDE_K * rows[f"{q}_rel_err"].to_numpy(dtype=float)
+    ys = rows["y"].to_numpy(dtype=float)
+    ok = np.isfinite(a) & np.isfinite(e)
+    within, beyond = ok & (a + e <= tol), ok & (a - e > tol)
+    res = {"decide_k": DECIDE_K, "error": "paired" if q == "v" else "combined",
+           "bins_within_decided": ys[within].tolist(),
+           "bins_beyond_decided": ys[beyond].tolist(),
+           "bins_undecided": ys[ok & ~within & ~beyond].tolist(),
+           "bins_unresolved": ys[~np.isfinite(a)].tolist(),
+           "verdict": ("not met" if beyond.any() else "met" if a.size and within.all()
+                       else "undecided")}
+    if np.isfinite(a).any():
+        i = int(np.nanargmax(a))
+        res.update(max_abs_rel_y=float(ys[i]), max_abs_rel_err=float(e[i] / DECIDE_K))
+    return res
 
 
 def _step_sums(tracks, stride, center, R, D, w, n_bins, max_ep):
@@ -294,8 +332,12 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         of the camera and the truth *paired* over frames, see
         :func:`paired_velocity_error`, well below the two profiles' errors combined),
         ``summary`` (worst relative difference per stride and quantity over the
-        checked bins, pass/fail; for ``v`` also the bins within or beyond the
-        tolerance by more than two paired errors, and those undecided), ``tracks``
+        checked bins, its bin and standard error, pass/fail on the deviations alone,
+        and the ``verdict`` that weighs them against their standard errors: the bins
+        within or beyond the tolerance by more than ``DECIDE_K`` (2) errors, those
+        undecided and those the camera leaves unresolved; ``v``'s error is the
+        paired one, the fluctuations' the camera's and the truth's combined,
+        ``dv_*_rel_err`` in the table), ``tracks``
         (the camera's), ``truth_tracks`` (the truth table), ``camera``, ``truth``
         (``{stride: ProfilesResult}``), ``particle``, ``noise``, ``walls`` (the margin
         used and the rows it dropped, or None).
@@ -371,6 +413,9 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
                 row[f"{q}_particle"] = p.loc[y, q] if y in p.index else np.nan
                 row[f"{q}_rel"] = _rel(c.loc[y, q], t.loc[y, q])
                 row[f"{q}_rel_particle"] = _rel(c.loc[y, q], row[f"{q}_particle"])
+                if q != "v":  # v's is the paired error, below
+                    row[f"{q}_rel_err"] = _rel_err(c.loc[y, q], c.loc[y, f"{q}_err"],
+                                                   t.loc[y, q], t.loc[y, f"{q}_err"])
             rows.append(row)
         # the paired error of v's ratio: the flow's slow fluctuations are common to both
         n_bins = len(t.index)
@@ -403,14 +448,7 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
                       "bins_failed": [float(v) for v in table.loc[chk & (np.abs(
                           table[f"{q}_rel"]) > tol), "y"]],
                       "passed": bool(rel.size and np.all(np.abs(rel) <= tol))}
-            if q == "v":  # decided by the paired error: within or beyond by 2 of them
-                a_rel = np.abs(table.loc[chk, "v_rel"])
-                e2 = 2 * table.loc[chk, "v_rel_err"]
-                ys = table.loc[chk, "y"]
-                out[q]["bins_within_decided"] = [float(v) for v in ys[a_rel + e2 <= tol]]
-                out[q]["bins_beyond_decided"] = [float(v) for v in ys[a_rel - e2 > tol]]
-                out[q]["bins_undecided"] = [float(v) for v in ys[(a_rel + e2 > tol)
-                                                               & (a_rel - e2 <= tol)]]
+            out[q].update(_decided(table.loc[chk], q, tol))
         summary[int(s)] = out
     for q in TOLERANCES:
         table[f"{q}_checked"] = table[f"{q}_checked"].astype(bool)
