@@ -44,6 +44,29 @@ def pytest_collection_modifyitems(config, items):
 
 
 @pytest.fixture
+def interrupt_at_save(monkeypatch):
+    """``arm(n=3)``: the streamed profiles' ``n``-th checkpoint save raises
+    KeyboardInterrupt (a Ctrl-C between two windows); ``arm.disarm()`` restores it."""
+    import granshear.measure.profiles_stream as ps
+
+    real = ps._save_state
+
+    def arm(n=3):
+        saves = {"n": 0}
+
+        def interrupted(folder, **arrays):
+            saves["n"] += 1
+            if saves["n"] == n:
+                raise KeyboardInterrupt
+            return real(folder, **arrays)
+
+        monkeypatch.setattr(ps, "_save_state", interrupted)
+
+    arm.disarm = lambda: monkeypatch.setattr(ps, "_save_state", real)
+    return arm
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(20011307)
 

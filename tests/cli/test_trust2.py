@@ -183,30 +183,21 @@ def test_profiles_of_a_csv_cut_short_is_refused(tracks, tmp_path, capsys, sort):
 
 
 def test_profiles_interrupted_then_resumed_names_what_differs(tracks, tmp_path, capsys,
-                                                              monkeypatch):
+                                                              monkeypatch, interrupt_at_save):
     # `profiles ... --resume --bin-width 2` after a Ctrl-C: "it was made with other
     # parameters (parameters or input differ)", without saying which
-    import granshear.measure.profiles_stream as ps
-
     base = ["profiles", str(tracks), "--grain-diameter", "12", "--no-progress",
             "--window-rows", "300"]
     ref = tmp_path / "ref.csv"
     assert main([*base, "-o", str(ref)]) == 0
     capsys.readouterr()
-    real, n = ps._save_state, {"k": 0}
-
-    def interrupted(folder, **arrays):
-        n["k"] += 1
-        if n["k"] == 3:
-            raise KeyboardInterrupt
-        return real(folder, **arrays)
-    monkeypatch.setattr(ps, "_save_state", interrupted)
+    interrupt_at_save(3)
     out = tmp_path / "p.csv"
     assert main([*base, "-o", str(out)]) == 130
     err = [e for e in capsys.readouterr().err.strip().splitlines()
            if not e.startswith("WARNING")]
     assert len(err) == 1 and "p.csv.checkpoint" in err[0] and "--resume" in err[0], err
-    monkeypatch.undo()
+    interrupt_at_save.disarm()
     assert main([*base, "-o", str(out), "--resume", "--bin-width", "2"]) == 2
     err = [e for e in capsys.readouterr().err.strip().splitlines()
            if not e.startswith("WARNING")]

@@ -198,7 +198,8 @@ def test_checkpoint_state_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch,
         assert np.array_equal(z["F"], first)
 
 
-def test_resume_continues_after_the_saved_windows(tables, tmp_path, monkeypatch):
+def test_resume_continues_after_the_saved_windows(tables, tmp_path, monkeypatch,
+                                                  interrupt_at_save):
     """Interrupted at the third save, the resumed run accumulates only the windows after
     the two saved ones (the equality of the result alone would also hold for a resume
     that ignored the state and started over), and gives the uninterrupted result."""
@@ -217,17 +218,10 @@ def test_resume_continues_after_the_saved_windows(tables, tmp_path, monkeypatch)
     ref = profiles_of_file(p, **kw)
     n_windows = calls["n"]
     assert n_windows > 4
-    real_save, saves = ps._save_state, {"n": 0}
-
-    def interrupted(folder, **arrays):
-        saves["n"] += 1
-        if saves["n"] == 3:
-            raise KeyboardInterrupt
-        return real_save(folder, **arrays)
-    monkeypatch.setattr(ps, "_save_state", interrupted)
+    interrupt_at_save(3)
     with pytest.raises(KeyboardInterrupt):
         profiles_of_file(p, checkpoint=tmp_path / "ck", **kw)
-    monkeypatch.setattr(ps, "_save_state", real_save)
+    interrupt_at_save.disarm()
     calls["n"] = 0
     res = profiles_of_file(p, checkpoint=tmp_path / "ck", resume=True, **kw)
     assert calls["n"] == n_windows - 2
@@ -244,12 +238,11 @@ def test_library_refuses_a_csv_cut_short(tables, tmp_path):
                          grain_diameter=truth["grain_diameter"])
 
 
-def test_resume_refuses_an_input_changed_since(tables, tmp_path, monkeypatch):
+def test_resume_refuses_an_input_changed_since(tables, tmp_path, interrupt_at_save):
     """The sums saved so far belong to the file as it was: touched (same bytes, new
     mtime) or rewritten, the input is not the one the checkpoint was made from."""
     import os
 
-    import granshear.measure.profiles_stream as ps
     from granshear.errors import InvalidParameterError
 
     out, truth = tables
@@ -259,12 +252,10 @@ def test_resume_refuses_an_input_changed_since(tables, tmp_path, monkeypatch):
           "grain_diameter": truth["grain_diameter"], "rng": 3, "window_rows": 2000,
           "checkpoint": tmp_path / "ck"}
 
-    def interrupted(folder, **arrays):
-        raise KeyboardInterrupt
-    monkeypatch.setattr(ps, "_save_state", interrupted)
+    interrupt_at_save(1)
     with pytest.raises(KeyboardInterrupt):
         profiles_of_file(src, **kw)
-    monkeypatch.undo()
+    interrupt_at_save.disarm()
     st = src.stat()
     os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     with pytest.raises(InvalidParameterError, match=r"input file \(changed since\)"):

@@ -113,30 +113,21 @@ def test_streamed_profiles_leave_out_the_same_steps(movie, tmp_path):
     assert whole.metadata["counts"]["steps_near_wall"] > 0
 
 
-def test_streamed_margin_survives_a_resume_and_a_changed_margin_is_refused(movie, tmp_path,
-                                                                           monkeypatch):
+def test_streamed_margin_survives_a_resume_and_a_changed_margin_is_refused(
+        movie, tmp_path, monkeypatch, interrupt_at_save):
     """Interrupted at the third window's save and resumed, the streamed profiles with the
     margin are the in-memory ones, steps_near_wall included (the windows before the
     interruption counted theirs); a resume asking another margin is refused (the saved
     sums left other steps out)."""
-    import granshear.measure.profiles_stream as ps
-
     _, _, both = movie
     p = tmp_path / "t.parquet"
     both.to_parquet(p)
     whole = compute_profiles(both, rng=1, wall_margin=0.3, **OPTS)
     kw = {"rng": 1, "window_rows": 5000, "checkpoint": tmp_path / "ck", **OPTS}
-    real_save, saves = ps._save_state, {"n": 0}
-
-    def interrupted(folder, **arrays):
-        saves["n"] += 1
-        if saves["n"] == 3:
-            raise KeyboardInterrupt
-        return real_save(folder, **arrays)
-    monkeypatch.setattr(ps, "_save_state", interrupted)
+    interrupt_at_save(3)
     with pytest.raises(KeyboardInterrupt):
         profiles_of_file(p, wall_margin=0.3, **kw)
-    monkeypatch.setattr(ps, "_save_state", real_save)
+    interrupt_at_save.disarm()
     with pytest.raises(InvalidParameterError, match="other parameters.wall_margin"):
         profiles_of_file(p, wall_margin=0.5, resume=True, **kw)
     res = profiles_of_file(p, wall_margin=0.3, resume=True, **kw)
