@@ -91,20 +91,32 @@ def make_chunks(folder: Path, frames: int, chunk: int = 100, seed: int = 14) -> 
     return files
 
 
-def run(code: str, src: str, args: list[str]) -> dict:
+def time_v_stats(stderr: str) -> dict:
+    """Peak RSS (MB) and CPU seconds (user + system) from ``/usr/bin/time -v``'s report."""
+    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", stderr).group(1))
+    user = float(re.search(r"User time \(seconds\): ([\d.]+)", stderr).group(1))
+    sysr = float(re.search(r"System time \(seconds\): ([\d.]+)", stderr).group(1))
+    return {"maxrss_mb": rss / 1024, "cpu_s": user + sysr}
+
+
+def run_timed(argv: list[str], src: str):
+    """``argv`` in a fresh process under ``/usr/bin/time -v`` with ``src`` on PYTHONPATH:
+    the finished process and its peak RSS, CPU and wall time (exits with its stderr if it
+    failed).  Also bench_profiles_memory.py's."""
     env = dict(os.environ, PYTHONPATH=src)
-    cmd = ["/usr/bin/time", "-v", sys.executable, "-c", code, *args]
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    p = subprocess.run(["/usr/bin/time", "-v", *argv], capture_output=True, text=True,
+                       env=env, check=False)
     wall = time.perf_counter() - t0
     if p.returncode:
         sys.exit(p.stderr[-3000:])
-    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr).group(1))
-    user = float(re.search(r"User time \(seconds\): ([\d.]+)", p.stderr).group(1))
-    sysr = float(re.search(r"System time \(seconds\): ([\d.]+)", p.stderr).group(1))
+    return p, {**time_v_stats(p.stderr), "wall_s": wall}
+
+
+def run(code: str, src: str, args: list[str]) -> dict:
+    p, stats = run_timed([sys.executable, "-c", code, *args], src)
     link, write = map(float, re.search(r"TIMES (\S+) (\S+)", p.stdout).groups())
-    return {"maxrss_mb": rss / 1024, "cpu_s": user + sysr, "wall_s": wall, "link_s": link,
-            "write_s": write}
+    return {**stats, "link_s": link, "write_s": write}
 
 
 def main(argv=None):

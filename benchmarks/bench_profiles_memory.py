@@ -15,16 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import re
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_link_memory import run_timed
 
 
 def make_table(path: Path, frames: int, chunk: int = 200, seed: int = 14) -> int:
@@ -54,19 +53,10 @@ def make_table(path: Path, frames: int, chunk: int = 200, seed: int = 14) -> int
 
 
 def run(src: str, table: Path, out: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=src)
-    cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "granshear.cli", "profiles", str(table),
+    cmd = [sys.executable, "-m", "granshear.cli", "profiles", str(table),
            "--center", "256", "-48", "--inner-radius", "160", "--grain-diameter", "12",
            "--y-max", "16", "--force", "-o", str(out)]
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-    wall = time.perf_counter() - t0
-    if p.returncode:
-        sys.exit(p.stderr[-3000:])
-    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr).group(1))
-    user = float(re.search(r"User time \(seconds\): ([\d.]+)", p.stderr).group(1))
-    sysr = float(re.search(r"System time \(seconds\): ([\d.]+)", p.stderr).group(1))
-    return {"maxrss_mb": rss / 1024, "cpu_s": user + sysr, "wall_s": wall}
+    return run_timed(cmd, src)[1]
 
 
 def main(argv=None):
