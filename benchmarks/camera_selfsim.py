@@ -158,6 +158,22 @@ def _real_steps(feats, c, R, D, shift):
             "ep2": 0.5 * (ep[c0] ** 2 + ep[c1] ** 2) / D**2, "f0": f0}
 
 
+def _fit_frame(mv, t, lp_occ, tm, kw, tracks, D):
+    """Real frame ``t`` located and fitted with the movie's occlusion spot model: the
+    raw frame, the fitted x, y, ep (px), the model and its residual, the fraction of the
+    fitted grains within 0.25 D of a track's position and their particle ids (-1: none).
+    Shared by ``run_movie`` and ``run_movie_carried``."""
+    raw = mv[t]
+    f = _locate_one(raw, t, lp_occ.trackpy_kwargs())
+    x, y, _a, ep, info = refine_occluded(np.asarray(raw, float), f["x"].to_numpy(),
+                                         f["y"].to_numpy(), tm, full=True, **kw)
+    model, resid = _model(raw, info, tm, kw)
+    tr = tracks[tracks.frame == t]
+    j = _nearest(x, y, tr.x.to_numpy(), tr.y.to_numpy(), 0.25 * D)
+    pid = np.where(j >= 0, tr.particle.to_numpy()[np.maximum(j, 0)], -1)
+    return raw, x, y, ep, model, resid, float(np.mean(j >= 0)), pid
+
+
 def run_movie(label, movie, tracks_path, rng):
     c0 = time.process_time()
     mv, lp_occ, tm, kw, _pvals = _locator(movie)  # the movie's occlusion spot model
@@ -173,19 +189,13 @@ def run_movie(label, movie, tracks_path, rng):
     for f0 in starts:
         ends = {}
         for t in (f0, f0 + STRIDE):
-            raw = mv[t]
-            f = _locate_one(raw, t, lp_occ.trackpy_kwargs())
-            x, y, _a, ep, info = refine_occluded(np.asarray(raw, float), f["x"].to_numpy(),
-                                                 f["y"].to_numpy(), tm, full=True, **kw)
-            model, resid = _model(raw, info, tm, kw)
+            raw, x, y, ep, model, resid, linked, pid = _fit_frame(mv, t, lp_occ, tm, kw,
+                                                                  tracks, D)
+            check.append(linked)
             bg = ndimage.gaussian_filter(resid, D)
             r = resid - bg
             s_res = float(1.4826 * np.median(np.abs(r - np.median(r))))
             s_pix = pixel_noise_sigma(np.asarray(raw))
-            tr = tracks[tracks.frame == t]
-            j = _nearest(x, y, tr.x.to_numpy(), tr.y.to_numpy(), 0.25 * D)
-            check.append(float(np.mean(j >= 0)))
-            pid = np.where(j >= 0, tr.particle.to_numpy()[np.maximum(j, 0)], -1)
             rec = {}
             for noise, s in (("pixel", s_pix), ("residual", s_res)):
                 img = _synth(model, bg, s, np.asarray(raw).dtype, rng)
@@ -367,15 +377,9 @@ def run_movie_carried(label, movie, tracks_path, rng):
     for f0 in starts:
         fr = {}
         for t in (f0, f0 + STRIDE):
-            raw = mv[t]
-            f = _locate_one(raw, t, lp_occ.trackpy_kwargs())
-            x, y, _a, ep, info = refine_occluded(np.asarray(raw, float), f["x"].to_numpy(),
-                                                 f["y"].to_numpy(), tm, full=True, **kw)
-            model, resid = _model(raw, info, tm, kw)
-            tr = tracks[tracks.frame == t]
-            j = _nearest(x, y, tr.x.to_numpy(), tr.y.to_numpy(), 0.25 * D)
-            check.append(float(np.mean(j >= 0)))
-            pid = np.where(j >= 0, tr.particle.to_numpy()[np.maximum(j, 0)], -1)
+            raw, x, y, ep, model, resid, linked, pid = _fit_frame(mv, t, lp_occ, tm, kw,
+                                                                  tracks, D)
+            check.append(linked)
             fr[t] = {"x": x, "y": y, "ep": ep, "pid": pid, "model": model, "resid": resid,
                      "s_pix": pixel_noise_sigma(np.asarray(raw)),
                      "dtype": np.asarray(raw).dtype}
