@@ -168,8 +168,17 @@ def compare(out_dir, *specs):
         print(f"{label}: {_summary(tab)}", flush=True)
 
 
+#: E is over the bins 0.5-6.5 d (docs/validation.md): the outer wall's bin 7-8 d, which
+#: compare_camera also makes where the recorded gap is a hair short of 8 d (gap_bins),
+#: is left out.  (The committed tables' P1 and P2, recorded at >= 8 d, had it in.)
+E_Y_MAX = 7.0
+
+
 def _values(t):
+    """|camera / truth - 1| of dv_par and dv_perp over the checked bins below E_Y_MAX
+    (an unresolved one: 1)."""
     out = []
+    t = t[t["y"] < E_Y_MAX]
     for q in ("dv_par", "dv_perp"):
         c = t[t[f"{q}_checked"].astype(bool)]
         e = np.abs(c[f"{q}_rel"].to_numpy(float))

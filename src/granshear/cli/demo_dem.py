@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import shutil
 import sys
 from importlib import resources
@@ -44,6 +45,12 @@ def whole_gap(gap_d: float) -> float:
     from ..dem.camera import gap_bins
 
     return float(gap_bins(gap_d))
+
+
+def _rel_cell(r, q) -> str:
+    """A relative difference of the demo's table, in parentheses where not checked."""
+    v = f"{r[f'{q}_rel']:+.1%}" if math.isfinite(r[f"{q}_rel"]) else "nan"
+    return f"{v:>7} " if r[f"{q}_checked"] else f"({v})".rjust(8)
 
 
 def _bins(ys) -> str:
@@ -174,11 +181,15 @@ def run_dem_demo(out: Path, *, force: bool, progress: bool, step) -> dict:
                    k_: fit.get(k_) for k_ in ("delta", "y_w", "beta", "alpha", "chi2_dof")}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     t = cmp["table"][cmp["table"]["stride"] == 1]
-    print("y (d)  v camera  v truth   rel   dv_perp cam  truth   rel   dv_par cam  truth   rel")
+    print("y (d)  v camera  v truth    rel    dv_perp cam  truth    rel    dv_par cam  truth"
+          "    rel")
     for _, r in t.iterrows():
-        print(f"{r.y:5.1f}  {r.v_camera:8.4f}  {r.v_truth:7.4f} {r.v_rel:+6.1%}   "
-              f"{r.dv_perp_camera:8.4f}  {r.dv_perp_truth:6.4f} {r.dv_perp_rel:+6.1%}   "
-              f"{r.dv_par_camera:8.4f}  {r.dv_par_truth:6.4f} {r.dv_par_rel:+6.1%}")
+        print(f"{r.y:5.1f}  {r.v_camera:8.4f}  {r.v_truth:7.4f} {_rel_cell(r, 'v')}   "
+              f"{r.dv_perp_camera:8.4f}  {r.dv_perp_truth:6.4f} {_rel_cell(r, 'dv_perp')}   "
+              f"{r.dv_par_camera:8.4f}  {r.dv_par_truth:6.4f} {_rel_cell(r, 'dv_par')}".rstrip())
+    if not t[[f"{q}_checked" for q in ("v", "dv_par", "dv_perp")]].all(axis=None):
+        print("(in parentheses: not checked, the truth not resolving the value; nan: not "
+              "resolved by the camera)")
     for q in ("v", "dv_par", "dv_perp"):
         print(verdict_line(q, s[q]))
     t2 = cmp["table"][(cmp["table"]["stride"] == 2) & (cmp["table"]["y"] < 5)]
