@@ -164,7 +164,7 @@ def test_blur_score_locates_each_sample_frame_once(ring_movie, monkeypatch):
     from granshear.measure import locate as L
     from granshear.measure.refine import SpotTemplate, refine_positions
 
-    frames = [np.asarray(f) for f in ring_movie[0]]
+    frames = [np.asarray(f) for f in ring_movie[0][:2]]  # two frames: the count is the point
     tp_d, sep, ns, ss, pct = 7, 0.6 * D, 1.0, 11, 64.0
     thr = 0.5 * float(np.median([L._noise_sigma(f) for f in frames]))
     blur = 0.2 * D
@@ -189,5 +189,5 @@ def test_blur_score_locates_each_sample_frame_once(ring_movie, monkeypatch):
     monkeypatch.setattr(L, "_trackpy_locate", lambda *a, **k: calls.append(1) or orig(*a, **k))
     score, mm_used = L._blur_score(frames, blur, tp_d, sep, ns, ss, pct, thr, D)
     assert mm_used == mm
-    assert len(calls) == len(frames)  # once per sample frame (before: 2 x 3)
+    assert len(calls) == len(frames)  # once per sample frame (before: twice)
     assert score == expected  # bit for bit: the same positions, template and fits
