@@ -502,7 +502,7 @@ def exposure_profiles(tracks, *, exposure, n_lags: int = 3, fps=None, model="exp
         ``{stride: ProfilesResult}``; stride 1 in the units of ``fps`` (d/frame without),
         the others at ``fps / stride`` (``1 / stride`` without: d per frame of ``tracks``).
         The warnings of strides above 1 are logged with their stride named
-        (:func:`stride_warning`; also in their ``metadata["warnings_named"]``).
+        (``stride_warning``; also in their ``metadata["warnings_named"]``).
     table : DataFrame
         :func:`correct_profiles_for_exposure`'s table.
     """
