@@ -435,14 +435,19 @@ def run_movie_carried(label, movie, tracks_path, rng):
     return out
 
 
-def main_carried(out="/tmp/camera_selfsim_carried.csv", *labels):
+def _run_movies(run, out, labels, seed):
+    """``run`` on each movie of ``labels`` (all of MOVIES by default) with one generator
+    of ``seed``, the table rewritten to ``out`` after each movie."""
     logging.disable(logging.WARNING)
-    rng = np.random.default_rng(2323)
-    labels = labels or tuple(MOVIES)
+    rng = np.random.default_rng(seed)
     tabs = []
-    for lab in labels:
-        tabs.append(run_movie_carried(lab, *MOVIES[lab], rng))
+    for lab in labels or tuple(MOVIES):
+        tabs.append(run(lab, *MOVIES[lab], rng))
         pd.concat(tabs).to_csv(out, index=False, float_format="%.5g")
+
+
+def main_carried(out="/tmp/camera_selfsim_carried.csv", *labels):
+    _run_movies(run_movie_carried, out, labels, 2323)
 
 
 def append(new="/tmp/camera_selfsim_carried.csv", path="docs/validation/camera_selfsim.csv"):
@@ -453,13 +458,7 @@ def append(new="/tmp/camera_selfsim_carried.csv", path="docs/validation/camera_s
 
 
 def main(out="docs/validation/camera_selfsim.csv", *labels):
-    logging.disable(logging.WARNING)
-    rng = np.random.default_rng(23)
-    labels = labels or tuple(MOVIES)
-    tabs = []
-    for lab in labels:
-        tabs.append(run_movie(lab, *MOVIES[lab], rng))
-        pd.concat(tabs).to_csv(out, index=False, float_format="%.5g")
+    _run_movies(run_movie, out, labels, 23)
 
 
 if __name__ == "__main__":
