@@ -312,8 +312,11 @@ def _run(args, prog: str) -> int:
               file=sys.stderr)
         return 2
     except MemoryError:
-        print(f"{prog}: error: out of memory; use a smaller input or chunked processing",
-              file=sys.stderr)
+        # a command that checkpoints (profiles' windows, track's chunks) keeps them: say
+        # where, or the next run is refused for a folder the user was never told about
+        kept = getattr(args, "kept", None)
+        print(f"{prog}: error: out of memory; use a smaller input or chunked processing"
+              + (f"; {kept}" if kept else ""), file=sys.stderr)
         return 1
     except Exception as exc:  # a bug: one line, the traceback with -v
         signal_cause = _signal_in_chain(exc)

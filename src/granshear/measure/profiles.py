@@ -131,6 +131,7 @@ NOISE_DOMINATED = 1.0 / 3.0
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
 _MAX_BINS = 10_000
 _MAX_BLOCKS = 20_000      # bootstrap blocks (the replicate matrix is n_boot x blocks)
+MAX_BOOT = 10_000         # bootstrap replicates: n_boot x _MAX_BLOCKS floats is 1.6 GB
 _CHUNK = 1 << 18          # steps per chunk of the main pass: temporaries stay in cache
 _SUBSAMPLE = 1_000_000    # steps used for the geometry, bin range and density
 _LAG_MAX = 1_000_000      # about this many rows feed the lag-based noise estimate
@@ -485,9 +486,17 @@ def _check_arguments(grain_diameter, fps, px_per_mm, bin_width, n_boot, time_uni
     check_time_unit(time_unit, "time_unit")
     cal = Calibration(grain_diameter_px=grain_diameter, fps=fps, px_per_mm=px_per_mm,
                       fps_time_unit=time_unit)
-    w = require_positive(bin_width, "bin_width", "give the radial bin width in grain diameters")
+    w = require_positive(bin_width, "bin_width (--bin-width)",
+                         "give the radial bin width in grain diameters")
     if int(n_boot) < 20:
-        msg = f"n_boot must be >= 20 for a usable bootstrap error, got {n_boot!r}"
+        msg = f"n_boot (--n-boot) must be >= 20 for a usable bootstrap error, got {n_boot!r}"
+        raise InvalidParameterError(msg)
+    if int(n_boot) > MAX_BOOT:
+        # the replicate weights are n_boot x blocks floats (up to 20000 blocks): 1e8
+        # replicates ran out of memory after the sums were done
+        msg = (f"n_boot (--n-boot) must be at most {MAX_BOOT} (the relative error of a "
+               f"bootstrap error is about 1/sqrt(2 n_boot): 5 % at the default 200, 0.7 % at "
+               f"{MAX_BOOT}; more replicates only cost memory), got {n_boot!r}")
         raise InvalidParameterError(msg)
     return cal, w, int(n_boot)
 
@@ -837,7 +846,8 @@ def _plan(D, w, chords, sub_frames, sub_group, *, center, inner_radius, y_max, n
                f"({span * D:.4g} px at a grain diameter of {D:.4g} px): less than one "
                f"{w:g}-d bin; check --grain-diameter (the grain diameter in px)")
         raise InvalidParameterError(msg)
-    top = float(sy.max()) if y_max is None else require_positive(y_max, "y_max")
+    top = (float(sy.max()) if y_max is None
+           else require_positive(y_max, "y_max (--y-max)", "the gap in grain diameters"))
     n_float = float(np.ceil(top / w))  # a float: 1e300 / 1 is no integer to print in full
     if not n_float <= _MAX_BINS:
         many = f"{n_float:.3g}" if math.isfinite(n_float) else "more than 1e308"
@@ -969,7 +979,7 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
     if n_ep:
         warnings.append(f"{n_ep} step(s) with an end whose ep exceeds max_ep = {max_ep:g} d "
                         "or is not finite were left out (positions that uncertain would ruin "
-                        "the ep noise correction; max_ep=None keeps them)")
+                        "the ep noise correction; max_ep=None, --max-ep inf, keeps them)")
     if n_inside:
         warnings.append(f"{n_inside} step(s) ({n_inside / n_valid:.2%}) inside the inner radius "
                         "were dropped")

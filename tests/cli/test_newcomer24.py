@@ -1,0 +1,118 @@
+"""Faults a new user met on the README's and the tutorials' commands (helper session 24)."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from granshear.cli import main
+
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+
+
+@pytest.fixture
+def couette_tracks(tmp_path):
+    """Grains on rings about (100, 100) px, inner radius 40 px, 8 px grains, whose angular
+    step falls off from the inner wall; 30 frames, a small ep.  Enough for profiles."""
+    rng = np.random.default_rng(24)
+    D, R, c = 8.0, 40.0, 100.0
+    rows = []
+    pid = 0
+    for ring in range(6):
+        r = R + D * (ring + 0.5)
+        n = int(2 * np.pi * r / D)
+        omega = 0.4 * D * np.exp(-ring / 2.0) / r  # rad per frame
+        for k in range(n):
+            th0 = 2 * np.pi * k / n
+            for f in range(30):
+                th = th0 + omega * f
+                x = c + r * np.cos(th) + rng.normal(0, 0.3)
+                y = c + r * np.sin(th) + rng.normal(0, 0.3)
+                rows.append((f, pid, x, y, 0.01))
+            pid += 1
+    t = pd.DataFrame(rows, columns=["frame", "particle", "x", "y", "ep"])
+    path = tmp_path / "tracks.csv"
+    t.sort_values(["frame", "particle"]).to_csv(path, index=False)
+    return path
+
+
+def _profiles(tracks, out, *flags):
+    return main(["profiles", str(tracks), "-o", str(out), "--grain-diameter", "8",
+                 "--center", "100", "100", "--inner-radius", "40", "--y-max", "6",
+                 "--no-progress", *flags])
+
+
+def _error_lines(capsys):
+    return [e for e in capsys.readouterr().err.strip().splitlines()
+            if not e.startswith("WARNING")]
+
+
+def test_profiles_refuses_a_bootstrap_too_large_for_memory(couette_tracks, tmp_path, capsys):
+    # --n-boot 100000000 ran the windows, then 'out of memory' (no flag named) and left
+    # p.csv.checkpoint behind, so the corrected rerun was refused for that folder
+    # (just above the bound here: without it 1e8 would take the machine's memory again)
+    out = tmp_path / "p.csv"
+    assert _profiles(couette_tracks, out, "--n-boot", "10001") == 2
+    err = _error_lines(capsys)
+    assert len(err) == 1 and "--n-boot" in err[0] and "10000" in err[0], err
+    assert not (tmp_path / "p.csv.checkpoint").exists()
+    assert not out.exists()
+    assert _profiles(couette_tracks, out, "--n-boot", "50") == 0
+
+
+def test_out_of_memory_says_what_the_command_kept(capsys):
+    # an interrupted run names the checkpoint it keeps; out of memory did not, and the
+    # next run was refused for a folder nobody had mentioned
+    from types import SimpleNamespace
+
+    from granshear.cli import _run
+
+    def oom(args):
+        args.kept = "the sums of the windows done are kept in 'p.csv.checkpoint'"
+        raise MemoryError
+
+    assert _run(SimpleNamespace(func=oom, verbose=False), "granshear profiles") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "out of memory" in err[0] and "p.csv.checkpoint" in err[0], err
+
+
+@pytest.mark.parametrize("flag, value, named", [
+    ("--y-max", "-1", "--y-max"),
+    ("--bin-width", "0", "--bin-width"),
+    ("--n-boot", "3", "--n-boot"),
+])
+def test_profiles_errors_name_the_flag(couette_tracks, tmp_path, capsys, flag, value, named):
+    # 'y_max must be finite and > 0, got -1.0': the library's name, not the flag
+    assert _profiles(couette_tracks, tmp_path / "p.csv", flag, value) == 2
+    err = _error_lines(capsys)
+    assert len(err) == 1 and named in err[0], err
+
+
+def test_the_max_ep_warning_names_the_flag_that_keeps_the_steps(couette_tracks, tmp_path,
+                                                              capsys):
+    # 'max_ep=None keeps them': a command-line user has --max-ep, which takes inf
+    t = pd.read_csv(couette_tracks)
+    t.loc[t.index[::50], "ep"] = 5.0
+    t.to_csv(couette_tracks, index=False)
+    out = tmp_path / "p.csv"
+    assert _profiles(couette_tracks, out) == 0
+    err = capsys.readouterr().err
+    line = next(e for e in err.splitlines() if "exceeds max_ep" in e)
+    assert "--max-ep inf" in line, line
+    assert _profiles(couette_tracks, tmp_path / "q.csv", "--max-ep", "inf") == 0
+    assert "exceeds max_ep" not in capsys.readouterr().err
+
+
+def test_model_tutorial_names_the_flow_curve_columns_the_command_writes(tmp_path):
+    # the tutorial said `unphysical` as 0/1; flow.csv has outside_validity
+    text = (DOCS / "tutorials" / "model.md").read_text()
+    m = re.search(r"writes the same numbers \(`flow\.csv`:(.*?)\) and a figure", text, re.S)
+    assert m, "the tutorial no longer lists flow.csv's columns"
+    named = re.findall(r"`(\w+)`(?: in| =| as)", m.group(1))
+    out = tmp_path / "flow.csv"
+    assert main(["model", "flow-curve", "--U-min", "1e-3", "--U-max", "1e3", "--n", "7",
+                 "-o", str(out)]) == 0
+    columns = list(pd.read_csv(out).columns)
+    assert named and set(named) <= set(columns), (named, columns)
