@@ -418,6 +418,17 @@ def resolve_bin_width(y: np.ndarray, bin_width: float | str | None,
     if not math.isfinite(w) or w < 0:
         msg = f"bin_width must be finite and >= 0 (grain diameters), got {bin_width!r}"
         raise InvalidParameterError(msg)
+    if spacing is None:
+        d = np.diff(np.unique(np.asarray(y, dtype=float)))
+        spacing = float(d.min()) if d.size else None
+    if spacing is not None and w > spacing * (1 + 1e-6):
+        # bins wider than their spacing overlap; wider than the gap they are all the
+        # whole gap, the model the same in every bin, and the fit's errors came out 0
+        msg = (f"bin_width (--bin-width) {w:g} d is wider than the spacing of the bins, "
+               f"{spacing:g} d: the bins of a profiles table tile the gap and do not "
+               "overlap; give the table's bin width (granshear profiles' --bin-width) or "
+               "'auto'")
+        raise InvalidParameterError(msg)
     return w, None
 
 

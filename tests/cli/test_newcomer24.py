@@ -116,3 +116,22 @@ def test_model_tutorial_names_the_flow_curve_columns_the_command_writes(tmp_path
                  "-o", str(out)]) == 0
     columns = list(pd.read_csv(out).columns)
     assert named and set(named) <= set(columns), (named, columns)
+
+
+@pytest.mark.parametrize("width", ["1.5", "16", "1e9"])
+def test_fit_refuses_bins_wider_than_their_spacing(tmp_path, capsys, width):
+    # --bin-width 16 on 1 d bins of an 8 d gap: every bin averaged over the whole gap,
+    # and delta = 12.44 +- 0 d, beta = 3.017 +- 0 printed as a result
+    from granshear.fit import synthetic_profiles
+
+    table = synthetic_profiles(delta=3.0, y_w=2.0, beta=1.9, height=8.0, U=0.1, A=0.05,
+                               y=np.arange(8) + 0.5, sigma_v=0.002, sigma_dv=0.001,
+                               rng=np.random.default_rng(1))
+    path = tmp_path / "p.csv"
+    table.to_csv(path, index=False)
+    out = tmp_path / "fit.json"
+    assert main(["fit", str(path), "--height", "8", "--bin-width", width, "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--bin-width" in err[0] and "spacing" in err[0], err
+    assert not out.exists()
+    assert main(["fit", str(path), "--height", "8", "--bin-width", "1", "-o", str(out)]) == 0
