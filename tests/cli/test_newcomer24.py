@@ -135,3 +135,48 @@ def test_fit_refuses_bins_wider_than_their_spacing(tmp_path, capsys, width):
     assert len(err) == 1 and "--bin-width" in err[0] and "spacing" in err[0], err
     assert not out.exists()
     assert main(["fit", str(path), "--height", "8", "--bin-width", "1", "-o", str(out)]) == 0
+
+
+@pytest.fixture
+def fitted(tmp_path):
+    from granshear.fit import synthetic_profiles
+
+    table = synthetic_profiles(delta=3.0, y_w=2.0, beta=1.9, height=8.0, U=0.1, A=0.05,
+                               y=np.arange(8) + 0.5, sigma_v=0.002, sigma_dv=0.001,
+                               rng=np.random.default_rng(1))
+    prof = tmp_path / "p.csv"
+    table.to_csv(prof, index=False)
+    fit = tmp_path / "fit.json"
+    assert main(["fit", str(prof), "--height", "8", "-o", str(fit)]) == 0
+    return prof, fit
+
+
+def test_report_refuses_a_closure_file_that_sets_nothing(fitted, tmp_path, capsys):
+    # a 0-byte --closure was read as the closure's defaults: the flow curve at beta 1.75,
+    # not the fitted beta, and the "no closure given" warning gone
+    prof, fit = fitted
+    empty = tmp_path / "closure.toml"
+    empty.write_text("")
+    capsys.readouterr()
+    out = tmp_path / "report"
+    assert main(["report", "--profiles", str(prof), "--fit", str(fit), "--closure",
+                 str(empty), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--closure" in err[0] and "sets no closure" in err[0], err
+    assert not out.exists()
+
+
+def test_report_says_when_the_closure_file_leaves_beta_to_the_default(fitted, tmp_path,
+                                                                      capsys):
+    import json
+
+    prof, fit = fitted
+    beta = json.loads(fit.read_text())["beta"]
+    ell = tmp_path / "closure.toml"
+    ell.write_text("ell = 6.0\n")
+    capsys.readouterr()
+    assert main(["report", "--profiles", str(prof), "--fit", str(fit), "--closure", str(ell),
+                 "-o", str(tmp_path / "report")]) == 0
+    err = capsys.readouterr().err
+    line = next((e for e in err.splitlines() if "sets no beta" in e), None)
+    assert line is not None and f"{beta:.4g}" in line and "1.75" in line, err

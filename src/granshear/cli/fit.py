@@ -173,11 +173,26 @@ def _command(args) -> str:
     return " ".join(parts)
 
 
-def _read_closure(path):
+def _read_closure(path, fitted_beta=None):
+    """The report's closure from ``--closure``: refused when the file sets nothing (a 0-byte
+    file gave the defaults, beta 1.75 and not the fitted one, without a word), and a
+    warning on stderr when it leaves beta to the default while the fit measured one."""
+    from ..errors import InputDataError
     from ..model import Closure
     from .model import closure_file_params
 
-    return Closure(**closure_file_params(path))
+    params = closure_file_params(path)
+    if not params:
+        msg = (f"--closure {str(path)!r} sets no closure coefficient (an empty file?); give "
+               "the coefficients (beta = ..., ell = ...), or omit --closure for the default "
+               "closure with the fitted beta")
+        raise InputDataError(msg)
+    closure = Closure(**params)
+    if "beta" not in params and isinstance(fitted_beta, float):
+        print(f"warning: --closure {str(path)!r} sets no beta: the flow curve uses the "
+              f"closure's default beta = {closure.beta:g}, not the fitted {fitted_beta:.4g} "
+              "(add beta to the file to choose)", file=sys.stderr)
+    return closure
 
 
 def _check_same_profiles(path, doc, fit_path) -> None:
@@ -211,7 +226,7 @@ def _run_report(args) -> int:
                f"{' ...' if len(missing) > 4 else ''}); give the fit.json of granshear fit")
         raise InputDataError(msg)
     compare = read_json(args.compare, what="--compare") if args.compare else None
-    closure = _read_closure(args.closure) if args.closure else None
+    closure = (_read_closure(args.closure, doc.get("beta")) if args.closure else None)
     table = load_profiles(args.profiles)
     _check_same_profiles(args.profiles, doc, args.fit)
     validation = args.validation
