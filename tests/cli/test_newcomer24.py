@@ -180,3 +180,28 @@ def test_report_says_when_the_closure_file_leaves_beta_to_the_default(fitted, tm
     err = capsys.readouterr().err
     line = next((e for e in err.splitlines() if "sets no beta" in e), None)
     assert line is not None and f"{beta:.4g}" in line and "1.75" in line, err
+
+
+def test_fit_model_prints_and_records_the_units(tmp_path, capsys):
+    # it printed 'delta = 3.611 +- 0.017' and 'U = 54.24 +- 0.14 (measured combination)':
+    # d? d/s or d/frame?  The profiles' sidecar says d/s, as fit prints
+    import json
+
+    from granshear.fit import synthetic_profiles
+
+    table = synthetic_profiles(delta=3.0, y_w=2.0, beta=1.9, height=8.0, U=0.1, A=0.05,
+                               y=np.arange(8) + 0.5, sigma_v=0.002, sigma_dv=0.001,
+                               rng=np.random.default_rng(1))
+    prof = tmp_path / "p.csv"
+    table.to_csv(prof, index=False)
+    (tmp_path / "p.csv.meta.json").write_text(json.dumps(
+        {"diagnostics": {"units": {"y": "d", "v": "d/s", "dv": "d/s"}}}))
+    out = tmp_path / "c.json"
+    assert main(["fit-model", str(prof), "--height", "8", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    line = {k: next(e for e in err.splitlines() if e.strip().startswith(f"{k} ="))
+            for k in ("delta", "ell", "U", "c")}
+    for k, unit in (("delta", "d"), ("ell", "d"), ("U", "d/s"), ("c", "d/s")):
+        assert re.search(rf"{k} = \S+ (\+- \S+ )?{unit}( |$)", line[k]), line[k]
+    doc = json.loads(out.read_text())
+    assert doc["units"]["speed"] == "d/s" and doc["units"]["parameters"]["delta"] == "d"

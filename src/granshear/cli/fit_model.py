@@ -80,6 +80,10 @@ def _run(args):
         pr = fit.profile(n)
         profiles[n] = {k: pr[k] for k in ("best", "values", "delta_chi2", "threshold",
                                           "interval", "stderr_profile", "stderr_linearized")}
+    from ..fit import profile_units
+
+    units = profile_units(path)
+    unit_of = _units_of(units)
     with written_together(args.output, sidecar_path(args.output)):
         doc_profile = {"profile": profiles} if profiles else {}
         write_json(args.output, {"command": "fit-model", "input": path,
@@ -89,7 +93,9 @@ def _run(args):
                                                 "inner_radius": args.inner_radius,
                                                 "free_amplitude": args.free_amplitude,
                                                 "profile": names},
-                                 **fit.as_dict(), **doc_profile, "versions": versions()},
+                                 **fit.as_dict(), **doc_profile,
+                                 "units": {**units, "parameters": unit_of},
+                                 "versions": versions()},
                    force=args.force,
                    name="--output")
         write_sidecar(args.output, command="granshear fit-model",
@@ -111,10 +117,15 @@ def _run(args):
         if pr and None not in pr["interval"]:
             lo, hi = pr["interval"]
             err += f"; profile likelihood [{lo:.4g}, {hi:.4g}]"
-        print(f"  {k} = {v:.4g} {err}", file=sys.stderr)
+        u = unit_of.get(k, "")
+        if u and math.isfinite(s):
+            print(f"  {k} = {v:.4g} {err} {u}", file=sys.stderr)
+        else:
+            print(f"  {k} = {v:.4g}{' ' + u if u else ''} {err}", file=sys.stderr)
     for k, c in fit.extra.get("combinations", {}).items():
-        print(f"  {k} = {c['value']:.4g} +- {c['stderr']:.2g} (measured combination)",
-              file=sys.stderr)
+        u = unit_of.get(k, "")
+        print(f"  {k} = {c['value']:.4g} +- {c['stderr']:.2g}{' ' + u if u else ''} "
+              "(measured combination)", file=sys.stderr)
     for note in fit.extra.get("unconstrained_note", []):
         print(f"  unconstrained direction: {note}", file=sys.stderr)
     print(f"  errors: {fit.extra.get('error_method')}", file=sys.stderr)
@@ -123,3 +134,12 @@ def _run(args):
     print(f"wrote {args.output} and its sidecar {sidecar_path(args.output).name}",
           file=sys.stderr)
     return 0
+
+
+def _units_of(units: dict) -> dict:
+    """The unit of each printed number: ``delta``, ``ell`` in d, the speed scale ``c`` and
+    the wall speed ``U`` in the profiles' speed unit (a fit-model that printed
+    ``U = 54.24 +- 0.14`` left the user to guess d/s or d/frame), the rest dimensionless
+    (empty)."""
+    speed = units.get("speed") or "d/frame"
+    return {"delta": "d", "ell": "d", "c": speed, "U": speed}
