@@ -46,7 +46,7 @@ def _profiles(tracks, out, *flags):
 
 def _error_lines(capsys):
     return [e for e in capsys.readouterr().err.strip().splitlines()
-            if not e.startswith("WARNING")]
+            if "warning: " not in e and not e.startswith("WARNING")]
 
 
 def test_profiles_refuses_a_bootstrap_too_large_for_memory(couette_tracks, tmp_path, capsys):
@@ -205,3 +205,16 @@ def test_fit_model_prints_and_records_the_units(tmp_path, capsys):
         assert re.search(rf"{k} = \S+ (\+- \S+ )?{unit}( |$)", line[k]), line[k]
     doc = json.loads(out.read_text())
     assert doc["units"]["speed"] == "d/s" and doc["units"]["parameters"]["delta"] == "d"
+
+
+def test_profiles_warnings_read_like_every_command_s(couette_tracks, tmp_path, capsys):
+    # 'WARNING granshear.measure.profiles: ...' beside fit's 'warning: ...' and track's
+    # 'granshear track: warning: ...': the library's log format, taken for an internal log
+    t = pd.read_csv(couette_tracks)
+    t.loc[t.index[::50], "ep"] = 5.0
+    t.to_csv(couette_tracks, index=False)
+    assert _profiles(couette_tracks, tmp_path / "p.csv") == 0
+    err = capsys.readouterr().err.splitlines()
+    line = next(e for e in err if "exceeds max_ep" in e)
+    assert line.startswith("granshear profiles: warning: "), line
+    assert not [e for e in err if e.startswith("WARNING granshear")], err

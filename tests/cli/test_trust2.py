@@ -195,12 +195,12 @@ def test_profiles_interrupted_then_resumed_names_what_differs(tracks, tmp_path, 
     out = tmp_path / "p.csv"
     assert main([*base, "-o", str(out)]) == 130
     err = [e for e in capsys.readouterr().err.strip().splitlines()
-           if not e.startswith("WARNING")]
+           if "warning: " not in e and not e.startswith("WARNING")]
     assert len(err) == 1 and "p.csv.checkpoint" in err[0] and "--resume" in err[0], err
     interrupt_at_save.disarm()
     assert main([*base, "-o", str(out), "--resume", "--bin-width", "2"]) == 2
     err = [e for e in capsys.readouterr().err.strip().splitlines()
-           if not e.startswith("WARNING")]
+           if "warning: " not in e and not e.startswith("WARNING")]
     assert len(err) == 1 and "parameters.bin_width" in err[0], err
     assert main([*base, "-o", str(out), "--resume"]) == 0
     pd.testing.assert_frame_equal(pd.read_csv(out), pd.read_csv(ref))

@@ -116,6 +116,24 @@ def _command_of(argv: list[str]) -> str | None:
     return None
 
 
+class _CommandFormatter(logging.Formatter):
+    """granshear's own warnings as the commands print theirs, ``granshear profiles:
+    warning: ...``: a new user met three forms in one pipeline (``WARNING
+    granshear.measure.profiles: ...``, ``warning: ...``, ``granshear track: warning:
+    ...``) and took the first for an internal log.  Other libraries' records keep their
+    level and logger name (``WARNING matplotlib: ...``), which say where they come from;
+    ``-v`` shows every record in that form."""
+
+    def __init__(self, prog: str):
+        super().__init__("%(levelname)s %(name)s: %(message)s")
+        self.prog = prog
+
+    def format(self, record: logging.LogRecord) -> str:
+        if record.name.split(".")[0] == "granshear" and record.levelno >= logging.WARNING:
+            return f"{self.prog}: {record.levelname.lower()}: {record.getMessage()}"
+        return super().format(record)
+
+
 def _not_handled_elsewhere(record: logging.LogRecord) -> bool:
     """Drop records a library's own handler already printed (trackpy installs one at
     import), so that every library warning reaches the terminal once."""
@@ -233,14 +251,16 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
     # the full command line, for the sidecars (``granshear profiles t.csv --center ...``)
     args.command_line = shlex.join(["granshear", *(sys.argv[1:] if argv is None else argv)])
+    prog = f"granshear {getattr(args, 'command', None) or ''}".rstrip()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s", force=True)
     for h in logging.getLogger().handlers:
         h.addFilter(_not_handled_elsewhere)
+        if not args.verbose:
+            h.setFormatter(_CommandFormatter(prog))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    prog = f"granshear {args.command}"
     with _numeric_warnings(prog, args.verbose) as done:
         rc = _run(args, prog)
         done(rc)
