@@ -218,3 +218,13 @@ def test_profiles_warnings_read_like_every_command_s(couette_tracks, tmp_path, c
     line = next(e for e in err if "exceeds max_ep" in e)
     assert line.startswith("granshear profiles: warning: "), line
     assert not [e for e in err if e.startswith("WARNING granshear")], err
+
+
+def test_track_names_a_folder_given_as_the_output(tmp_path, capsys):
+    # 'output 'out': unknown table format ''; use one of .csv, .parquet, .pq'
+    (tmp_path / "out").mkdir()
+    movie = tmp_path / "m.tif"
+    movie.write_bytes(b"")
+    assert main(["track", str(movie), "--diameter", "8", "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a folder" in err[0], err

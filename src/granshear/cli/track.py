@@ -183,11 +183,13 @@ def _cmd_track(args) -> int:
             from ..errors import InvalidParameterError
 
             raise InvalidParameterError(f"{flag} must be >= 1, got {v}")
-    table_format(args.output)  # fail on a bad extension before any work
+    # a folder given as the output is named as one (not "unknown table format ''"), and a
+    # bad extension fails before any work
+    check_output(args.output, force=args.force, name="tracks")
+    table_format(args.output)
     check_track_flags(args)
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
-    check_output(args.output, force=args.force, name="tracks")
     check_output(sidecar_path(args.output), force=args.force, name="sidecar")
     from ..measure.batch import checkpoint_path
 
