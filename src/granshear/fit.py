@@ -326,13 +326,15 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
     v_err = None if errs["v"] is None else errs["v"][keep][order]
     dv_err = None if errs[dcol] is None else errs[dcol][keep][order]
     sel = np.ones(y.size, bool)
+    n_out_of_range = 0
     lo = -np.inf if y_min is None else float(y_min)
     hi = np.inf if y_max is None else float(y_max)
     if y_min is not None or y_max is not None:
         sel = (y >= lo) & (y <= hi)
-        if (~sel).any():
+        n_out_of_range = int((~sel).sum())
+        if n_out_of_range:
             warnings.append(f"fit range y in [{lo:g}, {hi:g}] d excludes "
-                            f"{int((~sel).sum())} bin(s)")
+                            f"{n_out_of_range} bin(s)")
     if wall_layer and sel.any():
         # grains glued to (or locked on) the moving wall move with it and fluctuate far less
         # than the sheared grains beyond; the model's deltaV is largest at the wall, so
@@ -360,8 +362,11 @@ def prepare_profiles(table: pd.DataFrame, *, height: float, fluctuation: str = "
                    f"y = {y[e <= 0][:5].tolist()}; errors must be > 0")
             raise InputDataError(msg)
     if y.size < min_bins:
+        # --y-min 100 said only "0 with finite y, v and dv_perp": name the range's share
+        ranged = (f"; the fit range y in [{lo:g}, {hi:g}] d (y_min, y_max: --y-min, --y-max) "
+                  f"left out {n_out_of_range} of the table's bins" if n_out_of_range else "")
         msg = (f"too few usable bins: {y.size} with finite y, v and {dcol} "
-               f"(need at least {min_bins} to fit delta, y_w, beta, U and A)")
+               f"(need at least {min_bins} to fit delta, y_w, beta, U and A){ranged}")
         raise InputDataError(msg)
     if (dv < 0).any():  # kept: they are noise around a small value, not a bad table
         warnings.append(f"{dcol!r} is negative (noise-dominated) at "

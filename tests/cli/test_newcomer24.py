@@ -228,3 +228,19 @@ def test_track_names_a_folder_given_as_the_output(tmp_path, capsys):
     assert main(["track", str(movie), "--diameter", "8", "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is a folder" in err[0], err
+
+
+def test_fit_says_the_fit_range_left_too_few_bins(tmp_path, capsys):
+    # --y-min 100: "too few usable bins: 0 with finite y, v and dv_perp", as if the table
+    # were empty
+    from granshear.fit import synthetic_profiles
+
+    table = synthetic_profiles(delta=3.0, y_w=2.0, beta=1.9, height=8.0, U=0.1, A=0.05,
+                               y=np.arange(8) + 0.5, sigma_v=0.002, sigma_dv=0.001,
+                               rng=np.random.default_rng(1))
+    path = tmp_path / "p.csv"
+    table.to_csv(path, index=False)
+    assert main(["fit", str(path), "--height", "8", "--y-min", "100",
+                 "-o", str(tmp_path / "f.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--y-min" in err[0] and "left out 8" in err[0], err
