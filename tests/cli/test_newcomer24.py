@@ -60,6 +60,9 @@ def test_profiles_refuses_a_bootstrap_too_large_for_memory(couette_tracks, tmp_p
     assert not (tmp_path / "p.csv.checkpoint").exists()
     assert not out.exists()
     assert _profiles(couette_tracks, out, "--n-boot", "50") == 0
+    capsys.readouterr()
+    assert main(["profiles", "--help"]) == 0
+    assert "20 to 10000" in " ".join(capsys.readouterr().out.split())
 
 
 def test_out_of_memory_says_what_the_command_kept(capsys):

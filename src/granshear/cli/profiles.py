@@ -24,7 +24,7 @@ from ..errors import InputDataError, InvalidParameterError
 from ..io import (atomic_output, check_csv_complete, check_output, sidecar_path, write_sidecar,
                   written_together)
 from ..measure.experiment import load_experiment
-from ..measure.profiles import MAX_EP, NOISE_SOURCES, compute_profiles
+from ..measure.profiles import MAX_BOOT, MAX_EP, NOISE_SOURCES, compute_profiles
 from ._text import seed_int
 
 __all__ = ["register", "read_table", "write_table", "numeric_column"]
@@ -506,7 +506,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="the displacement variance below one frame, which no lag measures: "
                    "an exponentially decorrelating velocity (ballistic at short times; "
                    "default) or the power law of the first two lags (corrects more)")
-    p.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates (default 200)")
+    p.add_argument("--n-boot", type=int, default=200,
+                   help=f"bootstrap replicates (default 200; 20 to {MAX_BOOT})")
     p.add_argument("--seed", type=seed_int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     g = p.add_argument_group(
