@@ -247,3 +247,27 @@ def test_fit_says_the_fit_range_left_too_few_bins(tmp_path, capsys):
                  "-o", str(tmp_path / "f.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--y-min" in err[0] and "left out 8" in err[0], err
+
+
+def test_progress_lines_print_no_rate_for_an_instant_stage(monkeypatch):
+    # 'locate: 60/60 frames (100%), 0.0 s, 3382757.4 frames/s' on a resumed track
+    import io
+
+    from granshear.measure import progress
+
+    class Clock:  # the module's clock alone (pytest reads time.monotonic too)
+        now = 0.0
+
+        def monotonic(self):
+            return self.now
+
+    clock = Clock()
+    monkeypatch.setattr(progress, "time", clock)
+    for took, line in ((0.001, "locate: 60/60 frames (100%), 0.0 s"),
+                       (5.0, "locate: 60/60 frames (100%), 5.0 s, 12.0 frames/s")):
+        clock.now = 0.0
+        out = io.StringIO()
+        with progress.progress_bar(60, "locate", "frame", stream=out, interval=100.0) as bar:
+            clock.now = took
+            bar.update(60)
+        assert out.getvalue().strip() == line, out.getvalue()

@@ -16,6 +16,9 @@ import time
 
 __all__ = ["progress_bar"]
 
+#: shortest stage (s) whose rate the plain progress lines print
+MIN_RATE_SECONDS = 0.1
+
 
 class _Lines:
     """Periodic plain progress lines for a stream that is not a terminal."""
@@ -29,8 +32,11 @@ class _Lines:
     def _line(self):
         dt = max(time.monotonic() - self.t0, 1e-9)
         pct = f" ({100 * self.n / self.total:.0f}%)" if self.total else ""
-        print(f"{self.desc}: {self.n}/{self.total} {self.unit}s{pct}, {dt:.1f} s, "
-              f"{self.n / dt:.1f} {self.unit}s/s", file=self.stream, flush=True)
+        # a rate over less than a tenth of a second measures nothing (a resumed track read
+        # its located chunks back and printed "3382757.4 frames/s")
+        rate = f", {self.n / dt:.1f} {self.unit}s/s" if dt >= MIN_RATE_SECONDS else ""
+        print(f"{self.desc}: {self.n}/{self.total} {self.unit}s{pct}, {dt:.1f} s{rate}",
+              file=self.stream, flush=True)
 
     def update(self, n=1):
         self.n += n
