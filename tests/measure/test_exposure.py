@@ -366,8 +366,9 @@ def test_cli_exposure_names_the_stride_of_each_warning(tmp_path, capsys, average
     t[t["frame"] != 50].to_csv(gappy, index=False)  # a missing frame: a warning per stride
     out = tmp_path / "p.csv"
     assert main(["profiles", str(gappy), *GEO, "--exposure", "0.6", "-o", str(out)]) == 0
-    msgs = [ln.split(": ", 1)[1] for ln in capsys.readouterr().err.splitlines()
-            if ln.startswith("WARNING granshear")]
+    head = "granshear profiles: warning: "
+    msgs = [ln[len(head):] for ln in capsys.readouterr().err.splitlines()
+            if ln.startswith(head)]
     gaps = [m for m in msgs if "across gaps in the frame numbers" in m]
     assert len(gaps) == 3, msgs
     bare = [m for m in gaps if not m.startswith("exposure correction")]
