@@ -210,8 +210,13 @@ def test_noise_dominated_bins_are_named(rng):
     msg = [w for w in res.warnings if "rests on the noise estimate" in w]
     assert len(msg) == 1 and "dv_perp" in msg[0] and "(static_error)" in msg[0]
     assert "[1.5]" in msg[0]
-    # and by how much a 20 % error of the noise moves dv there (linearized: 0.1 f / (1 - f))
-    assert f"moves dv by {100 * 0.1 * frac[1] / (1 - frac[1]):.0f} %" in msg[0]
+    # and by how much a 20 % error of the noise moves dv there, each sign exactly:
+    # dv' / dv = sqrt(1 -+ 0.2 f / (1 - f))
+    g = 0.2 * frac[1] / (1 - frac[1])
+    down, up = 100 * (1 - np.sqrt(1 - g)), 100 * (np.sqrt(1 + g) - 1)
+    assert down > up + 2  # the two signs differ: a linearized single number would hide it
+    assert (f"moves dv by -{down:.0f} % (noise 20 % larger than estimated) or +{up:.0f} % "
+            "(20 % smaller)") in msg[0]
     # the same tracks without the correction: nothing subtracted, nothing to warn about
     res0 = compute_profiles(tracks, static_error=1.0, noise_correction=False, **geo)
     assert not res0.metadata["noise_dominated_y"]

@@ -127,6 +127,8 @@ _RESOLVE_Z = 2.0
 # estimates' measured errors are 0.6-1.9x on our cameras and up to 17x on the paper's
 # black glass, docs/validation.md Sec. 10 (l), (m), (o)).
 NOISE_DOMINATED = 1.0 / 3.0
+# the relative error of the noise estimate whose effect on dv the warning states
+NOISE_ERROR = 0.2
 # per-step sums accumulated per (frame, bin)
 _STATS = ("n", "ys", "ys2", "v", "v2", "vys", "u", "u2", "e")
 _MAX_BINS = 10_000
@@ -260,6 +262,28 @@ def _estimates(S, noise2, shear_correction, noise_correction):
         arr[small] = np.nan
     return {"n": n, "ym": ym, "v": V, "var_par": var_par, "var_perp": var_perp,
             "var_par_raw": var_par_raw, "var_perp_raw": var_perp_raw}
+
+
+def _noise_error_effect(fraction, error=NOISE_ERROR):
+    """What a relative error ``error`` of the subtracted noise does to ``dv``, as text.
+
+    With ``f`` the noise's fraction of the raw variance, the corrected variance is
+    ``raw (1 - f)``; a noise estimate that is ``error`` too large or too small leaves
+    ``raw (1 - f -+ error f)``, so ``dv`` moves by the factor
+    ``sqrt(1 -+ error f / (1 - f))`` (exactly, not linearized: the two signs differ).
+    Where ``error f / (1 - f) >= 1`` a noise that much larger than estimated leaves no
+    fluctuation at all (-100 %).  The text gives the range over ``fraction``'s bins of
+    each sign, e.g. ``-43 %`` and ``+29 %`` for one bin at ``f = 0.77``.
+    """
+    g = error * np.asarray(fraction, float) / (1.0 - np.asarray(fraction, float))
+    up = 100 * (np.sqrt(1.0 + g) - 1.0)
+    down = 100 * (1.0 - np.sqrt(np.clip(1.0 - g, 0.0, None)))
+    def span(v, sign):
+        lo, hi = (f"{sign}{x:.0f}" for x in (np.nanmin(v), np.nanmax(v)))
+        return lo if lo == hi else f"{lo} to {hi}"
+    pct = f"{100 * error:.0f} %"
+    return (f"{span(down, '-')} % (noise {pct} larger than estimated) or "
+            f"{span(up, '+')} % ({pct} smaller)")
 
 
 def _range_text(values):
@@ -1078,15 +1102,13 @@ def _complete(pl, F, lag, n_lag, n_gap, counts, *, n_rows, n_frames, cal, w, n_b
             if heavy.any():
                 noise_dominated[comp] = [float(c) for c in centres[heavy]]
                 fh = frac[heavy]
-                # a 20 % error of the noise moves ln(dv) by 0.2 f / (2 (1 - f)) (linearized)
                 share = _range_text(100 * fh)
-                moves = _range_text(100 * 0.1 * fh / (1 - fh))
                 warnings.append(
                     f"dv_{comp} rests on the noise estimate ({label}) at y = "
                     f"{noise_dominated[comp]}: the noise subtracted is {share} % of the raw "
-                    f"variance there, so a 20 % error of the estimate moves dv by {moves} %; "
-                    f"compare dv_{comp}_raw (no correction) and another --noise-source "
-                    f"(docs/validation.md Sec. 10 (m), (o))")
+                    f"variance there, so a 20 % error of the estimate moves dv by "
+                    f"{_noise_error_effect(fh)}; compare dv_{comp}_raw (no correction) and "
+                    f"another --noise-source (docs/validation.md Sec. 10 (m), (o))")
 
     empty = n == 0
     if empty.any():
