@@ -103,7 +103,8 @@ def _model(frame_raw, info, tm, kw):
     ny, nx = frame.shape
     vals = np.append(np.asarray(tm.values, float), 0.0)
     model = _k.render(info["x"], info["y"], info["a"], float(tm.step), vals, ny, nx,
-                      info["ptr"], info["idx"], float(kw["occluder_radius"]),
+                      info["ptr"], info["idx"],
+                      np.full(info["x"].size, float(kw["occluder_radius"])),
                       float(kw["edge_width"])).reshape(ny, nx)
     return model, frame - model
 

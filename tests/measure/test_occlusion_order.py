@@ -191,10 +191,11 @@ def test_one_pass_kernel_equals_the_general_pair_fit(rng):
     pairs = cKDTree(np.c_[x, y]).query_pairs(2 * R, output_type="ndarray").astype(np.int64)
     ptr, idx = _csr(len(T), pairs[::2, 0], pairs[::2, 1])   # some pairs ordered already
     ny, nx = img.shape
-    E = img.ravel() - k.render(x, y, a, STEP, vals, ny, nx, ptr, idx, R, 4.6)
+    Rg = np.full(len(T), R)   # the kernels but pair_refit_ss take each grain's radius
+    E = img.ravel() - k.render(x, y, a, STEP, vals, ny, nx, ptr, idx, Rg, 4.6)
     args = (E, x, y, a, STEP, vals, ny, nx, ptr, idx, R, 4.6, pairs[:, 0].copy(),
             pairs[:, 1].copy())
-    one = k.pair_quadratic_ss(*args, 1.0)
+    one = k.pair_quadratic_ss(*args[:10], Rg, *args[11:], 1.0)
     gen = k.pair_refit_ss(*args, 1, 1.0, True)
     assert len(pairs) > 50
     np.testing.assert_allclose(one, gen, rtol=1e-9, atol=1e-12)

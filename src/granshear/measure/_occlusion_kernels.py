@@ -3,7 +3,9 @@
 The model image is ``sum_i a_i T(|x - x_i|) prod_{j in front of i} (1 - d(|x - x_j|))``
 with ``T`` the raw spot profile (piecewise linear on knots ``k * step``) and ``d`` the
 soft disc of an occluding grain (1 inside ``R - w/2``, 0 beyond ``R + w/2``, linear in
-between).  The grains in front of spot ``i`` are ``idx[ptr[i]:ptr[i + 1]]``.  Without
+between; ``Rg[j]`` the radius of grain ``j``, :func:`transparency` and
+:func:`pair_refit_ss` take one ``R`` for all).  The grains in front of spot ``i`` are
+``idx[ptr[i]:ptr[i + 1]]``.  Without
 numba the same functions run as plain Python (slow, same numbers).
 """
 
@@ -19,8 +21,8 @@ except ImportError:  # pragma: no cover - numba is part of the measure extra
     def _jit(f):
         return f
 
-__all__ = ["normal_equations", "pair_quadratic_ss", "pair_refit_ss", "pair_ss", "render",
-           "residual_ss", "transparency"]
+__all__ = ["front_radius_step", "normal_equations", "pair_quadratic_ss", "pair_refit_ss",
+           "pair_ss", "render", "residual_ss", "transparency", "transparency_g"]
 
 
 @_jit
@@ -78,7 +80,26 @@ def transparency(px, py, i, x, y, ptr, idx, R, w, skip):
 
 
 @_jit
-def render(x, y, a, step, vals, ny, nx, ptr, idx, R, w):
+def transparency_g(px, py, i, x, y, ptr, idx, Rg, w, skip):
+    """:func:`transparency` with each occluder's own radius ``Rg[j]``."""
+    m = 1.0
+    for q in range(ptr[i], ptr[i + 1]):
+        j = idx[q]
+        if j == skip:
+            continue
+        dx = px - x[j]
+        dy = py - y[j]
+        reach = Rg[j] + 0.5 * w
+        if dx * dx + dy * dy >= reach * reach:
+            continue
+        m *= 1.0 - _disc(np.hypot(dx, dy), Rg[j], w)
+        if m == 0.0:
+            break
+    return m
+
+
+@_jit
+def render(x, y, a, step, vals, ny, nx, ptr, idx, Rg, w):
     """The raw model image (flat, ny * nx)."""
     out = np.zeros(ny * nx)
     support = step * (vals.size - 1)
@@ -99,12 +120,12 @@ def render(x, y, a, step, vals, ny, nx, ptr, idx, R, w):
                 v = a[i] * _interp(r, step, vals)
                 if v == 0.0:
                     continue
-                out[py * nx + px] += v * transparency(px, py, i, x, y, ptr, idx, R, w, -1)
+                out[py * nx + px] += v * transparency_g(px, py, i, x, y, ptr, idx, Rg, w, -1)
     return out
 
 
 @_jit
-def normal_equations(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m):
+def normal_equations(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, Rg, w, min_m):
     """Per spot ``J^T J`` (n, 3, 3) and ``J^T e`` (n, 3) over the pixels of its fit disc
     whose transparency is at least ``min_m``, ``J`` the derivatives of ``a p(|x - x_i|)``
     (``p``: the filtered spot, ``pvals``) in (x_i, y_i, a_i) times the transparency;
@@ -124,7 +145,7 @@ def normal_equations(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, mi
                 r = np.hypot(dx, dy)
                 if r > radius:
                     continue
-                m = transparency(px, py, i, x, y, ptr, idx, R, w, -1)
+                m = transparency_g(px, py, i, x, y, ptr, idx, Rg, w, -1)
                 if m < min_m:
                     continue
                 count += 1
@@ -151,7 +172,7 @@ def normal_equations(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, mi
 
 
 @_jit
-def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m, st):
+def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, Rg, w, min_m, st):
     """Sum over all fit discs of ``(e - J step)^2``: the residual after the last step.
 
     ``J`` is :func:`normal_equations`' Jacobian, written out again on purpose: one shared
@@ -172,7 +193,7 @@ def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m, 
                 r = np.hypot(dx, dy)
                 if r > radius:
                     continue
-                m = transparency(px, py, i, x, y, ptr, idx, R, w, -1)
+                m = transparency_g(px, py, i, x, y, ptr, idx, Rg, w, -1)
                 if m < min_m:
                     continue
                 p = _interp(r, step, pvals)
@@ -185,16 +206,16 @@ def residual_ss(e, x, y, a, radius, ny, nx, step, pvals, ptr, idx, R, w, min_m, 
 
 
 @_jit
-def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj):
+def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pi, pj):
     """Residual sum of squares of each pair (pi[k], pj[k]) under its three orders.
 
     Column 0: neither hides the other; 1: ``pi`` in front of ``pj``; 2: ``pj`` in
     front of ``pi``.  Everything else is held as modelled: ``e`` is the residual of
     the current model, and the pair's own light is swapped for each order's on the
-    pixels where an order changes it (within ``R + w/2`` of either centre).
+    pixels where an order changes it (within ``R + w/2`` of either centre; ``Rg`` each grain's
+    occluder radius).
     """
     out = np.zeros((pi.size, 3))
-    reach = R + 0.5 * w
     support = step * (vals.size - 1)
     for k in range(pi.size):
         i = pi[k]
@@ -207,6 +228,7 @@ def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj):
         for q in range(ptr[j], ptr[j + 1]):
             if idx[q] == i:
                 cur_ji = True
+        reach = max(Rg[i], Rg[j]) + 0.5 * w
         x0 = min(x[i], x[j]) - reach
         x1 = max(x[i], x[j]) + reach
         y0 = min(y[i], y[j]) - reach
@@ -218,16 +240,16 @@ def pair_ss(e, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj):
                 rj = np.hypot(px - x[j], py - y[j])
                 if ri > reach and rj > reach:
                     continue
-                di = _disc(ri, R, w)
-                dj = _disc(rj, R, w)
+                di = _disc(ri, Rg[i], w)
+                dj = _disc(rj, Rg[j], w)
                 ti = 0.0
                 tj = 0.0
                 if ri < support:
-                    ti = a[i] * _interp(ri, step, vals) * transparency(
-                        px, py, i, x, y, ptr, idx, R, w, j)
+                    ti = a[i] * _interp(ri, step, vals) * transparency_g(
+                        px, py, i, x, y, ptr, idx, Rg, w, j)
                 if rj < support:
-                    tj = a[j] * _interp(rj, step, vals) * transparency(
-                        px, py, j, x, y, ptr, idx, R, w, i)
+                    tj = a[j] * _interp(rj, step, vals) * transparency_g(
+                        px, py, j, x, y, ptr, idx, Rg, w, i)
                 cur = ti * (1.0 - dj if cur_ij else 1.0) + tj * (1.0 - di if cur_ji else 1.0)
                 base = e[py * nx + px] + cur
                 v0 = base - ti - tj
@@ -397,17 +419,13 @@ def pair_refit_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, n_step
 
 
 @_jit
-def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, max_shift):
+def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pi, pj, max_shift):
     """:func:`pair_refit_ss` with one step, predicted (``n_steps=1, predict=True``), in
     one pass over each pair's pixels for the three orders together: the same sums (to
     rounding) at a third of the pixel work.  The per-pixel model and Jacobian are
     :func:`pair_refit_ss`'s, written out again for speed; change both together."""
     out = np.zeros((pi.size, 3))
-    reach = R + 0.5 * w
     support = step * (vals.size - 1)
-    win = max(support, reach)
-    win2 = win * win
-    reach2 = reach * reach
     A = np.zeros((3, 7, 7))
     g = np.zeros((3, 7))
     J = np.zeros(7)
@@ -423,6 +441,10 @@ def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, ma
         for q in range(ptr[j], ptr[j + 1]):
             if idx[q] == i:
                 cur_ji = True
+        reach_i = Rg[i] + 0.5 * w
+        reach_j = Rg[j] + 0.5 * w
+        win = max(support, reach_i, reach_j)
+        win2 = win * win
         x0 = max(int(np.floor(min(x[i], x[j]) - win)), 0)
         x1 = min(int(np.ceil(max(x[i], x[j]) + win)), nx - 1)
         y0 = max(int(np.floor(min(y[i], y[j]) - win)), 0)
@@ -444,20 +466,20 @@ def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, ma
                     continue
                 ri = np.sqrt(ri2)
                 rj = np.sqrt(rj2)
-                mi = transparency(px, py, i, x, y, ptr, idx, R, w, j)
-                mj = transparency(px, py, j, x, y, ptr, idx, R, w, i)
+                mi = transparency_g(px, py, i, x, y, ptr, idx, Rg, w, j)
+                mj = transparency_g(px, py, j, x, y, ptr, idx, Rg, w, i)
                 Ti = _interp(ri, step, vals)
                 Tj = _interp(rj, step, vals)
                 di = 0.0
                 ddi = 0.0
                 dj = 0.0
                 ddj = 0.0
-                if ri2 < reach2:
-                    di = _disc(ri, R, w)
+                if ri2 < reach_i * reach_i:
+                    di = _disc(ri, Rg[i], w)
                     if w > 0.0 and 0.0 < di < 1.0:
                         ddi = -1.0 / w
-                if rj2 < reach2:
-                    dj = _disc(rj, R, w)
+                if rj2 < reach_j * reach_j:
+                    dj = _disc(rj, Rg[j], w)
                     if w > 0.0 and 0.0 < dj < 1.0:
                         ddj = -1.0 / w
                 Li = ai * Ti * mi
@@ -510,3 +532,104 @@ def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, R, w, pi, pj, ma
                     d[c + 1] *= max_shift / s
             out[k, o] = ss[o] - 2.0 * np.dot(g[o], d) + np.dot(d, M0 @ d)
     return out
+
+
+@_jit
+def front_radius_step(E, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pf, pb, max_step):
+    """The occluder radius of the front grain ``pf[k]`` of each ordered pair (``pb[k]``
+    behind it), by one Gauss-Newton step of the pair's own fit under that order.
+
+    As :func:`pair_quadratic_ss` (``E`` the raw residual of the current model, the pair's
+    light added back, the other grains held) with one parameter more, the front grain's
+    radius: its derivative is ``-L_b / w`` on the ramp of the front grain's disc
+    (``L_b`` the hidden grain's light), zero elsewhere.  Returns the radius step (px,
+    at most ``max_step``; NaN where the ramp crosses no light of the hidden grain) and
+    its variance in units of the pixel variance (the inverse normal matrix's entry)."""
+    n = pf.size
+    dR = np.full(n, np.nan)
+    var = np.full(n, np.nan)
+    support = step * (vals.size - 1)
+    A = np.zeros((8, 8))
+    g = np.zeros(8)
+    J = np.zeros(8)
+    for k in range(n):
+        f = pf[k]
+        b = pb[k]
+        cur_bf = False  # f currently in front of b
+        cur_fb = False
+        for q in range(ptr[b], ptr[b + 1]):
+            if idx[q] == f:
+                cur_bf = True
+        for q in range(ptr[f], ptr[f + 1]):
+            if idx[q] == b:
+                cur_fb = True
+        reach_f = Rg[f] + 0.5 * w
+        reach_b = Rg[b] + 0.5 * w
+        win = max(support, reach_f, reach_b)
+        win2 = win * win
+        x0 = max(int(np.floor(min(x[f], x[b]) - win)), 0)
+        x1 = min(int(np.ceil(max(x[f], x[b]) + win)), nx - 1)
+        y0 = max(int(np.floor(min(y[f], y[b]) - win)), 0)
+        y1 = min(int(np.ceil(max(y[f], y[b]) + win)), ny - 1)
+        A[:] = 0.0
+        g[:] = 0.0
+        af = a[f]
+        ab = a[b]
+        for py in range(y0, y1 + 1):
+            for px in range(x0, x1 + 1):
+                dxf = px - x[f]
+                dyf = py - y[f]
+                dxb = px - x[b]
+                dyb = py - y[b]
+                rf2 = dxf * dxf + dyf * dyf
+                rb2 = dxb * dxb + dyb * dyb
+                if rf2 >= win2 and rb2 >= win2:
+                    continue
+                rf = np.sqrt(rf2)
+                rb = np.sqrt(rb2)
+                mf = transparency_g(px, py, f, x, y, ptr, idx, Rg, w, b)
+                mb = transparency_g(px, py, b, x, y, ptr, idx, Rg, w, f)
+                Tf = _interp(rf, step, vals)
+                Tb = _interp(rb, step, vals)
+                df = 0.0
+                ddf = 0.0
+                db = 0.0
+                if rf2 < reach_f * reach_f:
+                    df = _disc(rf, Rg[f], w)
+                    if w > 0.0 and 0.0 < df < 1.0:
+                        ddf = -1.0 / w
+                if rb2 < reach_b * reach_b:
+                    db = _disc(rb, Rg[b], w)
+                Lf = af * Tf * mf
+                Lb = ab * Tb * mb
+                cur = Lf * (1.0 - db if cur_fb else 1.0) + Lb * (1.0 - df if cur_bf else 1.0)
+                hb = 1.0 - df
+                res = E[py * nx + px] + cur - Lf - Lb * hb
+                sTf = _slope(rf, step, vals)
+                sTb = _slope(rb, step, vals)
+                rsf = rf if rf > 1e-9 else 1.0
+                rsb = rb if rb > 1e-9 else 1.0
+                J[0] = -af * sTf * dxf / rsf * mf + Lb * ddf * dxf / rsf
+                J[1] = -af * sTf * dyf / rsf * mf + Lb * ddf * dyf / rsf
+                J[2] = Tf * mf
+                J[3] = -ab * sTb * dxb / rsb * mb * hb
+                J[4] = -ab * sTb * dyb / rsb * mb * hb
+                J[5] = Tb * mb * hb
+                J[6] = 1.0
+                J[7] = Lb * ddf  # d(L_b (1 - d_f)) / dR_f = -L_b / w on the ramp
+                for u in range(8):
+                    g[u] += J[u] * res
+                    for v in range(u, 8):
+                        A[u, v] += J[u] * J[v]
+        if not A[7, 7] > 0.0:
+            continue
+        for u in range(8):
+            for v in range(u):
+                A[u, v] = A[v, u]
+        for u in range(8):
+            A[u, u] = A[u, u] * (1.0 + 1e-3) + 1e-12
+        Ai = np.linalg.inv(A)
+        d = Ai @ g
+        dR[k] = max(-max_step, min(max_step, d[7]))
+        var[k] = Ai[7, 7]
+    return dR, var

@@ -118,13 +118,50 @@ def _check(occluder_radius, edge_width, fit_radius):
         raise InvalidParameterError(msg)
 
 
+def _imposed_orders(pair_orders, n):
+    """``pair_orders`` as (sorted pair keys ``i * n + j`` with ``i < j``, orders)."""
+    try:
+        i, j, o = (np.asarray(v).ravel() for v in pair_orders)
+    except (TypeError, ValueError):
+        msg = "pair_orders must be three arrays (i, j, order)"
+        raise InvalidParameterError(msg) from None
+    if not (i.shape == j.shape == o.shape) or i.size and not (
+            np.all((i >= 0) & (i < n) & (j >= 0) & (j < n) & (i != j))
+            and np.all(np.isin(o, (0, 1, 2)))):
+        msg = (f"pair_orders must be three equal-length arrays (i, j, order) of feature "
+               f"indices below {n}, i != j, and orders 0, 1 or 2")
+        raise InvalidParameterError(msg)
+    i, j, o = i.astype(np.int64), j.astype(np.int64), o.astype(np.int64)
+    sw = i > j
+    o = np.where(sw & (o > 0), 3 - o, o)
+    lo, hi = np.where(sw, j, i), np.where(sw, i, j)
+    key = lo * n + hi
+    s = np.argsort(key, kind="stable")
+    return key[s], o[s]
+
+
+def _with_imposed(pairs, imposed, n):
+    """The pairs found (``i < j``) and the imposed ones not among them; per pair its
+    imposed order or -1."""
+    keys, orders = imposed
+    pk = pairs[:, 0] * n + pairs[:, 1]
+    extra = keys[~np.isin(keys, pk)]
+    pairs = np.r_[pairs, np.c_[extra // n, extra % n]].astype(np.int64).reshape(-1, 2)
+    if keys.size == 0:
+        return pairs, np.full(len(pairs), -1, dtype=np.int64)
+    pk = pairs[:, 0] * n + pairs[:, 1]
+    pos = np.clip(np.searchsorted(keys, pk), 0, keys.size - 1)
+    return pairs, np.where(keys[pos] == pk, orders[pos], -1)
+
+
 def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                     smoothing_size: int, fit_radius: float, occluder_radius: float,
                     edge_width: float, n_iter: int = 4, max_shift: float = 1.0,
                     extra_spots: bool = False, full: bool = False,
                     pair_distance: float | None = None, order_margin: float = 0.0,
                     error_model: str = "frame", error_lag: int | None = None,
-                    order_test: str = "fixed", order_steps: int = ORDER_STEPS):
+                    order_test: str = "fixed", order_steps: int = ORDER_STEPS,
+                    occluder_radii=None, pair_orders=None):
     """Refined centres of one frame's grains, with the grains hiding each other.
 
     Parameters
@@ -186,6 +223,17 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         quadratic model's minimum about the current centres, one pass over the pair's
         pixels per order; 2-3 steps taken in full gave the same orders on the tests'
         pairs and packed frames at 2-4 times the cost).
+    occluder_radii : ndarray, optional
+        Each grain's own occluder radius (px, one per feature, in place of
+        ``occluder_radius``, which the grains the locator missed keep;
+        :func:`.occlusion_tracks.refine_along_tracks` measures them along the tracks).
+        Needs ``error_model="frame"`` and ``order_steps=1``.
+    pair_orders : (i, j, order) arrays, optional
+        Orders imposed on these pairs of features (indices into ``x``; ``order`` 0: neither
+        in front, 1: ``i`` in front of ``j``, 2: ``j`` in front of ``i``) at every ordered
+        sweep, whether or not the pair is within ``pair_distance`` (an order decided
+        along the tracks, :func:`.occlusion_tracks.refine_along_tracks`); the other
+        pairs are decided by ``order_test``.
 
     Notes
     -----
@@ -218,6 +266,19 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
         msg = f"frame must be a 2-D image, got shape {frame.shape}"
         raise InvalidParameterError(msg)
     R, w = float(occluder_radius), float(edge_width)
+    n_in = np.size(x)
+    Rg = np.full(n_in, R)
+    if occluder_radii is not None:
+        Rg = np.asarray(occluder_radii, dtype=float).ravel()
+        if Rg.shape != (n_in,) or not np.all(np.isfinite(Rg) & (Rg > 0)):
+            msg = (f"occluder_radii must hold one positive radius (px) per feature "
+                   f"({n_in}), got shape {np.shape(occluder_radii)}")
+            raise InvalidParameterError(msg)
+        if error_model != "frame" or order_steps != 1:
+            msg = ("occluder_radii needs error_model='frame' and order_steps=1 (the other "
+                   "error models and the full pair refit take one occluder radius)")
+            raise InvalidParameterError(msg)
+    imposed = None if pair_orders is None else _imposed_orders(pair_orders, n_in)
     B = _filter(frame, noise_size, smoothing_size)
     flat = B.ravel()
     ny, nx = B.shape
@@ -241,13 +302,14 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     a = flat[np.clip(np.rint(y), 0, ny - 1).astype(np.int64) * nx
              + np.clip(np.rint(x), 0, nx - 1).astype(np.int64)] / p0
     ptr, idx = np.zeros(n + 1, dtype=np.int64), np.empty(0, dtype=np.int64)
+    Rg = Rg.copy()
 
     raw = frame.ravel()
     model = None
 
     def residual():
         nonlocal model
-        model = _k.render(x, y, a, step_px, vals, ny, nx, ptr, idx, R, w)
+        model = _k.render(x, y, a, step_px, vals, ny, nx, ptr, idx, Rg, w)
         return flat - _filter(model.reshape(ny, nx), noise_size, smoothing_size).ravel()
 
     from scipy.spatial import cKDTree
@@ -260,6 +322,7 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                                            0.5 * fit_radius)
             if ex.size:
                 x, y, a = np.r_[x, ex], np.r_[y, ey], np.r_[a, ea / p0]
+                Rg = np.r_[Rg, np.full(ex.size, R)]
                 n = x.size
                 ptr = np.r_[ptr, np.full(ex.size, ptr[-1])]
                 e = residual()
@@ -267,18 +330,20 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
             pairs = cKDTree(np.c_[x, y]).query_pairs(
                 2 * R if pair_distance is None else float(pair_distance), output_type="ndarray")
             pairs = pairs.astype(np.int64).reshape(-1, 2)
+            if imposed is not None:
+                pairs, forced = _with_imposed(pairs, imposed, n_in)
             if order_test == "refit":
                 e_raw = raw - model
                 pi_, pj_ = pairs[:, 0].copy(), pairs[:, 1].copy()
                 ss = (_k.pair_quadratic_ss(e_raw, x, y, a, step_px, vals, ny, nx, ptr, idx,
-                                           R, w, pi_, pj_, float(max_shift))
+                                           Rg, w, pi_, pj_, float(max_shift))
                       if int(order_steps) == 1 else
                       _k.pair_refit_ss(e_raw, x, y, a, step_px, vals, ny, nx, ptr, idx, R,
                                        w, pi_, pj_, int(order_steps), float(max_shift),
                                        True))
             else:
                 e_raw = e
-                ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, R, w,
+                ss = _k.pair_ss(e, x, y, a, step_px, vals, ny, nx, ptr, idx, Rg, w,
                                 pairs[:, 0].copy(), pairs[:, 1].copy())
             # a spot the locator did not find (light only the residual shows) may be
             # hidden but hides nothing: it is not known to be a grain
@@ -289,6 +354,8 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
                 s2 = (1.4826 * np.median(np.abs(e_raw - np.median(e_raw)))) ** 2
                 amb = np.abs(ss[:, 1] - ss[:, 2]) < order_margin * s2
                 order[amb] = 0
+            if imposed is not None:
+                order = np.where(forced >= 0, forced, order)
             f1, f2 = order == 1, order == 2
             front = np.r_[pairs[f1, 0], pairs[f2, 1]]
             back = np.r_[pairs[f1, 1], pairs[f2, 0]]
@@ -296,7 +363,7 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
             info.update(pairs=pairs, pair_ss=ss, order=order)
             e = residual()
         JtJ, Jte, n_pix = _k.normal_equations(e, x, y, a, float(fit_radius), ny, nx, step_px,
-                                              pvals, ptr, idx, R, w, 1.0)
+                                              pvals, ptr, idx, Rg, w, 1.0)
         det = np.linalg.det(JtJ)
         good = np.abs(det) > 1e-9 * np.prod(np.diagonal(JtJ, axis1=1, axis2=2), axis=1)
         JtJ[~good] = np.eye(3)
@@ -316,7 +383,7 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     e = None
     if error_model == "frame":
         ss_fit = _k.residual_ss(e0, x0, y0, a0, float(fit_radius), ny, nx, step_px, pvals,
-                                ptr, idx, R, w, 1.0, st)
+                                ptr, idx, Rg, w, 1.0, st)
         s2 = float(ss_fit / max(n_pix - 3 * n, 1))
         cov = np.linalg.inv(JtJ)
         err = np.where(good, np.sqrt(s2 * 0.5 * np.clip(cov[:, 0, 0] + cov[:, 1, 1], 0, None)),
@@ -331,7 +398,8 @@ def refine_occluded(frame, x, y, template: SpotTemplate, *, noise_size: float,
     if not full:
         return out
     e = residual() if e is None else e
-    info.update(x=x, y=y, a=a, ptr=ptr, idx=idx, residual=e.reshape(ny, nx))
+    info.update(x=x, y=y, a=a, ptr=ptr, idx=idx, residual=e.reshape(ny, nx), radii=Rg,
+                model=model)
     return (*out, info)
 
 
@@ -406,7 +474,7 @@ def _measure_raw_profile(frames, states, *, step, K, noise_size, smoothing_size,
             A = np.empty((b.size, K))
             for k in range(K):
                 img = _k.render(s["x"] - wx, s["y"] - wy, s["a"], step, hats[k], my, mx,
-                                s["ptr"], s["idx"], R, w)
+                                s["ptr"], s["idx"], np.full(s["x"].size, float(R)), w)
                 A[:, k] = _filter(img.reshape(my, mx), noise_size,
                                   smoothing_size)[sub].ravel()[keep]
             AtA += A.T @ A
