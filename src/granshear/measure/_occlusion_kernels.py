@@ -535,7 +535,8 @@ def pair_quadratic_ss(E, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pi, pj, m
 
 
 @_jit
-def front_radius_step(E, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pf, pb, max_step):
+def front_radius_step(E, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pf, pb, max_step,
+                      centres):
     """The occluder radius of the front grain ``pf[k]`` of each ordered pair (``pb[k]``
     behind it), by one Gauss-Newton step of the pair's own fit under that order.
 
@@ -617,6 +618,8 @@ def front_radius_step(E, x, y, a, step, vals, ny, nx, ptr, idx, Rg, w, pf, pb, m
                 J[5] = Tb * mb * hb
                 J[6] = 1.0
                 J[7] = Lb * ddf  # d(L_b (1 - d_f)) / dR_f = -L_b / w on the ramp
+                if not centres:
+                    J[0] = J[1] = J[3] = J[4] = 0.0
                 for u in range(8):
                     g[u] += J[u] * res
                     for v in range(u, 8):
