@@ -1,0 +1,227 @@
+"""The occlusion model's front/back order decided once per pair of tracks.
+
+THE RULE is docs/validation/camera_order_tracks_rule.md (committed before any movie's
+``E`` was measured; docs/validation.md Sec. 10 (u)).  Each movie's first 200 frames are
+tracked with ``refine="occlusion"`` (main's per-frame order, the baseline); the
+candidate is :func:`granshear.measure.occlusion_tracks.refine_along_tracks` on those
+tracks (the order of each pair of tracks from the log-likelihood ratio of the two
+orders summed over the frames the pair is close in, one occluder radius per grain,
+every frame re-refined with both).  ``compare_camera`` at the stride nearest 1 tau,
+``noise_source="ep"``, ``min_steps`` 1000.
+
+    python benchmarks/camera_order_tracks_rule.py track MOVIE OUT_DIR [N_FRAMES]
+    python benchmarks/camera_order_tracks_rule.py second MOVIE OUT_DIR
+    python benchmarks/camera_order_tracks_rule.py compare OUT_DIR MOVIE ...
+    python benchmarks/camera_order_tracks_rule.py decide OUT_DIR STAGE SHARP_LABELS ORDER_CSV ...
+    python benchmarks/camera_order_tracks_rule.py run OUT_DIR STAGE MOVIE.tif ...  (all)
+
+``track`` writes ``<stem>.base.parquet`` and ``<stem>.locate.json`` (the locate
+parameters), ``second`` writes ``<stem>.tracks.parquet`` (the candidate) and
+``<stem>.frame.parquet`` (the same second pass with each frame's own order: the
+control), ``<stem>.orders.json`` (the decisions' statistics).  Each movie needs its
+truth (``<stem>.truth.csv`` or ``.csv.gz``) and sidecar beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from granshear.dem.camera import compare_camera, polar_geometry, read_camera_geometry
+from granshear.measure.reading import open_movie
+from granshear.measure.tracking import track_movie
+
+N_FRAMES = 200
+
+
+def _frames(movie, n):
+    mv = open_movie(movie)
+    arr = np.stack([np.asarray(mv[i]) for i in range(min(int(n), len(mv)))])
+    mv.close()
+    return arr
+
+
+def track(movie, out_dir, n_frames=N_FRAMES):
+    """Main's pipeline on the first ``n_frames`` (the baseline, and the candidate's input)."""
+    logging.disable(logging.WARNING)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = Path(movie).stem
+    c0 = time.process_time()
+    g = read_camera_geometry(movie)
+    k = float(g["px_per_d"])
+    center, R = polar_geometry(g)
+    arr = _frames(movie, n_frames)
+    tr = track_movie(arr, k, grain_diameter=k, center=center, inner_radius=R, progress=False,
+                     refine="occlusion")
+    tr.tracks.to_parquet(out / f"{stem}.base.parquet")
+    info = {"movie": str(movie), "frames": int(arr.shape[0]), "locate": asdict(tr.locate),
+            "features": len(tr.tracks), "cpu_s": time.process_time() - c0}
+    (out / f"{stem}.locate.json").write_text(json.dumps(info, indent=1, default=float) + "\n")
+    print(json.dumps({k: v for k, v in info.items() if k != "locate"}), flush=True)
+
+
+EVIDENCE = "fixed"   # the candidate's per-frame evidence (the rule's)
+BLURRED = ("H1", "H4", "H7", "H9", "Q1", "Q4", "W1", "W3", "W4")
+SHARP = ("H3", "H8", "Q2", "Q3")
+X_POINTS = 0.01   # mean E improvement required over the blurred movies (fraction)
+Y_POINTS = 0.02   # largest E growth allowed on any blurred (or blind) movie
+Z_POINTS = 0.01   # largest E growth allowed on a sharp movie
+V_POINTS = 0.003  # largest mean |v_rel| growth allowed (mean over the movies)
+
+
+def second(movie, out_dir, evidence=EVIDENCE):
+    """The candidate: the baseline's tracks re-refined with the orders along the tracks."""
+    from granshear.measure.locate import LocateParameters
+    from granshear.measure.occlusion_tracks import refine_along_tracks
+
+    logging.disable(logging.WARNING)
+    out = Path(out_dir)
+    stem = Path(movie).stem
+    info = json.loads((out / f"{stem}.locate.json").read_text())
+    lp = LocateParameters(**info["locate"])
+    base = pd.read_parquet(out / f"{stem}.base.parquet")
+    arr = _frames(movie, int(base.frame.max()) + 1)
+    c0 = time.process_time()
+    res = refine_along_tracks(arr, base, lp, evidence=evidence, radii=False)
+    cpu = time.process_time() - c0
+    res.tracks.to_parquet(out / f"{stem}.tracks.parquet")
+    res.per_frame.to_parquet(out / f"{stem}.frame.parquet")
+    res.pairs.to_parquet(out / f"{stem}.pairs.parquet")
+    d = res.diagnostics | {"movie": str(movie), "cpu_s": cpu, "base_cpu_s": info["cpu_s"]}
+    (out / f"{stem}.orders.json").write_text(json.dumps(d, indent=1, default=float) + "\n")
+    print(json.dumps(d, default=float), flush=True)
+
+
+def _stride(movie):
+    g = read_camera_geometry(movie)
+    dt = float(g.get("frame_interval_tau") or g.get("frame_interval") or 0.0)
+    return max(1, round(1.0 / dt)) if dt > 0 else 2
+
+
+def _truth(movie, n_frames):
+    p = Path(movie).with_name(Path(movie).stem + ".truth.csv")
+    t = pd.read_csv(p if p.exists() else p.with_name(p.name + ".gz"))
+    return t[t.frame < n_frames].reset_index(drop=True)
+
+
+MODELS = ("base", "tracks", "frame")
+
+
+def compare(out_dir, *movies):
+    """camera / truth of each movie's three track sets at the stride nearest 1 tau."""
+    out = Path(out_dir)
+    paths = []
+    for movie in movies:
+        stem = Path(movie).stem
+        g = read_camera_geometry(movie)
+        s = _stride(movie)
+        tabs = []
+        for m in MODELS:
+            p = out / f"{stem}.{m}.parquet"
+            if not p.exists():
+                continue
+            t = pd.read_parquet(p)
+            truth = _truth(movie, int(t.frame.max()) + 1)
+            r = compare_camera(movie, truth=truth, geometry=g, tracks=t, strides=(s,),
+                               min_steps=1000, n_boot=50, noise_source="ep")
+            tabs.append(r["table"].assign(movie=stem, model=m))
+        tab = pd.concat(tabs, ignore_index=True)
+        p = out / f"order_tracks_{stem}.csv"
+        tab.to_csv(p, index=False, float_format="%.5g")
+        paths.append(p)
+        print(f"{stem}: {json.dumps(_summary(tab), default=float)}", flush=True)
+    return paths
+
+
+def _values(t):
+    out = []
+    for q in ("dv_par", "dv_perp"):
+        c = t[t[f"{q}_checked"].astype(bool)]
+        e = np.abs(c[f"{q}_rel"].to_numpy(float))
+        out += list(np.where(np.isfinite(e), e, 1.0))
+    return np.array(out)
+
+
+def _summary(tab):
+    res = {}
+    for m in MODELS:
+        t = tab[tab.model == m]
+        if not len(t):
+            continue
+        v = _values(t)
+        vr = np.abs(t[t.v_checked.astype(bool)].v_rel.to_numpy(float))
+        res[m] = {"E": float(v.max()) if v.size else np.nan,
+                  "mean": float(v.mean()) if v.size else np.nan, "n": int(v.size),
+                  "V": float(np.nanmean(vr)) if vr.size else np.nan}
+    return res
+
+
+def decide(out_dir, stage, *tables):
+    """The rule (docs/validation/camera_order_tracks_rule.md) on the compared tables."""
+    if stage not in ("known", "blind"):
+        raise SystemExit(f"stage must be 'known' or 'blind', got {stage!r}")
+    tab = pd.concat([pd.read_csv(p) for p in tables], ignore_index=True)
+    per = {m: _summary(tab[tab.movie == m]) for m in tab.movie.unique()}
+    dE = {m: s["base"]["E"] - s["tracks"]["E"] for m, s in per.items()}
+    dV = {m: s["tracks"]["V"] - s["base"]["V"] for m, s in per.items()}
+    if stage == "known":
+        blurred = [m for m in per if m in BLURRED]
+        sharp = [m for m in per if m in SHARP]
+        mean_dE = float(np.mean([dE[m] for m in blurred]))
+        checks = {
+            "mean_E_improvement_blurred": [mean_dE, ">=", X_POINTS, mean_dE >= X_POINTS],
+            "worst_E_growth_blurred": [float(-min(dE[m] for m in blurred)), "<=", Y_POINTS,
+                                       -min(dE[m] for m in blurred) <= Y_POINTS],
+            "worst_E_growth_sharp": [float(-min(dE[m] for m in sharp)), "<=", Z_POINTS,
+                                     -min(dE[m] for m in sharp) <= Z_POINTS],
+        }
+    else:
+        mean_dE = float(np.mean(list(dE.values())))
+        checks = {
+            "mean_E_improvement": [mean_dE, ">=", 0.0, mean_dE >= 0.0],
+            "worst_E_growth": [float(-min(dE.values())), "<=", Y_POINTS,
+                               -min(dE.values()) <= Y_POINTS],
+        }
+    mV = float(np.mean(list(dV.values())))
+    checks["mean_V_growth"] = [mV, "<=", V_POINTS, mV <= V_POINTS]
+    passed = all(bool(c[3]) for c in checks.values())
+    res = {"stage": stage, "movies": list(per), "checks": checks, "passed": bool(passed),
+           "E_improvement": dE, "V_growth": dV, "per_movie": per}
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    (Path(out_dir) / f"order_tracks_rule_{stage}.decision.json").write_text(
+        json.dumps(res, indent=1, default=lambda v: bool(v) if isinstance(v, np.bool_)
+                   else float(v)) + "\n")
+    print(json.dumps(res, indent=1, default=lambda v: bool(v) if isinstance(v, np.bool_)
+                     else float(v)))
+    return res
+
+
+def run(out_dir, stage, *movies):
+    """Track, re-refine (each in its own process), compare and decide."""
+    import subprocess
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for movie in movies:
+        stem = Path(movie).stem
+        if not (out / f"{stem}.base.parquet").exists():
+            subprocess.run([sys.executable, __file__, "track", str(movie), str(out)],
+                           check=True)
+        if not (out / f"{stem}.tracks.parquet").exists():
+            subprocess.run([sys.executable, __file__, "second", str(movie), str(out)],
+                           check=True)
+    decide(out, stage, *compare(out, *movies))
+
+
+if __name__ == "__main__":
+    cmd = sys.argv[1]
+    {"track": track, "second": second, "compare": compare, "decide": decide,
+     "run": run}[cmd](*sys.argv[2:])
