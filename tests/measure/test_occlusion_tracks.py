@@ -12,14 +12,13 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from disc_helpers import camera_template, draw_discs, raw_spot
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from granshear.errors import InvalidParameterError
 from granshear.measure.occlusion import refine_occluded
 from granshear.measure.occlusion_tracks import refine_along_tracks
-
-from disc_helpers import camera_template, draw_discs, raw_spot
 
 D = 10.0          # grain image diameter, px
 SS = 11           # bandpass long cutoff
@@ -114,7 +113,7 @@ def blurred_movie():
 
 
 def test_orders_along_tracks_lower_the_step_noise(blurred_movie):
-    frames, truth, base, kw, res = blurred_movie
+    _, truth, base, _, res = blurred_movie
     main, control, along = (_step_noise(t, truth) for t in (base, res.per_frame, res.tracks))
     # measured (6 frames, D = 10 px, blur 1.3 px, seed 2): main 0.24, the control (each
     # frame's own order from the same starts) 0.22, along the tracks 0.14 px^2; on 8
@@ -124,7 +123,7 @@ def test_orders_along_tracks_lower_the_step_noise(blurred_movie):
 
 
 def test_each_frame_flips_and_the_decision_is_the_summed_argmin(blurred_movie):
-    frames, truth, base, kw, res = blurred_movie
+    frames, _, base, kw, res = blurred_movie
     p = res.pairs
     # the per-frame test changes its mind between consecutive frames for many pairs
     # (measured 0.2-0.4 of the consecutive close frames)
@@ -154,7 +153,7 @@ def test_each_frame_flips_and_the_decision_is_the_summed_argmin(blurred_movie):
 
 def test_one_frame_alone_keeps_its_own_orders(blurred_movie):
     # with one frame the summed decision is that frame's own last-sweep order
-    frames, truth, base, kw, _ = blurred_movie
+    frames, _, base, kw, _ = blurred_movie
     res = refine_along_tracks(frames, base[base.frame == 0], kw, evidence="fixed",
                               radii=False)
     assert len(res.pairs) > 20
@@ -212,7 +211,7 @@ def test_bad_radii_and_orders_name_the_argument(kw, word):
 
 
 def test_bad_along_tracks_input_names_the_argument(blurred_movie):
-    frames, truth, base, kw, _ = blurred_movie
+    frames, _, base, kw, _ = blurred_movie
     with pytest.raises(InvalidParameterError, match="evidence"):
         refine_along_tracks(frames, base, kw, evidence="best")
     with pytest.raises(InvalidParameterError, match="tracks"):
@@ -223,3 +222,13 @@ def test_bad_along_tracks_input_names_the_argument(blurred_movie):
         refine_along_tracks(frames, base, {"method": "fit"})
     with pytest.raises(InvalidParameterError, match="min_radius_frames"):
         refine_along_tracks(frames, base, kw, min_radius_frames=0)
+
+
+@pytest.mark.parametrize("kw", [{"refine": "fit"}, {"refine": "none"},
+                                {"refine": "occlusion", "lean": True}])
+def test_track_movie_refuses_the_order_along_tracks_without_occlusion(kw):
+    from granshear.measure.tracking import track_movie
+
+    with pytest.raises(InvalidParameterError, match="order_along_tracks"):
+        track_movie(np.zeros((3, 40, 40)), 8.0, progress=False, order_along_tracks=True,
+                    **kw)

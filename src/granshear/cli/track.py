@@ -70,6 +70,11 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
                         "than occlusion); 'occlusion': also let grains hide each other; "
                         "'subtract': centroid of the neighbour-subtracted image; 'none': "
                         "trackpy's centroids alone")
+    g.add_argument("--order-along-tracks", action="store_true",
+                   help="with the occlusion refinement: after linking, decide each pair "
+                        "of tracks' front/back order once from all the frames they overlap "
+                        "in, and refine every frame again with it (a second pass; "
+                        "docs/validation.md Sec. 10 (u))")
     k = p.add_argument_group("linking")
     k.add_argument("--link", choices=("flow", "plain"), default="flow",
                    help="flow: predict each grain's step from the estimated mean flow and "
@@ -102,6 +107,7 @@ def _track_kwargs(args) -> dict:
             "iterations": args.iterations, "link": args.link,
             "processes": args.processes, "progress": _progress(args),
             "refine": args.refine, "gap": _gap_d(args),
+            "order_along_tracks": args.order_along_tracks,
             "outlier_threshold": None if args.keep_outlier_links
             else tuple(args.outlier_threshold)}
 

@@ -449,8 +449,8 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                 scheduler: str | None = None, chunk_frames: int = 100, checkpoint=None,
                 resume: bool = False, refine: str = "auto",
                 outlier_threshold=OUTLIER_THRESHOLD, lean: bool = False,
-                gap: float | None = None, detect_blur: float | str | None = None
-                ) -> TrackResult:
+                gap: float | None = None, detect_blur: float | str | None = None,
+                order_along_tracks: bool = False) -> TrackResult:
     """Locate and link the grains of a movie (the convenience wrapper).
 
     Parameters
@@ -517,6 +517,13 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
         sample frames and left out of the locate parameters' self-measurement
         (:func:`default_locate_parameters` ``walls``: the inner wall, and the
         outer one with ``gap``); a movie without them gets the same parameters.
+    order_along_tracks : bool
+        With the occlusion refinement (``refine="occlusion"``, or ``"auto"`` when it
+        chooses it): after linking, decide each pair of tracks' front/back order once
+        from all the frames they are close in and refine every frame again with those
+        orders (:func:`granshear.measure.occlusion_tracks.refine_along_tracks`, its
+        statistics in ``diagnostics["order_along_tracks"]``; a second pass over the
+        movie).  Off by default (docs/validation.md Sec. 10 (u)); not with ``lean``.
 
     Notes
     -----
@@ -542,6 +549,10 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     timing["open"] = time.perf_counter() - t_start
     if refine not in REFINE_CHOICES:
         msg = f"refine must be one of {REFINE_CHOICES}, got {refine!r}"
+        raise InvalidParameterError(msg)
+    if order_along_tracks and (lean or refine not in ("occlusion", "auto")):
+        msg = ("order_along_tracks (--order-along-tracks) needs refine='occlusion' or "
+               "'auto' and is not available with lean (--lean)")
         raise InvalidParameterError(msg)
     t0 = time.perf_counter()
     sample = sample_frames(movie)
@@ -628,6 +639,15 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                                                      "message": lr.message}
     timing["link"] = time.perf_counter() - t0
     raise_if_not_grains(tracks, params, diag)
+    params["order_along_tracks"] = bool(order_along_tracks)
+    if order_along_tracks and lp.refine == "occlusion":
+        from .occlusion_tracks import refine_along_tracks
+
+        t0 = time.perf_counter()
+        along = refine_along_tracks(movie, tracks, lp, evidence="fixed", radii=False)
+        tracks = along.tracks
+        diag["order_along_tracks"] = along.diagnostics
+        timing["order_along_tracks"] = time.perf_counter() - t0
     diag["locate"] = locate_diagnostics(features)
     diag["chunks"] = chunk_info
     diag["timing_s"] = timing
