@@ -12,7 +12,9 @@ every frame re-refined with both).  ``compare_camera`` at the stride nearest 1 t
     python benchmarks/camera_order_tracks_rule.py track MOVIE OUT_DIR [N_FRAMES]
     python benchmarks/camera_order_tracks_rule.py second MOVIE OUT_DIR
     python benchmarks/camera_order_tracks_rule.py compare OUT_DIR MOVIE ...
-    python benchmarks/camera_order_tracks_rule.py decide OUT_DIR STAGE SHARP_LABELS ORDER_CSV ...
+    python benchmarks/camera_order_tracks_rule.py decide OUT_DIR STAGE ORDER_CSV ...
+    python benchmarks/camera_order_tracks_rule.py steps OUT_DIR MOVIE ...  (diagnosis)
+    python benchmarks/camera_order_tracks_rule.py synth OUT.csv  (synthetic diagnosis)
     python benchmarks/camera_order_tracks_rule.py run OUT_DIR STAGE MOVIE.tif ...  (all)
 
 ``track`` writes ``<stem>.base.parquet`` and ``<stem>.locate.json`` (the locate
@@ -204,6 +206,108 @@ def decide(out_dir, stage, *tables):
     return res
 
 
+def steps(out_dir, *movies):
+    """Diagnosis against the truth (not part of the rule): each located grain matched to
+    the true grain under it (nearest within 0.3 d after the frame's median offset), and
+    per class of the truth's ``visible`` (partly hidden < 0.95, whole) the camera's error
+    variance and its step noise, var(camera step - true step) between consecutive frames
+    of one track on one true grain, px^2, for the baseline, the control and the
+    candidate."""
+    from scipy.spatial import cKDTree
+
+    out = Path(out_dir)
+    rows = []
+    for movie in movies:
+        stem = Path(movie).stem
+        k = float(read_camera_geometry(movie)["px_per_d"])
+        tabs = {m: pd.read_parquet(out / f"{stem}.{m}.parquet") for m in MODELS
+                if (out / f"{stem}.{m}.parquet").exists()}
+        truth = _truth(movie, int(tabs["base"].frame.max()) + 1)
+        by_f = {f: g for f, g in truth.groupby("frame")}
+        for m, t in tabs.items():
+            parts = []
+            for f, g in t.groupby("frame"):
+                T = by_f[f]
+                tree = cKDTree(T[["x", "y"]].to_numpy())
+                d, i = tree.query(g[["x", "y"]].to_numpy())
+                ok = d < 0.3 * k
+                ex = g.x.to_numpy() - T.x.to_numpy()[i]
+                ey = g.y.to_numpy() - T.y.to_numpy()[i]
+                ex -= np.median(ex[ok])
+                ey -= np.median(ey[ok])
+                parts.append(pd.DataFrame({
+                    "frame": f, "particle": g.particle.to_numpy(),
+                    "true": np.where(ok, T.particle.to_numpy()[i], -1), "ex": ex, "ey": ey,
+                    "visible": T.visible.to_numpy()[i]})[ok])
+            e = pd.concat(parts, ignore_index=True).sort_values(["particle", "frame"])
+            prev = e.shift()
+            same = ((prev.particle == e.particle) & (prev.true == e.true)
+                    & (prev.frame == e.frame - 1))
+            sx, sy = e.ex - prev.ex, e.ey - prev.ey
+            for cls, sel in (("hidden", e.visible < 0.95), ("whole", e.visible >= 0.95)):
+                q = same & sel
+                rows.append({"movie": stem, "model": m, "class": cls,
+                             "n_steps": int(q.sum()),
+                             "step_noise_px2": float(np.mean(sx[q] ** 2 + sy[q] ** 2) / 2),
+                             "error_rms_px": float(np.sqrt(np.mean(
+                                 e.ex[sel] ** 2 + e.ey[sel] ** 2) / 2))})
+        mine = pd.DataFrame([r for r in rows if r["movie"] == stem])
+        mine.to_csv(out / f"order_tracks_steps_{stem}.csv", index=False, float_format="%.5g")
+        print(mine.to_string(), flush=True)
+    return pd.DataFrame(rows)
+
+
+def synth(out_csv):
+    """Diagnosis on synthetic blurred packed movies with known truth (the tests' movie,
+    ``tests/measure/test_occlusion_tracks.py``: 64 grains, D = 10 px, 8 frames, fixed
+    depths, 0.2 px jitter, polydispersity 0.1): main's per-frame pipeline, the control
+    (each frame's own order from the same starts) and the orders along tracks, with the
+    movie's radius right or 20 % too large, for both evidences and with or without the
+    grains' own radii."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "measure"))
+    from test_occlusion_tracks import _main, _model, _movie, _step_noise
+
+    from granshear.measure.occlusion_tracks import refine_along_tracks
+
+    def rms(tr, truth):
+        T = np.array([truth[f][p] for f, p in zip(tr.frame, tr.particle)])
+        inner = np.all((T[:, :2] > 8) & (T[:, :2] < 102), axis=1)
+        return float(np.sqrt(np.mean((tr.x.to_numpy() - T[:, 0]) ** 2
+                                     + (tr.y.to_numpy() - T[:, 1]) ** 2, where=inner)))
+
+    rows = []
+    for seed, blur, rf in [(1, 1.3, 1.0), (2, 1.3, 1.0), (4, 1.0, 1.0), (2, 1.3, 1.2),
+                           (4, 1.0, 1.2), (3, 0.0, 1.0)]:
+        frames, truth, tracks = _movie(np.random.default_rng(seed), blur, 8)
+        kw = _model(blur, R=5.0 * rf)
+        base = _main(frames, tracks, kw)
+        row = {"seed": seed, "blur_px": blur, "R_over_true": rf}
+        rows.append(row | {"model": "main", "step_noise_px2": _step_noise(base, truth),
+                           "rms_px": rms(base, truth)})
+        for ev in ("fixed", "refit"):
+            for rad in (False, True):
+                c0 = time.process_time()
+                res = refine_along_tracks(frames, base, kw, evidence=ev, radii=rad)
+                cpu = time.process_time() - c0
+                if not rad:
+                    rows.append(row | {"model": f"per-frame {ev}", "step_noise_px2":
+                                       _step_noise(res.per_frame, truth),
+                                       "rms_px": rms(res.per_frame, truth),
+                                       "flip_rate": res.diagnostics["flip_rate"]})
+                r = row | {"model": f"tracks {ev}" + (" radii" if rad else ""),
+                           "step_noise_px2": _step_noise(res.tracks, truth),
+                           "rms_px": rms(res.tracks, truth), "cpu_s": cpu}
+                if rad:
+                    own = res.radii != kw["occluder_radius"]
+                    true_r = np.array([truth[0][p][3] for p in res.radii.index[own]])
+                    r.update(n_radii=int(own.sum()),
+                             radius_bias_px=float(np.mean(res.radii[own] - true_r)),
+                             radius_corr=float(np.corrcoef(res.radii[own], true_r)[0, 1]))
+                rows.append(r)
+        print(pd.DataFrame(rows[-7:]).to_string(), flush=True)
+    pd.DataFrame(rows).to_csv(out_csv, index=False, float_format="%.4g")
+
+
 def run(out_dir, stage, *movies):
     """Track, re-refine (each in its own process), compare and decide."""
     import subprocess
@@ -224,4 +328,4 @@ def run(out_dir, stage, *movies):
 if __name__ == "__main__":
     cmd = sys.argv[1]
     {"track": track, "second": second, "compare": compare, "decide": decide,
-     "run": run}[cmd](*sys.argv[2:])
+     "steps": steps, "synth": synth, "run": run}[cmd](*sys.argv[2:])

@@ -17,9 +17,14 @@ try:
     import numba
 
     _jit = numba.njit(cache=True)
+    # inlined where it is called for every pixel: as a call, the per-grain radii array
+    # it takes made the default refinement 10-15 % slower (argument passing per pixel)
+    _jit_inline = numba.njit(cache=True, inline="always")
 except ImportError:  # pragma: no cover - numba is part of the measure extra
     def _jit(f):
         return f
+
+    _jit_inline = _jit
 
 __all__ = ["front_radius_step", "normal_equations", "pair_quadratic_ss", "pair_refit_ss",
            "pair_ss", "render", "residual_ss", "transparency", "transparency_g"]
@@ -79,7 +84,7 @@ def transparency(px, py, i, x, y, ptr, idx, R, w, skip):
     return m
 
 
-@_jit
+@_jit_inline
 def transparency_g(px, py, i, x, y, ptr, idx, Rg, w, skip):
     """:func:`transparency` with each occluder's own radius ``Rg[j]``."""
     m = 1.0
