@@ -9,7 +9,7 @@ orders summed over the frames the pair is close in, one occluder radius per grai
 every frame re-refined with both).  ``compare_camera`` at the stride nearest 1 tau,
 ``noise_source="ep"``, ``min_steps`` 1000.
 
-    python benchmarks/camera_order_tracks_rule.py track MOVIE OUT_DIR [N_FRAMES]
+    python benchmarks/camera_order_tracks_rule.py track MOVIE OUT_DIR [N_FRAMES [both]]
     python benchmarks/camera_order_tracks_rule.py second MOVIE OUT_DIR
     python benchmarks/camera_order_tracks_rule.py compare OUT_DIR MOVIE ...
     python benchmarks/camera_order_tracks_rule.py decide OUT_DIR STAGE ORDER_CSV ...
@@ -50,8 +50,11 @@ def _frames(movie, n):
     return arr
 
 
-def track(movie, out_dir, n_frames=N_FRAMES):
-    """Main's pipeline on the first ``n_frames`` (the baseline, and the candidate's input)."""
+def track(movie, out_dir, n_frames=N_FRAMES, walls="inner"):
+    """Main's pipeline on the first ``n_frames`` (the baseline, and the candidate's input);
+    ``walls="both"``: a two-wall cell's ``gap`` from the sidecar too (its outer wall's
+    grains left out of the locate parameters, as ``track --gap``; not the rule's
+    protocol, a diagnosis)."""
     logging.disable(logging.WARNING)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -61,10 +64,14 @@ def track(movie, out_dir, n_frames=N_FRAMES):
     k = float(g["px_per_d"])
     center, R = polar_geometry(g)
     arr = _frames(movie, n_frames)
+    gap = None
+    if walls == "both" and g.get("cell") == "two_wall":
+        gap = float(g["gap_d"])
     tr = track_movie(arr, k, grain_diameter=k, center=center, inner_radius=R, progress=False,
-                     refine="occlusion")
+                     refine="occlusion", gap=gap)
     tr.tracks.to_parquet(out / f"{stem}.base.parquet")
-    info = {"movie": str(movie), "frames": int(arr.shape[0]), "locate": asdict(tr.locate),
+    info = {"movie": str(movie), "frames": int(arr.shape[0]), "gap_d": gap,
+            "locate": asdict(tr.locate),
             "features": len(tr.tracks), "cpu_s": time.process_time() - c0}
     (out / f"{stem}.locate.json").write_text(json.dumps(info, indent=1, default=float) + "\n")
     print(json.dumps({k: v for k, v in info.items() if k != "locate"}), flush=True)
