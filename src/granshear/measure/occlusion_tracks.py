@@ -19,12 +19,13 @@ the frame's log-likelihood of order ``o`` and the frames' noise is independent, 
 this is the maximum-likelihood order of the pair given all its frames (the pixels'
 correlation scales every order's sum alike and does not change the argmin).
 
-And each grain gets its own occluder radius: where a grain is in front (by its pair's
-decided order), one Gauss-Newton step of the pair's fit with the front grain's radius
-free (:func:`._occlusion_kernels.front_radius_step`) estimates that radius in that
-frame; the grain's radius is the median of its frames' estimates (the movie's radius
-where it has fewer than ``min_radius_frames``).  Then every frame is refined again
-with those orders imposed and those radii.
+Optionally (``radii=True``; measured not informative on synthetic frames,
+docs/validation.md Sec. 10 (u)) each grain gets its own occluder radius: where a grain
+is in front (by its pair's decided order), one Gauss-Newton step of the pair's fit with
+the front grain's radius free (``_occlusion_kernels.front_radius_step``) estimates that
+radius in that frame; the grain's radius is the median of its frames' estimates (the
+movie's radius where it has fewer than ``min_radius_frames``).  Then every frame is
+refined again with those orders imposed (and those radii).
 
 Public API
 ----------
