@@ -115,9 +115,9 @@ def blurred_movie():
 def test_orders_along_tracks_lower_the_step_noise(blurred_movie):
     _, truth, base, _, res = blurred_movie
     main, control, along = (_step_noise(t, truth) for t in (base, res.per_frame, res.tracks))
-    # measured (6 frames, D = 10 px, blur 1.3 px, seed 2): main 0.24, the control (each
-    # frame's own order from the same starts) 0.22, along the tracks 0.14 px^2; on 8
-    # frames and other seeds 0.10-0.25 -> 0.05-0.14 (benchmarks in docs Sec. 10 (u))
+    # measured (6 frames, D = 10 px, blur 1.3 px, seed 2): main 0.288, the control (each
+    # frame's own order from the same starts) 0.196, along the tracks 0.104 px^2; on 8
+    # frames and other seeds 0.09-0.29 -> 0.05-0.14 (docs/validation.md Sec. 10 (u))
     assert along < 0.8 * control, (main, control, along)
     assert along < 0.8 * main, (main, control, along)
 
@@ -126,7 +126,7 @@ def test_each_frame_flips_and_the_decision_is_the_summed_argmin(blurred_movie):
     frames, _, base, kw, res = blurred_movie
     p = res.pairs
     # the per-frame test changes its mind between consecutive frames for many pairs
-    # (measured 0.2-0.4 of the consecutive close frames)
+    # (measured 0.32 of the consecutive close frames here, 64 pairs flipping)
     assert res.diagnostics["flip_rate"] > 0.1
     assert (p.flips > 0).sum() >= 10
     np.testing.assert_array_equal(p.order, np.argmin(p[["ss0", "ss1", "ss2"]].to_numpy(), 1))
