@@ -232,3 +232,65 @@ def test_track_movie_refuses_the_order_along_tracks_without_occlusion(kw):
     with pytest.raises(InvalidParameterError, match="order_along_tracks"):
         track_movie(np.zeros((3, 40, 40)), 8.0, progress=False, order_along_tracks=True,
                     **kw)
+
+
+def test_track_cli_runs_the_second_pass_and_records_it(blurred_movie, tmp_path):
+    """``granshear track --refine occlusion --order-along-tracks`` end to end on a movie
+    file: the same rows as without the flag, the positions of the second pass (moved), the
+    option and its diagnostics in the sidecar; with ``--refine fit`` it is refused."""
+    import json
+
+    import tifffile
+
+    from granshear.cli import main
+
+    frames = blurred_movie[0]
+    movie = tmp_path / "m.tif"
+    lo, hi = min(f.min() for f in frames), max(f.max() for f in frames)
+    tifffile.imwrite(movie, np.stack([np.round(4000 * (f - lo) / (hi - lo)).astype(np.uint16)
+                                      for f in frames]))
+    common = ["track", str(movie), "--diameter", str(D), "--center", "55", "55",
+              "--inner-radius", "3", "--refine", "occlusion"]
+    assert main([*common, "-o", str(tmp_path / "plain.csv")]) == 0
+    assert main([*common, "--order-along-tracks", "-o", str(tmp_path / "along.csv")]) == 0
+    plain, along = (pd.read_csv(tmp_path / n).sort_values(["frame", "x"], kind="stable")
+                    for n in ("plain.csv", "along.csv"))
+    assert len(plain) == len(along) > 100
+    side = json.loads((tmp_path / "along.csv.meta.json").read_text())
+    assert side["parameters"]["order_along_tracks"] is True
+    assert "order_along_tracks" in side["diagnostics"]
+    side0 = json.loads((tmp_path / "plain.csv.meta.json").read_text())
+    assert side0["parameters"]["order_along_tracks"] is False
+    key = ["frame", "particle"]
+    m = plain.merge(along, on=key, suffixes=("_0", "_1"))
+    shift = np.hypot(m.x_0 - m.x_1, m.y_0 - m.y_1)
+    assert len(m) == len(plain) and shift.max() > 0.01  # the second pass moved grains
+    assert main([*common[:-1], "fit", "--order-along-tracks", "-o",
+                 str(tmp_path / "fit.csv")]) == 2
+    assert not (tmp_path / "fit.csv").exists()
+
+
+def test_auto_choosing_fit_does_not_claim_the_order_along_tracks(blurred_movie, monkeypatch,
+                                                                 caplog):
+    """With ``refine="auto"`` choosing fit there is no occlusion order to decide: the
+    tracks must say it was not applied (they had recorded True), and a warning says why."""
+    from types import SimpleNamespace
+
+    from granshear.measure import tracking
+
+    frames = np.stack(blurred_movie[0])
+
+    def choose_fit(movie, diameter, **kw):
+        lp = tracking.default_locate_parameters(tracking.sample_frames(movie), diameter,
+                                                refine="fit")
+        return SimpleNamespace(locate={"fit": lp}, choice="fit", as_dict=lambda: {},
+                               choice_result=SimpleNamespace(summary=lambda: "fit"))
+
+    monkeypatch.setattr(tracking, "choose_refine_for_movie", choose_fit)
+    with caplog.at_level("WARNING", logger="granshear.measure.tracking"):
+        res = tracking.track_movie(frames, D, center=(55, 55), inner_radius=3, refine="auto",
+                                   order_along_tracks=True, progress=False)
+    assert res.parameters["refine_used"] == "fit"
+    assert res.parameters["order_along_tracks"] is False
+    assert "order_along_tracks" not in res.diagnostics
+    assert any("not applied" in r.getMessage() for r in caplog.records)

@@ -73,8 +73,10 @@ def _add_locate_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--order-along-tracks", action="store_true",
                    help="with the occlusion refinement: after linking, decide each pair "
                         "of tracks' front/back order once from all the frames they overlap "
-                        "in, and refine every frame again with it (a second pass; "
-                        "docs/validation.md Sec. 10 (u))")
+                        "in, and refine every frame again with it (a second pass, 1.4-1.7 "
+                        "times a track's CPU, holding the whole table in memory; not the "
+                        "default: the real step noise falls but ep does not follow, so the "
+                        "corrected fluctuations come out low, docs/validation.md Sec. 10 (u))")
     k = p.add_argument_group("linking")
     k.add_argument("--link", choices=("flow", "plain"), default="flow",
                    help="flow: predict each grain's step from the estimated mean flow and "

@@ -80,9 +80,11 @@ def track_to_file(movie, output, *, diameter: float, force: bool = False,
     existed = ckpt is not None and ckpt.exists()
     try:
         # with chunk files on disk only the link columns are held, the rest is
-        # joined back chunk by chunk as the table is written
-        res = track_movie(movie, diameter, checkpoint=ckpt, resume=resume,
-                          lean=ckpt is not None, **track_options)
+        # joined back chunk by chunk as the table is written; the order along tracks
+        # re-refines every frame from the whole table, so it holds every column
+        lean = ckpt is not None and not track_options.get("order_along_tracks", False)
+        res = track_movie(movie, diameter, checkpoint=ckpt, resume=resume, lean=lean,
+                          **track_options)
         quality = assess_tracks(res.tracks, res.parameters, res.diagnostics,
                                 center_from_steps=res.center_from_steps)
     except GranshearError as exc:

@@ -592,7 +592,9 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
               "iterations": iterations, "outlier_threshold": None if outlier_threshold is None
               else np.atleast_1d(outlier_threshold).astype(float).tolist(),
               "refine": refine, "refine_used": lp.refine,
-              "gap": None if gap is None else float(gap)}
+              "gap": None if gap is None else float(gap),
+              # whether the order along tracks was applied (set below where it is)
+              "order_along_tracks": False}
     t0 = time.perf_counter()
     stream = lean and link == "flow"
     features, chunk_info = locate_chunked(
@@ -639,7 +641,13 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
                                                      "message": lr.message}
     timing["link"] = time.perf_counter() - t0
     raise_if_not_grains(tracks, params, diag)
-    params["order_along_tracks"] = bool(order_along_tracks)
+    # recorded as done only where it was done: with refine="auto" choosing fit there is no
+    # occlusion order to decide, and the tracks must not say that they carry one
+    params["order_along_tracks"] = bool(order_along_tracks and lp.refine == "occlusion")
+    if order_along_tracks and lp.refine != "occlusion":
+        log.warning("order_along_tracks (--order-along-tracks) not applied: refine %r chose "
+                    "%r, which has no occlusion order to decide; pass refine='occlusion' "
+                    "(--refine occlusion) to apply it", refine, lp.refine)
     if order_along_tracks and lp.refine == "occlusion":
         from .occlusion_tracks import refine_along_tracks
 
