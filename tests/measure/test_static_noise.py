@@ -141,7 +141,7 @@ def profiles_kw():
             "wall_margin": 0.3, "n_boot": 40, "rng": 0}
 
 
-def test_profiles_subtract_twice_the_static_noise(annulus, profiles_kw):
+def test_profiles_subtract_twice_the_static_noise(annulus, profiles_kw, tmp_path):
     t, _ = annulus
     res = compute_profiles(t, noise_source="static", **profiles_kw)
     st = res.metadata["noise"]["static"]
@@ -154,22 +154,16 @@ def test_profiles_subtract_twice_the_static_noise(annulus, profiles_kw):
     raw = res.table["dv_perp_raw"] ** 2 - res.table["dv_perp"] ** 2
     np.testing.assert_allclose(raw, 2 * s2, rtol=1e-9)
     # the same from the file, read in windows (only its rows near the outer wall)
-    p = _write(t)
+    p = _write(t, tmp_path)
     streamed = profiles_of_file(p, noise_source="static", window_rows=3000, **profiles_kw)
     np.testing.assert_allclose(streamed.table["dv_par"], res.table["dv_par"], rtol=1e-12)
     np.testing.assert_allclose(streamed.table["dv_par_err"], res.table["dv_par_err"], rtol=1e-12)
 
 
-_TMP = {}
-
-
-def _write(t):
-    import tempfile
-    from pathlib import Path
-
-    d = _TMP.setdefault("d", Path(tempfile.mkdtemp()))
-    p = d / f"t{len(_TMP)}.parquet"
-    _TMP[p] = 1
+def _write(t, folder):
+    """``t`` as a parquet file in ``folder`` (the test's tmp_path: a fixed or leaked
+    temporary folder would be shared by the xdist workers and never cleaned)."""
+    p = folder / "t.parquet"
     t.to_parquet(p)
     return p
 
