@@ -94,9 +94,9 @@ __all__ = ["MODELS", "ExposureInversion", "blurred_msd", "check_exposure",
            "correct_profiles_for_exposure", "exposure_profiles", "invert_blurred_msd",
            "msd_model"]
 
-#: the models of ``m`` below the first lag
 log = logging.getLogger(__name__)
 
+#: the models of ``m`` below the first lag
 MODELS = ("exponential", "power")
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
 
