@@ -127,6 +127,11 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
                                           "bins_undecided", "bins_unresolved")) \
             == s[q]["bins_checked"]
         assert s[q]["verdict"] in ("met", "not met", "undecided")
+        # the worst deviation is over the checked bins the camera resolves, counted
+        rel = t.loc[t[f"{q}_checked"], f"{q}_rel"]
+        assert s[q]["max_abs_rel_bins"] == rel.notna().sum() \
+            == s[q]["bins_checked"] - len(s[q]["bins_unresolved"])
+        assert s[q]["max_abs_rel"] == np.abs(rel).max()
     assert s["v"]["error"] == "paired" and s["dv_par"]["error"] == "combined"
     chk = t[t["v_checked"]]
     i = np.argmax(np.abs(chk["v_rel"].to_numpy()))

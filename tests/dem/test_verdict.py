@@ -30,7 +30,8 @@ def test_met_only_where_every_bin_clears_the_tolerance_by_k_errors():
     assert s["verdict"] == "met" and s["bins_within_decided"] == [0.5, 1.5, 2.5]
     line = verdict_line("v", s)
     assert "tolerance 2%: met (within it by more than 2 standard errors in every bin)" in line
-    assert "= 0.4% at 1.5 d (standard error 0.5%, paired)" in line
+    assert "= 0.4% at 1.5 d (standard error 0.5%, paired) over 3 bins; tolerance" in line
+    assert s["max_abs_rel_bins"] == 3
 
 
 def test_not_met_where_a_bin_is_beyond_by_more_than_k_errors():
@@ -62,6 +63,10 @@ def test_an_unresolved_bin_is_named_and_never_met():
     assert s["error"] == "combined"
     line = verdict_line("dv_perp", s)
     assert line.endswith("; unresolved by the camera at 1.5 d)"), line
+    # the worst deviation is over the resolved bin only, and says so
+    assert s["max_abs_rel"] == 0.01 and s["max_abs_rel_bins"] == 1
+    assert "= 1.0% at 0.5 d (standard error 1.0%, combined, an upper bound) over the 1 of " \
+           "2 bins resolved by the camera; tolerance 5%" in line, line
     s = _summary([0.5, np.nan], [0.01, np.nan], q="dv_perp")
     assert s["verdict"] == "not met"
 

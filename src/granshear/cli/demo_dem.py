@@ -65,9 +65,14 @@ def verdict_line(q: str, s: dict) -> str:
     k = s["decide_k"]
     head = f"{q}: largest |camera/truth - 1| = {s['max_abs_rel']:.1%}"
     if "max_abs_rel_y" in s:
+        # the combined error counts the frames' common part twice: an upper bound
+        kind = s["error"] if s["error"] == "paired" else f"{s['error']}, an upper bound"
         head += (f" at {s['max_abs_rel_y']:g} d (standard error {s['max_abs_rel_err']:.1%}, "
-                 f"{s['error']})")
-    head += f" over {s['bins_checked']} bins; tolerance {s['tolerance']:.0%}: "
+                 f"{kind})")
+    n, checked = s["max_abs_rel_bins"], s["bins_checked"]
+    head += (f" over {checked} bins" if n == checked else
+             f" over the {n} of {checked} bins resolved by the camera")
+    head += f"; tolerance {s['tolerance']:.0%}: "
     undecided = s["bins_undecided"]
     if s["verdict"] == "not met":
         why = (f"NOT met (beyond it by more than {k:g} standard errors at "

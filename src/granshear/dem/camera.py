@@ -171,8 +171,13 @@ def _rel(a, b):
 
 def _rel_err(a, ea, b, eb):
     """Standard error of ``a / |b| - 1`` from the errors of ``a`` and ``b`` combined as
-    independent (the camera's and the truth's bootstraps; an upper bound where they share
-    the flow's fluctuations, which the paired error of ``v`` removes)."""
+    independent (the camera's and the truth's bootstraps).  An upper bound: both film the
+    same grains in the same frames, and the paired error of ``v`` removes that common
+    part.  For ``dv_*`` it is kept: on the shipped clip (one frame, the pipeline re-run on
+    150 replicates of 12 blocks of 5 frames, the camera's and the truth's blocks the same
+    or drawn apart) the paired error is 0.57-0.96 of the unpaired one for ``dv_par`` and
+    0.41-0.95 for ``dv_perp`` (median about 0.75), not the 0.3-0.5 of ``v``, and no
+    bin's verdict changes with it (docs/validation.md Sec. 10 (e))."""
     with np.errstate(divide="ignore", invalid="ignore"):  # a zero or NaN value: NaN
         return np.abs(a / b) * np.hypot(ea / a, eb / b)
 
@@ -184,7 +189,8 @@ def _decided(rows, q, tol):
     tol``), beyond (``|rel| - k e > tol``) or undecided, ``k`` = ``DECIDE_K``; a bin the
     camera leaves unresolved (NaN) is none of them.  ``verdict``: "not met" if a bin is
     beyond, "met" if every bin is within, else "undecided"; the worst bin's ``y`` and
-    error beside."""
+    error beside, and ``max_abs_rel_bins``, the number of bins the worst is taken over
+    (the resolved ones: an unresolved bin has no deviation to count)."""
     a = np.abs(rows[f"{q}_rel"].to_numpy(dtype=float))
     e = DECIDE_K * rows[f"{q}_rel_err"].to_numpy(dtype=float)
     ys = rows["y"].to_numpy(dtype=float)
@@ -195,6 +201,7 @@ def _decided(rows, q, tol):
            "bins_beyond_decided": ys[beyond].tolist(),
            "bins_undecided": ys[ok & ~within & ~beyond].tolist(),
            "bins_unresolved": ys[~np.isfinite(a)].tolist(),
+           "max_abs_rel_bins": int(np.isfinite(a).sum()),
            "verdict": ("not met" if beyond.any() else "met" if a.size and within.all()
                        else "undecided")}
     if np.isfinite(a).any():
@@ -332,12 +339,15 @@ def compare_camera(movie, *, truth=None, geometry=None, strides=(1,), bin_width:
         of the camera and the truth *paired* over frames, see
         :func:`paired_velocity_error`, well below the two profiles' errors combined),
         ``summary`` (worst relative difference per stride and quantity over the
-        checked bins, its bin and standard error, pass/fail on the deviations alone,
+        checked bins the camera resolves, ``max_abs_rel`` over ``max_abs_rel_bins``
+        of the ``bins_checked`` (the others are ``bins_unresolved``, and fail
+        ``passed``), its bin and standard error, pass/fail on the deviations alone,
         and the ``verdict`` that weighs them against their standard errors: the bins
         within or beyond the tolerance by more than ``DECIDE_K`` (2) errors, those
         undecided and those the camera leaves unresolved; ``v``'s error is the
-        paired one, the fluctuations' the camera's and the truth's combined,
-        ``dv_*_rel_err`` in the table), ``tracks``
+        paired one, the fluctuations' the camera's and the truth's combined as
+        independent, ``dv_*_rel_err`` in the table: an upper bound, the two share the
+        frames, so "undecided" is a little too easy for them), ``tracks``
         (the camera's), ``truth_tracks`` (the truth table), ``camera``, ``truth``
         (``{stride: ProfilesResult}``), ``particle``, ``noise``, ``walls`` (the margin
         used and the rows it dropped, or None).
