@@ -80,3 +80,16 @@ def test_k_is_the_one_stated(monkeypatch, k):
     assert s["decide_k"] == k
     assert s["verdict"] == ("not met" if k < 2.15 else "undecided")
     assert f"{k:g} standard errors" in verdict_line("v", s)
+
+
+def test_demo_table_marks_the_values_not_checked():
+    """The demo's table: a checked relative difference as is, one not checked (the truth
+    does not resolve the value, or too few steps) in parentheses, one the camera leaves
+    unresolved as nan; the columns keep their width."""
+    from granshear.cli.demo_dem import _rel_cell
+
+    row = {"v_rel": -0.119, "v_checked": True, "dv_par_rel": 0.954, "dv_par_checked": False,
+           "dv_perp_rel": np.nan, "dv_perp_checked": True}
+    cells = [_rel_cell(row, q) for q in ("v", "dv_par", "dv_perp")]
+    assert cells == [" -11.9% ", "(+95.4%)", "    nan "], cells
+    assert _rel_cell({"v_rel": np.nan, "v_checked": False}, "v") == "   (nan)"
