@@ -157,6 +157,15 @@ def test_gap_bins_robust_to_the_recorded_gaps_round_off(gap, width, bins):
     assert gap_bins(gap, width) == bins
 
 
+@pytest.mark.parametrize("gap, width", [(np.nan, 1.0), (-8.0, 1.0), (0.0, 1.0),
+                                         (8.0, 0.0), (8.0, np.inf)])
+def test_gap_bins_refuses_a_gap_or_width_not_positive(gap, width):
+    from granshear.errors import InvalidParameterError
+
+    with pytest.raises(InvalidParameterError, match="gap_d" if width == 1.0 else "bin_width"):
+        gap_bins(gap, width)
+
+
 def test_compare_camera_bins_reach_the_outer_wall(monkeypatch):
     """compare_camera's profiles end at gap_bins(gap_d) bins (before: floor, 7 for the
     clip's 7.99924 d), for the camera, the truth and the particles alike."""

@@ -93,3 +93,12 @@ def test_demo_table_marks_the_values_not_checked():
     cells = [_rel_cell(row, q) for q in ("v", "dv_par", "dv_perp")]
     assert cells == [" -11.9% ", "(+95.4%)", "    nan "], cells
     assert _rel_cell({"v_rel": np.nan, "v_checked": False}, "v") == "   (nan)"
+
+
+def test_a_deviation_without_an_error_is_undecided():
+    """A resolved bin whose standard error is not known (NaN: e.g. a paired bootstrap with
+    an empty replicate) is neither within nor beyond: undecided, not dropped from the
+    counts (every checked bin has one verdict)."""
+    s = _summary([0.001, 0.001], [0.001, np.nan])
+    assert s["bins_within_decided"] == [0.5] and s["bins_undecided"] == [1.5]
+    assert s["verdict"] == "undecided" and not s["bins_unresolved"]

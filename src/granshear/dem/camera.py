@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import InputDataError
+from ..errors import InputDataError, InvalidParameterError
 from ..io import find_sidecar, sidecar_path
 from ..measure.profiles import MAX_EP
 
@@ -83,8 +83,18 @@ def gap_bins(gap_d: float, bin_width: float = 1.0) -> int:
     Returns
     -------
     int
+
+    Raises
+    ------
+    InvalidParameterError
+        ``gap_d`` or ``bin_width`` not finite and positive.
     """
-    return int(math.floor(float(gap_d) / float(bin_width) + GAP_BIN_TOLERANCE))
+    for name, x in (("gap_d", gap_d), ("bin_width", bin_width)):
+        if not (math.isfinite(float(x)) and float(x) > 0):
+            msg = (f"{name} must be a finite positive length in d (the sidecar's gap_d, "
+                   f"the radial bin width), got {x!r}")
+            raise InvalidParameterError(msg)
+    return math.floor(float(gap_d) / float(bin_width) + GAP_BIN_TOLERANCE)
 
 
 def read_camera_geometry(movie) -> dict:
@@ -199,7 +209,8 @@ def _decided(rows, q, tol):
     res = {"decide_k": DECIDE_K, "error": "paired" if q == "v" else "combined",
            "bins_within_decided": ys[within].tolist(),
            "bins_beyond_decided": ys[beyond].tolist(),
-           "bins_undecided": ys[ok & ~within & ~beyond].tolist(),
+           # a deviation whose error is not known decides nothing either
+           "bins_undecided": ys[np.isfinite(a) & ~within & ~beyond].tolist(),
            "bins_unresolved": ys[~np.isfinite(a)].tolist(),
            "max_abs_rel_bins": int(np.isfinite(a).sum()),
            "verdict": ("not met" if beyond.any() else "met" if a.size and within.all()
