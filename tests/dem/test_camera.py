@@ -127,6 +127,11 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
                                           "bins_undecided", "bins_unresolved")) \
             == s[q]["bins_checked"]
         assert s[q]["verdict"] in ("met", "not met", "undecided")
+        # the worst deviation is over the checked bins the camera resolves, counted
+        rel = t.loc[t[f"{q}_checked"], f"{q}_rel"]
+        assert s[q]["max_abs_rel_bins"] == rel.notna().sum() \
+            == s[q]["bins_checked"] - len(s[q]["bins_unresolved"])
+        assert s[q]["max_abs_rel"] == np.abs(rel).max()
     assert s["v"]["error"] == "paired" and s["dv_par"]["error"] == "combined"
     chk = t[t["v_checked"]]
     i = np.argmax(np.abs(chk["v_rel"].to_numpy()))
@@ -150,6 +155,15 @@ def test_pipeline_against_truth_on_the_clip(tmp_path):
 def test_gap_bins_robust_to_the_recorded_gaps_round_off(gap, width, bins):
     assert GAP_BIN_TOLERANCE == 0.01
     assert gap_bins(gap, width) == bins
+
+
+@pytest.mark.parametrize("gap, width", [(np.nan, 1.0), (-8.0, 1.0), (0.0, 1.0),
+                                         (8.0, 0.0), (8.0, np.inf)])
+def test_gap_bins_refuses_a_gap_or_width_not_positive(gap, width):
+    from granshear.errors import InvalidParameterError
+
+    with pytest.raises(InvalidParameterError, match="gap_d" if width == 1.0 else "bin_width"):
+        gap_bins(gap, width)
 
 
 def test_compare_camera_bins_reach_the_outer_wall(monkeypatch):

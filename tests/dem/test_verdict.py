@@ -30,7 +30,8 @@ def test_met_only_where_every_bin_clears_the_tolerance_by_k_errors():
     assert s["verdict"] == "met" and s["bins_within_decided"] == [0.5, 1.5, 2.5]
     line = verdict_line("v", s)
     assert "tolerance 2%: met (within it by more than 2 standard errors in every bin)" in line
-    assert "= 0.4% at 1.5 d (standard error 0.5%, paired)" in line
+    assert "= 0.4% at 1.5 d (standard error 0.5%, paired) over 3 bins; tolerance" in line
+    assert s["max_abs_rel_bins"] == 3
 
 
 def test_not_met_where_a_bin_is_beyond_by_more_than_k_errors():
@@ -62,6 +63,10 @@ def test_an_unresolved_bin_is_named_and_never_met():
     assert s["error"] == "combined"
     line = verdict_line("dv_perp", s)
     assert line.endswith("; unresolved by the camera at 1.5 d)"), line
+    # the worst deviation is over the resolved bin only, and says so
+    assert s["max_abs_rel"] == 0.01 and s["max_abs_rel_bins"] == 1
+    assert "= 1.0% at 0.5 d (standard error 1.0%, combined, an upper bound) over the 1 of " \
+           "2 bins resolved by the camera; tolerance 5%" in line, line
     s = _summary([0.5, np.nan], [0.01, np.nan], q="dv_perp")
     assert s["verdict"] == "not met"
 
@@ -75,3 +80,25 @@ def test_k_is_the_one_stated(monkeypatch, k):
     assert s["decide_k"] == k
     assert s["verdict"] == ("not met" if k < 2.15 else "undecided")
     assert f"{k:g} standard errors" in verdict_line("v", s)
+
+
+def test_demo_table_marks_the_values_not_checked():
+    """The demo's table: a checked relative difference as is, one not checked (the truth
+    does not resolve the value, or too few steps) in parentheses, one the camera leaves
+    unresolved as nan; the columns keep their width."""
+    from granshear.cli.demo_dem import _rel_cell
+
+    row = {"v_rel": -0.119, "v_checked": True, "dv_par_rel": 0.954, "dv_par_checked": False,
+           "dv_perp_rel": np.nan, "dv_perp_checked": True}
+    cells = [_rel_cell(row, q) for q in ("v", "dv_par", "dv_perp")]
+    assert cells == [" -11.9% ", "(+95.4%)", "    nan "], cells
+    assert _rel_cell({"v_rel": np.nan, "v_checked": False}, "v") == "   (nan)"
+
+
+def test_a_deviation_without_an_error_is_undecided():
+    """A resolved bin whose standard error is not known (NaN: e.g. a paired bootstrap with
+    an empty replicate) is neither within nor beyond: undecided, not dropped from the
+    counts (every checked bin has one verdict)."""
+    s = _summary([0.001, 0.001], [0.001, np.nan])
+    assert s["bins_within_decided"] == [0.5] and s["bins_undecided"] == [1.5]
+    assert s["verdict"] == "undecided" and not s["bins_unresolved"]
