@@ -88,6 +88,7 @@ import functools
 import logging
 import math
 import os
+import warnings as _warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -777,6 +778,46 @@ def _jacobian(fun, x, lo, hi, rel=1e-6):
     return J
 
 
+#: relative singular value (of the column-normalized Jacobian) below which a direction of
+#: parameter space counts as not constrained by the data: the central-difference Jacobian
+#: is good to ~1e-10 relative, so 1e-8 is well above its error and far below any
+#: parameter the data actually determine (a relative error 1e8 times the noise)
+_RANK_RTOL = 1e-8
+
+
+def _covariance(J, names) -> tuple[np.ndarray, list[str]]:
+    """``inv(J^T J)`` on the directions ``J`` resolves; the parameters with a share of an
+    unresolved direction get variance ``inf`` (off-diagonal NaN) and are returned by name."""
+    J = np.asarray(J, dtype=float)
+    k = J.shape[1]
+    if not np.isfinite(J).all():
+        cov = np.full((k, k), np.nan)
+        np.fill_diagonal(cov, np.inf)
+        return cov, list(names)
+    scale = np.linalg.norm(J, axis=0)
+    s = np.where(scale > 0, scale, 1.0)
+    _, S, Vt = np.linalg.svd(J / s, full_matrices=False)
+    ok = S > _RANK_RTOL * max(S[0], 1e-300) if S.size else S > 0
+    if S.size < k:
+        ok = np.concatenate([ok, np.zeros(k - S.size, bool)])
+        Vt = np.linalg.svd(J / s)[2]
+    null = Vt[~ok]
+    share = (null**2).sum(axis=0) if null.size else np.zeros(k)
+    bad = share > 1e-6
+    Vr, Sr = Vt[ok], S[ok[: S.size]]
+    cov = (Vr.T / Sr**2) @ Vr / np.outer(s, s)
+    cov[bad, :] = np.nan
+    cov[:, bad] = np.nan
+    cov[bad, bad] = np.inf
+    return cov, [n for n, b in zip(names, bad) if b]
+
+
+def _undetermined_warning(undetermined, what: str) -> str:
+    return (f"{what}: {', '.join(undetermined)} not determined by the data (the fit's "
+            "Jacobian is rank-deficient along them): standard error reported as inf "
+            "(null in JSON), not 0")
+
+
 def _block_leverage(prob: _Problem, x3, bounds, y_w_max: float) -> tuple[float, float]:
     """``tr H_vv``, ``tr H_dd``: the leverage of the v and dv blocks, ``H = J J^+`` of the
     weighted five-parameter problem at ``x3`` (parameters on a bound are held)."""
@@ -911,12 +952,12 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
                    f"(delta in [{dlo:g}, {dhi:g}], y_w in [0, {y_w_max:g}], beta in "
                    f"[{_BETA_MIN:g}, {_BETA_MAX:g}]); their errors are not meaningful")
         warnings.append(message)
-    try:
-        cov = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        cov = np.full((5, 5), np.nan)
-        warnings.append("singular Jacobian: parameters not all determined; covariance is NaN")
+    cov, undetermined = _covariance(J, PARAMS)
+    if undetermined:
+        warnings.append(_undetermined_warning(undetermined, "two-region fit"))
         status = max(status, 1)
+        if message == "converged":
+            message = f"{', '.join(undetermined)} not determined by the data"
     scaled = est_v or est_d
     # y_w inside the first bin: V does not depend on y_w to first order and deltaV beyond
     # it only through a factor degenerate with A, so the linearized error of y_w (and of
@@ -935,10 +976,7 @@ def fit_two_region(profiles: pd.DataFrame | Profiles, *, height: float,
     if degenerate and interval is not None:
         keep = [0, 2, 3, 4]
         Jk = J[:, keep]
-        try:
-            ck = np.linalg.inv(Jk.T @ Jk) * factor
-        except np.linalg.LinAlgError:
-            ck = np.full((4, 4), np.nan)
+        ck = _covariance(Jk, [PARAMS[i] for i in keep])[0] * factor
         # the others follow y_w along the valley: d(theta_k)/d(y_w) = b (linearized), so
         # their marginal covariance is the conditional one plus b b^T var(y_w)
         b = -np.linalg.lstsq(Jk, J[:, 1], rcond=None)[0]
@@ -1200,16 +1238,17 @@ def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation
         L = np.linalg.cholesky(Cy + a * a * Cx)
         return np.linalg.solve(L, yv - c - a * x)
 
-    a0, c0 = np.polyfit(x, yv, 1)
+    with _warnings.catch_warnings():  # an ill-conditioned start is reported below
+        _warnings.simplefilter("ignore", np.exceptions.RankWarning)
+        a0, c0 = np.polyfit(x, yv, 1)
     res = optimize.least_squares(whitened, [c0, a0], method="lm")
     r = whitened(res.x)
     chi2 = float(r @ r)
     dof = n_used - 2
     J = _jacobian(whitened, res.x, np.full(2, -np.inf), np.full(2, np.inf))
-    try:
-        cov = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        cov = np.full((2, 2), np.nan)
+    cov, undetermined = _covariance(J, ["log_prefactor", "alpha"])
+    if undetermined:
+        warnings.append(_undetermined_warning(undetermined, "scaling fit"))
     # Birge scaling only when the scatter is significantly larger than the errors: with
     # a handful of points chi2/dof > 1 by chance alone would inflate the errors
     p_value = float(stats.chi2.sf(chi2, dof)) if dof > 0 else float("nan")
@@ -1223,8 +1262,9 @@ def fit_scaling(profiles: pd.DataFrame | Profiles, *, height: float, fluctuation
                         f"= {math.sqrt(chi2 / dof):.3g}")
     c, alpha = (float(t) for t in res.x)
     s_c, s_a = (float(s) for s in np.sqrt(np.clip(np.diag(cov), 0, None)))
-    success = bool(res.success) and alpha > 0
+    success = bool(res.success) and alpha > 0 and not undetermined
     message = "converged" if success else (
+        f"{', '.join(undetermined)} not determined by the data" if undetermined else
         f"alpha = {alpha:.4g} <= 0: no power law" if res.success else f"optimizer: {res.message}")
     beta = 0.5 * (1.0 / alpha + 1.0) if alpha != 0 else float("nan")
     stderr = {"alpha": s_a, "beta": s_a / (2 * alpha * alpha) if alpha != 0 else float("nan"),
