@@ -147,6 +147,16 @@ def _not_handled_elsewhere(record: logging.LogRecord) -> bool:
     return True
 
 
+def _permission_hint(path) -> str:
+    """What would fix a refused access to ``path``: read a file, or write a folder."""
+    p = None if path is None else os.fsdecode(path)
+    if p is not None and os.path.isfile(p) and not os.access(p, os.R_OK):
+        return "; choose a file you can read"
+    if p is not None and os.path.isfile(p):
+        return "; choose a file (and a folder) you can write"
+    return "; choose a folder you can write"
+
+
 def _describe_os_error(exc: OSError) -> str:
     """``path: cause`` for an OSError (both paths for a rename)."""
     cause = exc.strerror or str(exc) or type(exc).__name__
@@ -154,7 +164,7 @@ def _describe_os_error(exc: OSError) -> str:
     where = " -> ".join(repr(os.fsdecode(p)) for p in paths)
     hint = ""
     if isinstance(exc, PermissionError):
-        hint = "; choose a folder you can write (or a file you can read)"
+        hint = _permission_hint(paths[0] if paths else None)
     elif exc.errno is not None and exc.errno == 28:  # ENOSPC
         hint = "; free some space or write elsewhere"
     return f"{where}: {cause}{hint}" if where else f"{cause}{hint}"

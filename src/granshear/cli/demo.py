@@ -17,6 +17,7 @@ describes the profiles best.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -39,10 +40,25 @@ PAPER = {"delta": 4.7, "y_w": 2.8, "beta": 1.75, "height": 16.0}
 #: wall speed of the demo's annular model cell (units (P/(m rho0))^0.5): a valid state
 DEMO_CELL_U = 0.25
 
+DEMO_DESCRIPTION = """\
+Runs the whole pipeline, through the command line itself, on a synthetic Couette-cell
+experiment with the paper's glass-bead numbers (gap 16 d, delta = 4.7 d, y_w = 2.8 d,
+beta = 1.75): renders a 400-frame movie, then granshear track, profiles, fit, compare,
+model flow-curve / cell and report, printing each stage [1/8] ... [8/8].  About half a
+minute to a minute on a shared 2-core machine (--frames scales it).  Writes into the
+folder --out (default ./granshear-demo): movie.tif, tracks.csv, profiles.csv, fit.json,
+compare.json, the model's JSON and report/report.html (with .meta.json sidecars);
+a non-empty folder is refused unless --force.  --movie dem instead measures the shipped
+60-frame clip of simulated particles against their truth.
+
+example: granshear demo --out demo-out"""
+
 
 def register(sub):
     p = sub.add_parser("demo", help="the whole pipeline on a synthetic experiment with the "
-                       "paper's numbers: movie -> tracks -> profiles -> fit -> report")
+                       "paper's numbers: movie -> tracks -> profiles -> fit -> report",
+                       description=DEMO_DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="granshear-demo",
                    help="output folder (default ./granshear-demo)")
     # defaults None so that --movie dem can refuse them rather than ignore them

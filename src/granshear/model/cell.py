@@ -768,8 +768,9 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
     if n_states is None:
         out.message = "converged (number of steady states not scanned for this wall pair)"
     elif inner_radius is not None:
-        out.message = (f"converged; the planar cell of this gap has {n_states} state(s) "
-                       "(not scanned with curvature)")
+        out.message = (f"converged; the steady states of this annular cell (inner radius "
+                       f"{inner_radius:g} d) are not counted (no scan with curvature); the "
+                       f"planar cell of the same gap has {n_states}")
         out.n_states = None
     elif n_states > 1:
         out.message = f"converged; {n_states} steady states at this (U, H), returned #{state}"
