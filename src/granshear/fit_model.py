@@ -52,6 +52,14 @@ gives the profile likelihood of one of them (all others refitted, ``delta chi2 =
 0.064).  A parameter is *constrained* when its relative standard error (of the
 excess ``ell/delta - 1``, ``beta - 1``) is below ``0.5`` and it does not move along
 an unresolved direction.
+
+Goodness of fit.  With the table's errors, a chi2 p-value below 0.05 scales the
+covariance by ``chi2/dof`` (Birge ratio, as :func:`granshear.fit.fit_two_region`) and a
+warning gives ``chi2/dof``, ``p`` and the largest residual (``extra["p_value"]``,
+``extra["errors_scaled_by_chi2"]``): on the tutorial's profiles of the synthetic movie
+(two-region shapes with a fluctuation amplitude not tied to the velocity by the exact
+model's energy balance) the fit gives chi2/dof = 664 from two different starts, a model
+that does not describe those profiles rather than a measurement of its closure.
 """
 
 from __future__ import annotations
@@ -585,8 +593,28 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
                         "difference Jacobian (step 1e-5, error ~1e-5 of its norm) and are "
                         "less reliable")
     S, Vt, cov = lin["S"], lin["Vt"], lin["cov"]
+    from scipy import stats
+
+    from .fit import birge_factor
+
+    chi2 = float(fun @ fun)
+    p_value = float(stats.chi2.sf(chi2, dof))
+    # with the table's errors a misfit beyond them (p < 0.05) scales the covariance by
+    # chi2/dof (Birge ratio), as granshear fit does: otherwise a fit that misses the
+    # profiles by 25 sigma would print errors as if it described them
+    birge = (not no_errors) and birge_factor(chi2, dof) != 1.0
     if no_errors:  # the assumed 2 % errors set no scale: the scatter does
         cov = cov * chi2_dof
+    elif birge:
+        cov = cov * chi2_dof
+        worst = int(np.argmax(np.abs(fun[: 2 * len(y)])))
+        where = (f"{'v' if worst < len(y) else 'dv'} at y = {y[worst % len(y)]:g} d, "
+                 f"{fun[worst]:+.3g} sigma")
+        warnings.append(f"chi2/dof = {chi2_dof:.3g} (p = {p_value:.2g} < 0.05): the exact "
+                        "model does not describe the profiles within their standard errors "
+                        f"(largest residual: {where}); a poor fit, not a measurement of the "
+                        "closure: the parameter errors are scaled by sqrt(chi2/dof) = "
+                        f"{math.sqrt(chi2_dof):.3g}")
     sd_t = np.sqrt(np.diag(cov))
     sd_t[lin["in_null"]] = math.inf  # moves along an unresolved direction: no finite error
     vals = unpack(x)
@@ -622,7 +650,8 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
              "rank": lin["rank"], "unconstrained_directions": unresolved,
              "unconstrained_note": _describe(unresolved, vals),
              "combinations": combos, "optimizer_end": end,
-             "moved_along_symmetry": moved}
+             "moved_along_symmetry": moved, "p_value": p_value,
+             "errors_scaled_by_chi2": bool(no_errors or birge)}
     if failures:
         warnings.append(f"{len(failures)} of {len(cache)} trial closures had no steady state or "
                         f"the inner solve failed (treated as bad points); first: {failures[0]}")
@@ -630,4 +659,4 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
                       names=names, singular_values=S, weakest=weakest, chi2_dof=chi2_dof,
                       closure=cl, residuals=fun, success=bool(sol.success), message=msg,
                       extra=extra, _problem=prob, _x=np.array(x),
-                      _chi2_scale=chi2_dof if no_errors else 1.0)
+                      _chi2_scale=chi2_dof if (no_errors or birge) else 1.0)

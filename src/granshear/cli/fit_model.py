@@ -107,7 +107,9 @@ def _run(args):
                       warnings=fit.extra.get("warnings", []), force=args.force,
                       command_line=getattr(args, "command_line", None))
     unc = [k for k, ok in fit.constrained.items() if not ok]
-    print(f"chi2/dof = {fit.chi2_dof:.3g}; not constrained by these data: "
+    pv = fit.extra.get("p_value")
+    pv_text = f" (p = {pv:.2g}{': a poor fit' if pv < 0.05 else ''})" if pv is not None else ""
+    print(f"chi2/dof = {fit.chi2_dof:.3g}{pv_text}; not constrained by these data: "
           f"{', '.join(unc) or 'none'}", file=sys.stderr)
     for k, v in fit.values.items():
         s = fit.stderr[k]
