@@ -25,7 +25,7 @@ def test_a_poor_fit_warns_with_chi2_and_p_value_and_scales_the_errors():
     assert f.chi2_dof > 10
     assert f.extra["p_value"] < 1e-6 and f.extra["errors_scaled_by_chi2"]
     poor = [w for w in f.extra["warnings"] if "does not describe" in w]
-    assert poor and "chi2/dof" in poor[0] and "p = " in poor[0], f.extra["warnings"]
+    assert poor and "chi2/dof" in poor[0] and "p " in poor[0], f.extra["warnings"]
     # the same fit on the clean table: errors not scaled, no warning
     clean = table.assign(v=V, dv_perp=s)
     g = fit_closure(clean, height=H, start=Closure(beta=1.5, ell=7.0, eta1=0.5),

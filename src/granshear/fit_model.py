@@ -610,7 +610,8 @@ def fit_closure(profiles: pd.DataFrame, *, height: float, fluctuation: str = "pe
         worst = int(np.argmax(np.abs(fun[: 2 * len(y)])))
         where = (f"{'v' if worst < len(y) else 'dv'} at y = {y[worst % len(y)]:g} d, "
                  f"{fun[worst]:+.3g} sigma")
-        warnings.append(f"chi2/dof = {chi2_dof:.3g} (p = {p_value:.2g} < 0.05): the exact "
+        p_text = f"p = {p_value:.2g}" if p_value > 0 else "p < 1e-300"
+        warnings.append(f"chi2/dof = {chi2_dof:.3g} ({p_text}): the exact "
                         "model does not describe the profiles within their standard errors "
                         f"(largest residual: {where}); a poor fit, not a measurement of the "
                         "closure: the parameter errors are scaled by sqrt(chi2/dof) = "

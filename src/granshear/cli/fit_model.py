@@ -103,12 +103,14 @@ def _run(args):
                                   "fluctuation": args.fluctuation, "friction": args.friction,
                                   "inner_radius": args.inner_radius,
                                   "free_amplitude": args.free_amplitude},
-                      diagnostics={"chi2_dof": fit.chi2_dof, "n_bins": fit.extra.get("n_bins")},
+                      diagnostics={"chi2_dof": fit.chi2_dof, "p_value": fit.extra.get("p_value"),
+                                   "n_bins": fit.extra.get("n_bins")},
                       warnings=fit.extra.get("warnings", []), force=args.force,
                       command_line=getattr(args, "command_line", None))
     unc = [k for k, ok in fit.constrained.items() if not ok]
     pv = fit.extra.get("p_value")
-    pv_text = f" (p = {pv:.2g}{': a poor fit' if pv < 0.05 else ''})" if pv is not None else ""
+    pv_text = "" if pv is None else (
+        f" (p = {pv:.2g}" if pv > 0 else " (p < 1e-300") + (": a poor fit)" if pv < 0.05 else ")")
     print(f"chi2/dof = {fit.chi2_dof:.3g}{pv_text}; not constrained by these data: "
           f"{', '.join(unc) or 'none'}", file=sys.stderr)
     for k, v in fit.values.items():
