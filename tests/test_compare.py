@@ -100,6 +100,10 @@ def test_free_parameter_override_and_degeneracy(rng):
                    loo=False)
     assert f.free == ["U", "length"]
     assert not f.constrained["U"] and not f.constrained["length"]
+    # not determined: inf (JSON null), not a finite 1e6-scale number, and named
+    assert math.isinf(f.stderr["U"]) and math.isinf(f.stderr["length"])
+    assert math.isfinite(f.stderr["V_w"])
+    assert any("U, length not determined" in w for w in f.warnings), f.warnings
     with pytest.raises(InvalidParameterError, match="width"):
         fit_theory(Decay(), prepare_profiles(t, height=H), height=H, free=("width",))
 

@@ -78,8 +78,8 @@ from scipy import stats
 from scipy.optimize import least_squares
 
 from .errors import GranshearError, InvalidParameterError
-from .fit import (Profiles, _gauss_legendre, _jacobian, birge_factor, prepare_profiles,
-                  resolve_bin_width)
+from .fit import (Profiles, _covariance, _gauss_legendre, _jacobian, _undetermined_warning,
+                  birge_factor, prepare_profiles, resolve_bin_width)
 from .theories import THEORIES, Theory, model_speed_unit
 
 __all__ = ["FreeParameter", "FitSpec", "FIT_SPECS", "FIT_STATUS", "TheoryFit",
@@ -488,6 +488,13 @@ def _stat_entry(prob, spec, sol_x, warnings):
     names = [p.name for p in spec.free] + ["V_w"] + ([_amplitude_name(spec)] if prob.fluct
                                                      else [])
     sd_raw = np.sqrt(np.clip(np.diag(cov), 0, None))
+    # the floored pseudo-inverse above gives an exact null direction a finite (1e12-scale)
+    # error; a parameter along one is not determined: inf (JSON null), named in a warning
+    # (the floored covariance is kept for the correlations that name its partner)
+    undetermined = _covariance(J, names)[1]
+    if undetermined:
+        sd_raw[[names.index(n) for n in undetermined]] = np.inf
+        warnings.append(_undetermined_warning(undetermined, "theory fit"))
     sd_z = sd_raw * math.sqrt(factor)
     values, stderr, stderr_raw, constrained, degenerate_with = {}, {}, {}, {}, {}
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -31,6 +31,11 @@ def fmt(x, spec=".4g") -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:{spec}}"
 
 
+def err_text(x, spec=".2g") -> str:
+    """A standard error for a label: ``"not determined"`` for None (JSON null), NaN or inf."""
+    return "not determined" if x is None or not np.isfinite(x) else f"{x:{spec}}"
+
+
 def _figure(width=5.0, height=3.8) -> Figure:
     fig = Figure(figsize=(width, height))
     FigureCanvasAgg(fig)
@@ -49,7 +54,7 @@ def _model(doc: Mapping[str, Any]) -> TwoRegion:
 
 
 def _pm(doc, key, fmt=".3g"):
-    return f"{doc[key]:{fmt}} ± {doc['stderr'][key]:.2g}"
+    return f"{doc[key]:{fmt}} ± {err_text(doc['stderr'].get(key))}"
 
 
 def velocity_figure(prof: Profiles, doc: Mapping[str, Any], dropped=None) -> Figure:
@@ -128,8 +133,8 @@ def scaling_figure(doc: Mapping[str, Any]) -> Figure:
                 label="outside fit range / unresolved")
     xr = np.geomspace(rate[used].min(), rate[used].max(), 50)
     ax.plot(xr, np.exp(s["log_prefactor"]) * xr ** s["alpha"], "--", c="C3",
-            label=rf"$\alpha$ = {s['alpha']:.3f} ± {s['stderr']['alpha']:.2g} "
-                  rf"($\beta$ = {s['beta']:.3g} ± {s['stderr']['beta']:.2g})")
+            label=rf"$\alpha$ = {s['alpha']:.3f} ± {err_text(s['stderr']['alpha'])} "
+                  rf"($\beta$ = {s['beta']:.3g} ± {err_text(s['stderr']['beta'])})")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel(r"$|dV/dy|$ (data units / d)")

@@ -275,7 +275,7 @@ def _param_rows(doc):
         if k in doc:
             err = s.get(k)
             if mm and k in ("U", "A"):
-                what += (f"; = {_fmt(doc[k] * mm, '.4g')} ± {_fmt(err * mm, '.2g')} "
+                what += (f"; = {_fmt(doc[k] * mm, '.4g')} ± {_fmt(None if err is None else err * mm, '.2g')} "
                          f"{u['conversion']['physical_speed_unit']}")
             out.append((k, doc[k], err, what))
     return out

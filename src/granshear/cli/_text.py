@@ -46,3 +46,8 @@ def plain(doc: str | None) -> str:
     text = text.replace("``", "")
     lines = [ln for ln in text.splitlines() if "Registered by" not in ln]
     return "\n".join(lines).strip()
+
+
+def err_text(x, spec: str = ".2g") -> str:
+    """A standard error for the terminal: ``"not determined"`` for None, NaN or inf."""
+    return "not determined" if x is None or not math.isfinite(x) else f"{x:{spec}}"

@@ -21,6 +21,7 @@ from pathlib import Path
 from ..errors import InputDataError, InvalidParameterError
 from ..io import (check_output, file_fingerprint, read_json, sidecar_path, versions,
                   write_json, write_sidecar, written_together)
+from ._text import err_text
 
 __all__ = ["register"]
 
@@ -138,14 +139,14 @@ def _run_fit(args) -> int:
                                    "noise_model": fit.noise_model},
                       warnings=doc["warnings"], force=args.force)
     s = fit.stderr
-    print(f"delta = {fit.delta:.4g} +- {s['delta']:.2g} d, y_w = {fit.y_w:.4g} +- "
-          f"{s['y_w']:.2g} d, beta = {fit.beta:.4g} +- {s['beta']:.2g} "
-          f"(alpha = {fit.alpha:.4g} +- {s['alpha']:.2g}), chi2/dof = {fit.chi2_dof:.3g}",
+    print(f"delta = {fit.delta:.4g} +- {err_text(s['delta'])} d, y_w = {fit.y_w:.4g} +- "
+          f"{err_text(s['y_w'])} d, beta = {fit.beta:.4g} +- {err_text(s['beta'])} "
+          f"(alpha = {fit.alpha:.4g} +- {err_text(s['alpha'])}), chi2/dof = {fit.chi2_dof:.3g}",
           file=sys.stderr)
     print(f"wall speed U = {speed_text(fit.U, s['U'], doc['units'])}", file=sys.stderr)
     if scaling is not None:
-        print(f"scaling: alpha = {scaling.alpha:.4g} +- {scaling.stderr['alpha']:.2g}, "
-              f"beta = {scaling.beta:.4g} +- {scaling.stderr['beta']:.2g} over y in "
+        print(f"scaling: alpha = {scaling.alpha:.4g} +- {err_text(scaling.stderr['alpha'])}, "
+              f"beta = {scaling.beta:.4g} +- {err_text(scaling.stderr['beta'])} over y in "
               f"[{scaling.fit_range[0]:.3g}, {scaling.fit_range[1]:.3g}] d "
               f"({scaling.n_points} bins), chi2/dof = {scaling.chi2_dof:.3g} "
               f"(p = {scaling.p_value:.2g})", file=sys.stderr)
