@@ -237,3 +237,16 @@ def test_report_refuses_a_fit_outside_the_fits_own_range(tmp_path, inputs, capsy
     with pytest.raises(InputDataError, match=key):
         make_report(df, {**doc, key: value}, tmp_path / "r2")
     assert main(["report", "--profiles", str(p), "--fit", str(f), "-o", str(tmp_path / "ok")]) == 0
+
+
+def test_report_with_undetermined_errors_says_so(tmp_path, inputs):
+    # fit.json holds null for an error the data did not determine (helper session 24):
+    # the report, its figures and tables must say so rather than fail on None
+    df, doc, _, _ = inputs
+    doc = json.loads(json.dumps(doc))
+    doc["stderr"]["beta"] = doc["stderr"]["alpha"] = doc["stderr"]["U"] = None
+    doc["scaling"]["stderr"]["alpha"] = doc["scaling"]["stderr"]["beta"] = None
+    rep = make_report(df, doc, tmp_path / "rep")
+    assert "fig9_scaling" in rep.figures
+    html = (tmp_path / "rep" / "report.html").read_text()
+    assert "n/a" in html  # the beta row's error
