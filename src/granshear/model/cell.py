@@ -770,7 +770,8 @@ def solve_cell(closure: Closure, U: float, height: float, *, walls=PAPER_WALLS,
     elif inner_radius is not None:
         out.message = (f"converged; the steady states of this annular cell (inner radius "
                        f"{inner_radius:g} d) are not counted (no scan with curvature); the "
-                       f"planar cell of the same gap has {n_states}")
+                       f"planar cell of the same gap has {n_states} steady "
+                       f"state{'s' if n_states != 1 else ''}")
         out.n_states = None
     elif n_states > 1:
         out.message = f"converged; {n_states} steady states at this (U, H), returned #{state}"
