@@ -275,7 +275,8 @@ def _param_rows(doc):
         if k in doc:
             err = s.get(k)
             if mm and k in ("U", "A"):
-                what += (f"; = {_fmt(doc[k] * mm, '.4g')} ± {_fmt(None if err is None else err * mm, '.2g')} "
+                err_mm = None if err is None else err * mm
+                what += (f"; = {_fmt(doc[k] * mm, '.4g')} ± {_fmt(err_mm, '.2g')} "
                          f"{u['conversion']['physical_speed_unit']}")
             out.append((k, doc[k], err, what))
     return out

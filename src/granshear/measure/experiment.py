@@ -100,7 +100,8 @@ def load_experiment(path) -> Experiment:
     data = read_toml(p, what="--experiment")
     if not data:
         msg = (f"--experiment {str(p)!r} is empty (no tables, e.g. a 0-byte file): give a TOML "
-               "file with at least one of [camera], [cell], [grains], [force], or leave out --experiment")
+               "file with at least one of [camera], [cell], [grains], [force], or leave out "
+               "--experiment")
         raise InputDataError(msg)
     for section, keys in _KEYS.items():
         sec = data.get(section, {})
