@@ -284,7 +284,7 @@ FAULTS = (
           '"beta": -2 * b * d["U_over_c"]', '"beta": 2 * b * d["U_over_c"]',
           ("tests/test_fit_model.py::test_measured_combinations_and_their_errors",)),
     Fault("closure-profile-level", "fit_model.py",
-          "_chi2_scale=chi2_dof if no_errors else 1.0)", "_chi2_scale=chi2_dof)",
+          "_chi2_scale=chi2_dof if (no_errors or birge) else 1.0)", "_chi2_scale=chi2_dof)",
           ("tests/test_fit_model.py::test_linearized_errors_agree_with_the_profile_likelihood",)),
     Fault("fit-block-leverage", "fit.py",
           "math.sqrt(np.sum(rv**2) / max(p.n - h_v, 1))",
