@@ -550,9 +550,14 @@ def track_movie(source, diameter: float, *, grain_diameter: float | None = None,
     if refine not in REFINE_CHOICES:
         msg = f"refine must be one of {REFINE_CHOICES}, got {refine!r}"
         raise InvalidParameterError(msg)
-    if order_along_tracks and (lean or refine not in ("occlusion", "auto")):
-        msg = ("order_along_tracks (--order-along-tracks) needs refine='occlusion' or "
-               "'auto' and is not available with lean (--lean)")
+    if order_along_tracks and refine not in ("occlusion", "auto"):
+        msg = ("order_along_tracks (--order-along-tracks) decides the occlusion model's "
+               f"orders: it needs refine='occlusion' or 'auto' (--refine occlusion), got "
+               f"{refine!r}")
+        raise InvalidParameterError(msg)
+    if order_along_tracks and lean:
+        msg = ("order_along_tracks re-refines every frame from the whole table: it is not "
+               "available with lean=True (granshear track holds the table itself when asked)")
         raise InvalidParameterError(msg)
     t0 = time.perf_counter()
     sample = sample_frames(movie)
