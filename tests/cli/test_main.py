@@ -193,3 +193,34 @@ def test_no_redelivery_thread_outlives_the_command():
         _SIGNALS["handled"] = True   # let a surviving thread (a regression) stop quietly
         for s, h in saved.items():
             signal.signal(s, h)
+
+
+@pytest.mark.parametrize("final", [True, False])
+def test_a_caught_signal_ends_the_process_command_with_signals_ignored(final):
+    # the process's own command (final: main() of the entry point) ignores both signals
+    # once one has been caught, so that a late one cannot raise outside every handler
+    # while it exits with 130 (the demo's SIGINT test died with -2 under load); an
+    # in-process caller gets its own handlers back
+    from granshear.cli import _SIGNALS, _signals_raise
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _signals_raise(final):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.2)
+        after = {s: signal.getsignal(s) for s in saved}
+        if final:
+            assert after == {s: signal.SIG_IGN for s in saved}
+        else:
+            assert after == saved
+        # without a signal the caller's handlers come back in both cases
+        for s, h in saved.items():
+            signal.signal(s, h)
+        with _signals_raise(final):
+            pass
+        assert {s: signal.getsignal(s) for s in saved} == saved
+    finally:
+        _SIGNALS["handled"] = True
+        for s, h in saved.items():
+            signal.signal(s, h)

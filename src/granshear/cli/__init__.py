@@ -190,9 +190,16 @@ def _redeliver(signum: int) -> None:
 
 
 @contextlib.contextmanager
-def _signals_raise():
+def _signals_raise(final: bool = False):
     """SIGINT -> KeyboardInterrupt, SIGTERM -> _Terminated in the main thread, so that
-    cleanup (``finally``) runs, re-delivered if the first exception was swallowed."""
+    cleanup (``finally``) runs, re-delivered if the first exception was swallowed.
+
+    With ``final`` (the process's own command, ``main()`` of the ``granshear`` entry
+    point) a caught signal ends the process: from the outermost exit on, both signals
+    are ignored instead of handed back to Python's default handler, so that no late
+    one (a re-delivery, a second Ctrl-C) can raise outside every handler while the
+    process reports 130/143 and exits (it died with -2 in the demo's SIGINT test under
+    load, after both stages had said "interrupted").  In-process callers keep theirs."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -234,9 +241,10 @@ def _signals_raise():
             # re-delivery thread, so that none of its signals lands after this process has
             # begun to exit (where the default handler would kill it: exit -2, not 130)
             _SIGNALS["handled"] = True
-            thread.join(timeout=2.0)
+            thread.join(timeout=10.0)
+        ending = outermost and final and _SIGNALS["seen"] is not None
         for sig, h in old.items():
-            signal.signal(sig, h)
+            signal.signal(sig, signal.SIG_IGN if ending else h)
 
 
 def _signal_in_chain(exc: BaseException):
@@ -272,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     with _numeric_warnings(prog, args.verbose) as done:
-        rc = _run(args, prog)
+        rc = _run(args, prog, final=argv is None)
         done(rc)
     return rc
 
@@ -313,10 +321,10 @@ def _left(args) -> str:
     return "nothing was left at the output paths"
 
 
-def _run(args, prog: str) -> int:
+def _run(args, prog: str, final: bool = False) -> int:
     """``args.func(args)`` with every failure turned into one line and an exit code."""
     try:
-        with _signals_raise():
+        with _signals_raise(final):
             return int(args.func(args) or 0)
     except ConvergenceError as exc:
         print(f"{prog}: failed: {exc}", file=sys.stderr)
