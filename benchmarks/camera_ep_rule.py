@@ -94,9 +94,10 @@ N_PAIRS = 24
 MAX_EP = 0.1  # d
 
 
-def _locator(movie):
-    """The movie's occlusion locate parameters, as track_movie derives them."""
-    g = read_camera_geometry(movie)
+def _locator(movie, geometry=None):
+    """The movie's occlusion locate parameters, as track_movie derives them
+    (``geometry``: the camera geometry dict, read from the movie's sidecar if None)."""
+    g = read_camera_geometry(movie) if geometry is None else geometry
     D = float(g["px_per_d"])
     mv = open_movie(movie)
     walls = {"center": tuple(float(c) for c in g["center_px"]),

@@ -31,14 +31,14 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).parent))
+from camera_ep_rule import _locator
 from camera_paired import _truth, match_features
 
 from granshear.dem.camera import polar_geometry, read_camera_geometry
 from granshear.errors import InputDataError
 from granshear.measure import _error_kernels as _ek
-from granshear.measure.locate import _locate_one, default_locate_parameters, sample_frames
-from granshear.measure.occlusion import _filtered_profile, refine_occluded
-from granshear.measure.reading import open_movie
+from granshear.measure.locate import _locate_one
+from granshear.measure.occlusion import refine_occluded
 
 MODELS = ("frame", "step_local", "step_pair", "step_sandwich", "step_int")
 BINS = (4.5, 5.5, 6.5)
@@ -57,20 +57,9 @@ def geometry(movie):
 
 
 def locator(movie):
-    """The movie's occlusion locate parameters, as track_movie derives them."""
-    g = geometry(movie)
-    D = float(g["px_per_d"])
-    mv = open_movie(movie)
-    walls = {"center": tuple(float(c) for c in g["center_px"]),
-             "inner_radius": float(g["inner_radius_px"]), "grain_diameter": D, "gap": None}
-    lp = default_locate_parameters(sample_frames(mv), D, refine="occlusion", walls=walls)
-    kw = lp.refine_kwargs()
-    tm = kw.pop("template")
-    kw.pop("method")
-    pvals = np.append(np.asarray(_filtered_profile(float(tm.step), tuple(tm.values),
-                                                   float(kw["noise_size"]),
-                                                   int(kw["smoothing_size"]))), 0.0)
-    return mv, lp, tm, kw, pvals
+    """The movie's occlusion locate parameters, as track_movie derives them (camera_ep_rule's
+    locator, with the geometry of a foreign camera's ``movie.camera.json`` too)."""
+    return _locator(movie, geometry(movie))
 
 
 def locate_frame(mv, lp, tm, kw, pvals, t):
