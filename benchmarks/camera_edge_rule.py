@@ -174,11 +174,11 @@ def compare(out_dir, *specs):
 E_Y_MAX = 7.0
 
 
-def _values(t):
-    """|camera / truth - 1| of dv_par and dv_perp over the checked bins below E_Y_MAX
+def _values(t, y_max=E_Y_MAX):
+    """|camera / truth - 1| of dv_par and dv_perp over the checked bins below ``y_max``
     (an unresolved one: 1)."""
     out = []
-    t = t[t["y"] < E_Y_MAX]
+    t = t[t["y"] < y_max]
     for q in ("dv_par", "dv_perp"):
         c = t[t[f"{q}_checked"].astype(bool)]
         e = np.abs(c[f"{q}_rel"].to_numpy(float))

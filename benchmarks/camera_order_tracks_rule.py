@@ -36,6 +36,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+sys.path.insert(0, str(Path(__file__).parent))
+from camera_edge_rule import _values as _edge_values
+
 from granshear.dem.camera import compare_camera, polar_geometry, read_camera_geometry
 from granshear.measure.reading import open_movie
 from granshear.measure.tracking import track_movie
@@ -151,12 +154,9 @@ def compare(out_dir, *movies):
 
 
 def _values(t):
-    out = []
-    for q in ("dv_par", "dv_perp"):
-        c = t[t[f"{q}_checked"].astype(bool)]
-        e = np.abs(c[f"{q}_rel"].to_numpy(float))
-        out += list(np.where(np.isfinite(e), e, 1.0))
-    return np.array(out)
+    """camera_edge_rule's values over every checked bin (this rule, committed first,
+    counts the two-wall cells' wall bins too)."""
+    return _edge_values(t, y_max=np.inf)
 
 
 def _summary(tab):
