@@ -113,6 +113,15 @@ def _oriented(pid, pairs, ss, order):
     return np.where(sw, pb, pa), np.where(sw, pa, pb), ss, order
 
 
+def _with_positions(tracks, x, y, ep):
+    """A copy of ``tracks`` with a pass's positions (and its ``ep``, where the table has one)."""
+    out = tracks.copy()
+    out["x"], out["y"] = x, y
+    if "ep" in out.columns:
+        out["ep"] = ep
+    return out
+
+
 def refine_along_tracks(frames, tracks: pd.DataFrame, locate, *,
                         evidence: str = "refit", radii: bool = True,
                         min_radius_frames: int = MIN_RADIUS_FRAMES,
@@ -202,10 +211,7 @@ def refine_along_tracks(frames, tracks: pd.DataFrame, locate, *,
         n_done += 1
         if progress is not None:
             progress(n_done, total)
-    per_frame = t.copy()
-    per_frame["x"], per_frame["y"] = x1, y1
-    if "ep" in per_frame.columns:
-        per_frame["ep"] = e1
+    per_frame = _with_positions(t, x1, y1, e1)
     ev = (pd.concat(pair_rows, ignore_index=True) if pair_rows else
           pd.DataFrame(columns=["particle_a", "particle_b", "frame", "ss0", "ss1", "ss2",
                                 "frame_order"]))
@@ -265,10 +271,7 @@ def refine_along_tracks(frames, tracks: pd.DataFrame, locate, *,
         n_done += 1
         if progress is not None:
             progress(n_done, total)
-    out = t.copy()
-    out["x"], out["y"] = x2, y2
-    if "ep" in out.columns:
-        out["ep"] = e2
+    out = _with_positions(t, x2, y2, e2)
     diag = {"evidence": evidence, "radii": bool(radii), "occluder_radius": R,
             "edge_width": w, "n_pairs": len(dec),
             "n_pair_frames": len(ev),
